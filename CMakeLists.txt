@@ -1,0 +1,34 @@
+cmake_minimum_required(VERSION 3.25)
+project(gcvla_serve VERSION 0.1.0 LANGUAGES CXX)
+
+set(CMAKE_CXX_STANDARD 17)
+set(CMAKE_CXX_STANDARD_REQUIRED ON)
+set(CMAKE_EXPORT_COMPILE_COMMANDS ON)
+if(NOT CMAKE_BUILD_TYPE)
+  set(CMAKE_BUILD_TYPE Release CACHE STRING "Build type" FORCE)
+endif()
+
+find_package(Torch REQUIRED)
+find_package(absl CONFIG REQUIRED)
+find_package(Protobuf REQUIRED)
+find_package(gRPC CONFIG REQUIRED)
+find_package(OpenCV REQUIRED COMPONENTS core imgproc imgcodecs)
+find_package(Eigen3 REQUIRED)
+find_package(nlohmann_json REQUIRED)
+find_package(OpenSSL REQUIRED)
+find_package(GTest REQUIRED)
+find_package(benchmark REQUIRED)
+find_package(Threads REQUIRED)
+
+# All includes are rooted at the repository: #include "models/...".
+include_directories(${CMAKE_SOURCE_DIR} ${CMAKE_BINARY_DIR})
+add_compile_options(-Wall -Wextra -Wno-unused-parameter)
+
+option(GCVLA_BUILD_TESTS "Build the tests and benchmarks" ON)
+
+add_subdirectory(proto)
+add_subdirectory(models)
+if(GCVLA_BUILD_TESTS)
+  enable_testing()
+  add_subdirectory(tests)
+endif()

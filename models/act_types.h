@@ -1,0 +1,71 @@
+// Plain, torch-free types that cross the PolicyModel boundary: one prepared
+// observation with its per-row options in, one result out. server/ builds
+// ActInputs (decoded, resized images; tokenized text) without libtorch.
+#ifndef GCVLA_MODELS_ACT_TYPES_H_
+#define GCVLA_MODELS_ACT_TYPES_H_
+
+#include <array>
+#include <cstdint>
+#include <string>
+#include <vector>
+
+#include "models/model_config.h"
+
+namespace gcvla {
+
+enum class GcrfMode { kRouter, kOff, kForcedOn };
+enum class ResidualPlacement { kAllSteps, kTerminalImpulse, kFirstStepImpulse };
+enum class ReaderMode { kFull, kRemoved, kHeadSlotsOnly, kWristSlotsOnly };
+
+// What h_flow needs from one replan to the next: the previous replan's
+// flow-history feature (gcrf_context_part_dim floats) and its step index.
+// step == 0 means episode start (h_flow = 0).
+struct FlowHistory {
+  int64_t step = 0;
+  std::vector<float> h_flow;  // empty at step 0
+};
+
+struct ActOptions {
+  uint64_t seed = 0;  // seeds this row's x_0 ~ N(0, I) alone
+  GcrfMode gcrf_mode = GcrfMode::kRouter;
+  ResidualPlacement placement = ResidualPlacement::kAllSteps;
+  ReaderMode reader_mode = ReaderMode::kFull;
+};
+
+// One observation, already prepared: images decoded and resized to
+// image_size x image_size RGB8 (row-major HWC); text tokenized.
+struct ActInput {
+  std::array<bool, kNumViews> view_present = {false, false, false};
+  std::array<std::vector<uint8_t>, kNumViews> images;  // empty if absent
+  std::vector<int32_t> text_tokens;  // exactly max_text_tokens, PAD-filled
+  std::vector<float> state;          // state_dim raw (un-normalized) floats
+  FlowHistory history;
+  ActOptions options;
+};
+
+struct ActResult {
+  // H_A x action_dim row-major, un-normalized, zero on non-physical dims.
+  std::vector<float> action_chunk;
+  // GC diagnostics over the 300 slots (view-major, 10x10 row-major).
+  std::vector<int32_t> gc_tokens;
+  std::vector<float> gc_confidence;
+  std::vector<bool> gc_slot_valid;
+  std::vector<float> gc_magnitude;  // 300 floats; empty without a codebook
+  // GCRF diagnostics.
+  float router_probability = 0.f;
+  bool router_decision = false;     // b_t
+  float q_mu = 0.f;                 // Q(c, mu)
+  float q_zero = 0.f;               // Q(c, 0)
+  bool mu_selected = false;         // z = mu
+  float correction_inf_norm = 0.f;  // ||d_t||_inf of the selected d_t
+  FlowHistory next_history;
+};
+
+// Byte-level tokenization: BOS, UTF-8 bytes, EOS, then PAD to max_tokens.
+// Text longer than max_tokens - 2 bytes is truncated (EOS always kept).
+std::vector<int32_t> TokenizeInstruction(const std::string& text,
+                                         int max_tokens);
+
+}  // namespace gcvla
+
+#endif  // GCVLA_MODELS_ACT_TYPES_H_

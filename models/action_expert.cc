@@ -1,0 +1,100 @@
+#include "models/action_expert.h"
+
+#include <cmath>
+
+#include "models/nn/transformer_block.h"
+
+namespace gcvla {
+namespace {
+
+// Sinusoidal periods for tau in [0, 1], log-spaced between these bounds.
+constexpr double kMinPeriod = 4e-3;
+constexpr double kMaxPeriod = 4.0;
+
+}  // namespace
+
+ActionBlockImpl::ActionBlockImpl(const ModelConfig& config) {
+  const int64_t d = config.action_hidden_dim;
+  ln1 = register_module("ln1", MakeLayerNorm(d));
+  self_attn =
+      register_module("self_attn", Attention(d, d, config.action_num_heads));
+  ln2 = register_module("ln2", MakeLayerNorm(d));
+  cross_attn = register_module(
+      "cross_attn",
+      Attention(d, config.vlm_hidden_dim, config.action_num_heads));
+  ln3 = register_module("ln3", MakeLayerNorm(d));
+  mlp = register_module("mlp", Mlp(d, config.action_mlp_dim, d));
+}
+
+ActionExpertImpl::ActionExpertImpl(const ModelConfig& config)
+    : reader_index_(config.action_layers, -1),
+      hidden_dim_(config.action_hidden_dim) {
+  const int64_t d = config.action_hidden_dim;
+  in_proj = register_module("in_proj", torch::nn::Linear(config.action_dim, d));
+  pos_embed =
+      register_parameter("pos_embed", torch::zeros({config.action_horizon, d}));
+  time_mlp = register_module("time_mlp", Mlp(d, d, d));
+  state_proj =
+      register_module("state_proj", torch::nn::Linear(config.state_dim, d));
+  blocks = register_module("blocks", torch::nn::ModuleList());
+  for (int i = 0; i < config.action_layers; ++i) {
+    blocks->push_back(ActionBlock(config));
+  }
+  final_norm = register_module("final_norm", MakeLayerNorm(d));
+  out_proj =
+      register_module("out_proj", torch::nn::Linear(d, config.action_dim));
+  for (size_t i = 0; i < config.reader_blocks.size(); ++i) {
+    reader_index_[config.reader_blocks[i]] = static_cast<int>(i);
+  }
+}
+
+torch::Tensor ActionExpertImpl::TimeEmbedding(double tau,
+                                              const torch::Tensor& like) const {
+  const int64_t half = hidden_dim_ / 2;
+  const torch::Tensor fraction =
+      at::arange(half, like.options()) / double(std::max<int64_t>(half - 1, 1));
+  const torch::Tensor period =
+      kMinPeriod * at::pow(kMaxPeriod / kMinPeriod, fraction);
+  const torch::Tensor angle = (2.0 * M_PI * tau) / period;
+  torch::Tensor emb = at::cat({angle.sin(), angle.cos()});
+  if (emb.size(0) < hidden_dim_) {  // odd width: pad one zero
+    emb = at::cat({emb, at::zeros({1}, like.options())});
+  }
+  return emb;
+}
+
+ActionPrefix ActionExpertImpl::Prepare(const torch::Tensor& vlm_hidden,
+                                       const torch::Tensor& key_mask,
+                                       const torch::Tensor& state,
+                                       ReaderPrefix reader) {
+  ActionPrefix prefix;
+  for (const auto& block : *blocks) {
+    prefix.cross_kv.push_back(
+        block->as<ActionBlockImpl>()->cross_attn->ProjectKeyValue(vlm_hidden));
+  }
+  prefix.key_mask = key_mask;
+  prefix.state_condition = state_proj(state).unsqueeze(1);
+  prefix.reader = std::move(reader);
+  return prefix;
+}
+
+torch::Tensor ActionExpertImpl::Velocity(const torch::Tensor& x, double tau,
+                                         const ActionPrefix& prefix,
+                                         GeometryReaderImpl& reader) {
+  const torch::Tensor time = time_mlp(TimeEmbedding(tau, x));
+  torch::Tensor h = in_proj(x) + pos_embed + time + prefix.state_condition;
+  for (size_t b = 0; b < blocks->size(); ++b) {
+    auto* block = blocks[b]->as<ActionBlockImpl>();
+    const torch::Tensor normed = block->ln1(h);
+    h = h + block->self_attn(normed, normed, torch::Tensor());
+    h = h + block->cross_attn->Attend(block->ln2(h), prefix.cross_kv[b],
+                                      prefix.key_mask);
+    if (reader_index_[b] >= 0) {
+      h = h + reader.Update(reader_index_[b], h, prefix.reader);
+    }
+    h = h + block->mlp(block->ln3(h));
+  }
+  return out_proj(final_norm(h));
+}
+
+}  // namespace gcvla

@@ -1,0 +1,69 @@
+// ActionExpert: A_Psi, the flow-velocity transformer over the H_A action
+// tokens (each an action_dim-wide transport row). Every block runs
+// self-attention over the chunk, cross-attention to the VLM hidden states
+// h_t (keys/values projected once per request into an ActionPrefix), an
+// optional GeometryReader update, and an MLP. Conditioning on flow time tau
+// (sinusoidal embedding) and state q_t is added to every action token.
+// Thread-safety: read-only forward.
+#ifndef GCVLA_MODELS_ACTION_EXPERT_H_
+#define GCVLA_MODELS_ACTION_EXPERT_H_
+
+#include <vector>
+
+#include "models/geometry_reader.h"
+#include "models/model_config.h"
+#include "models/nn/attention.h"
+
+namespace gcvla {
+
+// Everything the 10 velocity evaluations of one replan share.
+struct ActionPrefix {
+  std::vector<KeyValue> cross_kv;  // one per ActionExpert block, over h_t
+  torch::Tensor key_mask;          // (B, L) bool, from the VLM
+  torch::Tensor state_condition;   // (B, 1, d_a)
+  ReaderPrefix reader;
+};
+
+class ActionBlockImpl : public torch::nn::Module {
+ public:
+  explicit ActionBlockImpl(const ModelConfig& config);
+  torch::nn::LayerNorm ln1{nullptr}, ln2{nullptr}, ln3{nullptr};
+  Attention self_attn{nullptr}, cross_attn{nullptr};
+  Mlp mlp{nullptr};
+};
+TORCH_MODULE(ActionBlock);
+
+class ActionExpertImpl : public torch::nn::Module {
+ public:
+  explicit ActionExpertImpl(const ModelConfig& config);
+
+  // The per-request part: project h_t into each block's cross-attention
+  // keys/values and embed the (normalized) state.
+  ActionPrefix Prepare(const torch::Tensor& vlm_hidden,
+                       const torch::Tensor& key_mask,
+                       const torch::Tensor& state, ReaderPrefix reader);
+  // v_base(x, tau | o_t): x (B, H_A, action_dim), tau a scalar in [0, 1].
+  torch::Tensor Velocity(const torch::Tensor& x, double tau,
+                         const ActionPrefix& prefix,
+                         GeometryReaderImpl& reader);
+
+  torch::nn::Linear in_proj{nullptr};
+  torch::Tensor pos_embed;  // (H_A, d_a)
+  Mlp time_mlp{nullptr};
+  torch::nn::Linear state_proj{nullptr};
+  torch::nn::ModuleList blocks{nullptr};
+  torch::nn::LayerNorm final_norm{nullptr};
+  torch::nn::Linear out_proj{nullptr};
+
+ private:
+  torch::Tensor TimeEmbedding(double tau, const torch::Tensor& like) const;
+  // reader_index_[b] = index into reader_blocks for ActionExpert block b,
+  // or -1 when block b has no reader update.
+  std::vector<int> reader_index_;
+  int64_t hidden_dim_;
+};
+TORCH_MODULE(ActionExpert);
+
+}  // namespace gcvla
+
+#endif  // GCVLA_MODELS_ACTION_EXPERT_H_

@@ -1,0 +1,110 @@
+// ModelConfig: the architecture, layout and constants of one GC-VLA package,
+// parsed from its config.json. Plain data, torch-free, so server/ and
+// scheduler/ can read it without pulling in libtorch.
+// Thread-safety: immutable after ModelConfig::FromJson returns; share freely.
+#ifndef GCVLA_MODELS_MODEL_CONFIG_H_
+#define GCVLA_MODELS_MODEL_CONFIG_H_
+
+#include <array>
+#include <cstdint>
+#include <string>
+#include <vector>
+
+#include "absl/status/statusor.h"
+
+namespace gcvla {
+
+// The three fixed camera slots; a missing view keeps its slot (masked).
+inline constexpr int kNumViews = 3;
+inline constexpr std::array<const char*, kNumViews> kViewNames = {
+    "head", "wrist_left", "wrist_right"};
+// Each view's GC tokens live on a 10x10 grid: 300 GC slots in all.
+inline constexpr int kGcGrid = 10;
+inline constexpr int kGcSlotsPerView = kGcGrid * kGcGrid;
+inline constexpr int kGcSlots = kNumViews * kGcSlotsPerView;
+// Byte-level text vocabulary: 256 byte ids, then BOS, EOS, PAD.
+inline constexpr int kTextBos = 256;
+inline constexpr int kTextEos = 257;
+inline constexpr int kTextPad = 258;
+inline constexpr int kTextVocab = 259;
+
+enum class ResizePolicy { kStretch, kLetterbox };
+
+struct ModelConfig {
+  std::string name;  // "tiny", "small", "base", ...
+  int format_version = 1;
+
+  // Images: square `image_size` pixels, split into patch_size patches.
+  int image_size = 32;
+  int patch_size = 8;
+  ResizePolicy resize_policy = ResizePolicy::kLetterbox;
+
+  int max_text_tokens = 32;  // BOS + bytes + EOS, padded with PAD
+  int state_dim = 8;
+
+  // VLM F_Theta: backbone blocks then GC extension blocks.
+  int vlm_hidden_dim = 64;
+  int vlm_num_heads = 4;
+  int vlm_mlp_dim = 256;
+  int backbone_layers = 2;
+  int gc_layers = 1;
+
+  // GC head over K codes; codebook (K x gc_codebook_dim) when dim > 0.
+  int gc_codebook_size = 64;
+  int gc_codebook_dim = 16;
+
+  // GeometryReader: learned pooling queries, and which ActionExpert blocks
+  // receive a reader cross-attention update.
+  int reader_num_queries = 8;
+  std::vector<int> reader_blocks = {0, 1};
+
+  // ActionExpert A_Psi.
+  int action_hidden_dim = 64;
+  int action_num_heads = 4;
+  int action_mlp_dim = 256;
+  int action_layers = 2;
+
+  // Action chunk: horizon H_A rows of action_dim (the 32-wide transport
+  // row). physical_dims are indices into the row; dim_names name them.
+  int action_horizon = 10;
+  int action_dim = 32;
+  std::vector<int> physical_dims;
+  std::vector<std::string> dim_names;
+
+  int flow_steps = 10;  // N Euler steps, delta_tau = 1 / N
+
+  // GCRF (frozen residual stage).
+  int gcrf_context_part_dim = 32;  // each of v_base, g_GC, h_flow
+  int gcrf_hidden_dim = 64;
+  float residual_scale_epsilon = 0.2f;
+  float selection_margin = 0.0f;  // m: keep mu iff Q(c,mu) > Q(c,0) + m
+  float router_threshold = 0.5f;  // b_t = 1 iff sigmoid(logit) >= this
+
+  // Normalization stats: state (state_dim) and action (action_dim).
+  std::vector<float> state_mean, state_std;
+  std::vector<float> action_mean, action_std;
+
+  int num_patches_per_view() const {
+    return (image_size / patch_size) * (image_size / patch_size);
+  }
+  int gcrf_context_dim() const { return 3 * gcrf_context_part_dim; }
+  // Token layout of the VLM sequence: text, state, patches (view-major),
+  // GC queries (view-major).
+  int vlm_sequence_length() const {
+    return max_text_tokens + 1 + kNumViews * num_patches_per_view() + kGcSlots;
+  }
+
+  // Parses and validates config.json text. The error names the first bad
+  // field and quotes its value, e.g. "config.json: image.patch_size=5 must
+  // divide image.size=32".
+  static absl::StatusOr<ModelConfig> FromJson(const std::string& json_text);
+  // Canonical JSON (sorted keys, 2-space indent, trailing newline):
+  // FromJson(c.ToJson()) == c, and ToJson is byte-stable.
+  std::string ToJson() const;
+};
+
+bool operator==(const ModelConfig& a, const ModelConfig& b);
+
+}  // namespace gcvla
+
+#endif  // GCVLA_MODELS_MODEL_CONFIG_H_

@@ -1,0 +1,328 @@
+#include "models/package/model_package.h"
+
+#include <cerrno>
+#include <cmath>
+#include <cstring>
+#include <filesystem>
+#include <fstream>
+#include <map>
+#include <set>
+#include <sstream>
+#include <utility>
+
+#include "absl/status/status.h"
+#include "absl/strings/match.h"
+#include "absl/strings/str_cat.h"
+#include "models/package/sha256.h"
+#include "nlohmann/json.hpp"
+
+namespace gcvla {
+namespace {
+
+using Json = nlohmann::json;
+
+constexpr char kManifestFormat[] = "gcvla-package";
+constexpr int kManifestVersion = 1;
+
+struct ManifestEntry {
+  uint64_t bytes = 0;
+  std::string sha256;
+};
+using Manifest = std::map<std::string, ManifestEntry>;
+
+std::string JoinPath(const std::string& dir, absl::string_view file) {
+  return (std::filesystem::path(dir) / std::string(file)).string();
+}
+
+absl::StatusOr<std::string> ReadFileBytes(const std::string& path,
+                                          absl::string_view label) {
+  std::ifstream in(path, std::ios::binary);
+  if (!in) {
+    return absl::NotFoundError(absl::StrCat(label, ": cannot read ", path, ": ",
+                                            std::strerror(errno)));
+  }
+  std::ostringstream contents;
+  contents << in.rdbuf();
+  if (in.bad()) {
+    return absl::DataLossError(absl::StrCat(label, ": read error on ", path));
+  }
+  return std::move(contents).str();
+}
+
+// Writes to a temporary name, then renames: a reader never sees half a file.
+absl::Status WriteFileAtomically(const std::string& path,
+                                 absl::string_view bytes) {
+  const std::string tmp = path + ".tmp";
+  {
+    std::ofstream out(tmp, std::ios::binary | std::ios::trunc);
+    out.write(bytes.data(), static_cast<std::streamsize>(bytes.size()));
+    out.close();
+    if (!out) {
+      return absl::InternalError(
+          absl::StrCat("cannot write ", tmp, ": ", std::strerror(errno)));
+    }
+  }
+  std::error_code error;
+  std::filesystem::rename(tmp, path, error);
+  if (error) {
+    return absl::InternalError(absl::StrCat("cannot rename ", tmp, " to ", path,
+                                            ": ", error.message()));
+  }
+  return absl::OkStatus();
+}
+
+absl::Status BadManifest(absl::string_view what) {
+  return absl::InvalidArgumentError(absl::StrCat(kManifestFile, ": ", what));
+}
+
+bool IsLowercaseHex64(const std::string& s) {
+  if (s.size() != 64) return false;
+  for (char c : s) {
+    if (!((c >= '0' && c <= '9') || (c >= 'a' && c <= 'f'))) return false;
+  }
+  return true;
+}
+
+absl::StatusOr<ManifestEntry> ParseManifestEntry(const std::string& file,
+                                                 const Json& json) {
+  const std::string path = absl::StrCat("files.", file);
+  if (!json.is_object() || json.size() != 2 || !json.contains("bytes") ||
+      !json.contains("sha256")) {
+    return BadManifest(path + " must be {\"bytes\": N, \"sha256\": hex}");
+  }
+  if (!json["bytes"].is_number_unsigned()) {
+    return BadManifest(path + ".bytes must be a non-negative integer, got " +
+                       json["bytes"].dump());
+  }
+  if (!json["sha256"].is_string() ||
+      !IsLowercaseHex64(json["sha256"].get<std::string>())) {
+    return BadManifest(path + ".sha256 must be 64 lowercase hex digits, got " +
+                       json["sha256"].dump());
+  }
+  return ManifestEntry{json["bytes"].get<uint64_t>(),
+                       json["sha256"].get<std::string>()};
+}
+
+absl::StatusOr<Manifest> ParseManifest(const std::string& text) {
+  const Json json = Json::parse(text, nullptr, /*allow_exceptions=*/false);
+  if (json.is_discarded()) return BadManifest("not valid JSON");
+  if (!json.is_object()) return BadManifest("not a JSON object");
+  for (const auto& [key, value] : json.items()) {
+    if (key != "format" && key != "version" && key != "files") {
+      return BadManifest(absl::StrCat("unknown key '", key, "'"));
+    }
+  }
+  if (!json.contains("format") || json["format"] != kManifestFormat) {
+    return BadManifest(absl::StrCat("format must be \"", kManifestFormat,
+                                    "\", got ",
+                                    json.value("format", Json()).dump()));
+  }
+  if (!json.contains("version") || json["version"] != kManifestVersion) {
+    return BadManifest(absl::StrCat("version must be ", kManifestVersion,
+                                    ", got ",
+                                    json.value("version", Json()).dump()));
+  }
+  if (!json.contains("files") || !json["files"].is_object()) {
+    return BadManifest("files must be an object");
+  }
+  Manifest manifest;
+  for (const auto& [file, value] : json["files"].items()) {
+    if (file != kConfigFile && file != kWeightsFile) {
+      return BadManifest(absl::StrCat("lists unexpected file '", file, "'"));
+    }
+    absl::StatusOr<ManifestEntry> entry = ParseManifestEntry(file, value);
+    if (!entry.ok()) return entry.status();
+    manifest[file] = *std::move(entry);
+  }
+  for (const char* file : {kConfigFile, kWeightsFile}) {
+    if (manifest.count(file) == 0) {
+      return BadManifest(absl::StrCat("does not list ", file));
+    }
+  }
+  return manifest;
+}
+
+std::string ManifestJson(absl::string_view config_bytes,
+                         absl::string_view weights_bytes) {
+  Json files = Json::object();
+  files[kConfigFile] = {{"bytes", config_bytes.size()},
+                        {"sha256", Sha256Hex(config_bytes)}};
+  files[kWeightsFile] = {{"bytes", weights_bytes.size()},
+                         {"sha256", Sha256Hex(weights_bytes)}};
+  const Json manifest = {{"format", kManifestFormat},
+                         {"version", kManifestVersion},
+                         {"files", std::move(files)}};
+  return manifest.dump(2) + "\n";
+}
+
+// Reads one listed file and checks it against its manifest entry.
+absl::StatusOr<std::string> ReadVerifiedFile(const std::string& dir,
+                                             const std::string& file,
+                                             const ManifestEntry& entry) {
+  absl::StatusOr<std::string> bytes = ReadFileBytes(JoinPath(dir, file), file);
+  if (!bytes.ok()) return bytes.status();
+  if (bytes->size() < entry.bytes) {
+    return absl::DataLossError(
+        absl::StrCat(file, " is truncated: ", bytes->size(),
+                     " bytes, manifest records ", entry.bytes));
+  }
+  if (bytes->size() > entry.bytes) {
+    return absl::DataLossError(absl::StrCat(file, " has ", bytes->size(),
+                                            " bytes, manifest records ",
+                                            entry.bytes));
+  }
+  const std::string sha256 = Sha256Hex(*bytes);
+  if (sha256 != entry.sha256) {
+    return absl::DataLossError(absl::StrCat("checksum mismatch for ", file,
+                                            ": manifest sha256 ", entry.sha256,
+                                            ", file sha256 ", sha256));
+  }
+  return bytes;
+}
+
+absl::Status CheckTensorsToWrite(const std::vector<TensorToWrite>& tensors) {
+  std::set<std::string> names;
+  for (const TensorToWrite& t : tensors) {
+    if (!names.insert(t.name).second) {
+      return absl::InvalidArgumentError(
+          absl::StrCat("tensor '", t.name, "' is listed twice"));
+    }
+    uint64_t numel = 1;
+    for (int64_t dim : t.shape) {
+      if (dim < 0) {
+        return absl::InvalidArgumentError(
+            absl::StrCat("tensor '", t.name, "' has negative dimension in ",
+                         ShapeToString(t.shape)));
+      }
+      if (__builtin_mul_overflow(numel, static_cast<uint64_t>(dim), &numel)) {
+        return absl::InvalidArgumentError(
+            absl::StrCat("tensor '", t.name, "' shape ", ShapeToString(t.shape),
+                         " is too large"));
+      }
+    }
+    if (numel != t.data.size()) {
+      return absl::InvalidArgumentError(absl::StrCat(
+          "tensor '", t.name, "' has ", t.data.size(), " values but shape ",
+          ShapeToString(t.shape), " holds ", numel));
+    }
+  }
+  return absl::OkStatus();
+}
+
+}  // namespace
+
+absl::StatusOr<ModelPackage> ReadModelPackage(const std::string& dir) {
+  absl::StatusOr<std::string> manifest_bytes =
+      ReadFileBytes(JoinPath(dir, kManifestFile), kManifestFile);
+  if (!manifest_bytes.ok()) return manifest_bytes.status();
+  absl::StatusOr<Manifest> manifest = ParseManifest(*manifest_bytes);
+  if (!manifest.ok()) return manifest.status();
+
+  absl::StatusOr<std::string> config_bytes =
+      ReadVerifiedFile(dir, kConfigFile, manifest->at(kConfigFile));
+  if (!config_bytes.ok()) return config_bytes.status();
+  absl::StatusOr<std::string> weights_bytes =
+      ReadVerifiedFile(dir, kWeightsFile, manifest->at(kWeightsFile));
+  if (!weights_bytes.ok()) return weights_bytes.status();
+
+  // FromJson's messages already start with "config.json: ".
+  absl::StatusOr<ModelConfig> config = ModelConfig::FromJson(*config_bytes);
+  if (!config.ok()) return config.status();
+  absl::StatusOr<SafetensorsFile> weights =
+      ParseSafetensors(*std::move(weights_bytes), kWeightsFile);
+  if (!weights.ok()) return weights.status();
+
+  ModelPackage package;
+  package.dir = dir;
+  package.config = *std::move(config);
+  package.weights = *std::move(weights);
+  package.fingerprint = "sha256:" + Sha256Hex(*manifest_bytes);
+  return package;
+}
+
+absl::Status ValidateTensors(const SafetensorsFile& weights,
+                             absl::Span<const ExpectedTensor> expected) {
+  std::set<absl::string_view> expected_names;
+  for (const ExpectedTensor& e : expected) {
+    if (!expected_names.insert(e.name).second) {
+      return absl::InvalidArgumentError(
+          absl::StrCat("expected tensor list names '", e.name, "' twice"));
+    }
+  }
+  for (const ExpectedTensor& e : expected) {
+    if (weights.Find(e.name) == nullptr) {
+      return absl::InvalidArgumentError(
+          absl::StrCat("missing tensor '", e.name, "'"));
+    }
+  }
+  for (const TensorEntry& entry : weights.entries()) {
+    if (expected_names.count(entry.name) == 0) {
+      return absl::InvalidArgumentError(
+          absl::StrCat("unexpected tensor '", entry.name, "'"));
+    }
+  }
+  for (const ExpectedTensor& e : expected) {
+    const TensorEntry& entry = *weights.Find(e.name);
+    if (entry.dtype != "F32") {
+      return absl::InvalidArgumentError(absl::StrCat(
+          "tensor '", e.name, "' has dtype ", entry.dtype, ", expected F32"));
+    }
+  }
+  for (const ExpectedTensor& e : expected) {
+    const TensorEntry& entry = *weights.Find(e.name);
+    if (entry.shape != e.shape) {
+      return absl::InvalidArgumentError(absl::StrCat(
+          "tensor '", e.name, "' has shape ", ShapeToString(entry.shape),
+          ", expected ", ShapeToString(e.shape)));
+    }
+  }
+  for (const ExpectedTensor& e : expected) {
+    absl::Span<const float> values = weights.F32(*weights.Find(e.name));
+    for (size_t i = 0; i < values.size(); ++i) {
+      if (std::isfinite(values[i])) continue;
+      const char* kind =
+          std::isnan(values[i]) ? "nan" : (values[i] > 0 ? "inf" : "-inf");
+      return absl::InvalidArgumentError(
+          absl::StrCat("tensor '", e.name, "' has a non-finite value (", kind,
+                       ") at flat index ", i));
+    }
+  }
+  return absl::OkStatus();
+}
+
+absl::Status WriteModelPackage(const std::string& dir,
+                               const ModelConfig& config,
+                               const std::vector<TensorToWrite>& tensors) {
+  const std::string config_bytes = config.ToJson();
+  if (absl::StatusOr<ModelConfig> check = ModelConfig::FromJson(config_bytes);
+      !check.ok()) {
+    return absl::InvalidArgumentError(absl::StrCat(
+        "refusing to write package ", dir, ": ", check.status().message()));
+  }
+  if (absl::Status s = CheckTensorsToWrite(tensors); !s.ok()) {
+    return absl::InvalidArgumentError(
+        absl::StrCat("refusing to write package ", dir, ": ", s.message()));
+  }
+  std::error_code error;
+  std::filesystem::create_directories(dir, error);
+  if (error) {
+    return absl::InternalError(
+        absl::StrCat("cannot create ", dir, ": ", error.message()));
+  }
+  const std::string weights_bytes = SerializeSafetensors(
+      tensors, {{"format", "gcvla"}, {"config_name", config.name}});
+  const std::string manifest_bytes = ManifestJson(config_bytes, weights_bytes);
+  const std::pair<const char*, absl::string_view> files[] = {
+      {kConfigFile, config_bytes},
+      {kWeightsFile, weights_bytes},
+      {kManifestFile, manifest_bytes}};
+  for (const auto& [file, bytes] : files) {
+    if (absl::Status s = WriteFileAtomically(JoinPath(dir, file), bytes);
+        !s.ok()) {
+      return s;
+    }
+  }
+  return absl::OkStatus();
+}
+
+}  // namespace gcvla

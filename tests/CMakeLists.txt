@@ -1,0 +1,4 @@
+include(GoogleTest)
+
+add_subdirectory(models)
+add_subdirectory(bench)

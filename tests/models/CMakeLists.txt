@@ -1,0 +1,25 @@
+# Tests for models/.
+
+# Package layer: safetensors, manifest, config (torch-free).
+foreach(test_name package_test config_test)
+  add_executable(${test_name} ${test_name}.cc)
+  target_link_libraries(${test_name} PRIVATE
+    gcvla_package GTest::gtest_main GTest::gmock)
+  # Tests read the shipped configs from the source tree.
+  target_compile_definitions(${test_name} PRIVATE
+    GCVLA_SOURCE_DIR="${CMAKE_SOURCE_DIR}")
+  gtest_discover_tests(${test_name})
+endforeach()
+
+# The libtorch modules and PolicyModel (tiny package generated per binary).
+add_library(gcvla_model_test_util STATIC policy_test_util.cc)
+target_link_libraries(gcvla_model_test_util PUBLIC gcvla_model GTest::gtest)
+target_compile_definitions(gcvla_model_test_util PRIVATE
+  GCVLA_SOURCE_DIR="${CMAKE_SOURCE_DIR}")
+
+foreach(test_name policy_model_test gcvla_policy_test)
+  add_executable(${test_name} ${test_name}.cc)
+  target_link_libraries(${test_name} PRIVATE
+    gcvla_model_test_util GTest::gtest_main GTest::gmock)
+  gtest_discover_tests(${test_name} DISCOVERY_TIMEOUT 60)
+endforeach()
