@@ -13,6 +13,7 @@
 
 #include "absl/status/status.h"
 #include "models/gcvla_policy.h"
+#include "models/init_package.h"
 #include "models/package/model_package.h"
 #include "models/package/safetensors.h"
 
@@ -33,10 +34,6 @@ absl::Status LoadWeights(const SafetensorsFile& weights,
 void InitializeWeights(uint64_t seed, GcvlaPolicyImpl& policy);
 
 std::vector<TensorToWrite> ExportWeights(GcvlaPolicyImpl& policy);
-
-// InitializeWeights + WriteModelPackage.
-absl::Status InitPackage(const ModelConfig& config, uint64_t seed,
-                         const std::string& out_dir);
 
 }  // namespace gcvla
 

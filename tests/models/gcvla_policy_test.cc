@@ -158,7 +158,9 @@ TEST(GcvlaPolicyTest, SelectionKeepsMuOnlyAboveMargin) {
         out.gcrf.q_mu[r].item<float>() >
         out.gcrf.q_zero[r].item<float>() + TinyConfig().selection_margin;
     EXPECT_EQ(out.gcrf.mu_selected[r].item<bool>(), expected) << r;
-    if (!expected) EXPECT_EQ(MaxAbs(out.gcrf.correction[r]), 0.f) << r;
+    if (!expected) {
+      EXPECT_EQ(MaxAbs(out.gcrf.correction[r]), 0.f) << r;
+    }
   }
   // Q(c, mu) == Q(c, 0) is not above a margin of 0: z = 0, so forcing GCRF
   // on changes nothing.

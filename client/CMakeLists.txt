@@ -1,0 +1,19 @@
+# C++ client library and the gcvla_client CLI; depends on proto/ only.
+add_library(gcvla_client_lib
+  act_stream.cc
+  episode.cc
+  gc_overlay.cc
+  observation_builder.cc
+  policy_client.cc
+  response_json.cc
+)
+target_link_libraries(gcvla_client_lib PUBLIC
+  gcvla_proto gRPC::grpc++
+  absl::status absl::statusor absl::strings absl::str_format
+  absl::synchronization absl::time
+  opencv_core opencv_imgproc opencv_imgcodecs
+  nlohmann_json::nlohmann_json)
+
+add_executable(gcvla_client gcvla_client_main.cc)
+target_link_libraries(gcvla_client PRIVATE
+  gcvla_client_lib absl::flags absl::flags_parse absl::flags_usage)

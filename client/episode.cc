@@ -1,0 +1,53 @@
+#include "client/episode.h"
+
+#include <utility>
+
+namespace gcvla::client {
+
+Episode::Episode(PolicyClient* client, std::string episode_id,
+                 Transport transport, v1::ActOptions default_options)
+    : client_(client),
+      episode_id_(std::move(episode_id)),
+      transport_(transport),
+      default_options_(std::move(default_options)) {}
+
+Episode::~Episode() { Finish().IgnoreError(); }
+
+absl::StatusOr<v1::ActResponse> Episode::Step(
+    v1::Observation observation, const v1::ActOptions* options_override) {
+  v1::ActRequest request;
+  request.set_episode_id(episode_id_);
+  *request.mutable_observation() = std::move(observation);
+  *request.mutable_state() = state_;
+  *request.mutable_options() =
+      options_override != nullptr ? *options_override : default_options_;
+  absl::StatusOr<v1::ActResponse> response = Send(request);
+  if (!response.ok()) return response.status();
+  state_ = response->next_state();
+  ++step_;
+  return response;
+}
+
+absl::StatusOr<v1::ActResponse> Episode::Send(const v1::ActRequest& request) {
+  if (transport_ == Transport::kUnary) return client_->Act(request);
+  if (stream_ == nullptr) stream_ = client_->OpenStream();
+  absl::StatusOr<v1::ActResponse> response = stream_->Act(request);
+  if (!response.ok()) stream_.reset();
+  return response;
+}
+
+void Episode::Reset() {
+  // The old stream's status belongs to the episode being abandoned.
+  Finish().IgnoreError();
+  state_.Clear();
+  step_ = 0;
+}
+
+absl::Status Episode::Finish() {
+  if (stream_ == nullptr) return absl::OkStatus();
+  absl::Status status = stream_->Finish();
+  stream_.reset();
+  return status;
+}
+
+}  // namespace gcvla::client

@@ -1,0 +1,295 @@
+// gcvla_client: sends observations to a gcvla-serve server and prints each
+// ActResponse as one JSON object per line.
+//
+//   gcvla_client --info
+//   gcvla_client --images=head=a.png,wrist_left=b.jpg --instruction="stack"
+//   gcvla_client --steps=20 --stream --overlay_dir=/tmp/gc
+
+#include <cstdint>
+#include <filesystem>
+#include <iostream>
+#include <opencv2/imgcodecs.hpp>
+#include <opencv2/imgproc.hpp>
+#include <optional>
+#include <string>
+#include <system_error>
+#include <vector>
+
+#include "absl/flags/flag.h"
+#include "absl/flags/parse.h"
+#include "absl/flags/usage.h"
+#include "absl/status/status.h"
+#include "absl/status/statusor.h"
+#include "absl/strings/str_cat.h"
+#include "absl/strings/str_split.h"
+#include "absl/time/time.h"
+#include "client/episode.h"
+#include "client/gc_overlay.h"
+#include "client/observation_builder.h"
+#include "client/policy_client.h"
+#include "client/response_json.h"
+#include "gcvla/v1/policy.pb.h"
+
+ABSL_FLAG(std::string, address, "127.0.0.1:50051", "server host:port");
+ABSL_FLAG(int64_t, timeout_ms, 5000, "deadline of each unary call");
+ABSL_FLAG(int64_t, wait_for_serving_ms, 0,
+          "first wait this long for the health service to say SERVING");
+ABSL_FLAG(std::string, images, "",
+          "slot=path,... (slots head, wrist_left, wrist_right; paths without "
+          "commas). Empty: a synthetic image per camera slot of the model");
+ABSL_FLAG(std::string, send_as, "jpeg", "jpeg | png | raw");
+ABSL_FLAG(int, jpeg_quality, 90, "1..100, for --send_as=jpeg");
+ABSL_FLAG(std::string, instruction, "", "the language instruction");
+ABSL_FLAG(std::string, state, "",
+          "comma-separated robot state; empty: zeros of ModelInfo.state_dim");
+ABSL_FLAG(std::string, episode_id, "gcvla-client", "names the episode");
+ABSL_FLAG(int, steps, 1, "replans in the episode, same observation each");
+ABSL_FLAG(bool, stream, false, "use StreamActions instead of unary Act");
+ABSL_FLAG(std::optional<uint64_t>, seed, std::nullopt,
+          "x_0 seed; unset: the server derives it from (episode_id, step)");
+ABSL_FLAG(std::string, gcrf, "router", "router | off | on");
+ABSL_FLAG(std::string, placement, "all", "all | terminal | first");
+ABSL_FLAG(std::string, reader, "full", "full | removed | head | wrist");
+ABSL_FLAG(std::string, diagnostics, "summary", "none | summary | full");
+ABSL_FLAG(std::string, overlay_dir, "",
+          "write <dir>/<slot>_step<N>.png magnitude overlays (forces full)");
+ABSL_FLAG(bool, info, false, "print ModelInfo as JSON and exit");
+
+namespace gcvla::client {
+namespace {
+
+template <typename Enum>
+struct Choice {
+  const char* name;
+  Enum value;
+};
+
+template <typename Enum, size_t N>
+absl::StatusOr<Enum> ParseChoice(const char* flag, const std::string& text,
+                                 const Choice<Enum> (&choices)[N]) {
+  std::string names;
+  for (const Choice<Enum>& choice : choices) {
+    if (text == choice.name) return choice.value;
+    absl::StrAppend(&names, names.empty() ? "" : " | ", choice.name);
+  }
+  return absl::InvalidArgumentError(
+      absl::StrCat("--", flag, "=", text, ": expected ", names));
+}
+
+absl::StatusOr<v1::ActOptions> OptionsFromFlags() {
+  static constexpr Choice<v1::GcrfMode> kGcrf[] = {
+      {"router", v1::GCRF_MODE_ROUTER},
+      {"off", v1::GCRF_MODE_OFF},
+      {"on", v1::GCRF_MODE_FORCED_ON}};
+  static constexpr Choice<v1::ResidualPlacement> kPlacement[] = {
+      {"all", v1::RESIDUAL_PLACEMENT_ALL_STEPS},
+      {"terminal", v1::RESIDUAL_PLACEMENT_TERMINAL_IMPULSE},
+      {"first", v1::RESIDUAL_PLACEMENT_FIRST_STEP_IMPULSE}};
+  static constexpr Choice<v1::ReaderMode> kReader[] = {
+      {"full", v1::READER_MODE_FULL},
+      {"removed", v1::READER_MODE_REMOVED},
+      {"head", v1::READER_MODE_HEAD_SLOTS_ONLY},
+      {"wrist", v1::READER_MODE_WRIST_SLOTS_ONLY}};
+  static constexpr Choice<v1::DiagnosticsLevel> kDiagnostics[] = {
+      {"none", v1::DIAGNOSTICS_LEVEL_NONE},
+      {"summary", v1::DIAGNOSTICS_LEVEL_SUMMARY},
+      {"full", v1::DIAGNOSTICS_LEVEL_FULL}};
+
+  auto gcrf = ParseChoice("gcrf", absl::GetFlag(FLAGS_gcrf), kGcrf);
+  auto placement =
+      ParseChoice("placement", absl::GetFlag(FLAGS_placement), kPlacement);
+  auto reader = ParseChoice("reader", absl::GetFlag(FLAGS_reader), kReader);
+  auto diagnostics = ParseChoice(
+      "diagnostics", absl::GetFlag(FLAGS_diagnostics), kDiagnostics);
+  for (const absl::Status& s : {gcrf.status(), placement.status(),
+                                reader.status(), diagnostics.status()}) {
+    if (!s.ok()) return s;
+  }
+  v1::ActOptions options;
+  options.set_gcrf_mode(*gcrf);
+  options.set_placement(*placement);
+  options.set_reader_mode(*reader);
+  options.set_diagnostics(absl::GetFlag(FLAGS_overlay_dir).empty()
+                              ? *diagnostics
+                              : v1::DIAGNOSTICS_LEVEL_FULL);
+  if (const std::optional<uint64_t> seed = absl::GetFlag(FLAGS_seed)) {
+    options.set_seed(*seed);
+  }
+  return options;
+}
+
+// A horizontal/vertical colour gradient with a white block whose place
+// depends on the slot, so views differ and the image is not flat.
+cv::Mat SyntheticImage(int size, v1::CameraSlot slot) {
+  cv::Mat rgb(size, size, CV_8UC3);
+  for (int y = 0; y < size; ++y) {
+    for (int x = 0; x < size; ++x) {
+      rgb.at<cv::Vec3b>(y, x) =
+          cv::Vec3b(static_cast<uint8_t>(255 * x / std::max(size - 1, 1)),
+                    static_cast<uint8_t>(255 * y / std::max(size - 1, 1)),
+                    static_cast<uint8_t>(80 * static_cast<int>(slot)));
+    }
+  }
+  const int block = std::max(size / 4, 1);
+  const int offset = (static_cast<int>(slot) * size / 4) % (size - block + 1);
+  cv::rectangle(rgb, cv::Rect(offset, size / 2 - block / 2, block, block),
+                cv::Scalar(255, 255, 255), cv::FILLED);
+  return rgb;
+}
+
+absl::Status AddImages(const v1::ModelInfo& info, Encoding encoding,
+                       v1::Observation& observation) {
+  const int quality = absl::GetFlag(FLAGS_jpeg_quality);
+  const std::string images = absl::GetFlag(FLAGS_images);
+  if (images.empty()) {
+    std::vector<v1::CameraSlot> slots;
+    for (int slot : info.camera_slots()) {
+      slots.push_back(static_cast<v1::CameraSlot>(slot));
+    }
+    if (slots.empty()) {
+      slots = {v1::CAMERA_SLOT_HEAD, v1::CAMERA_SLOT_WRIST_LEFT,
+               v1::CAMERA_SLOT_WRIST_RIGHT};
+    }
+    const int size = info.image_size() > 0 ? info.image_size() : 224;
+    for (v1::CameraSlot slot : slots) {
+      auto image =
+          MakeCameraImage(SyntheticImage(size, slot), slot, encoding, quality);
+      if (!image.ok()) return image.status();
+      *observation.add_images() = *std::move(image);
+    }
+    return absl::OkStatus();
+  }
+  for (absl::string_view entry : absl::StrSplit(images, ',')) {
+    const std::vector<std::string> parts =
+        absl::StrSplit(entry, absl::MaxSplits('=', 1));
+    if (parts.size() != 2 || parts[1].empty()) {
+      return absl::InvalidArgumentError(
+          absl::StrCat("--images entry \"", entry, "\": expected slot=path"));
+    }
+    absl::StatusOr<v1::CameraSlot> slot = ParseSlot(parts[0]);
+    if (!slot.ok()) return slot.status();
+    auto image = LoadCameraImage(parts[1], *slot, encoding, quality);
+    if (!image.ok()) return image.status();
+    *observation.add_images() = *std::move(image);
+  }
+  return absl::OkStatus();
+}
+
+absl::StatusOr<v1::Observation> ObservationFromFlags(
+    const v1::ModelInfo& info) {
+  absl::StatusOr<Encoding> encoding =
+      ParseEncoding(absl::GetFlag(FLAGS_send_as));
+  if (!encoding.ok()) return encoding.status();
+  v1::Observation observation;
+  observation.set_instruction(absl::GetFlag(FLAGS_instruction));
+  absl::Status images = AddImages(info, *encoding, observation);
+  if (!images.ok()) return images;
+  absl::StatusOr<std::vector<float>> state =
+      ParseFloatList(absl::GetFlag(FLAGS_state));
+  if (!state.ok()) return state.status();
+  if (absl::GetFlag(FLAGS_state).empty()) state->assign(info.state_dim(), 0.f);
+  observation.mutable_state()->Add(state->begin(), state->end());
+  return observation;
+}
+
+// The map covers the image as the server resized it: letterboxed to a
+// square unless the package stretches.
+absl::Status WriteOverlays(const v1::ModelInfo& info,
+                           const v1::Observation& observation,
+                           const v1::ActResponse& response) {
+  const std::filesystem::path dir = absl::GetFlag(FLAGS_overlay_dir);
+  std::error_code error;
+  std::filesystem::create_directories(dir, error);
+  if (error) {
+    return absl::InternalError(absl::StrCat(
+        "cannot create --overlay_dir ", dir.string(), ": ", error.message()));
+  }
+  for (const v1::ViewMagnitudeMap& map : response.gc().magnitude_maps()) {
+    if (map.values_size() == 0) continue;  // the view was missing
+    for (const v1::CameraImage& image : observation.images()) {
+      if (image.slot() != map.slot()) continue;
+      absl::StatusOr<cv::Mat> rgb = DecodeCameraImage(image);
+      if (!rgb.ok()) return rgb.status();
+      const cv::Mat view =
+          info.resize_policy() == "stretch" ? *rgb : LetterboxToSquare(*rgb);
+      absl::StatusOr<cv::Mat> overlay = OverlayMagnitudeMap(
+          view, std::vector<float>(map.values().begin(), map.values().end()));
+      if (!overlay.ok()) return overlay.status();
+      cv::Mat bgr;
+      cv::cvtColor(*overlay, bgr, cv::COLOR_RGB2BGR);
+      const std::string path =
+          (dir /
+           absl::StrCat(SlotName(map.slot()), "_step", response.step(), ".png"))
+              .string();
+      if (!cv::imwrite(path, bgr)) {
+        return absl::InternalError(absl::StrCat("could not write ", path));
+      }
+    }
+  }
+  return absl::OkStatus();
+}
+
+absl::Status RunEpisode(PolicyClient& client, const v1::ModelInfo& info,
+                        const v1::Observation& observation,
+                        const v1::ActOptions& options) {
+  Episode episode(&client, absl::GetFlag(FLAGS_episode_id),
+                  absl::GetFlag(FLAGS_stream) ? Episode::Transport::kStream
+                                              : Episode::Transport::kUnary,
+                  options);
+  const bool overlays = !absl::GetFlag(FLAGS_overlay_dir).empty();
+  for (int i = 0; i < absl::GetFlag(FLAGS_steps); ++i) {
+    absl::StatusOr<v1::ActResponse> response = episode.Step(observation);
+    if (!response.ok()) return response.status();
+    std::cout << ActResponseToJson(*response).dump() << std::endl;
+    if (overlays) {
+      absl::Status written = WriteOverlays(info, observation, *response);
+      if (!written.ok()) return written;
+    }
+  }
+  return episode.Finish();
+}
+
+absl::Status RunClient() {
+  if (absl::GetFlag(FLAGS_steps) < 1) {
+    return absl::InvalidArgumentError(
+        absl::StrCat("--steps must be >= 1, got ", absl::GetFlag(FLAGS_steps)));
+  }
+  PolicyClient::Options client_options;
+  client_options.address = absl::GetFlag(FLAGS_address);
+  client_options.timeout_ms = absl::GetFlag(FLAGS_timeout_ms);
+  absl::StatusOr<std::unique_ptr<PolicyClient>> client =
+      PolicyClient::Create(client_options);
+  if (!client.ok()) return client.status();
+  if (const int64_t wait_ms = absl::GetFlag(FLAGS_wait_for_serving_ms)) {
+    absl::Status serving =
+        (*client)->WaitForServing(absl::Milliseconds(wait_ms));
+    if (!serving.ok()) return serving;
+  }
+  absl::StatusOr<v1::ModelInfo> info = (*client)->GetModelInfo();
+  if (!info.ok()) return info.status();
+  if (absl::GetFlag(FLAGS_info)) {
+    std::cout << ModelInfoToJson(*info).dump() << std::endl;
+    return absl::OkStatus();
+  }
+  absl::StatusOr<v1::ActOptions> options = OptionsFromFlags();
+  if (!options.ok()) return options.status();
+  absl::StatusOr<v1::Observation> observation = ObservationFromFlags(*info);
+  if (!observation.ok()) return observation.status();
+  return RunEpisode(**client, *info, *observation, *options);
+}
+
+}  // namespace
+}  // namespace gcvla::client
+
+int main(int argc, char** argv) {
+  absl::SetProgramUsageMessage(
+      "Sends observations to a gcvla-serve server; prints one JSON response "
+      "per line.");
+  absl::ParseCommandLine(argc, argv);
+  const absl::Status status = gcvla::client::RunClient();
+  if (!status.ok()) {
+    std::cerr << "gcvla_client: " << status << std::endl;
+    return 1;
+  }
+  return 0;
+}

@@ -1,0 +1,189 @@
+#include "client/observation_builder.h"
+
+#include <cmath>
+#include <cstdint>
+#include <filesystem>
+#include <opencv2/core.hpp>
+#include <opencv2/imgcodecs.hpp>
+#include <opencv2/imgproc.hpp>
+#include <system_error>
+#include <vector>
+
+#include "absl/strings/ascii.h"
+#include "absl/strings/numbers.h"
+#include "absl/strings/str_cat.h"
+#include "absl/strings/str_split.h"
+
+namespace gcvla::client {
+namespace {
+
+// Packs rows tightly: the wire format has no stride.
+std::string RawRgbBytes(const cv::Mat& rgb) {
+  const size_t row_bytes = static_cast<size_t>(rgb.cols) * 3;
+  std::string bytes;
+  bytes.reserve(row_bytes * rgb.rows);
+  for (int y = 0; y < rgb.rows; ++y) {
+    bytes.append(reinterpret_cast<const char*>(rgb.ptr<uint8_t>(y)), row_bytes);
+  }
+  return bytes;
+}
+
+absl::StatusOr<std::string> EncodeCompressed(const cv::Mat& rgb,
+                                             Encoding encoding,
+                                             int jpeg_quality) {
+  cv::Mat bgr;
+  cv::cvtColor(rgb, bgr, cv::COLOR_RGB2BGR);
+  std::vector<uchar> buffer;
+  std::vector<int> params;
+  if (encoding == Encoding::kJpeg) {
+    params = {cv::IMWRITE_JPEG_QUALITY, jpeg_quality};
+  }
+  const char* ext = encoding == Encoding::kJpeg ? ".jpg" : ".png";
+  if (!cv::imencode(ext, bgr, buffer, params)) {
+    return absl::InternalError(absl::StrCat("OpenCV could not encode ", ext));
+  }
+  return std::string(buffer.begin(), buffer.end());
+}
+
+}  // namespace
+
+absl::StatusOr<v1::CameraImage> MakeCameraImage(const cv::Mat& rgb,
+                                                v1::CameraSlot slot,
+                                                Encoding encoding,
+                                                int jpeg_quality) {
+  if (rgb.empty() || rgb.type() != CV_8UC3) {
+    return absl::InvalidArgumentError(
+        absl::StrCat("expected a non-empty 8-bit 3-channel RGB image, got ",
+                     rgb.cols, "x", rgb.rows, " of OpenCV type ", rgb.type()));
+  }
+  if (jpeg_quality < 1 || jpeg_quality > 100) {
+    return absl::InvalidArgumentError(
+        absl::StrCat("jpeg_quality must be in 1..100, got ", jpeg_quality));
+  }
+  v1::CameraImage image;
+  image.set_slot(slot);
+  image.set_width(rgb.cols);
+  image.set_height(rgb.rows);
+  if (encoding == Encoding::kRaw) {
+    image.set_encoding(v1::IMAGE_ENCODING_RGB8);
+    image.set_data(RawRgbBytes(rgb));
+    return image;
+  }
+  try {
+    absl::StatusOr<std::string> data =
+        EncodeCompressed(rgb, encoding, jpeg_quality);
+    if (!data.ok()) return data.status();
+    image.set_encoding(encoding == Encoding::kJpeg ? v1::IMAGE_ENCODING_JPEG
+                                                   : v1::IMAGE_ENCODING_PNG);
+    image.set_data(*std::move(data));
+  } catch (const cv::Exception& e) {
+    return absl::InternalError(absl::StrCat("OpenCV: ", e.what()));
+  }
+  return image;
+}
+
+absl::StatusOr<v1::CameraImage> LoadCameraImage(const std::string& path,
+                                                v1::CameraSlot slot,
+                                                Encoding send_as,
+                                                int jpeg_quality) {
+  std::error_code error;
+  if (!std::filesystem::is_regular_file(path, error)) {
+    return absl::NotFoundError(absl::StrCat("no image file at ", path));
+  }
+  cv::Mat bgr;
+  try {
+    bgr = cv::imread(path, cv::IMREAD_COLOR);
+  } catch (const cv::Exception& e) {
+    return absl::InvalidArgumentError(
+        absl::StrCat("OpenCV could not read ", path, ": ", e.what()));
+  }
+  if (bgr.empty()) {
+    return absl::InvalidArgumentError(
+        absl::StrCat("not an image OpenCV can read: ", path));
+  }
+  cv::Mat rgb;
+  cv::cvtColor(bgr, rgb, cv::COLOR_BGR2RGB);
+  return MakeCameraImage(rgb, slot, send_as, jpeg_quality);
+}
+
+absl::StatusOr<cv::Mat> DecodeCameraImage(const v1::CameraImage& image) {
+  const std::string& data = image.data();
+  if (image.encoding() == v1::IMAGE_ENCODING_RGB8) {
+    const size_t expected = size_t{image.width()} * image.height() * 3;
+    if (image.width() == 0 || image.height() == 0 || data.size() != expected) {
+      return absl::InvalidArgumentError(
+          absl::StrCat("RGB8 image ", image.width(), "x", image.height(),
+                       " needs ", expected, " bytes, has ", data.size()));
+    }
+    cv::Mat wrapped(static_cast<int>(image.height()),
+                    static_cast<int>(image.width()), CV_8UC3,
+                    const_cast<char*>(data.data()));
+    return wrapped.clone();
+  }
+  cv::Mat bgr;
+  try {
+    const cv::Mat buffer(1, static_cast<int>(data.size()), CV_8UC1,
+                         const_cast<char*>(data.data()));
+    bgr = cv::imdecode(buffer, cv::IMREAD_COLOR);
+  } catch (const cv::Exception& e) {
+    bgr.release();
+  }
+  if (bgr.empty()) {
+    return absl::InvalidArgumentError(absl::StrCat(
+        "could not decode the ", v1::ImageEncoding_Name(image.encoding()),
+        " image of slot ", SlotName(image.slot())));
+  }
+  cv::Mat rgb;
+  cv::cvtColor(bgr, rgb, cv::COLOR_BGR2RGB);
+  return rgb;
+}
+
+absl::StatusOr<v1::CameraSlot> ParseSlot(absl::string_view name) {
+  if (name == "head") return v1::CAMERA_SLOT_HEAD;
+  if (name == "wrist_left") return v1::CAMERA_SLOT_WRIST_LEFT;
+  if (name == "wrist_right") return v1::CAMERA_SLOT_WRIST_RIGHT;
+  return absl::InvalidArgumentError(
+      absl::StrCat("unknown camera slot \"", name,
+                   "\"; expected head, wrist_left or wrist_right"));
+}
+
+std::string SlotName(v1::CameraSlot slot) {
+  switch (slot) {
+    case v1::CAMERA_SLOT_HEAD:
+      return "head";
+    case v1::CAMERA_SLOT_WRIST_LEFT:
+      return "wrist_left";
+    case v1::CAMERA_SLOT_WRIST_RIGHT:
+      return "wrist_right";
+    default:
+      return "unspecified";
+  }
+}
+
+absl::StatusOr<Encoding> ParseEncoding(absl::string_view name) {
+  if (name == "jpeg") return Encoding::kJpeg;
+  if (name == "png") return Encoding::kPng;
+  if (name == "raw") return Encoding::kRaw;
+  return absl::InvalidArgumentError(absl::StrCat(
+      "unknown image encoding \"", name, "\"; expected jpeg, png or raw"));
+}
+
+absl::StatusOr<std::vector<float>> ParseFloatList(absl::string_view text) {
+  std::vector<float> values;
+  if (absl::StripAsciiWhitespace(text).empty()) return values;
+  int index = 0;
+  for (absl::string_view element : absl::StrSplit(text, ',')) {
+    const absl::string_view stripped = absl::StripAsciiWhitespace(element);
+    float value = 0;
+    if (!absl::SimpleAtof(stripped, &value) || !std::isfinite(value)) {
+      return absl::InvalidArgumentError(
+          absl::StrCat("element ", index, " (\"", stripped, "\") of \"", text,
+                       "\" is not a finite float"));
+    }
+    values.push_back(value);
+    ++index;
+  }
+  return values;
+}
+
+}  // namespace gcvla::client

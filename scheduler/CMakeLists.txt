@@ -1,0 +1,13 @@
+# Owned by the scheduler work; torch-free and gRPC-free.
+add_library(gcvla_scheduler
+  clock.cc
+)
+target_link_libraries(gcvla_scheduler PUBLIC
+  absl::base absl::memory absl::status absl::statusor absl::str_format
+  absl::synchronization absl::time Threads::Threads)
+
+# FakeClock and FakeBatchRunner, for tests of the scheduler and its users.
+add_library(gcvla_scheduler_testing
+  testing/fake_clock.cc
+)
+target_link_libraries(gcvla_scheduler_testing PUBLIC gcvla_scheduler)

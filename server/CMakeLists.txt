@@ -1,0 +1,39 @@
+# Torch-free request path: episode-state codec, image preprocessing, request
+# validation, response encoding and ModelInfo. Needs no libtorch, so its tests
+# build in seconds.
+add_library(gcvla_server_core
+  episode_state_codec.cc
+  image_preprocessor.cc
+  proto_enums.cc
+  request_decoder.cc
+  response_encoder.cc
+  model_info.cc
+)
+target_link_libraries(gcvla_server_core PUBLIC
+  gcvla_proto gcvla_package ${OpenCV_LIBS}
+  absl::status absl::statusor absl::strings absl::str_format)
+target_include_directories(gcvla_server_core PUBLIC ${OpenCV_INCLUDE_DIRS})
+
+# ---- Service, scheduler wiring and main (below) ----------------------------
+
+# The tiny config compiled in, for the embedded default model.
+file(READ ${CMAKE_SOURCE_DIR}/models/configs/tiny.json GCVLA_TINY_CONFIG_JSON)
+configure_file(embedded_tiny_config.h.in
+  ${CMAKE_CURRENT_BINARY_DIR}/embedded_tiny_config.h @ONLY)
+set_property(DIRECTORY APPEND PROPERTY CMAKE_CONFIGURE_DEPENDS
+  ${CMAKE_SOURCE_DIR}/models/configs/tiny.json)
+
+add_library(gcvla_serving
+  default_model.cc
+  model_runner.cc
+  policy_server.cc
+  policy_service.cc
+)
+target_include_directories(gcvla_serving PRIVATE ${CMAKE_CURRENT_BINARY_DIR})
+target_link_libraries(gcvla_serving PUBLIC
+  gcvla_server_core gcvla_scheduler gcvla_model
+  gRPC::grpc++ gRPC::grpc++_reflection)
+
+add_executable(gcvla_server gcvla_server_main.cc)
+target_link_libraries(gcvla_server PRIVATE gcvla_serving
+  absl::flags absl::flags_parse absl::log_severity)

@@ -1,0 +1,63 @@
+// ActTask: one decoded ActRequest waiting in the BatchScheduler for its
+// batch. Owns the decoded request and the completion callback that finishes
+// the RPC; that callback runs exactly once, from the scheduler (Reject) or
+// from the ModelRunner, on a worker thread.
+#ifndef GCVLA_SERVER_ACT_TASK_H_
+#define GCVLA_SERVER_ACT_TASK_H_
+
+#include <functional>
+#include <utility>
+
+#include "absl/status/statusor.h"
+#include "absl/time/time.h"
+#include "models/act_types.h"
+#include "scheduler/batch_task.h"
+#include "server/request_decoder.h"
+
+namespace gcvla {
+
+// How the batch a task ran in went, for the response's timing.
+struct BatchTiming {
+  absl::Time batch_start = absl::InfinitePast();
+  absl::Duration compute = absl::ZeroDuration();
+  int batch_size = 0;
+};
+
+class ActTask : public BatchTask {
+ public:
+  // Gets the task itself, for the decoded request and its enqueue time.
+  using Done = std::function<void(const ActTask&, absl::StatusOr<ActResult>,
+                                  const BatchTiming&)>;
+
+  ActTask(DecodedRequest request, absl::Time deadline, Priority priority,
+          std::function<bool()> is_cancelled, Done done)
+      : request_(std::move(request)),
+        deadline_(deadline),
+        priority_(priority),
+        is_cancelled_(std::move(is_cancelled)),
+        done_(std::move(done)) {}
+
+  absl::Time deadline() const override { return deadline_; }
+  Priority priority() const override { return priority_; }
+  bool IsCancelled() const override { return is_cancelled_ && is_cancelled_(); }
+  void Reject(absl::Status status) override { Complete(std::move(status), {}); }
+
+  void Complete(absl::StatusOr<ActResult> result, const BatchTiming& timing) {
+    Done done = std::move(done_);
+    done(*this, std::move(result), timing);
+  }
+
+  DecodedRequest& request() { return request_; }
+  const DecodedRequest& request() const { return request_; }
+
+ private:
+  DecodedRequest request_;
+  const absl::Time deadline_;
+  const Priority priority_;
+  const std::function<bool()> is_cancelled_;
+  Done done_;
+};
+
+}  // namespace gcvla
+
+#endif  // GCVLA_SERVER_ACT_TASK_H_

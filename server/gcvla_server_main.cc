@@ -1,0 +1,137 @@
+// gcvla_server: serves a GC-VLA package over gRPC (gcvla.v1.PolicyService,
+// grpc.health.v1, reflection). With no --model_dir it serves the embedded
+// tiny model. SIGTERM/SIGINT: NOT_SERVING, stop accepting, finish in-flight
+// calls within --grace_period_s, exit 0.
+#include <semaphore.h>
+#include <signal.h>
+
+#include <cstdio>
+#include <thread>
+
+#include "absl/flags/flag.h"
+#include "absl/flags/parse.h"
+#include "absl/flags/usage.h"
+#include "absl/strings/str_format.h"
+#include "absl/time/clock.h"
+#include "server/default_model.h"
+#include "server/policy_server.h"
+
+ABSL_FLAG(std::string, model_dir, "",
+          "model package directory; empty = the embedded tiny model");
+ABSL_FLAG(std::string, listen, "127.0.0.1:50051", "gRPC listen address");
+ABSL_FLAG(int, max_batch_size, 16, "most requests in one model batch");
+ABSL_FLAG(int64_t, max_queue_delay_us, 2000,
+          "longest the oldest queued request waits for its batch to fill");
+ABSL_FLAG(int, max_queue_size, 256, "most queued requests; beyond: overload");
+ABSL_FLAG(int, num_workers, 1, "model worker threads");
+ABSL_FLAG(int, intra_op_threads, 0, "libtorch intra-op threads; 0 = default");
+ABSL_FLAG(std::string, device, "cpu", "torch device: cpu, cuda, cuda:1, ...");
+ABSL_FLAG(int, max_message_bytes, 16 << 20, "largest gRPC message, bytes");
+ABSL_FLAG(int, max_instruction_bytes, 1024, "longest instruction, bytes");
+ABSL_FLAG(double, grace_period_s, 10.0,
+          "on SIGTERM, how long in-flight calls may take to finish");
+
+namespace gcvla {
+namespace {
+
+absl::StatusOr<std::unique_ptr<PolicyModel>> LoadModel() {
+  PolicyModel::Options options;
+  options.device = absl::GetFlag(FLAGS_device);
+  options.intra_op_threads = absl::GetFlag(FLAGS_intra_op_threads);
+  const std::string dir = absl::GetFlag(FLAGS_model_dir);
+  return dir.empty() ? LoadDefaultModel(options)
+                     : PolicyModel::Load(dir, options);
+}
+
+PolicyServer::Options ServerOptions() {
+  PolicyServer::Options options;
+  options.listen_address = absl::GetFlag(FLAGS_listen);
+  options.batching.max_batch_size = absl::GetFlag(FLAGS_max_batch_size);
+  options.batching.max_queue_delay_us = absl::GetFlag(FLAGS_max_queue_delay_us);
+  options.batching.max_queue_size = absl::GetFlag(FLAGS_max_queue_size);
+  options.batching.num_workers = absl::GetFlag(FLAGS_num_workers);
+  options.max_message_bytes = absl::GetFlag(FLAGS_max_message_bytes);
+  options.limits.max_instruction_bytes =
+      absl::GetFlag(FLAGS_max_instruction_bytes);
+  return options;
+}
+
+void LogStartup(const PolicyServer& server, const PolicyServer::Options& o) {
+  const ModelConfig& c = server.model().config();
+  const std::string dir = absl::GetFlag(FLAGS_model_dir);
+  std::fprintf(
+      stderr,
+      "gcvla_server: model %s (%s) fingerprint %s device %s\n"
+      "gcvla_server: batching max_batch_size=%d max_queue_delay_us=%lld "
+      "max_queue_size=%d num_workers=%d\n"
+      "gcvla_server: listening on %s (port %d)\n",
+      c.name.c_str(), dir.empty() ? "embedded default" : dir.c_str(),
+      server.model().fingerprint().c_str(), absl::GetFlag(FLAGS_device).c_str(),
+      o.batching.max_batch_size,
+      static_cast<long long>(o.batching.max_queue_delay_us),
+      o.batching.max_queue_size, o.batching.num_workers,
+      o.listen_address.c_str(), server.port());
+}
+
+// Libraries start threads before main (OpenBLAS's pool), so blocking the
+// signals cannot cover every thread; a handler that posts a semaphore can.
+sem_t stop_requested;
+volatile sig_atomic_t stop_signal = 0;
+
+void OnStopSignal(int signal_number) {
+  stop_signal = signal_number;
+  sem_post(&stop_requested);  // async-signal-safe
+}
+
+int Run() {
+  sem_init(&stop_requested, /*pshared=*/0, /*value=*/0);
+  struct sigaction action = {};
+  action.sa_handler = OnStopSignal;
+  sigemptyset(&action.sa_mask);
+  sigaction(SIGTERM, &action, nullptr);
+  sigaction(SIGINT, &action, nullptr);
+
+  absl::StatusOr<std::unique_ptr<PolicyModel>> model = LoadModel();
+  if (!model.ok()) {
+    std::fprintf(stderr, "gcvla_server: %s\n",
+                 model.status().ToString().c_str());
+    return 1;
+  }
+  const PolicyServer::Options options = ServerOptions();
+  absl::StatusOr<std::unique_ptr<PolicyServer>> server =
+      PolicyServer::Start(options, *std::move(model));
+  if (!server.ok()) {
+    std::fprintf(stderr, "gcvla_server: %s\n",
+                 server.status().ToString().c_str());
+    return 1;
+  }
+  LogStartup(**server, options);
+  if (absl::Status s = (*server)->Warmup(); !s.ok()) {
+    std::fprintf(stderr, "gcvla_server: warm-up failed: %s\n",
+                 s.ToString().c_str());
+    return 1;
+  }
+  std::fprintf(stderr, "gcvla_server: warm-up done, SERVING\n");
+
+  std::thread stopper([&] {
+    while (sem_wait(&stop_requested) != 0) {
+    }  // EINTR: wait again
+    std::fprintf(stderr, "gcvla_server: signal %d, draining (grace %.1f s)\n",
+                 int(stop_signal), absl::GetFlag(FLAGS_grace_period_s));
+    (*server)->Drain(absl::Seconds(absl::GetFlag(FLAGS_grace_period_s)));
+  });
+  (*server)->Wait();
+  stopper.join();
+  std::fprintf(stderr, "gcvla_server: stopped\n");
+  return 0;
+}
+
+}  // namespace
+}  // namespace gcvla
+
+int main(int argc, char** argv) {
+  absl::SetProgramUsageMessage(
+      "gcvla_server [--model_dir DIR] [--listen ADDR] ...");
+  absl::ParseCommandLine(argc, argv);
+  return gcvla::Run();
+}

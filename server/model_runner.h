@@ -1,0 +1,38 @@
+// ModelRunner: the BatchRunner that runs closed batches of ActTasks through
+// PolicyModel::Act and completes each task with its own row. A row the model
+// refuses fails alone: the batch is retried row by row, so one bad request
+// never poisons its batch mates. Called on scheduler worker threads (several
+// at once when num_workers > 1); the counters are atomic.
+#ifndef GCVLA_SERVER_MODEL_RUNNER_H_
+#define GCVLA_SERVER_MODEL_RUNNER_H_
+
+#include <atomic>
+#include <memory>
+#include <vector>
+
+#include "models/policy_model.h"
+#include "scheduler/batch_runner.h"
+#include "server/act_task.h"
+
+namespace gcvla {
+
+class ModelRunner : public BatchRunner<ActTask> {
+ public:
+  // `model` is not owned and must outlive the runner.
+  explicit ModelRunner(PolicyModel* model) : model_(model) {}
+
+  void RunBatch(std::vector<std::unique_ptr<ActTask>> batch) override;
+
+  // Rows handed to the model so far (tests check what never ran).
+  int64_t rows_computed() const { return rows_computed_; }
+
+ private:
+  std::vector<absl::StatusOr<ActResult>> Compute(std::vector<ActInput>& inputs);
+
+  PolicyModel* const model_;
+  std::atomic<int64_t> rows_computed_{0};
+};
+
+}  // namespace gcvla
+
+#endif  // GCVLA_SERVER_MODEL_RUNNER_H_

@@ -1,0 +1,83 @@
+#include "server/policy_server.h"
+
+#include <grpcpp/ext/proto_server_reflection_plugin.h>
+#include <grpcpp/health_check_service_interface.h>
+
+#include "absl/strings/str_cat.h"
+#include "models/synthetic_observation.h"
+
+namespace gcvla {
+
+absl::StatusOr<std::unique_ptr<PolicyServer>> PolicyServer::Start(
+    const Options& options, std::unique_ptr<PolicyModel> model) {
+  std::unique_ptr<PolicyServer> s(new PolicyServer());
+  s->options_ = options;
+  s->model_ = std::move(model);
+  absl::StatusOr<RequestDecoder> decoder = RequestDecoder::Create(
+      s->model_->config(), s->model_->fingerprint(), options.limits);
+  if (!decoder.ok()) return decoder.status();
+  s->decoder_ = std::make_unique<RequestDecoder>(*std::move(decoder));
+  s->runner_ = std::make_unique<ModelRunner>(s->model_.get());
+  absl::StatusOr<std::unique_ptr<BatchScheduler<ActTask>>> scheduler =
+      BatchScheduler<ActTask>::Create(options.batching, s->runner_.get());
+  if (!scheduler.ok()) return scheduler.status();
+  s->scheduler_ = *std::move(scheduler);
+  s->service_ = std::make_unique<PolicyService>(
+      s->model_.get(), s->decoder_.get(), s->scheduler_.get());
+
+  grpc::EnableDefaultHealthCheckService(true);
+  grpc::reflection::InitProtoReflectionServerBuilderPlugin();
+  grpc::ServerBuilder builder;
+  builder.AddListeningPort(options.listen_address,
+                           grpc::InsecureServerCredentials(), &s->port_);
+  builder.SetMaxReceiveMessageSize(options.max_message_bytes);
+  builder.SetMaxSendMessageSize(options.max_message_bytes);
+  builder.RegisterService(s->service_.get());
+  s->server_ = builder.BuildAndStart();
+  if (!s->server_ || s->port_ == 0) {
+    return absl::UnavailableError(
+        absl::StrCat("cannot listen on ", options.listen_address));
+  }
+  s->SetServing(false);
+  return s;
+}
+
+PolicyServer::~PolicyServer() { Drain(absl::ZeroDuration()); }
+
+void PolicyServer::SetServing(bool serving) {
+  serving_ = serving;
+  grpc::HealthCheckServiceInterface* health = server_->GetHealthCheckService();
+  health->SetServingStatus(serving);  // every service, "" included
+  health->SetServingStatus(v1::PolicyService::service_full_name(), serving);
+}
+
+bool PolicyServer::serving() const { return serving_; }
+
+absl::Status PolicyServer::Warmup() {
+  const ModelConfig& config = model_->config();
+  std::vector<ActInput> batch;
+  for (int i = 0; i < options_.batching.max_batch_size; ++i) {
+    batch.push_back(SyntheticActInput(config, i));
+  }
+  for (int size : {1, options_.batching.max_batch_size}) {
+    absl::StatusOr<std::vector<ActResult>> out =
+        model_->Act(absl::MakeConstSpan(batch.data(), size));
+    if (!out.ok()) return out.status();
+  }
+  SetServing(true);
+  return absl::OkStatus();
+}
+
+void PolicyServer::Drain(absl::Duration grace) {
+  if (drained_.exchange(true)) return;
+  SetServing(false);
+  service_->BeginDrain();
+  // Shutdown stops accepting calls and waits for the ones in flight (which
+  // the scheduler keeps serving) until the deadline, then cancels them.
+  server_->Shutdown(absl::ToChronoTime(absl::Now() + grace));
+  scheduler_->Stop();
+}
+
+void PolicyServer::Wait() { server_->Wait(); }
+
+}  // namespace gcvla

@@ -1,0 +1,8 @@
+# Tests for scheduler/.
+add_executable(scheduler_test
+  batch_scheduler_test.cc
+  fake_clock_test.cc
+)
+target_link_libraries(scheduler_test PRIVATE
+  gcvla_scheduler gcvla_scheduler_testing GTest::gtest_main GTest::gmock)
+gtest_discover_tests(scheduler_test PROPERTIES TIMEOUT 60)

@@ -1,0 +1,32 @@
+# Tests for server/.
+
+# Torch-free request path (gcvla_server_core); they read the shipped tiny
+# config from the source tree.
+foreach(test_name
+    episode_state_codec_test
+    image_preprocessor_test
+    request_decoder_test
+    response_encoder_test
+    model_info_test)
+  add_executable(${test_name} ${test_name}.cc)
+  target_link_libraries(${test_name} PRIVATE
+    gcvla_server_core GTest::gtest_main GTest::gmock)
+  target_compile_definitions(${test_name} PRIVATE
+    GCVLA_SOURCE_DIR="${CMAKE_SOURCE_DIR}")
+  gtest_discover_tests(${test_name})
+endforeach()
+
+# ---- Service and integration tests (below) ---------------------------------
+add_executable(policy_server_test policy_server_test.cc)
+target_link_libraries(policy_server_test PRIVATE
+  gcvla_serving GTest::gtest_main GTest::gmock)
+gtest_discover_tests(policy_server_test DISCOVERY_TIMEOUT 60
+  PROPERTIES TIMEOUT 120)
+
+add_executable(server_process_test server_process_test.cc)
+target_link_libraries(server_process_test PRIVATE
+  gcvla_proto gRPC::grpc++ GTest::gtest_main)
+target_compile_definitions(server_process_test PRIVATE
+  GCVLA_SERVER_BINARY="$<TARGET_FILE:gcvla_server>")
+add_dependencies(server_process_test gcvla_server)
+gtest_discover_tests(server_process_test PROPERTIES TIMEOUT 120)

@@ -1,0 +1,397 @@
+// Tests for RequestDecoder: a good request becomes the expected ActInput, and
+// each validation rule refuses with its own code and message.
+#include "server/request_decoder.h"
+
+#include <cmath>
+#include <functional>
+#include <limits>
+#include <string>
+#include <vector>
+
+#include "absl/status/status.h"
+#include "gmock/gmock.h"
+#include "gtest/gtest.h"
+#include "tests/server/server_test_util.h"
+
+namespace gcvla {
+namespace {
+
+using ::gcvla::testing_util::Encode;
+using ::gcvla::testing_util::EncodedImage;
+using ::gcvla::testing_util::kFingerprint;
+using ::gcvla::testing_util::kOtherFingerprint;
+using ::gcvla::testing_util::PatternRgb;
+using ::gcvla::testing_util::Rgb8Image;
+using ::gcvla::testing_util::TinyConfig;
+using ::testing::ElementsAre;
+using ::testing::ElementsAreArray;
+using ::testing::HasSubstr;
+
+const std::vector<float> kState = {0.5f,  -1.f,  2.f,  0.f,
+                                   3.25f, 1e-3f, -7.f, 9.f};
+
+// Head as raw RGB8 at the model size, wrist_right as a 64x32 PNG; no
+// wrist_left, no episode state, default options.
+v1::ActRequest GoodRequest() {
+  v1::ActRequest request;
+  request.set_episode_id("ep-1");
+  v1::Observation* obs = request.mutable_observation();
+  obs->set_instruction("pick up the cube");
+  *obs->add_images() =
+      Rgb8Image(v1::CAMERA_SLOT_HEAD, 32, 32, PatternRgb(32, 32));
+  *obs->add_images() =
+      EncodedImage(v1::CAMERA_SLOT_WRIST_RIGHT, v1::IMAGE_ENCODING_PNG,
+                   Encode(PatternRgb(64, 32), 64, 32, ".png"));
+  for (float v : kState) obs->add_state(v);
+  return request;
+}
+
+class RequestDecoderTest : public ::testing::Test {
+ protected:
+  RequestDecoder decoder_ =
+      *RequestDecoder::Create(TinyConfig(), kFingerprint, RequestLimits());
+
+  // Decodes GoodRequest() after `edit` and expects the given refusal.
+  void ExpectRefused(const std::function<void(v1::ActRequest*)>& edit,
+                     absl::StatusCode code, const std::string& message) {
+    v1::ActRequest request = GoodRequest();
+    edit(&request);
+    absl::StatusOr<DecodedRequest> decoded = decoder_.Decode(request);
+    ASSERT_FALSE(decoded.ok());
+    EXPECT_EQ(decoded.status().code(), code) << decoded.status();
+    EXPECT_THAT(decoded.status().message(), HasSubstr(message));
+  }
+  void ExpectInvalid(const std::function<void(v1::ActRequest*)>& edit,
+                     const std::string& message) {
+    ExpectRefused(edit, absl::StatusCode::kInvalidArgument, message);
+  }
+};
+
+TEST_F(RequestDecoderTest, GoodRequestDecodesToTheExpectedActInput) {
+  absl::StatusOr<DecodedRequest> decoded = decoder_.Decode(GoodRequest());
+  ASSERT_TRUE(decoded.ok()) << decoded.status();
+  const ActInput& input = decoded->input;
+  EXPECT_THAT(input.view_present, ElementsAre(true, false, true));
+  EXPECT_EQ(input.images[0], PatternRgb(32, 32));
+  EXPECT_TRUE(input.images[1].empty());
+  EXPECT_EQ(input.images[2].size(), 3072u);
+  EXPECT_EQ(input.text_tokens, TokenizeInstruction("pick up the cube", 32));
+  EXPECT_EQ(input.text_tokens.size(), 32u);
+  EXPECT_EQ(input.text_tokens[1], 'p');
+  EXPECT_THAT(input.state, ElementsAreArray(kState));
+  EXPECT_EQ(input.history.step, 0);
+  EXPECT_TRUE(input.history.h_flow.empty());
+  EXPECT_EQ(input.options.gcrf_mode, GcrfMode::kRouter);
+  EXPECT_EQ(input.options.placement, ResidualPlacement::kAllSteps);
+  EXPECT_EQ(input.options.reader_mode, ReaderMode::kFull);
+  EXPECT_EQ(decoded->episode_id, "ep-1");
+  EXPECT_EQ(decoded->step, 0);
+  EXPECT_EQ(decoded->diagnostics, v1::DIAGNOSTICS_LEVEL_SUMMARY);
+  EXPECT_EQ(decoded->priority, 1);
+  // Unset seed: DefaultSeed("ep-1", 0), pinned in episode_state_codec_test.
+  EXPECT_EQ(decoded->seed, 2327586027905488466ull);
+  EXPECT_EQ(input.options.seed, 2327586027905488466ull);
+}
+
+TEST_F(RequestDecoderTest, ExplicitOptionsAndPriorityAreMapped) {
+  v1::ActRequest request = GoodRequest();
+  v1::ActOptions* options = request.mutable_options();
+  options->set_seed(0);  // explicitly zero is still explicit
+  options->set_gcrf_mode(v1::GCRF_MODE_OFF);
+  options->set_placement(v1::RESIDUAL_PLACEMENT_TERMINAL_IMPULSE);
+  options->set_reader_mode(v1::READER_MODE_WRIST_SLOTS_ONLY);
+  options->set_diagnostics(v1::DIAGNOSTICS_LEVEL_FULL);
+  request.set_priority(v1::PRIORITY_HIGH);
+  absl::StatusOr<DecodedRequest> decoded = decoder_.Decode(request);
+  ASSERT_TRUE(decoded.ok()) << decoded.status();
+  EXPECT_EQ(decoded->seed, 0u);
+  EXPECT_EQ(decoded->input.options.seed, 0u);
+  EXPECT_EQ(decoded->input.options.gcrf_mode, GcrfMode::kOff);
+  EXPECT_EQ(decoded->input.options.placement,
+            ResidualPlacement::kTerminalImpulse);
+  EXPECT_EQ(decoded->input.options.reader_mode, ReaderMode::kWristSlotsOnly);
+  EXPECT_EQ(decoded->diagnostics, v1::DIAGNOSTICS_LEVEL_FULL);
+  EXPECT_EQ(decoded->priority, 0);
+}
+
+TEST_F(RequestDecoderTest, EpisodeStateSetsStepHistoryAndDefaultSeed) {
+  FlowHistory previous{3, std::vector<float>(32, 0.125f)};
+  v1::ActRequest request = GoodRequest();
+  request.mutable_state()->set_blob(decoder_.codec().Encode(previous));
+  absl::StatusOr<DecodedRequest> decoded = decoder_.Decode(request);
+  ASSERT_TRUE(decoded.ok()) << decoded.status();
+  EXPECT_EQ(decoded->step, 3);
+  EXPECT_EQ(decoded->input.history.step, 3);
+  EXPECT_EQ(decoded->input.history.h_flow, previous.h_flow);
+  EXPECT_EQ(decoded->seed, DefaultSeed("ep-1", 3));
+  EXPECT_NE(decoded->seed, DefaultSeed("ep-1", 0));
+}
+
+TEST_F(RequestDecoderTest, AcceptsMultiByteUtf8Instruction) {
+  v1::ActRequest request = GoodRequest();
+  request.mutable_observation()->set_instruction(
+      "gr\xC3\xBC\xC3\x9F"
+      "e \xF0\x9F\xA4\x96");
+  absl::StatusOr<DecodedRequest> decoded = decoder_.Decode(request);
+  ASSERT_TRUE(decoded.ok()) << decoded.status();
+  EXPECT_EQ(decoded->input.text_tokens[3], 0xC3);
+}
+
+TEST_F(RequestDecoderTest, RefusesWrongRgb8ByteCount) {
+  ExpectInvalid(
+      [](v1::ActRequest* r) {
+        r->mutable_observation()->mutable_images(0)->set_data(
+            std::string(100, 0));
+      },
+      "observation.images[0] (head): RGB8 data has 100 bytes, expected 3072 "
+      "for 32x32");
+}
+
+TEST_F(RequestDecoderTest, RefusesUndecodableImage) {
+  ExpectInvalid(
+      [](v1::ActRequest* r) {
+        *r->mutable_observation()->add_images() =
+            EncodedImage(v1::CAMERA_SLOT_WRIST_LEFT, v1::IMAGE_ENCODING_JPEG,
+                         "\xff\xd8 not really a jpeg");
+      },
+      "observation.images[2] (wrist_left): JPEG data could not be decoded");
+}
+
+TEST_F(RequestDecoderTest, RefusesZeroImageDimensions) {
+  ExpectInvalid(
+      [](v1::ActRequest* r) {
+        *r->mutable_observation()->mutable_images(0) =
+            Rgb8Image(v1::CAMERA_SLOT_HEAD, 0, 0, {});
+      },
+      "observation.images[0] (head): RGB8 needs width and height, got 0x0");
+}
+
+TEST_F(RequestDecoderTest, RefusesOversizedImageDimensions) {
+  ExpectInvalid(
+      [](v1::ActRequest* r) {
+        *r->mutable_observation()->mutable_images(0) = Rgb8Image(
+            v1::CAMERA_SLOT_HEAD, 1, 5000, std::vector<uint8_t>(5000 * 3));
+      },
+      "observation.images[0] (head): image is 1x5000, larger than the limit "
+      "of 4096x4096");
+}
+
+TEST_F(RequestDecoderTest, RefusesDuplicateSlot) {
+  ExpectInvalid(
+      [](v1::ActRequest* r) {
+        r->mutable_observation()->mutable_images(1)->set_slot(
+            v1::CAMERA_SLOT_HEAD);
+      },
+      "observation.images[1] (head): slot already given by "
+      "observation.images[0]");
+}
+
+TEST_F(RequestDecoderTest, RefusesUnspecifiedSlot) {
+  ExpectInvalid(
+      [](v1::ActRequest* r) {
+        r->mutable_observation()->mutable_images(1)->set_slot(
+            v1::CAMERA_SLOT_UNSPECIFIED);
+      },
+      "observation.images[1]: unknown camera slot 0");
+}
+
+TEST_F(RequestDecoderTest, RefusesOutOfRangeSlot) {
+  ExpectInvalid(
+      [](v1::ActRequest* r) {
+        r->mutable_observation()->mutable_images(0)->set_slot(
+            static_cast<v1::CameraSlot>(4));
+      },
+      "observation.images[0]: unknown camera slot 4");
+}
+
+TEST_F(RequestDecoderTest, RefusesRequestWithoutAnyView) {
+  ExpectInvalid(
+      [](v1::ActRequest* r) { r->mutable_observation()->clear_images(); },
+      "observation.images: at least one camera view is required");
+}
+
+TEST_F(RequestDecoderTest, RefusesUnknownImageEncoding) {
+  ExpectInvalid(
+      [](v1::ActRequest* r) {
+        r->mutable_observation()->mutable_images(1)->set_encoding(
+            static_cast<v1::ImageEncoding>(7));
+      },
+      "observation.images[1] (wrist_right): unknown image encoding 7");
+}
+
+TEST_F(RequestDecoderTest, RefusesWrongStateLength) {
+  ExpectInvalid(
+      [](v1::ActRequest* r) {
+        r->mutable_observation()->mutable_state()->RemoveLast();
+      },
+      "observation.state: has 7 values, expected state_dim=8");
+}
+
+TEST_F(RequestDecoderTest, RefusesNanStateNamingTheIndex) {
+  ExpectInvalid(
+      [](v1::ActRequest* r) {
+        r->mutable_observation()->set_state(3, std::nanf(""));
+      },
+      "observation.state[3]: is nan; state must be finite");
+}
+
+TEST_F(RequestDecoderTest, RefusesInfStateNamingTheIndex) {
+  ExpectInvalid(
+      [](v1::ActRequest* r) {
+        r->mutable_observation()->set_state(
+            5, -std::numeric_limits<float>::infinity());
+      },
+      "observation.state[5]: is -inf; state must be finite");
+}
+
+TEST_F(RequestDecoderTest, RefusesInstructionOverTheByteLimit) {
+  ExpectInvalid(
+      [](v1::ActRequest* r) {
+        r->mutable_observation()->set_instruction(std::string(1025, 'a'));
+      },
+      "observation.instruction: has 1025 bytes, more than the limit of 1024");
+}
+
+TEST_F(RequestDecoderTest, AcceptsInstructionAtTheByteLimit) {
+  v1::ActRequest request = GoodRequest();
+  request.mutable_observation()->set_instruction(std::string(1024, 'a'));
+  EXPECT_TRUE(decoder_.Decode(request).ok());
+}
+
+TEST_F(RequestDecoderTest, RefusesInvalidUtf8Instruction) {
+  ExpectInvalid(
+      [](v1::ActRequest* r) {
+        r->mutable_observation()->set_instruction("ok \xC3\x28");
+      },
+      "observation.instruction: not valid UTF-8 at byte 3");
+}
+
+TEST_F(RequestDecoderTest, RefusesOverlongUtf8Instruction) {
+  ExpectInvalid(
+      [](v1::ActRequest* r) {
+        r->mutable_observation()->set_instruction(std::string("a\xC0\x80", 3));
+      },
+      "observation.instruction: not valid UTF-8 at byte 1");
+}
+
+TEST_F(RequestDecoderTest, RefusesUtf8Surrogate) {
+  ExpectInvalid(
+      [](v1::ActRequest* r) {
+        r->mutable_observation()->set_instruction("ab\xED\xA0\x80");
+      },
+      "observation.instruction: not valid UTF-8 at byte 2");
+}
+
+TEST_F(RequestDecoderTest, RefusesTruncatedUtf8Sequence) {
+  ExpectInvalid(
+      [](v1::ActRequest* r) {
+        r->mutable_observation()->set_instruction("robot \xF0\x9F\xA4");
+      },
+      "observation.instruction: not valid UTF-8 at byte 6");
+}
+
+TEST_F(RequestDecoderTest, RefusesEmptyEpisodeId) {
+  ExpectInvalid([](v1::ActRequest* r) { r->clear_episode_id(); },
+                "episode_id: must be 1..128 bytes, got 0");
+}
+
+TEST_F(RequestDecoderTest, RefusesTooLongEpisodeId) {
+  ExpectInvalid(
+      [](v1::ActRequest* r) { r->set_episode_id(std::string(129, 'e')); },
+      "episode_id: must be 1..128 bytes, got 129");
+}
+
+TEST_F(RequestDecoderTest, RefusesMalformedEpisodeState) {
+  ExpectInvalid(
+      [](v1::ActRequest* r) { r->mutable_state()->set_blob("garbage"); },
+      "state.blob: too short: 7 bytes");
+}
+
+TEST_F(RequestDecoderTest, RefusesForeignEpisodeStateAsFailedPrecondition) {
+  const EpisodeStateCodec other(kOtherFingerprint, 32);
+  ExpectRefused(
+      [&](v1::ActRequest* r) {
+        r->mutable_state()->set_blob(
+            other.Encode({1, std::vector<float>(32, 0.f)}));
+      },
+      absl::StatusCode::kFailedPrecondition,
+      "state.blob: episode state is from model " + kOtherFingerprint +
+          ", this server runs " + kFingerprint + "; start a new episode");
+}
+
+TEST_F(RequestDecoderTest, RefusesUnknownGcrfMode) {
+  ExpectInvalid(
+      [](v1::ActRequest* r) {
+        r->mutable_options()->set_gcrf_mode(static_cast<v1::GcrfMode>(9));
+      },
+      "options.gcrf_mode: unknown enum value 9");
+}
+
+TEST_F(RequestDecoderTest, RefusesUnknownPlacement) {
+  ExpectInvalid(
+      [](v1::ActRequest* r) {
+        r->mutable_options()->set_placement(
+            static_cast<v1::ResidualPlacement>(4));
+      },
+      "options.placement: unknown enum value 4");
+}
+
+TEST_F(RequestDecoderTest, RefusesUnknownReaderMode) {
+  ExpectInvalid(
+      [](v1::ActRequest* r) {
+        r->mutable_options()->set_reader_mode(static_cast<v1::ReaderMode>(5));
+      },
+      "options.reader_mode: unknown enum value 5");
+}
+
+TEST_F(RequestDecoderTest, RefusesUnknownDiagnosticsLevel) {
+  ExpectInvalid(
+      [](v1::ActRequest* r) {
+        r->mutable_options()->set_diagnostics(
+            static_cast<v1::DiagnosticsLevel>(-1));
+      },
+      "options.diagnostics: unknown enum value -1");
+}
+
+TEST_F(RequestDecoderTest, RefusesUnknownPriority) {
+  ExpectInvalid(
+      [](v1::ActRequest* r) { r->set_priority(static_cast<v1::Priority>(3)); },
+      "priority: unknown enum value 3");
+}
+
+TEST_F(RequestDecoderTest, ChecksStateBeforeDecodingImages) {
+  ExpectInvalid(
+      [](v1::ActRequest* r) {
+        r->mutable_observation()->mutable_images(1)->set_data("junk");
+        r->mutable_observation()->mutable_state()->RemoveLast();
+      },
+      "observation.state: has 7 values");
+}
+
+TEST(RequestDecoderCreateTest, RefusesNonPositiveLimitQuotingIt) {
+  RequestLimits limits;
+  limits.image.max_width = 0;
+  absl::StatusOr<RequestDecoder> decoder =
+      RequestDecoder::Create(TinyConfig(), kFingerprint, limits);
+  ASSERT_FALSE(decoder.ok());
+  EXPECT_EQ(decoder.status().code(), absl::StatusCode::kInvalidArgument);
+  EXPECT_EQ(decoder.status().message(),
+            "RequestLimits.image.max_width=0 must be positive");
+}
+
+TEST(RequestDecoderCreateTest, HonoursCustomLimits) {
+  RequestLimits limits;
+  limits.max_episode_id_bytes = 4;
+  absl::StatusOr<RequestDecoder> decoder =
+      RequestDecoder::Create(TinyConfig(), kFingerprint, limits);
+  ASSERT_TRUE(decoder.ok()) << decoder.status();
+  v1::ActRequest request = GoodRequest();
+  request.set_episode_id("ep-12");
+  absl::StatusOr<DecodedRequest> decoded = decoder->Decode(request);
+  ASSERT_FALSE(decoded.ok());
+  EXPECT_EQ(decoded.status().message(),
+            "episode_id: must be 1..4 bytes, got 5");
+}
+
+}  // namespace
+}  // namespace gcvla
