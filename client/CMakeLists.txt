@@ -17,3 +17,9 @@ target_link_libraries(gcvla_client_lib PUBLIC
 add_executable(gcvla_client gcvla_client_main.cc)
 target_link_libraries(gcvla_client PRIVATE
   gcvla_client_lib absl::flags absl::flags_parse absl::flags_usage)
+
+# gcvla_loadgen (load generator); see client/loadgen/.
+add_subdirectory(loadgen)
+
+# Python client stubs (gcvla_python_stubs); see client/python/.
+add_subdirectory(python)

@@ -12,6 +12,8 @@ packages=(
   nlohmann-json3-dev libcpp-httplib-dev
   prometheus
   python3-grpcio python3-grpc-tools python3-numpy python3-torch python3-pytest
+  python3-matplotlib
+  python3-pil
   curl
 )
 

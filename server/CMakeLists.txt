@@ -16,6 +16,8 @@ target_include_directories(gcvla_server_core PUBLIC ${OpenCV_INCLUDE_DIRS})
 
 # ---- Service, scheduler wiring and main (below) ----------------------------
 
+add_subdirectory(metrics)
+
 # The tiny config compiled in, for the embedded default model.
 file(READ ${CMAKE_SOURCE_DIR}/models/configs/tiny.json GCVLA_TINY_CONFIG_JSON)
 configure_file(embedded_tiny_config.h.in
@@ -31,8 +33,10 @@ add_library(gcvla_serving
 )
 target_include_directories(gcvla_serving PRIVATE ${CMAKE_CURRENT_BINARY_DIR})
 target_link_libraries(gcvla_serving PUBLIC
-  gcvla_server_core gcvla_scheduler gcvla_model
+  gcvla_server_core gcvla_scheduler gcvla_model gcvla_metrics
   gRPC::grpc++ gRPC::grpc++_reflection)
+target_compile_definitions(gcvla_serving PRIVATE
+  GCVLA_VERSION="${PROJECT_VERSION}")
 
 add_executable(gcvla_server gcvla_server_main.cc)
 target_link_libraries(gcvla_server PRIVATE gcvla_serving

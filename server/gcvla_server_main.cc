@@ -28,6 +28,10 @@ ABSL_FLAG(int, intra_op_threads, 0, "libtorch intra-op threads; 0 = default");
 ABSL_FLAG(std::string, device, "cpu", "torch device: cpu, cuda, cuda:1, ...");
 ABSL_FLAG(int, max_message_bytes, 16 << 20, "largest gRPC message, bytes");
 ABSL_FLAG(int, max_instruction_bytes, 1024, "longest instruction, bytes");
+ABSL_FLAG(std::string, metrics_address, "127.0.0.1:9464",
+          "HTTP side port for /metrics, /healthz, /readyz; empty = none");
+ABSL_FLAG(bool, access_log, false,
+          "log one stderr line per answered request (errors always are)");
 ABSL_FLAG(double, grace_period_s, 10.0,
           "on SIGTERM, how long in-flight calls may take to finish");
 
@@ -53,6 +57,8 @@ PolicyServer::Options ServerOptions() {
   options.max_message_bytes = absl::GetFlag(FLAGS_max_message_bytes);
   options.limits.max_instruction_bytes =
       absl::GetFlag(FLAGS_max_instruction_bytes);
+  options.metrics_address = absl::GetFlag(FLAGS_metrics_address);
+  options.access_log = absl::GetFlag(FLAGS_access_log);
   return options;
 }
 
@@ -71,6 +77,16 @@ void LogStartup(const PolicyServer& server, const PolicyServer::Options& o) {
       static_cast<long long>(o.batching.max_queue_delay_us),
       o.batching.max_queue_size, o.batching.num_workers,
       o.listen_address.c_str(), server.port());
+  if (o.metrics_address.empty()) {
+    std::fprintf(stderr, "gcvla_server: metrics off, access log %s\n",
+                 o.access_log ? "on" : "off");
+  } else {
+    std::fprintf(stderr,
+                 "gcvla_server: metrics on http://%s/metrics (port %d), "
+                 "/healthz, /readyz; access log %s\n",
+                 o.metrics_address.c_str(), server.metrics_port(),
+                 o.access_log ? "on" : "off");
+  }
 }
 
 // Libraries start threads before main (OpenBLAS's pool), so blocking the

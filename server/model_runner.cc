@@ -1,5 +1,6 @@
 #include "server/model_runner.h"
 
+#include <algorithm>
 #include <utility>
 
 namespace gcvla {
@@ -38,9 +39,29 @@ void ModelRunner::RunBatch(std::vector<std::unique_ptr<ActTask>> batch) {
   for (auto& task : batch) inputs.push_back(std::move(task->request().input));
   std::vector<absl::StatusOr<ActResult>> results = Compute(inputs);
   timing.compute = absl::Now() - timing.batch_start;
+  if (metrics_ != nullptr) RecordBatch(batch, results, timing);
   for (size_t i = 0; i < batch.size(); ++i) {
     batch[i]->request().input = std::move(inputs[i]);
     batch[i]->Complete(std::move(results[i]), timing);
+  }
+}
+
+void ModelRunner::RecordBatch(
+    const std::vector<std::unique_ptr<ActTask>>& batch,
+    const std::vector<absl::StatusOr<ActResult>>& results,
+    const BatchTiming& timing) const {
+  metrics_->compute_seconds.Observe(absl::ToDoubleSeconds(timing.compute));
+  metrics_->batch_size.Observe(timing.batch_size);
+  for (size_t i = 0; i < batch.size(); ++i) {
+    metrics_->queue_wait_seconds.Observe(
+        absl::ToDoubleSeconds(timing.batch_start - batch[i]->enqueue_time()));
+    if (!results[i].ok()) continue;
+    const ActResult& r = *results[i];
+    if (r.router_decision) metrics_->gcrf_interventions_total.Increment();
+    if (r.mu_selected) metrics_->gcrf_selections_total.Increment();
+    metrics_->gcrf_correction_inf_norm.Observe(r.correction_inf_norm);
+    metrics_->gc_valid_slots.Observe(static_cast<double>(
+        std::count(r.gc_slot_valid.begin(), r.gc_slot_valid.end(), true)));
   }
 }
 

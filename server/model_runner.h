@@ -1,8 +1,10 @@
 // ModelRunner: the BatchRunner that runs closed batches of ActTasks through
 // PolicyModel::Act and completes each task with its own row. A row the model
 // refuses fails alone: the batch is retried row by row, so one bad request
-// never poisons its batch mates. Called on scheduler worker threads (several
-// at once when num_workers > 1); the counters are atomic.
+// never poisons its batch mates. Records per batch (compute time, size) and
+// per row (queue wait, GCRF decisions, valid GC slots) in ServerMetrics.
+// Called on scheduler worker threads (several at once when num_workers > 1);
+// the counters are atomic.
 #ifndef GCVLA_SERVER_MODEL_RUNNER_H_
 #define GCVLA_SERVER_MODEL_RUNNER_H_
 
@@ -13,13 +15,15 @@
 #include "models/policy_model.h"
 #include "scheduler/batch_runner.h"
 #include "server/act_task.h"
+#include "server/metrics/server_metrics.h"
 
 namespace gcvla {
 
 class ModelRunner : public BatchRunner<ActTask> {
  public:
-  // `model` is not owned and must outlive the runner.
-  explicit ModelRunner(PolicyModel* model) : model_(model) {}
+  // Neither is owned; both must outlive the runner. `metrics` may be null.
+  explicit ModelRunner(PolicyModel* model, ServerMetrics* metrics = nullptr)
+      : model_(model), metrics_(metrics) {}
 
   void RunBatch(std::vector<std::unique_ptr<ActTask>> batch) override;
 
@@ -28,8 +32,12 @@ class ModelRunner : public BatchRunner<ActTask> {
 
  private:
   std::vector<absl::StatusOr<ActResult>> Compute(std::vector<ActInput>& inputs);
+  void RecordBatch(const std::vector<std::unique_ptr<ActTask>>& batch,
+                   const std::vector<absl::StatusOr<ActResult>>& results,
+                   const BatchTiming& timing) const;
 
   PolicyModel* const model_;
+  ServerMetrics* const metrics_;
   std::atomic<int64_t> rows_computed_{0};
 };
 

@@ -5,6 +5,7 @@
 
 #include "absl/strings/str_cat.h"
 #include "models/synthetic_observation.h"
+#include "server/metrics/text_format.h"
 
 namespace gcvla {
 
@@ -13,36 +14,66 @@ absl::StatusOr<std::unique_ptr<PolicyServer>> PolicyServer::Start(
   std::unique_ptr<PolicyServer> s(new PolicyServer());
   s->options_ = options;
   s->model_ = std::move(model);
+  s->metrics_ = std::make_unique<ServerMetrics>(
+      &s->registry_,
+      ServerMetrics::Info{GCVLA_VERSION, s->model_->fingerprint(),
+                          s->model_->config().name});
   absl::StatusOr<RequestDecoder> decoder = RequestDecoder::Create(
       s->model_->config(), s->model_->fingerprint(), options.limits);
   if (!decoder.ok()) return decoder.status();
   s->decoder_ = std::make_unique<RequestDecoder>(*std::move(decoder));
-  s->runner_ = std::make_unique<ModelRunner>(s->model_.get());
+  s->runner_ =
+      std::make_unique<ModelRunner>(s->model_.get(), s->metrics_.get());
   absl::StatusOr<std::unique_ptr<BatchScheduler<ActTask>>> scheduler =
       BatchScheduler<ActTask>::Create(options.batching, s->runner_.get());
   if (!scheduler.ok()) return scheduler.status();
   s->scheduler_ = *std::move(scheduler);
   s->service_ = std::make_unique<PolicyService>(
-      s->model_.get(), s->decoder_.get(), s->scheduler_.get());
-
-  grpc::EnableDefaultHealthCheckService(true);
-  grpc::reflection::InitProtoReflectionServerBuilderPlugin();
-  grpc::ServerBuilder builder;
-  builder.AddListeningPort(options.listen_address,
-                           grpc::InsecureServerCredentials(), &s->port_);
-  builder.SetMaxReceiveMessageSize(options.max_message_bytes);
-  builder.SetMaxSendMessageSize(options.max_message_bytes);
-  builder.RegisterService(s->service_.get());
-  s->server_ = builder.BuildAndStart();
-  if (!s->server_ || s->port_ == 0) {
-    return absl::UnavailableError(
-        absl::StrCat("cannot listen on ", options.listen_address));
-  }
+      s->model_.get(), s->decoder_.get(), s->scheduler_.get(),
+      s->metrics_.get(), options.access_log);
+  if (absl::Status grpc = s->StartGrpc(); !grpc.ok()) return grpc;
   s->SetServing(false);
+  if (!options.metrics_address.empty()) {
+    PolicyServer* server = s.get();
+    absl::StatusOr<std::unique_ptr<MetricsHttpServer>> http =
+        MetricsHttpServer::Start(options.metrics_address,
+                                 {[server] { return server->MetricsText(); },
+                                  [server] { return server->serving(); }});
+    if (!http.ok()) return http.status();
+    s->http_ = *std::move(http);
+  }
   return s;
 }
 
-PolicyServer::~PolicyServer() { Drain(absl::ZeroDuration()); }
+absl::Status PolicyServer::StartGrpc() {
+  grpc::EnableDefaultHealthCheckService(true);
+  grpc::reflection::InitProtoReflectionServerBuilderPlugin();
+  grpc::ServerBuilder builder;
+  builder.AddListeningPort(options_.listen_address,
+                           grpc::InsecureServerCredentials(), &port_);
+  // gRPC sets SO_REUSEPORT by default: a second server on a taken port would
+  // start and silently share its calls. Refuse instead.
+  builder.AddChannelArgument(GRPC_ARG_ALLOW_REUSEPORT, 0);
+  builder.SetMaxReceiveMessageSize(options_.max_message_bytes);
+  builder.SetMaxSendMessageSize(options_.max_message_bytes);
+  builder.RegisterService(service_.get());
+  server_ = builder.BuildAndStart();
+  if (!server_ || port_ == 0) {
+    return absl::UnavailableError(
+        absl::StrCat("cannot listen on ", options_.listen_address));
+  }
+  return absl::OkStatus();
+}
+
+std::string PolicyServer::MetricsText() const {
+  metrics_->queue_depth.Set(static_cast<double>(scheduler_->queue_depth()));
+  return metrics::FormatText(registry_.Collect());
+}
+
+PolicyServer::~PolicyServer() {
+  Drain(absl::ZeroDuration());
+  http_.reset();  // its handlers read the parts below
+}
 
 void PolicyServer::SetServing(bool serving) {
   serving_ = serving;
@@ -70,6 +101,7 @@ absl::Status PolicyServer::Warmup() {
 
 void PolicyServer::Drain(absl::Duration grace) {
   if (drained_.exchange(true)) return;
+  if (server_ == nullptr) return;  // Start() failed before listening
   SetServing(false);
   service_->BeginDrain();
   // Shutdown stops accepting calls and waits for the ones in flight (which

@@ -1,8 +1,10 @@
 #include "server/policy_service.h"
 
+#include <cstdio>
 #include <memory>
 #include <utility>
 
+#include "absl/strings/escaping.h"
 #include "absl/strings/str_cat.h"
 #include "server/model_info.h"
 #include "server/response_encoder.h"
@@ -36,15 +38,20 @@ class StreamReactor
     }
     if (episode_id_.empty()) episode_id_ = request_.episode_id();
     if (request_.episode_id() != episode_id_) {
-      Finish(grpc::Status(
+      const grpc::Status status(
           grpc::StatusCode::INVALID_ARGUMENT,
           absl::StrCat("episode_id: a stream carries one episode (\"",
                        episode_id_, "\"), got \"", request_.episode_id(),
-                       "\"")));
+                       "\""));
+      service_->RecordAnswer(
+          {Rpc::kStreamActions, request_.episode_id(), -1, absl::Now()},
+          status);
+      Finish(status);
       return;
     }
     service_->Submit(
-        request_, &response_, deadline_, [this] { return cancelled_.load(); },
+        Rpc::kStreamActions, request_, &response_, deadline_,
+        [this] { return cancelled_.load(); },
         [this](const grpc::Status& status) {
           if (status.ok()) {
             StartWrite(&response_);
@@ -83,10 +90,13 @@ grpc::Status ToGrpcStatus(const absl::Status& status) {
 
 PolicyService::PolicyService(const PolicyModel* model,
                              const RequestDecoder* decoder,
-                             BatchScheduler<ActTask>* scheduler)
+                             BatchScheduler<ActTask>* scheduler,
+                             ServerMetrics* metrics, bool access_log)
     : model_(model),
       decoder_(decoder),
       scheduler_(scheduler),
+      metrics_(metrics),
+      access_log_(access_log),
       model_info_(MakeModelInfo(model->config(), model->fingerprint(),
                                 model->config().ToJson(), decoder->limits())) {}
 
@@ -95,7 +105,7 @@ grpc::ServerUnaryReactor* PolicyService::Act(
     v1::ActResponse* response) {
   grpc::ServerUnaryReactor* reactor = context->DefaultReactor();
   Submit(
-      *request, response, DeadlineOf(context),
+      Rpc::kAct, *request, response, DeadlineOf(context),
       [context] { return context->IsCancelled(); },
       [reactor](const grpc::Status& status) { reactor->Finish(status); });
   return reactor;
@@ -109,51 +119,64 @@ PolicyService::StreamActions(grpc::CallbackServerContext* context) {
 grpc::ServerUnaryReactor* PolicyService::GetModelInfo(
     grpc::CallbackServerContext* context, const v1::GetModelInfoRequest*,
     v1::ModelInfo* info) {
+  const absl::Time start = absl::Now();
   *info = model_info_;
   grpc::ServerUnaryReactor* reactor = context->DefaultReactor();
+  RecordAnswer({Rpc::kGetModelInfo, "", -1, start}, grpc::Status::OK);
   reactor->Finish(grpc::Status::OK);
   return reactor;
 }
 
-void PolicyService::Submit(const v1::ActRequest& request,
+void PolicyService::Submit(Rpc rpc, const v1::ActRequest& request,
                            v1::ActResponse* response, absl::Time deadline,
                            std::function<bool()> is_cancelled,
                            Completion done) {
-  const absl::Time start = absl::Now();
+  RequestTag tag{rpc, request.episode_id(), -1, absl::Now()};
+  metrics_->in_flight_requests.Increment();
   if (draining_) {
-    done(grpc::Status(grpc::StatusCode::UNAVAILABLE,
-                      "server is draining; retry on another replica"));
+    Finish(tag,
+           grpc::Status(grpc::StatusCode::UNAVAILABLE,
+                        "server is draining; retry on another replica"),
+           done);
     return;
   }
   absl::StatusOr<DecodedRequest> decoded = decoder_->Decode(request);
   if (!decoded.ok()) {
-    done(ToGrpcStatus(decoded.status()));
+    Finish(tag, ToGrpcStatus(decoded.status()), done);
     return;
   }
-  const absl::Duration preprocess = absl::Now() - start;
+  tag.step = decoded->step;
+  const absl::Duration preprocess = absl::Now() - tag.start;
+  metrics_->preprocess_seconds.Observe(absl::ToDoubleSeconds(preprocess));
   const Priority priority =
       decoded->priority == 0 ? Priority::kHigh : Priority::kNormal;
+  // gRPC cancels a call whose deadline passed; that is the deadline's doing,
+  // so leave it to the scheduler's deadline check (DEADLINE_EXCEEDED).
+  auto cancelled_by_client = [is_cancelled = std::move(is_cancelled),
+                              deadline] {
+    return is_cancelled() && absl::Now() < deadline;
+  };
   auto task = std::make_unique<ActTask>(
-      std::move(*decoded), deadline, priority, std::move(is_cancelled),
-      [this, start, preprocess, response, done](
-          const ActTask& task, absl::StatusOr<ActResult> result,
-          const BatchTiming& timing) {
-        Respond(task, std::move(result), timing, start, preprocess, response,
+      std::move(*decoded), deadline, priority, std::move(cancelled_by_client),
+      [this, tag, preprocess, response, done](const ActTask& task,
+                                              absl::StatusOr<ActResult> result,
+                                              const BatchTiming& timing) {
+        Respond(task, std::move(result), timing, tag, preprocess, response,
                 done);
       });
   if (absl::Status status = scheduler_->Schedule(&task); !status.ok()) {
-    done(ToGrpcStatus(status));  // the task stayed with us, never queued
+    Finish(tag, ToGrpcStatus(status), done);  // the task stayed with us
   }
 }
 
 void PolicyService::Respond(const ActTask& task,
                             absl::StatusOr<ActResult> result,
-                            const BatchTiming& timing, absl::Time start,
+                            const BatchTiming& timing, const RequestTag& tag,
                             absl::Duration preprocess,
                             v1::ActResponse* response,
                             const Completion& done) const {
   if (!result.ok()) {
-    done(ToGrpcStatus(result.status()));
+    Finish(tag, ToGrpcStatus(result.status()), done);
     return;
   }
   EncodeActResponse(*result, task.request(), model_->config(),
@@ -163,8 +186,43 @@ void PolicyService::Respond(const ActTask& task,
   t->set_preprocess_us(Micros(preprocess));
   t->set_compute_us(Micros(timing.compute));
   t->set_batch_size(timing.batch_size);
-  t->set_total_us(Micros(absl::Now() - start));
-  done(grpc::Status::OK);
+  t->set_total_us(Micros(absl::Now() - tag.start));
+  Finish(tag, grpc::Status::OK, done);
+}
+
+void PolicyService::Finish(const RequestTag& tag, const grpc::Status& status,
+                           const Completion& done) const {
+  RecordAnswer(tag, status);
+  metrics_->in_flight_requests.Decrement();
+  done(status);
+}
+
+void PolicyService::RecordAnswer(const RequestTag& tag,
+                                 const grpc::Status& status) const {
+  const absl::Duration latency = absl::Now() - tag.start;
+  metrics_->RecordRequest(tag.rpc, status.error_code(),
+                          absl::ToDoubleSeconds(latency));
+  const bool error =
+      !status.ok() && status.error_code() != grpc::StatusCode::CANCELLED;
+  if (!error && !access_log_) return;
+  LogRateLimiter::Verdict verdict = LogRateLimiter::Verdict::kLog;
+  if (error) {
+    verdict = error_log_limiter_.Allow(absl::Now());
+    if (verdict == LogRateLimiter::Verdict::kSuppress) return;
+  }
+  std::fprintf(stderr,
+               "gcvla_server: %s %s episode=\"%s\" step=%lld code=%s "
+               "latency_us=%lld%s%s%s\n",
+               error ? "error" : "access", RpcName(tag.rpc),
+               absl::CHexEscape(tag.episode_id).c_str(),
+               static_cast<long long>(tag.step),
+               GrpcCodeName(status.error_code()),
+               static_cast<long long>(Micros(latency)), status.ok() ? "" : ": ",
+               status.error_message().c_str(),
+               verdict == LogRateLimiter::Verdict::kLogLastThisSecond
+                   ? " (further errors this second not logged; "
+                     "gcvla_requests_total counts them)"
+                   : "");
 }
 
 }  // namespace gcvla

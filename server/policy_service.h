@@ -3,6 +3,8 @@
 // schedule an ActTask and return at once; the model worker that runs the
 // batch fills the response and Finish()es the reactor. Holds no per-episode
 // memory: everything an episode carries is in its EpisodeState.
+// Every answer is counted in ServerMetrics before the client sees it; errors
+// other than cancellations are logged to stderr with episode id and step.
 // Thread-safety: all methods may be called concurrently by gRPC threads;
 // BeginDrain() from any thread.
 #ifndef GCVLA_SERVER_POLICY_SERVICE_H_
@@ -18,6 +20,8 @@
 #include "models/policy_model.h"
 #include "scheduler/batch_scheduler.h"
 #include "server/act_task.h"
+#include "server/metrics/log_rate_limiter.h"
+#include "server/metrics/server_metrics.h"
 #include "server/request_decoder.h"
 
 namespace gcvla {
@@ -27,9 +31,11 @@ class PolicyService final : public v1::PolicyService::CallbackService {
   // Called with the response filled (on OK) and the call's final status.
   using Completion = std::function<void(const grpc::Status&)>;
 
-  // None owned; all must outlive the service.
+  // None owned; all must outlive the service. `access_log`: one stderr line
+  // per answered request, successful ones included.
   PolicyService(const PolicyModel* model, const RequestDecoder* decoder,
-                BatchScheduler<ActTask>* scheduler);
+                BatchScheduler<ActTask>* scheduler, ServerMetrics* metrics,
+                bool access_log);
 
   // From now on new requests are answered UNAVAILABLE; in-flight ones finish.
   void BeginDrain() { draining_ = true; }
@@ -45,19 +51,38 @@ class PolicyService final : public v1::PolicyService::CallbackService {
 
   // Decodes `request` and schedules it; `done` runs exactly once, on this
   // thread if the request never reaches the queue, else on a model worker.
-  void Submit(const v1::ActRequest& request, v1::ActResponse* response,
+  // `rpc` is Act or StreamActions (one call per stream message).
+  void Submit(Rpc rpc, const v1::ActRequest& request, v1::ActResponse* response,
               absl::Time deadline, std::function<bool()> is_cancelled,
               Completion done);
 
+  // Which request an answer belongs to, for metrics and logs.
+  struct RequestTag {
+    Rpc rpc = Rpc::kAct;
+    std::string episode_id;
+    int64_t step = -1;  // -1: not known (the request did not decode)
+    absl::Time start;
+  };
+  // Counts and, if it is an error or the access log is on, logs one answer.
+  void RecordAnswer(const RequestTag& tag, const grpc::Status& status) const;
+
  private:
   void Respond(const ActTask& task, absl::StatusOr<ActResult> result,
-               const BatchTiming& timing, absl::Time start,
+               const BatchTiming& timing, const RequestTag& tag,
                absl::Duration preprocess, v1::ActResponse* response,
                const Completion& done) const;
+  // RecordAnswer(), one fewer in flight, then `done`.
+  void Finish(const RequestTag& tag, const grpc::Status& status,
+              const Completion& done) const;
+
+  static constexpr int kErrorLogLinesPerSecond = 20;
 
   const PolicyModel* const model_;
   const RequestDecoder* const decoder_;
   BatchScheduler<ActTask>* const scheduler_;
+  ServerMetrics* const metrics_;
+  const bool access_log_;
+  mutable LogRateLimiter error_log_limiter_{kErrorLogLinesPerSecond};
   const v1::ModelInfo model_info_;
   std::atomic<bool> draining_{false};
 };

@@ -2,3 +2,10 @@
 add_executable(model_bench model_bench.cc)
 target_link_libraries(model_bench PRIVATE gcvla_model benchmark::benchmark)
 target_compile_definitions(model_bench PRIVATE GCVLA_SOURCE_DIR="${CMAKE_SOURCE_DIR}")
+
+# PolicyModel::Act alone at batch 1..64, JSON: the baseline for gcvla_loadgen.
+add_executable(inprocess_bench inprocess_bench.cc)
+target_link_libraries(inprocess_bench PRIVATE
+  gcvla_model absl::flags absl::flags_parse nlohmann_json::nlohmann_json)
+target_compile_definitions(inprocess_bench PRIVATE
+  GCVLA_SOURCE_DIR="${CMAKE_SOURCE_DIR}")

@@ -39,9 +39,9 @@ PolicyModel& Model(const std::string& name) {
     const ModelConfig config = ModelConfig::FromJson(text.str()).value();
     const std::string dir = "/tmp/gcvla_bench_" + name;
     if (!InitPackage(config, /*seed=*/0, dir).ok()) std::abort();
-    PolicyModel::Options options;
-    options.intra_op_threads = 2;
-    model = PolicyModel::Load(dir, options).value();
+    // libtorch's default threads: forcing 2 here made OpenMP spin-wait and
+    // ran 8-10x slower on the shared 2-core machine (docs/BENCHMARKS.md).
+    model = PolicyModel::Load(dir, {}).value();
     // Warm-up: first calls pay for thread pools and kernel selection.
     for (int i = 0; i < 3; ++i) model->Act(Inputs(config, 4)).value();
   }

@@ -30,3 +30,19 @@ target_compile_definitions(server_process_test PRIVATE
   GCVLA_SERVER_BINARY="$<TARGET_FILE:gcvla_server>")
 add_dependencies(server_process_test gcvla_server)
 gtest_discover_tests(server_process_test PROPERTIES TIMEOUT 120)
+
+add_executable(observability_test observability_test.cc)
+target_link_libraries(observability_test PRIVATE
+  gcvla_serving GTest::gtest_main GTest::gmock)
+gtest_discover_tests(observability_test DISCOVERY_TIMEOUT 60
+  PROPERTIES TIMEOUT 120)
+
+# /metrics against the real Prometheus tools (Debian's `prometheus` package,
+# installed by deploy/install-deps.sh); a missing tool fails the test.
+foreach(mode promtool prometheus)
+  add_test(NAME metrics_${mode}_test
+    COMMAND /usr/bin/python3 ${CMAKE_CURRENT_SOURCE_DIR}/prometheus_test.py
+      ${mode} $<TARGET_FILE:gcvla_server> $<TARGET_FILE:gcvla_client>
+      /usr/bin/${mode})
+  set_tests_properties(metrics_${mode}_test PROPERTIES TIMEOUT 180)
+endforeach()

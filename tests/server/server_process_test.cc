@@ -32,12 +32,15 @@ int FreePort() {
 
 TEST(ServerProcessTest, SigtermAnswersInFlightRequestAndExitsZero) {
   const std::string address = "127.0.0.1:" + std::to_string(FreePort());
+  // Not the default side port: tests run in parallel.
+  const std::string metrics_flag =
+      "--metrics_address=127.0.0.1:" + std::to_string(FreePort());
   const pid_t pid = fork();
   ASSERT_GE(pid, 0);
   if (pid == 0) {
     execl(GCVLA_SERVER_BINARY, GCVLA_SERVER_BINARY, "--listen", address.c_str(),
           "--max_queue_delay_us=1000000", "--max_batch_size=8",
-          static_cast<char*>(nullptr));
+          metrics_flag.c_str(), static_cast<char*>(nullptr));
     _exit(127);
   }
   // Never leave the child behind, whatever assertion fails below.

@@ -1,0 +1,39 @@
+// RunResult as JSON (nlohmann::json), the format of gcvla_loadgen --json.
+// Stateless; safe from any thread. Schema of one result (all times µs):
+//
+//   {"mode": "closed_loop"|"open_loop", "transport": "act"|"stream",
+//    "concurrency": int, "target_rate_rps": number (0 in closed loop),
+//    "image_size": int, "encoding": "jpeg"|"raw"|"png",
+//    "warmup_s": number, "measured_s": number,
+//    "requests": {"sent": int, "ok": int, "failed": int},
+//    "throughput_rps": number,                       // ok / measured_s
+//    "latency_us": {"count": int, "mean": number, "min": int, "p50": int,
+//                   "p90": int, "p95": int, "p99": int, "max": int},
+//    "errors_by_code": {"<absl code name>": int, ...},
+//    "server": {"samples": int, "mean_queue_us": number,
+//               "mean_preprocess_us": number, "mean_compute_us": number,
+//               "mean_total_us": number, "mean_batch_size": number,
+//               "mean_batch_size_per_batch": number,
+//               "batch_size_histogram": {"<batch size>": int, ...}},
+//    "schedule": null | {"lag_us": <latency_us object>,
+//                        "late_requests": int, "unsent": int}}
+//
+// Percentiles are nearest-rank (latency_summary.h) over successful
+// requests. A sweep writes a JSON array of such objects, one per C.
+#ifndef GCVLA_CLIENT_LOADGEN_RESULT_JSON_H_
+#define GCVLA_CLIENT_LOADGEN_RESULT_JSON_H_
+
+#include <nlohmann/json.hpp>
+#include <vector>
+
+#include "client/loadgen/run_result.h"
+
+namespace gcvla::loadgen {
+
+nlohmann::json LatencySummaryToJson(const LatencySummary& summary);
+nlohmann::json RunResultToJson(const RunResult& result);
+nlohmann::json RunResultsToJson(const std::vector<RunResult>& results);
+
+}  // namespace gcvla::loadgen
+
+#endif  // GCVLA_CLIENT_LOADGEN_RESULT_JSON_H_

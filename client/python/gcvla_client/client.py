@@ -1,0 +1,320 @@
+"""PolicyClient and Episode: the numpy API over gcvla.v1.PolicyService.
+
+    client = PolicyClient("127.0.0.1:50051", timeout=5.0)
+    with client.episode(instruction="open the drawer") as ep:
+        for _ in range(100):
+            r = ep.act(images={"head": rgb}, state=q)   # r.actions: H_A x dims
+            ...
+
+An Episode carries the opaque EpisodeState from each response into the
+next request. Calls that fail with UNAVAILABLE or RESOURCE_EXHAUSTED are
+retried with exponential backoff (bounded attempts, and never past the
+call's deadline): a retry is safe because the server keeps no episode
+memory and the same request gives the same answer. Other failures raise the
+matching GcvlaError subclass carrying the server's message.
+
+Thread-safety: a PolicyClient may be shared by many threads (one gRPC
+channel); an Episode belongs to one thread at a time.
+"""
+
+import dataclasses
+import queue
+import random
+import threading
+import time
+import uuid
+
+import grpc
+import numpy as np
+
+from . import errors
+from ._stubs import policy_pb2 as pb
+from ._stubs import policy_pb2_grpc as pb_grpc
+from .images import ENCODINGS, encode_image
+from .types import (DIAGNOSTICS, GCRF_MODES, PLACEMENTS, PRIORITIES,
+                    READER_MODES, ActResult, ModelInfo)
+
+_OPTION_TABLES = {"gcrf_mode": GCRF_MODES, "placement": PLACEMENTS,
+                  "reader_mode": READER_MODES, "diagnostics": DIAGNOSTICS,
+                  "priority": PRIORITIES}
+OPTION_NAMES = ("seed", "gcrf_mode", "placement", "reader_mode",
+                "diagnostics", "priority", "image_encoding", "jpeg_quality",
+                "timeout")
+
+
+@dataclasses.dataclass
+class RetryPolicy:
+    """Backoff before try k (k >= 2) is initial_backoff_s * multiplier^(k-2),
+    capped at max_backoff_s, times a random factor in [1 - jitter, 1]."""
+    max_attempts: int = 5
+    initial_backoff_s: float = 0.05
+    max_backoff_s: float = 1.0
+    multiplier: float = 2.0
+    jitter: float = 0.2
+
+    def __post_init__(self):
+        if self.max_attempts < 1:
+            raise ValueError(f"max_attempts={self.max_attempts} must be >= 1")
+        if self.initial_backoff_s < 0 or self.max_backoff_s < 0:
+            raise ValueError("backoff times must be >= 0")
+
+    def backoff_s(self, attempt):
+        base = min(self.max_backoff_s,
+                   self.initial_backoff_s * self.multiplier ** (attempt - 1))
+        return base * (1.0 - self.jitter * random.random())
+
+
+def _check_options(options):
+    for key in options:
+        if key not in OPTION_NAMES:
+            raise TypeError(f"unknown option {key!r}; options are "
+                            f"{', '.join(OPTION_NAMES)}")
+    for key, table in _OPTION_TABLES.items():
+        value = options.get(key)
+        if value is not None and value not in table:
+            raise ValueError(f"{key}={value!r}; use one of {sorted(table)}")
+    encoding = options.get("image_encoding")
+    if encoding is not None and encoding not in ENCODINGS:
+        raise ValueError(f"image_encoding={encoding!r}; use one of "
+                         f"{ENCODINGS}")
+    seed = options.get("seed")
+    if seed is not None and not 0 <= int(seed) < 2 ** 64:
+        raise ValueError(f"seed={seed} must be in [0, 2^64)")
+
+
+class PolicyClient:
+    """A connection to one gcvla_server (or a load balancer in front)."""
+
+    def __init__(self, address="127.0.0.1:50051", timeout=10.0, retry=None,
+                 max_message_bytes=16 << 20, channel=None):
+        """timeout: default per-call deadline in seconds (retries included);
+        retry: a RetryPolicy (RetryPolicy(max_attempts=1) disables it)."""
+        self.address = address
+        self.timeout = timeout
+        self.retry = retry or RetryPolicy()
+        self._channel = channel or grpc.insecure_channel(address, options=[
+            ("grpc.max_send_message_length", max_message_bytes),
+            ("grpc.max_receive_message_length", max_message_bytes)])
+        self._stub = pb_grpc.PolicyServiceStub(self._channel)
+        self._info = None
+        self._info_lock = threading.Lock()
+
+    def close(self):
+        self._channel.close()
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+
+    # ---- unary calls ---------------------------------------------------
+
+    def _call_with_retry(self, method, request, timeout):
+        timeout = self.timeout if timeout is None else timeout
+        deadline = None if timeout is None else time.monotonic() + timeout
+        attempt = 0
+        while True:
+            attempt += 1
+            remaining = None if deadline is None else max(
+                deadline - time.monotonic(), 0.0)
+            try:
+                return method(request, timeout=remaining), attempt
+            except grpc.RpcError as e:
+                code = e.code()
+                if (code not in errors.RETRYABLE or
+                        attempt >= self.retry.max_attempts):
+                    raise errors.from_rpc_error(e, attempt) from None
+                pause = self.retry.backoff_s(attempt)
+                if deadline is not None and (
+                        time.monotonic() + pause >= deadline):
+                    raise errors.from_rpc_error(e, attempt) from None
+                time.sleep(pause)
+
+    def model_info(self, refresh=False, timeout=None):
+        """ModelInfo of the served model (cached after the first call)."""
+        with self._info_lock:
+            if self._info is None or refresh:
+                reply, _ = self._call_with_retry(self._stub.GetModelInfo,
+                                                 pb.GetModelInfoRequest(),
+                                                 timeout)
+                self._info = ModelInfo.from_proto(reply)
+            return self._info
+
+    def build_request(self, episode_id, images, state, instruction="",
+                      episode_state=b"", **options):
+        """The ActRequest act() would send (for inspection or a custom
+        transport)."""
+        _check_options(options)
+        if not images:
+            raise ValueError("images: at least one camera view is required")
+        encoding = options.get("image_encoding") or "rgb8"
+        quality = options.get("jpeg_quality", 90)
+        request = pb.ActRequest(
+            episode_id=episode_id,
+            observation=pb.Observation(
+                instruction=instruction,
+                images=[encode_image(v, img, encoding, quality)
+                        for v, img in images.items()],
+                state=np.asarray(state, dtype=np.float32).ravel().tolist()),
+            state=pb.EpisodeState(blob=episode_state or b""))
+        o = request.options
+        if options.get("seed") is not None:
+            o.seed = int(options["seed"])
+        for key in ("gcrf_mode", "placement", "reader_mode", "diagnostics"):
+            if options.get(key) is not None:
+                setattr(o, key, _OPTION_TABLES[key][options[key]])
+        if options.get("priority") is not None:
+            request.priority = PRIORITIES[options["priority"]]
+        return request
+
+    def act_request(self, request, timeout=None):
+        """One unary Act with retries -> ActResult."""
+        start = time.monotonic()
+        reply, attempts = self._call_with_retry(self._stub.Act, request,
+                                                timeout)
+        return ActResult.from_proto(reply, time.monotonic() - start,
+                                    attempts)
+
+    def act(self, episode_id, images, state, instruction="", episode_state=b"",
+            **options):
+        """Stateless form: you carry result.next_state yourself."""
+        timeout = options.pop("timeout", None)
+        request = self.build_request(episode_id, images, state, instruction,
+                                     episode_state, **options)
+        return self.act_request(request, timeout)
+
+    def episode(self, episode_id=None, stream=False, instruction="",
+                **default_options):
+        """A new Episode (episode_id defaults to a random one). With
+        stream=True its steps go over one StreamActions stream."""
+        _check_options(default_options)
+        return Episode(self, episode_id or uuid.uuid4().hex, stream,
+                       instruction, default_options)
+
+    def _open_stream(self):
+        return _ActStream(self._stub)
+
+
+class _ActStream:
+    """One StreamActions call: requests in, responses out, in order. A
+    reader thread moves responses (or the final error) into a queue so a
+    step can wait with a timeout."""
+
+    _END = object()
+
+    def __init__(self, stub):
+        self._requests = queue.Queue()
+        self._responses = queue.Queue()
+        self._call = stub.StreamActions(iter(self._requests.get, self._END))
+        self._reader = threading.Thread(target=self._read, daemon=True)
+        self._reader.start()
+        self.dead = False
+
+    def _read(self):
+        try:
+            for response in self._call:
+                self._responses.put(response)
+            self._responses.put(errors.Cancelled("stream ended by the server"))
+        except grpc.RpcError as e:
+            self._responses.put(e)
+
+    def send(self, request, timeout):
+        if self.dead:
+            raise errors.Cancelled("stream is closed")
+        self._requests.put(request)
+        try:
+            item = self._responses.get(timeout=timeout)
+        except queue.Empty:
+            self.close()
+            raise errors.DeadlineExceeded(
+                f"no response on the stream within {timeout} s") from None
+        if isinstance(item, pb.ActResponse):
+            return item
+        self.dead = True
+        raise item
+
+    def close(self):
+        if not self.dead:
+            self.dead = True
+            self._requests.put(self._END)
+            self._call.cancel()
+
+
+class Episode:
+    """One episode: carries the EpisodeState and the step between act()
+    calls. Options given to client.episode() are defaults for every step;
+    act(**options) overrides them for one step."""
+
+    def __init__(self, client, episode_id, stream, instruction, defaults):
+        self.client = client
+        self.episode_id = episode_id
+        self.stream = stream
+        self.instruction = instruction
+        self.defaults = dict(defaults)
+        self.episode_state = b""
+        self.step = 0  # the step the next act() answers
+        self.last_result = None
+        self._stream = None
+
+    def act(self, images, state, instruction=None, **options):
+        """images: {"head": HxWx3 uint8, ...}; state: state_dim floats.
+        Returns ActResult; the episode state advances only on success."""
+        merged = dict(self.defaults)
+        merged.update(options)
+        timeout = merged.pop("timeout", None)
+        text = self.instruction if instruction is None else instruction
+        request = self.client.build_request(self.episode_id, images, state,
+                                            text, self.episode_state,
+                                            **merged)
+        if self.stream:
+            result = self._act_streamed(request, timeout)
+        else:
+            result = self.client.act_request(request, timeout)
+        self.episode_state = result.next_state
+        self.step = result.step + 1
+        self.last_result = result
+        return result
+
+    def _act_streamed(self, request, timeout):
+        timeout = self.client.timeout if timeout is None else timeout
+        start = time.monotonic()
+        attempt = 0
+        while True:
+            attempt += 1
+            if self._stream is None or self._stream.dead:
+                self._stream = self.client._open_stream()
+            try:
+                reply = self._stream.send(request, timeout)
+                return ActResult.from_proto(reply, time.monotonic() - start,
+                                            attempt)
+            except grpc.RpcError as e:
+                # The stream ended with this status; the state lives here,
+                # so a retryable failure can go on a fresh stream.
+                if (e.code() not in errors.RETRYABLE or
+                        attempt >= self.client.retry.max_attempts):
+                    raise errors.from_rpc_error(e, attempt) from None
+                pause = self.client.retry.backoff_s(attempt)
+                if (timeout is not None and
+                        time.monotonic() + pause - start >= timeout):
+                    raise errors.from_rpc_error(e, attempt) from None
+                time.sleep(pause)
+
+    def reset(self, episode_id=None):
+        """Starts a new episode (fresh state, step 0)."""
+        self.close()
+        self.episode_id = episode_id or uuid.uuid4().hex
+        self.episode_state = b""
+        self.step = 0
+        self.last_result = None
+
+    def close(self):
+        if self._stream is not None:
+            self._stream.close()
+            self._stream = None
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()

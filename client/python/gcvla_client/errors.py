@@ -1,0 +1,80 @@
+"""Exceptions for gRPC status codes, each carrying the server's message.
+
+    try:
+        episode.act(...)
+    except gcvla_client.InvalidArgument as e:
+        print(e.message)   # "observation.state: has 3 values, expected ..."
+"""
+
+import grpc
+
+
+class GcvlaError(Exception):
+    """A failed call. `code` is the grpc.StatusCode, `message` the server's
+    (or the client's) explanation, `attempts` how many tries were made."""
+
+    code = grpc.StatusCode.UNKNOWN
+
+    def __init__(self, message, code=None, attempts=1):
+        super().__init__(message)
+        self.message = message
+        if code is not None:
+            self.code = code
+        self.attempts = attempts
+
+    def __str__(self):
+        return f"{self.code.name}: {self.message}"
+
+
+class InvalidArgument(GcvlaError):
+    code = grpc.StatusCode.INVALID_ARGUMENT
+
+
+class FailedPrecondition(GcvlaError):
+    """The EpisodeState belongs to another model: start a new episode."""
+    code = grpc.StatusCode.FAILED_PRECONDITION
+
+
+class ResourceExhausted(GcvlaError):
+    """The server's queue was full (after the client's retries)."""
+    code = grpc.StatusCode.RESOURCE_EXHAUSTED
+
+
+class Unavailable(GcvlaError):
+    """The server is draining or unreachable (after the client's retries)."""
+    code = grpc.StatusCode.UNAVAILABLE
+
+
+class DeadlineExceeded(GcvlaError):
+    code = grpc.StatusCode.DEADLINE_EXCEEDED
+
+
+class Cancelled(GcvlaError):
+    code = grpc.StatusCode.CANCELLED
+
+
+class NotFound(GcvlaError):
+    code = grpc.StatusCode.NOT_FOUND
+
+
+class Internal(GcvlaError):
+    code = grpc.StatusCode.INTERNAL
+
+
+class Unimplemented(GcvlaError):
+    code = grpc.StatusCode.UNIMPLEMENTED
+
+
+_BY_CODE = {cls.code: cls for cls in (
+    InvalidArgument, FailedPrecondition, ResourceExhausted, Unavailable,
+    DeadlineExceeded, Cancelled, NotFound, Internal, Unimplemented)}
+
+RETRYABLE = (grpc.StatusCode.UNAVAILABLE, grpc.StatusCode.RESOURCE_EXHAUSTED)
+
+
+def from_rpc_error(error, attempts=1):
+    """grpc.RpcError -> the matching GcvlaError subclass."""
+    code = error.code() if hasattr(error, "code") else grpc.StatusCode.UNKNOWN
+    details = error.details() if hasattr(error, "details") else str(error)
+    cls = _BY_CODE.get(code, GcvlaError)
+    return cls(details or "", code=code, attempts=attempts)

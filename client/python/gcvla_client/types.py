@@ -1,0 +1,168 @@
+"""Plain-Python views of the gcvla.v1 messages (numpy arrays for the
+numeric fields), and the name <-> enum tables for the act() options."""
+
+import dataclasses
+import json
+from typing import Dict, List, Optional
+
+import numpy as np
+
+from ._stubs import policy_pb2 as pb
+
+VIEW_NAMES = ("head", "wrist_left", "wrist_right")
+CAMERA_SLOTS = {"head": pb.CAMERA_SLOT_HEAD,
+                "wrist_left": pb.CAMERA_SLOT_WRIST_LEFT,
+                "wrist_right": pb.CAMERA_SLOT_WRIST_RIGHT}
+SLOT_NAMES = {v: k for k, v in CAMERA_SLOTS.items()}
+
+GCRF_MODES = {"router": pb.GCRF_MODE_ROUTER, "off": pb.GCRF_MODE_OFF,
+              "forced_on": pb.GCRF_MODE_FORCED_ON}
+PLACEMENTS = {"all_steps": pb.RESIDUAL_PLACEMENT_ALL_STEPS,
+              "terminal_impulse": pb.RESIDUAL_PLACEMENT_TERMINAL_IMPULSE,
+              "first_step_impulse": pb.RESIDUAL_PLACEMENT_FIRST_STEP_IMPULSE}
+READER_MODES = {"full": pb.READER_MODE_FULL, "removed": pb.READER_MODE_REMOVED,
+                "head_slots_only": pb.READER_MODE_HEAD_SLOTS_ONLY,
+                "wrist_slots_only": pb.READER_MODE_WRIST_SLOTS_ONLY}
+DIAGNOSTICS = {"none": pb.DIAGNOSTICS_LEVEL_NONE,
+               "summary": pb.DIAGNOSTICS_LEVEL_SUMMARY,
+               "full": pb.DIAGNOSTICS_LEVEL_FULL}
+PRIORITIES = {"normal": pb.PRIORITY_NORMAL, "high": pb.PRIORITY_HIGH}
+
+
+def _name_of(table, value):
+    for k, v in table.items():
+        if v == value:
+            return k
+    return "unspecified"
+
+
+@dataclasses.dataclass
+class ModelInfo:
+    config_name: str
+    fingerprint: str
+    config: dict  # the package's config.json, parsed
+    config_json: str  # verbatim
+    image_size: int
+    resize_policy: str
+    camera_slots: List[str]
+    state_dim: int
+    max_instruction_bytes: int
+    action_horizon: int
+    action_dim: int
+    physical_dims: List[int]
+    dim_names: List[str]
+    flow_steps: int
+    residual_scale_epsilon: float
+    selection_margin: float
+    router_threshold: float
+
+    @classmethod
+    def from_proto(cls, m):
+        return cls(
+            config_name=m.config_name, fingerprint=m.fingerprint,
+            config=json.loads(m.config_json) if m.config_json else {},
+            config_json=m.config_json, image_size=m.image_size,
+            resize_policy=m.resize_policy,
+            camera_slots=[SLOT_NAMES.get(s, str(s)) for s in m.camera_slots],
+            state_dim=m.state_dim,
+            max_instruction_bytes=m.max_instruction_bytes,
+            action_horizon=m.action_horizon, action_dim=m.action_dim,
+            physical_dims=list(m.physical_dims), dim_names=list(m.dim_names),
+            flow_steps=m.flow_steps,
+            residual_scale_epsilon=m.residual_scale_epsilon,
+            selection_margin=m.selection_margin,
+            router_threshold=m.router_threshold)
+
+
+@dataclasses.dataclass
+class GcDiagnostics:
+    slot_valid: np.ndarray  # (300,) bool
+    confidence: np.ndarray  # (300,) float32
+    valid_slots: int
+    tokens: Optional[np.ndarray] = None  # (300,) int64, FULL only
+    # view name -> (10, 10) float32 change magnitude, FULL only
+    magnitude_maps: Dict[str, np.ndarray] = dataclasses.field(
+        default_factory=dict)
+
+    @classmethod
+    def from_proto(cls, g):
+        return cls(
+            slot_valid=np.array(g.slot_valid, dtype=bool),
+            confidence=np.array(g.confidence, dtype=np.float32),
+            valid_slots=g.valid_slots,
+            tokens=np.array(g.tokens, dtype=np.int64) if len(g.tokens) else
+            None,
+            magnitude_maps={SLOT_NAMES.get(m.slot, str(m.slot)):
+                            np.array(m.values, np.float32).reshape(10, 10)
+                            for m in g.magnitude_maps})
+
+
+@dataclasses.dataclass
+class GcrfDiagnostics:
+    router_probability: float
+    intervened: bool  # b_t after the request's GCRF mode
+    q_mu: float
+    q_zero: float
+    mu_selected: bool  # Q(c, mu) > Q(c, 0) + m
+    correction_inf_norm: float  # ||d_t||_inf <= epsilon
+    placement: str
+    mode: str
+
+    @classmethod
+    def from_proto(cls, g):
+        return cls(g.router_probability, g.intervened, g.q_mu, g.q_zero,
+                   g.mu_selected, g.correction_inf_norm,
+                   _name_of(PLACEMENTS, g.placement),
+                   _name_of(GCRF_MODES, g.mode))
+
+
+@dataclasses.dataclass
+class ServerTiming:
+    queue_us: int
+    preprocess_us: int
+    compute_us: int
+    total_us: int
+    batch_size: int
+
+    @classmethod
+    def from_proto(cls, t):
+        return cls(t.queue_us, t.preprocess_us, t.compute_us, t.total_us,
+                   t.batch_size)
+
+
+@dataclasses.dataclass
+class ActResult:
+    """One replan. `actions` is H_A x len(physical_dims) (the physical
+    columns, in dim_names order); `raw_actions` the H_A x action_dim
+    transport chunk (non-physical columns are 0)."""
+    episode_id: str
+    step: int
+    actions: np.ndarray
+    raw_actions: np.ndarray
+    physical_dims: List[int]
+    dim_names: List[str]
+    gc: Optional[GcDiagnostics]  # None at diagnostics="none"
+    gcrf: Optional[GcrfDiagnostics]
+    timing: ServerTiming
+    model_fingerprint: str
+    seed: int
+    next_state: bytes  # the opaque EpisodeState blob
+    latency_s: float = 0.0  # client-side, including retries
+    attempts: int = 1  # tries it took (> 1 after UNAVAILABLE/overload)
+
+    @classmethod
+    def from_proto(cls, r, latency_s=0.0, attempts=1):
+        a = r.actions
+        raw = np.array(a.values, dtype=np.float32).reshape(a.horizon,
+                                                           a.action_dim)
+        dims = list(a.physical_dims)
+        return cls(
+            episode_id=r.episode_id, step=r.step, actions=raw[:, dims].copy(),
+            raw_actions=raw, physical_dims=dims, dim_names=list(a.dim_names),
+            gc=GcDiagnostics.from_proto(r.gc) if r.HasField("gc") else None,
+            gcrf=GcrfDiagnostics.from_proto(r.gcrf) if r.HasField("gcrf")
+            else None,
+            timing=ServerTiming.from_proto(r.timing),
+            model_fingerprint=r.model_fingerprint, seed=r.seed,
+            next_state=r.next_state.blob, latency_s=latency_s,
+            attempts=attempts)

@@ -1,0 +1,292 @@
+"""ModelConfig: config.json of a GC-VLA package, as models/model_config.cc
+reads and writes it.
+
+`ModelConfig.from_json_dict` checks the same key sets, types and the ranges
+that matter for building the modules (the C++ loader stays the authority:
+`gcvla-model verify` runs every check). `to_json` writes the canonical text,
+byte-identical to the C++ `ModelConfig::ToJson()`.
+"""
+
+import dataclasses
+import json
+from typing import List
+
+import numpy as np
+
+from .canonical_json import dumps_indented, shortest_float32
+
+NUM_VIEWS = 3
+VIEW_NAMES = ("head", "wrist_left", "wrist_right")
+GC_GRID = 10
+GC_SLOTS_PER_VIEW = GC_GRID * GC_GRID
+GC_SLOTS = NUM_VIEWS * GC_SLOTS_PER_VIEW
+TEXT_BOS, TEXT_EOS, TEXT_PAD, TEXT_VOCAB = 256, 257, 258, 259
+
+# section -> allowed keys; None marks a top-level scalar.
+_SCHEMA = {
+    "name": None,
+    "format_version": None,
+    "state_dim": None,
+    "image": ("size", "patch_size", "resize_policy"),
+    "text": ("max_tokens",),
+    "vlm": ("hidden_dim", "num_heads", "mlp_dim", "backbone_layers",
+            "gc_layers"),
+    "gc": ("codebook_size", "codebook_dim"),
+    "reader": ("num_queries", "blocks"),
+    "action_expert": ("hidden_dim", "num_heads", "mlp_dim", "layers"),
+    "action": ("horizon", "dim", "physical_dims", "dim_names"),
+    "flow": ("num_steps",),
+    "gcrf": ("context_part_dim", "hidden_dim", "residual_scale_epsilon",
+             "selection_margin", "router_threshold"),
+    "normalization": ("state_mean", "state_std", "action_mean", "action_std"),
+}
+
+
+class ConfigError(ValueError):
+    """A config.json the C++ loader would refuse; the message names the
+    field, e.g. "config.json: vlm.num_heads=5 must divide vlm.hidden_dim=64"."""
+
+
+def _fail(what):
+    raise ConfigError("config.json: " + what)
+
+
+def _int(section, path, key, lo, hi):
+    value = section[key]
+    if isinstance(value, bool) or not isinstance(value, int):
+        _fail(f"{path}{key} must be an integer, got {json.dumps(value)}")
+    if not lo <= value <= hi:
+        _fail(f"{path}{key}={value} must be in [{lo}, {hi}]")
+    return value
+
+
+def _float(section, path, key):
+    value = section[key]
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        _fail(f"{path}{key} must be a finite 32-bit float, got "
+              f"{json.dumps(value)}")
+    f = np.float32(value)
+    if not np.isfinite(f):
+        _fail(f"{path}{key} must be a finite 32-bit float, got {value}")
+    return float(f)
+
+
+def _float_list(section, path, key, size, size_name, positive=False):
+    values = section[key]
+    if not isinstance(values, list):
+        _fail(f"{path}{key} must be an array")
+    out = [_float(dict(v=v), f"{path}{key}[{i}]", "v")
+           for i, v in enumerate(values)]
+    if len(out) != size:
+        _fail(f"{path}{key} has {len(out)} values, expected {size_name}={size}")
+    if positive and not all(v > 0 for v in out):
+        _fail(f"{path}{key} values must be > 0")
+    return out
+
+
+def _increasing(path, values, limit):
+    for i, v in enumerate(values):
+        if isinstance(v, bool) or not isinstance(v, int) or not 0 <= v < limit:
+            _fail(f"{path}[{i}]={v} must be in [0, {limit})")
+        if i and v <= values[i - 1]:
+            _fail(f"{path} must be strictly increasing")
+    return list(values)
+
+
+@dataclasses.dataclass
+class ModelConfig:
+    name: str
+    format_version: int
+    image_size: int
+    patch_size: int
+    resize_policy: str
+    max_text_tokens: int
+    state_dim: int
+    vlm_hidden_dim: int
+    vlm_num_heads: int
+    vlm_mlp_dim: int
+    backbone_layers: int
+    gc_layers: int
+    gc_codebook_size: int
+    gc_codebook_dim: int
+    reader_num_queries: int
+    reader_blocks: List[int]
+    action_hidden_dim: int
+    action_num_heads: int
+    action_mlp_dim: int
+    action_layers: int
+    action_horizon: int
+    action_dim: int
+    physical_dims: List[int]
+    dim_names: List[str]
+    flow_steps: int
+    gcrf_context_part_dim: int
+    gcrf_hidden_dim: int
+    residual_scale_epsilon: float  # float32 values held as doubles
+    selection_margin: float
+    router_threshold: float
+    state_mean: List[float]
+    state_std: List[float]
+    action_mean: List[float]
+    action_std: List[float]
+
+    @property
+    def num_patches_per_view(self):
+        return (self.image_size // self.patch_size) ** 2
+
+    @property
+    def gcrf_context_dim(self):
+        return 3 * self.gcrf_context_part_dim
+
+    # ---- parsing -------------------------------------------------------
+
+    @classmethod
+    def from_json_text(cls, text):
+        try:
+            data = json.loads(text)
+        except ValueError:
+            _fail("not valid JSON")
+        return cls.from_json_dict(data)
+
+    @classmethod
+    def from_json_dict(cls, d):
+        if not isinstance(d, dict):
+            _fail("must be a JSON object")
+        if d.get("format_version") != 1:
+            _fail(f"format_version={d.get('format_version')} is not "
+                  "supported (expected 1)")
+        for key, value in d.items():
+            if key not in _SCHEMA:
+                _fail(f"unknown key {key}")
+        for key, keys in _SCHEMA.items():
+            if key not in d:
+                _fail(f"{key} is missing")
+            if keys is None:
+                continue
+            if not isinstance(d[key], dict):
+                _fail(f"{key} must be an object")
+            for sub in d[key]:
+                if sub not in keys:
+                    _fail(f"unknown key {key}.{sub}")
+            for sub in keys:
+                if sub not in d[key]:
+                    _fail(f"{key}.{sub} is missing")
+        if not isinstance(d["name"], str) or not d["name"]:
+            _fail("name must be a non-empty string")
+        img, vlm, ae = d["image"], d["vlm"], d["action_expert"]
+        act, gcrf, norm = d["action"], d["gcrf"], d["normalization"]
+        c = dict(name=d["name"], format_version=1)
+        c["image_size"] = _int(img, "image.", "size", 8, 1024)
+        c["patch_size"] = _int(img, "image.", "patch_size", 2, 64)
+        if c["image_size"] % c["patch_size"]:
+            _fail(f"image.patch_size={c['patch_size']} must divide "
+                  f"image.size={c['image_size']}")
+        if img["resize_policy"] not in ("letterbox", "stretch"):
+            _fail(f"image.resize_policy={json.dumps(img['resize_policy'])} "
+                  "must be \"letterbox\" or \"stretch\"")
+        c["resize_policy"] = img["resize_policy"]
+        c["max_text_tokens"] = _int(d["text"], "text.", "max_tokens", 4, 4096)
+        c["state_dim"] = _int(d, "", "state_dim", 1, 256)
+        c["vlm_hidden_dim"] = _int(vlm, "vlm.", "hidden_dim", 8, 8192)
+        c["vlm_num_heads"] = _int(vlm, "vlm.", "num_heads", 1, 128)
+        if c["vlm_hidden_dim"] % c["vlm_num_heads"]:
+            _fail(f"vlm.num_heads={c['vlm_num_heads']} must divide "
+                  f"vlm.hidden_dim={c['vlm_hidden_dim']}")
+        c["vlm_mlp_dim"] = _int(vlm, "vlm.", "mlp_dim", 8, 32768)
+        c["backbone_layers"] = _int(vlm, "vlm.", "backbone_layers", 1, 128)
+        c["gc_layers"] = _int(vlm, "vlm.", "gc_layers", 0, 128)
+        c["gc_codebook_size"] = _int(d["gc"], "gc.", "codebook_size", 2, 65536)
+        c["gc_codebook_dim"] = _int(d["gc"], "gc.", "codebook_dim", 0, 4096)
+        c["action_hidden_dim"] = _int(ae, "action_expert.", "hidden_dim", 8,
+                                      8192)
+        c["action_num_heads"] = _int(ae, "action_expert.", "num_heads", 1, 128)
+        if c["action_hidden_dim"] % c["action_num_heads"]:
+            _fail(f"action_expert.num_heads={c['action_num_heads']} must "
+                  f"divide action_expert.hidden_dim={c['action_hidden_dim']}")
+        c["action_mlp_dim"] = _int(ae, "action_expert.", "mlp_dim", 8, 32768)
+        c["action_layers"] = _int(ae, "action_expert.", "layers", 1, 128)
+        c["reader_num_queries"] = _int(d["reader"], "reader.", "num_queries",
+                                       1, 256)
+        c["reader_blocks"] = _increasing("reader.blocks", d["reader"]["blocks"],
+                                         c["action_layers"])
+        c["action_horizon"] = _int(act, "action.", "horizon", 1, 256)
+        c["action_dim"] = _int(act, "action.", "dim", 1, 256)
+        if not act["physical_dims"]:
+            _fail("action.physical_dims must not be empty")
+        c["physical_dims"] = _increasing("action.physical_dims",
+                                         act["physical_dims"], c["action_dim"])
+        names = act["dim_names"]
+        if (len(names) != len(c["physical_dims"]) or
+                not all(isinstance(n, str) and n for n in names) or
+                len(set(names)) != len(names)):
+            _fail("action.dim_names must be distinct non-empty names, one per "
+                  "action.physical_dims entry")
+        c["dim_names"] = list(names)
+        c["flow_steps"] = _int(d["flow"], "flow.", "num_steps", 1, 1000)
+        c["gcrf_context_part_dim"] = _int(gcrf, "gcrf.", "context_part_dim", 1,
+                                          4096)
+        c["gcrf_hidden_dim"] = _int(gcrf, "gcrf.", "hidden_dim", 8, 8192)
+        c["residual_scale_epsilon"] = _float(gcrf, "gcrf.",
+                                             "residual_scale_epsilon")
+        if not 0 < c["residual_scale_epsilon"] <= 10:
+            _fail("gcrf.residual_scale_epsilon must be in (0, 10]")
+        c["selection_margin"] = _float(gcrf, "gcrf.", "selection_margin")
+        if not -100 <= c["selection_margin"] <= 100:
+            _fail("gcrf.selection_margin must be in [-100, 100]")
+        c["router_threshold"] = _float(gcrf, "gcrf.", "router_threshold")
+        if not 0 <= c["router_threshold"] <= 1:
+            _fail("gcrf.router_threshold must be in [0, 1]")
+        sd, ad = c["state_dim"], c["action_dim"]
+        n = "normalization."
+        c["state_mean"] = _float_list(norm, n, "state_mean", sd, "state_dim")
+        c["state_std"] = _float_list(norm, n, "state_std", sd, "state_dim",
+                                     True)
+        c["action_mean"] = _float_list(norm, n, "action_mean", ad,
+                                       "action.dim")
+        c["action_std"] = _float_list(norm, n, "action_std", ad, "action.dim",
+                                      True)
+        return cls(**c)
+
+    # ---- writing -------------------------------------------------------
+
+    def to_json_dict(self):
+        f = shortest_float32
+        return {
+            "name": self.name,
+            "format_version": self.format_version,
+            "image": {"size": self.image_size, "patch_size": self.patch_size,
+                      "resize_policy": self.resize_policy},
+            "text": {"max_tokens": self.max_text_tokens},
+            "state_dim": self.state_dim,
+            "vlm": {"hidden_dim": self.vlm_hidden_dim,
+                    "num_heads": self.vlm_num_heads,
+                    "mlp_dim": self.vlm_mlp_dim,
+                    "backbone_layers": self.backbone_layers,
+                    "gc_layers": self.gc_layers},
+            "gc": {"codebook_size": self.gc_codebook_size,
+                   "codebook_dim": self.gc_codebook_dim},
+            "reader": {"num_queries": self.reader_num_queries,
+                       "blocks": list(self.reader_blocks)},
+            "action_expert": {"hidden_dim": self.action_hidden_dim,
+                              "num_heads": self.action_num_heads,
+                              "mlp_dim": self.action_mlp_dim,
+                              "layers": self.action_layers},
+            "action": {"horizon": self.action_horizon, "dim": self.action_dim,
+                       "physical_dims": list(self.physical_dims),
+                       "dim_names": list(self.dim_names)},
+            "flow": {"num_steps": self.flow_steps},
+            "gcrf": {"context_part_dim": self.gcrf_context_part_dim,
+                     "hidden_dim": self.gcrf_hidden_dim,
+                     "residual_scale_epsilon": f(self.residual_scale_epsilon),
+                     "selection_margin": f(self.selection_margin),
+                     "router_threshold": f(self.router_threshold)},
+            "normalization": {
+                "state_mean": [f(v) for v in self.state_mean],
+                "state_std": [f(v) for v in self.state_std],
+                "action_mean": [f(v) for v in self.action_mean],
+                "action_std": [f(v) for v in self.action_std]},
+        }
+
+    def to_json(self):
+        """Canonical config.json text (== C++ ModelConfig::ToJson())."""
+        return dumps_indented(self.to_json_dict(), 2) + "\n"

@@ -1,0 +1,476 @@
+"""GC-VLA + GCRF in PyTorch: the reference for the libtorch modules in
+models/ (vlm, gc_head, geometry_reader, action_expert, gcrf, gcvla_policy).
+
+Module attribute names are chosen so that `state_dict()` keys are exactly
+the package's tensor names (`vlm.blocks.0.attn.q_proj.weight`, ...). The
+normalization stats and the physical-dim mask come from config.json, not
+the weights: they are non-persistent buffers, so they stay out of the state
+dict just as they stay out of the package.
+
+The arithmetic follows the C++ op for op (same operand order, the same
+scalar-vs-tensor forms), so that on the same libtorch the two agree to the
+last bit; tests/python/test_parity.py checks it (models/python/README.md).
+"""
+
+import math
+
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from .config import GC_SLOTS, GC_SLOTS_PER_VIEW, NUM_VIEWS, TEXT_PAD, \
+    TEXT_VOCAB
+
+# act_types.h enum values (the order of the C++ enum classes).
+GCRF_ROUTER, GCRF_OFF, GCRF_FORCED_ON = 0, 1, 2
+PLACEMENT_ALL_STEPS, PLACEMENT_TERMINAL_IMPULSE, \
+    PLACEMENT_FIRST_STEP_IMPULSE = 0, 1, 2
+READER_FULL, READER_REMOVED, READER_HEAD_SLOTS_ONLY, \
+    READER_WRIST_SLOTS_ONLY = 0, 1, 2, 3
+
+_MIN_PERIOD = 4e-3
+_MAX_PERIOD = 4.0
+
+
+def _layer_norm(dim):
+    return nn.LayerNorm(dim, eps=1e-5, elementwise_affine=True)
+
+
+class Attention(nn.Module):
+    """Multi-head attention with separate q/k/v/out projections; keys and
+    values of a fixed context can be projected once (`project_kv`)."""
+
+    def __init__(self, query_dim, context_dim, num_heads):
+        super().__init__()
+        if query_dim % num_heads:
+            raise ValueError(f"query_dim {query_dim} not divisible by "
+                             f"num_heads {num_heads}")
+        self.num_heads = num_heads
+        self.head_dim = query_dim // num_heads
+        self.q_proj = nn.Linear(query_dim, query_dim)
+        self.k_proj = nn.Linear(context_dim, query_dim)
+        self.v_proj = nn.Linear(context_dim, query_dim)
+        self.out_proj = nn.Linear(query_dim, query_dim)
+
+    def _split_heads(self, t):  # (B, S, H*Dh) -> (B, H, S, Dh)
+        return t.view(t.size(0), t.size(1), self.num_heads,
+                      self.head_dim).transpose(1, 2)
+
+    def project_kv(self, context):
+        return (self._split_heads(self.k_proj(context)),
+                self._split_heads(self.v_proj(context)))
+
+    def attend(self, x, kv, key_mask=None):
+        """key_mask: (B, S) bool, True = may attend; None = no mask."""
+        key, value = kv
+        q = self._split_heads(self.q_proj(x))
+        scores = torch.matmul(q, key.transpose(-2, -1)) / math.sqrt(
+            float(self.head_dim))
+        if key_mask is not None:
+            scores = scores.masked_fill(
+                key_mask.logical_not().unsqueeze(1).unsqueeze(1),
+                float("-inf"))
+        attended = torch.matmul(scores.softmax(-1), value)
+        merged = attended.transpose(1, 2).reshape(x.size(0), x.size(1), -1)
+        return self.out_proj(merged)
+
+    def forward(self, x, context, key_mask=None):
+        return self.attend(x, self.project_kv(context), key_mask)
+
+
+class Mlp(nn.Module):
+    """fc1 -> GELU (exact erf form) -> fc2."""
+
+    def __init__(self, dim, hidden_dim, out_dim):
+        super().__init__()
+        self.fc1 = nn.Linear(dim, hidden_dim)
+        self.fc2 = nn.Linear(hidden_dim, out_dim)
+
+    def forward(self, x):
+        return self.fc2(F.gelu(self.fc1(x)))
+
+
+class TransformerBlock(nn.Module):
+    """Pre-LN: x += attn(ln1(x)) under the key mask; x += mlp(ln2(x))."""
+
+    def __init__(self, dim, num_heads, mlp_dim):
+        super().__init__()
+        self.ln1 = _layer_norm(dim)
+        self.attn = Attention(dim, dim, num_heads)
+        self.ln2 = _layer_norm(dim)
+        self.mlp = Mlp(dim, mlp_dim, dim)
+
+    def forward(self, x, key_mask):
+        normed = self.ln1(x)
+        x = x + self.attn(normed, normed, key_mask)
+        return x + self.mlp(self.ln2(x))
+
+
+class Vlm(nn.Module):
+    """F_Theta: text, state token, patches of each view, 300 GC queries."""
+
+    def __init__(self, c):
+        super().__init__()
+        d, p = c.vlm_hidden_dim, c.patch_size
+        self.c = c
+        self.text_embed = nn.Embedding(TEXT_VOCAB, d)
+        self.text_pos = nn.Parameter(torch.zeros(c.max_text_tokens, d))
+        self.state_proj = nn.Linear(c.state_dim, d)
+        self.patch_embed = nn.Conv2d(3, d, p, stride=p)
+        self.patch_pos = nn.Parameter(torch.zeros(c.num_patches_per_view, d))
+        self.view_embed = nn.Parameter(torch.zeros(NUM_VIEWS, d))
+        self.gc_queries = nn.Parameter(torch.zeros(GC_SLOTS, d))
+        self.blocks = nn.ModuleList(
+            TransformerBlock(d, c.vlm_num_heads, c.vlm_mlp_dim)
+            for _ in range(c.backbone_layers))
+        self.gc_blocks = nn.ModuleList(
+            TransformerBlock(d, c.vlm_num_heads, c.vlm_mlp_dim)
+            for _ in range(c.gc_layers))
+        self.final_norm = _layer_norm(d)
+
+    def _embed_patches(self, images):
+        b, s = images.size(0), images.size(3)
+        x = self.patch_embed(images.reshape(b * NUM_VIEWS, 3, s, s))
+        x = x.flatten(2).transpose(1, 2)
+        x = x.reshape(b, NUM_VIEWS, x.size(1), x.size(2))
+        return x + self.patch_pos + self.view_embed.unsqueeze(1)
+
+    def forward(self, images, view_present, text_tokens, state):
+        """Returns (hidden, key_mask, gc_hidden, gc_valid)."""
+        b, d = images.size(0), self.c.vlm_hidden_dim
+        patches = self.c.num_patches_per_view
+        text = self.text_embed(text_tokens) + self.text_pos
+        state_token = self.state_proj(state).unsqueeze(1)
+        patch_tokens = self._embed_patches(images).reshape(
+            b, NUM_VIEWS * patches, d)
+        gc_tokens = (self.gc_queries.view(NUM_VIEWS, GC_SLOTS_PER_VIEW, d) +
+                     self.view_embed.unsqueeze(1)).reshape(
+                         1, GC_SLOTS, d).expand(b, GC_SLOTS, d)
+        x = torch.cat([text, state_token, patch_tokens, gc_tokens], 1)
+
+        text_mask = text_tokens.ne(TEXT_PAD)
+        state_mask = torch.ones(b, 1, dtype=view_present.dtype)
+        patch_mask = view_present.unsqueeze(2).expand(
+            b, NUM_VIEWS, patches).reshape(b, NUM_VIEWS * patches)
+        gc_valid = view_present.unsqueeze(2).expand(
+            b, NUM_VIEWS, GC_SLOTS_PER_VIEW).reshape(b, GC_SLOTS)
+        key_mask = torch.cat([text_mask, state_mask, patch_mask, gc_valid], 1)
+        for block in self.blocks:
+            x = block(x, key_mask)
+        for block in self.gc_blocks:
+            x = block(x, key_mask)
+        x = self.final_norm(x)
+        return x, key_mask, x.narrow(1, x.size(1) - GC_SLOTS, GC_SLOTS), \
+            gc_valid
+
+
+class GcHead(nn.Module):
+    """g_GC: tokens = argmax, confidence = max softmax prob, and with a
+    codebook the magnitude ||sum_k p_k codebook_k||."""
+
+    def __init__(self, c):
+        super().__init__()
+        self.proj = nn.Linear(c.vlm_hidden_dim, c.gc_codebook_size)
+        if c.gc_codebook_dim > 0:
+            self.codebook = nn.Parameter(
+                torch.zeros(c.gc_codebook_size, c.gc_codebook_dim))
+        else:
+            self.codebook = None
+
+    def forward(self, gc_hidden):
+        probs = self.proj(gc_hidden).softmax(-1)
+        confidence, tokens = probs.max(-1)
+        magnitude = None
+        if self.codebook is not None:
+            magnitude = torch.matmul(probs, self.codebook).norm(2, -1)
+        return tokens, confidence, magnitude
+
+
+class ReaderBlock(nn.Module):
+    def __init__(self, c):
+        super().__init__()
+        self.norm = _layer_norm(c.action_hidden_dim)
+        self.attn = Attention(c.action_hidden_dim, c.vlm_hidden_dim,
+                              c.action_num_heads)
+
+
+class GeometryReader(nn.Module):
+    """Learned queries pool the masked GC states once per request; reader
+    blocks add gate * cross-attention(h^A, pooled) in the listed
+    ActionExpert blocks."""
+
+    def __init__(self, c):
+        super().__init__()
+        d = c.vlm_hidden_dim
+        self.queries = nn.Parameter(torch.zeros(c.reader_num_queries, d))
+        self.pool = Attention(d, d, c.vlm_num_heads)
+        self.blocks = nn.ModuleList(ReaderBlock(c) for _ in c.reader_blocks)
+
+    def prepare(self, gc_hidden, slot_mask, enabled):
+        """Returns (block_kv list, gate (B, 1, 1))."""
+        b = gc_hidden.size(0)
+        has_slot = slot_mask.any(1)
+        safe_mask = torch.where(has_slot.unsqueeze(1), slot_mask,
+                                torch.ones_like(slot_mask))
+        pooled = self.pool(
+            self.queries.unsqueeze(0).expand(b, self.queries.size(0),
+                                             self.queries.size(1)),
+            gc_hidden, safe_mask)
+        block_kv = [block.attn.project_kv(pooled) for block in self.blocks]
+        gate = enabled.logical_and(has_slot).to(gc_hidden.dtype).view(b, 1, 1)
+        return block_kv, gate
+
+    def update(self, index, h, prefix):
+        block_kv, gate = prefix
+        block = self.blocks[index]
+        return gate * block.attn.attend(block.norm(h), block_kv[index], None)
+
+
+class ActionBlock(nn.Module):
+    def __init__(self, c):
+        super().__init__()
+        d = c.action_hidden_dim
+        self.ln1 = _layer_norm(d)
+        self.self_attn = Attention(d, d, c.action_num_heads)
+        self.ln2 = _layer_norm(d)
+        self.cross_attn = Attention(d, c.vlm_hidden_dim, c.action_num_heads)
+        self.ln3 = _layer_norm(d)
+        self.mlp = Mlp(d, c.action_mlp_dim, d)
+
+
+class ActionExpert(nn.Module):
+    """A_Psi: the flow-velocity transformer over the H_A action tokens."""
+
+    def __init__(self, c):
+        super().__init__()
+        d = c.action_hidden_dim
+        self.hidden_dim = d
+        self.in_proj = nn.Linear(c.action_dim, d)
+        self.pos_embed = nn.Parameter(torch.zeros(c.action_horizon, d))
+        self.time_mlp = Mlp(d, d, d)
+        self.state_proj = nn.Linear(c.state_dim, d)
+        self.blocks = nn.ModuleList(ActionBlock(c)
+                                    for _ in range(c.action_layers))
+        self.final_norm = _layer_norm(d)
+        self.out_proj = nn.Linear(d, c.action_dim)
+        self.reader_index = [-1] * c.action_layers
+        for i, block in enumerate(c.reader_blocks):
+            self.reader_index[block] = i
+
+    def time_embedding(self, tau, like):
+        half = self.hidden_dim // 2
+        fraction = torch.arange(half, dtype=like.dtype) / float(
+            max(half - 1, 1))
+        period = _MIN_PERIOD * torch.pow(_MAX_PERIOD / _MIN_PERIOD, fraction)
+        # The C++ `double / Tensor` fills a tensor with the scalar and
+        # divides; Python's `scalar / tensor` multiplies by a reciprocal
+        # instead, which can differ in the last bit. Use the C++ form.
+        angle = torch.full_like(period, 2.0 * math.pi * tau).div_(period)
+        emb = torch.cat([angle.sin(), angle.cos()])
+        if emb.size(0) < self.hidden_dim:  # odd width: pad one zero
+            emb = torch.cat([emb, torch.zeros(1, dtype=like.dtype)])
+        return emb
+
+    def prepare(self, vlm_hidden, key_mask, state, reader_prefix):
+        cross_kv = [block.cross_attn.project_kv(vlm_hidden)
+                    for block in self.blocks]
+        return cross_kv, key_mask, self.state_proj(state).unsqueeze(1), \
+            reader_prefix
+
+    def velocity(self, x, tau, prefix, reader):
+        cross_kv, key_mask, state_condition, reader_prefix = prefix
+        time = self.time_mlp(self.time_embedding(tau, x))
+        h = self.in_proj(x) + self.pos_embed + time + state_condition
+        for b, block in enumerate(self.blocks):
+            normed = block.ln1(h)
+            h = h + block.self_attn(normed, normed, None)
+            h = h + block.cross_attn.attend(block.ln2(h), cross_kv[b],
+                                            key_mask)
+            if self.reader_index[b] >= 0:
+                h = h + reader.update(self.reader_index[b], h, reader_prefix)
+            h = h + block.mlp(block.ln3(h))
+        return self.out_proj(self.final_norm(h))
+
+
+class Gcrf(nn.Module):
+    """The frozen GCRF stage: context, router, residual, value, selection,
+    bounded correction and the next replan's h_flow."""
+
+    def __init__(self, c):
+        super().__init__()
+        part, hidden = c.gcrf_context_part_dim, c.gcrf_hidden_dim
+        context = c.gcrf_context_dim
+        latent = c.action_horizon * c.action_dim
+        self.c = c
+        self.base_proj = nn.Linear(c.action_dim, part)
+        self.gc_proj = nn.Linear(c.vlm_hidden_dim, part)
+        self.flow_proj = nn.Linear(2 * c.action_dim, part)
+        self.router = Mlp(context, hidden, 1)
+        self.residual = Mlp(context, hidden, latent)
+        self.value = Mlp(context + latent, hidden, 1)
+        mask = torch.zeros(c.action_dim)
+        mask[list(c.physical_dims)] = 1.0
+        # From config.json, not the weights: not part of the state dict.
+        self.register_buffer("physical_mask", mask, persistent=False)
+
+    def context(self, base_velocity, gc_hidden, gc_valid, h_flow):
+        v_base_bar = (base_velocity * self.physical_mask).mean(1)
+        valid = gc_valid.to(gc_hidden.dtype).unsqueeze(2)
+        pooled_gc = (gc_hidden * valid).sum(1) / valid.sum(1).clamp_min(1.0)
+        return torch.cat([self.base_proj(v_base_bar), self.gc_proj(pooled_gc),
+                          h_flow], 1)
+
+    def _value(self, context, z):
+        return self.value(torch.cat([context, z], 1)).squeeze(1)
+
+    def decide(self, context):
+        c = self.c
+        out = {}
+        out["router_probability"] = self.router(context).squeeze(1).sigmoid()
+        out["router_decision"] = out["router_probability"].ge(
+            c.router_threshold)
+        mu = self.residual(context)
+        out["q_mu"] = self._value(context, mu)
+        out["q_zero"] = self._value(context, torch.zeros_like(mu))
+        out["mu_selected"] = out["q_mu"].gt(out["q_zero"] +
+                                            c.selection_margin)
+        z = torch.where(out["mu_selected"].unsqueeze(1), mu,
+                        torch.zeros_like(mu))
+        out["correction"] = (c.residual_scale_epsilon * z.tanh()).view(
+            -1, c.action_horizon, c.action_dim) * self.physical_mask
+        return out
+
+    def next_flow_history(self, final_x, applied_correction):
+        return self.flow_proj(torch.cat(
+            [(final_x * self.physical_mask).mean(1),
+             applied_correction.mean(1)], 1))
+
+
+class GcvlaPolicy(nn.Module):
+    """The whole network; `act(batch)` is one replan per row.
+
+    batch: dict with images (B, 3, 3, S, S) float in [-1, 1], view_present
+    (B, 3) bool, text_tokens (B, T) int64, state (B, state_dim) raw, h_flow
+    (B, part), noise (B, H_A, A), gcrf_mode/placement/reader_mode (B) int64
+    holding the act_types.h enum values (see inputs.build_batch)."""
+
+    def __init__(self, config):
+        super().__init__()
+        c = config
+        self.config = c
+        self.vlm = Vlm(c)
+        self.gc_head = GcHead(c)
+        self.reader = GeometryReader(c)
+        self.action_expert = ActionExpert(c)
+        self.gcrf = Gcrf(c)
+        for name in ("state_mean", "state_std", "action_mean", "action_std"):
+            self.register_buffer(
+                name, torch.tensor(getattr(c, name), dtype=torch.float32),
+                persistent=False)
+
+    # ---- weights -------------------------------------------------------
+
+    def expected_tensors(self):
+        """name -> shape, sorted by name (the package's tensor list)."""
+        return {k: tuple(v.shape) for k, v in sorted(
+            self.state_dict().items())}
+
+    def load_package_tensors(self, tensors):
+        """Checks names, dtype (F32), shapes and finiteness like the C++
+        loader (first problem wins), then copies the values in."""
+        expected = self.expected_tensors()
+        for name in expected:
+            if name not in tensors:
+                raise ValueError(f"missing tensor '{name}'")
+        for name in tensors:
+            if name not in expected:
+                raise ValueError(f"unexpected tensor '{name}'")
+        for name, shape in expected.items():
+            array = tensors[name]
+            if array.dtype != "float32":
+                raise ValueError(f"tensor '{name}' has dtype {array.dtype}, "
+                                 "expected F32")
+            if tuple(array.shape) != shape:
+                raise ValueError(f"tensor '{name}' has shape "
+                                 f"{list(array.shape)}, expected {list(shape)}")
+        state = {}
+        for name in expected:
+            t = torch.from_numpy(tensors[name].copy())
+            if not torch.isfinite(t).all():
+                raise ValueError(f"tensor '{name}' has a non-finite value")
+            state[name] = t
+        self.load_state_dict(state, strict=True)
+
+    # ---- the replan ----------------------------------------------------
+
+    def _reader_slot_mask(self, gc_valid, reader_mode):
+        is_head = (torch.arange(GC_SLOTS) < GC_SLOTS_PER_VIEW).unsqueeze(0)
+        head_only = reader_mode.eq(READER_HEAD_SLOTS_ONLY).unsqueeze(1)
+        wrist_only = reader_mode.eq(READER_WRIST_SLOTS_ONLY).unsqueeze(1)
+        allowed = torch.where(head_only, is_head, torch.where(
+            wrist_only, is_head.logical_not(), torch.ones_like(is_head)))
+        return gc_valid.logical_and(allowed)
+
+    def encode_prefix(self, batch):
+        state = (batch["state"] - self.state_mean) / self.state_std
+        hidden, key_mask, gc_hidden, gc_valid = self.vlm(
+            batch["images"], batch["view_present"], batch["text_tokens"],
+            state)
+        reader_enabled = batch["reader_mode"].eq(READER_REMOVED).logical_not()
+        reader_prefix = self.reader.prepare(
+            gc_hidden, self._reader_slot_mask(gc_valid, batch["reader_mode"]),
+            reader_enabled)
+        action_prefix = self.action_expert.prepare(hidden, key_mask, state,
+                                                   reader_prefix)
+        return gc_hidden, gc_valid, action_prefix
+
+    def _velocity(self, x, step, action_prefix):
+        tau = float(step) / self.config.flow_steps
+        return self.action_expert.velocity(x, tau, action_prefix, self.reader)
+
+    @torch.inference_mode()
+    def act(self, batch):
+        """Returns a dict of tensors: action_chunk, final_x, gc_tokens,
+        gc_confidence, gc_magnitude, gc_valid, router_probability,
+        router_decision, q_mu, q_zero, mu_selected, correction, applied,
+        correction_inf_norm, next_h_flow."""
+        c = self.config
+        gc_hidden, gc_valid, prefix = self.encode_prefix(batch)
+        out = {}
+        out["gc_tokens"], out["gc_confidence"], out["gc_magnitude"] = \
+            self.gc_head(gc_hidden)
+        out["gc_valid"] = gc_valid
+
+        x = batch["noise"]
+        velocity = self._velocity(x, 0, prefix)
+        out.update(self.gcrf.decide(self.gcrf.context(
+            velocity, gc_hidden, gc_valid, batch["h_flow"])))
+        mode = batch["gcrf_mode"]
+        out["applied"] = torch.where(mode.eq(GCRF_ROUTER),
+                                     out["router_decision"],
+                                     mode.eq(GCRF_FORCED_ON))
+
+        def per_row(placement):
+            return batch["placement"].eq(placement).to(x.dtype).view(-1, 1, 1)
+
+        applied_correction = out["correction"] * out["applied"].to(
+            x.dtype).view(-1, 1, 1)
+        delta_tau = 1.0 / c.flow_steps
+        all_steps = per_row(PLACEMENT_ALL_STEPS)
+        first_step = per_row(PLACEMENT_FIRST_STEP_IMPULSE)
+        terminal = per_row(PLACEMENT_TERMINAL_IMPULSE)
+        for k in range(c.flow_steps):
+            if k > 0:
+                velocity = self._velocity(x, k, prefix)
+            weight = (delta_tau * all_steps + first_step if k == 0
+                      else delta_tau * all_steps)
+            x = x + delta_tau * velocity + weight * applied_correction
+        x = x + terminal * applied_correction
+
+        out["final_x"] = x
+        out["action_chunk"] = (x * self.action_std + self.action_mean) * \
+            self.gcrf.physical_mask
+        out["next_h_flow"] = self.gcrf.next_flow_history(x,
+                                                         applied_correction)
+        out["correction_inf_norm"] = out["correction"].abs().flatten(1).amax(1)
+        return out

@@ -1,0 +1,213 @@
+#include "server/metrics/server_metrics.h"
+
+#include <optional>
+
+#include "absl/time/clock.h"
+#include "absl/time/time.h"
+
+namespace gcvla {
+namespace {
+
+using metrics::Counter;
+using metrics::Gauge;
+using metrics::Histogram;
+using metrics::Registry;
+
+// Taken during static initialization, i.e. as the process starts.
+const absl::Time kProcessStart = absl::Now();
+
+constexpr const char* kGrpcCodeNames[kNumGrpcCodes] = {
+    "OK",
+    "CANCELLED",
+    "UNKNOWN",
+    "INVALID_ARGUMENT",
+    "DEADLINE_EXCEEDED",
+    "NOT_FOUND",
+    "ALREADY_EXISTS",
+    "PERMISSION_DENIED",
+    "RESOURCE_EXHAUSTED",
+    "FAILED_PRECONDITION",
+    "ABORTED",
+    "OUT_OF_RANGE",
+    "UNIMPLEMENTED",
+    "INTERNAL",
+    "UNAVAILABLE",
+    "DATA_LOSS",
+    "UNAUTHENTICATED",
+};
+
+std::optional<RejectReason> ReasonFor(int grpc_code) {
+  switch (grpc_code) {
+    case 8:  // RESOURCE_EXHAUSTED
+      return RejectReason::kOverload;
+    case 4:  // DEADLINE_EXCEEDED
+      return RejectReason::kDeadline;
+    case 3:  // INVALID_ARGUMENT
+    case 9:  // FAILED_PRECONDITION
+      return RejectReason::kInvalid;
+    case 14:  // UNAVAILABLE
+      return RejectReason::kDraining;
+    case 1:  // CANCELLED
+      return RejectReason::kCancelled;
+    default:
+      return std::nullopt;
+  }
+}
+
+Histogram& SingleHistogram(Registry* r, const std::string& name,
+                           const std::string& help,
+                           const std::vector<double>& bounds) {
+  return r->AddHistogram(name, help).Add({}, bounds);
+}
+
+Gauge& SingleGauge(Registry* r, const std::string& name,
+                   const std::string& help) {
+  return r->AddGauge(name, help).Add({});
+}
+
+Counter& SingleCounter(Registry* r, const std::string& name,
+                       const std::string& help) {
+  return r->AddCounter(name, help).Add({});
+}
+
+}  // namespace
+
+const char* RpcName(Rpc rpc) {
+  switch (rpc) {
+    case Rpc::kAct:
+      return "Act";
+    case Rpc::kStreamActions:
+      return "StreamActions";
+    case Rpc::kGetModelInfo:
+      return "GetModelInfo";
+  }
+  return "unknown";
+}
+
+const char* GrpcCodeName(int code) {
+  return code >= 0 && code < kNumGrpcCodes ? kGrpcCodeNames[code] : "UNKNOWN";
+}
+
+const char* RejectReasonName(RejectReason reason) {
+  static constexpr const char* kNames[kNumRejectReasons] = {
+      "overload", "deadline", "invalid", "draining", "cancelled"};
+  return kNames[static_cast<int>(reason)];
+}
+
+const std::vector<double>& LatencyBucketsSeconds() {
+  static const std::vector<double> kBounds = {
+      0.0001, 0.00025, 0.0005, 0.001, 0.0025, 0.005, 0.01, 0.025,
+      0.05,   0.1,     0.25,   0.5,   1,      2.5,   5,    10};
+  return kBounds;
+}
+
+const std::vector<double>& BatchSizeBuckets() {
+  static const std::vector<double> kBounds = {1, 2, 4, 8, 16, 32, 64, 128};
+  return kBounds;
+}
+
+const std::vector<double>& ValidSlotBuckets() {
+  static const std::vector<double> kBounds = {0, 100, 200, 300};
+  return kBounds;
+}
+
+const std::vector<double>& CorrectionInfNormBuckets() {
+  static const std::vector<double> kBounds = {0,   0.005, 0.01, 0.025, 0.05,
+                                              0.1, 0.15,  0.2,  0.5,   1};
+  return kBounds;
+}
+
+ServerMetrics::ServerMetrics(Registry* r, const Info& info)
+    : queue_wait_seconds(SingleHistogram(
+          r, "gcvla_queue_wait_seconds",
+          "Time a computed request waited in the batch queue (enqueue to "
+          "batch start).",
+          LatencyBucketsSeconds())),
+      preprocess_seconds(SingleHistogram(
+          r, "gcvla_preprocess_seconds",
+          "Time to validate and decode one request (images decoded, resized).",
+          LatencyBucketsSeconds())),
+      compute_seconds(SingleHistogram(
+          r, "gcvla_compute_seconds",
+          "Time of one model batch (PolicyModel::Act), per batch.",
+          LatencyBucketsSeconds())),
+      batch_size(SingleHistogram(r, "gcvla_batch_size",
+                                 "Requests per model batch.",
+                                 BatchSizeBuckets())),
+      queue_depth(SingleGauge(r, "gcvla_queue_depth",
+                              "Requests queued and not yet in a batch.")),
+      in_flight_requests(SingleGauge(
+          r, "gcvla_in_flight_requests",
+          "Act requests and stream messages received and not yet answered.")),
+      gcrf_interventions_total(SingleCounter(
+          r, "gcvla_gcrf_interventions_total",
+          "Computed requests whose GCRF router decision b_t was 1.")),
+      gcrf_selections_total(SingleCounter(
+          r, "gcvla_gcrf_selections_total",
+          "Computed requests whose value head kept the residual mu "
+          "(Q(c, mu) > Q(c, 0) + m).")),
+      gcrf_correction_inf_norm(SingleHistogram(
+          r, "gcvla_gcrf_correction_inf_norm",
+          "Infinity norm of the selected GCRF correction d_t, per computed "
+          "request (bounded by epsilon).",
+          CorrectionInfNormBuckets())),
+      gc_valid_slots(
+          SingleHistogram(r, "gcvla_gc_valid_slots",
+                          "Valid GC slots (of 300) per computed request.",
+                          ValidSlotBuckets())) {
+  RegisterRequestSeries(r);
+  RegisterInfoSeries(r, info);
+}
+
+void ServerMetrics::RegisterRequestSeries(Registry* r) {
+  auto& requests = r->AddCounter(
+      "gcvla_requests_total",
+      "Finished requests (StreamActions: per message), by RPC and gRPC code.",
+      {"rpc", "code"});
+  auto& latency = r->AddHistogram(
+      "gcvla_request_latency_seconds",
+      "Time from receiving a request (or stream message) to its answer.",
+      {"rpc"});
+  for (int rpc = 0; rpc < kNumRpcs; ++rpc) {
+    const char* name = RpcName(static_cast<Rpc>(rpc));
+    for (int code = 0; code < kNumGrpcCodes; ++code) {
+      requests_total[rpc][code] = &requests.Add({name, GrpcCodeName(code)});
+    }
+    request_latency_seconds[rpc] =
+        &latency.Add({name}, LatencyBucketsSeconds());
+  }
+  auto& rejected = r->AddCounter(
+      "gcvla_rejected_requests_total",
+      "Requests answered without a result, by reason.", {"reason"});
+  for (int i = 0; i < kNumRejectReasons; ++i) {
+    rejected_requests_total[i] =
+        &rejected.Add({RejectReasonName(static_cast<RejectReason>(i))});
+  }
+}
+
+void ServerMetrics::RegisterInfoSeries(Registry* r, const Info& info) {
+  r->AddGauge("gcvla_model_info", "The served model; always 1.",
+              {"fingerprint", "config_name"})
+      .Add({info.model_fingerprint, info.model_config_name})
+      .Set(1);
+  r->AddGauge("gcvla_build_info", "The gcvla-serve build; always 1.",
+              {"version"})
+      .Add({info.version})
+      .Set(1);
+  SingleGauge(r, "gcvla_process_start_time_seconds",
+              "Start time of the process since the Unix epoch, in seconds.")
+      .Set(absl::ToDoubleSeconds(kProcessStart - absl::UnixEpoch()));
+}
+
+void ServerMetrics::RecordRequest(Rpc rpc, int grpc_code,
+                                  double latency_seconds) {
+  const int r = static_cast<int>(rpc);
+  const int code = grpc_code >= 0 && grpc_code < kNumGrpcCodes ? grpc_code : 2;
+  requests_total[r][code]->Increment();
+  request_latency_seconds[r]->Observe(latency_seconds);
+  if (std::optional<RejectReason> reason = ReasonFor(code)) {
+    rejected_requests_total[static_cast<int>(*reason)]->Increment();
+  }
+}
+
+}  // namespace gcvla

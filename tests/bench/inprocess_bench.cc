@@ -1,0 +1,145 @@
+// inprocess_bench: PolicyModel::Act called directly (no RPC, no decoding or
+// resizing) at batch sizes 1..64 on SyntheticActInput observations, so that
+// served numbers (gcvla_loadgen) can be read against what the model alone
+// does. Prints one JSON object on stdout:
+//   {"config": str, "fingerprint": str, "intra_op_threads": int,
+//    "results": [{"batch_size": int, "iterations": int,
+//                 "mean_batch_ms": num, "p50_batch_ms": num,
+//                 "p99_batch_ms": num, "requests_per_s": num,
+//                 "us_per_request": num}, ...]}
+// Run: build/tests/bench/inprocess_bench --config tiny (or --model_dir DIR).
+#include <algorithm>
+#include <chrono>
+#include <cmath>
+#include <cstdio>
+#include <fstream>
+#include <nlohmann/json.hpp>
+#include <sstream>
+#include <vector>
+
+#include "absl/flags/flag.h"
+#include "absl/flags/parse.h"
+#include "absl/strings/numbers.h"
+#include "absl/strings/str_split.h"
+#include "models/init_package.h"
+#include "models/policy_model.h"
+#include "models/synthetic_observation.h"
+
+ABSL_FLAG(std::string, model_dir, "", "package directory (overrides config)");
+ABSL_FLAG(std::string, config, "tiny",
+          "shipped config name; its package is written to /tmp once");
+ABSL_FLAG(std::string, batch_sizes, "1,2,4,8,16,32,64", "comma-separated");
+ABSL_FLAG(double, min_time_s, 1.0, "measured seconds per batch size");
+ABSL_FLAG(int, min_iterations, 5,
+          "measured Act calls per batch size, at least");
+ABSL_FLAG(int, intra_op_threads, 0,
+          "libtorch threads; 0 = libtorch's default, as gcvla_server");
+
+namespace gcvla {
+namespace {
+
+absl::StatusOr<std::string> PackageDir() {
+  const std::string dir = absl::GetFlag(FLAGS_model_dir);
+  if (!dir.empty()) return dir;
+  const std::string name = absl::GetFlag(FLAGS_config);
+  std::ifstream in(std::string(GCVLA_SOURCE_DIR) + "/models/configs/" + name +
+                   ".json");
+  std::stringstream text;
+  text << in.rdbuf();
+  absl::StatusOr<ModelConfig> config = ModelConfig::FromJson(text.str());
+  if (!config.ok()) return config.status();
+  const std::string out = "/tmp/gcvla_inprocess_bench_" + name;
+  if (absl::Status s = InitPackage(*config, /*seed=*/0, out); !s.ok()) {
+    return s;
+  }
+  return out;
+}
+
+std::vector<ActInput> Inputs(const ModelConfig& config, int batch) {
+  std::vector<ActInput> inputs;
+  for (int i = 0; i < batch; ++i) {
+    ActInput in = SyntheticActInput(config, i % 8);  // as loadgen: 8 frames
+    in.options.seed = i;
+    inputs.push_back(std::move(in));
+  }
+  return inputs;
+}
+
+double Percentile(std::vector<double> sorted_ms, double percent) {
+  std::sort(sorted_ms.begin(), sorted_ms.end());
+  const size_t rank = std::clamp<size_t>(
+      static_cast<size_t>(std::ceil(percent / 100.0 * sorted_ms.size())), 1,
+      sorted_ms.size());
+  return sorted_ms[rank - 1];  // nearest rank, as gcvla_loadgen
+}
+
+nlohmann::json MeasureBatch(PolicyModel& model, int batch) {
+  const std::vector<ActInput> inputs = Inputs(model.config(), batch);
+  for (int i = 0; i < 2; ++i) model.Act(inputs).value();  // warm-up
+  std::vector<double> batch_ms;
+  double total_s = 0;
+  const double min_time_s = absl::GetFlag(FLAGS_min_time_s);
+  const int min_iterations = absl::GetFlag(FLAGS_min_iterations);
+  while (total_s < min_time_s ||
+         static_cast<int>(batch_ms.size()) < min_iterations) {
+    const auto start = std::chrono::steady_clock::now();
+    model.Act(inputs).value();
+    const std::chrono::duration<double> took =
+        std::chrono::steady_clock::now() - start;
+    total_s += took.count();
+    batch_ms.push_back(took.count() * 1e3);
+  }
+  const double n = static_cast<double>(batch_ms.size());
+  return {{"batch_size", batch},
+          {"iterations", batch_ms.size()},
+          {"mean_batch_ms", total_s * 1e3 / n},
+          {"p50_batch_ms", Percentile(batch_ms, 50)},
+          {"p99_batch_ms", Percentile(batch_ms, 99)},
+          {"requests_per_s", n * batch / total_s},
+          {"us_per_request", total_s * 1e6 / (n * batch)}};
+}
+
+int Run() {
+  std::vector<int> batches;
+  for (absl::string_view part :
+       absl::StrSplit(absl::GetFlag(FLAGS_batch_sizes), ',')) {
+    int b = 0;
+    if (!absl::SimpleAtoi(part, &b) || b < 1) {
+      std::fprintf(stderr, "inprocess_bench: bad batch size \"%s\"\n",
+                   std::string(part).c_str());
+      return 2;
+    }
+    batches.push_back(b);
+  }
+  absl::StatusOr<std::string> dir = PackageDir();
+  PolicyModel::Options options;
+  options.intra_op_threads = absl::GetFlag(FLAGS_intra_op_threads);
+  absl::StatusOr<std::unique_ptr<PolicyModel>> model =
+      dir.ok() ? PolicyModel::Load(*dir, options)
+               : absl::StatusOr<std::unique_ptr<PolicyModel>>(dir.status());
+  if (!model.ok()) {
+    std::fprintf(stderr, "inprocess_bench: %s\n",
+                 model.status().ToString().c_str());
+    return 1;
+  }
+  nlohmann::json results = nlohmann::json::array();
+  for (int b : batches) {
+    results.push_back(MeasureBatch(**model, b));
+    std::fprintf(stderr, "inprocess_bench: %s\n",
+                 results.back().dump().c_str());
+  }
+  const nlohmann::json out = {{"config", (*model)->config().name},
+                              {"fingerprint", (*model)->fingerprint()},
+                              {"intra_op_threads", options.intra_op_threads},
+                              {"results", results}};
+  std::printf("%s\n", out.dump(2).c_str());
+  return 0;
+}
+
+}  // namespace
+}  // namespace gcvla
+
+int main(int argc, char** argv) {
+  absl::ParseCommandLine(argc, argv);
+  return gcvla::Run();
+}

@@ -1,0 +1,111 @@
+#!/usr/bin/env bash
+# Serving benchmarks: builds Release, makes the tiny and small packages, and
+# for each runs the in-process baseline (PolicyModel::Act alone), a
+# closed-loop concurrency sweep against gcvla_server with batching on and
+# with --max_batch_size=1, and Act vs StreamActions at C=16. Then writes
+# docs/BENCHMARKS.md and docs/bench_concurrency.png (tests/bench/bench_report.py).
+# About 10-15 minutes on 2 cores. Every server it starts is killed on exit.
+#
+#   tests/bench/run_bench.sh                 # everything
+#   POINT_S=2 CONFIGS=tiny tests/bench/run_bench.sh   # quicker
+set -euo pipefail
+
+ROOT="$(cd "$(dirname "$0")/../.." && pwd)"
+BUILD="${BUILD_DIR:-$ROOT/build-load}"
+OUT="${OUT_DIR:-$BUILD/bench_results}"
+CONFIGS="${CONFIGS:-tiny small}"
+SWEEP="${SWEEP:-1,2,4,8,16,32,64}"
+POINT_S="${POINT_S:-3}"      # measured seconds per sweep point
+WARMUP_S="${WARMUP_S:-1}"
+# small answers 16 episodes in ~3 s on 2 cores: past C=16 one closed-loop
+# cycle outlasts a short window, so its sweep stops there and warms longer
+# (a window shorter than one cycle measures nothing).
+SMALL_SWEEP="${SMALL_SWEEP:-1,2,4,8,16}"
+SMALL_WARMUP_S="${SMALL_WARMUP_S:-4}"
+MAX_BATCH="${MAX_BATCH:-16}"
+QUEUE_DELAY_US="${QUEUE_DELAY_US:-2000}"
+JOBS="${JOBS:-2}"
+
+SERVER_PID=""
+cleanup() {
+  if [ -n "$SERVER_PID" ] && kill -0 "$SERVER_PID" 2>/dev/null; then
+    kill -TERM "$SERVER_PID" 2>/dev/null || true
+    sleep 1
+    kill -KILL "$SERVER_PID" 2>/dev/null || true
+    wait "$SERVER_PID" 2>/dev/null || true
+  fi
+  SERVER_PID=""
+}
+trap cleanup EXIT INT TERM
+
+log() { echo "run_bench: $*" >&2; }
+
+free_port() {
+  /usr/bin/python3 -c 'import socket; s=socket.socket(); s.bind(("127.0.0.1",0)); print(s.getsockname()[1]); s.close()'
+}
+
+# start_server PACKAGE MAX_BATCH LOG: starts gcvla_server, sets PORT.
+start_server() {
+  cleanup
+  PORT="$(free_port)"
+  "$BUILD/server/gcvla_server" --model_dir "$1" --listen "127.0.0.1:$PORT" \
+    --metrics_address "127.0.0.1:$(free_port)" \
+    --max_batch_size "$2" --max_queue_delay_us "$QUEUE_DELAY_US" \
+    --max_queue_size 256 --num_workers 1 >"$3" 2>&1 &
+  SERVER_PID=$!
+  log "gcvla_server pid $SERVER_PID on port $PORT (max_batch_size=$2)"
+}
+
+loadgen() {
+  "$BUILD/client/loadgen/gcvla_loadgen" --target "127.0.0.1:$PORT" \
+    --duration_s "$POINT_S" --warmup_s "$warmup_s" --quiet \
+    --wait_for_server_s 120 --timeout_ms 60000 "$@"
+}
+
+log "building Release in $BUILD"
+cmake -S "$ROOT" -B "$BUILD" -G Ninja -DCMAKE_BUILD_TYPE=Release >/dev/null
+ninja -C "$BUILD" -j"$JOBS" gcvla_server gcvla-model gcvla_loadgen \
+  inprocess_bench model_bench >/dev/null
+mkdir -p "$OUT"
+START_S=$SECONDS
+
+for config in $CONFIGS; do
+  sweep="$SWEEP"
+  warmup_s="$WARMUP_S"
+  if [ "$config" = small ]; then
+    sweep="$SMALL_SWEEP"
+    warmup_s="$SMALL_WARMUP_S"
+  fi
+  pkg="$OUT/pkg_$config"
+  rm -rf "$pkg"
+  "$BUILD/models/gcvla-model" init --config "$ROOT/models/configs/$config.json" \
+    --seed 0 --out "$pkg" >/dev/null
+  log "$config: in-process baseline"
+  "$BUILD/tests/bench/inprocess_bench" --model_dir "$pkg" --min_time_s 1 \
+    --min_iterations 3 >"$OUT/inprocess_$config.json"
+
+  start_server "$pkg" "$MAX_BATCH" "$OUT/server_${config}_batched.log"
+  log "$config: sweep $sweep, max_batch_size=$MAX_BATCH"
+  loadgen --sweep "$sweep" --json "$OUT/sweep_${config}_batched.json"
+  log "$config: Act vs StreamActions at C=16"
+  loadgen --concurrency 16 --json "$OUT/act_${config}_c16.json"
+  loadgen --concurrency 16 --stream --json "$OUT/stream_${config}_c16.json"
+
+  start_server "$pkg" 1 "$OUT/server_${config}_unbatched.log"
+  log "$config: sweep $sweep, max_batch_size=1"
+  loadgen --sweep "$sweep" --json "$OUT/sweep_${config}_unbatched.json"
+  cleanup
+done
+
+log "model_bench"
+"$BUILD/tests/bench/model_bench" --benchmark_min_time=0.5 \
+  --benchmark_format=json >"$OUT/model_bench.json" 2>/dev/null
+
+log "report (benchmarks took $((SECONDS - START_S)) s)"
+/usr/bin/python3 "$ROOT/tests/bench/bench_report.py" --results "$OUT" \
+  --configs "$CONFIGS" --max_batch "$MAX_BATCH" \
+  --queue_delay_us "$QUEUE_DELAY_US" --point_s "$POINT_S" \
+  --warmup_s "$WARMUP_S" --sweep "$SWEEP (small: $SMALL_SWEEP, warm-up $SMALL_WARMUP_S s)" \
+  --elapsed_s "$((SECONDS - START_S))" \
+  --markdown "$ROOT/docs/BENCHMARKS.md" --plot "$ROOT/docs/bench_concurrency.png"
+log "wrote docs/BENCHMARKS.md and docs/bench_concurrency.png"

@@ -1,0 +1,14 @@
+# Tests for client/loadgen/: statistics (no server) and a smoke test against
+# a gcvla_server child process.
+add_executable(loadgen_stats_test stats_test.cc)
+target_link_libraries(loadgen_stats_test PRIVATE
+  gcvla_loadgen_lib GTest::gtest_main)
+gtest_discover_tests(loadgen_stats_test PROPERTIES LABELS loadgen)
+
+add_executable(loadgen_smoke_test loadgen_smoke_test.cc)
+target_link_libraries(loadgen_smoke_test PRIVATE
+  gcvla_loadgen_lib GTest::gtest_main)
+target_compile_definitions(loadgen_smoke_test PRIVATE
+  GCVLA_SERVER_BINARY="$<TARGET_FILE:gcvla_server>")
+add_dependencies(loadgen_smoke_test gcvla_server)
+gtest_discover_tests(loadgen_smoke_test PROPERTIES TIMEOUT 120 LABELS loadgen)

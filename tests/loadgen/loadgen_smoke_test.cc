@@ -1,0 +1,153 @@
+// The load generator against a real gcvla_server (embedded tiny model) run
+// as a child process on a free loopback port: closed loop at C=8 batches
+// across episodes with no errors; open loop keeps its schedule; streams
+// work too. A few seconds each.
+#include <arpa/inet.h>
+#include <fcntl.h>
+#include <gtest/gtest.h>
+#include <netinet/in.h>
+#include <signal.h>
+#include <sys/socket.h>
+#include <sys/wait.h>
+#include <unistd.h>
+
+#include <string>
+
+#include "client/loadgen/load_generator.h"
+
+namespace gcvla::loadgen {
+namespace {
+
+// A free loopback port: bind to 0, read it back, release it.
+int FreePort() {
+  const int fd = socket(AF_INET, SOCK_STREAM, 0);
+  sockaddr_in addr = {};
+  addr.sin_family = AF_INET;
+  addr.sin_addr.s_addr = htonl(INADDR_LOOPBACK);
+  addr.sin_port = 0;
+  bind(fd, reinterpret_cast<sockaddr*>(&addr), sizeof(addr));
+  socklen_t len = sizeof(addr);
+  getsockname(fd, reinterpret_cast<sockaddr*>(&addr), &len);
+  close(fd);
+  return ntohs(addr.sin_port);
+}
+
+// The server child; killed and reaped whatever assertion fails. Its output
+// goes to /dev/null so no leftover descriptor can hold ctest's pipe.
+class ServerProcess {
+ public:
+  ServerProcess()
+      : address_("127.0.0.1:" + std::to_string(FreePort())),
+        // Not the default metrics side port: tests run in parallel.
+        metrics_flag_("--metrics_address=127.0.0.1:" +
+                      std::to_string(FreePort())) {
+    pid_ = fork();
+    if (pid_ == 0) {
+      const int null_fd = open("/dev/null", O_WRONLY);
+      dup2(null_fd, STDOUT_FILENO);
+      dup2(null_fd, STDERR_FILENO);
+      execl(GCVLA_SERVER_BINARY, GCVLA_SERVER_BINARY, "--listen",
+            address_.c_str(), "--max_batch_size=16",
+            "--max_queue_delay_us=2000", "--intra_op_threads=1",
+            metrics_flag_.c_str(), static_cast<char*>(nullptr));
+      _exit(127);
+    }
+  }
+  ~ServerProcess() {
+    if (pid_ > 0 && kill(pid_, SIGKILL) == 0) waitpid(pid_, nullptr, 0);
+  }
+
+  bool started() const { return pid_ > 0; }
+  const std::string& address() const { return address_; }
+
+ private:
+  const std::string address_;
+  const std::string metrics_flag_;
+  pid_t pid_ = -1;
+};
+
+std::unique_ptr<LoadGenerator> Connect(const ServerProcess& server) {
+  LoadGenerator::Options options;
+  options.client.address = server.address();
+  options.client.timeout_ms = 10000;
+  options.wait_for_server_s = 60;
+  options.frames.image_size = 96;  // resized by the server; small = fast
+  options.frames.num_frames = 4;
+  absl::StatusOr<std::unique_ptr<LoadGenerator>> generator =
+      LoadGenerator::Create(options);
+  EXPECT_TRUE(generator.ok()) << generator.status();
+  return generator.ok() ? *std::move(generator) : nullptr;
+}
+
+int64_t LargestBatch(const RunResult& result) {
+  return result.server.batch_size_histogram.empty()
+             ? 0
+             : result.server.batch_size_histogram.rbegin()->first;
+}
+
+TEST(LoadgenSmokeTest, ClosedLoopAtEightBatchesAcrossEpisodesWithoutErrors) {
+  ServerProcess server;
+  ASSERT_TRUE(server.started());
+  std::unique_ptr<LoadGenerator> generator = Connect(server);
+  ASSERT_NE(generator, nullptr);
+  EXPECT_EQ(generator->model_info().config_name(), "tiny");
+  LoadGenerator::Load load;
+  load.concurrency = 8;
+  load.duration_s = 2;
+  load.warmup_s = 0.5;
+  absl::StatusOr<RunResult> result = generator->Run(load);
+  ASSERT_TRUE(result.ok()) << result.status();
+  EXPECT_GT(result->requests_ok, 8);
+  EXPECT_EQ(result->requests_failed, 0);
+  EXPECT_TRUE(result->errors_by_code.empty());
+  EXPECT_EQ(result->latency.count, result->requests_ok);
+  EXPECT_GT(LargestBatch(*result), 1);
+  EXPECT_LE(LargestBatch(*result), 8);  // never more than C in flight
+  EXPECT_GT(result->server.mean_batch_size, 1.0);
+  EXPECT_GT(result->server.mean_compute_us, 0);
+  EXPECT_GE(result->measured_s, 2.0);
+  EXPECT_GT(result->throughput_rps, 0);
+}
+
+TEST(LoadgenSmokeTest, OpenLoopAtModestRateSendsEveryRequest) {
+  ServerProcess server;
+  ASSERT_TRUE(server.started());
+  std::unique_ptr<LoadGenerator> generator = Connect(server);
+  ASSERT_NE(generator, nullptr);
+  LoadGenerator::Load load;
+  load.concurrency = 16;
+  load.rate_rps = 20;
+  load.max_requests = 20;
+  load.duration_s = 0;
+  load.warmup_s = 0;
+  absl::StatusOr<RunResult> result = generator->Run(load);
+  ASSERT_TRUE(result.ok()) << result.status();
+  EXPECT_EQ(result->mode, "open_loop");
+  EXPECT_EQ(result->requests_ok, 20);
+  EXPECT_EQ(result->requests_failed, 0);
+  EXPECT_EQ(result->schedule.unsent, 0);
+  EXPECT_EQ(result->schedule.lag_us.count, 20);
+  // 20 requests at 20/s: the last is due at 0.95 s.
+  EXPECT_GE(result->measured_s, 0.95);
+}
+
+TEST(LoadgenSmokeTest, StreamTransportRunsRequestCountWithoutErrors) {
+  ServerProcess server;
+  ASSERT_TRUE(server.started());
+  std::unique_ptr<LoadGenerator> generator = Connect(server);
+  ASSERT_NE(generator, nullptr);
+  LoadGenerator::Load load;
+  load.concurrency = 4;
+  load.stream = true;
+  load.duration_s = 0;
+  load.max_requests = 40;
+  load.warmup_s = 0;
+  absl::StatusOr<RunResult> result = generator->Run(load);
+  ASSERT_TRUE(result.ok()) << result.status();
+  EXPECT_EQ(result->transport, "stream");
+  EXPECT_EQ(result->requests_ok, 40);
+  EXPECT_EQ(result->requests_failed, 0);
+}
+
+}  // namespace
+}  // namespace gcvla::loadgen

@@ -1,0 +1,117 @@
+"""Helpers shared by the Python tests: observations and the EpisodeState
+blob layout (server/episode_state_codec.h), read here only to compare the
+server's h_flow with the reference's."""
+
+import hashlib
+import os
+import struct
+
+import numpy as np
+
+VIEWS = ("head", "wrist_left", "wrist_right")
+
+
+def observation(seed, size=32, views=VIEWS, state_scale=2.0):
+    rng = np.random.default_rng(seed)
+    images = {v: rng.integers(0, 256, (size, size, 3), dtype=np.uint8)
+              for v in VIEWS}
+    state = (rng.normal(size=8) * state_scale).astype(np.float32)
+    return {v: images[v] for v in views}, state
+
+
+def decode_episode_state(blob):
+    """-> (fingerprint, step, h_flow np.float32); checks magic and sha256."""
+    assert blob[:4] == b"GCES", blob[:4]
+    assert hashlib.sha256(blob[:-32]).digest() == blob[-32:]
+    (version, n) = struct.unpack_from("<HH", blob, 4)
+    assert version == 1
+    fingerprint = blob[8:8 + n].decode()
+    step, count = struct.unpack_from("<qI", blob, 8 + n)
+    h_flow = np.frombuffer(blob, "<f4", count, 8 + n + 12)
+    return fingerprint, step, h_flow
+
+
+# ---- parity -----------------------------------------------------------
+
+# The contract is 1e-4. Here the server and the reference run the same
+# libtorch (Debian's 1.13, one thread each) and agree bit for bit, and 1e-4
+# is loose enough to miss real mistakes (the tanh form of GELU moves the
+# chunk by only 1e-5), so the suite holds them to 1e-6. Set
+# GCVLA_PARITY_TOLERANCE=1e-4 against a server on another BLAS or device.
+FLOAT_TOLERANCE = float(os.environ.get("GCVLA_PARITY_TOLERANCE", "1e-6"))
+
+
+def parity_cases():
+    """(name, images, state, instruction, options) covering every GCRF mode,
+    placement and reader mode, missing views, truncated UTF-8 text and the
+    extreme seed. Observation 122 / seed 22 has Q(c, mu) > Q(c, 0) on the
+    tiny package, so forcing GCRF on applies a non-zero correction and the
+    placements differ."""
+    a_images, a_state = observation(122)
+    text_a = "x" * 22
+    cases = []
+
+    def add(name, images, state, text, **options):
+        cases.append((name, images, state, text, options))
+
+    add("router", a_images, a_state, text_a, seed=22)
+    add("gcrf_off", a_images, a_state, text_a, seed=22, gcrf_mode="off")
+    for placement in ("all_steps", "terminal_impulse", "first_step_impulse"):
+        add(f"forced_on_{placement}", a_images, a_state, text_a, seed=22,
+            gcrf_mode="forced_on", placement=placement)
+    for reader in ("removed", "head_slots_only", "wrist_slots_only"):
+        add(f"reader_{reader}", a_images, a_state, text_a, seed=22,
+            gcrf_mode="forced_on", reader_mode=reader)
+    b_images, b_state = observation(7)
+    add("head_only", {"head": b_images["head"]}, b_state, "open the drawer",
+        seed=5, gcrf_mode="forced_on")
+    add("missing_wrist_left_wrist_reader",
+        {"head": b_images["head"], "wrist_right": b_images["wrist_right"]},
+        b_state, "open the drawer", seed=6, gcrf_mode="forced_on",
+        reader_mode="wrist_slots_only")
+    add("wrist_left_only_head_reader_gated_off",
+        {"wrist_left": b_images["wrist_left"]}, b_state, "open the drawer",
+        seed=7, gcrf_mode="forced_on", reader_mode="head_slots_only")
+    add("long_utf8_instruction_truncated", a_images, b_state,
+        "pick up the red cube — and place it in the bowl, gently ünïcödé",
+        seed=123456789)
+    add("empty_instruction_max_seed", b_images, np.zeros(8, np.float32), "",
+        seed=2 ** 64 - 1, placement="terminal_impulse", gcrf_mode="forced_on")
+    return cases
+
+
+def compare(result, ref, fingerprint, record, label=""):
+    """Asserts the server's ActResult (diagnostics=full) equals the
+    reference's replan output; records the largest float differences."""
+    def close(name, server_value, ref_value):
+        server_value = np.asarray(server_value, np.float64)
+        ref_value = np.asarray(ref_value, np.float64)
+        assert server_value.shape == ref_value.shape, (label, name)
+        diff = float(np.abs(server_value - ref_value).max()) \
+            if server_value.size else 0.0
+        record(name, diff)
+        assert diff <= FLOAT_TOLERANCE, f"{label}: {name} differs by {diff}"
+
+    close("action_chunk", result.raw_actions, ref["action_chunk"])
+    assert np.array_equal(result.gc.tokens, ref["gc_tokens"]), label
+    assert np.array_equal(result.gc.slot_valid, ref["gc_valid"]), label
+    assert result.gc.valid_slots == int(ref["gc_valid"].sum())
+    close("gc_confidence", result.gc.confidence, ref["gc_confidence"])
+    for view, values in result.gc.magnitude_maps.items():
+        v = VIEWS.index(view)
+        close("gc_magnitude", values.ravel(),
+              ref["gc_magnitude"][v * 100:(v + 1) * 100])
+    present = {VIEWS[v] for v in range(3) if ref["gc_valid"][v * 100]}
+    assert set(result.gc.magnitude_maps) == present, label
+    g = result.gcrf
+    close("router_probability", g.router_probability,
+          ref["router_probability"])
+    close("q_mu", g.q_mu, ref["q_mu"])
+    close("q_zero", g.q_zero, ref["q_zero"])
+    close("correction_inf_norm", g.correction_inf_norm,
+          ref["correction_inf_norm"])
+    assert g.intervened == bool(ref["applied"]), label
+    assert g.mu_selected == bool(ref["mu_selected"]), label
+    fp, _, h_flow = decode_episode_state(result.next_state)
+    assert fp == fingerprint
+    close("next_h_flow", h_flow, ref["next_h_flow"])

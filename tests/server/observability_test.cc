@@ -1,0 +1,422 @@
+// Metrics and health of a real in-process server on loopback: exact counts
+// per label after a scripted mix of good, invalid and expired requests,
+// scraped over HTTP; histogram consistency; and readiness (grpc.health.v1
+// and /readyz) before warm-up, while serving, and while draining.
+#include <gmock/gmock.h>
+#include <grpcpp/generic/generic_stub.h>
+#include <grpcpp/grpcpp.h>
+#include <grpcpp/impl/codegen/client_context.h>
+#include <grpcpp/support/sync_stream.h>
+#include <gtest/gtest.h>
+#include <httplib.h>
+
+#include <map>
+#include <regex>
+#include <sstream>
+#include <thread>
+
+#include "absl/synchronization/notification.h"
+#include "gcvla/v1/policy.grpc.pb.h"
+#include "models/synthetic_observation.h"
+#include "server/default_model.h"
+#include "server/policy_server.h"
+
+namespace gcvla {
+namespace {
+
+using ::testing::HasSubstr;
+
+std::unique_ptr<PolicyServer> StartServer(int max_batch_size,
+                                          int64_t max_queue_delay_us) {
+  PolicyServer::Options options;
+  options.listen_address = "127.0.0.1:0";
+  options.metrics_address = "127.0.0.1:0";
+  options.batching.max_batch_size = max_batch_size;
+  options.batching.max_queue_delay_us = max_queue_delay_us;
+  auto model = LoadDefaultModel({});
+  EXPECT_TRUE(model.ok()) << model.status();
+  auto server = PolicyServer::Start(options, *std::move(model));
+  EXPECT_TRUE(server.ok()) << server.status();
+  return *std::move(server);
+}
+
+std::shared_ptr<grpc::Channel> ChannelTo(const PolicyServer& server) {
+  return grpc::CreateChannel("127.0.0.1:" + std::to_string(server.port()),
+                             grpc::InsecureChannelCredentials());
+}
+
+v1::ActRequest MakeRequest(const std::string& episode_id, int scene) {
+  static const ModelConfig config = LoadDefaultModel({}).value()->config();
+  v1::ActRequest request;
+  request.set_episode_id(episode_id);
+  v1::Observation* obs = request.mutable_observation();
+  obs->set_instruction("open the drawer");
+  for (int v = 0; v < kNumViews; ++v) {
+    v1::CameraImage* image = obs->add_images();
+    image->set_slot(v1::CameraSlot(v + 1));
+    image->set_encoding(v1::IMAGE_ENCODING_RGB8);
+    image->set_width(config.image_size);
+    image->set_height(config.image_size);
+    const std::vector<uint8_t> pixels =
+        SyntheticImage(config.image_size, config.image_size, scene, v);
+    image->set_data(pixels.data(), pixels.size());
+  }
+  for (int i = 0; i < config.state_dim; ++i) obs->add_state(0.05f * i);
+  return request;
+}
+
+grpc::Status Call(v1::PolicyService::Stub& stub, const v1::ActRequest& request,
+                  v1::ActResponse* response, int timeout_ms = 30000) {
+  grpc::ClientContext context;
+  context.set_deadline(std::chrono::system_clock::now() +
+                       std::chrono::milliseconds(timeout_ms));
+  return stub.Act(&context, request, response);
+}
+
+// Series name with labels (as exposed) -> value, from exposition text.
+std::map<std::string, double> ParseSamples(const std::string& text) {
+  std::map<std::string, double> samples;
+  std::istringstream lines(text);
+  std::string line;
+  while (std::getline(lines, line)) {
+    if (line.empty() || line[0] == '#') continue;
+    const size_t space = line.rfind(' ');
+    samples[line.substr(0, space)] = std::stod(line.substr(space + 1));
+  }
+  return samples;
+}
+
+std::string Scrape(const PolicyServer& server, int* status = nullptr) {
+  httplib::Client client("127.0.0.1", server.metrics_port());
+  auto response = client.Get("/metrics");
+  EXPECT_TRUE(response);
+  if (!response) return "";
+  if (status != nullptr) *status = response->status;
+  EXPECT_EQ(response->get_header_value("Content-Type"),
+            "text/plain; version=0.0.4; charset=utf-8");
+  return response->body;
+}
+
+int HttpStatus(const PolicyServer& server, const std::string& path) {
+  httplib::Client client("127.0.0.1", server.metrics_port());
+  auto response = client.Get(path.c_str());
+  return response ? response->status : -1;
+}
+
+// Sum of every sample of `name` whose labels contain `label_filter`.
+double SumOf(const std::map<std::string, double>& samples,
+             const std::string& name, const std::string& label_filter = "") {
+  double sum = 0;
+  for (const auto& [series, value] : samples) {
+    if (series.compare(0, name.size() + 1, name + "{") != 0 && series != name) {
+      continue;
+    }
+    if (series.find(label_filter) != std::string::npos) sum += value;
+  }
+  return sum;
+}
+
+// Every histogram series: its +Inf bucket equals its _count, and its buckets
+// never decrease. Returns how many series were checked.
+int CheckHistogramsConsistent(const std::string& text) {
+  const std::map<std::string, double> samples = ParseSamples(text);
+  const std::regex inf_bucket(R"(^(\w+)_bucket\{(.*?),?le="\+Inf"\}$)");
+  int checked = 0;
+  for (const auto& [series, value] : samples) {
+    std::smatch m;
+    if (!std::regex_match(series, m, inf_bucket)) continue;
+    const std::string labels = m[2].str();
+    const std::string count_series =
+        m[1].str() + "_count" + (labels.empty() ? "" : "{" + labels + "}");
+    if (samples.count(count_series) != 1) {
+      ADD_FAILURE() << "no " << count_series;
+      continue;
+    }
+    EXPECT_EQ(value, samples.at(count_series)) << series;
+    ++checked;
+  }
+  return checked;
+}
+
+TEST(ObservabilityTest, CountersMatchAScriptedMixOfRequestsExactly) {
+  // Batches of 8 close when full; a lone request waits 1 s for company.
+  auto server = StartServer(/*max_batch_size=*/8,
+                            /*max_queue_delay_us=*/1000000);
+  auto stub = v1::PolicyService::NewStub(ChannelTo(*server));
+
+  constexpr int kGood = 37, kInvalid = 5, kExpired = 3;
+  std::vector<v1::ActResponse> good(kGood);
+  std::vector<grpc::Status> good_status(kGood);
+  std::vector<std::thread> calls;
+  for (int i = 0; i < kGood; ++i) {
+    calls.emplace_back([&, i] {
+      good_status[i] =
+          Call(*stub, MakeRequest("good-" + std::to_string(i), i), &good[i]);
+    });
+  }
+  for (auto& t : calls) t.join();
+  calls.clear();
+  int intervened = 0, mu_selected = 0;
+  for (int i = 0; i < kGood; ++i) {
+    ASSERT_TRUE(good_status[i].ok()) << good_status[i].error_message();
+    intervened += good[i].gcrf().intervened();
+    mu_selected += good[i].gcrf().mu_selected();
+  }
+
+  for (int i = 0; i < kInvalid; ++i) {
+    v1::ActRequest bad = MakeRequest("bad-" + std::to_string(i), i);
+    if (i < 3) {
+      bad.mutable_observation()->mutable_images(1)->set_data("short");
+    } else {
+      bad.mutable_observation()->add_state(1.f);  // one too many
+    }
+    v1::ActResponse response;
+    EXPECT_EQ(Call(*stub, bad, &response).error_code(),
+              grpc::StatusCode::INVALID_ARGUMENT);
+  }
+
+  // Alone in the queue, they wait 1 s for their batch; 100 ms expire first.
+  for (int i = 0; i < kExpired; ++i) {
+    calls.emplace_back([&, i] {
+      v1::ActResponse response;
+      EXPECT_EQ(Call(*stub, MakeRequest("late-" + std::to_string(i), i),
+                     &response, /*timeout_ms=*/100)
+                    .error_code(),
+                grpc::StatusCode::DEADLINE_EXCEEDED);
+    });
+  }
+  for (auto& t : calls) t.join();
+  for (int i = 0; i < 2; ++i) {
+    grpc::ClientContext context;
+    v1::ModelInfo info;
+    ASSERT_TRUE(stub->GetModelInfo(&context, {}, &info).ok());
+  }
+
+  // The client gave up at 100 ms; the server answers when the batch closes.
+  std::string text;
+  std::map<std::string, double> s;
+  for (int i = 0; i < 100; ++i) {
+    text = Scrape(*server);
+    s = ParseSamples(text);
+    if (s[R"(gcvla_rejected_requests_total{reason="deadline"})"] >= kExpired)
+      break;
+    std::this_thread::sleep_for(std::chrono::milliseconds(50));
+  }
+  EXPECT_EQ(s[R"(gcvla_requests_total{rpc="Act",code="OK"})"], kGood);
+  EXPECT_EQ(s[R"(gcvla_requests_total{rpc="Act",code="INVALID_ARGUMENT"})"],
+            kInvalid);
+  EXPECT_EQ(s[R"(gcvla_requests_total{rpc="Act",code="DEADLINE_EXCEEDED"})"],
+            kExpired);
+  EXPECT_EQ(SumOf(s, "gcvla_requests_total", R"(rpc="Act")"),
+            kGood + kInvalid + kExpired);
+  EXPECT_EQ(s[R"(gcvla_requests_total{rpc="GetModelInfo",code="OK"})"], 2);
+  EXPECT_EQ(SumOf(s, "gcvla_requests_total", R"(rpc="StreamActions")"), 0);
+  EXPECT_EQ(s[R"(gcvla_rejected_requests_total{reason="invalid"})"], kInvalid);
+  EXPECT_EQ(s[R"(gcvla_rejected_requests_total{reason="deadline"})"], kExpired);
+  EXPECT_EQ(SumOf(s, "gcvla_rejected_requests_total"), kInvalid + kExpired);
+
+  EXPECT_EQ(s[R"(gcvla_request_latency_seconds_count{rpc="Act"})"],
+            kGood + kInvalid + kExpired);
+  EXPECT_EQ(s[R"(gcvla_request_latency_seconds_count{rpc="GetModelInfo"})"], 2);
+  // Decoded: the good ones and the expired ones, not the invalid ones.
+  EXPECT_EQ(s["gcvla_preprocess_seconds_count"], kGood + kExpired);
+  // Computed: the good ones only.
+  EXPECT_EQ(s["gcvla_queue_wait_seconds_count"], kGood);
+  EXPECT_EQ(s["gcvla_batch_size_sum"], kGood);
+  EXPECT_EQ(s["gcvla_compute_seconds_count"], s["gcvla_batch_size_count"]);
+  EXPECT_GE(s["gcvla_batch_size_count"], 5);  // at most 8 per batch
+  EXPECT_EQ(s["gcvla_gcrf_interventions_total"], intervened);
+  EXPECT_EQ(s["gcvla_gcrf_selections_total"], mu_selected);
+  EXPECT_EQ(s["gcvla_gcrf_correction_inf_norm_count"], kGood);
+  // Every view present: 300 valid slots each.
+  EXPECT_EQ(s[R"(gcvla_gc_valid_slots_bucket{le="200"})"], 0);
+  EXPECT_EQ(s[R"(gcvla_gc_valid_slots_bucket{le="300"})"], kGood);
+  EXPECT_EQ(s["gcvla_gc_valid_slots_sum"], 300 * kGood);
+  EXPECT_EQ(s["gcvla_in_flight_requests"], 0);
+  EXPECT_EQ(s["gcvla_queue_depth"], 0);
+  EXPECT_EQ(s["gcvla_model_info{fingerprint=\"" +
+              server->model().fingerprint() + "\",config_name=\"tiny\"}"],
+            1);
+  EXPECT_EQ(s[R"(gcvla_build_info{version="0.1.0"})"], 1);
+  EXPECT_GT(s["gcvla_process_start_time_seconds"], 1.7e9);
+  // 3 request-latency series, queue wait, preprocess, compute, batch size,
+  // correction norm and valid slots.
+  EXPECT_EQ(CheckHistogramsConsistent(text), 9);
+}
+
+TEST(ObservabilityTest, StreamMessagesAreCountedOnePerMessage) {
+  auto server = StartServer(/*max_batch_size=*/4, /*max_queue_delay_us=*/0);
+  auto stub = v1::PolicyService::NewStub(ChannelTo(*server));
+  grpc::ClientContext context;
+  auto stream = stub->StreamActions(&context);
+  v1::EpisodeState state;
+  v1::ActResponse response;
+  for (int step = 0; step < 4; ++step) {
+    v1::ActRequest request = MakeRequest("streamed", step);
+    *request.mutable_state() = state;
+    ASSERT_TRUE(stream->Write(request));
+    ASSERT_TRUE(stream->Read(&response));
+    state = response.next_state();
+  }
+  ASSERT_TRUE(stream->Write(MakeRequest("another-episode", 0)));
+  EXPECT_FALSE(stream->Read(&response));
+  EXPECT_EQ(stream->Finish().error_code(), grpc::StatusCode::INVALID_ARGUMENT);
+  const auto s = ParseSamples(Scrape(*server));
+  EXPECT_EQ(s.at(R"(gcvla_requests_total{rpc="StreamActions",code="OK"})"), 4);
+  EXPECT_EQ(
+      s.at(
+          R"(gcvla_requests_total{rpc="StreamActions",code="INVALID_ARGUMENT"})"),
+      1);
+  EXPECT_EQ(s.at(R"(gcvla_request_latency_seconds_count{rpc="StreamActions"})"),
+            5);
+  EXPECT_EQ(s.at(R"(gcvla_rejected_requests_total{reason="invalid"})"), 1);
+  EXPECT_EQ(SumOf(s, "gcvla_requests_total", R"(rpc="Act")"), 0);
+}
+
+// grpc.health.v1.HealthCheckResponse.ServingStatus.
+constexpr int kServing = 1;
+constexpr int kNotServing = 2;
+
+// Field 1 (status, varint < 128) of a HealthCheckResponse; 0 when absent.
+int ParseServingStatus(const grpc::ByteBuffer& buffer) {
+  std::vector<grpc::Slice> slices;
+  std::string bytes;
+  if (buffer.Length() > 0 && buffer.Dump(&slices).ok()) {
+    for (const grpc::Slice& slice : slices) {
+      bytes.append(reinterpret_cast<const char*>(slice.begin()), slice.size());
+    }
+  }
+  return bytes.size() == 2 && bytes[0] == 0x08 ? bytes[1] : 0;
+}
+
+// The empty HealthCheckRequest (service "": the whole server).
+grpc::ByteBuffer EmptyMessage() {
+  const grpc::Slice empty;
+  return grpc::ByteBuffer(&empty, 1);
+}
+
+// /grpc.health.v1.Health/Check; -1 if the RPC itself failed.
+int CheckHealth(const std::shared_ptr<grpc::Channel>& channel) {
+  grpc::GenericStub stub(channel);
+  grpc::ClientContext context;
+  context.set_deadline(std::chrono::system_clock::now() +
+                       std::chrono::seconds(5));
+  const grpc::ByteBuffer request = EmptyMessage();
+  grpc::ByteBuffer response;
+  grpc::Status status;
+  absl::Notification done;
+  stub.UnaryCall(&context, "/grpc.health.v1.Health/Check", grpc::StubOptions(),
+                 &request, &response, [&](grpc::Status s) {
+                   status = std::move(s);
+                   done.Notify();
+                 });
+  done.WaitForNotification();
+  return status.ok() ? ParseServingStatus(response) : -1;
+}
+
+TEST(ObservabilityTest, ReadinessFollowsWarmupAndDrainOnGrpcAndHttp) {
+  auto server = StartServer(/*max_batch_size=*/8,
+                            /*max_queue_delay_us=*/1500000);
+  auto channel = ChannelTo(*server);
+  // A Watch stream sees every transition, drain included (once Shutdown
+  // has begun, new calls such as Check are refused).
+  grpc::ClientContext watch_context;
+  const grpc::ByteBuffer watch_request = EmptyMessage();
+  std::unique_ptr<grpc::ClientReader<grpc::ByteBuffer>> watch(
+      grpc::internal::ClientReaderFactory<grpc::ByteBuffer>::Create(
+          channel.get(),
+          grpc::internal::RpcMethod(
+              "/grpc.health.v1.Health/Watch",
+              grpc::internal::RpcMethod::SERVER_STREAMING),
+          &watch_context, watch_request));
+  grpc::ByteBuffer update;
+
+  EXPECT_EQ(CheckHealth(channel), kNotServing);
+  EXPECT_EQ(HttpStatus(*server, "/readyz"), 503);
+  EXPECT_EQ(HttpStatus(*server, "/healthz"), 200);
+  ASSERT_TRUE(watch->Read(&update));
+  EXPECT_EQ(ParseServingStatus(update), kNotServing);
+
+  ASSERT_TRUE(server->Warmup().ok());
+  EXPECT_EQ(CheckHealth(channel), kServing);
+  EXPECT_EQ(HttpStatus(*server, "/readyz"), 200);
+  ASSERT_TRUE(watch->Read(&update));
+  EXPECT_EQ(ParseServingStatus(update), kServing);
+
+  // Keep one request in flight (alone, it waits 1.5 s for its batch) so that
+  // the drain lasts.
+  auto stub = v1::PolicyService::NewStub(channel);
+  grpc::Status in_flight_status;
+  std::thread in_flight([&] {
+    v1::ActResponse response;
+    in_flight_status = Call(*stub, MakeRequest("in-flight", 0), &response);
+  });
+  for (int i = 0; i < 2000 && server->queue_depth() == 0; ++i) {
+    std::this_thread::sleep_for(std::chrono::milliseconds(1));
+  }
+  ASSERT_EQ(server->queue_depth(), 1u);
+  std::thread drain([&] { server->Drain(absl::Seconds(10)); });
+  ASSERT_TRUE(watch->Read(&update));
+  EXPECT_EQ(ParseServingStatus(update), kNotServing);
+  EXPECT_EQ(server->queue_depth(), 1u);  // still draining
+  EXPECT_EQ(HttpStatus(*server, "/readyz"), 503);
+  EXPECT_EQ(HttpStatus(*server, "/healthz"), 200);
+  watch_context.TryCancel();  // lets Shutdown finish without the watch
+  in_flight.join();
+  drain.join();
+  EXPECT_TRUE(in_flight_status.ok()) << in_flight_status.error_message();
+  EXPECT_EQ(HttpStatus(*server, "/readyz"), 503);
+  int status = 0;
+  const auto s = ParseSamples(Scrape(*server, &status));
+  EXPECT_EQ(status, 200);
+  EXPECT_EQ(s.at(R"(gcvla_requests_total{rpc="Act",code="OK"})"), 1);
+}
+
+TEST(ObservabilityTest, StreamMessageDuringDrainCountsAsDraining) {
+  auto server = StartServer(/*max_batch_size=*/4, /*max_queue_delay_us=*/0);
+  auto stub = v1::PolicyService::NewStub(ChannelTo(*server));
+  grpc::ClientContext context;
+  auto stream = stub->StreamActions(&context);
+  v1::ActResponse response;
+  ASSERT_TRUE(stream->Write(MakeRequest("draining", 0)));
+  ASSERT_TRUE(stream->Read(&response));
+  // The open stream keeps the drain waiting; its next message is refused.
+  std::thread drain([&] { server->Drain(absl::Seconds(10)); });
+  for (int i = 0; i < 2000 && server->serving(); ++i) {
+    std::this_thread::sleep_for(std::chrono::milliseconds(1));
+  }
+  std::this_thread::sleep_for(std::chrono::milliseconds(100));
+  v1::ActRequest next = MakeRequest("draining", 1);
+  *next.mutable_state() = response.next_state();
+  ASSERT_TRUE(stream->Write(next));
+  EXPECT_FALSE(stream->Read(&response));
+  EXPECT_EQ(stream->Finish().error_code(), grpc::StatusCode::UNAVAILABLE);
+  drain.join();
+  const auto s = ParseSamples(Scrape(*server));
+  EXPECT_EQ(s.at(R"(gcvla_requests_total{rpc="StreamActions",code="OK"})"), 1);
+  EXPECT_EQ(
+      s.at(R"(gcvla_requests_total{rpc="StreamActions",code="UNAVAILABLE"})"),
+      1);
+  EXPECT_EQ(s.at(R"(gcvla_rejected_requests_total{reason="draining"})"), 1);
+}
+
+TEST(ObservabilityTest, SecondServerOnTakenPortsFailsToStart) {
+  auto first = StartServer(/*max_batch_size=*/4, /*max_queue_delay_us=*/0);
+  for (const bool same_grpc_port : {true, false}) {
+    PolicyServer::Options options;
+    options.listen_address = same_grpc_port
+                                 ? "127.0.0.1:" + std::to_string(first->port())
+                                 : "127.0.0.1:0";
+    options.metrics_address =
+        same_grpc_port ? "127.0.0.1:0"
+                       : "127.0.0.1:" + std::to_string(first->metrics_port());
+    auto second = PolicyServer::Start(options, *LoadDefaultModel({}));
+    EXPECT_EQ(second.status().code(), absl::StatusCode::kUnavailable)
+        << same_grpc_port;
+    EXPECT_THAT(second.status().message(), HasSubstr("listen"))
+        << same_grpc_port;
+  }
+}
+
+}  // namespace
+}  // namespace gcvla
