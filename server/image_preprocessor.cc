@@ -114,8 +114,32 @@ absl::StatusOr<cv::Mat> WrapRgb8(const v1::CameraImage& image,
                  CV_8UC3, const_cast<char*>(image.data().data()));
 }
 
-// Checks the header against the limits and the declared size, then decodes.
+// The largest JPEG DCT-domain reduction (1, 2, 4 or 8) that still leaves
+// both sides at least `image_size`: decoding a 224x224 frame for a 32x32
+// model at 1/4 scale skips most of the decode, and the resize that follows
+// still only shrinks.
+int JpegReduction(const PixelSize& size, int image_size) {
+  for (int reduction : {8, 4, 2}) {
+    if ((size.width + reduction - 1) / reduction >= image_size &&
+        (size.height + reduction - 1) / reduction >= image_size) {
+      return reduction;
+    }
+  }
+  return 1;
+}
+
+int ImreadFlags(int reduction) {
+  const int color = reduction == 8   ? cv::IMREAD_REDUCED_COLOR_8
+                    : reduction == 4 ? cv::IMREAD_REDUCED_COLOR_4
+                    : reduction == 2 ? cv::IMREAD_REDUCED_COLOR_2
+                                     : cv::IMREAD_COLOR;
+  return color | cv::IMREAD_IGNORE_ORIENTATION;
+}
+
+// Checks the header against the limits and the declared size, then decodes
+// (a JPEG at the coarsest scale that still covers image_size).
 absl::StatusOr<cv::Mat> DecodeCompressed(const v1::CameraImage& image,
+                                         int image_size,
                                          const ImageLimits& limits,
                                          absl::string_view field) {
   const bool png = image.encoding() == v1::IMAGE_ENCODING_PNG;
@@ -143,13 +167,14 @@ absl::StatusOr<cv::Mat> DecodeCompressed(const v1::CameraImage& image,
                             ", but width/height say ", image.width(), "x",
                             image.height()));
   }
+  const int reduction = png ? 1 : JpegReduction(size, image_size);
   cv::Mat rgb;
   try {
     const cv::Mat raw(1, static_cast<int>(data.size()), CV_8UC1,
                       const_cast<char*>(data.data()));
-    const cv::Mat bgr =
-        cv::imdecode(raw, cv::IMREAD_COLOR | cv::IMREAD_IGNORE_ORIENTATION);
-    if (bgr.empty() || bgr.cols != size.width || bgr.rows != size.height) {
+    const cv::Mat bgr = cv::imdecode(raw, ImreadFlags(reduction));
+    if (bgr.empty() || bgr.cols != (size.width + reduction - 1) / reduction ||
+        bgr.rows != (size.height + reduction - 1) / reduction) {
       return ImageError(field,
                         absl::StrCat(format, " data could not be decoded"));
     }
@@ -207,7 +232,7 @@ absl::StatusOr<std::vector<uint8_t>> PrepareImage(const v1::CameraImage& image,
       break;
     case v1::IMAGE_ENCODING_JPEG:
     case v1::IMAGE_ENCODING_PNG:
-      rgb = DecodeCompressed(image, limits, field);
+      rgb = DecodeCompressed(image, image_size, limits, field);
       break;
     default:
       return ImageError(field, absl::StrCat("unknown image encoding ",

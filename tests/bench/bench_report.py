@@ -23,9 +23,9 @@ def machine():
     with open("/proc/loadavg") as f:
         loadavg = " ".join(f.read().split()[:3])
     return (f"{os.cpu_count()} cores, {model}, Linux {platform.release()}; "
-            f"load average at report time {loadavg} (a shared machine: other "
-            f"engineers were compiling on the same 2 cores during the run, so "
-            f"absolute numbers are noisy; ratios within one run are what to read)")
+            f"load average at report time {loadavg} (a shared VM: absolute "
+            f"numbers move with the host's load; ratios within one run are "
+            f"what to read)")
 
 
 def best_inprocess(inproc, max_batch):
@@ -267,7 +267,7 @@ def main():
                        f"{x['requests']['failed']} |")
     out += ["", "## model_bench", "",
             "Command: `build-load/tests/bench/model_bench "
-            "--benchmark_min_time=0.5` (2 intra-op threads).", ""]
+            "--benchmark_min_time=0.5` (libtorch's default intra-op threads).", ""]
     out += model_bench_table(f"{args.results}/model_bench.json")
     if not plot(args, res):
         out += ["", "(plot skipped: matplotlib is missing; "

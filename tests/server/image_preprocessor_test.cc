@@ -112,6 +112,35 @@ TEST(PrepareImageTest, JpegDecodesAsRgbNotBgr) {
   }
 }
 
+TEST(PrepareImageTest, LargeJpegDecodedAtReducedScaleMatchesFullDecode) {
+  // 256x128 -> a 32x32 letterbox: the JPEG is decoded at 1/4 scale (64x32,
+  // still covering the model size). Compare with the same pixels sent as
+  // lossless PNG, decoded at full size: they differ only by JPEG loss.
+  constexpr int kWidth = 256, kHeight = 128;
+  std::vector<uint8_t> rgb;
+  for (int y = 0; y < kHeight; ++y) {
+    for (int x = 0; x < kWidth; ++x) {
+      rgb.insert(rgb.end(), {uint8_t(x), uint8_t(2 * y), uint8_t(128)});
+    }
+  }
+  absl::StatusOr<std::vector<uint8_t>> jpeg =
+      Prepare(EncodedImage(v1::CAMERA_SLOT_HEAD, v1::IMAGE_ENCODING_JPEG,
+                           Encode(rgb, kWidth, kHeight, ".jpg")));
+  absl::StatusOr<std::vector<uint8_t>> png =
+      Prepare(EncodedImage(v1::CAMERA_SLOT_HEAD, v1::IMAGE_ENCODING_PNG,
+                           Encode(rgb, kWidth, kHeight, ".png")));
+  ASSERT_TRUE(jpeg.ok()) << jpeg.status();
+  ASSERT_TRUE(png.ok()) << png.status();
+  ASSERT_EQ(jpeg->size(), png->size());
+  int worst = 0;
+  for (size_t i = 0; i < jpeg->size(); ++i) {
+    worst = std::max(worst, std::abs(int((*jpeg)[i]) - int((*png)[i])));
+  }
+  EXPECT_LE(worst, 6);
+  EXPECT_EQ(PixelAt(*png, 0, 0), (Rgb{0, 0, 0}));  // the letterbox bar
+  EXPECT_EQ(PixelAt(*jpeg, 0, 0), (Rgb{0, 0, 0}));
+}
+
 TEST(PrepareImageTest, StretchFillsTheSquare) {
   absl::StatusOr<std::vector<uint8_t>> out =
       Prepare(Rgb8Image(v1::CAMERA_SLOT_HEAD, 64, 32, Quadrants64x32()),
