@@ -2,68 +2,25 @@
 // as a child process on a free loopback port: closed loop at C=8 batches
 // across episodes with no errors; open loop keeps its schedule; streams
 // work too. A few seconds each.
-#include <arpa/inet.h>
-#include <fcntl.h>
 #include <gtest/gtest.h>
-#include <netinet/in.h>
-#include <signal.h>
-#include <sys/socket.h>
-#include <sys/wait.h>
-#include <unistd.h>
 
 #include <string>
 
 #include "client/loadgen/load_generator.h"
+#include "tests/testing/server_process.h"
 
 namespace gcvla::loadgen {
 namespace {
 
-// A free loopback port: bind to 0, read it back, release it.
-int FreePort() {
-  const int fd = socket(AF_INET, SOCK_STREAM, 0);
-  sockaddr_in addr = {};
-  addr.sin_family = AF_INET;
-  addr.sin_addr.s_addr = htonl(INADDR_LOOPBACK);
-  addr.sin_port = 0;
-  bind(fd, reinterpret_cast<sockaddr*>(&addr), sizeof(addr));
-  socklen_t len = sizeof(addr);
-  getsockname(fd, reinterpret_cast<sockaddr*>(&addr), &len);
-  close(fd);
-  return ntohs(addr.sin_port);
-}
+using testing_util::ServerProcess;
 
-// The server child; killed and reaped whatever assertion fails. Its output
-// goes to /dev/null so no leftover descriptor can hold ctest's pipe.
-class ServerProcess {
+// The default model, batching on, one intra-op thread.
+class SmokeServer : public ServerProcess {
  public:
-  ServerProcess()
-      : address_("127.0.0.1:" + std::to_string(FreePort())),
-        // Not the default metrics side port: tests run in parallel.
-        metrics_flag_("--metrics_address=127.0.0.1:" +
-                      std::to_string(FreePort())) {
-    pid_ = fork();
-    if (pid_ == 0) {
-      const int null_fd = open("/dev/null", O_WRONLY);
-      dup2(null_fd, STDOUT_FILENO);
-      dup2(null_fd, STDERR_FILENO);
-      execl(GCVLA_SERVER_BINARY, GCVLA_SERVER_BINARY, "--listen",
-            address_.c_str(), "--max_batch_size=16",
-            "--max_queue_delay_us=2000", "--intra_op_threads=1",
-            metrics_flag_.c_str(), static_cast<char*>(nullptr));
-      _exit(127);
-    }
-  }
-  ~ServerProcess() {
-    if (pid_ > 0 && kill(pid_, SIGKILL) == 0) waitpid(pid_, nullptr, 0);
-  }
-
-  bool started() const { return pid_ > 0; }
-  const std::string& address() const { return address_; }
-
- private:
-  const std::string address_;
-  const std::string metrics_flag_;
-  pid_t pid_ = -1;
+  SmokeServer()
+      : ServerProcess(GCVLA_SERVER_BINARY,
+                      {"--max_batch_size=16", "--max_queue_delay_us=2000",
+                       "--intra_op_threads=1"}) {}
 };
 
 std::unique_ptr<LoadGenerator> Connect(const ServerProcess& server) {
@@ -86,7 +43,7 @@ int64_t LargestBatch(const RunResult& result) {
 }
 
 TEST(LoadgenSmokeTest, ClosedLoopAtEightBatchesAcrossEpisodesWithoutErrors) {
-  ServerProcess server;
+  SmokeServer server;
   ASSERT_TRUE(server.started());
   std::unique_ptr<LoadGenerator> generator = Connect(server);
   ASSERT_NE(generator, nullptr);
@@ -110,7 +67,7 @@ TEST(LoadgenSmokeTest, ClosedLoopAtEightBatchesAcrossEpisodesWithoutErrors) {
 }
 
 TEST(LoadgenSmokeTest, OpenLoopAtModestRateSendsEveryRequest) {
-  ServerProcess server;
+  SmokeServer server;
   ASSERT_TRUE(server.started());
   std::unique_ptr<LoadGenerator> generator = Connect(server);
   ASSERT_NE(generator, nullptr);
@@ -132,7 +89,7 @@ TEST(LoadgenSmokeTest, OpenLoopAtModestRateSendsEveryRequest) {
 }
 
 TEST(LoadgenSmokeTest, StreamTransportRunsRequestCountWithoutErrors) {
-  ServerProcess server;
+  SmokeServer server;
   ASSERT_TRUE(server.started());
   std::unique_ptr<LoadGenerator> generator = Connect(server);
   ASSERT_NE(generator, nullptr);

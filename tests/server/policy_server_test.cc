@@ -12,6 +12,7 @@
 #include "gcvla/v1/policy.grpc.pb.h"
 #include "models/synthetic_observation.h"
 #include "server/default_model.h"
+#include "tests/server/serving_test_util.h"
 
 namespace gcvla {
 namespace {
@@ -41,31 +42,12 @@ std::unique_ptr<v1::PolicyService::Stub> Connect(const PolicyServer& server) {
 
 // A synthetic observation for `scene`, as RGB8 at the model's image size.
 v1::ActRequest MakeRequest(const std::string& episode_id, int scene) {
-  static const ModelConfig config = LoadDefaultModel({}).value()->config();
-  v1::ActRequest request;
-  request.set_episode_id(episode_id);
-  v1::Observation* obs = request.mutable_observation();
-  obs->set_instruction("stack the blocks " + std::to_string(scene));
-  for (int v = 0; v < kNumViews; ++v) {
-    v1::CameraImage* image = obs->add_images();
-    image->set_slot(v1::CameraSlot(v + 1));
-    image->set_encoding(v1::IMAGE_ENCODING_RGB8);
-    image->set_width(config.image_size);
-    image->set_height(config.image_size);
-    const std::vector<uint8_t> pixels =
-        SyntheticImage(config.image_size, config.image_size, scene, v);
-    image->set_data(pixels.data(), pixels.size());
-  }
-  for (int i = 0; i < config.state_dim; ++i) obs->add_state(0.1f * i - 0.2f);
-  return request;
+  return testing_util::MakeSyntheticRequest(episode_id, scene);
 }
 
 grpc::Status Call(v1::PolicyService::Stub& stub, const v1::ActRequest& request,
                   v1::ActResponse* response, int timeout_ms = 20000) {
-  grpc::ClientContext context;
-  context.set_deadline(std::chrono::system_clock::now() +
-                       std::chrono::milliseconds(timeout_ms));
-  return stub.Act(&context, request, response);
+  return testing_util::CallAct(stub, request, response, timeout_ms);
 }
 
 float MaxAbsDiff(const v1::ActResponse& a, const v1::ActResponse& b) {

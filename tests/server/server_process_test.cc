@@ -1,13 +1,11 @@
 // The gcvla_server binary as a process: SIGTERM while a request is in flight
 // answers that request, then exits 0.
-#include <arpa/inet.h>
+#include "tests/testing/server_process.h"
+
 #include <grpcpp/grpcpp.h>
 #include <gtest/gtest.h>
-#include <netinet/in.h>
 #include <signal.h>
-#include <sys/socket.h>
 #include <sys/wait.h>
-#include <unistd.h>
 
 #include <thread>
 
@@ -16,43 +14,12 @@
 namespace gcvla {
 namespace {
 
-// A free loopback port: bind to 0, read it back, release it.
-int FreePort() {
-  const int fd = socket(AF_INET, SOCK_STREAM, 0);
-  sockaddr_in addr = {};
-  addr.sin_family = AF_INET;
-  addr.sin_addr.s_addr = htonl(INADDR_LOOPBACK);
-  addr.sin_port = 0;
-  bind(fd, reinterpret_cast<sockaddr*>(&addr), sizeof(addr));
-  socklen_t len = sizeof(addr);
-  getsockname(fd, reinterpret_cast<sockaddr*>(&addr), &len);
-  close(fd);
-  return ntohs(addr.sin_port);
-}
-
 TEST(ServerProcessTest, SigtermAnswersInFlightRequestAndExitsZero) {
-  const std::string address = "127.0.0.1:" + std::to_string(FreePort());
-  // Not the default side port: tests run in parallel.
-  const std::string metrics_flag =
-      "--metrics_address=127.0.0.1:" + std::to_string(FreePort());
-  const pid_t pid = fork();
-  ASSERT_GE(pid, 0);
-  if (pid == 0) {
-    execl(GCVLA_SERVER_BINARY, GCVLA_SERVER_BINARY, "--listen", address.c_str(),
-          "--max_queue_delay_us=1000000", "--max_batch_size=8",
-          metrics_flag.c_str(), static_cast<char*>(nullptr));
-    _exit(127);
-  }
-  // Never leave the child behind, whatever assertion fails below.
-  struct KillOnExit {
-    pid_t pid;
-    bool reaped = false;
-    ~KillOnExit() {
-      if (!reaped && pid > 0 && kill(pid, SIGKILL) == 0) {
-        waitpid(pid, nullptr, 0);
-      }
-    }
-  } guard{pid};
+  testing_util::ServerProcess server(
+      GCVLA_SERVER_BINARY,
+      {"--max_queue_delay_us=1000000", "--max_batch_size=8"});
+  ASSERT_TRUE(server.started());
+  const std::string& address = server.address();
   auto stub = v1::PolicyService::NewStub(
       grpc::CreateChannel(address, grpc::InsecureChannelCredentials()));
   v1::ModelInfo info;
@@ -88,13 +55,11 @@ TEST(ServerProcessTest, SigtermAnswersInFlightRequestAndExitsZero) {
   });
   // The request waits up to 1 s for its batch; signal while it waits.
   std::this_thread::sleep_for(std::chrono::milliseconds(300));
-  ASSERT_EQ(kill(pid, SIGTERM), 0);
+  const int wait_status = server.SignalAndWait(SIGTERM);
   in_flight.join();
-  int wait_status = 0;
-  ASSERT_EQ(waitpid(pid, &wait_status, 0), pid);
-  guard.reaped = true;
   EXPECT_TRUE(act_status.ok()) << act_status.error_message();
   EXPECT_EQ(response.actions().values_size(), 10 * 32);
+  ASSERT_NE(wait_status, -1);
   ASSERT_TRUE(WIFEXITED(wait_status));
   EXPECT_EQ(WEXITSTATUS(wait_status), 0);
 }

@@ -1,0 +1,52 @@
+// Helpers for tests that talk to an in-process PolicyServer over loopback:
+// a synthetic RGB8 request at the default model's image size, and a unary
+// Act call with a deadline.
+#ifndef GCVLA_TESTS_SERVER_SERVING_TEST_UTIL_H_
+#define GCVLA_TESTS_SERVER_SERVING_TEST_UTIL_H_
+
+#include <grpcpp/grpcpp.h>
+
+#include <chrono>
+#include <string>
+#include <vector>
+
+#include "gcvla/v1/policy.grpc.pb.h"
+#include "models/synthetic_observation.h"
+#include "server/default_model.h"
+
+namespace gcvla::testing_util {
+
+// All three views of synthetic `scene`, RGB8 at the model's image size.
+inline v1::ActRequest MakeSyntheticRequest(const std::string& episode_id,
+                                           int scene) {
+  static const ModelConfig config = LoadDefaultModel({}).value()->config();
+  v1::ActRequest request;
+  request.set_episode_id(episode_id);
+  v1::Observation* obs = request.mutable_observation();
+  obs->set_instruction("stack the blocks " + std::to_string(scene));
+  for (int v = 0; v < kNumViews; ++v) {
+    v1::CameraImage* image = obs->add_images();
+    image->set_slot(v1::CameraSlot(v + 1));
+    image->set_encoding(v1::IMAGE_ENCODING_RGB8);
+    image->set_width(config.image_size);
+    image->set_height(config.image_size);
+    const std::vector<uint8_t> pixels =
+        SyntheticImage(config.image_size, config.image_size, scene, v);
+    image->set_data(pixels.data(), pixels.size());
+  }
+  for (int i = 0; i < config.state_dim; ++i) obs->add_state(0.1f * i - 0.2f);
+  return request;
+}
+
+inline grpc::Status CallAct(v1::PolicyService::Stub& stub,
+                            const v1::ActRequest& request,
+                            v1::ActResponse* response, int timeout_ms) {
+  grpc::ClientContext context;
+  context.set_deadline(std::chrono::system_clock::now() +
+                       std::chrono::milliseconds(timeout_ms));
+  return stub.Act(&context, request, response);
+}
+
+}  // namespace gcvla::testing_util
+
+#endif  // GCVLA_TESTS_SERVER_SERVING_TEST_UTIL_H_
