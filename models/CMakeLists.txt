@@ -13,6 +13,7 @@ target_link_libraries(gcvla_package PUBLIC
 # The libtorch GC-VLA + GCRF modules and the PolicyModel behind its
 # torch-free header.
 add_library(gcvla_model
+  allocator_tuning.cc
   nn/attention.cc
   nn/transformer_block.cc
   vlm.cc

@@ -13,6 +13,7 @@
 #include "absl/flags/usage.h"
 #include "absl/strings/str_format.h"
 #include "absl/time/clock.h"
+#include "models/allocator_tuning.h"
 #include "server/default_model.h"
 #include "server/policy_server.h"
 
@@ -32,6 +33,9 @@ ABSL_FLAG(std::string, metrics_address, "127.0.0.1:9464",
           "HTTP side port for /metrics, /healthz, /readyz; empty = none");
 ABSL_FLAG(bool, access_log, false,
           "log one stderr line per answered request (errors always are)");
+ABSL_FLAG(bool, keep_freed_memory, true,
+          "keep freed tensor memory in the heap for reuse (glibc mallopt); "
+          "much faster batches, at the cost of a higher resident size");
 ABSL_FLAG(double, grace_period_s, 10.0,
           "on SIGTERM, how long in-flight calls may take to finish");
 
@@ -149,5 +153,9 @@ int main(int argc, char** argv) {
   absl::SetProgramUsageMessage(
       "gcvla_server [--model_dir DIR] [--listen ADDR] ...");
   absl::ParseCommandLine(argc, argv);
+  if (absl::GetFlag(FLAGS_keep_freed_memory) &&
+      !gcvla::KeepFreedMemoryForReuse()) {
+    std::fprintf(stderr, "gcvla_server: glibc refused the malloc tuning\n");
+  }
   return gcvla::Run();
 }

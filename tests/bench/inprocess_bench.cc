@@ -21,10 +21,14 @@
 #include "absl/flags/parse.h"
 #include "absl/strings/numbers.h"
 #include "absl/strings/str_split.h"
+#include "models/allocator_tuning.h"
 #include "models/init_package.h"
 #include "models/policy_model.h"
 #include "models/synthetic_observation.h"
 
+ABSL_FLAG(bool, keep_freed_memory, true,
+          "glibc malloc tuning as gcvla_server applies it by default; false "
+          "measures glibc's defaults");
 ABSL_FLAG(std::string, model_dir, "", "package directory (overrides config)");
 ABSL_FLAG(std::string, config, "tiny",
           "shipped config name; its package is written to /tmp once");
@@ -141,5 +145,7 @@ int Run() {
 
 int main(int argc, char** argv) {
   absl::ParseCommandLine(argc, argv);
+  // As gcvla_server does by default, so the baseline compares.
+  if (absl::GetFlag(FLAGS_keep_freed_memory)) gcvla::KeepFreedMemoryForReuse();
   return gcvla::Run();
 }

@@ -7,6 +7,7 @@
 #include <map>
 #include <sstream>
 
+#include "models/allocator_tuning.h"
 #include "models/model_weights.h"
 #include "models/policy_batch.h"
 #include "models/policy_model.h"
@@ -115,6 +116,8 @@ void Register() {
 
 int main(int argc, char** argv) {
   benchmark::Initialize(&argc, argv);
+  // As gcvla_server does by default (--keep_freed_memory).
+  gcvla::KeepFreedMemoryForReuse();
   gcvla::Register();
   benchmark::RunSpecifiedBenchmarks();
   benchmark::Shutdown();

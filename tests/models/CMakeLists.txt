@@ -23,3 +23,7 @@ foreach(test_name policy_model_test gcvla_policy_test)
     gcvla_model_test_util GTest::gtest_main GTest::gmock)
   gtest_discover_tests(${test_name} DISCOVERY_TIMEOUT 60)
 endforeach()
+
+add_executable(allocator_tuning_test allocator_tuning_test.cc)
+target_link_libraries(allocator_tuning_test PRIVATE gcvla_model GTest::gtest_main)
+gtest_discover_tests(allocator_tuning_test)
