@@ -118,25 +118,6 @@ absl::StatusOr<v1::ActOptions> OptionsFromFlags() {
   return options;
 }
 
-// A horizontal/vertical colour gradient with a white block whose place
-// depends on the slot, so views differ and the image is not flat.
-cv::Mat SyntheticImage(int size, v1::CameraSlot slot) {
-  cv::Mat rgb(size, size, CV_8UC3);
-  for (int y = 0; y < size; ++y) {
-    for (int x = 0; x < size; ++x) {
-      rgb.at<cv::Vec3b>(y, x) =
-          cv::Vec3b(static_cast<uint8_t>(255 * x / std::max(size - 1, 1)),
-                    static_cast<uint8_t>(255 * y / std::max(size - 1, 1)),
-                    static_cast<uint8_t>(80 * static_cast<int>(slot)));
-    }
-  }
-  const int block = std::max(size / 4, 1);
-  const int offset = (static_cast<int>(slot) * size / 4) % (size - block + 1);
-  cv::rectangle(rgb, cv::Rect(offset, size / 2 - block / 2, block, block),
-                cv::Scalar(255, 255, 255), cv::FILLED);
-  return rgb;
-}
-
 absl::Status AddImages(const v1::ModelInfo& info, Encoding encoding,
                        v1::Observation& observation) {
   const int quality = absl::GetFlag(FLAGS_jpeg_quality);
@@ -153,7 +134,8 @@ absl::Status AddImages(const v1::ModelInfo& info, Encoding encoding,
     const int size = info.image_size() > 0 ? info.image_size() : 224;
     for (v1::CameraSlot slot : slots) {
       auto image =
-          MakeCameraImage(SyntheticImage(size, slot), slot, encoding, quality);
+          MakeCameraImage(SyntheticSceneImage(size, /*scene=*/0, int(slot) - 1),
+                          slot, encoding, quality);
       if (!image.ok()) return image.status();
       *observation.add_images() = *std::move(image);
     }

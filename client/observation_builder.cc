@@ -186,4 +186,28 @@ absl::StatusOr<std::vector<float>> ParseFloatList(absl::string_view text) {
   return values;
 }
 
+cv::Mat SyntheticSceneImage(int size, int scene, int view) {
+  cv::Mat image(size, size, CV_8UC3);
+  for (int y = 0; y < size; ++y) {
+    for (int x = 0; x < size; ++x) {
+      image.at<cv::Vec3b>(y, x) =
+          cv::Vec3b(static_cast<uint8_t>(40 + 120 * x / size),
+                    static_cast<uint8_t>(60 + 100 * y / size),
+                    static_cast<uint8_t>(80 + 40 * view));
+    }
+  }
+  const int block = std::max(2, size / 5);
+  const int span = std::max(1, size - block);
+  const int bx = (scene * 37 + view * 71) % span;
+  const int by = (scene * 53 + view * 29) % span;
+  cv::rectangle(image, cv::Rect(bx, by, block, block), cv::Scalar(230, 40, 40),
+                cv::FILLED);
+  cv::Mat noise(size, size, CV_8UC3);
+  cv::RNG rng(static_cast<uint64_t>(scene * 3 + view + 1));
+  rng.fill(noise, cv::RNG::NORMAL, cv::Scalar::all(0), cv::Scalar::all(6));
+  cv::Mat noisy;
+  cv::add(image, noise, noisy);
+  return noisy;
+}
+
 }  // namespace gcvla::client

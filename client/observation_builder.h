@@ -37,6 +37,11 @@ absl::StatusOr<v1::CameraImage> LoadCameraImage(const std::string& path,
 // Decodes `image` (any encoding) back to 8-bit RGB.
 absl::StatusOr<cv::Mat> DecodeCameraImage(const v1::CameraImage& image);
 
+// A synthetic size x size RGB frame for tests, demos and load generation: a
+// gradient with a red block whose place depends on (scene, view), plus mild
+// deterministic noise so that JPEG sizes are realistic.
+cv::Mat SyntheticSceneImage(int size, int scene, int view);
+
 // "head" | "wrist_left" | "wrist_right".
 absl::StatusOr<v1::CameraSlot> ParseSlot(absl::string_view name);
 

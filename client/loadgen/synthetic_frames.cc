@@ -5,6 +5,7 @@
 #include <utility>
 
 #include "absl/strings/str_cat.h"
+#include "client/observation_builder.h"
 
 namespace gcvla::loadgen {
 namespace {
@@ -12,30 +13,6 @@ namespace {
 constexpr v1::CameraSlot kSlots[] = {v1::CAMERA_SLOT_HEAD,
                                      v1::CAMERA_SLOT_WRIST_LEFT,
                                      v1::CAMERA_SLOT_WRIST_RIGHT};
-
-cv::Mat MakeImage(int size, int frame, int view) {
-  cv::Mat image(size, size, CV_8UC3);
-  for (int y = 0; y < size; ++y) {
-    for (int x = 0; x < size; ++x) {
-      image.at<cv::Vec3b>(y, x) =
-          cv::Vec3b(static_cast<uint8_t>(40 + 120 * x / size),
-                    static_cast<uint8_t>(60 + 100 * y / size),
-                    static_cast<uint8_t>(80 + 40 * view));
-    }
-  }
-  const int block = std::max(2, size / 5);
-  const int span = std::max(1, size - block);
-  const int bx = (frame * 37 + view * 71) % span;
-  const int by = (frame * 53 + view * 29) % span;
-  cv::rectangle(image, cv::Rect(bx, by, block, block), cv::Scalar(230, 40, 40),
-                cv::FILLED);
-  cv::Mat noise(size, size, CV_8UC3);
-  cv::RNG rng(static_cast<uint64_t>(frame * 3 + view + 1));
-  rng.fill(noise, cv::RNG::NORMAL, cv::Scalar::all(0), cv::Scalar::all(6));
-  cv::Mat noisy;
-  cv::add(image, noise, noisy);
-  return noisy;
-}
 
 absl::Status Validate(const SyntheticFrames::Options& o) {
   if (o.image_size < 8 || o.image_size > 4096) {
@@ -64,8 +41,8 @@ absl::StatusOr<std::unique_ptr<SyntheticFrames>> SyntheticFrames::Create(
     observation.set_instruction(options.instruction);
     for (int view = 0; view < 3; ++view) {
       absl::StatusOr<v1::CameraImage> image = client::MakeCameraImage(
-          MakeImage(options.image_size, f, view), kSlots[view],
-          options.encoding, options.jpeg_quality);
+          client::SyntheticSceneImage(options.image_size, f, view),
+          kSlots[view], options.encoding, options.jpeg_quality);
       if (!image.ok()) return image.status();
       *observation.add_images() = *std::move(image);
     }

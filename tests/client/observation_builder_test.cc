@@ -163,3 +163,19 @@ TEST(MakeCameraImageTest, RejectsNonRgbAndBadQuality) {
 
 }  // namespace
 }  // namespace gcvla::client
+
+namespace gcvla::client {
+namespace {
+
+TEST(SyntheticSceneImageTest, IsDeterministicAndDiffersByViewAndScene) {
+  const cv::Mat a = SyntheticSceneImage(64, /*scene=*/3, /*view=*/1);
+  ASSERT_EQ(a.rows, 64);
+  ASSERT_EQ(a.cols, 64);
+  ASSERT_EQ(a.type(), CV_8UC3);
+  EXPECT_EQ(cv::norm(a, SyntheticSceneImage(64, 3, 1), cv::NORM_INF), 0.0);
+  EXPECT_GT(cv::norm(a, SyntheticSceneImage(64, 3, 2), cv::NORM_L1), 1000.0);
+  EXPECT_GT(cv::norm(a, SyntheticSceneImage(64, 4, 1), cv::NORM_L1), 1000.0);
+}
+
+}  // namespace
+}  // namespace gcvla::client
