@@ -1,5 +1,24 @@
 include(GoogleTest)
 
+# Kernel re-runs: results that depend on which OpenBLAS kernel runs (rows of
+# one batched GEMM, C++ vs Python) must hold on every CPU, so the model,
+# policy, batching and parity suites run again with OpenBLAS forced to each
+# kernel below, whatever this host would pick. A kernel the CPU cannot run
+# is reported as skipped (tests/testing/with_openblas_kernel.sh).
+set(GCVLA_OPENBLAS_KERNELS Haswell SkylakeX Zen CACHE STRING
+    "OpenBLAS kernels the kernel-sensitive suites are re-run under")
+function(gcvla_add_kernel_reruns name)
+  cmake_parse_arguments(ARG "" "TIMEOUT" "COMMAND;ENVIRONMENT" ${ARGN})
+  foreach(kernel ${GCVLA_OPENBLAS_KERNELS})
+    add_test(NAME ${name}@${kernel}
+      COMMAND ${CMAKE_SOURCE_DIR}/tests/testing/with_openblas_kernel.sh
+              ${kernel} ${ARG_COMMAND})
+    set_tests_properties(${name}@${kernel} PROPERTIES
+      SKIP_RETURN_CODE 77 LABELS openblas_kernel TIMEOUT ${ARG_TIMEOUT}
+      ENVIRONMENT "${ARG_ENVIRONMENT}")
+  endforeach()
+endfunction()
+
 add_subdirectory(models)
 add_subdirectory(scheduler)
 add_subdirectory(server)

@@ -22,6 +22,8 @@ foreach(test_name policy_model_test gcvla_policy_test)
   target_link_libraries(${test_name} PRIVATE
     gcvla_model_test_util GTest::gtest_main GTest::gmock)
   gtest_discover_tests(${test_name} DISCOVERY_TIMEOUT 60)
+  gcvla_add_kernel_reruns(${test_name}
+    COMMAND $<TARGET_FILE:${test_name}> TIMEOUT 300)
 endforeach()
 
 add_executable(allocator_tuning_test allocator_tuning_test.cc)

@@ -37,6 +37,21 @@ PolicyBatch MakeBatch(const ModelConfig& config, int rows,
 
 float MaxAbs(const torch::Tensor& t) { return t.abs().max().item<float>(); }
 
+// Which comparisons are bitwise. Two rows of one batch go through different
+// parts of a batched GEMM (OpenBLAS's Haswell and Zen kernels give them
+// different float32 accumulation orders, so identical rows differ in the last
+// bits), so rows are never compared with each other bit for bit. The same row
+// of two batches of the same shape, built from the same inputs except for an
+// option whose effect is supposed to be exactly zero, takes the same
+// computation path on any kernel: that is what these tests compare, bit for
+// bit, so that any effect at all (a reader adding 1e-9, a router applying d)
+// fails them.
+void ExpectRowBitwiseEqual(const torch::Tensor& a, const torch::Tensor& b,
+                           int64_t row, const std::string& label) {
+  EXPECT_TRUE(at::equal(a[row], b[row]))
+      << label << ": row " << row << " differs by " << MaxAbs(a[row] - b[row]);
+}
+
 // Makes every row keep mu (Q(c, mu) == Q(c, 0) > Q(c, 0) + m for m < 0) and
 // scales mu so that the correction is far from zero.
 void ForceSelectionOfMu(GcvlaPolicy& policy, double mu_scale) {
@@ -80,15 +95,24 @@ TEST(GcvlaPolicyTest, MissingViewPixelsChangeNothing) {
 
 TEST(GcvlaPolicyTest, FreshReaderIsExactNoOp) {
   GcvlaPolicy policy = MakePolicy(TinyConfig());
-  // Four copies of one observation and seed, one per reader mode.
-  PolicyBatch batch = MakeBatch(TinyConfig(), 4, [](int i, ActInput& in) {
-    in = SyntheticActInput(TinyConfig(), 0);
-    in.options.seed = 7;
-    in.options.reader_mode = ReaderMode(i);
-  });
-  const torch::Tensor x = policy->Act(batch).final_x;
+  // Four copies of one observation and seed, row r in reader mode r, against
+  // the same four rows all in full mode: a fresh reader adds exactly zero, so
+  // each row equals its full-mode twin bit for bit.
+  const auto four_copies = [](bool vary_mode) {
+    return MakeBatch(TinyConfig(), 4, [=](int i, ActInput& in) {
+      in = SyntheticActInput(TinyConfig(), 0);
+      in.options.seed = 7;
+      in.options.reader_mode = vary_mode ? ReaderMode(i) : ReaderMode::kFull;
+    });
+  };
+  const PolicyBatch modes = four_copies(/*vary_mode=*/true);
+  const PolicyBatch all_full = four_copies(/*vary_mode=*/false);
+  const torch::Tensor x = policy->Act(modes).final_x;
+  const torch::Tensor x_full = policy->Act(all_full).final_x;
   for (int mode = 1; mode < 4; ++mode) {
-    EXPECT_TRUE(at::equal(x[mode], x[0])) << "reader mode " << mode;
+    ExpectRowBitwiseEqual(x, x_full, mode, "reader mode vs full");
+    // Rows of one batch: equal up to float32 accumulation order.
+    EXPECT_LE(MaxAbs(x[mode] - x[0]), 1e-5f) << "reader mode " << mode;
   }
   // Once the reader's output projections are non-zero, the modes differ.
   {
@@ -99,10 +123,10 @@ TEST(GcvlaPolicyTest, FreshReaderIsExactNoOp) {
       }
     }
   }
-  const torch::Tensor trained = policy->Act(batch).final_x;
+  const torch::Tensor trained = policy->Act(modes).final_x;
   EXPECT_GT(MaxAbs(trained[0] - trained[1]), 1e-4f);  // full vs removed
   EXPECT_GT(MaxAbs(trained[2] - trained[3]), 1e-4f);  // head vs wrist
-  EXPECT_TRUE(at::equal(trained[1], x[1]));           // removed never reads
+  ExpectRowBitwiseEqual(trained, x, 1, "removed never reads");
 }
 
 TEST(GcvlaPolicyTest, ResidualIsBoundedByEpsilonEvenForHugeMu) {
@@ -129,22 +153,29 @@ TEST(GcvlaPolicyTest, RouterDecisionZeroGivesGcrfOffChunk) {
   const ModelConfig config = NegativeMarginConfig();
   GcvlaPolicy policy = MakePolicy(config);
   ForceSelectionOfMu(policy, 10.0);
-  const auto router_vs_off = [&](double router_bias) {
+  // Row 0 in `first_mode`, row 1 GCRF off; one observation and seed.
+  const auto act = [&](double router_bias, GcrfMode first_mode) {
     torch::NoGradGuard no_grad;
     policy->gcrf->router->fc2->bias.fill_(router_bias);
-    PolicyBatch batch = MakeBatch(config, 2, [](int i, ActInput& in) {
+    PolicyBatch batch = MakeBatch(config, 2, [=](int i, ActInput& in) {
       in = SyntheticActInput(TinyConfig(), 5);
       in.options.seed = 11;
-      in.options.gcrf_mode = i == 0 ? GcrfMode::kRouter : GcrfMode::kOff;
+      in.options.gcrf_mode = i == 0 ? first_mode : GcrfMode::kOff;
     });
     return policy->Act(batch);
   };
-  const PolicyOutput closed = router_vs_off(-50.0);
+  // b_t = 0: row 0 under the router equals row 0 with GCRF off bit for bit
+  // (same batch shape and row: the same computation, plus exactly 0 * d).
+  const PolicyOutput closed = act(-50.0, GcrfMode::kRouter);
+  const PolicyOutput off = act(-50.0, GcrfMode::kOff);
   EXPECT_FALSE(closed.applied[0].item<bool>());
-  EXPECT_TRUE(at::equal(closed.action_chunk[0], closed.action_chunk[1]));
+  ExpectRowBitwiseEqual(closed.action_chunk, off.action_chunk, 0,
+                        "router closed vs GCRF off");
+  ExpectRowBitwiseEqual(closed.next_h_flow, off.next_h_flow, 0,
+                        "router closed vs GCRF off, h_flow");
   EXPECT_GT(MaxAbs(closed.gcrf.correction[0]), 0.01f);  // d existed, unused
 
-  const PolicyOutput open = router_vs_off(50.0);
+  const PolicyOutput open = act(50.0, GcrfMode::kRouter);
   EXPECT_TRUE(open.applied[0].item<bool>());
   EXPECT_GT(MaxAbs(open.action_chunk[0] - open.action_chunk[1]), 1e-4f);
 }
@@ -164,15 +195,20 @@ TEST(GcvlaPolicyTest, SelectionKeepsMuOnlyAboveMargin) {
   }
   // Q(c, mu) == Q(c, 0) is not above a margin of 0: z = 0, so forcing GCRF
   // on changes nothing.
+  // Row 0 forced on against row 0 with GCRF off, in batches of one shape.
   ForceSelectionOfMu(policy, 10.0);
-  PolicyBatch batch = MakeBatch(TinyConfig(), 2, [](int i, ActInput& in) {
-    in = SyntheticActInput(TinyConfig(), 2);
-    in.options.gcrf_mode = i == 0 ? GcrfMode::kForcedOn : GcrfMode::kOff;
-  });
-  const PolicyOutput tie = policy->Act(batch);
+  const auto act = [&](GcrfMode first_mode) {
+    return policy->Act(MakeBatch(TinyConfig(), 2, [=](int i, ActInput& in) {
+      in = SyntheticActInput(TinyConfig(), 2);
+      in.options.gcrf_mode = i == 0 ? first_mode : GcrfMode::kOff;
+    }));
+  };
+  const PolicyOutput tie = act(GcrfMode::kForcedOn);
+  const PolicyOutput off = act(GcrfMode::kOff);
+  EXPECT_TRUE(tie.applied[0].item<bool>());
   EXPECT_FALSE(tie.gcrf.mu_selected[0].item<bool>());
   EXPECT_EQ(MaxAbs(tie.gcrf.correction), 0.f);
-  EXPECT_TRUE(at::equal(tie.final_x[0], tie.final_x[1]));
+  ExpectRowBitwiseEqual(tie.final_x, off.final_x, 0, "tie vs GCRF off");
 }
 
 // v(x, tau) = a x + (0.3 + tau), integrated by hand in double precision.

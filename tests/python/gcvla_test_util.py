@@ -34,10 +34,14 @@ def decode_episode_state(blob):
 # ---- parity -----------------------------------------------------------
 
 # The contract is 1e-4. Here the server and the reference run the same
-# libtorch (Debian's 1.13, one thread each) and agree bit for bit, and 1e-4
-# is loose enough to miss real mistakes (the tanh form of GELU moves the
-# chunk by only 1e-5), so the suite holds them to 1e-6. Set
-# GCVLA_PARITY_TOLERANCE=1e-4 against a server on another BLAS or device.
+# libtorch (Debian's 1.13, one request at a time, one thread each) on the
+# same OpenBLAS kernel (the server inherits OPENBLAS_CORETYPE), and 1e-4 is
+# loose enough to miss real mistakes (the tanh form of GELU moves the chunk
+# by only 1e-5), so the suite holds them to 1e-6. Measured on an AMD EPYC:
+# bit for bit under the Haswell, SkylakeX, Zen, Cooperlake, Sandybridge and
+# Nehalem kernels; up to 2.1e-7 (q_mu) under Prescott, whose SSE3 kernel
+# gives the two processes different accumulation orders. Set
+# GCVLA_PARITY_TOLERANCE=1e-4 against a server on another BLAS, CPU or device.
 FLOAT_TOLERANCE = float(os.environ.get("GCVLA_PARITY_TOLERANCE", "1e-6"))
 
 

@@ -22,6 +22,9 @@ target_link_libraries(policy_server_test PRIVATE
   gcvla_serving GTest::gtest_main GTest::gmock)
 gtest_discover_tests(policy_server_test DISCOVERY_TIMEOUT 60
   PROPERTIES TIMEOUT 120)
+gcvla_add_kernel_reruns(policy_server_test
+  COMMAND $<TARGET_FILE:policy_server_test>
+          --gtest_filter=*MatchSoloRuns*:*Stream*:*FromOneServer* TIMEOUT 300)
 
 add_executable(server_process_test server_process_test.cc)
 target_link_libraries(server_process_test PRIVATE

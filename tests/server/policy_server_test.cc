@@ -17,6 +17,7 @@
 namespace gcvla {
 namespace {
 
+using ::testing::ElementsAreArray;
 using ::testing::HasSubstr;
 
 std::unique_ptr<PolicyServer> StartServer(int max_batch_size,
@@ -127,7 +128,11 @@ TEST(PolicyServerTest, StreamEpisodeEqualsUnaryEpisode) {
   for (int step = 0; step < kSteps; ++step) {
     EXPECT_EQ(streamed[step].step(), step);
     EXPECT_EQ(streamed[step].seed(), unary[step].seed());
-    EXPECT_LE(MaxAbsDiff(streamed[step], unary[step]), 1e-4f) << step;
+    // Each step runs alone in its batch on both paths: the same computation,
+    // so the same bits (docs/TESTING.md).
+    EXPECT_THAT(streamed[step].actions().values(),
+                ElementsAreArray(unary[step].actions().values()))
+        << step;
     EXPECT_EQ(streamed[step].next_state().blob(),
               unary[step].next_state().blob())
         << step;
@@ -170,7 +175,9 @@ TEST(PolicyServerTest, EpisodeStateFromOneServerContinuesOnAnother) {
   ASSERT_TRUE(Call(*stub_b, request, &on_b).ok());
   EXPECT_EQ(on_b.step(), 3);
   EXPECT_EQ(on_b.model_fingerprint(), on_a[3].model_fingerprint());
-  EXPECT_LE(MaxAbsDiff(on_b, on_a[3]), 1e-6f);
+  // Same binary, host and batch shape (one request): the same bits.
+  EXPECT_THAT(on_b.actions().values(),
+              ElementsAreArray(on_a[3].actions().values()));
   EXPECT_EQ(on_b.next_state().blob(), on_a[3].next_state().blob());
 }
 
