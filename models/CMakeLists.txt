@@ -1,7 +1,9 @@
-# Torch-free package layer: safetensors, sha256, manifest, config.
+# Torch-free package layer: safetensors, sha256, manifest, config, the
+# ActInput/ActResult row types and synthetic observations.
 add_library(gcvla_package
   model_config.cc
   act_types.cc
+  synthetic_observation.cc
   package/sha256.cc
   package/safetensors.cc
   package/model_package.cc
@@ -10,8 +12,8 @@ target_link_libraries(gcvla_package PUBLIC
   absl::status absl::statusor absl::strings absl::str_format absl::span
   nlohmann_json::nlohmann_json OpenSSL::Crypto)
 
-# The libtorch GC-VLA + GCRF modules and the PolicyModel behind its
-# torch-free header.
+# The libtorch GC-VLA + GCRF modules, TorchPolicyModel (the PolicyModel of
+# models/policy_model.h) and the embedded default model.
 add_library(gcvla_model
   allocator_tuning.cc
   nn/attention.cc
@@ -24,13 +26,20 @@ add_library(gcvla_model
   gcvla_policy.cc
   model_weights.cc
   policy_batch.cc
-  policy_model.cc
-  synthetic_observation.cc
+  torch_policy_model.cc
+  default_model.cc
 )
 target_link_libraries(gcvla_model PUBLIC gcvla_package ${TORCH_LIBRARIES}
   absl::flat_hash_set)
 target_compile_options(gcvla_model PUBLIC ${TORCH_CXX_FLAGS})
 target_precompile_headers(gcvla_model PRIVATE nn/torch_includes.h)
+
+# The tiny config compiled in, for the embedded default model.
+file(READ ${CMAKE_SOURCE_DIR}/models/configs/tiny.json GCVLA_TINY_CONFIG_JSON)
+configure_file(embedded_tiny_config.h.in
+  ${CMAKE_CURRENT_BINARY_DIR}/embedded_tiny_config.h @ONLY)
+set_property(DIRECTORY APPEND PROPERTY CMAKE_CONFIGURE_DEPENDS
+  ${CMAKE_SOURCE_DIR}/models/configs/tiny.json)
 
 add_executable(gcvla-model gcvla_model_main.cc)
 target_link_libraries(gcvla-model PRIVATE gcvla_model absl::flags absl::flags_parse)

@@ -16,8 +16,8 @@
 #include "absl/strings/str_format.h"
 #include "models/gcvla_policy.h"
 #include "models/model_weights.h"
-#include "models/policy_model.h"
 #include "models/synthetic_observation.h"
+#include "models/torch_policy_model.h"
 
 ABSL_FLAG(std::string, config, "", "init: path of a config.json");
 ABSL_FLAG(uint64_t, seed, 0, "init: weight seed; act: first request seed");
@@ -80,8 +80,8 @@ void PrintParameterCounts(GcvlaPolicyImpl& policy) {
 }
 
 int Inspect(const std::string& dir) {
-  absl::StatusOr<std::unique_ptr<PolicyModel>> model =
-      PolicyModel::Load(dir, {});
+  absl::StatusOr<std::unique_ptr<TorchPolicyModel>> model =
+      TorchPolicyModel::Load(dir, {});
   if (!model.ok()) return Fail(model.status());
   const ModelConfig& c = (*model)->config();
   std::printf("package      %s\n", dir.c_str());
@@ -107,16 +107,16 @@ int Inspect(const std::string& dir) {
 }
 
 int Verify(const std::string& dir) {
-  absl::StatusOr<std::unique_ptr<PolicyModel>> model =
-      PolicyModel::Load(dir, {});
+  absl::StatusOr<std::unique_ptr<TorchPolicyModel>> model =
+      TorchPolicyModel::Load(dir, {});
   if (!model.ok()) return Fail(model.status());
   std::printf("OK %s %s\n", dir.c_str(), (*model)->fingerprint().c_str());
   return 0;
 }
 
 int Act(const std::string& dir) {
-  absl::StatusOr<std::unique_ptr<PolicyModel>> model =
-      PolicyModel::Load(dir, {});
+  absl::StatusOr<std::unique_ptr<TorchPolicyModel>> model =
+      TorchPolicyModel::Load(dir, {});
   if (!model.ok()) return Fail(model.status());
   const ModelConfig& c = (*model)->config();
   std::vector<ActInput> batch;
@@ -125,10 +125,10 @@ int Act(const std::string& dir) {
     in.options.seed = absl::GetFlag(FLAGS_seed) + r;
     batch.push_back(std::move(in));
   }
-  absl::StatusOr<std::vector<ActResult>> results = (*model)->Act(batch);
-  if (!results.ok()) return Fail(results.status());
-  for (size_t r = 0; r < results->size(); ++r) {
-    const ActResult& res = (*results)[r];
+  const std::vector<absl::StatusOr<ActResult>> results = (*model)->Act(batch);
+  for (size_t r = 0; r < results.size(); ++r) {
+    if (!results[r].ok()) return Fail(results[r].status());
+    const ActResult& res = *results[r];
     std::printf(
         "row %zu: router p=%.3f b=%d Q(c,mu)=%.3f Q(c,0)=%.3f "
         "selected=%d |d|inf=%.4f\n  first action:",

@@ -1,12 +1,13 @@
-// PolicyModel: the served GC-VLA + GCRF policy behind a torch-free interface.
-// Owns the loaded package (config, weights, fingerprint) and the libtorch
-// modules (hidden behind a pimpl so including this header costs no torch).
-// Act() may be called from several worker threads at once; the weights are
-// read-only after Load().
+// PolicyModel: what the server needs of a served policy, and nothing of
+// torch. The libtorch GC-VLA + GCRF model is TorchPolicyModel
+// (models/torch_policy_model.h); tests serve a FakePolicyModel
+// (tests/testing/fake_policy_model.h). The server owns one instance and calls
+// Act() from its model worker threads, several at once when num_workers > 1:
+// implementations must allow concurrent Act() calls. config() and
+// fingerprint() never change after construction.
 #ifndef GCVLA_MODELS_POLICY_MODEL_H_
 #define GCVLA_MODELS_POLICY_MODEL_H_
 
-#include <memory>
 #include <string>
 #include <vector>
 
@@ -17,38 +18,22 @@
 
 namespace gcvla {
 
-class GcvlaPolicy;  // models/gcvla_policy.h: the torch-level implementation
-
 class PolicyModel {
  public:
-  struct Options {
-    // "cpu", "cuda", "cuda:1": every tensor is placed on this device.
-    std::string device = "cpu";
-    // libtorch intra-op threads; 0 leaves libtorch's default.
-    int intra_op_threads = 0;
-  };
+  virtual ~PolicyModel() = default;
 
-  // Loads and verifies a package directory (config.json, model.safetensors,
-  // manifest.json). The error names the first problem found.
-  static absl::StatusOr<std::unique_ptr<PolicyModel>> Load(
-      const std::string& package_dir, const Options& options);
+  // One replan for each prepared observation; rows are independent (each
+  // has its own seed and options). Returns exactly one result per input, in
+  // order. A row the model refuses fails alone (INVALID_ARGUMENT naming the
+  // row and field) while the others are computed; a failure of the batch's
+  // computation fails every row it covered (INTERNAL).
+  virtual std::vector<absl::StatusOr<ActResult>> Act(
+      absl::Span<const ActInput> batch) = 0;
 
-  ~PolicyModel();
-
-  // One replan for a batch of prepared observations; rows are independent
-  // (each has its own seed and options). Returns one result per input, in
-  // order. INVALID_ARGUMENT names the row and field of a malformed input.
-  absl::StatusOr<std::vector<ActResult>> Act(absl::Span<const ActInput> batch);
-
-  const ModelConfig& config() const;
-  // "sha256:<hex>" of manifest.json; bound into every EpisodeState.
-  const std::string& fingerprint() const;
-  GcvlaPolicy& policy();
-
- private:
-  PolicyModel();
-  struct Impl;
-  std::unique_ptr<Impl> impl_;
+  virtual const ModelConfig& config() const = 0;
+  // "sha256:<hex>" of the package's manifest.json; bound into every
+  // EpisodeState.
+  virtual const std::string& fingerprint() const = 0;
 };
 
 }  // namespace gcvla

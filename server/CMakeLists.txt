@@ -18,26 +18,19 @@ target_include_directories(gcvla_server_core PUBLIC ${OpenCV_INCLUDE_DIRS})
 
 add_subdirectory(metrics)
 
-# The tiny config compiled in, for the embedded default model.
-file(READ ${CMAKE_SOURCE_DIR}/models/configs/tiny.json GCVLA_TINY_CONFIG_JSON)
-configure_file(embedded_tiny_config.h.in
-  ${CMAKE_CURRENT_BINARY_DIR}/embedded_tiny_config.h @ONLY)
-set_property(DIRECTORY APPEND PROPERTY CMAKE_CONFIGURE_DEPENDS
-  ${CMAKE_SOURCE_DIR}/models/configs/tiny.json)
-
+# The service over any PolicyModel (models/policy_model.h): no libtorch, so
+# its tests run on a fake model. gcvla_server injects the libtorch one.
 add_library(gcvla_serving
-  default_model.cc
   model_runner.cc
   policy_server.cc
   policy_service.cc
 )
-target_include_directories(gcvla_serving PRIVATE ${CMAKE_CURRENT_BINARY_DIR})
 target_link_libraries(gcvla_serving PUBLIC
-  gcvla_server_core gcvla_scheduler gcvla_model gcvla_metrics
+  gcvla_server_core gcvla_scheduler gcvla_metrics
   gRPC::grpc++ gRPC::grpc++_reflection)
 target_compile_definitions(gcvla_serving PRIVATE
   GCVLA_VERSION="${PROJECT_VERSION}")
 
 add_executable(gcvla_server gcvla_server_main.cc)
-target_link_libraries(gcvla_server PRIVATE gcvla_serving
+target_link_libraries(gcvla_server PRIVATE gcvla_serving gcvla_model
   absl::flags absl::flags_parse absl::log_severity)

@@ -14,7 +14,7 @@
 #include "absl/strings/str_format.h"
 #include "absl/time/clock.h"
 #include "models/allocator_tuning.h"
-#include "server/default_model.h"
+#include "models/default_model.h"
 #include "server/policy_server.h"
 
 ABSL_FLAG(std::string, model_dir, "",
@@ -42,13 +42,17 @@ ABSL_FLAG(double, grace_period_s, 10.0,
 namespace gcvla {
 namespace {
 
+// The one place that picks the PolicyModel implementation the server gets.
 absl::StatusOr<std::unique_ptr<PolicyModel>> LoadModel() {
-  PolicyModel::Options options;
+  TorchPolicyModel::Options options;
   options.device = absl::GetFlag(FLAGS_device);
   options.intra_op_threads = absl::GetFlag(FLAGS_intra_op_threads);
   const std::string dir = absl::GetFlag(FLAGS_model_dir);
-  return dir.empty() ? LoadDefaultModel(options)
-                     : PolicyModel::Load(dir, options);
+  absl::StatusOr<std::unique_ptr<TorchPolicyModel>> model =
+      dir.empty() ? LoadDefaultModel(options)
+                  : TorchPolicyModel::Load(dir, options);
+  if (!model.ok()) return model.status();
+  return std::unique_ptr<PolicyModel>(*std::move(model));
 }
 
 PolicyServer::Options ServerOptions() {

@@ -1,31 +1,32 @@
 #include "server/model_runner.h"
 
 #include <algorithm>
+#include <exception>
+#include <new>
 #include <utility>
+
+#include "absl/strings/str_cat.h"
 
 namespace gcvla {
 
 std::vector<absl::StatusOr<ActResult>> ModelRunner::Compute(
-    std::vector<ActInput>& inputs) {
+    const std::vector<ActInput>& inputs) {
   rows_computed_ += inputs.size();
-  absl::StatusOr<std::vector<ActResult>> batched = model_->Act(inputs);
-  std::vector<absl::StatusOr<ActResult>> results;
-  if (batched.ok()) {
-    for (ActResult& r : *batched) results.push_back(std::move(r));
-    return results;
+  absl::Status failure;
+  try {
+    std::vector<absl::StatusOr<ActResult>> results = model_->Act(inputs);
+    if (results.size() == inputs.size()) return results;
+    failure = absl::InternalError(
+        absl::StrCat("model answered ", results.size(), " rows for a batch of ",
+                     inputs.size()));
+  } catch (const std::bad_alloc&) {
+    failure = absl::InternalError(
+        absl::StrCat("model ran out of memory for a batch of ", inputs.size()));
+  } catch (const std::exception& e) {
+    failure = absl::InternalError(
+        absl::StrCat("model computation failed: ", e.what()));
   }
-  if (inputs.size() == 1) return {batched.status()};
-  // Some row was refused: run each alone so only that row fails.
-  for (ActInput& input : inputs) {
-    absl::StatusOr<std::vector<ActResult>> alone =
-        model_->Act(absl::MakeConstSpan(&input, 1));
-    if (alone.ok()) {
-      results.push_back(std::move((*alone)[0]));
-    } else {
-      results.push_back(alone.status());
-    }
-  }
-  return results;
+  return std::vector<absl::StatusOr<ActResult>>(inputs.size(), failure);
 }
 
 void ModelRunner::RunBatch(std::vector<std::unique_ptr<ActTask>> batch) {

@@ -1,8 +1,9 @@
 // ModelRunner: the BatchRunner that runs closed batches of ActTasks through
-// PolicyModel::Act and completes each task with its own row. A row the model
-// refuses fails alone: the batch is retried row by row, so one bad request
-// never poisons its batch mates. Records per batch (compute time, size) and
-// per row (queue wait, GCRF decisions, valid GC slots) in ServerMetrics.
+// PolicyModel::Act, once per batch, and completes each task with its own row:
+// a row the model refuses fails alone. A model that throws, or answers with
+// the wrong number of rows, fails the batch's rows with INTERNAL and the
+// server goes on. Records per batch (compute time, size) and per row (queue
+// wait, GCRF decisions, valid GC slots) in ServerMetrics.
 // Called on scheduler worker threads (several at once when num_workers > 1);
 // the counters are atomic.
 #ifndef GCVLA_SERVER_MODEL_RUNNER_H_
@@ -31,7 +32,8 @@ class ModelRunner : public BatchRunner<ActTask> {
   int64_t rows_computed() const { return rows_computed_; }
 
  private:
-  std::vector<absl::StatusOr<ActResult>> Compute(std::vector<ActInput>& inputs);
+  std::vector<absl::StatusOr<ActResult>> Compute(
+      const std::vector<ActInput>& inputs);
   void RecordBatch(const std::vector<std::unique_ptr<ActTask>>& batch,
                    const std::vector<absl::StatusOr<ActResult>>& results,
                    const BatchTiming& timing) const;

@@ -91,9 +91,10 @@ absl::Status PolicyServer::Warmup() {
     batch.push_back(SyntheticActInput(config, i));
   }
   for (int size : {1, options_.batching.max_batch_size}) {
-    absl::StatusOr<std::vector<ActResult>> out =
-        model_->Act(absl::MakeConstSpan(batch.data(), size));
-    if (!out.ok()) return out.status();
+    for (const absl::StatusOr<ActResult>& row :
+         model_->Act(absl::MakeConstSpan(batch.data(), size))) {
+      if (!row.ok()) return row.status();
+    }
   }
   SetServing(true);
   return absl::OkStatus();
@@ -104,10 +105,13 @@ void PolicyServer::Drain(absl::Duration grace) {
   if (server_ == nullptr) return;  // Start() failed before listening
   SetServing(false);
   service_->BeginDrain();
-  // Shutdown stops accepting calls and waits for the ones in flight (which
-  // the scheduler keeps serving) until the deadline, then cancels them.
-  server_->Shutdown(absl::ToChronoTime(absl::Now() + grace));
+  // Stop() closes the open batches at once (queued requests run now rather
+  // than wait out max_queue_delay_us) and returns when they are answered;
+  // Shutdown then waits for the calls still open (streams) until the
+  // deadline, and cancels them.
+  const absl::Time deadline = absl::Now() + grace;
   scheduler_->Stop();
+  server_->Shutdown(absl::ToChronoTime(deadline));
 }
 
 void PolicyServer::Wait() { server_->Wait(); }

@@ -19,6 +19,11 @@ function(gcvla_add_kernel_reruns name)
   endforeach()
 endfunction()
 
+# A scriptable PolicyModel for the server tests (torch-free).
+add_library(gcvla_fake_model STATIC testing/fake_policy_model.cc)
+target_link_libraries(gcvla_fake_model PUBLIC
+  gcvla_package absl::synchronization absl::time)
+
 add_subdirectory(models)
 add_subdirectory(scheduler)
 add_subdirectory(server)

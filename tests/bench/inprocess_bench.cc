@@ -1,5 +1,5 @@
-// inprocess_bench: PolicyModel::Act called directly (no RPC, no decoding or
-// resizing) at batch sizes 1..64 on SyntheticActInput observations, so that
+// inprocess_bench: TorchPolicyModel::Act called directly (no RPC, no decoding
+// or resizing) at batch sizes 1..64 on SyntheticActInput observations, so that
 // served numbers (gcvla_loadgen) can be read against what the model alone
 // does. Prints one JSON object on stdout:
 //   {"config": str, "fingerprint": str, "intra_op_threads": int,
@@ -23,8 +23,8 @@
 #include "absl/strings/str_split.h"
 #include "models/allocator_tuning.h"
 #include "models/init_package.h"
-#include "models/policy_model.h"
 #include "models/synthetic_observation.h"
+#include "models/torch_policy_model.h"
 
 ABSL_FLAG(bool, keep_freed_memory, true,
           "glibc malloc tuning as gcvla_server applies it by default; false "
@@ -77,9 +77,14 @@ double Percentile(std::vector<double> sorted_ms, double percent) {
   return sorted_ms[rank - 1];  // nearest rank, as gcvla_loadgen
 }
 
+// One Act() call; aborts (via StatusOr::value) if any row fails.
+void ActAll(PolicyModel& model, const std::vector<ActInput>& inputs) {
+  for (const absl::StatusOr<ActResult>& row : model.Act(inputs)) row.value();
+}
+
 nlohmann::json MeasureBatch(PolicyModel& model, int batch) {
   const std::vector<ActInput> inputs = Inputs(model.config(), batch);
-  for (int i = 0; i < 2; ++i) model.Act(inputs).value();  // warm-up
+  for (int i = 0; i < 2; ++i) ActAll(model, inputs);  // warm-up
   std::vector<double> batch_ms;
   double total_s = 0;
   const double min_time_s = absl::GetFlag(FLAGS_min_time_s);
@@ -87,7 +92,7 @@ nlohmann::json MeasureBatch(PolicyModel& model, int batch) {
   while (total_s < min_time_s ||
          static_cast<int>(batch_ms.size()) < min_iterations) {
     const auto start = std::chrono::steady_clock::now();
-    model.Act(inputs).value();
+    ActAll(model, inputs);
     const std::chrono::duration<double> took =
         std::chrono::steady_clock::now() - start;
     total_s += took.count();
@@ -116,11 +121,12 @@ int Run() {
     batches.push_back(b);
   }
   absl::StatusOr<std::string> dir = PackageDir();
-  PolicyModel::Options options;
+  TorchPolicyModel::Options options;
   options.intra_op_threads = absl::GetFlag(FLAGS_intra_op_threads);
-  absl::StatusOr<std::unique_ptr<PolicyModel>> model =
-      dir.ok() ? PolicyModel::Load(*dir, options)
-               : absl::StatusOr<std::unique_ptr<PolicyModel>>(dir.status());
+  absl::StatusOr<std::unique_ptr<TorchPolicyModel>> model =
+      dir.ok()
+          ? TorchPolicyModel::Load(*dir, options)
+          : absl::StatusOr<std::unique_ptr<TorchPolicyModel>>(dir.status());
   if (!model.ok()) {
     std::fprintf(stderr, "inprocess_bench: %s\n",
                  model.status().ToString().c_str());

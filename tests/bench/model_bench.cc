@@ -1,5 +1,5 @@
-// PolicyModel::Act per request for the tiny and small configs at batch 1, 4,
-// 16, 64, and the split of one replan into the prefix encode and the N flow
+// TorchPolicyModel::Act per request for the tiny and small configs at batch 1,
+// 4, 16, 64, and the split of one replan into the prefix encode and the N flow
 // steps. Run: build/tests/bench/model_bench (see docs/BENCHMARKS.md).
 #include <benchmark/benchmark.h>
 
@@ -10,8 +10,8 @@
 #include "models/allocator_tuning.h"
 #include "models/model_weights.h"
 #include "models/policy_batch.h"
-#include "models/policy_model.h"
 #include "models/synthetic_observation.h"
+#include "models/torch_policy_model.h"
 
 namespace gcvla {
 namespace {
@@ -29,8 +29,8 @@ std::vector<ActInput> Inputs(const ModelConfig& config, int batch) {
 }
 
 // One package per config, written once to /tmp and loaded once.
-PolicyModel& Model(const std::string& name) {
-  static std::map<std::string, std::unique_ptr<PolicyModel>> models;
+TorchPolicyModel& Model(const std::string& name) {
+  static std::map<std::string, std::unique_ptr<TorchPolicyModel>> models;
   auto& model = models[name];
   if (!model) {
     std::ifstream in(std::string(GCVLA_SOURCE_DIR) + "/models/configs/" + name +
@@ -42,9 +42,11 @@ PolicyModel& Model(const std::string& name) {
     if (!InitPackage(config, /*seed=*/0, dir).ok()) std::abort();
     // libtorch's default threads: forcing 2 here made OpenMP spin-wait and
     // ran 8-10x slower on the shared 2-core machine (docs/BENCHMARKS.md).
-    model = PolicyModel::Load(dir, {}).value();
+    model = TorchPolicyModel::Load(dir, {}).value();
     // Warm-up: first calls pay for thread pools and kernel selection.
-    for (int i = 0; i < 3; ++i) model->Act(Inputs(config, 4)).value();
+    for (int i = 0; i < 3; ++i) {
+      for (const auto& row : model->Act(Inputs(config, 4))) row.value();
+    }
   }
   return *model;
 }
@@ -58,7 +60,7 @@ void SetPerRequestCounter(benchmark::State& state, int batch) {
 }
 
 void BM_Act(benchmark::State& state, const char* config_name) {
-  PolicyModel& model = Model(config_name);
+  TorchPolicyModel& model = Model(config_name);
   const int batch = state.range(0);
   const std::vector<ActInput> inputs = Inputs(model.config(), batch);
   for (auto _ : state) {
@@ -69,7 +71,7 @@ void BM_Act(benchmark::State& state, const char* config_name) {
 
 // The two halves of a replan on the same prepared batch.
 void BM_PrefixEncode(benchmark::State& state, const char* config_name) {
-  PolicyModel& model = Model(config_name);
+  TorchPolicyModel& model = Model(config_name);
   const PolicyBatch batch =
       BuildPolicyBatch(model.config(), Inputs(model.config(), state.range(0)));
   for (auto _ : state) {
@@ -79,7 +81,7 @@ void BM_PrefixEncode(benchmark::State& state, const char* config_name) {
 }
 
 void BM_FlowSteps(benchmark::State& state, const char* config_name) {
-  PolicyModel& model = Model(config_name);
+  TorchPolicyModel& model = Model(config_name);
   const PolicyBatch batch =
       BuildPolicyBatch(model.config(), Inputs(model.config(), state.range(0)));
   const auto prefix = model.policy()->EncodePrefix(batch);

@@ -1,10 +1,10 @@
-// PolicyModel::Act through the torch-free interface, on the tiny package.
-#include "models/policy_model.h"
-
+// TorchPolicyModel::Act through the torch-free PolicyModel interface, on the
+// tiny package.
 #include <gmock/gmock.h>
 #include <gtest/gtest.h>
 
 #include "models/synthetic_observation.h"
+#include "models/torch_policy_model.h"
 #include "tests/models/policy_test_util.h"
 
 namespace gcvla {
@@ -17,21 +17,22 @@ using testing_util::TinyPackageDir;
 class PolicyModelTest : public ::testing::Test {
  protected:
   static void SetUpTestSuite() {
-    auto loaded = PolicyModel::Load(TinyPackageDir(), {});
+    auto loaded = TorchPolicyModel::Load(TinyPackageDir(), {});
     ASSERT_TRUE(loaded.ok()) << loaded.status();
     model_ = loaded->release();
   }
   static void TearDownTestSuite() { delete model_; }
 
   ActResult ActOne(const ActInput& in) {
-    auto results = model_->Act({in});
-    EXPECT_TRUE(results.ok()) << results.status();
-    return results.ok() ? (*results)[0] : ActResult();
+    std::vector<absl::StatusOr<ActResult>> results = model_->Act({in});
+    EXPECT_EQ(results.size(), 1u);
+    EXPECT_TRUE(results[0].ok()) << results[0].status();
+    return results[0].ok() ? *results[0] : ActResult();
   }
 
-  static PolicyModel* model_;
+  static TorchPolicyModel* model_;
 };
-PolicyModel* PolicyModelTest::model_ = nullptr;
+TorchPolicyModel* PolicyModelTest::model_ = nullptr;
 
 // A varied row: scene, seed and every per-row option cycle with `i`.
 ActInput VariedInput(int i) {
@@ -78,13 +79,13 @@ TEST_F(PolicyModelTest, DifferentSeedsGiveDifferentChunks) {
 TEST_F(PolicyModelTest, BatchOfSixteenMatchesSingleRequests) {
   std::vector<ActInput> batch;
   for (int i = 0; i < 16; ++i) batch.push_back(VariedInput(i));
-  auto batched = model_->Act(batch);
-  ASSERT_TRUE(batched.ok()) << batched.status();
-  ASSERT_EQ(batched->size(), 16u);
+  std::vector<absl::StatusOr<ActResult>> batched = model_->Act(batch);
+  ASSERT_EQ(batched.size(), 16u);
   for (int i = 0; i < 16; ++i) {
     SCOPED_TRACE(i);
+    ASSERT_TRUE(batched[i].ok()) << batched[i].status();
     const ActResult alone = ActOne(batch[i]);
-    const ActResult& together = (*batched)[i];
+    const ActResult& together = *batched[i];
     EXPECT_LE(MaxAbsDiff(together.action_chunk, alone.action_chunk), 1e-4f);
     EXPECT_LE(MaxAbsDiff(together.gc_confidence, alone.gc_confidence), 1e-4f);
     EXPECT_LE(MaxAbsDiff(together.gc_magnitude, alone.gc_magnitude), 1e-4f);
@@ -144,31 +145,40 @@ TEST_F(PolicyModelTest, CorrectionNormIsBoundedByEpsilon) {
   }
 }
 
-TEST_F(PolicyModelTest, RejectsMalformedRowsNamingTheField) {
+TEST_F(PolicyModelTest, MalformedRowFailsAloneNamingTheField) {
   ActInput bad_state = SyntheticActInput(TinyConfig(), 0);
   bad_state.state.pop_back();
   ActInput good = SyntheticActInput(TinyConfig(), 1);
-  auto result = model_->Act({good, bad_state});
-  ASSERT_FALSE(result.ok());
-  EXPECT_EQ(result.status().code(), absl::StatusCode::kInvalidArgument);
-  EXPECT_THAT(result.status().message(), ::testing::HasSubstr("batch row 1"));
-  EXPECT_THAT(result.status().message(), ::testing::HasSubstr("state"));
+  good.options.seed = 5;
+  std::vector<absl::StatusOr<ActResult>> results =
+      model_->Act({good, bad_state, good});
+  ASSERT_EQ(results.size(), 3u);
+  EXPECT_EQ(results[1].status().code(), absl::StatusCode::kInvalidArgument);
+  EXPECT_THAT(results[1].status().message(),
+              ::testing::HasSubstr("batch row 1"));
+  EXPECT_THAT(results[1].status().message(), ::testing::HasSubstr("state"));
+  // Its batch mates are computed, as they would be without it (the same
+  // rows in a batch of the same shape: bitwise, docs/TESTING.md).
+  ASSERT_TRUE(results[0].ok()) << results[0].status();
+  ASSERT_TRUE(results[2].ok()) << results[2].status();
+  std::vector<absl::StatusOr<ActResult>> alone = model_->Act({good, good});
+  ASSERT_TRUE(alone[0].ok() && alone[1].ok());
+  EXPECT_EQ(results[0]->action_chunk, alone[0]->action_chunk);
+  EXPECT_EQ(results[2]->action_chunk, alone[1]->action_chunk);
 
   ActInput no_view = SyntheticActInput(TinyConfig(), 0);
   no_view.view_present = {false, false, false};
-  EXPECT_THAT(model_->Act({no_view}).status().message(),
+  EXPECT_THAT(model_->Act({no_view})[0].status().message(),
               ::testing::HasSubstr("no camera view"));
 
   ActInput short_image = SyntheticActInput(TinyConfig(), 0);
   short_image.images[0].resize(10);
-  EXPECT_THAT(model_->Act({short_image}).status().message(),
+  EXPECT_THAT(model_->Act({short_image})[0].status().message(),
               ::testing::HasSubstr("images[head] has 10 bytes"));
 }
 
 TEST_F(PolicyModelTest, EmptyBatchGivesNoResults) {
-  auto result = model_->Act({});
-  ASSERT_TRUE(result.ok());
-  EXPECT_TRUE(result->empty());
+  EXPECT_TRUE(model_->Act({}).empty());
 }
 
 TEST_F(PolicyModelTest, FingerprintIsManifestHash) {

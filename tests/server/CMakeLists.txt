@@ -17,14 +17,15 @@ foreach(test_name
 endforeach()
 
 # ---- Service and integration tests (below) ---------------------------------
-add_executable(policy_server_test policy_server_test.cc)
-target_link_libraries(policy_server_test PRIVATE
-  gcvla_serving GTest::gtest_main GTest::gmock)
-gtest_discover_tests(policy_server_test DISCOVERY_TIMEOUT 60
-  PROPERTIES TIMEOUT 120)
-gcvla_add_kernel_reruns(policy_server_test
-  COMMAND $<TARGET_FILE:policy_server_test>
-          --gtest_filter=*MatchSoloRuns*:*Stream*:*FromOneServer* TIMEOUT 300)
+# The service on a FakePolicyModel: these link no libtorch.
+foreach(test_name policy_server_test observability_test)
+  add_executable(${test_name} ${test_name}.cc)
+  target_link_libraries(${test_name} PRIVATE
+    gcvla_serving gcvla_fake_model GTest::gtest_main GTest::gmock)
+  target_compile_definitions(${test_name} PRIVATE
+    GCVLA_SOURCE_DIR="${CMAKE_SOURCE_DIR}")
+  gtest_discover_tests(${test_name} PROPERTIES TIMEOUT 120)
+endforeach()
 
 add_executable(server_process_test server_process_test.cc)
 target_link_libraries(server_process_test PRIVATE
@@ -34,11 +35,6 @@ target_compile_definitions(server_process_test PRIVATE
 add_dependencies(server_process_test gcvla_server)
 gtest_discover_tests(server_process_test PROPERTIES TIMEOUT 120)
 
-add_executable(observability_test observability_test.cc)
-target_link_libraries(observability_test PRIVATE
-  gcvla_serving GTest::gtest_main GTest::gmock)
-gtest_discover_tests(observability_test DISCOVERY_TIMEOUT 60
-  PROPERTIES TIMEOUT 120)
 
 # /metrics against the real Prometheus tools (Debian's `prometheus` package,
 # installed by deploy/install-deps.sh); a missing tool fails the test.

@@ -1,4 +1,5 @@
-// Metrics and health of a real in-process server on loopback: exact counts
+// Metrics and health of an in-process server (FakePolicyModel) on loopback:
+// exact counts
 // per label after a scripted mix of good, invalid and expired requests,
 // scraped over HTTP; histogram consistency; and readiness (grpc.health.v1
 // and /readyz) before warm-up, while serving, and while draining.
@@ -18,7 +19,6 @@
 #include "absl/synchronization/notification.h"
 #include "gcvla/v1/policy.grpc.pb.h"
 #include "models/synthetic_observation.h"
-#include "server/default_model.h"
 #include "server/policy_server.h"
 #include "tests/server/serving_test_util.h"
 
@@ -27,16 +27,19 @@ namespace {
 
 using ::testing::HasSubstr;
 
-std::unique_ptr<PolicyServer> StartServer(int max_batch_size,
-                                          int64_t max_queue_delay_us) {
+// `model`, if given, points at the server's fake model afterwards.
+std::unique_ptr<PolicyServer> StartServer(
+    int max_batch_size, int64_t max_queue_delay_us,
+    testing_util::FakePolicyModel** model = nullptr) {
   PolicyServer::Options options;
   options.listen_address = "127.0.0.1:0";
   options.metrics_address = "127.0.0.1:0";
   options.batching.max_batch_size = max_batch_size;
   options.batching.max_queue_delay_us = max_queue_delay_us;
-  auto model = LoadDefaultModel({});
-  EXPECT_TRUE(model.ok()) << model.status();
-  auto server = PolicyServer::Start(options, *std::move(model));
+  std::unique_ptr<testing_util::FakePolicyModel> fake =
+      testing_util::MakeFakeModel();
+  if (model != nullptr) *model = fake.get();
+  auto server = PolicyServer::Start(options, std::move(fake));
   EXPECT_TRUE(server.ok()) << server.status();
   return *std::move(server);
 }
@@ -297,8 +300,9 @@ int CheckHealth(const std::shared_ptr<grpc::Channel>& channel) {
 }
 
 TEST(ObservabilityTest, ReadinessFollowsWarmupAndDrainOnGrpcAndHttp) {
-  auto server = StartServer(/*max_batch_size=*/8,
-                            /*max_queue_delay_us=*/1500000);
+  testing_util::FakePolicyModel* model = nullptr;
+  auto server =
+      StartServer(/*max_batch_size=*/8, /*max_queue_delay_us=*/0, &model);
   auto channel = ChannelTo(*server);
   // A Watch stream sees every transition, drain included (once Shutdown
   // has begun, new calls such as Check are refused).
@@ -325,24 +329,22 @@ TEST(ObservabilityTest, ReadinessFollowsWarmupAndDrainOnGrpcAndHttp) {
   ASSERT_TRUE(watch->Read(&update));
   EXPECT_EQ(ParseServingStatus(update), kServing);
 
-  // Keep one request in flight (alone, it waits 1.5 s for its batch) so that
-  // the drain lasts.
+  // Keep one request in flight (held inside the model) so that the drain
+  // lasts until the test releases it.
   auto stub = v1::PolicyService::NewStub(channel);
+  model->Hold();
   grpc::Status in_flight_status;
   std::thread in_flight([&] {
     v1::ActResponse response;
     in_flight_status = Call(*stub, MakeRequest("in-flight", 0), &response);
   });
-  for (int i = 0; i < 2000 && server->queue_depth() == 0; ++i) {
-    std::this_thread::sleep_for(std::chrono::milliseconds(1));
-  }
-  ASSERT_EQ(server->queue_depth(), 1u);
+  ASSERT_TRUE(model->AwaitHeldBatches(1, absl::Seconds(30)));
   std::thread drain([&] { server->Drain(absl::Seconds(10)); });
   ASSERT_TRUE(watch->Read(&update));
   EXPECT_EQ(ParseServingStatus(update), kNotServing);
-  EXPECT_EQ(server->queue_depth(), 1u);  // still draining
   EXPECT_EQ(HttpStatus(*server, "/readyz"), 503);
   EXPECT_EQ(HttpStatus(*server, "/healthz"), 200);
+  model->Release();
   watch_context.TryCancel();  // lets Shutdown finish without the watch
   in_flight.join();
   drain.join();
@@ -392,7 +394,7 @@ TEST(ObservabilityTest, SecondServerOnTakenPortsFailsToStart) {
     options.metrics_address =
         same_grpc_port ? "127.0.0.1:0"
                        : "127.0.0.1:" + std::to_string(first->metrics_port());
-    auto second = PolicyServer::Start(options, *LoadDefaultModel({}));
+    auto second = PolicyServer::Start(options, testing_util::MakeFakeModel());
     EXPECT_EQ(second.status().code(), absl::StatusCode::kUnavailable)
         << same_grpc_port;
     EXPECT_THAT(second.status().message(), HasSubstr("listen"))

@@ -1,36 +1,43 @@
-// The served PolicyService over real gRPC on loopback: cross-episode
-// batching, stream vs unary equality, stateless episodes across servers,
-// validation through the wire, deadlines, overload and drain.
+// The served PolicyService over real gRPC on loopback, on a FakePolicyModel
+// (no libtorch): cross-episode batching with each answer its own row, stream
+// vs unary equality, stateless episodes across servers, validation through
+// the wire, rows the model refuses, model faults, deadlines, overload and
+// drain. The real model end to end: tests/python (parity through the binary).
 #include "server/policy_server.h"
 
 #include <gmock/gmock.h>
 #include <grpcpp/grpcpp.h>
 #include <gtest/gtest.h>
 
+#include <functional>
 #include <thread>
 
 #include "gcvla/v1/policy.grpc.pb.h"
 #include "models/synthetic_observation.h"
-#include "server/default_model.h"
 #include "tests/server/serving_test_util.h"
+#include "tests/testing/fake_policy_model.h"
 
 namespace gcvla {
 namespace {
 
+using ::testing::ElementsAre;
 using ::testing::ElementsAreArray;
 using ::testing::HasSubstr;
+using testing_util::FakePolicyModel;
 
+// `model`, if given, points at the server's fake model afterwards.
 std::unique_ptr<PolicyServer> StartServer(int max_batch_size,
                                           int64_t max_queue_delay_us,
-                                          int max_queue_size = 256) {
+                                          int max_queue_size = 256,
+                                          FakePolicyModel** model = nullptr) {
   PolicyServer::Options options;
   options.listen_address = "127.0.0.1:0";
   options.batching.max_batch_size = max_batch_size;
   options.batching.max_queue_delay_us = max_queue_delay_us;
   options.batching.max_queue_size = max_queue_size;
-  auto model = LoadDefaultModel({});
-  EXPECT_TRUE(model.ok()) << model.status();
-  auto server = PolicyServer::Start(options, *std::move(model));
+  std::unique_ptr<FakePolicyModel> fake = testing_util::MakeFakeModel();
+  if (model != nullptr) *model = fake.get();
+  auto server = PolicyServer::Start(options, std::move(fake));
   EXPECT_TRUE(server.ok()) << server.status();
   return *std::move(server);
 }
@@ -51,53 +58,101 @@ grpc::Status Call(v1::PolicyService::Stub& stub, const v1::ActRequest& request,
   return testing_util::CallAct(stub, request, response, timeout_ms);
 }
 
-float MaxAbsDiff(const v1::ActResponse& a, const v1::ActResponse& b) {
-  EXPECT_EQ(a.actions().values_size(), b.actions().values_size());
-  float diff = 0.f;
-  for (int i = 0; i < a.actions().values_size(); ++i) {
-    diff =
-        std::max(diff, std::abs(a.actions().values(i) - b.actions().values(i)));
+// Waits (bounded) until `count` requests sit in the queue.
+bool AwaitQueueDepth(const PolicyServer& server, size_t count) {
+  for (int i = 0; i < 10000 && server.queue_depth() < count; ++i) {
+    std::this_thread::sleep_for(std::chrono::milliseconds(1));
   }
-  return diff;
+  return server.queue_depth() == count;
 }
 
-TEST(PolicyServerTest, SixteenConcurrentEpisodesBatchAndMatchSoloRuns) {
-  auto server =
-      StartServer(/*max_batch_size=*/16, /*max_queue_delay_us=*/50000);
-  auto stub = Connect(*server);
-  std::vector<v1::ActResponse> batched(16);
-  std::vector<grpc::Status> statuses(16);
-  std::vector<std::thread> episodes;
-  for (int i = 0; i < 16; ++i) {
-    episodes.emplace_back([&, i] {
-      v1::ActRequest request = MakeRequest("episode-" + std::to_string(i), i);
-      request.mutable_options()->set_gcrf_mode(v1::GcrfMode(1 + i % 3));
-      request.mutable_options()->set_placement(
-          v1::ResidualPlacement(1 + i % 3));
-      statuses[i] = Call(*stub, request, &batched[i]);
-    });
+// Runs `calls` concurrently, each on its own thread; returns their statuses.
+std::vector<grpc::Status> CallConcurrently(
+    v1::PolicyService::Stub& stub, const std::vector<v1::ActRequest>& requests,
+    std::vector<v1::ActResponse>* responses,
+    const std::function<void()>& while_in_flight) {
+  responses->assign(requests.size(), v1::ActResponse());
+  std::vector<grpc::Status> statuses(requests.size());
+  std::vector<std::thread> threads;
+  for (size_t i = 0; i < requests.size(); ++i) {
+    threads.emplace_back(
+        [&, i] { statuses[i] = Call(stub, requests[i], &(*responses)[i]); });
   }
-  for (auto& t : episodes) t.join();
-  uint32_t largest_batch = 0;
+  while_in_flight();
+  for (auto& t : threads) t.join();
+  return statuses;
+}
+
+TEST(PolicyServerTest, SixteenConcurrentEpisodesShareABatchAndGetTheirOwnRow) {
+  FakePolicyModel* model = nullptr;
+  // The batch closes when it is full, so the delay never runs out here.
+  auto server = StartServer(/*max_batch_size=*/16,
+                            /*max_queue_delay_us=*/60000000, 256, &model);
+  auto stub = Connect(*server);
+  std::vector<v1::ActRequest> requests;
+  for (int i = 0; i < 16; ++i) {
+    requests.push_back(MakeRequest("episode-" + std::to_string(i), i));
+    requests.back().mutable_options()->set_gcrf_mode(v1::GcrfMode(1 + i % 3));
+    requests.back().mutable_options()->set_seed(100 + i);
+  }
+  std::vector<v1::ActResponse> responses;
+  const std::vector<grpc::Status> statuses =
+      CallConcurrently(*stub, requests, &responses, [] {});
   for (int i = 0; i < 16; ++i) {
     ASSERT_TRUE(statuses[i].ok()) << statuses[i].error_message();
-    largest_batch = std::max(largest_batch, batched[i].timing().batch_size());
+    EXPECT_EQ(responses[i].timing().batch_size(), 16u);
+    EXPECT_EQ(responses[i].seed(), uint64_t(100 + i));
+    EXPECT_THAT(responses[i].actions().values(),
+                ElementsAreArray(FakePolicyModel::ChunkFor(
+                    server->model().config(), 100 + i, /*step=*/0,
+                    requests[i].observation().state(0))))
+        << i;
+    EXPECT_EQ(responses[i].gcrf().intervened(), i % 3 == 2) << i;  // forced
   }
-  EXPECT_GT(largest_batch, 1u);
+  EXPECT_THAT(model->batch_sizes(), ElementsAre(16));
+}
 
-  auto solo_server =
-      StartServer(/*max_batch_size=*/1, /*max_queue_delay_us=*/0);
-  auto solo_stub = Connect(*solo_server);
-  for (int i = 0; i < 16; ++i) {
-    v1::ActRequest request = MakeRequest("episode-" + std::to_string(i), i);
-    request.mutable_options()->set_gcrf_mode(v1::GcrfMode(1 + i % 3));
-    request.mutable_options()->set_placement(v1::ResidualPlacement(1 + i % 3));
-    v1::ActResponse alone;
-    ASSERT_TRUE(Call(*solo_stub, request, &alone).ok());
-    EXPECT_EQ(alone.timing().batch_size(), 1u);
-    EXPECT_LE(MaxAbsDiff(batched[i], alone), 1e-4f) << i;
-    EXPECT_EQ(batched[i].seed(), alone.seed());
-    EXPECT_EQ(batched[i].gcrf().intervened(), alone.gcrf().intervened());
+TEST(PolicyServerTest, RowTheModelRefusesFailsAloneInOneModelCall) {
+  FakePolicyModel* model = nullptr;
+  auto server = StartServer(/*max_batch_size=*/3, 60000000, 256, &model);
+  auto stub = Connect(*server);
+  model->set_row_rule([](const ActInput& in) {
+    return in.options.seed == 2 ? absl::InvalidArgumentError("row refused")
+                                : absl::OkStatus();
+  });
+  std::vector<v1::ActRequest> requests;
+  for (int i = 0; i < 3; ++i) {
+    requests.push_back(MakeRequest("refused-" + std::to_string(i), i));
+    requests.back().mutable_options()->set_seed(1 + i);
+  }
+  std::vector<v1::ActResponse> responses;
+  const std::vector<grpc::Status> statuses =
+      CallConcurrently(*stub, requests, &responses, [] {});
+  EXPECT_TRUE(statuses[0].ok()) << statuses[0].error_message();
+  EXPECT_EQ(statuses[1].error_code(), grpc::StatusCode::INVALID_ARGUMENT);
+  EXPECT_THAT(statuses[1].error_message(), HasSubstr("row refused"));
+  EXPECT_TRUE(statuses[2].ok()) << statuses[2].error_message();
+  // One model call for the batch: no rerun row by row.
+  EXPECT_THAT(model->batch_sizes(), ElementsAre(3));
+}
+
+TEST(PolicyServerTest, ModelFaultFailsItsBatchInternalAndLaterBatchesServe) {
+  FakePolicyModel* model = nullptr;
+  auto server = StartServer(/*max_batch_size=*/1, 0, 256, &model);
+  auto stub = Connect(*server);
+  for (const auto fault : {FakePolicyModel::Fault::kThrowRuntimeError,
+                           FakePolicyModel::Fault::kThrowBadAlloc}) {
+    model->InjectFault(fault);
+    v1::ActResponse response;
+    const grpc::Status failed = Call(*stub, MakeRequest("fault", 0), &response);
+    EXPECT_EQ(failed.error_code(), grpc::StatusCode::INTERNAL);
+    EXPECT_THAT(failed.error_message(),
+                HasSubstr(fault == FakePolicyModel::Fault::kThrowBadAlloc
+                              ? "out of memory"
+                              : "injected fault"));
+    const grpc::Status later = Call(*stub, MakeRequest("fault", 0), &response);
+    EXPECT_TRUE(later.ok()) << later.error_message();
+    EXPECT_EQ(response.actions().values_size(), 10 * 32);
   }
 }
 
@@ -214,68 +269,77 @@ TEST(PolicyServerTest, ForeignEpisodeStateIsFailedPrecondition) {
 }
 
 TEST(PolicyServerTest, ShortDeadlineExpiresInQueueAndNeverRuns) {
-  // The batch waits 2 s to fill; the request's 100 ms deadline passes first.
-  auto server =
-      StartServer(/*max_batch_size=*/8, /*max_queue_delay_us=*/2000000);
+  // The only worker is held in a batch; the request's 100 ms deadline passes
+  // while it waits in the queue.
+  FakePolicyModel* model = nullptr;
+  auto server = StartServer(/*max_batch_size=*/1, 0, 256, &model);
   auto stub = Connect(*server);
-  v1::ActResponse response;
-  const grpc::Status status =
-      Call(*stub, MakeRequest("late", 0), &response, /*timeout_ms=*/100);
-  EXPECT_EQ(status.error_code(), grpc::StatusCode::DEADLINE_EXCEEDED);
-  server->Drain(absl::Seconds(5));  // closes the batch: the task is rejected
-  EXPECT_EQ(server->runner().rows_computed(), 0);
+  model->Hold();
+  std::vector<v1::ActResponse> responses;
+  const std::vector<grpc::Status> statuses =
+      CallConcurrently(*stub, {MakeRequest("busy", 0)}, &responses, [&] {
+        ASSERT_TRUE(model->AwaitHeldBatches(1, absl::Seconds(30)));
+        v1::ActResponse response;
+        const grpc::Status status =
+            Call(*stub, MakeRequest("late", 1), &response, /*timeout_ms=*/100);
+        EXPECT_EQ(status.error_code(), grpc::StatusCode::DEADLINE_EXCEEDED);
+        model->Release();
+      });
+  EXPECT_TRUE(statuses[0].ok()) << statuses[0].error_message();
+  server->Drain(absl::Seconds(5));
+  EXPECT_EQ(model->rows_seen(), 1);  // "late" never ran
 }
 
 TEST(PolicyServerTest, FullQueueAnswersResourceExhaustedAtOnce) {
-  auto server = StartServer(/*max_batch_size=*/8, /*max_queue_delay_us=*/500000,
-                            /*max_queue_size=*/1);
+  FakePolicyModel* model = nullptr;
+  auto server =
+      StartServer(/*max_batch_size=*/1, 0, /*max_queue_size=*/1, &model);
   auto stub = Connect(*server);
-  v1::ActResponse queued_response;
-  grpc::Status queued_status;
-  std::thread queued([&] {
-    queued_status = Call(*stub, MakeRequest("first", 0), &queued_response);
-  });
-  // Wait until the first request sits in the queue, alone.
-  for (int i = 0; i < 5000 && server->queue_depth() == 0; ++i) {
-    std::this_thread::sleep_for(std::chrono::milliseconds(1));
-  }
-  ASSERT_EQ(server->queue_depth(), 1u);
-  v1::ActResponse response;
-  const grpc::Status status = Call(*stub, MakeRequest("second", 1), &response);
-  EXPECT_EQ(status.error_code(), grpc::StatusCode::RESOURCE_EXHAUSTED);
-  EXPECT_THAT(status.error_message(), HasSubstr("queue"));
-  // Refused at once: the first request's batch has not even run yet.
-  EXPECT_EQ(server->runner().rows_computed(), 0);
-  queued.join();
-  EXPECT_TRUE(queued_status.ok()) << queued_status.error_message();
-  EXPECT_EQ(server->runner().rows_computed(), 1);
+  model->Hold();
+  // "busy" is held in the model, "queued" fills the queue, "refused" is one
+  // too many.
+  std::vector<v1::ActResponse> responses;
+  const std::vector<grpc::Status> statuses =
+      CallConcurrently(*stub, {MakeRequest("busy", 0)}, &responses, [&] {
+        ASSERT_TRUE(model->AwaitHeldBatches(1, absl::Seconds(30)));
+        std::vector<v1::ActResponse> queued_response;
+        const std::vector<grpc::Status> queued = CallConcurrently(
+            *stub, {MakeRequest("queued", 1)}, &queued_response, [&] {
+              ASSERT_TRUE(AwaitQueueDepth(*server, 1));
+              v1::ActResponse response;
+              const grpc::Status status =
+                  Call(*stub, MakeRequest("refused", 2), &response);
+              EXPECT_EQ(status.error_code(),
+                        grpc::StatusCode::RESOURCE_EXHAUSTED);
+              EXPECT_THAT(status.error_message(), HasSubstr("queue"));
+              model->Release();
+            });
+        EXPECT_TRUE(queued[0].ok()) << queued[0].error_message();
+      });
+  EXPECT_TRUE(statuses[0].ok()) << statuses[0].error_message();
+  EXPECT_THAT(model->batch_sizes(), ElementsAre(1, 1));  // never "refused"
 }
 
 TEST(PolicyServerTest, DrainAnswersEveryRequestInFlight) {
-  auto server =
-      StartServer(/*max_batch_size=*/16, /*max_queue_delay_us=*/300000);
+  FakePolicyModel* model = nullptr;
+  auto server = StartServer(/*max_batch_size=*/16, 60000000, 256, &model);
   auto stub = Connect(*server);
   constexpr int kInFlight = 8;
-  std::vector<grpc::Status> statuses(kInFlight);
-  std::vector<std::thread> calls;
+  std::vector<v1::ActRequest> requests;
   for (int i = 0; i < kInFlight; ++i) {
-    calls.emplace_back([&, i] {
-      v1::ActResponse response;
-      statuses[i] =
-          Call(*stub, MakeRequest("drain-" + std::to_string(i), i), &response);
-    });
+    requests.push_back(MakeRequest("drain-" + std::to_string(i), i));
   }
-  // Drain only once all of them wait in the queue for their batch.
-  for (int i = 0; i < 2000 && server->queue_depth() < kInFlight; ++i) {
-    std::this_thread::sleep_for(std::chrono::milliseconds(1));
-  }
-  ASSERT_EQ(server->queue_depth(), size_t{kInFlight});
-  server->Drain(absl::Seconds(10));
-  for (auto& t : calls) t.join();
+  std::vector<v1::ActResponse> responses;
+  // Drain once all of them wait in the queue for a batch that is not full.
+  const std::vector<grpc::Status> statuses =
+      CallConcurrently(*stub, requests, &responses, [&] {
+        ASSERT_TRUE(AwaitQueueDepth(*server, kInFlight));
+        server->Drain(absl::Seconds(10));
+      });
   for (int i = 0; i < kInFlight; ++i) {
     EXPECT_TRUE(statuses[i].ok()) << i << ": " << statuses[i].error_message();
   }
-  EXPECT_EQ(server->runner().rows_computed(), kInFlight);
+  EXPECT_EQ(model->rows_seen(), kInFlight);
 }
 
 TEST(PolicyServerTest, HealthIsServingOnlyBetweenWarmupAndDrain) {

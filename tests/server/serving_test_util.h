@@ -1,25 +1,33 @@
 // Helpers for tests that talk to an in-process PolicyServer over loopback:
-// a synthetic RGB8 request at the default model's image size, and a unary
-// Act call with a deadline.
+// a fake model on the shipped tiny config, a synthetic RGB8 request at its
+// image size, and a unary Act call with a deadline.
 #ifndef GCVLA_TESTS_SERVER_SERVING_TEST_UTIL_H_
 #define GCVLA_TESTS_SERVER_SERVING_TEST_UTIL_H_
 
 #include <grpcpp/grpcpp.h>
 
 #include <chrono>
+#include <memory>
 #include <string>
 #include <vector>
 
 #include "gcvla/v1/policy.grpc.pb.h"
 #include "models/synthetic_observation.h"
-#include "server/default_model.h"
+#include "tests/server/server_test_util.h"
+#include "tests/testing/fake_policy_model.h"
 
 namespace gcvla::testing_util {
 
-// All three views of synthetic `scene`, RGB8 at the model's image size.
+// A FakePolicyModel serving models/configs/tiny.json as `fingerprint`.
+inline std::unique_ptr<FakePolicyModel> MakeFakeModel(
+    const std::string& fingerprint = kFingerprint) {
+  return std::make_unique<FakePolicyModel>(TinyConfig(), fingerprint);
+}
+
+// All three views of synthetic `scene`, RGB8 at the tiny config's image size.
 inline v1::ActRequest MakeSyntheticRequest(const std::string& episode_id,
                                            int scene) {
-  static const ModelConfig config = LoadDefaultModel({}).value()->config();
+  static const ModelConfig config = TinyConfig();
   v1::ActRequest request;
   request.set_episode_id(episode_id);
   v1::Observation* obs = request.mutable_observation();

@@ -1,17 +1,17 @@
-#include "server/default_model.h"
+#include "models/default_model.h"
 
 #include <cstdlib>
 #include <filesystem>
 #include <string>
 
 #include "absl/strings/str_cat.h"
+#include "models/embedded_tiny_config.h"
 #include "models/init_package.h"
-#include "server/embedded_tiny_config.h"
 
 namespace gcvla {
 
-absl::StatusOr<std::unique_ptr<PolicyModel>> LoadDefaultModel(
-    const PolicyModel::Options& options) {
+absl::StatusOr<std::unique_ptr<TorchPolicyModel>> LoadDefaultModel(
+    const TorchPolicyModel::Options& options) {
   absl::StatusOr<ModelConfig> config =
       ModelConfig::FromJson(kEmbeddedTinyConfigJson);
   if (!config.ok()) return config.status();
@@ -24,9 +24,9 @@ absl::StatusOr<std::unique_ptr<PolicyModel>> LoadDefaultModel(
   }
   const std::string package_dir = dir_template + "/tiny";
   absl::Status written = InitPackage(*config, /*seed=*/0, package_dir);
-  absl::StatusOr<std::unique_ptr<PolicyModel>> model =
-      written.ok() ? PolicyModel::Load(package_dir, options)
-                   : absl::StatusOr<std::unique_ptr<PolicyModel>>(written);
+  absl::StatusOr<std::unique_ptr<TorchPolicyModel>> model =
+      written.ok() ? TorchPolicyModel::Load(package_dir, options)
+                   : absl::StatusOr<std::unique_ptr<TorchPolicyModel>>(written);
   std::error_code ignored;
   std::filesystem::remove_all(dir_template, ignored);
   return model;

@@ -1,0 +1,56 @@
+// TorchPolicyModel: the GC-VLA + GCRF policy of a loaded package, computed
+// with libtorch. Owns the config, the fingerprint and the modules (behind a
+// pimpl, so including this header costs no torch). Act() may be called from
+// several worker threads at once; the weights are read-only after Load().
+#ifndef GCVLA_MODELS_TORCH_POLICY_MODEL_H_
+#define GCVLA_MODELS_TORCH_POLICY_MODEL_H_
+
+#include <memory>
+#include <string>
+#include <vector>
+
+#include "absl/status/statusor.h"
+#include "absl/types/span.h"
+#include "models/policy_model.h"
+
+namespace gcvla {
+
+class GcvlaPolicy;  // models/gcvla_policy.h: the torch-level implementation
+
+class TorchPolicyModel final : public PolicyModel {
+ public:
+  struct Options {
+    // "cpu", "cuda", "cuda:1": every tensor is placed on this device.
+    std::string device = "cpu";
+    // libtorch intra-op threads; 0 leaves libtorch's default.
+    int intra_op_threads = 0;
+  };
+
+  // Loads and verifies a package directory (config.json, model.safetensors,
+  // manifest.json). The error names the first problem found.
+  static absl::StatusOr<std::unique_ptr<TorchPolicyModel>> Load(
+      const std::string& package_dir, const Options& options);
+
+  ~TorchPolicyModel() override;
+
+  // Rows that fail ValidateActInput() are refused alone; the valid rows run
+  // as one batch. A libtorch error or an allocation failure during that
+  // batch fails its rows with INTERNAL.
+  std::vector<absl::StatusOr<ActResult>> Act(
+      absl::Span<const ActInput> batch) override;
+
+  const ModelConfig& config() const override;
+  const std::string& fingerprint() const override;
+
+  // The modules themselves, for the model tool and the benchmarks.
+  GcvlaPolicy& policy();
+
+ private:
+  TorchPolicyModel();
+  struct Impl;
+  std::unique_ptr<Impl> impl_;
+};
+
+}  // namespace gcvla
+
+#endif  // GCVLA_MODELS_TORCH_POLICY_MODEL_H_
