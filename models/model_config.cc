@@ -408,12 +408,82 @@ absl::Status ReadNormalization(const Section& root, ModelConfig* c) {
                    &c->action_std);
 }
 
+// One table per convention enum: its JSON name for each implemented value.
+template <typename E>
+struct ConventionName {
+  const char* json;
+  E value;
+};
+constexpr ConventionName<FlowTimeConvention> kFlowTimeNames[] = {
+    {"noise_at_0_data_at_1", FlowTimeConvention::kNoiseAt0DataAt1}};
+constexpr ConventionName<BaseVelocityConvention> kBaseVelocityNames[] = {
+    {"mean_masked_k0_velocity", BaseVelocityConvention::kMeanMaskedK0Velocity}};
+constexpr ConventionName<FlowHistoryConvention> kFlowHistoryNames[] = {
+    {"projected_mean_masked_x_N_and_mean_b_d",
+     FlowHistoryConvention::kProjectedMeanMaskedXNAndMeanBD}};
+
+template <typename E, size_t N>
+const char* ConventionJson(const ConventionName<E> (&names)[N], E value) {
+  for (const ConventionName<E>& name : names) {
+    if (name.value == value) return name.json;
+  }
+  return "";  // unreachable: every enum value has a row
+}
+
+Json ConventionsJson(const ModelConventions& c) {
+  return {{"flow_time", ConventionJson(kFlowTimeNames, c.flow_time)},
+          {"v_base_bar", ConventionJson(kBaseVelocityNames, c.v_base_bar)},
+          {"h_flow", ConventionJson(kFlowHistoryNames, c.h_flow)}};
+}
+
+template <typename E, size_t N>
+absl::Status ReadConvention(const Section& s, const char* key,
+                            const ConventionName<E> (&names)[N], E* out) {
+  std::string text;
+  GCVLA_RETURN_IF_ERROR(s.String(key, &text));
+  std::string implemented;
+  for (const ConventionName<E>& name : names) {
+    if (text == name.json) {
+      *out = name.value;
+      return absl::OkStatus();
+    }
+    absl::StrAppend(&implemented, implemented.empty() ? "" : " or ",
+                    Json(name.json).dump());
+  }
+  return Invalid(absl::StrCat(s.Path(key), "=", Json(text).dump(),
+                              " is not implemented; this server implements ",
+                              implemented));
+}
+
+// The section is required. A package without it was written before
+// packages stated their conventions, and nothing in it says which time
+// direction or h_flow its weights were trained with: the exporter took any
+// state dict. Assuming ours is exactly the silent misbehaviour this section
+// exists to prevent, so the message says what to add instead; re-exporting
+// with gcvla_ref.export_package --safetensors carries the weights over.
+absl::Status ReadConventions(const Section& root, ModelConfig* c) {
+  if (!root.Get("conventions").ok()) {
+    return Invalid(absl::StrCat(
+        "conventions is missing: a package must state the conventions it "
+        "was trained under; this server implements \"conventions\": ",
+        ConventionsJson(ModelConventions()).dump()));
+  }
+  absl::StatusOr<Section> s =
+      root.Child("conventions", {"flow_time", "v_base_bar", "h_flow"});
+  if (!s.ok()) return s.status();
+  ModelConventions& out = c->conventions;
+  GCVLA_RETURN_IF_ERROR(
+      ReadConvention(*s, "flow_time", kFlowTimeNames, &out.flow_time));
+  GCVLA_RETURN_IF_ERROR(
+      ReadConvention(*s, "v_base_bar", kBaseVelocityNames, &out.v_base_bar));
+  return ReadConvention(*s, "h_flow", kFlowHistoryNames, &out.h_flow);
+}
+
 constexpr std::initializer_list<const char*> kTopLevelKeys = {
-    "name",         "format_version", "image",
-    "text",         "state_dim",      "vlm",
-    "gc",           "reader",         "action_expert",
-    "action",       "flow",           "gcrf",
-    "normalization"};
+    "name",   "format_version", "conventions", "image",
+    "text",   "state_dim",      "vlm",         "gc",
+    "reader", "action_expert",  "action",      "flow",
+    "gcrf",   "normalization"};
 
 absl::Status ReadAll(const Json& json, ModelConfig* c) {
   if (!json.is_object()) return Invalid("must be a JSON object");
@@ -430,6 +500,9 @@ absl::Status ReadAll(const Json& json, ModelConfig* c) {
   GCVLA_RETURN_IF_ERROR(root.CheckKeys(kTopLevelKeys));
   GCVLA_RETURN_IF_ERROR(root.String("name", &c->name));
   if (c->name.empty()) return Invalid("name must not be empty");
+  // Before the sizes: weights trained under another convention are wrong
+  // whatever their shapes, and that is the message that helps.
+  GCVLA_RETURN_IF_ERROR(ReadConventions(root, c));
   GCVLA_RETURN_IF_ERROR(ReadImage(root, c));
   absl::StatusOr<Section> text = root.Child("text", {"max_tokens"});
   if (!text.ok()) return text.status();
@@ -474,6 +547,7 @@ std::string ModelConfig::ToJson() const {
   Json json = {
       {"name", name},
       {"format_version", format_version},
+      {"conventions", ConventionsJson(conventions)},
       {"image",
        {{"size", image_size},
         {"patch_size", patch_size},
@@ -526,9 +600,11 @@ auto Tie(const ModelConfig& c) {
       c.gc_codebook_dim, c.reader_num_queries, c.reader_blocks,
       c.action_hidden_dim, c.action_num_heads, c.action_mlp_dim,
       c.action_layers, c.action_horizon, c.action_dim, c.physical_dims,
-      c.dim_names, c.flow_steps, c.gcrf_context_part_dim, c.gcrf_hidden_dim,
-      c.residual_scale_epsilon, c.selection_margin, c.router_threshold,
-      c.state_mean, c.state_std, c.action_mean, c.action_std);
+      c.dim_names, c.flow_steps, c.conventions.flow_time,
+      c.conventions.v_base_bar, c.conventions.h_flow, c.gcrf_context_part_dim,
+      c.gcrf_hidden_dim, c.residual_scale_epsilon, c.selection_margin,
+      c.router_threshold, c.state_mean, c.state_std, c.action_mean,
+      c.action_std);
 }
 }  // namespace
 

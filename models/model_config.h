@@ -30,6 +30,34 @@ inline constexpr int kTextVocab = 259;
 
 enum class ResizePolicy { kStretch, kLetterbox };
 
+// The choices the paper leaves open, which config.json states in its
+// "conventions" section so that a package trained under another choice is
+// refused at load instead of served wrong. Each enum lists what this server
+// implements (one value each today); the JSON names are in model_config.cc
+// and docs/ARCHITECTURE.md ("The paper's open points") explains each.
+//
+// conventions.flow_time = "noise_at_0_data_at_1": x_0 ~ N(0, I) sits at
+// tau = 0, step k evaluates the velocity at tau_k = k / N, and the data end,
+// the normalized action chunk x_N, is at tau = 1 (GcvlaPolicyImpl::Integrate).
+enum class FlowTimeConvention { kNoiseAt0DataAt1 };
+// conventions.v_base_bar = "mean_masked_k0_velocity": v_base_bar is the mean
+// over the H_A rows of the k = 0 base velocity with non-physical dims zeroed,
+// before base_proj (GcrfImpl::Context).
+enum class BaseVelocityConvention { kMeanMaskedK0Velocity };
+// conventions.h_flow = "projected_mean_masked_x_N_and_mean_b_d": the next
+// replan's h_flow is flow_proj([row mean of the masked, normalized x_N;
+// row mean of b_t * d_t]), zeros at an episode's first replan
+// (GcrfImpl::NextFlowHistory).
+enum class FlowHistoryConvention { kProjectedMeanMaskedXNAndMeanBD };
+
+struct ModelConventions {
+  FlowTimeConvention flow_time = FlowTimeConvention::kNoiseAt0DataAt1;
+  BaseVelocityConvention v_base_bar =
+      BaseVelocityConvention::kMeanMaskedK0Velocity;
+  FlowHistoryConvention h_flow =
+      FlowHistoryConvention::kProjectedMeanMaskedXNAndMeanBD;
+};
+
 struct ModelConfig {
   std::string name;  // "tiny", "small", "base", ...
   int format_version = 1;
@@ -72,6 +100,10 @@ struct ModelConfig {
   std::vector<std::string> dim_names;
 
   int flow_steps = 10;  // N Euler steps, delta_tau = 1 / N
+
+  // The open points of the paper as this package was trained; FromJson
+  // refuses any value this server does not implement.
+  ModelConventions conventions;
 
   // GCRF (frozen residual stage).
   int gcrf_context_part_dim = 32;  // each of v_base, g_GC, h_flow

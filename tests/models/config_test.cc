@@ -65,6 +65,11 @@ TEST(ShippedConfigTest, TinyHasTheDocumentedValues) {
   EXPECT_THAT(c.dim_names,
               ElementsAre("dx", "dy", "dz", "drx", "dry", "drz", "gripper"));
   EXPECT_EQ(c.flow_steps, 10);
+  EXPECT_EQ(c.conventions.flow_time, FlowTimeConvention::kNoiseAt0DataAt1);
+  EXPECT_EQ(c.conventions.v_base_bar,
+            BaseVelocityConvention::kMeanMaskedK0Velocity);
+  EXPECT_EQ(c.conventions.h_flow,
+            FlowHistoryConvention::kProjectedMeanMaskedXNAndMeanBD);
   EXPECT_EQ(c.gcrf_context_part_dim, 32);
   EXPECT_EQ(c.gcrf_hidden_dim, 64);
   EXPECT_EQ(c.residual_scale_epsilon, 0.2f);
@@ -132,6 +137,51 @@ TEST(ShippedConfigTest, FilesAreCanonicalAndRoundTrip) {
   }
 }
 
+// The JSON names are the contract with training code and the Python
+// reference: pinned here so a rename cannot pass unnoticed.
+TEST(ShippedConfigTest, EveryConfigStatesTheImplementedConventions) {
+  for (const std::string name : {"tiny", "small", "base"}) {
+    SCOPED_TRACE(name);
+    const Json json = Json::parse(ShippedConfigText(name));
+    EXPECT_EQ(json.at("conventions"),
+              Json({{"flow_time", "noise_at_0_data_at_1"},
+                    {"v_base_bar", "mean_masked_k0_velocity"},
+                    {"h_flow", "projected_mean_masked_x_N_and_mean_b_d"}}));
+  }
+}
+
+TEST(ModelConfigTest, ToJsonWritesTheConventionsAndReadsThemBack) {
+  const ModelConfig c = ShippedConfig("tiny");
+  const std::string text = c.ToJson();
+  EXPECT_THAT(text,
+              HasSubstr("  \"conventions\": {\n"
+                        "    \"flow_time\": \"noise_at_0_data_at_1\",\n"
+                        "    \"h_flow\": "
+                        "\"projected_mean_masked_x_N_and_mean_b_d\",\n"
+                        "    \"v_base_bar\": \"mean_masked_k0_velocity\"\n"
+                        "  },\n"));
+  absl::StatusOr<ModelConfig> back = ModelConfig::FromJson(text);
+  ASSERT_TRUE(back.ok()) << back.status();
+  EXPECT_TRUE(*back == c);
+  EXPECT_EQ(back->ToJson(), text);
+}
+
+// A package from before the section existed cannot say how it was trained;
+// the loader refuses it and says what to add.
+TEST(ModelConfigTest, RefusesAPackageThatStatesNoConventions) {
+  Json json = Json::parse(ShippedConfigText("tiny"));
+  json.erase("conventions");
+  absl::StatusOr<ModelConfig> config = ModelConfig::FromJson(json.dump(2));
+  ASSERT_FALSE(config.ok());
+  EXPECT_EQ(config.status().code(), absl::StatusCode::kInvalidArgument);
+  EXPECT_EQ(config.status().message(),
+            "config.json: conventions is missing: a package must state the "
+            "conventions it was trained under; this server implements "
+            "\"conventions\": {\"flow_time\":\"noise_at_0_data_at_1\","
+            "\"h_flow\":\"projected_mean_masked_x_N_and_mean_b_d\","
+            "\"v_base_bar\":\"mean_masked_k0_velocity\"}");
+}
+
 TEST(ModelConfigTest, FloatsRoundTripBitExactWithShortText) {
   ModelConfig c = ShippedConfig("tiny");
   c.resize_policy = ResizePolicy::kStretch;
@@ -170,6 +220,8 @@ TEST(ModelConfigTest, EqualityComparesEveryField) {
   b = a;
   b.router_threshold = 0.51f;
   EXPECT_FALSE(a == b);
+  // Each convention enum has one value today, so no field can differ yet;
+  // Tie() lists them so that a second value is compared when it is added.
 }
 
 struct BadConfigCase {
@@ -255,6 +307,27 @@ std::vector<BadConfigCase> BadConfigCases() {
        "normalization.state_mean[0] must be a finite 32-bit float, got \"x\""},
       {"empty name field", [](Json& j) { j["name"] = ""; },
        "name must not be empty"},
+      {"reversed flow time",
+       [](Json& j) { j["conventions"]["flow_time"] = "data_at_0_noise_at_1"; },
+       "conventions.flow_time=\"data_at_0_noise_at_1\" is not implemented; "
+       "this server implements \"noise_at_0_data_at_1\""},
+      {"other v_base summary",
+       [](Json& j) { j["conventions"]["v_base_bar"] = "k0_velocity_row_0"; },
+       "conventions.v_base_bar=\"k0_velocity_row_0\" is not implemented; "
+       "this server implements \"mean_masked_k0_velocity\""},
+      {"other h_flow", [](Json& j) { j["conventions"]["h_flow"] = "zeros"; },
+       "conventions.h_flow=\"zeros\" is not implemented; this server "
+       "implements \"projected_mean_masked_x_N_and_mean_b_d\""},
+      {"convention not a string",
+       [](Json& j) { j["conventions"]["flow_time"] = 1; },
+       "conventions.flow_time must be a string, got 1"},
+      {"convention missing", [](Json& j) { j["conventions"].erase("h_flow"); },
+       "conventions.h_flow is missing"},
+      {"unknown convention",
+       [](Json& j) { j["conventions"]["tau_schedule"] = "uniform"; },
+       "unknown key conventions.tau_schedule"},
+      {"conventions not object", [](Json& j) { j["conventions"] = "v1"; },
+       "conventions must be an object, got \"v1\""},
   };
 }
 

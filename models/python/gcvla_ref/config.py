@@ -22,10 +22,26 @@ GC_SLOTS_PER_VIEW = GC_GRID * GC_GRID
 GC_SLOTS = NUM_VIEWS * GC_SLOTS_PER_VIEW
 TEXT_BOS, TEXT_EOS, TEXT_PAD, TEXT_VOCAB = 256, 257, 258, 259
 
+# The paper's open points, as the C++ ModelConventions and this reference
+# implement them (docs/ARCHITECTURE.md, "The paper's open points"): key of
+# config.json's "conventions" section -> the values implemented. The section
+# is required, as in model_config.cc: a package that does not say how its
+# weights were trained is refused rather than assumed to match.
+IMPLEMENTED_CONVENTIONS = {
+    # x_0 ~ N(0, I) at tau = 0, velocity at tau_k = k / N, x_N (data) at 1.
+    "flow_time": ("noise_at_0_data_at_1",),
+    # v_base_bar = row mean over H_A of the masked k = 0 base velocity.
+    "v_base_bar": ("mean_masked_k0_velocity",),
+    # next h_flow = flow_proj([row mean of masked x_N; row mean of b_t d_t]).
+    "h_flow": ("projected_mean_masked_x_N_and_mean_b_d",),
+}
+
+
 # section -> allowed keys; None marks a top-level scalar.
 _SCHEMA = {
     "name": None,
     "format_version": None,
+    "conventions": tuple(IMPLEMENTED_CONVENTIONS),
     "state_dim": None,
     "image": ("size", "patch_size", "resize_policy"),
     "text": ("max_tokens",),
@@ -40,6 +56,11 @@ _SCHEMA = {
              "selection_margin", "router_threshold"),
     "normalization": ("state_mean", "state_std", "action_mean", "action_std"),
 }
+
+
+def _conventions_json(values):
+    """Compact, sorted-key JSON, as nlohmann's dump() prints it."""
+    return json.dumps(values, sort_keys=True, separators=(",", ":"))
 
 
 class ConfigError(ValueError):
@@ -84,6 +105,34 @@ def _float_list(section, path, key, size, size_name, positive=False):
     return out
 
 
+def _conventions(d):
+    if "conventions" not in d:
+        implemented = {k: v[0] for k, v in IMPLEMENTED_CONVENTIONS.items()}
+        _fail("conventions is missing: a package must state the conventions "
+              "it was trained under; this server implements "
+              f'"conventions": {_conventions_json(implemented)}')
+    section = d["conventions"]
+    if not isinstance(section, dict):
+        _fail(f"conventions must be an object, got {json.dumps(section)}")
+    for key in section:
+        if key not in IMPLEMENTED_CONVENTIONS:
+            _fail(f"unknown key conventions.{key}")
+    out = {}
+    for key, implemented in IMPLEMENTED_CONVENTIONS.items():
+        if key not in section:
+            _fail(f"conventions.{key} is missing")
+        value = section[key]
+        if not isinstance(value, str):
+            _fail(f"conventions.{key} must be a string, got "
+                  f"{json.dumps(value)}")
+        if value not in implemented:
+            _fail(f"conventions.{key}={json.dumps(value)} is not implemented; "
+                  "this server implements " +
+                  " or ".join(json.dumps(v) for v in implemented))
+        out[key] = value
+    return out
+
+
 def _increasing(path, values, limit):
     for i, v in enumerate(values):
         if isinstance(v, bool) or not isinstance(v, int) or not 0 <= v < limit:
@@ -120,6 +169,9 @@ class ModelConfig:
     physical_dims: List[int]
     dim_names: List[str]
     flow_steps: int
+    flow_time: str  # conventions.*: one of IMPLEMENTED_CONVENTIONS
+    v_base_bar: str
+    h_flow: str
     gcrf_context_part_dim: int
     gcrf_hidden_dim: int
     residual_scale_epsilon: float  # float32 values held as doubles
@@ -159,6 +211,8 @@ class ModelConfig:
             if key not in _SCHEMA:
                 _fail(f"unknown key {key}")
         for key, keys in _SCHEMA.items():
+            if key == "conventions":
+                continue  # read by _conventions, in the C++ loader's order
             if key not in d:
                 _fail(f"{key} is missing")
             if keys is None:
@@ -176,6 +230,7 @@ class ModelConfig:
         img, vlm, ae = d["image"], d["vlm"], d["action_expert"]
         act, gcrf, norm = d["action"], d["gcrf"], d["normalization"]
         c = dict(name=d["name"], format_version=1)
+        c.update(_conventions(d))
         c["image_size"] = _int(img, "image.", "size", 8, 1024)
         c["patch_size"] = _int(img, "image.", "patch_size", 2, 64)
         if c["image_size"] % c["patch_size"]:
@@ -254,6 +309,9 @@ class ModelConfig:
         return {
             "name": self.name,
             "format_version": self.format_version,
+            "conventions": {"flow_time": self.flow_time,
+                            "v_base_bar": self.v_base_bar,
+                            "h_flow": self.h_flow},
             "image": {"size": self.image_size, "patch_size": self.patch_size,
                       "resize_policy": self.resize_policy},
             "text": {"max_tokens": self.max_text_tokens},

@@ -4,6 +4,12 @@
         --state_dict ckpt.pt --out DIR          # a trained checkpoint
     /usr/bin/python3 -m gcvla_ref.export_package --config cfg.json \
         --random_seed 3 --out DIR               # random weights (tests)
+    /usr/bin/python3 -m gcvla_ref.export_package --config cfg.json \
+        --safetensors OLD/model.safetensors --out DIR   # repackage weights
+
+The last form carries an existing package's weights into a new config, e.g.
+one written before config.json stated its "conventions": add the section
+(after checking the training code follows them) and repackage.
 
 The state dict's keys must be the package's tensor names (those of
 gcvla_ref.GcvlaPolicy, which are those of the C++ module tree); every
@@ -16,8 +22,10 @@ import argparse
 import json
 import sys
 
+import numpy as np
 import torch
 
+from . import safetensors_np
 from .config import ModelConfig
 from .model import GcvlaPolicy
 from .package import write_package
@@ -68,12 +76,18 @@ def main(argv=None):
     src.add_argument("--state_dict", help="torch.save()d state dict")
     src.add_argument("--random_seed", type=int,
                      help="export random weights from this seed")
+    src.add_argument("--safetensors",
+                     help="take the weights of an existing model.safetensors")
     args = p.parse_args(argv)
     with open(args.config, encoding="utf-8") as f:
         config = ModelConfig.from_json_dict(json.load(f))
     if args.state_dict:
         state = torch.load(args.state_dict, map_location="cpu")
         state = state.get("state_dict", state)
+    elif args.safetensors:
+        with open(args.safetensors, "rb") as f:
+            views, _ = safetensors_np.parse(f.read(), args.safetensors)
+        state = {name: np.array(view) for name, view in views.items()}
     else:
         state = random_state_dict(config, args.random_seed)
     fingerprint = export_package(state, config, args.out)
