@@ -1,11 +1,14 @@
 # C++ client library and the gcvla_client CLI; depends on proto/ only.
 add_library(gcvla_client_lib
   act_stream.cc
+  action_columns.cc
   episode.cc
   gc_overlay.cc
+  json_text.cc
   observation_builder.cc
   policy_client.cc
   response_json.cc
+  step_summary.cc
 )
 target_link_libraries(gcvla_client_lib PUBLIC
   gcvla_proto gRPC::grpc++

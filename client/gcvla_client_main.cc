@@ -1,9 +1,11 @@
-// gcvla_client: sends observations to a gcvla-serve server and prints each
-// ActResponse as one JSON object per line.
+// gcvla_client: sends observations to a gcvla-serve server and prints a
+// two-line summary of each ActResponse, or with --json one JSON object per
+// line.
 //
 //   gcvla_client --info
 //   gcvla_client --images=head=a.png,wrist_left=b.jpg --instruction="stack"
 //   gcvla_client --steps=20 --stream --overlay_dir=/tmp/gc
+//   gcvla_client --steps=5 --json
 
 #include <cstdint>
 #include <filesystem>
@@ -25,9 +27,11 @@
 #include "absl/time/time.h"
 #include "client/episode.h"
 #include "client/gc_overlay.h"
+#include "client/json_text.h"
 #include "client/observation_builder.h"
 #include "client/policy_client.h"
 #include "client/response_json.h"
+#include "client/step_summary.h"
 #include "gcvla/v1/policy.pb.h"
 
 ABSL_FLAG(std::string, address, "127.0.0.1:50051", "server host:port");
@@ -54,6 +58,13 @@ ABSL_FLAG(std::string, diagnostics, "summary", "none | summary | full");
 ABSL_FLAG(std::string, overlay_dir, "",
           "write <dir>/<slot>_step<N>.png magnitude overlays (forces full)");
 ABSL_FLAG(bool, info, false, "print ModelInfo as JSON and exit");
+ABSL_FLAG(bool, json, false,
+          "print each response as one JSON line instead of the summary: "
+          "dim_names, actions (H_A rows of the physical dims), timing, gcrf, "
+          "gc; floats in shortest round-trip form");
+ABSL_FLAG(bool, transport_rows, false,
+          "with --json: rows (the raw action_dim-wide rows) and physical_dims "
+          "in place of actions");
 
 namespace gcvla::client {
 namespace {
@@ -211,6 +222,13 @@ absl::Status WriteOverlays(const v1::ModelInfo& info,
   return absl::OkStatus();
 }
 
+std::string ResponseText(const v1::ActResponse& response) {
+  if (!absl::GetFlag(FLAGS_json)) return StepSummary(response);
+  ActResponseJsonOptions options;
+  options.transport_rows = absl::GetFlag(FLAGS_transport_rows);
+  return JsonText(ActResponseToJson(response, options));
+}
+
 absl::Status RunEpisode(PolicyClient& client, const v1::ModelInfo& info,
                         const v1::Observation& observation,
                         const v1::ActOptions& options) {
@@ -222,7 +240,7 @@ absl::Status RunEpisode(PolicyClient& client, const v1::ModelInfo& info,
   for (int i = 0; i < absl::GetFlag(FLAGS_steps); ++i) {
     absl::StatusOr<v1::ActResponse> response = episode.Step(observation);
     if (!response.ok()) return response.status();
-    std::cout << ActResponseToJson(*response).dump() << std::endl;
+    std::cout << ResponseText(*response) << std::endl;
     if (overlays) {
       absl::Status written = WriteOverlays(info, observation, *response);
       if (!written.ok()) return written;
@@ -235,6 +253,9 @@ absl::Status RunClient() {
   if (absl::GetFlag(FLAGS_steps) < 1) {
     return absl::InvalidArgumentError(
         absl::StrCat("--steps must be >= 1, got ", absl::GetFlag(FLAGS_steps)));
+  }
+  if (absl::GetFlag(FLAGS_transport_rows) && !absl::GetFlag(FLAGS_json)) {
+    return absl::InvalidArgumentError("--transport_rows needs --json");
   }
   PolicyClient::Options client_options;
   client_options.address = absl::GetFlag(FLAGS_address);
@@ -250,7 +271,7 @@ absl::Status RunClient() {
   absl::StatusOr<v1::ModelInfo> info = (*client)->GetModelInfo();
   if (!info.ok()) return info.status();
   if (absl::GetFlag(FLAGS_info)) {
-    std::cout << ModelInfoToJson(*info).dump() << std::endl;
+    std::cout << JsonText(ModelInfoToJson(*info)) << std::endl;
     return absl::OkStatus();
   }
   absl::StatusOr<v1::ActOptions> options = OptionsFromFlags();
@@ -265,8 +286,9 @@ absl::Status RunClient() {
 
 int main(int argc, char** argv) {
   absl::SetProgramUsageMessage(
-      "Sends observations to a gcvla-serve server; prints one JSON response "
-      "per line.");
+      "Sends observations to a gcvla-serve server; prints per step a "
+      "summary (step, batch, queue/compute ms, router p, intervened, first "
+      "action row by dim name), or with --json one JSON response per line.");
   absl::ParseCommandLine(argc, argv);
   const absl::Status status = gcvla::client::RunClient();
   if (!status.ok()) {

@@ -8,6 +8,7 @@
 #include <vector>
 
 #include "absl/strings/str_cat.h"
+#include "client/action_columns.h"
 #include "client/observation_builder.h"
 
 namespace gcvla::client {
@@ -32,34 +33,40 @@ json FloatArray(const Floats& values) {
   return array;
 }
 
-std::string DimName(const v1::ActionChunk& chunk, int i) {
-  if (chunk.dim_names_size() == chunk.physical_dims_size()) {
-    return chunk.dim_names(i);
-  }
-  return absl::StrCat("dim", chunk.physical_dims(i));
-}
-
-// Writes "actions" and "rows"; a short values array yields only its full
-// rows, and a physical dim outside the row is skipped.
-void AddActions(const v1::ActionChunk& chunk, json& out) {
-  json actions = json::array();
-  json rows = json::array();
+// A short values array yields only its full rows.
+void AddActions(const v1::ActionChunk& chunk,
+                const ActResponseJsonOptions& options, json& out) {
+  const std::vector<ActionColumn> columns = PhysicalActionColumns(chunk);
   const int width = static_cast<int>(chunk.action_dim());
   const int full_rows = width > 0 ? chunk.values_size() / width : 0;
   const int horizon = std::min(static_cast<int>(chunk.horizon()), full_rows);
+  json rows = json::array();
   for (int r = 0; r < horizon; ++r) {
     const float* row =
         chunk.values().data() + static_cast<ptrdiff_t>(r) * width;
-    json named = json::object();
-    for (int i = 0; i < chunk.physical_dims_size(); ++i) {
-      const int dim = static_cast<int>(chunk.physical_dims(i));
-      if (dim < width) named[DimName(chunk, i)] = FloatJson(row[dim]);
+    if (options.transport_rows) {
+      rows.push_back(FloatArray(std::vector<float>(row, row + width)));
+      continue;
     }
-    actions.push_back(std::move(named));
-    rows.push_back(FloatArray(std::vector<float>(row, row + width)));
+    json physical = json::array();
+    for (const ActionColumn& column : columns) {
+      physical.push_back(FloatJson(row[column.index]));
+    }
+    rows.push_back(std::move(physical));
   }
-  out["actions"] = std::move(actions);
-  out["rows"] = std::move(rows);
+  json indices = json::array();
+  json names = json::array();
+  for (const ActionColumn& column : columns) {
+    indices.push_back(column.index);
+    names.push_back(column.name);
+  }
+  out["dim_names"] = std::move(names);
+  if (options.transport_rows) {
+    out["physical_dims"] = std::move(indices);
+    out["rows"] = std::move(rows);
+  } else {
+    out["actions"] = std::move(rows);
+  }
 }
 
 json GcrfJson(const v1::GcrfDiagnostics& gcrf) {
@@ -102,7 +109,8 @@ json GcJson(const v1::GcDiagnostics& gc) {
 
 }  // namespace
 
-json ActResponseToJson(const v1::ActResponse& response) {
+json ActResponseToJson(const v1::ActResponse& response,
+                       const ActResponseJsonOptions& options) {
   json out = {
       {"episode_id", response.episode_id()},
       {"step", response.step()},
@@ -110,7 +118,7 @@ json ActResponseToJson(const v1::ActResponse& response) {
       {"model_fingerprint", response.model_fingerprint()},
       {"next_state_bytes", response.next_state().blob().size()},
   };
-  AddActions(response.actions(), out);
+  AddActions(response.actions(), options, out);
   const v1::ServerTiming& timing = response.timing();
   out["timing"] = {{"queue_us", timing.queue_us()},
                    {"preprocess_us", timing.preprocess_us()},

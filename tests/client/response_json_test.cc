@@ -1,5 +1,8 @@
 #include "client/response_json.h"
 
+#include <string>
+
+#include "client/json_text.h"
 #include "gtest/gtest.h"
 
 namespace gcvla::client {
@@ -52,9 +55,8 @@ TEST(ActResponseToJsonTest, SummaryResponseHasExactKeysAndValues) {
   const json expected = json::parse(R"({
     "episode_id": "ep-7", "step": 3, "seed": 11,
     "model_fingerprint": "fp-abc", "next_state_bytes": 4,
-    "actions": [{"left_dx": 0.1, "left_gripper": 0.3},
-                {"left_dx": 1, "left_gripper": 3}],
-    "rows": [[0.1, 0.2, 0.3, 0.4], [1, 2, 3, 4]],
+    "dim_names": ["left_dx", "left_gripper"],
+    "actions": [[0.1, 0.3], [1, 3]],
     "timing": {"queue_us": 10, "preprocess_us": 20, "compute_us": 30,
                "total_us": 70, "batch_size": 2},
     "gcrf": {"router_probability": 0.75, "intervened": true, "q_mu": 0.5,
@@ -68,7 +70,64 @@ TEST(ActResponseToJsonTest, SummaryResponseHasExactKeysAndValues) {
 
   EXPECT_EQ(got, expected) << got.dump(2);
   // Printed as the float's shortest form, not 0.10000000149011612.
-  EXPECT_EQ(got["rows"][0][0].dump(), "0.1");
+  EXPECT_EQ(got["actions"][0][0].dump(), "0.1");
+}
+
+TEST(ActResponseToJsonTest, TransportRowsReplaceActionsInsteadOfDuplicating) {
+  ActResponseJsonOptions options;
+  options.transport_rows = true;
+
+  const json got = ActResponseToJson(HandBuiltResponse(), options);
+
+  EXPECT_EQ(got["rows"], json::parse("[[0.1, 0.2, 0.3, 0.4], [1, 2, 3, 4]]"));
+  EXPECT_EQ(got["physical_dims"], json::parse("[0, 2]"));
+  EXPECT_EQ(got["dim_names"], json::parse(R"(["left_dx", "left_gripper"])"));
+  EXPECT_FALSE(got.contains("actions"));
+}
+
+TEST(ActResponseToJsonTest, DefaultLayoutHasNoRawRows) {
+  const json got = ActResponseToJson(HandBuiltResponse());
+
+  EXPECT_FALSE(got.contains("rows"));
+  EXPECT_FALSE(got.contains("physical_dims"));
+  EXPECT_EQ(got["actions"].size(), 2u);
+}
+
+TEST(ActResponseToJsonTest, UnnamedOrOutOfRowDimsAreNamedByIndexOrLeftOut) {
+  v1::ActResponse response = HandBuiltResponse();
+  v1::ActionChunk* actions = response.mutable_actions();
+  actions->add_physical_dims(9);  // beyond action_dim 4
+  actions->clear_dim_names();
+
+  const json got = ActResponseToJson(response);
+
+  EXPECT_EQ(got["dim_names"], json::parse(R"(["dim0", "dim2"])"));
+  EXPECT_EQ(got["actions"], json::parse("[[0.1, 0.3], [1, 3]]"));
+}
+
+TEST(ActResponseToJsonTest, JsonTextPrintsEveryFloatShortest) {
+  v1::ActResponse response = HandBuiltResponse();
+  response.mutable_actions()->set_values(0, 0.005850685f);
+  response.mutable_gcrf()->set_router_probability(0.412f);
+  response.mutable_gc()->add_confidence(0.3f);
+  v1::ViewMagnitudeMap* map = response.mutable_gc()->add_magnitude_maps();
+  map->set_slot(v1::CAMERA_SLOT_HEAD);
+  map->add_values(0.7f);
+
+  const std::string text = JsonText(ActResponseToJson(response));
+
+  EXPECT_NE(text.find(R"("actions":[[0.005850685,0.3],[1.0,3.0]])"),
+            std::string::npos)
+      << text;
+  EXPECT_NE(text.find(R"("router_probability":0.412})"), std::string::npos)
+      << text;
+  EXPECT_NE(text.find(R"("mean_confidence":0.3)"), std::string::npos) << text;
+  EXPECT_NE(text.find(R"("magnitude_maps":{"head":[0.7]})"), std::string::npos)
+      << text;
+  // One action layout only: the chunk's values appear once.
+  EXPECT_EQ(text.find("0.005850685", text.find("0.005850685") + 1),
+            std::string::npos)
+      << text;
 }
 
 TEST(ActResponseToJsonTest, FullDiagnosticsAddTokensAndMapsByViewName) {
@@ -97,8 +156,7 @@ TEST(ActResponseToJsonTest, ShortValuesGiveOnlyFullRows) {
 
   const json got = ActResponseToJson(response);
 
-  EXPECT_EQ(got["rows"], json::parse("[[0.1, 0.2, 0.3, 0.4]]"));
-  EXPECT_EQ(got["actions"].size(), 1u);
+  EXPECT_EQ(got["actions"], json::parse("[[0.1, 0.3]]"));
 }
 
 TEST(ModelInfoToJsonTest, ParsesConfigJsonAndNamesSlots) {
