@@ -11,7 +11,8 @@ packages=(
   libgtest-dev libgmock-dev libbenchmark-dev
   nlohmann-json3-dev libcpp-httplib-dev
   prometheus
-  python3-grpcio python3-grpc-tools python3-numpy python3-torch python3-pytest
+  python3-grpcio python3-protobuf python3-numpy python3-torch python3-pytest
+  python3-venv python3-pip python3-setuptools python3-wheel
   python3-matplotlib
   python3-pil
   curl

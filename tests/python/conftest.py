@@ -5,7 +5,6 @@ server's log), always killed at teardown.
 Run from ctest (test python_client_and_parity), or by hand:
   GCVLA_SERVER_BINARY=build/server/gcvla_server \
   GCVLA_MODEL_BINARY=build/models/gcvla-model \
-  GCVLA_PYTHON_STUBS=build/python \
   PYTHONPATH=client/python:models/python /usr/bin/python3 -m pytest -q tests/python
 """
 
@@ -38,13 +37,6 @@ def _binary(env, relative):
             return candidate
     pytest.skip(f"{env} not set and {relative} not built")
 
-
-if not os.environ.get("GCVLA_PYTHON_STUBS"):
-    for build in ("build", "build-py"):
-        stubs = os.path.join(REPO, build, "python")
-        if os.path.isdir(stubs):
-            os.environ["GCVLA_PYTHON_STUBS"] = stubs
-            break
 
 _LIVE = set()
 

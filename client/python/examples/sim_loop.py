@@ -10,23 +10,21 @@ replans), and the episode ends when the effector closes on the cube or at
 so the server batches their requests.
 
     build/server/gcvla_server &
-    PYTHONPATH=client/python GCVLA_PYTHON_STUBS=build/python \
-        /usr/bin/python3 client/python/examples/sim_loop.py --episodes 8
+    pip install ./client/python    # see client/python/README.md
+    python3 client/python/examples/sim_loop.py --episodes 8
 
 (The tiny model has untrained weights: expect episodes to run to
 --max_steps; the point is the loop, the batching and the timing.)
 """
 
 import argparse
-import os
 import sys
 import threading
 import time
 
 import numpy as np
 
-sys.path.insert(0, os.path.join(os.path.dirname(__file__), ".."))
-import gcvla_client  # noqa: E402
+import gcvla_client
 
 
 class ToyScene:

@@ -8,6 +8,9 @@
     result.gcrf.intervened, result.gc.confidence, ...
 """
 
+# The C++ project's version (CMakeLists.txt); pyproject.toml reads it here.
+__version__ = "0.1.0"
+
 from .broker import ActionChunkBroker  # noqa: F401
 from .client import Episode, PolicyClient, RetryPolicy  # noqa: F401
 from .errors import (Cancelled, DeadlineExceeded, FailedPrecondition,  # noqa
