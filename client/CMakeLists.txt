@@ -24,5 +24,5 @@ target_link_libraries(gcvla_client PRIVATE
 # gcvla_loadgen (load generator); see client/loadgen/.
 add_subdirectory(loadgen)
 
-# Python client stubs (gcvla_python_stubs); see client/python/.
+# The Python client's stub check tools; see client/python/.
 add_subdirectory(python)
