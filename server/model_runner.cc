@@ -11,7 +11,6 @@ namespace gcvla {
 
 std::vector<absl::StatusOr<ActResult>> ModelRunner::Compute(
     const std::vector<ActInput>& inputs) {
-  rows_computed_ += inputs.size();
   absl::Status failure;
   try {
     std::vector<absl::StatusOr<ActResult>> results = model_->Act(inputs);

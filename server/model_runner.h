@@ -5,11 +5,10 @@
 // server goes on. Records per batch (compute time, size) and per row (queue
 // wait, GCRF decisions, valid GC slots) in ServerMetrics.
 // Called on scheduler worker threads (several at once when num_workers > 1);
-// the counters are atomic.
+// it holds no state of its own, and the metrics are thread-safe.
 #ifndef GCVLA_SERVER_MODEL_RUNNER_H_
 #define GCVLA_SERVER_MODEL_RUNNER_H_
 
-#include <atomic>
 #include <memory>
 #include <vector>
 
@@ -28,9 +27,6 @@ class ModelRunner : public BatchRunner<ActTask> {
 
   void RunBatch(std::vector<std::unique_ptr<ActTask>> batch) override;
 
-  // Rows handed to the model so far (tests check what never ran).
-  int64_t rows_computed() const { return rows_computed_; }
-
  private:
   std::vector<absl::StatusOr<ActResult>> Compute(
       const std::vector<ActInput>& inputs);
@@ -40,7 +36,6 @@ class ModelRunner : public BatchRunner<ActTask> {
 
   PolicyModel* const model_;
   ServerMetrics* const metrics_;
-  std::atomic<int64_t> rows_computed_{0};
 };
 
 }  // namespace gcvla

@@ -59,7 +59,6 @@ class PolicyServer {
 
   int port() const { return port_; }
   const PolicyModel& model() const { return *model_; }
-  const ModelRunner& runner() const { return *runner_; }
   bool serving() const;
   // Requests waiting for a batch.
   size_t queue_depth() const { return scheduler_->queue_depth(); }

@@ -36,12 +36,7 @@ std::unique_ptr<PolicyServer> StartServer(
   options.metrics_address = "127.0.0.1:0";
   options.batching.max_batch_size = max_batch_size;
   options.batching.max_queue_delay_us = max_queue_delay_us;
-  std::unique_ptr<testing_util::FakePolicyModel> fake =
-      testing_util::MakeFakeModel();
-  if (model != nullptr) *model = fake.get();
-  auto server = PolicyServer::Start(options, std::move(fake));
-  EXPECT_TRUE(server.ok()) << server.status();
-  return *std::move(server);
+  return testing_util::StartFakeServer(options, model);
 }
 
 std::shared_ptr<grpc::Channel> ChannelTo(const PolicyServer& server) {

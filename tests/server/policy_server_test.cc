@@ -35,11 +35,7 @@ std::unique_ptr<PolicyServer> StartServer(int max_batch_size,
   options.batching.max_batch_size = max_batch_size;
   options.batching.max_queue_delay_us = max_queue_delay_us;
   options.batching.max_queue_size = max_queue_size;
-  std::unique_ptr<FakePolicyModel> fake = testing_util::MakeFakeModel();
-  if (model != nullptr) *model = fake.get();
-  auto server = PolicyServer::Start(options, std::move(fake));
-  EXPECT_TRUE(server.ok()) << server.status();
-  return *std::move(server);
+  return testing_util::StartFakeServer(options, model);
 }
 
 std::unique_ptr<v1::PolicyService::Stub> Connect(const PolicyServer& server) {
@@ -66,7 +62,8 @@ bool AwaitQueueDepth(const PolicyServer& server, size_t count) {
   return server.queue_depth() == count;
 }
 
-// Runs `calls` concurrently, each on its own thread; returns their statuses.
+// Sends `requests` at once, each from its own thread, runs `while_in_flight`
+// meanwhile, and returns their statuses once all are answered.
 std::vector<grpc::Status> CallConcurrently(
     v1::PolicyService::Stub& stub, const std::vector<v1::ActRequest>& requests,
     std::vector<v1::ActResponse>* responses,

@@ -1,6 +1,6 @@
 // Helpers for tests that talk to an in-process PolicyServer over loopback:
-// a fake model on the shipped tiny config, a synthetic RGB8 request at its
-// image size, and a unary Act call with a deadline.
+// a fake model on the shipped tiny config and a server on it, a synthetic
+// RGB8 request at its image size, and a unary Act call with a deadline.
 #ifndef GCVLA_TESTS_SERVER_SERVING_TEST_UTIL_H_
 #define GCVLA_TESTS_SERVER_SERVING_TEST_UTIL_H_
 
@@ -13,6 +13,7 @@
 
 #include "gcvla/v1/policy.grpc.pb.h"
 #include "models/synthetic_observation.h"
+#include "server/policy_server.h"
 #include "tests/server/server_test_util.h"
 #include "tests/testing/fake_policy_model.h"
 
@@ -22,6 +23,18 @@ namespace gcvla::testing_util {
 inline std::unique_ptr<FakePolicyModel> MakeFakeModel(
     const std::string& fingerprint = kFingerprint) {
   return std::make_unique<FakePolicyModel>(TinyConfig(), fingerprint);
+}
+
+// Starts a PolicyServer with `options` on a fresh fake model (the server
+// owns it); `model`, if given, points at that fake model afterwards.
+inline std::unique_ptr<PolicyServer> StartFakeServer(
+    const PolicyServer::Options& options, FakePolicyModel** model = nullptr) {
+  std::unique_ptr<FakePolicyModel> fake = MakeFakeModel();
+  if (model != nullptr) *model = fake.get();
+  absl::StatusOr<std::unique_ptr<PolicyServer>> server =
+      PolicyServer::Start(options, std::move(fake));
+  EXPECT_TRUE(server.ok()) << server.status();
+  return server.ok() ? *std::move(server) : nullptr;
 }
 
 // All three views of synthetic `scene`, RGB8 at the tiny config's image size.
