@@ -26,7 +26,10 @@ add_compile_options(-Wall -Wextra -Wno-unused-parameter)
 
 option(GCVLA_BUILD_TESTS "Build the tests and benchmarks" ON)
 
+# In dependency order: proto/ and metrics/ depend on nothing of ours,
+# server/ on everything above it.
 add_subdirectory(proto)
+add_subdirectory(metrics)
 add_subdirectory(models)
 add_subdirectory(client)
 add_subdirectory(scheduler)

@@ -33,6 +33,7 @@
 #include "client/response_json.h"
 #include "client/step_summary.h"
 #include "gcvla/v1/policy.pb.h"
+#include "proto/enum_names.h"
 
 ABSL_FLAG(std::string, address, "127.0.0.1:50051", "server host:port");
 ABSL_FLAG(int64_t, timeout_ms, 5000, "deadline of each unary call");
@@ -41,8 +42,8 @@ ABSL_FLAG(int64_t, wait_for_serving_ms, 0,
 ABSL_FLAG(std::string, images, "",
           "slot=path,... (slots head, wrist_left, wrist_right; paths without "
           "commas). Empty: a synthetic image per camera slot of the model");
-ABSL_FLAG(std::string, send_as, "jpeg", "jpeg | png | raw");
-ABSL_FLAG(int, jpeg_quality, 90, "1..100, for --send_as=jpeg");
+ABSL_FLAG(std::string, image_encoding, "jpeg", "jpeg | png | rgb8");
+ABSL_FLAG(int, jpeg_quality, 90, "1..100, for --image_encoding=jpeg");
 ABSL_FLAG(std::string, instruction, "", "the language instruction");
 ABSL_FLAG(std::string, state, "",
           "comma-separated robot state; empty: zeros of ModelInfo.state_dim");
@@ -51,9 +52,13 @@ ABSL_FLAG(int, steps, 1, "replans in the episode, same observation each");
 ABSL_FLAG(bool, stream, false, "use StreamActions instead of unary Act");
 ABSL_FLAG(std::optional<uint64_t>, seed, std::nullopt,
           "x_0 seed; unset: the server derives it from (episode_id, step)");
-ABSL_FLAG(std::string, gcrf, "router", "router | off | on");
-ABSL_FLAG(std::string, placement, "all", "all | terminal | first");
-ABSL_FLAG(std::string, reader, "full", "full | removed | head | wrist");
+// The ActOptions fields, by their proto names, taking the enum value names
+// (proto/enum_names.h) that the Python client takes too.
+ABSL_FLAG(std::string, gcrf_mode, "router", "router | off | forced_on");
+ABSL_FLAG(std::string, placement, "all_steps",
+          "all_steps | terminal_impulse | first_step_impulse");
+ABSL_FLAG(std::string, reader_mode, "full",
+          "full | removed | head_slots_only | wrist_slots_only");
 ABSL_FLAG(std::string, diagnostics, "summary", "none | summary | full");
 ABSL_FLAG(std::string, overlay_dir, "",
           "write <dir>/<slot>_step<N>.png magnitude overlays (forces full)");
@@ -69,57 +74,23 @@ ABSL_FLAG(bool, transport_rows, false,
 namespace gcvla::client {
 namespace {
 
-template <typename Enum>
-struct Choice {
-  const char* name;
-  Enum value;
-};
-
-template <typename Enum, size_t N>
-absl::StatusOr<Enum> ParseChoice(const char* flag, const std::string& text,
-                                 const Choice<Enum> (&choices)[N]) {
-  std::string names;
-  for (const Choice<Enum>& choice : choices) {
-    if (text == choice.name) return choice.value;
-    absl::StrAppend(&names, names.empty() ? "" : " | ", choice.name);
-  }
-  return absl::InvalidArgumentError(
-      absl::StrCat("--", flag, "=", text, ": expected ", names));
-}
-
 absl::StatusOr<v1::ActOptions> OptionsFromFlags() {
-  static constexpr Choice<v1::GcrfMode> kGcrf[] = {
-      {"router", v1::GCRF_MODE_ROUTER},
-      {"off", v1::GCRF_MODE_OFF},
-      {"on", v1::GCRF_MODE_FORCED_ON}};
-  static constexpr Choice<v1::ResidualPlacement> kPlacement[] = {
-      {"all", v1::RESIDUAL_PLACEMENT_ALL_STEPS},
-      {"terminal", v1::RESIDUAL_PLACEMENT_TERMINAL_IMPULSE},
-      {"first", v1::RESIDUAL_PLACEMENT_FIRST_STEP_IMPULSE}};
-  static constexpr Choice<v1::ReaderMode> kReader[] = {
-      {"full", v1::READER_MODE_FULL},
-      {"removed", v1::READER_MODE_REMOVED},
-      {"head", v1::READER_MODE_HEAD_SLOTS_ONLY},
-      {"wrist", v1::READER_MODE_WRIST_SLOTS_ONLY}};
-  static constexpr Choice<v1::DiagnosticsLevel> kDiagnostics[] = {
-      {"none", v1::DIAGNOSTICS_LEVEL_NONE},
-      {"summary", v1::DIAGNOSTICS_LEVEL_SUMMARY},
-      {"full", v1::DIAGNOSTICS_LEVEL_FULL}};
-
-  auto gcrf = ParseChoice("gcrf", absl::GetFlag(FLAGS_gcrf), kGcrf);
-  auto placement =
-      ParseChoice("placement", absl::GetFlag(FLAGS_placement), kPlacement);
-  auto reader = ParseChoice("reader", absl::GetFlag(FLAGS_reader), kReader);
-  auto diagnostics = ParseChoice(
-      "diagnostics", absl::GetFlag(FLAGS_diagnostics), kDiagnostics);
-  for (const absl::Status& s : {gcrf.status(), placement.status(),
-                                reader.status(), diagnostics.status()}) {
+  auto gcrf_mode = ParseWireName<v1::GcrfMode>(absl::GetFlag(FLAGS_gcrf_mode),
+                                               "--gcrf_mode");
+  auto placement = ParseWireName<v1::ResidualPlacement>(
+      absl::GetFlag(FLAGS_placement), "--placement");
+  auto reader_mode = ParseWireName<v1::ReaderMode>(
+      absl::GetFlag(FLAGS_reader_mode), "--reader_mode");
+  auto diagnostics = ParseWireName<v1::DiagnosticsLevel>(
+      absl::GetFlag(FLAGS_diagnostics), "--diagnostics");
+  for (const absl::Status& s : {gcrf_mode.status(), placement.status(),
+                                reader_mode.status(), diagnostics.status()}) {
     if (!s.ok()) return s;
   }
   v1::ActOptions options;
-  options.set_gcrf_mode(*gcrf);
+  options.set_gcrf_mode(*gcrf_mode);
   options.set_placement(*placement);
-  options.set_reader_mode(*reader);
+  options.set_reader_mode(*reader_mode);
   options.set_diagnostics(absl::GetFlag(FLAGS_overlay_dir).empty()
                               ? *diagnostics
                               : v1::DIAGNOSTICS_LEVEL_FULL);
@@ -129,7 +100,7 @@ absl::StatusOr<v1::ActOptions> OptionsFromFlags() {
   return options;
 }
 
-absl::Status AddImages(const v1::ModelInfo& info, Encoding encoding,
+absl::Status AddImages(const v1::ModelInfo& info, v1::ImageEncoding encoding,
                        v1::Observation& observation) {
   const int quality = absl::GetFlag(FLAGS_jpeg_quality);
   const std::string images = absl::GetFlag(FLAGS_images);
@@ -159,7 +130,8 @@ absl::Status AddImages(const v1::ModelInfo& info, Encoding encoding,
       return absl::InvalidArgumentError(
           absl::StrCat("--images entry \"", entry, "\": expected slot=path"));
     }
-    absl::StatusOr<v1::CameraSlot> slot = ParseSlot(parts[0]);
+    absl::StatusOr<v1::CameraSlot> slot =
+        ParseWireName<v1::CameraSlot>(parts[0], "--images slot");
     if (!slot.ok()) return slot.status();
     auto image = LoadCameraImage(parts[1], *slot, encoding, quality);
     if (!image.ok()) return image.status();
@@ -169,13 +141,10 @@ absl::Status AddImages(const v1::ModelInfo& info, Encoding encoding,
 }
 
 absl::StatusOr<v1::Observation> ObservationFromFlags(
-    const v1::ModelInfo& info) {
-  absl::StatusOr<Encoding> encoding =
-      ParseEncoding(absl::GetFlag(FLAGS_send_as));
-  if (!encoding.ok()) return encoding.status();
+    const v1::ModelInfo& info, v1::ImageEncoding encoding) {
   v1::Observation observation;
   observation.set_instruction(absl::GetFlag(FLAGS_instruction));
-  absl::Status images = AddImages(info, *encoding, observation);
+  absl::Status images = AddImages(info, encoding, observation);
   if (!images.ok()) return images;
   absl::StatusOr<std::vector<float>> state =
       ParseFloatList(absl::GetFlag(FLAGS_state));
@@ -212,7 +181,7 @@ absl::Status WriteOverlays(const v1::ModelInfo& info,
       cv::cvtColor(*overlay, bgr, cv::COLOR_RGB2BGR);
       const std::string path =
           (dir /
-           absl::StrCat(SlotName(map.slot()), "_step", response.step(), ".png"))
+           absl::StrCat(WireName(map.slot()), "_step", response.step(), ".png"))
               .string();
       if (!cv::imwrite(path, bgr)) {
         return absl::InternalError(absl::StrCat("could not write ", path));
@@ -257,6 +226,12 @@ absl::Status RunClient() {
   if (absl::GetFlag(FLAGS_transport_rows) && !absl::GetFlag(FLAGS_json)) {
     return absl::InvalidArgumentError("--transport_rows needs --json");
   }
+  // Bad flags are refused before any connection is tried.
+  absl::StatusOr<v1::ActOptions> options = OptionsFromFlags();
+  if (!options.ok()) return options.status();
+  absl::StatusOr<v1::ImageEncoding> encoding = ParseWireName<v1::ImageEncoding>(
+      absl::GetFlag(FLAGS_image_encoding), "--image_encoding");
+  if (!encoding.ok()) return encoding.status();
   PolicyClient::Options client_options;
   client_options.address = absl::GetFlag(FLAGS_address);
   client_options.timeout_ms = absl::GetFlag(FLAGS_timeout_ms);
@@ -274,9 +249,8 @@ absl::Status RunClient() {
     std::cout << JsonText(ModelInfoToJson(*info)) << std::endl;
     return absl::OkStatus();
   }
-  absl::StatusOr<v1::ActOptions> options = OptionsFromFlags();
-  if (!options.ok()) return options.status();
-  absl::StatusOr<v1::Observation> observation = ObservationFromFlags(*info);
+  absl::StatusOr<v1::Observation> observation =
+      ObservationFromFlags(*info, *encoding);
   if (!observation.ok()) return observation.status();
   return RunEpisode(**client, *info, *observation, *options);
 }

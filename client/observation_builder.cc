@@ -13,6 +13,7 @@
 #include "absl/strings/numbers.h"
 #include "absl/strings/str_cat.h"
 #include "absl/strings/str_split.h"
+#include "proto/enum_names.h"
 
 namespace gcvla::client {
 namespace {
@@ -29,16 +30,16 @@ std::string RawRgbBytes(const cv::Mat& rgb) {
 }
 
 absl::StatusOr<std::string> EncodeCompressed(const cv::Mat& rgb,
-                                             Encoding encoding,
+                                             v1::ImageEncoding encoding,
                                              int jpeg_quality) {
   cv::Mat bgr;
   cv::cvtColor(rgb, bgr, cv::COLOR_RGB2BGR);
   std::vector<uchar> buffer;
   std::vector<int> params;
-  if (encoding == Encoding::kJpeg) {
+  if (encoding == v1::IMAGE_ENCODING_JPEG) {
     params = {cv::IMWRITE_JPEG_QUALITY, jpeg_quality};
   }
-  const char* ext = encoding == Encoding::kJpeg ? ".jpg" : ".png";
+  const char* ext = encoding == v1::IMAGE_ENCODING_JPEG ? ".jpg" : ".png";
   if (!cv::imencode(ext, bgr, buffer, params)) {
     return absl::InternalError(absl::StrCat("OpenCV could not encode ", ext));
   }
@@ -49,7 +50,7 @@ absl::StatusOr<std::string> EncodeCompressed(const cv::Mat& rgb,
 
 absl::StatusOr<v1::CameraImage> MakeCameraImage(const cv::Mat& rgb,
                                                 v1::CameraSlot slot,
-                                                Encoding encoding,
+                                                v1::ImageEncoding encoding,
                                                 int jpeg_quality) {
   if (rgb.empty() || rgb.type() != CV_8UC3) {
     return absl::InvalidArgumentError(
@@ -60,12 +61,18 @@ absl::StatusOr<v1::CameraImage> MakeCameraImage(const cv::Mat& rgb,
     return absl::InvalidArgumentError(
         absl::StrCat("jpeg_quality must be in 1..100, got ", jpeg_quality));
   }
+  if (encoding != v1::IMAGE_ENCODING_RGB8 &&
+      encoding != v1::IMAGE_ENCODING_JPEG &&
+      encoding != v1::IMAGE_ENCODING_PNG) {
+    return absl::InvalidArgumentError(absl::StrCat(
+        "image encoding must be rgb8, jpeg or png, got ", WireName(encoding)));
+  }
   v1::CameraImage image;
   image.set_slot(slot);
   image.set_width(rgb.cols);
   image.set_height(rgb.rows);
-  if (encoding == Encoding::kRaw) {
-    image.set_encoding(v1::IMAGE_ENCODING_RGB8);
+  image.set_encoding(encoding);
+  if (encoding == v1::IMAGE_ENCODING_RGB8) {
     image.set_data(RawRgbBytes(rgb));
     return image;
   }
@@ -73,8 +80,6 @@ absl::StatusOr<v1::CameraImage> MakeCameraImage(const cv::Mat& rgb,
     absl::StatusOr<std::string> data =
         EncodeCompressed(rgb, encoding, jpeg_quality);
     if (!data.ok()) return data.status();
-    image.set_encoding(encoding == Encoding::kJpeg ? v1::IMAGE_ENCODING_JPEG
-                                                   : v1::IMAGE_ENCODING_PNG);
     image.set_data(*std::move(data));
   } catch (const cv::Exception& e) {
     return absl::InternalError(absl::StrCat("OpenCV: ", e.what()));
@@ -84,7 +89,7 @@ absl::StatusOr<v1::CameraImage> MakeCameraImage(const cv::Mat& rgb,
 
 absl::StatusOr<v1::CameraImage> LoadCameraImage(const std::string& path,
                                                 v1::CameraSlot slot,
-                                                Encoding send_as,
+                                                v1::ImageEncoding send_as,
                                                 int jpeg_quality) {
   std::error_code error;
   if (!std::filesystem::is_regular_file(path, error)) {
@@ -129,43 +134,13 @@ absl::StatusOr<cv::Mat> DecodeCameraImage(const v1::CameraImage& image) {
     bgr.release();
   }
   if (bgr.empty()) {
-    return absl::InvalidArgumentError(absl::StrCat(
-        "could not decode the ", v1::ImageEncoding_Name(image.encoding()),
-        " image of slot ", SlotName(image.slot())));
+    return absl::InvalidArgumentError(
+        absl::StrCat("could not decode the ", WireName(image.encoding()),
+                     " image of slot ", WireName(image.slot())));
   }
   cv::Mat rgb;
   cv::cvtColor(bgr, rgb, cv::COLOR_BGR2RGB);
   return rgb;
-}
-
-absl::StatusOr<v1::CameraSlot> ParseSlot(absl::string_view name) {
-  if (name == "head") return v1::CAMERA_SLOT_HEAD;
-  if (name == "wrist_left") return v1::CAMERA_SLOT_WRIST_LEFT;
-  if (name == "wrist_right") return v1::CAMERA_SLOT_WRIST_RIGHT;
-  return absl::InvalidArgumentError(
-      absl::StrCat("unknown camera slot \"", name,
-                   "\"; expected head, wrist_left or wrist_right"));
-}
-
-std::string SlotName(v1::CameraSlot slot) {
-  switch (slot) {
-    case v1::CAMERA_SLOT_HEAD:
-      return "head";
-    case v1::CAMERA_SLOT_WRIST_LEFT:
-      return "wrist_left";
-    case v1::CAMERA_SLOT_WRIST_RIGHT:
-      return "wrist_right";
-    default:
-      return "unspecified";
-  }
-}
-
-absl::StatusOr<Encoding> ParseEncoding(absl::string_view name) {
-  if (name == "jpeg") return Encoding::kJpeg;
-  if (name == "png") return Encoding::kPng;
-  if (name == "raw") return Encoding::kRaw;
-  return absl::InvalidArgumentError(absl::StrCat(
-      "unknown image encoding \"", name, "\"; expected jpeg, png or raw"));
 }
 
 absl::StatusOr<std::vector<float>> ParseFloatList(absl::string_view text) {

@@ -14,16 +14,14 @@
 
 namespace gcvla::client {
 
-// How an image travels. JPEG is the lean default (see DESIGN.md: payload
-// size dominates loopback latency); PNG and raw are lossless.
-enum class Encoding { kJpeg, kPng, kRaw };
-
-// Encodes an 8-bit, 3-channel RGB image. width/height are always set (the
-// server checks them against the decoded size). `jpeg_quality` is 1..100
-// and only used for kJpeg.
+// Encodes an 8-bit, 3-channel RGB image as `encoding` (JPEG is the lean
+// choice, see DESIGN.md: payload size dominates loopback latency; PNG and
+// RGB8 are lossless). width/height are always set (the server checks them
+// against the decoded size). `jpeg_quality` is 1..100 and only used for
+// JPEG.
 absl::StatusOr<v1::CameraImage> MakeCameraImage(const cv::Mat& rgb,
                                                 v1::CameraSlot slot,
-                                                Encoding encoding,
+                                                v1::ImageEncoding encoding,
                                                 int jpeg_quality = 90);
 
 // Reads any image OpenCV reads (as 8-bit colour) and re-encodes it as
@@ -31,7 +29,7 @@ absl::StatusOr<v1::CameraImage> MakeCameraImage(const cv::Mat& rgb,
 // not an image.
 absl::StatusOr<v1::CameraImage> LoadCameraImage(const std::string& path,
                                                 v1::CameraSlot slot,
-                                                Encoding send_as,
+                                                v1::ImageEncoding send_as,
                                                 int jpeg_quality = 90);
 
 // Decodes `image` (any encoding) back to 8-bit RGB.
@@ -41,15 +39,6 @@ absl::StatusOr<cv::Mat> DecodeCameraImage(const v1::CameraImage& image);
 // gradient with a red block whose place depends on (scene, view), plus mild
 // deterministic noise so that JPEG sizes are realistic.
 cv::Mat SyntheticSceneImage(int size, int scene, int view);
-
-// "head" | "wrist_left" | "wrist_right".
-absl::StatusOr<v1::CameraSlot> ParseSlot(absl::string_view name);
-
-// The inverse of ParseSlot; "unspecified" for anything else.
-std::string SlotName(v1::CameraSlot slot);
-
-// "jpeg" | "png" | "raw".
-absl::StatusOr<Encoding> ParseEncoding(absl::string_view name);
 
 // "0.1, -2,3e-1" -> {0.1, -2, 0.3}; "" -> {}. Every element must be a
 // finite float; the error names the first bad one by index and text.

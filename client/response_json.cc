@@ -9,7 +9,7 @@
 
 #include "absl/strings/str_cat.h"
 #include "client/action_columns.h"
-#include "client/observation_builder.h"
+#include "proto/enum_names.h"
 
 namespace gcvla::client {
 namespace {
@@ -72,13 +72,14 @@ void AddActions(const v1::ActionChunk& chunk,
 json GcrfJson(const v1::GcrfDiagnostics& gcrf) {
   return {
       {"router_probability", FloatJson(gcrf.router_probability())},
+      {"router_decision", gcrf.router_decision()},
       {"intervened", gcrf.intervened()},
       {"q_mu", FloatJson(gcrf.q_mu())},
       {"q_zero", FloatJson(gcrf.q_zero())},
       {"mu_selected", gcrf.mu_selected()},
       {"correction_inf_norm", FloatJson(gcrf.correction_inf_norm())},
-      {"placement", v1::ResidualPlacement_Name(gcrf.placement())},
-      {"mode", v1::GcrfMode_Name(gcrf.mode())},
+      {"placement", WireName(gcrf.placement())},
+      {"mode", WireName(gcrf.mode())},
   };
 }
 
@@ -100,7 +101,7 @@ json GcJson(const v1::GcDiagnostics& gc) {
   if (gc.magnitude_maps_size() > 0) {
     json maps = json::object();
     for (const v1::ViewMagnitudeMap& map : gc.magnitude_maps()) {
-      maps[SlotName(map.slot())] = FloatArray(map.values());
+      maps[WireName(map.slot())] = FloatArray(map.values());
     }
     out["magnitude_maps"] = std::move(maps);
   }
@@ -133,7 +134,7 @@ json ActResponseToJson(const v1::ActResponse& response,
 json ModelInfoToJson(const v1::ModelInfo& info) {
   json slots = json::array();
   for (int slot : info.camera_slots()) {
-    slots.push_back(SlotName(static_cast<v1::CameraSlot>(slot)));
+    slots.push_back(WireName(static_cast<v1::CameraSlot>(slot)));
   }
   json config = json::parse(info.config_json(), nullptr,
                             /*allow_exceptions=*/false);

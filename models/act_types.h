@@ -53,7 +53,8 @@ struct ActResult {
   std::vector<float> gc_magnitude;  // 300 floats; empty without a codebook
   // GCRF diagnostics.
   float router_probability = 0.f;
-  bool router_decision = false;     // b_t
+  bool router_decision = false;     // b_t from the router alone
+  bool intervened = false;          // b_t after the row's GcrfMode
   float q_mu = 0.f;                 // Q(c, mu)
   float q_zero = 0.f;               // Q(c, 0)
   bool mu_selected = false;         // z = mu

@@ -130,10 +130,10 @@ int Act(const std::string& dir) {
     if (!results[r].ok()) return Fail(results[r].status());
     const ActResult& res = *results[r];
     std::printf(
-        "row %zu: router p=%.3f b=%d Q(c,mu)=%.3f Q(c,0)=%.3f "
-        "selected=%d |d|inf=%.4f\n  first action:",
-        r, res.router_probability, res.router_decision, res.q_mu, res.q_zero,
-        res.mu_selected, res.correction_inf_norm);
+        "row %zu: router p=%.3f router_decision=%d intervened=%d "
+        "Q(c,mu)=%.3f Q(c,0)=%.3f selected=%d |d|inf=%.4f\n  first action:",
+        r, res.router_probability, res.router_decision, res.intervened,
+        res.q_mu, res.q_zero, res.mu_selected, res.correction_inf_norm);
     for (size_t i = 0; i < c.physical_dims.size(); ++i) {
       std::printf(" %s=%+.4f", c.dim_names[i].c_str(),
                   res.action_chunk[c.physical_dims[i]]);

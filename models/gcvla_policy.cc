@@ -89,9 +89,10 @@ PolicyOutput GcvlaPolicyImpl::Integrate(
   torch::Tensor velocity = Velocity(x, 0, prefix, velocity_override);
   out.gcrf = gcrf->Decide(gcrf->Context(velocity, prefix.vlm.gc_hidden,
                                         prefix.vlm.gc_valid, batch.h_flow));
-  out.applied = at::where(RowsEqual(batch.gcrf_mode, int(GcrfMode::kRouter)),
-                          out.gcrf.router_decision,
-                          RowsEqual(batch.gcrf_mode, int(GcrfMode::kForcedOn)));
+  out.intervened =
+      at::where(RowsEqual(batch.gcrf_mode, int(GcrfMode::kRouter)),
+                out.gcrf.router_decision,
+                RowsEqual(batch.gcrf_mode, int(GcrfMode::kForcedOn)));
   const auto per_row = [&](ResidualPlacement p) {
     return RowsEqual(batch.placement, int(p))
         .to(x.scalar_type())
@@ -101,7 +102,7 @@ PolicyOutput GcvlaPolicyImpl::Integrate(
   // (ALL_STEPS), all of it at k = 0 (FIRST_STEP_IMPULSE), or all of it
   // after the last step (TERMINAL_IMPULSE); sum over steps is 1 in each.
   const torch::Tensor applied_correction =
-      out.gcrf.correction * out.applied.to(x.scalar_type()).view({-1, 1, 1});
+      out.gcrf.correction * out.intervened.to(x.scalar_type()).view({-1, 1, 1});
   const double delta_tau = 1.0 / config_.flow_steps;
   const torch::Tensor all_steps = per_row(ResidualPlacement::kAllSteps);
   const torch::Tensor first_step =

@@ -40,7 +40,7 @@ struct PolicyOutput {
   GcPrediction gc;
   torch::Tensor gc_valid;  // (B, 300) bool
   GcrfDecision gcrf;
-  torch::Tensor applied;      // (B) bool: b_t after the row's GCRF mode
+  torch::Tensor intervened;   // (B) bool: b_t after the row's GCRF mode
   torch::Tensor next_h_flow;  // (B, 32)
 };
 

@@ -103,11 +103,17 @@ PolicyBatch BuildPolicyBatch(const ModelConfig& config,
 }
 
 PolicyBatch ToDevice(const PolicyBatch& b, const torch::Device& device) {
-  return {b.images.to(device),      b.view_present.to(device),
-          b.text_tokens.to(device), b.state.to(device),
-          b.h_flow.to(device),      b.noise.to(device),
-          b.gcrf_mode.to(device),   b.placement.to(device),
-          b.reader_mode.to(device)};
+  PolicyBatch out;
+  out.images = b.images.to(device);
+  out.view_present = b.view_present.to(device);
+  out.text_tokens = b.text_tokens.to(device);
+  out.state = b.state.to(device);
+  out.h_flow = b.h_flow.to(device);
+  out.noise = b.noise.to(device);
+  out.gcrf_mode = b.gcrf_mode.to(device);
+  out.placement = b.placement.to(device);
+  out.reader_mode = b.reader_mode.to(device);
+  return out;
 }
 
 namespace {
@@ -131,7 +137,8 @@ std::vector<ActResult> SplitPolicyOutput(const PolicyOutput& o,
   const torch::Tensor prob = cpu(o.gcrf.router_probability);
   const torch::Tensor q_mu = cpu(o.gcrf.q_mu), q_zero = cpu(o.gcrf.q_zero);
   const torch::Tensor selected = cpu(o.gcrf.mu_selected);
-  const torch::Tensor applied = cpu(o.applied);
+  const torch::Tensor router_decision = cpu(o.gcrf.router_decision);
+  const torch::Tensor intervened = cpu(o.intervened);
   const torch::Tensor d_norm = cpu(o.gcrf.correction.abs().flatten(1).amax(1));
   const torch::Tensor h_flow = cpu(o.next_h_flow);
   std::vector<ActResult> results(inputs.size());
@@ -144,7 +151,8 @@ std::vector<ActResult> SplitPolicyOutput(const PolicyOutput& o,
       res.gc_slot_valid.push_back(v);
     if (magnitude.defined()) res.gc_magnitude = RowVector<float>(magnitude, r);
     res.router_probability = prob[r].item<float>();
-    res.router_decision = applied[r].item<bool>();
+    res.router_decision = router_decision[r].item<bool>();
+    res.intervened = intervened[r].item<bool>();
     res.q_mu = q_mu[r].item<float>();
     res.q_zero = q_zero[r].item<float>();
     res.mu_selected = selected[r].item<bool>();

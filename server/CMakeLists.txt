@@ -4,7 +4,6 @@
 add_library(gcvla_server_core
   episode_state_codec.cc
   image_preprocessor.cc
-  proto_enums.cc
   request_decoder.cc
   response_encoder.cc
   model_info.cc
@@ -16,14 +15,15 @@ target_include_directories(gcvla_server_core PUBLIC ${OpenCV_INCLUDE_DIRS})
 
 # ---- Service, scheduler wiring and main (below) ----------------------------
 
-add_subdirectory(metrics)
-
-# The service over any PolicyModel (models/policy_model.h): no libtorch, so
-# its tests run on a fake model. gcvla_server injects the libtorch one.
+# The service over any PolicyModel (models/policy_model.h) and the metrics it
+# exports (server_metrics.cc, on the generic gcvla_metrics library): no
+# libtorch, so its tests run on a fake model. gcvla_server injects the
+# libtorch one.
 add_library(gcvla_serving
   model_runner.cc
   policy_server.cc
   policy_service.cc
+  server_metrics.cc
 )
 target_link_libraries(gcvla_serving PUBLIC
   gcvla_server_core gcvla_scheduler gcvla_metrics

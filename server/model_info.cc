@@ -17,7 +17,7 @@ v1::ModelInfo MakeModelInfo(const ModelConfig& config,
   info.set_resize_policy(
       config.resize_policy == ResizePolicy::kStretch ? "stretch" : "letterbox");
   for (int view = 0; view < kNumViews; ++view) {
-    info.add_camera_slots(CameraSlotForView(view));
+    info.add_camera_slots(ToProto(kCameraSlotRows, view));
   }
   info.set_state_dim(config.state_dim);
   info.set_max_instruction_bytes(limits.max_instruction_bytes);

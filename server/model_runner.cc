@@ -57,7 +57,8 @@ void ModelRunner::RecordBatch(
         absl::ToDoubleSeconds(timing.batch_start - batch[i]->enqueue_time()));
     if (!results[i].ok()) continue;
     const ActResult& r = *results[i];
-    if (r.router_decision) metrics_->gcrf_interventions_total.Increment();
+    if (r.router_decision) metrics_->gcrf_router_decisions_total.Increment();
+    if (r.intervened) metrics_->gcrf_interventions_total.Increment();
     if (r.mu_selected) metrics_->gcrf_selections_total.Increment();
     metrics_->gcrf_correction_inf_norm.Observe(r.correction_inf_norm);
     metrics_->gc_valid_slots.Observe(static_cast<double>(

@@ -15,15 +15,21 @@
 #include "models/policy_model.h"
 #include "scheduler/batch_runner.h"
 #include "server/act_task.h"
-#include "server/metrics/server_metrics.h"
+#include "server/server_metrics.h"
 
 namespace gcvla {
 
 class ModelRunner : public BatchRunner<ActTask> {
  public:
-  // Neither is owned; both must outlive the runner. `metrics` may be null.
-  explicit ModelRunner(PolicyModel* model, ServerMetrics* metrics = nullptr)
-      : model_(model), metrics_(metrics) {}
+  struct Options {
+    // Where batches and rows are recorded; not owned, must outlive the
+    // runner. Null records nothing.
+    ServerMetrics* metrics = nullptr;
+  };
+
+  // `model` is not owned and must outlive the runner.
+  ModelRunner(PolicyModel* model, const Options& options)
+      : model_(model), metrics_(options.metrics) {}
 
   void RunBatch(std::vector<std::unique_ptr<ActTask>> batch) override;
 

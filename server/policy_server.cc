@@ -4,8 +4,8 @@
 #include <grpcpp/health_check_service_interface.h>
 
 #include "absl/strings/str_cat.h"
+#include "metrics/text_format.h"
 #include "models/synthetic_observation.h"
-#include "server/metrics/text_format.h"
 
 namespace gcvla {
 
@@ -22,23 +22,27 @@ absl::StatusOr<std::unique_ptr<PolicyServer>> PolicyServer::Start(
       s->model_->config(), s->model_->fingerprint(), options.limits);
   if (!decoder.ok()) return decoder.status();
   s->decoder_ = std::make_unique<RequestDecoder>(*std::move(decoder));
-  s->runner_ =
-      std::make_unique<ModelRunner>(s->model_.get(), s->metrics_.get());
+  ModelRunner::Options runner_options;
+  runner_options.metrics = s->metrics_.get();
+  s->runner_ = std::make_unique<ModelRunner>(s->model_.get(), runner_options);
   absl::StatusOr<std::unique_ptr<BatchScheduler<ActTask>>> scheduler =
       BatchScheduler<ActTask>::Create(options.batching, s->runner_.get());
   if (!scheduler.ok()) return scheduler.status();
   s->scheduler_ = *std::move(scheduler);
+  PolicyService::Options service_options;
+  service_options.access_log = options.access_log;
   s->service_ = std::make_unique<PolicyService>(
       s->model_.get(), s->decoder_.get(), s->scheduler_.get(),
-      s->metrics_.get(), options.access_log);
+      s->metrics_.get(), service_options);
   if (absl::Status grpc = s->StartGrpc(); !grpc.ok()) return grpc;
   s->SetServing(false);
   if (!options.metrics_address.empty()) {
     PolicyServer* server = s.get();
-    absl::StatusOr<std::unique_ptr<MetricsHttpServer>> http =
-        MetricsHttpServer::Start(options.metrics_address,
-                                 {[server] { return server->MetricsText(); },
-                                  [server] { return server->serving(); }});
+    absl::StatusOr<std::unique_ptr<metrics::MetricsHttpServer>> http =
+        metrics::MetricsHttpServer::Start(
+            options.metrics_address,
+            {[server] { return server->MetricsText(); },
+             [server] { return server->serving(); }});
     if (!http.ok()) return http.status();
     s->http_ = *std::move(http);
   }

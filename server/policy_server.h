@@ -17,15 +17,15 @@
 
 #include "absl/status/statusor.h"
 #include "absl/time/time.h"
+#include "metrics/metrics_http_server.h"
+#include "metrics/registry.h"
 #include "models/policy_model.h"
 #include "scheduler/batch_scheduler.h"
 #include "server/act_task.h"
-#include "server/metrics/metrics_http_server.h"
-#include "server/metrics/registry.h"
-#include "server/metrics/server_metrics.h"
 #include "server/model_runner.h"
 #include "server/policy_service.h"
 #include "server/request_decoder.h"
+#include "server/server_metrics.h"
 
 namespace gcvla {
 
@@ -81,7 +81,7 @@ class PolicyServer {
   std::unique_ptr<BatchScheduler<ActTask>> scheduler_;
   std::unique_ptr<PolicyService> service_;
   std::unique_ptr<grpc::Server> server_;
-  std::unique_ptr<MetricsHttpServer> http_;
+  std::unique_ptr<metrics::MetricsHttpServer> http_;
   int port_ = 0;
   std::atomic<bool> serving_{false};
   std::atomic<bool> drained_{false};

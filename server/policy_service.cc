@@ -22,8 +22,10 @@ absl::Time DeadlineOf(const grpc::CallbackServerContext* context) {
 
 int64_t Micros(absl::Duration d) { return absl::ToInt64Microseconds(d); }
 
+}  // namespace
+
 // One episode per stream, answered in order: read, act, write, read...
-class StreamReactor
+class PolicyService::StreamReactor
     : public grpc::ServerBidiReactor<v1::ActRequest, v1::ActResponse> {
  public:
   StreamReactor(PolicyService* service, grpc::CallbackServerContext* context)
@@ -81,8 +83,6 @@ class StreamReactor
   std::atomic<bool> cancelled_{false};
 };
 
-}  // namespace
-
 grpc::Status ToGrpcStatus(const absl::Status& status) {
   return grpc::Status(static_cast<grpc::StatusCode>(status.code()),
                       std::string(status.message()));
@@ -91,12 +91,13 @@ grpc::Status ToGrpcStatus(const absl::Status& status) {
 PolicyService::PolicyService(const PolicyModel* model,
                              const RequestDecoder* decoder,
                              BatchScheduler<ActTask>* scheduler,
-                             ServerMetrics* metrics, bool access_log)
+                             ServerMetrics* metrics, const Options& options)
     : model_(model),
       decoder_(decoder),
       scheduler_(scheduler),
       metrics_(metrics),
-      access_log_(access_log),
+      options_(options),
+      error_log_limiter_(options.error_log_lines_per_second),
       model_info_(MakeModelInfo(model->config(), model->fingerprint(),
                                 model->config().ToJson(), decoder->limits())) {}
 
@@ -204,7 +205,7 @@ void PolicyService::RecordAnswer(const RequestTag& tag,
                           absl::ToDoubleSeconds(latency));
   const bool error =
       !status.ok() && status.error_code() != grpc::StatusCode::CANCELLED;
-  if (!error && !access_log_) return;
+  if (!error && !options_.access_log) return;
   LogRateLimiter::Verdict verdict = LogRateLimiter::Verdict::kLog;
   if (error) {
     verdict = error_log_limiter_.Allow(absl::Now());

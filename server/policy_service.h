@@ -4,9 +4,10 @@
 // batch fills the response and Finish()es the reactor. Holds no per-episode
 // memory: everything an episode carries is in its EpisodeState.
 // Every answer is counted in ServerMetrics before the client sees it; errors
-// other than cancellations are logged to stderr with episode id and step.
-// Thread-safety: all methods may be called concurrently by gRPC threads;
-// BeginDrain() from any thread.
+// other than cancellations are logged to stderr with episode id and step, at
+// most Options::error_log_lines_per_second of them. Its reactors are private
+// nested classes. Thread-safety: all methods may be called concurrently by
+// gRPC threads; BeginDrain() from any thread.
 #ifndef GCVLA_SERVER_POLICY_SERVICE_H_
 #define GCVLA_SERVER_POLICY_SERVICE_H_
 
@@ -20,22 +21,28 @@
 #include "models/policy_model.h"
 #include "scheduler/batch_scheduler.h"
 #include "server/act_task.h"
-#include "server/metrics/log_rate_limiter.h"
-#include "server/metrics/server_metrics.h"
+#include "server/log_rate_limiter.h"
 #include "server/request_decoder.h"
+#include "server/server_metrics.h"
 
 namespace gcvla {
 
 class PolicyService final : public v1::PolicyService::CallbackService {
  public:
-  // Called with the response filled (on OK) and the call's final status.
-  using Completion = std::function<void(const grpc::Status&)>;
+  struct Options {
+    // One stderr line per answered request, successful ones included. Off,
+    // only errors are logged.
+    bool access_log = false;
+    // At most about this many error lines (every non-OK code except
+    // CANCELLED) per wall-clock second; the rest are only counted in
+    // gcvla_requests_total. 0 or less logs no errors.
+    int error_log_lines_per_second = 20;
+  };
 
-  // None owned; all must outlive the service. `access_log`: one stderr line
-  // per answered request, successful ones included.
+  // None owned; all must outlive the service.
   PolicyService(const PolicyModel* model, const RequestDecoder* decoder,
                 BatchScheduler<ActTask>* scheduler, ServerMetrics* metrics,
-                bool access_log);
+                const Options& options);
 
   // From now on new requests are answered UNAVAILABLE; in-flight ones finish.
   void BeginDrain() { draining_ = true; }
@@ -49,12 +56,12 @@ class PolicyService final : public v1::PolicyService::CallbackService {
                                          const v1::GetModelInfoRequest* request,
                                          v1::ModelInfo* info) override;
 
-  // Decodes `request` and schedules it; `done` runs exactly once, on this
-  // thread if the request never reaches the queue, else on a model worker.
-  // `rpc` is Act or StreamActions (one call per stream message).
-  void Submit(Rpc rpc, const v1::ActRequest& request, v1::ActResponse* response,
-              absl::Time deadline, std::function<bool()> is_cancelled,
-              Completion done);
+ private:
+  // One StreamActions call: one episode, its messages answered in order.
+  class StreamReactor;
+
+  // Called with the response filled (on OK) and the call's final status.
+  using Completion = std::function<void(const grpc::Status&)>;
 
   // Which request an answer belongs to, for metrics and logs.
   struct RequestTag {
@@ -63,10 +70,13 @@ class PolicyService final : public v1::PolicyService::CallbackService {
     int64_t step = -1;  // -1: not known (the request did not decode)
     absl::Time start;
   };
-  // Counts and, if it is an error or the access log is on, logs one answer.
-  void RecordAnswer(const RequestTag& tag, const grpc::Status& status) const;
 
- private:
+  // Decodes `request` and schedules it; `done` runs exactly once, on this
+  // thread if the request never reaches the queue, else on a model worker.
+  // `rpc` is Act or StreamActions (one call per stream message).
+  void Submit(Rpc rpc, const v1::ActRequest& request, v1::ActResponse* response,
+              absl::Time deadline, std::function<bool()> is_cancelled,
+              Completion done);
   void Respond(const ActTask& task, absl::StatusOr<ActResult> result,
                const BatchTiming& timing, const RequestTag& tag,
                absl::Duration preprocess, v1::ActResponse* response,
@@ -74,15 +84,15 @@ class PolicyService final : public v1::PolicyService::CallbackService {
   // RecordAnswer(), one fewer in flight, then `done`.
   void Finish(const RequestTag& tag, const grpc::Status& status,
               const Completion& done) const;
-
-  static constexpr int kErrorLogLinesPerSecond = 20;
+  // Counts and, if it is an error or the access log is on, logs one answer.
+  void RecordAnswer(const RequestTag& tag, const grpc::Status& status) const;
 
   const PolicyModel* const model_;
   const RequestDecoder* const decoder_;
   BatchScheduler<ActTask>* const scheduler_;
   ServerMetrics* const metrics_;
-  const bool access_log_;
-  mutable LogRateLimiter error_log_limiter_{kErrorLogLinesPerSecond};
+  const Options options_;
+  mutable LogRateLimiter error_log_limiter_;
   const v1::ModelInfo model_info_;
   std::atomic<bool> draining_{false};
 };

@@ -57,18 +57,26 @@ std::string ImageField(int index, int view) {
                       ")");
 }
 
+template <typename T>
+absl::Status Assign(absl::StatusOr<T> value, T* out) {
+  if (!value.ok()) return value.status();
+  *out = *value;
+  return absl::OkStatus();
+}
+
 // The view index of image `index`'s slot, refusing unknown and repeated
 // slots. `first_index` maps each view to the image that claimed it, or -1.
 absl::StatusOr<int> ClaimView(const v1::CameraImage& image, int index,
                               std::array<int, kNumViews>* first_index) {
-  const int slot = static_cast<int>(image.slot());
-  const int view = slot - v1::CAMERA_SLOT_HEAD;
-  if (view < 0 || view >= kNumViews) {
+  const absl::StatusOr<int> found =
+      FromProto(kCameraSlotRows, image.slot(), "slot");
+  if (!found.ok()) {
     return FieldError(
         absl::StrCat("observation.images[", index, "]"),
-        absl::StrCat("unknown camera slot ", slot,
+        absl::StrCat("unknown camera slot ", image.slot(),
                      "; use CAMERA_SLOT_HEAD, _WRIST_LEFT or _WRIST_RIGHT"));
   }
+  const int view = *found;
   if ((*first_index)[view] >= 0) {
     return FieldError(ImageField(index, view),
                       absl::StrCat("slot already given by observation.images[",
@@ -139,26 +147,26 @@ absl::StatusOr<DecodedRequest> RequestDecoder::Decode(
 absl::Status RequestDecoder::DecodeOptions(const v1::ActRequest& request,
                                            DecodedRequest* out) const {
   const v1::ActOptions& options = request.options();
-  absl::StatusOr<GcrfMode> mode =
-      GcrfModeFromProto(options.gcrf_mode(), "options.gcrf_mode");
-  if (!mode.ok()) return mode.status();
-  absl::StatusOr<ResidualPlacement> placement =
-      PlacementFromProto(options.placement(), "options.placement");
-  if (!placement.ok()) return placement.status();
-  absl::StatusOr<ReaderMode> reader =
-      ReaderModeFromProto(options.reader_mode(), "options.reader_mode");
-  if (!reader.ok()) return reader.status();
-  absl::StatusOr<v1::DiagnosticsLevel> diagnostics =
-      DiagnosticsLevelFromProto(options.diagnostics(), "options.diagnostics");
-  if (!diagnostics.ok()) return diagnostics.status();
-  absl::StatusOr<int> priority =
-      PriorityLevelFromProto(request.priority(), "priority");
-  if (!priority.ok()) return priority.status();
-  out->input.options.gcrf_mode = *mode;
-  out->input.options.placement = *placement;
-  out->input.options.reader_mode = *reader;
-  out->diagnostics = *diagnostics;
-  out->priority = *priority;
+  ActOptions& act = out->input.options;
+  // All are decoded; the first refusal, in field order, is the answer.
+  for (const absl::Status& status : {
+           Assign(FromProto(kGcrfModeRows, options.gcrf_mode(),
+                            "options.gcrf_mode"),
+                  &act.gcrf_mode),
+           Assign(FromProto(kPlacementRows, options.placement(),
+                            "options.placement"),
+                  &act.placement),
+           Assign(FromProto(kReaderModeRows, options.reader_mode(),
+                            "options.reader_mode"),
+                  &act.reader_mode),
+           Assign(FromProto(kDiagnosticsLevelRows, options.diagnostics(),
+                            "options.diagnostics"),
+                  &out->diagnostics),
+           Assign(FromProto(kPriorityRows, request.priority(), "priority"),
+                  &out->priority),
+       }) {
+    if (!status.ok()) return status;
+  }
   return absl::OkStatus();
 }
 

@@ -39,7 +39,7 @@ void EncodeGcFull(const ActResult& result, const ActInput& input,
   for (int view = 0; view < kNumViews; ++view) {
     if (!input.view_present[view]) continue;
     v1::ViewMagnitudeMap* map = out->add_magnitude_maps();
-    map->set_slot(CameraSlotForView(view));
+    map->set_slot(ToProto(kCameraSlotRows, view));
     const auto first = result.gc_magnitude.begin() + view * kGcSlotsPerView;
     map->mutable_values()->Add(first, first + kGcSlotsPerView);
   }
@@ -48,13 +48,14 @@ void EncodeGcFull(const ActResult& result, const ActInput& input,
 void EncodeGcrf(const ActResult& result, const ActOptions& options,
                 v1::GcrfDiagnostics* out) {
   out->set_router_probability(result.router_probability);
-  out->set_intervened(result.router_decision);
+  out->set_router_decision(result.router_decision);
+  out->set_intervened(result.intervened);
   out->set_q_mu(result.q_mu);
   out->set_q_zero(result.q_zero);
   out->set_mu_selected(result.mu_selected);
   out->set_correction_inf_norm(result.correction_inf_norm);
-  out->set_placement(PlacementToProto(options.placement));
-  out->set_mode(GcrfModeToProto(options.gcrf_mode));
+  out->set_placement(ToProto(kPlacementRows, options.placement));
+  out->set_mode(ToProto(kGcrfModeRows, options.gcrf_mode));
 }
 
 }  // namespace

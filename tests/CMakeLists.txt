@@ -24,6 +24,7 @@ add_library(gcvla_fake_model STATIC testing/fake_policy_model.cc)
 target_link_libraries(gcvla_fake_model PUBLIC
   gcvla_package absl::synchronization absl::time)
 
+add_subdirectory(proto)
 add_subdirectory(models)
 add_subdirectory(scheduler)
 add_subdirectory(server)

@@ -18,6 +18,7 @@
 #include "absl/time/clock.h"
 #include "client/loadgen/load_generator.h"
 #include "client/loadgen/result_json.h"
+#include "proto/enum_names.h"
 
 ABSL_FLAG(std::string, target, "127.0.0.1:50051", "server host:port");
 ABSL_FLAG(int, concurrency, 1,
@@ -28,7 +29,7 @@ ABSL_FLAG(double, duration_s, 5, "measured seconds per run (0: unbounded)");
 ABSL_FLAG(int64_t, requests, 0, "measured requests per run (0: unbounded)");
 ABSL_FLAG(double, warmup_s, 1, "seconds before measuring, per run");
 ABSL_FLAG(int, image_size, 224, "pixels per side of each of the 3 views");
-ABSL_FLAG(std::string, encoding, "jpeg", "jpeg | raw | png");
+ABSL_FLAG(std::string, image_encoding, "jpeg", "jpeg | png | rgb8");
 ABSL_FLAG(int, jpeg_quality, 90, "1..100");
 ABSL_FLAG(int, frames, 8, "distinct observations, encoded once up front");
 ABSL_FLAG(std::string, diagnostics, "summary", "none | summary | full");
@@ -42,13 +43,6 @@ ABSL_FLAG(bool, quiet, false, "no progress lines");
 
 namespace gcvla::loadgen {
 namespace {
-
-absl::StatusOr<v1::DiagnosticsLevel> ParseDiagnostics(const std::string& s) {
-  if (s == "none") return v1::DIAGNOSTICS_LEVEL_NONE;
-  if (s == "summary") return v1::DIAGNOSTICS_LEVEL_SUMMARY;
-  if (s == "full") return v1::DIAGNOSTICS_LEVEL_FULL;
-  return absl::InvalidArgumentError("--diagnostics must be none|summary|full");
-}
 
 absl::StatusOr<std::vector<int>> Concurrencies() {
   const std::string sweep = absl::GetFlag(FLAGS_sweep);
@@ -73,12 +67,13 @@ absl::StatusOr<LoadGenerator::Options> GeneratorOptions() {
   options.frames.image_size = absl::GetFlag(FLAGS_image_size);
   options.frames.jpeg_quality = absl::GetFlag(FLAGS_jpeg_quality);
   options.frames.num_frames = absl::GetFlag(FLAGS_frames);
-  absl::StatusOr<client::Encoding> encoding =
-      client::ParseEncoding(absl::GetFlag(FLAGS_encoding));
+  absl::StatusOr<v1::ImageEncoding> encoding = ParseWireName<v1::ImageEncoding>(
+      absl::GetFlag(FLAGS_image_encoding), "--image_encoding");
   if (!encoding.ok()) return encoding.status();
   options.frames.encoding = *encoding;
   absl::StatusOr<v1::DiagnosticsLevel> diagnostics =
-      ParseDiagnostics(absl::GetFlag(FLAGS_diagnostics));
+      ParseWireName<v1::DiagnosticsLevel>(absl::GetFlag(FLAGS_diagnostics),
+                                          "--diagnostics");
   if (!diagnostics.ok()) return diagnostics.status();
   options.diagnostics = *diagnostics;
   options.episode_steps = absl::GetFlag(FLAGS_episode_steps);

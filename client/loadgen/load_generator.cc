@@ -13,6 +13,7 @@
 #include "absl/synchronization/notification.h"
 #include "absl/time/clock.h"
 #include "client/loadgen/open_loop_schedule.h"
+#include "proto/enum_names.h"
 
 namespace gcvla::loadgen {
 
@@ -81,18 +82,6 @@ absl::Status ValidateLoad(const LoadGenerator::Load& load) {
   return absl::OkStatus();
 }
 
-std::string EncodingName(client::Encoding encoding) {
-  switch (encoding) {
-    case client::Encoding::kJpeg:
-      return "jpeg";
-    case client::Encoding::kPng:
-      return "png";
-    case client::Encoding::kRaw:
-      return "raw";
-  }
-  return "unknown";
-}
-
 }  // namespace
 
 absl::StatusOr<std::unique_ptr<LoadGenerator>> LoadGenerator::Create(
@@ -159,7 +148,7 @@ absl::StatusOr<RunResult> LoadGenerator::Run(const Load& load) {
   result.concurrency = load.concurrency;
   result.target_rate_rps = load.rate_rps;
   result.image_size = options_.frames.image_size;
-  result.encoding = EncodingName(options_.frames.encoding);
+  result.encoding = WireName(options_.frames.encoding);
   result.warmup_s = load.warmup_s;
   result.measured_s =
       std::max<double>(0, (run.last_done_us.load() * 1e-6) - load.warmup_s);

@@ -3,7 +3,7 @@
 //
 //   {"mode": "closed_loop"|"open_loop", "transport": "act"|"stream",
 //    "concurrency": int, "target_rate_rps": number (0 in closed loop),
-//    "image_size": int, "encoding": "jpeg"|"raw"|"png",
+//    "image_size": int, "encoding": "jpeg"|"png"|"rgb8",
 //    "warmup_s": number, "measured_s": number,
 //    "requests": {"sent": int, "ok": int, "failed": int},
 //    "throughput_rps": number,                       // ok / measured_s

@@ -22,7 +22,7 @@ class SyntheticFrames {
  public:
   struct Options {
     int image_size = 224;  // pixels per side, 8..4096
-    client::Encoding encoding = client::Encoding::kJpeg;
+    v1::ImageEncoding encoding = v1::IMAGE_ENCODING_JPEG;
     int jpeg_quality = 90;  // 1..100
     int num_frames = 8;     // distinct observations in the pool, >= 1
     int state_dim = 8;      // floats of robot state per observation, >= 0

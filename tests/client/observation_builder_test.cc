@@ -61,29 +61,12 @@ TEST(ParseFloatListTest, ErrorNamesTheBadElement) {
                 "element 0 (\"nan\") of \"nan\" is not a finite float"));
 }
 
-TEST(ParseSlotTest, ParsesTheThreeSlotsAndRejectsOthers) {
-  EXPECT_EQ(*ParseSlot("head"), v1::CAMERA_SLOT_HEAD);
-  EXPECT_EQ(*ParseSlot("wrist_left"), v1::CAMERA_SLOT_WRIST_LEFT);
-  EXPECT_EQ(*ParseSlot("wrist_right"), v1::CAMERA_SLOT_WRIST_RIGHT);
-  EXPECT_EQ(ParseSlot("Head").status(),
-            absl::InvalidArgumentError("unknown camera slot \"Head\"; expected "
-                                       "head, wrist_left or wrist_right"));
-  EXPECT_EQ(SlotName(v1::CAMERA_SLOT_WRIST_RIGHT), "wrist_right");
-}
-
-TEST(ParseEncodingTest, RejectsUnknownEncoding) {
-  EXPECT_EQ(*ParseEncoding("raw"), Encoding::kRaw);
-  EXPECT_EQ(ParseEncoding("bmp").status(),
-            absl::InvalidArgumentError(
-                "unknown image encoding \"bmp\"; expected jpeg, png or raw"));
-}
-
 TEST(LoadCameraImageTest, RawIsPixelExactRgb) {
   const cv::Mat rgb = DistinctRgb();
   const std::string path = WritePng(rgb, "raw_source.png");
 
-  absl::StatusOr<v1::CameraImage> image =
-      LoadCameraImage(path, v1::CAMERA_SLOT_WRIST_LEFT, Encoding::kRaw);
+  absl::StatusOr<v1::CameraImage> image = LoadCameraImage(
+      path, v1::CAMERA_SLOT_WRIST_LEFT, v1::IMAGE_ENCODING_RGB8);
 
   ASSERT_TRUE(image.ok()) << image.status();
   EXPECT_EQ(image->slot(), v1::CAMERA_SLOT_WRIST_LEFT);
@@ -104,7 +87,7 @@ TEST(LoadCameraImageTest, PngIsPixelExactAfterDecoding) {
   const std::string path = WritePng(rgb, "png_source.png");
 
   absl::StatusOr<v1::CameraImage> image =
-      LoadCameraImage(path, v1::CAMERA_SLOT_HEAD, Encoding::kPng);
+      LoadCameraImage(path, v1::CAMERA_SLOT_HEAD, v1::IMAGE_ENCODING_PNG);
 
   ASSERT_TRUE(image.ok()) << image.status();
   EXPECT_EQ(image->encoding(), v1::IMAGE_ENCODING_PNG);
@@ -121,7 +104,7 @@ TEST(LoadCameraImageTest, JpegKeepsTheSize) {
       cv::Mat(16, 24, CV_8UC3, cv::Scalar(90, 90, 90)), "jpeg_source.png");
 
   absl::StatusOr<v1::CameraImage> image =
-      LoadCameraImage(path, v1::CAMERA_SLOT_HEAD, Encoding::kJpeg, 95);
+      LoadCameraImage(path, v1::CAMERA_SLOT_HEAD, v1::IMAGE_ENCODING_JPEG, 95);
 
   ASSERT_TRUE(image.ok()) << image.status();
   EXPECT_EQ(image->encoding(), v1::IMAGE_ENCODING_JPEG);
@@ -136,7 +119,8 @@ TEST(LoadCameraImageTest, JpegKeepsTheSize) {
 TEST(LoadCameraImageTest, MissingAndNonImageFilesAreErrors) {
   const std::string missing = ::testing::TempDir() + "/no_such_image.png";
   EXPECT_EQ(
-      LoadCameraImage(missing, v1::CAMERA_SLOT_HEAD, Encoding::kPng).status(),
+      LoadCameraImage(missing, v1::CAMERA_SLOT_HEAD, v1::IMAGE_ENCODING_PNG)
+          .status(),
       absl::NotFoundError("no image file at " + missing));
 
   const std::string text = ::testing::TempDir() + "/not_an_image.png";
@@ -145,20 +129,27 @@ TEST(LoadCameraImageTest, MissingAndNonImageFilesAreErrors) {
   std::fputs("hello", file);
   std::fclose(file);
   EXPECT_EQ(
-      LoadCameraImage(text, v1::CAMERA_SLOT_HEAD, Encoding::kPng).status(),
+      LoadCameraImage(text, v1::CAMERA_SLOT_HEAD, v1::IMAGE_ENCODING_PNG)
+          .status(),
       absl::InvalidArgumentError("not an image OpenCV can read: " + text));
 }
 
 TEST(MakeCameraImageTest, RejectsNonRgbAndBadQuality) {
   EXPECT_EQ(MakeCameraImage(cv::Mat(2, 2, CV_8UC1), v1::CAMERA_SLOT_HEAD,
-                            Encoding::kPng)
+                            v1::IMAGE_ENCODING_PNG)
                 .status(),
             absl::InvalidArgumentError("expected a non-empty 8-bit 3-channel "
                                        "RGB image, got 2x2 of OpenCV type 0"));
   EXPECT_EQ(
-      MakeCameraImage(DistinctRgb(), v1::CAMERA_SLOT_HEAD, Encoding::kJpeg, 0)
+      MakeCameraImage(DistinctRgb(), v1::CAMERA_SLOT_HEAD,
+                      v1::IMAGE_ENCODING_JPEG, 0)
           .status(),
       absl::InvalidArgumentError("jpeg_quality must be in 1..100, got 0"));
+  EXPECT_EQ(MakeCameraImage(DistinctRgb(), v1::CAMERA_SLOT_HEAD,
+                            v1::IMAGE_ENCODING_UNSPECIFIED)
+                .status(),
+            absl::InvalidArgumentError(
+                "image encoding must be rgb8, jpeg or png, got unspecified"));
 }
 
 }  // namespace

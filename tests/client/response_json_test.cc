@@ -40,6 +40,7 @@ TEST(ActResponseToJsonTest, SummaryResponseHasExactKeysAndValues) {
   v1::ActResponse response = HandBuiltResponse();
   v1::GcrfDiagnostics* gcrf = response.mutable_gcrf();
   gcrf->set_router_probability(0.75f);
+  gcrf->set_router_decision(true);
   gcrf->set_intervened(true);
   gcrf->set_q_mu(0.5f);
   gcrf->set_q_zero(-0.25f);
@@ -59,11 +60,11 @@ TEST(ActResponseToJsonTest, SummaryResponseHasExactKeysAndValues) {
     "actions": [[0.1, 0.3], [1, 3]],
     "timing": {"queue_us": 10, "preprocess_us": 20, "compute_us": 30,
                "total_us": 70, "batch_size": 2},
-    "gcrf": {"router_probability": 0.75, "intervened": true, "q_mu": 0.5,
+    "gcrf": {"router_probability": 0.75, "router_decision": true,
+             "intervened": true, "q_mu": 0.5,
              "q_zero": -0.25, "mu_selected": true,
              "correction_inf_norm": 0.125,
-             "placement": "RESIDUAL_PLACEMENT_ALL_STEPS",
-             "mode": "GCRF_MODE_ROUTER"},
+             "placement": "all_steps", "mode": "router"},
     "gc": {"valid_slots": 2, "mean_confidence": 0.375}
   })");
   const json got = ActResponseToJson(response);

@@ -1,6 +1,6 @@
-# Tests for server/metrics/ (no torch, no gRPC).
-foreach(test_name metrics_test text_format_test metrics_http_server_test
-    log_rate_limiter_test)
+# Tests for metrics/, the generic metrics library (no torch, no gRPC).
+foreach(test_name metrics_test builder_test text_format_test
+    metrics_http_server_test)
   add_executable(${test_name} ${test_name}.cc)
   target_link_libraries(${test_name} PRIVATE gcvla_metrics GTest::gtest_main)
   gtest_discover_tests(${test_name})

@@ -1,6 +1,6 @@
 // The HTTP side port on loopback: /metrics with the 0.0.4 content type,
 // /healthz always 200, /readyz following its callback, 404 elsewhere.
-#include "server/metrics/metrics_http_server.h"
+#include "metrics/metrics_http_server.h"
 
 #include <gtest/gtest.h>
 #include <httplib.h>
@@ -8,6 +8,7 @@
 #include <atomic>
 
 namespace gcvla {
+namespace metrics {
 namespace {
 
 TEST(MetricsHttpServerTest, ServesMetricsHealthAndReadiness) {
@@ -57,4 +58,5 @@ TEST(MetricsHttpServerTest, StopsRightAfterStart) {
 }
 
 }  // namespace
+}  // namespace metrics
 }  // namespace gcvla

@@ -5,7 +5,8 @@
 #include <thread>
 #include <vector>
 
-#include "server/metrics/registry.h"
+#include "metrics/builder.h"
+#include "metrics/registry.h"
 
 namespace gcvla {
 namespace metrics {
@@ -64,10 +65,12 @@ TEST(HistogramTest, BoundsMustBeStrictlyIncreasingAndFinite) {
 
 TEST(FamilyTest, SameLabelValuesReturnTheSameSeries) {
   Registry registry;
-  Family<Counter>& family = registry.AddCounter("x_total", "x", {"code"});
-  Counter& ok = family.Add({"OK"});
-  EXPECT_EQ(&family.Add({"OK"}), &ok);
-  EXPECT_NE(&family.Add({"INTERNAL"}), &ok);
+  Family<Counter>& family =
+      BuildCounter().Name("x_total").Help("x").LabelNames({"code"}).Register(
+          registry);
+  Counter& ok = family.Add({{"code", "OK"}});
+  EXPECT_EQ(&family.Add({{"code", "OK"}}), &ok);
+  EXPECT_NE(&family.Add({{"code", "INTERNAL"}}), &ok);
   ok.Increment(7);
   const FamilySnapshot snapshot = family.Collect();
   ASSERT_EQ(snapshot.series.size(), 2u);
@@ -77,9 +80,9 @@ TEST(FamilyTest, SameLabelValuesReturnTheSameSeries) {
 
 TEST(RegistryTest, CollectsFamiliesSortedByName) {
   Registry registry;
-  registry.AddGauge("b_gauge", "b");
-  registry.AddCounter("a_total", "a");
-  registry.AddHistogram("c_seconds", "c");
+  BuildGauge().Name("b_gauge").Help("b").Register(registry);
+  BuildCounter().Name("a_total").Help("a").Register(registry);
+  BuildHistogram().Name("c_seconds").Help("c").Register(registry);
   const std::vector<FamilySnapshot> families = registry.Collect();
   ASSERT_EQ(families.size(), 3u);
   EXPECT_EQ(families[0].name, "a_total");
@@ -101,16 +104,19 @@ TEST(RegistryTest, NamesFollowThePrometheusGrammar) {
 
 TEST(RegistryDeathTest, DuplicateNameAborts) {
   Registry registry;
-  registry.AddCounter("dup_total", "d");
-  EXPECT_DEATH(registry.AddGauge("dup_total", "d"), "registered twice");
+  BuildCounter().Name("dup_total").Help("d").Register(registry);
+  EXPECT_DEATH(BuildGauge().Name("dup_total").Help("d").Register(registry),
+               "registered twice");
 }
 
 TEST(ConcurrencyTest, EightThreadsIncrementingSumExactly) {
   Registry registry;
-  Counter& counter = registry.AddCounter("c_total", "c").Add({});
-  Gauge& gauge = registry.AddGauge("g", "g").Add({});
+  Counter& counter =
+      BuildCounter().Name("c_total").Help("c").Register(registry).Add({});
+  Gauge& gauge = BuildGauge().Name("g").Help("g").Register(registry).Add({});
   Histogram& histogram =
-      registry.AddHistogram("h", "h").Add({}, std::vector<double>{1, 2});
+      BuildHistogram().Name("h").Help("h").Register(registry).Add(
+          {}, std::vector<double>{1, 2});
   constexpr int kThreads = 8;
   constexpr int kPerThread = 100000;
   std::vector<std::thread> threads;

@@ -1,12 +1,13 @@
 // The text exposition format 0.0.4 written for a small registry, byte for
 // byte, with label escaping and value formatting.
-#include "server/metrics/text_format.h"
+#include "metrics/text_format.h"
 
 #include <gtest/gtest.h>
 
 #include <cmath>
 
-#include "server/metrics/registry.h"
+#include "metrics/builder.h"
+#include "metrics/registry.h"
 
 namespace gcvla {
 namespace metrics {
@@ -14,14 +15,26 @@ namespace {
 
 TEST(TextFormatTest, SmallRegistryIsExactlyTheExpectedText) {
   Registry registry;
-  auto& requests =
-      registry.AddCounter("app_requests_total", "Requests.", {"rpc", "code"});
-  requests.Add({"Act", "OK"}).Increment(37);
-  requests.Add({"Act", "INVALID_ARGUMENT"}).Increment(5);
-  registry.AddGauge("app_queue_depth", "Queued\nnow \\ here.").Add({}).Set(3);
+  auto& requests = BuildCounter()
+                       .Name("app_requests_total")
+                       .Help("Requests.")
+                       .LabelNames({"rpc", "code"})
+                       .Register(registry);
+  requests.Add({{"rpc", "Act"}, {"code", "OK"}}).Increment(37);
+  requests.Add({{"rpc", "Act"}, {"code", "INVALID_ARGUMENT"}}).Increment(5);
+  BuildGauge()
+      .Name("app_queue_depth")
+      .Help("Queued\nnow \\ here.")
+      .Register(registry)
+      .Add({})
+      .Set(3);
   Histogram& latency =
-      registry.AddHistogram("app_latency_seconds", "Latency.", {"rpc"})
-          .Add({"Act"}, std::vector<double>{0.25, 1, 4});
+      BuildHistogram()
+          .Name("app_latency_seconds")
+          .Help("Latency.")
+          .LabelNames({"rpc"})
+          .Register(registry)
+          .Add({{"rpc", "Act"}}, std::vector<double>{0.25, 1, 4});
   for (double seconds : {0.125, 0.25, 0.5, 8.0}) latency.Observe(seconds);
 
   EXPECT_EQ(FormatText(registry.Collect()),
@@ -49,7 +62,13 @@ TEST(TextFormatTest, LabelValuesEscapeBackslashQuoteAndNewline) {
   EXPECT_EQ(EscapeLabelValue("two\nlines"), "two\\nlines");
 
   Registry registry;
-  registry.AddGauge("info", "i", {"path"}).Add({"C:\\x \"y\"\n"}).Set(1);
+  BuildGauge()
+      .Name("info")
+      .Help("i")
+      .LabelNames({"path"})
+      .Register(registry)
+      .Add({{"path", "C:\\x \"y\"\n"}})
+      .Set(1);
   EXPECT_EQ(FormatText(registry.Collect()),
             "# HELP info i\n# TYPE info gauge\n"
             "info{path=\"C:\\\\x \\\"y\\\"\\n\"} 1\n");
@@ -71,7 +90,11 @@ TEST(TextFormatTest, ValuesAreShortestRoundTripAndSpecialsAreNamed) {
 
 TEST(TextFormatTest, FamilyWithoutSeriesStillHasHelpAndType) {
   Registry registry;
-  registry.AddCounter("empty_total", "Nothing yet.", {"code"});
+  BuildCounter()
+      .Name("empty_total")
+      .Help("Nothing yet.")
+      .LabelNames({"code"})
+      .Register(registry);
   EXPECT_EQ(FormatText(registry.Collect()),
             "# HELP empty_total Nothing yet.\n# TYPE empty_total counter\n");
 }

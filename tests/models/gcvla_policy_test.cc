@@ -168,7 +168,7 @@ TEST(GcvlaPolicyTest, RouterDecisionZeroGivesGcrfOffChunk) {
   // (same batch shape and row: the same computation, plus exactly 0 * d).
   const PolicyOutput closed = act(-50.0, GcrfMode::kRouter);
   const PolicyOutput off = act(-50.0, GcrfMode::kOff);
-  EXPECT_FALSE(closed.applied[0].item<bool>());
+  EXPECT_FALSE(closed.intervened[0].item<bool>());
   ExpectRowBitwiseEqual(closed.action_chunk, off.action_chunk, 0,
                         "router closed vs GCRF off");
   ExpectRowBitwiseEqual(closed.next_h_flow, off.next_h_flow, 0,
@@ -176,8 +176,19 @@ TEST(GcvlaPolicyTest, RouterDecisionZeroGivesGcrfOffChunk) {
   EXPECT_GT(MaxAbs(closed.gcrf.correction[0]), 0.01f);  // d existed, unused
 
   const PolicyOutput open = act(50.0, GcrfMode::kRouter);
-  EXPECT_TRUE(open.applied[0].item<bool>());
+  EXPECT_TRUE(open.intervened[0].item<bool>());
   EXPECT_GT(MaxAbs(open.action_chunk[0] - open.action_chunk[1]), 1e-4f);
+
+  // The router's own b_t is reported whatever the mode; intervened follows
+  // the mode.
+  EXPECT_FALSE(closed.gcrf.router_decision[0].item<bool>());
+  EXPECT_TRUE(open.gcrf.router_decision[0].item<bool>());
+  const PolicyOutput open_off = act(50.0, GcrfMode::kOff);
+  EXPECT_TRUE(open_off.gcrf.router_decision[0].item<bool>());
+  EXPECT_FALSE(open_off.intervened[0].item<bool>());
+  const PolicyOutput closed_forced = act(-50.0, GcrfMode::kForcedOn);
+  EXPECT_FALSE(closed_forced.gcrf.router_decision[0].item<bool>());
+  EXPECT_TRUE(closed_forced.intervened[0].item<bool>());
 }
 
 TEST(GcvlaPolicyTest, SelectionKeepsMuOnlyAboveMargin) {
@@ -205,7 +216,7 @@ TEST(GcvlaPolicyTest, SelectionKeepsMuOnlyAboveMargin) {
   };
   const PolicyOutput tie = act(GcrfMode::kForcedOn);
   const PolicyOutput off = act(GcrfMode::kOff);
-  EXPECT_TRUE(tie.applied[0].item<bool>());
+  EXPECT_TRUE(tie.intervened[0].item<bool>());
   EXPECT_FALSE(tie.gcrf.mu_selected[0].item<bool>());
   EXPECT_EQ(MaxAbs(tie.gcrf.correction), 0.f);
   ExpectRowBitwiseEqual(tie.final_x, off.final_x, 0, "tie vs GCRF off");
@@ -216,9 +227,9 @@ constexpr double kFieldA = -0.7;
 double Field(double x, double tau) { return kFieldA * x + 0.3 + tau; }
 
 double HandIntegrate(double x0, double d, ResidualPlacement placement,
-                     bool applied, int steps) {
+                     bool intervened, int steps) {
   const double dt = 1.0 / steps;
-  const double bd = applied ? d : 0.0;
+  const double bd = intervened ? d : 0.0;
   double x = x0;
   for (int k = 0; k < steps; ++k) {
     x += dt * Field(x, k * dt);
@@ -248,13 +259,13 @@ TEST(GcvlaPolicyTest, PlacementsMatchHandIntegrationOfAnalyticField) {
   for (int r = 0; r < 4; ++r) {
     SCOPED_TRACE(r);
     const auto placement = ResidualPlacement(r % 3);
-    const bool applied = r < 3;
-    EXPECT_EQ(out.applied[r].item<bool>(), applied);
+    const bool intervened = r < 3;
+    EXPECT_EQ(out.intervened[r].item<bool>(), intervened);
     double worst = 0.0;
     for (int64_t i = 0; i < x0[r].numel(); ++i) {
       const double expected = HandIntegrate(
           x0[r].flatten()[i].item<double>(), d[r].flatten()[i].item<double>(),
-          placement, applied, config.flow_steps);
+          placement, intervened, config.flow_steps);
       worst = std::max(
           worst,
           std::abs(expected - out.final_x[r].flatten()[i].item<double>()));

@@ -95,6 +95,7 @@ TEST_F(PolicyModelTest, BatchOfSixteenMatchesSingleRequests) {
     EXPECT_EQ(together.gc_tokens, alone.gc_tokens);
     EXPECT_EQ(together.gc_slot_valid, alone.gc_slot_valid);
     EXPECT_EQ(together.router_decision, alone.router_decision);
+    EXPECT_EQ(together.intervened, alone.intervened);
     EXPECT_EQ(together.mu_selected, alone.mu_selected);
     EXPECT_NEAR(together.router_probability, alone.router_probability, 1e-4);
     EXPECT_NEAR(together.q_mu, alone.q_mu, 1e-4);

@@ -2,7 +2,7 @@
 # the server). Runs under Debian's /usr/bin/python3 (grpcio, torch, numpy),
 # the client from the source tree, the binaries from the default build.
 set(_pytest_env
-  "GCVLA_SERVER_BINARY=$<TARGET_FILE:gcvla_server>;GCVLA_MODEL_BINARY=$<TARGET_FILE:gcvla-model>;PYTHONPATH=${CMAKE_SOURCE_DIR}/client/python:${CMAKE_SOURCE_DIR}/models/python;PYTHONDONTWRITEBYTECODE=1")
+  "GCVLA_SERVER_BINARY=$<TARGET_FILE:gcvla_server>;GCVLA_MODEL_BINARY=$<TARGET_FILE:gcvla-model>;GCVLA_CLIENT_BINARY=$<TARGET_FILE:gcvla_client>;PYTHONPATH=${CMAKE_SOURCE_DIR}/client/python:${CMAKE_SOURCE_DIR}/models/python;PYTHONDONTWRITEBYTECODE=1")
 add_test(NAME python_client_and_parity
   COMMAND /usr/bin/python3 -m pytest -q -p no:cacheprovider
           ${CMAKE_CURRENT_SOURCE_DIR})

@@ -136,6 +136,11 @@ def model_binary():
 
 
 @pytest.fixture(scope="session")
+def client_binary():
+    return _binary("GCVLA_CLIENT_BINARY", "client/gcvla_client")
+
+
+@pytest.fixture(scope="session")
 def work_dir(tmp_path_factory):
     return str(tmp_path_factory.mktemp("gcvla"))
 

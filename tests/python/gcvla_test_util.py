@@ -114,7 +114,8 @@ def compare(result, ref, fingerprint, record, label=""):
     close("q_zero", g.q_zero, ref["q_zero"])
     close("correction_inf_norm", g.correction_inf_norm,
           ref["correction_inf_norm"])
-    assert g.intervened == bool(ref["applied"]), label
+    assert g.router_decision == bool(ref["router_decision"]), label
+    assert g.intervened == bool(ref["intervened"]), label
     assert g.mu_selected == bool(ref["mu_selected"]), label
     fp, _, h_flow = decode_episode_state(result.next_state)
     assert fp == fingerprint

@@ -133,9 +133,9 @@ def test_pytorch_package_verifies_serves_and_matches(
         # Random weights exercise what the tiny init cannot: the router
         # fires on its own (and not always), and the reader (zero-initialized
         # in tiny) acts.
-        assert not outputs["router"]["applied"]
+        assert not outputs["router"]["intervened"]
         routed = outputs["long_utf8_instruction_truncated"]
-        assert routed["applied"] and routed["mu_selected"]
+        assert routed["intervened"] and routed["mu_selected"]
         assert routed["correction_inf_norm"] > 0.01
         full = outputs["forced_on_all_steps"]["action_chunk"]
         for mode in ("removed", "head_slots_only", "wrist_slots_only"):

@@ -89,7 +89,7 @@ def test_every_option_matches_reference(client, reference):
     for i in range(len(chunks)):
         for j in range(i):
             assert np.abs(chunks[i] - chunks[j]).max() > 1e-5
-    assert not out["router"]["applied"]
+    assert not out["router"]["intervened"]
     assert out["head_only"]["gc_valid"].sum() == 100
 
 

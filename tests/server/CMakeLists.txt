@@ -7,7 +7,8 @@ foreach(test_name
     image_preprocessor_test
     request_decoder_test
     response_encoder_test
-    model_info_test)
+    model_info_test
+    proto_enums_test)
   add_executable(${test_name} ${test_name}.cc)
   target_link_libraries(${test_name} PRIVATE
     gcvla_server_core GTest::gtest_main GTest::gmock)
@@ -17,6 +18,12 @@ foreach(test_name
 endforeach()
 
 # ---- Service and integration tests (below) ---------------------------------
+# The error-log limiter of PolicyService (header-only).
+add_executable(log_rate_limiter_test log_rate_limiter_test.cc)
+target_link_libraries(log_rate_limiter_test PRIVATE
+  absl::time GTest::gtest_main)
+gtest_discover_tests(log_rate_limiter_test)
+
 # The service on a FakePolicyModel: these link no libtorch.
 foreach(test_name policy_server_test observability_test)
   add_executable(${test_name} ${test_name}.cc)

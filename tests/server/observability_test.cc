@@ -136,9 +136,10 @@ TEST(ObservabilityTest, CountersMatchAScriptedMixOfRequestsExactly) {
   }
   for (auto& t : calls) t.join();
   calls.clear();
-  int intervened = 0, mu_selected = 0;
+  int router_decisions = 0, intervened = 0, mu_selected = 0;
   for (int i = 0; i < kGood; ++i) {
     ASSERT_TRUE(good_status[i].ok()) << good_status[i].error_message();
+    router_decisions += good[i].gcrf().router_decision();
     intervened += good[i].gcrf().intervened();
     mu_selected += good[i].gcrf().mu_selected();
   }
@@ -205,6 +206,7 @@ TEST(ObservabilityTest, CountersMatchAScriptedMixOfRequestsExactly) {
   EXPECT_EQ(s["gcvla_batch_size_sum"], kGood);
   EXPECT_EQ(s["gcvla_compute_seconds_count"], s["gcvla_batch_size_count"]);
   EXPECT_GE(s["gcvla_batch_size_count"], 5);  // at most 8 per batch
+  EXPECT_EQ(s["gcvla_gcrf_router_decisions_total"], router_decisions);
   EXPECT_EQ(s["gcvla_gcrf_interventions_total"], intervened);
   EXPECT_EQ(s["gcvla_gcrf_selections_total"], mu_selected);
   EXPECT_EQ(s["gcvla_gcrf_correction_inf_norm_count"], kGood);

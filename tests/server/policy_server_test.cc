@@ -104,7 +104,13 @@ TEST(PolicyServerTest, SixteenConcurrentEpisodesShareABatchAndGetTheirOwnRow) {
                     server->model().config(), 100 + i, /*step=*/0,
                     requests[i].observation().state(0))))
         << i;
-    EXPECT_EQ(responses[i].gcrf().intervened(), i % 3 == 2) << i;  // forced
+    // Modes router, off, forced_on in turn; the fake router fires on odd
+    // seeds.
+    const bool router_fires = (100 + i) % 2 == 1;
+    EXPECT_EQ(responses[i].gcrf().router_decision(), router_fires) << i;
+    EXPECT_EQ(responses[i].gcrf().intervened(),
+              i % 3 == 2 || (i % 3 == 0 && router_fires))
+        << i;
   }
   EXPECT_THAT(model->batch_sizes(), ElementsAre(16));
 }

@@ -29,7 +29,9 @@ ActResult MakeResult() {
     result.gc_magnitude.push_back(2.f * s);
   }
   result.router_probability = 0.75f;
-  result.router_decision = true;
+  // GCRF forced on where the router alone would not have intervened.
+  result.router_decision = false;
+  result.intervened = true;
   result.q_mu = 1.5f;
   result.q_zero = -0.5f;
   result.mu_selected = true;
@@ -105,6 +107,7 @@ TEST_F(ResponseEncoderTest, SummaryLevelAddsGcrfAndGcValidity) {
   EXPECT_EQ(response.gc().magnitude_maps_size(), 0);
   const v1::GcrfDiagnostics& gcrf = response.gcrf();
   EXPECT_FLOAT_EQ(gcrf.router_probability(), 0.75f);
+  EXPECT_FALSE(gcrf.router_decision());
   EXPECT_TRUE(gcrf.intervened());
   EXPECT_FLOAT_EQ(gcrf.q_mu(), 1.5f);
   EXPECT_FLOAT_EQ(gcrf.q_zero(), -0.5f);

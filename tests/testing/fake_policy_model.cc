@@ -36,13 +36,16 @@ ActResult FakePolicyModel::Answer(const ActInput& input) const {
     r.gc_tokens[slot] = slot % config_.gc_codebook_size;
     r.gc_slot_valid[slot] = input.view_present[slot / kGcSlotsPerView];
   }
-  r.router_probability = 0.25f;
-  r.router_decision = input.options.gcrf_mode == GcrfMode::kForcedOn;
+  r.router_probability = input.options.seed % 2 == 1 ? 0.75f : 0.25f;
+  r.router_decision = r.router_probability >= config_.router_threshold;
+  r.intervened =
+      input.options.gcrf_mode == GcrfMode::kForcedOn ||
+      (input.options.gcrf_mode == GcrfMode::kRouter && r.router_decision);
   r.q_mu = 0.5f;
   r.q_zero = 0.25f;
   r.mu_selected = true;
   r.correction_inf_norm =
-      r.router_decision ? 0.5f * config_.residual_scale_epsilon : 0.f;
+      r.intervened ? 0.5f * config_.residual_scale_epsilon : 0.f;
   r.next_history.step = input.history.step + 1;
   r.next_history.h_flow.assign(config_.gcrf_context_part_dim,
                                0.01f * float(input.history.step + 1));

@@ -37,7 +37,9 @@ class FakePolicyModel final : public PolicyModel {
   const std::string& fingerprint() const override { return fingerprint_; }
 
   // The action chunk every row with this seed, step and state gets:
-  // horizon x action_dim, zero on non-physical dims.
+  // horizon x action_dim, zero on non-physical dims. The router fires
+  // (p = 0.75) for odd seeds and not (p = 0.25) for even ones; intervened
+  // follows the row's GcrfMode.
   static std::vector<float> ChunkFor(const ModelConfig& config, uint64_t seed,
                                      int64_t step, float state0);
 

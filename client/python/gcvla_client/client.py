@@ -31,14 +31,12 @@ from . import errors
 from ._stubs import policy_pb2 as pb
 from ._stubs import policy_pb2_grpc as pb_grpc
 from .images import ENCODINGS, encode_image
-from .types import (DIAGNOSTICS, GCRF_MODES, PLACEMENTS, PRIORITIES,
-                    READER_MODES, ActResult, ModelInfo)
+from .types import OPTION_ENUMS, PRIORITIES, ActResult, ModelInfo
 
-_OPTION_TABLES = {"gcrf_mode": GCRF_MODES, "placement": PLACEMENTS,
-                  "reader_mode": READER_MODES, "diagnostics": DIAGNOSTICS,
-                  "priority": PRIORITIES}
-OPTION_NAMES = ("seed", "gcrf_mode", "placement", "reader_mode",
-                "diagnostics", "priority", "image_encoding", "jpeg_quality",
+# The enum options by name, each with its {name: number} table: every enum
+# field of ActOptions, and the request's priority.
+_OPTION_TABLES = {**OPTION_ENUMS, "priority": PRIORITIES}
+OPTION_NAMES = ("seed", *_OPTION_TABLES, "image_encoding", "jpeg_quality",
                 "timeout")
 
 
@@ -161,9 +159,9 @@ class PolicyClient:
         o = request.options
         if options.get("seed") is not None:
             o.seed = int(options["seed"])
-        for key in ("gcrf_mode", "placement", "reader_mode", "diagnostics"):
+        for key, table in OPTION_ENUMS.items():
             if options.get(key) is not None:
-                setattr(o, key, _OPTION_TABLES[key][options[key]])
+                setattr(o, key, table[options[key]])
         if options.get("priority") is not None:
             request.priority = PRIORITIES[options["priority"]]
         return request

@@ -12,9 +12,9 @@ import io
 import numpy as np
 
 from ._stubs import policy_pb2 as pb
-from .types import CAMERA_SLOTS
+from .types import CAMERA_SLOTS, IMAGE_ENCODINGS
 
-ENCODINGS = ("rgb8", "jpeg", "png")
+ENCODINGS = tuple(IMAGE_ENCODINGS)  # rgb8, jpeg, png
 
 
 def _pil():

@@ -1,5 +1,6 @@
 """Plain-Python views of the gcvla.v1 messages (numpy arrays for the
-numeric fields), and the name <-> enum tables for the act() options."""
+numeric fields), and the name <-> enum tables for the act() options, read
+from the proto descriptors."""
 
 import dataclasses
 import json
@@ -9,31 +10,38 @@ import numpy as np
 
 from ._stubs import policy_pb2 as pb
 
-VIEW_NAMES = ("head", "wrist_left", "wrist_right")
-CAMERA_SLOTS = {"head": pb.CAMERA_SLOT_HEAD,
-                "wrist_left": pb.CAMERA_SLOT_WRIST_LEFT,
-                "wrist_right": pb.CAMERA_SLOT_WRIST_RIGHT}
+def enum_names(enum_descriptor):
+    """{name: number} for a gcvla.v1 enum: each value's proto name without
+    the enum's prefix, lower-cased (GCRF_MODE_FORCED_ON -> "forced_on"), the
+    prefix being what precedes UNSPECIFIED in the name of value 0. The same
+    names as the C++ CLI and JSON (proto/enum_names.h). UNSPECIFIED itself
+    is not a choice."""
+    zero = enum_descriptor.values_by_number[0].name
+    prefix = zero[:-len("UNSPECIFIED")] if zero.endswith("UNSPECIFIED") \
+        else ""
+    return {v.name[len(prefix):].lower(): v.number
+            for v in enum_descriptor.values if v.number != 0}
+
+
+def name_of(table, number):
+    """The inverse of a table from enum_names(): "unspecified" for 0, the
+    decimal number for a value this client does not know."""
+    for name, n in table.items():
+        if n == number:
+            return name
+    return "unspecified" if number == 0 else str(number)
+
+
+CAMERA_SLOTS = enum_names(pb.CameraSlot.DESCRIPTOR)
+VIEW_NAMES = tuple(CAMERA_SLOTS)  # head, wrist_left, wrist_right
 SLOT_NAMES = {v: k for k, v in CAMERA_SLOTS.items()}
-
-GCRF_MODES = {"router": pb.GCRF_MODE_ROUTER, "off": pb.GCRF_MODE_OFF,
-              "forced_on": pb.GCRF_MODE_FORCED_ON}
-PLACEMENTS = {"all_steps": pb.RESIDUAL_PLACEMENT_ALL_STEPS,
-              "terminal_impulse": pb.RESIDUAL_PLACEMENT_TERMINAL_IMPULSE,
-              "first_step_impulse": pb.RESIDUAL_PLACEMENT_FIRST_STEP_IMPULSE}
-READER_MODES = {"full": pb.READER_MODE_FULL, "removed": pb.READER_MODE_REMOVED,
-                "head_slots_only": pb.READER_MODE_HEAD_SLOTS_ONLY,
-                "wrist_slots_only": pb.READER_MODE_WRIST_SLOTS_ONLY}
-DIAGNOSTICS = {"none": pb.DIAGNOSTICS_LEVEL_NONE,
-               "summary": pb.DIAGNOSTICS_LEVEL_SUMMARY,
-               "full": pb.DIAGNOSTICS_LEVEL_FULL}
-PRIORITIES = {"normal": pb.PRIORITY_NORMAL, "high": pb.PRIORITY_HIGH}
-
-
-def _name_of(table, value):
-    for k, v in table.items():
-        if v == value:
-            return k
-    return "unspecified"
+IMAGE_ENCODINGS = enum_names(pb.ImageEncoding.DESCRIPTOR)
+# One table per enum field of ActOptions, by field name (gcrf_mode,
+# placement, reader_mode, diagnostics), and the request's priority.
+OPTION_ENUMS = {f.name: enum_names(f.enum_type)
+                for f in pb.ActOptions.DESCRIPTOR.fields
+                if f.enum_type is not None}
+PRIORITIES = enum_names(pb.Priority.DESCRIPTOR)
 
 
 @dataclasses.dataclass
@@ -63,7 +71,7 @@ class ModelInfo:
             config=json.loads(m.config_json) if m.config_json else {},
             config_json=m.config_json, image_size=m.image_size,
             resize_policy=m.resize_policy,
-            camera_slots=[SLOT_NAMES.get(s, str(s)) for s in m.camera_slots],
+            camera_slots=[name_of(CAMERA_SLOTS, s) for s in m.camera_slots],
             state_dim=m.state_dim,
             max_instruction_bytes=m.max_instruction_bytes,
             action_horizon=m.action_horizon, action_dim=m.action_dim,
@@ -92,7 +100,7 @@ class GcDiagnostics:
             valid_slots=g.valid_slots,
             tokens=np.array(g.tokens, dtype=np.int64) if len(g.tokens) else
             None,
-            magnitude_maps={SLOT_NAMES.get(m.slot, str(m.slot)):
+            magnitude_maps={name_of(CAMERA_SLOTS, m.slot):
                             np.array(m.values, np.float32).reshape(10, 10)
                             for m in g.magnitude_maps})
 
@@ -100,7 +108,8 @@ class GcDiagnostics:
 @dataclasses.dataclass
 class GcrfDiagnostics:
     router_probability: float
-    intervened: bool  # b_t after the request's GCRF mode
+    router_decision: bool  # b_t from the router alone (p >= threshold)
+    intervened: bool  # b_t after the request's GCRF mode: d_t applied
     q_mu: float
     q_zero: float
     mu_selected: bool  # Q(c, mu) > Q(c, 0) + m
@@ -110,10 +119,10 @@ class GcrfDiagnostics:
 
     @classmethod
     def from_proto(cls, g):
-        return cls(g.router_probability, g.intervened, g.q_mu, g.q_zero,
-                   g.mu_selected, g.correction_inf_norm,
-                   _name_of(PLACEMENTS, g.placement),
-                   _name_of(GCRF_MODES, g.mode))
+        return cls(g.router_probability, g.router_decision, g.intervened,
+                   g.q_mu, g.q_zero, g.mu_selected, g.correction_inf_norm,
+                   name_of(OPTION_ENUMS["placement"], g.placement),
+                   name_of(OPTION_ENUMS["gcrf_mode"], g.mode))
 
 
 @dataclasses.dataclass

@@ -432,7 +432,8 @@ class GcvlaPolicy(nn.Module):
     def act(self, batch):
         """Returns a dict of tensors: action_chunk, final_x, gc_tokens,
         gc_confidence, gc_magnitude, gc_valid, router_probability,
-        router_decision, q_mu, q_zero, mu_selected, correction, applied,
+        router_decision (b_t from the router alone), intervened (b_t after
+        the row's GCRF mode), q_mu, q_zero, mu_selected, correction,
         correction_inf_norm, next_h_flow."""
         c = self.config
         gc_hidden, gc_valid, prefix = self.encode_prefix(batch)
@@ -446,14 +447,14 @@ class GcvlaPolicy(nn.Module):
         out.update(self.gcrf.decide(self.gcrf.context(
             velocity, gc_hidden, gc_valid, batch["h_flow"])))
         mode = batch["gcrf_mode"]
-        out["applied"] = torch.where(mode.eq(GCRF_ROUTER),
-                                     out["router_decision"],
-                                     mode.eq(GCRF_FORCED_ON))
+        out["intervened"] = torch.where(mode.eq(GCRF_ROUTER),
+                                        out["router_decision"],
+                                        mode.eq(GCRF_FORCED_ON))
 
         def per_row(placement):
             return batch["placement"].eq(placement).to(x.dtype).view(-1, 1, 1)
 
-        applied_correction = out["correction"] * out["applied"].to(
+        applied_correction = out["correction"] * out["intervened"].to(
             x.dtype).view(-1, 1, 1)
         delta_tau = 1.0 / c.flow_steps
         all_steps = per_row(PLACEMENT_ALL_STEPS)

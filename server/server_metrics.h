@@ -1,17 +1,17 @@
 // ServerMetrics: every series gcvla_server exports, registered once in a
-// Registry and held here by reference, so that the request path only touches
-// lock-free counters. Built by PolicyServer::Start(); PolicyService,
+// metrics::Registry and held here by reference, so that the request path only
+// touches lock-free counters. Built by PolicyServer::Start(); PolicyService,
 // ModelRunner and the HTTP side port read it. gRPC codes are plain ints
-// (grpc::StatusCode values) to keep this library free of gRPC.
+// (grpc::StatusCode values), so that ModelRunner needs no gRPC header.
 // Thread-safe: every member may be updated from any thread.
-#ifndef GCVLA_SERVER_METRICS_SERVER_METRICS_H_
-#define GCVLA_SERVER_METRICS_SERVER_METRICS_H_
+#ifndef GCVLA_SERVER_SERVER_METRICS_H_
+#define GCVLA_SERVER_SERVER_METRICS_H_
 
 #include <array>
 #include <string>
 #include <vector>
 
-#include "server/metrics/registry.h"
+#include "metrics/registry.h"
 
 namespace gcvla {
 
@@ -61,6 +61,7 @@ struct ServerMetrics {
   metrics::Histogram& batch_size;
   metrics::Gauge& queue_depth;  // set from the scheduler at scrape time
   metrics::Gauge& in_flight_requests;
+  metrics::Counter& gcrf_router_decisions_total;
   metrics::Counter& gcrf_interventions_total;
   metrics::Counter& gcrf_selections_total;
   metrics::Histogram& gcrf_correction_inf_norm;
@@ -79,4 +80,4 @@ const std::vector<double>& CorrectionInfNormBuckets();
 
 }  // namespace gcvla
 
-#endif  // GCVLA_SERVER_METRICS_SERVER_METRICS_H_
+#endif  // GCVLA_SERVER_SERVER_METRICS_H_

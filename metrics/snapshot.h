@@ -1,7 +1,7 @@
 // Plain values read out of a Registry at scrape time, for a text formatter.
 // A snapshot is a copy: the metrics keep changing after it is taken.
-#ifndef GCVLA_SERVER_METRICS_SNAPSHOT_H_
-#define GCVLA_SERVER_METRICS_SNAPSHOT_H_
+#ifndef GCVLA_METRICS_SNAPSHOT_H_
+#define GCVLA_METRICS_SNAPSHOT_H_
 
 #include <cstdint>
 #include <string>
@@ -35,4 +35,4 @@ struct FamilySnapshot {
 }  // namespace metrics
 }  // namespace gcvla
 
-#endif  // GCVLA_SERVER_METRICS_SNAPSHOT_H_
+#endif  // GCVLA_METRICS_SNAPSHOT_H_

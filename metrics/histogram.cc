@@ -1,4 +1,4 @@
-#include "server/metrics/histogram.h"
+#include "metrics/histogram.h"
 
 #include <algorithm>
 #include <cmath>

@@ -1,11 +1,11 @@
 // Counter: a monotonically increasing double (events, seconds, bytes). Held by
 // reference from its Family, which owns it for the registry's lifetime.
 // Thread-safe: Increment() is lock-free and may be called from any thread.
-#ifndef GCVLA_SERVER_METRICS_COUNTER_H_
-#define GCVLA_SERVER_METRICS_COUNTER_H_
+#ifndef GCVLA_METRICS_COUNTER_H_
+#define GCVLA_METRICS_COUNTER_H_
 
-#include "server/metrics/atomic_double.h"
-#include "server/metrics/snapshot.h"
+#include "metrics/atomic_double.h"
+#include "metrics/snapshot.h"
 
 namespace gcvla {
 namespace metrics {
@@ -30,4 +30,4 @@ class Counter {
 }  // namespace metrics
 }  // namespace gcvla
 
-#endif  // GCVLA_SERVER_METRICS_COUNTER_H_
+#endif  // GCVLA_METRICS_COUNTER_H_

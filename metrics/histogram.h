@@ -3,16 +3,16 @@
 // each bucket is its own atomic counter, so Observe() never takes a lock.
 // Thread-safe: Observe() and CollectInto() from any thread; a collection
 // concurrent with observations sees each observation in its bucket or not.
-#ifndef GCVLA_SERVER_METRICS_HISTOGRAM_H_
-#define GCVLA_SERVER_METRICS_HISTOGRAM_H_
+#ifndef GCVLA_METRICS_HISTOGRAM_H_
+#define GCVLA_METRICS_HISTOGRAM_H_
 
 #include <atomic>
 #include <cstdint>
 #include <memory>
 #include <vector>
 
-#include "server/metrics/atomic_double.h"
-#include "server/metrics/snapshot.h"
+#include "metrics/atomic_double.h"
+#include "metrics/snapshot.h"
 
 namespace gcvla {
 namespace metrics {
@@ -48,4 +48,4 @@ class Histogram {
 }  // namespace metrics
 }  // namespace gcvla
 
-#endif  // GCVLA_SERVER_METRICS_HISTOGRAM_H_
+#endif  // GCVLA_METRICS_HISTOGRAM_H_

@@ -3,8 +3,8 @@
 // an overload storm (every request refused) cannot flood stderr; the metrics
 // still count every answer. Lock-free. Thread-safe: Allow() may be called from
 // any thread.
-#ifndef GCVLA_SERVER_METRICS_LOG_RATE_LIMITER_H_
-#define GCVLA_SERVER_METRICS_LOG_RATE_LIMITER_H_
+#ifndef GCVLA_SERVER_LOG_RATE_LIMITER_H_
+#define GCVLA_SERVER_LOG_RATE_LIMITER_H_
 
 #include <atomic>
 #include <cstdint>
@@ -42,4 +42,4 @@ class LogRateLimiter {
 
 }  // namespace gcvla
 
-#endif  // GCVLA_SERVER_METRICS_LOG_RATE_LIMITER_H_
+#endif  // GCVLA_SERVER_LOG_RATE_LIMITER_H_

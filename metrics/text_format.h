@@ -2,13 +2,13 @@
 // `# TYPE` per family, one line per sample, histograms as cumulative
 // `_bucket{le="..."}` lines ending in `+Inf`, then `_sum` and `_count`.
 // Pure functions of their arguments; thread-safe.
-#ifndef GCVLA_SERVER_METRICS_TEXT_FORMAT_H_
-#define GCVLA_SERVER_METRICS_TEXT_FORMAT_H_
+#ifndef GCVLA_METRICS_TEXT_FORMAT_H_
+#define GCVLA_METRICS_TEXT_FORMAT_H_
 
 #include <string>
 #include <vector>
 
-#include "server/metrics/snapshot.h"
+#include "metrics/snapshot.h"
 
 namespace gcvla {
 namespace metrics {
@@ -28,4 +28,4 @@ std::string FormatValue(double value);
 }  // namespace metrics
 }  // namespace gcvla
 
-#endif  // GCVLA_SERVER_METRICS_TEXT_FORMAT_H_
+#endif  // GCVLA_METRICS_TEXT_FORMAT_H_

@@ -1,11 +1,11 @@
-// MetricsHttpServer: the HTTP side port next to the gRPC one. Serves
+// MetricsHttpServer: a process's HTTP side port (beside its RPC port). Serves
 // GET /metrics (text exposition 0.0.4), /healthz (200 while the process
 // lives) and /readyz (200 while `ready()` says so, else 503) on its own
 // thread pool of two threads. Owns the listening socket and those threads.
 // Thread-safe: the handlers are called on the pool threads concurrently;
 // the destructor stops and joins them.
-#ifndef GCVLA_SERVER_METRICS_METRICS_HTTP_SERVER_H_
-#define GCVLA_SERVER_METRICS_METRICS_HTTP_SERVER_H_
+#ifndef GCVLA_METRICS_METRICS_HTTP_SERVER_H_
+#define GCVLA_METRICS_METRICS_HTTP_SERVER_H_
 
 #include <atomic>
 #include <functional>
@@ -20,6 +20,7 @@ class Server;
 }
 
 namespace gcvla {
+namespace metrics {
 
 class MetricsHttpServer {
  public:
@@ -49,6 +50,7 @@ class MetricsHttpServer {
   int port_ = 0;
 };
 
+}  // namespace metrics
 }  // namespace gcvla
 
-#endif  // GCVLA_SERVER_METRICS_METRICS_HTTP_SERVER_H_
+#endif  // GCVLA_METRICS_METRICS_HTTP_SERVER_H_

@@ -1,8 +1,8 @@
 // AtomicDouble: a double that many threads add to without a lock, by
 // compare-and-swap on its bit pattern (std::atomic<double>::fetch_add is
 // C++20). Owns nothing. Thread-safe: every method, from any thread.
-#ifndef GCVLA_SERVER_METRICS_ATOMIC_DOUBLE_H_
-#define GCVLA_SERVER_METRICS_ATOMIC_DOUBLE_H_
+#ifndef GCVLA_METRICS_ATOMIC_DOUBLE_H_
+#define GCVLA_METRICS_ATOMIC_DOUBLE_H_
 
 #include <atomic>
 
@@ -29,4 +29,4 @@ class AtomicDouble {
 }  // namespace metrics
 }  // namespace gcvla
 
-#endif  // GCVLA_SERVER_METRICS_ATOMIC_DOUBLE_H_
+#endif  // GCVLA_METRICS_ATOMIC_DOUBLE_H_

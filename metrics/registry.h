@@ -1,10 +1,11 @@
 // Registry: owns the metric families of one process and collects them,
-// sorted by name, for exposition. Families are registered once at start-up
-// and live as long as the registry; names and label names are checked then
-// (a bad or duplicate name is a programming error and aborts).
+// sorted by name, for exposition. Families are registered once at start-up,
+// through a Builder (metrics/builder.h), and live as long as the registry;
+// names and label names are checked then (a bad or duplicate name is a
+// programming error and aborts).
 // Thread-safe: every method may be called from any thread.
-#ifndef GCVLA_SERVER_METRICS_REGISTRY_H_
-#define GCVLA_SERVER_METRICS_REGISTRY_H_
+#ifndef GCVLA_METRICS_REGISTRY_H_
+#define GCVLA_METRICS_REGISTRY_H_
 
 #include <map>
 #include <memory>
@@ -13,29 +14,23 @@
 
 #include "absl/base/thread_annotations.h"
 #include "absl/synchronization/mutex.h"
-#include "server/metrics/counter.h"
-#include "server/metrics/family.h"
-#include "server/metrics/gauge.h"
-#include "server/metrics/histogram.h"
-#include "server/metrics/snapshot.h"
+#include "metrics/counter.h"
+#include "metrics/family.h"
+#include "metrics/gauge.h"
+#include "metrics/histogram.h"
+#include "metrics/snapshot.h"
 
 namespace gcvla {
 namespace metrics {
+
+template <typename T>
+class Builder;
 
 class Registry {
  public:
   Registry() = default;
   Registry(const Registry&) = delete;
   Registry& operator=(const Registry&) = delete;
-
-  Family<Counter>& AddCounter(const std::string& name, const std::string& help,
-                              const std::vector<std::string>& label_names = {});
-  Family<Gauge>& AddGauge(const std::string& name, const std::string& help,
-                          const std::vector<std::string>& label_names = {});
-  // Every series of a histogram family should use the same bounds.
-  Family<Histogram>& AddHistogram(
-      const std::string& name, const std::string& help,
-      const std::vector<std::string>& label_names = {});
 
   // Every family, sorted by name, each series sorted by label values.
   std::vector<FamilySnapshot> Collect() const;
@@ -45,6 +40,10 @@ class Registry {
   static bool ValidLabelName(const std::string& name);
 
  private:
+  // Families are added through BuildCounter() / BuildGauge() /
+  // BuildHistogram() (metrics/builder.h) only.
+  template <typename T>
+  friend class Builder;
   template <typename T>
   Family<T>& Register(const std::string& name, const std::string& help,
                       const std::vector<std::string>& label_names);
@@ -57,4 +56,4 @@ class Registry {
 }  // namespace metrics
 }  // namespace gcvla
 
-#endif  // GCVLA_SERVER_METRICS_REGISTRY_H_
+#endif  // GCVLA_METRICS_REGISTRY_H_

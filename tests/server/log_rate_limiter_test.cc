@@ -1,4 +1,4 @@
-#include "server/metrics/log_rate_limiter.h"
+#include "server/log_rate_limiter.h"
 
 #include <gtest/gtest.h>
 

@@ -1,9 +1,10 @@
-#include "server/metrics/server_metrics.h"
+#include "server/server_metrics.h"
 
 #include <optional>
 
 #include "absl/time/clock.h"
 #include "absl/time/time.h"
+#include "metrics/builder.h"
 
 namespace gcvla {
 namespace {
@@ -57,17 +58,18 @@ std::optional<RejectReason> ReasonFor(int grpc_code) {
 Histogram& SingleHistogram(Registry* r, const std::string& name,
                            const std::string& help,
                            const std::vector<double>& bounds) {
-  return r->AddHistogram(name, help).Add({}, bounds);
+  return metrics::BuildHistogram().Name(name).Help(help).Register(*r).Add(
+      {}, bounds);
 }
 
 Gauge& SingleGauge(Registry* r, const std::string& name,
                    const std::string& help) {
-  return r->AddGauge(name, help).Add({});
+  return metrics::BuildGauge().Name(name).Help(help).Register(*r).Add({});
 }
 
 Counter& SingleCounter(Registry* r, const std::string& name,
                        const std::string& help) {
-  return r->AddCounter(name, help).Add({});
+  return metrics::BuildCounter().Name(name).Help(help).Register(*r).Add({});
 }
 
 }  // namespace
@@ -139,9 +141,14 @@ ServerMetrics::ServerMetrics(Registry* r, const Info& info)
       in_flight_requests(SingleGauge(
           r, "gcvla_in_flight_requests",
           "Act requests and stream messages received and not yet answered.")),
+      gcrf_router_decisions_total(SingleCounter(
+          r, "gcvla_gcrf_router_decisions_total",
+          "Computed requests whose GCRF router alone decided b_t = 1 "
+          "(p >= router_threshold), whatever the request's GCRF mode.")),
       gcrf_interventions_total(SingleCounter(
           r, "gcvla_gcrf_interventions_total",
-          "Computed requests whose GCRF router decision b_t was 1.")),
+          "Computed requests where the GCRF correction was applied (b_t = 1 "
+          "after the request's GCRF mode).")),
       gcrf_selections_total(SingleCounter(
           r, "gcvla_gcrf_selections_total",
           "Computed requests whose value head kept the residual mu "
@@ -160,39 +167,57 @@ ServerMetrics::ServerMetrics(Registry* r, const Info& info)
 }
 
 void ServerMetrics::RegisterRequestSeries(Registry* r) {
-  auto& requests = r->AddCounter(
-      "gcvla_requests_total",
-      "Finished requests (StreamActions: per message), by RPC and gRPC code.",
-      {"rpc", "code"});
-  auto& latency = r->AddHistogram(
-      "gcvla_request_latency_seconds",
-      "Time from receiving a request (or stream message) to its answer.",
-      {"rpc"});
+  auto& requests =
+      metrics::BuildCounter()
+          .Name("gcvla_requests_total")
+          .Help(
+              "Finished requests (StreamActions: per message), by RPC and "
+              "gRPC code.")
+          .LabelNames({"rpc", "code"})
+          .Register(*r);
+  auto& latency =
+      metrics::BuildHistogram()
+          .Name("gcvla_request_latency_seconds")
+          .Help(
+              "Time from receiving a request (or stream message) to its "
+              "answer.")
+          .LabelNames({"rpc"})
+          .Register(*r);
   for (int rpc = 0; rpc < kNumRpcs; ++rpc) {
     const char* name = RpcName(static_cast<Rpc>(rpc));
     for (int code = 0; code < kNumGrpcCodes; ++code) {
-      requests_total[rpc][code] = &requests.Add({name, GrpcCodeName(code)});
+      requests_total[rpc][code] =
+          &requests.Add({{"rpc", name}, {"code", GrpcCodeName(code)}});
     }
     request_latency_seconds[rpc] =
-        &latency.Add({name}, LatencyBucketsSeconds());
+        &latency.Add({{"rpc", name}}, LatencyBucketsSeconds());
   }
-  auto& rejected = r->AddCounter(
-      "gcvla_rejected_requests_total",
-      "Requests answered without a result, by reason.", {"reason"});
+  auto& rejected = metrics::BuildCounter()
+                       .Name("gcvla_rejected_requests_total")
+                       .Help("Requests answered without a result, by reason.")
+                       .LabelNames({"reason"})
+                       .Register(*r);
   for (int i = 0; i < kNumRejectReasons; ++i) {
-    rejected_requests_total[i] =
-        &rejected.Add({RejectReasonName(static_cast<RejectReason>(i))});
+    rejected_requests_total[i] = &rejected.Add(
+        {{"reason", RejectReasonName(static_cast<RejectReason>(i))}});
   }
 }
 
 void ServerMetrics::RegisterInfoSeries(Registry* r, const Info& info) {
-  r->AddGauge("gcvla_model_info", "The served model; always 1.",
-              {"fingerprint", "config_name"})
-      .Add({info.model_fingerprint, info.model_config_name})
+  metrics::BuildGauge()
+      .Name("gcvla_model_info")
+      .Help("The served model; always 1.")
+      .LabelNames({"fingerprint", "config_name"})
+      .Register(*r)
+      .Add({{"fingerprint", info.model_fingerprint},
+            {"config_name", info.model_config_name}})
       .Set(1);
-  r->AddGauge("gcvla_build_info", "The gcvla-serve build; always 1.",
-              {"version"})
-      .Add({info.version})
+  metrics::BuildGauge()
+      .Name("gcvla_build_info")
+      .Help("The gcvla-serve build; always 1.")
+      .LabelNames({"version"})
+      .Register(*r)
+      .Add({{"version", info.version}})
       .Set(1);
   SingleGauge(r, "gcvla_process_start_time_seconds",
               "Start time of the process since the Unix epoch, in seconds.")

@@ -1,4 +1,4 @@
-#include "server/metrics/counter.h"
+#include "metrics/counter.h"
 
 namespace gcvla {
 namespace metrics {

@@ -1,4 +1,4 @@
-#include "server/metrics/metrics_http_server.h"
+#include "metrics/metrics_http_server.h"
 
 #include <httplib.h>
 #include <sys/socket.h>
@@ -8,9 +8,10 @@
 #include "absl/strings/numbers.h"
 #include "absl/strings/str_cat.h"
 #include "absl/time/clock.h"
-#include "server/metrics/text_format.h"
+#include "metrics/text_format.h"
 
 namespace gcvla {
+namespace metrics {
 namespace {
 
 struct HostPort {
@@ -84,10 +85,10 @@ MetricsHttpServer::~MetricsHttpServer() {
 }
 
 void MetricsHttpServer::InstallHandlers() {
-  server_->Get("/metrics", [this](const httplib::Request&,
-                                  httplib::Response& response) {
-    response.set_content(handlers_.metrics_text(), metrics::kTextContentType);
-  });
+  server_->Get(
+      "/metrics", [this](const httplib::Request&, httplib::Response& response) {
+        response.set_content(handlers_.metrics_text(), kTextContentType);
+      });
   server_->Get("/healthz",
                [](const httplib::Request&, httplib::Response& response) {
                  response.set_content("ok\n", "text/plain; charset=utf-8");
@@ -101,4 +102,5 @@ void MetricsHttpServer::InstallHandlers() {
                });
 }
 
+}  // namespace metrics
 }  // namespace gcvla

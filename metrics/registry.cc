@@ -1,4 +1,4 @@
-#include "server/metrics/registry.h"
+#include "metrics/registry.h"
 
 #include <cstdio>
 #include <cstdlib>
@@ -41,10 +41,14 @@ template <typename T>
 Family<T>& Registry::Register(const std::string& name, const std::string& help,
                               const std::vector<std::string>& label_names) {
   if (!ValidMetricName(name)) Die("invalid metric name", name);
-  for (const std::string& label : label_names) {
+  for (size_t i = 0; i < label_names.size(); ++i) {
+    const std::string& label = label_names[i];
     if (!ValidLabelName(label) ||
         (T::kType == MetricType::kHistogram && label == "le")) {
       Die("invalid label name for " + name, label);
+    }
+    for (size_t j = 0; j < i; ++j) {
+      if (label_names[j] == label) Die("label named twice for " + name, label);
     }
   }
   auto family = std::make_unique<Family<T>>(name, help, label_names);
@@ -56,23 +60,13 @@ Family<T>& Registry::Register(const std::string& name, const std::string& help,
   return result;
 }
 
-Family<Counter>& Registry::AddCounter(
-    const std::string& name, const std::string& help,
-    const std::vector<std::string>& label_names) {
-  return Register<Counter>(name, help, label_names);
-}
-
-Family<Gauge>& Registry::AddGauge(const std::string& name,
-                                  const std::string& help,
-                                  const std::vector<std::string>& label_names) {
-  return Register<Gauge>(name, help, label_names);
-}
-
-Family<Histogram>& Registry::AddHistogram(
-    const std::string& name, const std::string& help,
-    const std::vector<std::string>& label_names) {
-  return Register<Histogram>(name, help, label_names);
-}
+// The only instantiations: Builder<T>::Register() calls these.
+template Family<Counter>& Registry::Register<Counter>(
+    const std::string&, const std::string&, const std::vector<std::string>&);
+template Family<Gauge>& Registry::Register<Gauge>(
+    const std::string&, const std::string&, const std::vector<std::string>&);
+template Family<Histogram>& Registry::Register<Histogram>(
+    const std::string&, const std::string&, const std::vector<std::string>&);
 
 std::vector<FamilySnapshot> Registry::Collect() const {
   std::vector<FamilySnapshot> out;

@@ -1,11 +1,11 @@
 // Gauge: a double that goes up and down (queue depth, requests in flight,
 // a constant 1 for info series). Owned by its Family, held by reference.
 // Thread-safe: every method is lock-free and may be called from any thread.
-#ifndef GCVLA_SERVER_METRICS_GAUGE_H_
-#define GCVLA_SERVER_METRICS_GAUGE_H_
+#ifndef GCVLA_METRICS_GAUGE_H_
+#define GCVLA_METRICS_GAUGE_H_
 
-#include "server/metrics/atomic_double.h"
-#include "server/metrics/snapshot.h"
+#include "metrics/atomic_double.h"
+#include "metrics/snapshot.h"
 
 namespace gcvla {
 namespace metrics {
@@ -31,4 +31,4 @@ class Gauge {
 }  // namespace metrics
 }  // namespace gcvla
 
-#endif  // GCVLA_SERVER_METRICS_GAUGE_H_
+#endif  // GCVLA_METRICS_GAUGE_H_

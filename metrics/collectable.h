@@ -1,10 +1,10 @@
 // Collectable: what a Registry holds for each family, so that families of
 // different metric types can be collected alike. Implementations must be
 // safe to Collect() from any thread while their metrics are being updated.
-#ifndef GCVLA_SERVER_METRICS_COLLECTABLE_H_
-#define GCVLA_SERVER_METRICS_COLLECTABLE_H_
+#ifndef GCVLA_METRICS_COLLECTABLE_H_
+#define GCVLA_METRICS_COLLECTABLE_H_
 
-#include "server/metrics/snapshot.h"
+#include "metrics/snapshot.h"
 
 namespace gcvla {
 namespace metrics {
@@ -18,4 +18,4 @@ class Collectable {
 }  // namespace metrics
 }  // namespace gcvla
 
-#endif  // GCVLA_SERVER_METRICS_COLLECTABLE_H_
+#endif  // GCVLA_METRICS_COLLECTABLE_H_

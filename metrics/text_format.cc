@@ -1,4 +1,4 @@
-#include "server/metrics/text_format.h"
+#include "metrics/text_format.h"
 
 #include <charconv>
 #include <cmath>

@@ -1,5 +1,7 @@
-# Metrics registry, text exposition and the HTTP side port: no torch, no
-# gRPC, so its tests build in seconds.
+# The generic metrics library (gcvla::metrics): counters, gauges, histograms,
+# their families and registry, the Prometheus text exposition and the HTTP
+# side port. Knows nothing of gRPC, torch or the server, so its tests build in
+# seconds.
 find_package(PkgConfig REQUIRED)
 pkg_check_modules(CPPHTTPLIB REQUIRED IMPORTED_TARGET cpp-httplib)
 
@@ -8,7 +10,6 @@ add_library(gcvla_metrics
   histogram.cc
   metrics_http_server.cc
   registry.cc
-  server_metrics.cc
   text_format.cc
 )
 target_link_libraries(gcvla_metrics PUBLIC
