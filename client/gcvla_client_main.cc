@@ -39,6 +39,17 @@ ABSL_FLAG(std::string, address, "127.0.0.1:50051", "server host:port");
 ABSL_FLAG(int64_t, timeout_ms, 5000, "deadline of each unary call");
 ABSL_FLAG(int64_t, wait_for_serving_ms, 0,
           "first wait this long for the health service to say SERVING");
+// Security (docs/SECURITY.md); the token is read from a file so that it
+// does not show in `ps` or the shell history.
+ABSL_FLAG(std::string, tls_ca_file, "",
+          "PEM CA bundle that signed the server's certificate; set = TLS");
+ABSL_FLAG(std::string, tls_cert_file, "",
+          "PEM client certificate chain, for a server that requires mTLS "
+          "(with --tls_key_file and --tls_ca_file)");
+ABSL_FLAG(std::string, tls_key_file, "", "PEM key of --tls_cert_file");
+ABSL_FLAG(std::string, auth_token_file, "",
+          "file holding only the bearer token, sent as `authorization: "
+          "Bearer <token>`; without --tls_ca_file only to a loopback address");
 ABSL_FLAG(std::string, images, "",
           "slot=path,... (slots head, wrist_left, wrist_right; paths without "
           "commas). Empty: a synthetic image per camera slot of the model");
@@ -235,6 +246,10 @@ absl::Status RunClient() {
   PolicyClient::Options client_options;
   client_options.address = absl::GetFlag(FLAGS_address);
   client_options.timeout_ms = absl::GetFlag(FLAGS_timeout_ms);
+  client_options.tls_ca_file = absl::GetFlag(FLAGS_tls_ca_file);
+  client_options.tls_cert_file = absl::GetFlag(FLAGS_tls_cert_file);
+  client_options.tls_key_file = absl::GetFlag(FLAGS_tls_key_file);
+  client_options.auth_token_file = absl::GetFlag(FLAGS_auth_token_file);
   absl::StatusOr<std::unique_ptr<PolicyClient>> client =
       PolicyClient::Create(client_options);
   if (!client.ok()) return client.status();

@@ -8,12 +8,19 @@
 #include <grpcpp/support/channel_arguments.h>
 
 #include <algorithm>
+#include <cerrno>
 #include <chrono>
+#include <cstring>
+#include <fstream>
+#include <sstream>
 #include <string>
 #include <utility>
 #include <vector>
 
+#include "absl/strings/ascii.h"
+#include "absl/strings/match.h"
 #include "absl/strings/str_cat.h"
+#include "absl/strings/strip.h"
 #include "absl/synchronization/notification.h"
 #include "absl/time/clock.h"
 #include "client/grpc_status.h"
@@ -67,6 +74,123 @@ std::chrono::system_clock::time_point ToChrono(absl::Time t) {
   return absl::ToChronoTime(t);
 }
 
+// The whole file named by option `option`; NOT_FOUND naming both.
+absl::StatusOr<std::string> ReadOptionFile(const char* option,
+                                           const std::string& path) {
+  std::ifstream in(path, std::ios::binary);
+  std::ostringstream bytes;
+  if (in) bytes << in.rdbuf();
+  if (!in || in.bad()) {
+    return absl::NotFoundError(absl::StrCat(
+        option, " ", path, ": cannot read (", std::strerror(errno), ")"));
+  }
+  return bytes.str();
+}
+
+// The bearer token from Options: auth_token, or the one word in
+// auth_token_file; empty when neither is set.
+absl::StatusOr<std::string> TokenOf(const PolicyClient::Options& o) {
+  if (!o.auth_token.empty() && !o.auth_token_file.empty()) {
+    return absl::InvalidArgumentError(
+        "auth_token and auth_token_file are both set; give one");
+  }
+  std::string token = o.auth_token;
+  const std::string source =
+      o.auth_token_file.empty()
+          ? "auth_token"
+          : absl::StrCat("auth_token_file ", o.auth_token_file);
+  if (!o.auth_token_file.empty()) {
+    absl::StatusOr<std::string> text =
+        ReadOptionFile("auth_token_file", o.auth_token_file);
+    if (!text.ok()) return text.status();
+    token = std::string(absl::StripAsciiWhitespace(*text));
+    if (token.empty()) {
+      return absl::InvalidArgumentError(absl::StrCat(source, ": is empty"));
+    }
+  }
+  for (char c : token) {
+    if (c < 0x21 || c > 0x7e) {
+      return absl::InvalidArgumentError(absl::StrCat(
+          source,
+          ": the token has a space or non-printable character; the file "
+          "holds only the token, not the server's `<token> <roles>` line"));
+    }
+  }
+  return token;
+}
+
+// The host of a gRPC target ("127.0.0.1:50051", "ipv4:127.0.0.1:1",
+// "dns:///localhost:1", "[::1]:1") is a loopback address or localhost.
+bool IsLoopbackTarget(absl::string_view target) {
+  for (absl::string_view scheme : {"dns:///", "ipv4:", "ipv6:"}) {
+    if (absl::ConsumePrefix(&target, scheme)) break;
+  }
+  const size_t colon = target.rfind(':');
+  absl::string_view host =
+      colon == absl::string_view::npos ? target : target.substr(0, colon);
+  absl::ConsumePrefix(&host, "[");
+  absl::ConsumeSuffix(&host, "]");
+  return host == "localhost" || absl::StartsWith(host, "127.") || host == "::1";
+}
+
+// TLS trusting tls_ca_file, presenting tls_cert_file when it is set.
+absl::StatusOr<std::shared_ptr<grpc::ChannelCredentials>> TlsCredentials(
+    const PolicyClient::Options& o) {
+  grpc::SslCredentialsOptions ssl;
+  absl::StatusOr<std::string> ca = ReadOptionFile("tls_ca_file", o.tls_ca_file);
+  if (!ca.ok()) return ca.status();
+  ssl.pem_root_certs = *std::move(ca);
+  if (!o.tls_cert_file.empty()) {
+    absl::StatusOr<std::string> cert =
+        ReadOptionFile("tls_cert_file", o.tls_cert_file);
+    if (!cert.ok()) return cert.status();
+    absl::StatusOr<std::string> key =
+        ReadOptionFile("tls_key_file", o.tls_key_file);
+    if (!key.ok()) return key.status();
+    ssl.pem_cert_chain = *std::move(cert);
+    ssl.pem_private_key = *std::move(key);
+  }
+  return grpc::SslCredentials(ssl);
+}
+
+// Transport credentials from Options, with the bearer token as call
+// credentials on every call when `token` is not empty.
+absl::StatusOr<std::shared_ptr<grpc::ChannelCredentials>> MakeCredentials(
+    const PolicyClient::Options& o, const std::string& token) {
+  if (o.tls_cert_file.empty() != o.tls_key_file.empty()) {
+    return absl::InvalidArgumentError(
+        absl::StrCat(o.tls_cert_file.empty() ? "tls_key_file" : "tls_cert_file",
+                     " is set but ",
+                     o.tls_cert_file.empty() ? "tls_cert_file" : "tls_key_file",
+                     " is empty: a client certificate needs its key"));
+  }
+  if (!o.tls_cert_file.empty() && o.tls_ca_file.empty()) {
+    return absl::InvalidArgumentError(
+        "tls_cert_file needs tls_ca_file: a client certificate is only "
+        "sent over TLS");
+  }
+  std::shared_ptr<grpc::ChannelCredentials> transport;
+  if (!o.tls_ca_file.empty()) {
+    absl::StatusOr<std::shared_ptr<grpc::ChannelCredentials>> tls =
+        TlsCredentials(o);
+    if (!tls.ok()) return tls.status();
+    transport = *std::move(tls);
+  } else if (!token.empty()) {
+    if (!IsLoopbackTarget(o.address)) {
+      return absl::InvalidArgumentError(absl::StrCat(
+          "a bearer token without tls_ca_file is sent only to a loopback "
+          "address, not to \"",
+          o.address, "\": over plaintext anyone on the path can read it"));
+    }
+    transport = grpc::experimental::LocalCredentials(LOCAL_TCP);
+  } else {
+    return grpc::InsecureChannelCredentials();
+  }
+  if (token.empty()) return transport;
+  return grpc::CompositeChannelCredentials(transport,
+                                           grpc::AccessTokenCredentials(token));
+}
+
 }  // namespace
 
 absl::StatusOr<std::unique_ptr<PolicyClient>> PolicyClient::Create(
@@ -82,10 +206,15 @@ absl::StatusOr<std::unique_ptr<PolicyClient>> PolicyClient::Create(
     return absl::InvalidArgumentError(absl::StrCat(
         "max_message_bytes must be > 0, got ", options.max_message_bytes));
   }
+  absl::StatusOr<std::string> token = TokenOf(options);
+  if (!token.ok()) return token.status();
+  absl::StatusOr<std::shared_ptr<grpc::ChannelCredentials>> credentials =
+      MakeCredentials(options, *token);
+  if (!credentials.ok()) return credentials.status();
   grpc::ChannelArguments args;
   args.SetMaxReceiveMessageSize(options.max_message_bytes);
-  std::shared_ptr<grpc::Channel> channel = grpc::CreateCustomChannel(
-      options.address, grpc::InsecureChannelCredentials(), args);
+  std::shared_ptr<grpc::Channel> channel =
+      grpc::CreateCustomChannel(options.address, *credentials, args);
   return std::unique_ptr<PolicyClient>(
       new PolicyClient(options, std::move(channel)));
 }

@@ -16,9 +16,11 @@
 
 namespace gcvla::client {
 
-// A blocking client of one gcvla.v1.PolicyService over an insecure channel.
-// Owns the channel and the stub. Thread-safe: calls from any number of
-// threads share the channel; each call gets its own context and deadline.
+// A blocking client of one gcvla.v1.PolicyService, over plaintext, TLS or
+// mTLS, with an optional bearer token on every call. Owns the channel and
+// the stub; reads the credential files once, in Create(). Thread-safe:
+// calls from any number of threads share the channel; each call gets its
+// own context and deadline.
 // Every failure is the server's (or gRPC's) status with the same code and
 // message, as an absl::Status.
 class PolicyClient {
@@ -32,10 +34,27 @@ class PolicyClient {
     // Largest response the channel accepts, in bytes; must be > 0. FULL
     // diagnostics of a large package can exceed gRPC's 4 MiB default.
     int max_message_bytes = 64 << 20;
+
+    // Security (docs/SECURITY.md). PEM CA bundle that signed the server's
+    // certificate; set: TLS, and the address's host name or IP must be in
+    // that certificate. Empty: plaintext.
+    std::string tls_ca_file;
+    // PEM client certificate chain and its key, for a server that requires
+    // mTLS; both or neither, and only with tls_ca_file.
+    std::string tls_cert_file;
+    std::string tls_key_file;
+    // Bearer token sent as `authorization: Bearer <token>` on every call,
+    // given as the token or as a file holding only it (at most one of the
+    // two; a file keeps it out of `ps`). Without tls_ca_file a token is sent
+    // only to a loopback address (gRPC local credentials check the peer);
+    // elsewhere Create() refuses, as anyone on the path could read it.
+    std::string auth_token;
+    std::string auth_token_file;
   };
 
-  // Validates `options` (quoting the bad value) and opens the channel. Does
-  // not wait for the server: see WaitForServing().
+  // Validates `options` (quoting the bad value, naming the field and path of
+  // a credential file that cannot be read) and opens the channel. Does not
+  // wait for the server: see WaitForServing().
   static absl::StatusOr<std::unique_ptr<PolicyClient>> Create(
       const Options& options);
 

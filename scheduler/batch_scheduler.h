@@ -113,6 +113,7 @@ class BatchScheduler {
 
   // Tasks accepted and not yet in a batch.
   size_t queue_depth() const;
+  int max_queue_size() const { return options_.max_queue_size; }
   // Batches closed for the runner whose RunBatch() has not returned.
   int in_flight_batches() const;
   Stats stats() const;

@@ -2,14 +2,17 @@
 # validation, response encoding and ModelInfo. Needs no libtorch, so its tests
 # build in seconds.
 add_library(gcvla_server_core
+  auth_tokens.cc
   episode_state_codec.cc
+  episode_state_keys.cc
   image_preprocessor.cc
+  log_text.cc
   request_decoder.cc
   response_encoder.cc
   model_info.cc
 )
 target_link_libraries(gcvla_server_core PUBLIC
-  gcvla_proto gcvla_package ${OpenCV_LIBS}
+  gcvla_proto gcvla_package ${OpenCV_LIBS} OpenSSL::Crypto
   absl::status absl::statusor absl::strings absl::str_format)
 target_include_directories(gcvla_server_core PUBLIC ${OpenCV_INCLUDE_DIRS})
 
@@ -21,8 +24,10 @@ target_include_directories(gcvla_server_core PUBLIC ${OpenCV_INCLUDE_DIRS})
 # libtorch one.
 add_library(gcvla_serving
   model_runner.cc
+  output_check.cc
   policy_server.cc
   policy_service.cc
+  server_credentials.cc
   server_metrics.cc
 )
 target_link_libraries(gcvla_serving PUBLIC

@@ -42,8 +42,12 @@ class ActTask : public BatchTask {
   bool IsCancelled() const override { return is_cancelled_ && is_cancelled_(); }
   void Reject(absl::Status status) override { Complete(std::move(status), {}); }
 
+  // Runs the callback; a second call (after a callback that threw) does
+  // nothing, so the callback runs at most once.
   void Complete(absl::StatusOr<ActResult> result, const BatchTiming& timing) {
+    if (!done_) return;
     Done done = std::move(done_);
+    done_ = nullptr;
     done(*this, std::move(result), timing);
   }
 

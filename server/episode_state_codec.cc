@@ -1,5 +1,9 @@
 #include "server/episode_state_codec.h"
 
+#include <openssl/crypto.h>
+#include <openssl/evp.h>
+#include <openssl/hmac.h>
+
 #include <cmath>
 #include <cstring>
 #include <utility>
@@ -8,14 +12,19 @@
 #include "absl/strings/escaping.h"
 #include "absl/strings/str_cat.h"
 #include "models/package/sha256.h"
+#include "server/log_text.h"
 
 namespace gcvla {
 namespace {
 
 constexpr char kMagic[4] = {'G', 'C', 'E', 'S'};
-constexpr size_t kChecksumBytes = 32;
-// magic + version + fingerprint length + step + count + checksum.
-constexpr size_t kMinBlobBytes = 4 + 2 + 2 + 8 + 4 + kChecksumBytes;
+constexpr uint16_t kAuthSha256 = 0;
+constexpr uint16_t kAuthHmacSha256 = 1;
+constexpr size_t kTagBytes = 32;
+// magic + version + auth + key id + fingerprint length.
+constexpr size_t kHeaderBytes = 4 + 2 + 2 + 4 + 2;
+// header + step + count + tag.
+constexpr size_t kMinBlobBytes = kHeaderBytes + 8 + 4 + kTagBytes;
 
 // Raw 32-byte digest (Sha256Hex gives lowercase hex).
 std::string Sha256Raw(absl::string_view bytes) {
@@ -52,17 +61,23 @@ absl::Status BlobError(absl::string_view message) {
   return absl::InvalidArgumentError(absl::StrCat("state.blob: ", message));
 }
 
-// Where the variable-length parts of a blob lie, from its header alone.
+absl::Status CannotContinue(absl::string_view message) {
+  return absl::FailedPreconditionError(
+      absl::StrCat("state.blob: ", message, "; start a new episode"));
+}
+
+// Where the parts of a blob lie, from its header alone.
 struct BlobLayout {
+  uint16_t auth = kAuthSha256;
+  uint32_t key_id = 0;
   size_t fingerprint_bytes = 0;
   size_t step_offset = 0;
   uint64_t count = 0;
-  uint64_t total_bytes = 0;  // including the checksum
+  uint64_t total_bytes = 0;  // including the tag
 };
 
-// Checks magic, version and that the blob is exactly as long as its header
-// says; fills `layout`.
-absl::Status ReadLayout(absl::string_view blob, BlobLayout* layout) {
+// Length, magic and version.
+absl::Status CheckVersion(absl::string_view blob) {
   if (blob.size() < kMinBlobBytes) {
     return BlobError(absl::StrCat("too short: ", blob.size(),
                                   " bytes, an episode state has at least ",
@@ -72,23 +87,44 @@ absl::Status ReadLayout(absl::string_view blob, BlobLayout* layout) {
     return BlobError("bad magic: not an episode state written by gcvla-serve");
   }
   const uint64_t version = GetLittleEndian(blob, 4, 2);
+  if (version == 1) {
+    return CannotContinue(
+        "episode state version 1 (unsigned, from an older gcvla-serve) is "
+        "no longer read, this server reads version 2");
+  }
   if (version != EpisodeStateCodec::kVersion) {
     return BlobError(absl::StrCat("unsupported episode state version ", version,
                                   " (this server reads version ",
                                   EpisodeStateCodec::kVersion, ")"));
   }
-  layout->fingerprint_bytes = GetLittleEndian(blob, 6, 2);
-  layout->step_offset = 8 + layout->fingerprint_bytes;
+  return absl::OkStatus();
+}
+
+// Checks magic, version, auth kind and that the blob is exactly as long as
+// its header says; fills `layout`.
+absl::Status ReadLayout(absl::string_view blob, BlobLayout* layout) {
+  if (absl::Status s = CheckVersion(blob); !s.ok()) return s;
+  layout->auth = static_cast<uint16_t>(GetLittleEndian(blob, 6, 2));
+  layout->key_id = static_cast<uint32_t>(GetLittleEndian(blob, 8, 4));
+  if (layout->auth != kAuthSha256 && layout->auth != kAuthHmacSha256) {
+    return BlobError(absl::StrCat("unknown auth kind ", layout->auth,
+                                  " (0: sha256 checksum, 1: HMAC-SHA256)"));
+  }
+  if (layout->auth == kAuthSha256 && layout->key_id != 0) {
+    return BlobError("an unsigned episode state must have key id 0");
+  }
+  layout->fingerprint_bytes = GetLittleEndian(blob, 12, 2);
+  layout->step_offset = kHeaderBytes + layout->fingerprint_bytes;
   // The count field sits after the step; the header is too short for it
   // when the fingerprint length is bogus.
-  if (blob.size() < layout->step_offset + 12 + kChecksumBytes) {
+  if (blob.size() < layout->step_offset + 12 + kTagBytes) {
     return BlobError(absl::StrCat("truncated: ", blob.size(),
                                   " bytes, the fingerprint length alone needs ",
-                                  layout->step_offset + 12 + kChecksumBytes));
+                                  layout->step_offset + 12 + kTagBytes));
   }
   layout->count = GetLittleEndian(blob, layout->step_offset + 8, 4);
   layout->total_bytes =
-      layout->step_offset + 12 + 4 * layout->count + kChecksumBytes;
+      layout->step_offset + 12 + 4 * layout->count + kTagBytes;
   if (blob.size() < layout->total_bytes) {
     return BlobError(absl::StrCat("truncated: ", blob.size(),
                                   " bytes, its header describes ",
@@ -96,62 +132,28 @@ absl::Status ReadLayout(absl::string_view blob, BlobLayout* layout) {
   }
   if (blob.size() > layout->total_bytes) {
     return BlobError(absl::StrCat(blob.size() - layout->total_bytes,
-                                  " trailing bytes after the checksum"));
+                                  " trailing bytes after the tag"));
   }
   return absl::OkStatus();
 }
 
-}  // namespace
-
-EpisodeStateCodec::EpisodeStateCodec(std::string model_fingerprint,
-                                     int h_flow_dim)
-    : model_fingerprint_(std::move(model_fingerprint)),
-      h_flow_dim_(h_flow_dim) {}
-
-std::string EpisodeStateCodec::Encode(const FlowHistory& history) const {
-  std::string blob(kMagic, sizeof(kMagic));
-  PutLittleEndian(kVersion, 2, &blob);
-  // Fingerprints are "sha256:" + 64 hex characters, far below the u16 limit.
-  PutLittleEndian(model_fingerprint_.size(), 2, &blob);
-  blob.append(model_fingerprint_);
-  PutLittleEndian(static_cast<uint64_t>(history.step), 8, &blob);
-  PutLittleEndian(history.h_flow.size(), 4, &blob);
-  for (float value : history.h_flow) {
-    PutLittleEndian(BitsFromFloat(value), 4, &blob);
-  }
-  blob.append(Sha256Raw(blob));
-  return blob;
-}
-
-absl::StatusOr<FlowHistory> EpisodeStateCodec::Decode(
-    absl::string_view blob) const {
-  if (blob.empty()) return FlowHistory{};
-  BlobLayout layout;
-  if (absl::Status s = ReadLayout(blob, &layout); !s.ok()) return s;
-  const size_t body_bytes = layout.total_bytes - kChecksumBytes;
-  if (Sha256Raw(blob.substr(0, body_bytes)) != blob.substr(body_bytes)) {
-    return BlobError(
-        "checksum mismatch: the episode state was corrupted or "
-        "edited; send next_state back unchanged");
-  }
-  const absl::string_view fingerprint =
-      blob.substr(8, layout.fingerprint_bytes);
-  if (fingerprint != model_fingerprint_) {
-    return absl::FailedPreconditionError(absl::StrCat(
-        "state.blob: episode state is from model ", fingerprint,
-        ", this server runs ", model_fingerprint_, "; start a new episode"));
-  }
+// Step and h_flow, range-checked whatever the tag said (a signing key may
+// leak; a model may misbehave).
+absl::StatusOr<FlowHistory> ReadHistory(absl::string_view blob,
+                                        const BlobLayout& layout,
+                                        int h_flow_dim) {
   FlowHistory history;
   history.step =
       static_cast<int64_t>(GetLittleEndian(blob, layout.step_offset, 8));
-  if (history.step < 0) {
-    return BlobError(absl::StrCat("step ", history.step, " is negative"));
+  if (history.step < 0 || history.step >= EpisodeStateCodec::kMaxStep) {
+    return BlobError(absl::StrCat("step ", history.step, " is outside [0, ",
+                                  EpisodeStateCodec::kMaxStep, ")"));
   }
   const bool empty_at_start = history.step == 0 && layout.count == 0;
-  if (layout.count != static_cast<uint64_t>(h_flow_dim_) && !empty_at_start) {
+  if (layout.count != static_cast<uint64_t>(h_flow_dim) && !empty_at_start) {
     return BlobError(absl::StrCat("h_flow has ", layout.count,
                                   " floats at step ", history.step,
-                                  ", expected ", h_flow_dim_));
+                                  ", expected ", h_flow_dim));
   }
   history.h_flow.reserve(layout.count);
   const size_t floats_offset = layout.step_offset + 12;
@@ -162,9 +164,131 @@ absl::StatusOr<FlowHistory> EpisodeStateCodec::Decode(
       return BlobError(
           absl::StrCat("h_flow[", i, "] is not finite (", value, ")"));
     }
+    if (std::fabs(value) > EpisodeStateCodec::kMaxAbsHFlow) {
+      return BlobError(absl::StrCat("h_flow[", i, "] = ", value,
+                                    " is outside [-",
+                                    EpisodeStateCodec::kMaxAbsHFlow, ", ",
+                                    EpisodeStateCodec::kMaxAbsHFlow, "]"));
+    }
     history.h_flow.push_back(value);
   }
   return history;
+}
+
+}  // namespace
+
+EpisodeStateCodec::EpisodeStateCodec(std::string model_fingerprint,
+                                     int h_flow_dim, EpisodeStateKeys keys)
+    : model_fingerprint_(std::move(model_fingerprint)),
+      h_flow_dim_(h_flow_dim),
+      keys_(std::move(keys)) {}
+
+std::string EpisodeStateCodec::Tag(const EpisodeStateKeys::Key* key,
+                                   absl::string_view episode_id,
+                                   absl::string_view signed_bytes) {
+  std::string bound;
+  PutLittleEndian(episode_id.size(), 4, &bound);
+  absl::StrAppend(&bound, episode_id, signed_bytes);
+  if (key == nullptr) return Sha256Raw(bound);
+  unsigned char mac[EVP_MAX_MD_SIZE];
+  unsigned int mac_bytes = 0;
+  HMAC(EVP_sha256(), key->secret.data(), static_cast<int>(key->secret.size()),
+       reinterpret_cast<const unsigned char*>(bound.data()), bound.size(), mac,
+       &mac_bytes);
+  return std::string(reinterpret_cast<const char*>(mac), mac_bytes);
+}
+
+std::string EpisodeStateCodec::Encode(const FlowHistory& history,
+                                      absl::string_view episode_id) const {
+  const EpisodeStateKeys::Key* key =
+      keys_.empty() ? nullptr : &keys_.signing_key();
+  std::string blob(kMagic, sizeof(kMagic));
+  PutLittleEndian(kVersion, 2, &blob);
+  PutLittleEndian(key == nullptr ? kAuthSha256 : kAuthHmacSha256, 2, &blob);
+  PutLittleEndian(key == nullptr ? 0 : key->id, 4, &blob);
+  // Fingerprints are "sha256:" + 64 hex characters, far below the u16 limit.
+  PutLittleEndian(model_fingerprint_.size(), 2, &blob);
+  blob.append(model_fingerprint_);
+  PutLittleEndian(static_cast<uint64_t>(history.step), 8, &blob);
+  PutLittleEndian(history.h_flow.size(), 4, &blob);
+  for (float value : history.h_flow) {
+    PutLittleEndian(BitsFromFloat(value), 4, &blob);
+  }
+  blob.append(Tag(key, episode_id, blob));
+  return blob;
+}
+
+absl::Status EpisodeStateCodec::VerifyTag(absl::string_view blob, uint16_t auth,
+                                          uint32_t key_id,
+                                          absl::string_view episode_id) const {
+  const EpisodeStateKeys::Key* key = nullptr;
+  if (keys_.empty() && auth == kAuthHmacSha256) {
+    return CannotContinue(
+        absl::StrCat("episode state is signed (key id ", KeyIdHex(key_id),
+                     ") and this server has no --state_key_file to verify it"));
+  }
+  if (!keys_.empty()) {
+    if (auth != kAuthHmacSha256) {
+      return CannotContinue(
+          "episode state is not signed and this server accepts only signed "
+          "states (--state_key_file)");
+    }
+    key = keys_.Find(key_id);
+    if (key == nullptr) {
+      return CannotContinue(absl::StrCat("episode state is signed with key id ",
+                                         KeyIdHex(key_id),
+                                         ", which this server does not hold"));
+    }
+  }
+  const absl::string_view signed_bytes =
+      blob.substr(0, blob.size() - kTagBytes);
+  const std::string expected = Tag(key, episode_id, signed_bytes);
+  if (CRYPTO_memcmp(expected.data(), blob.data() + signed_bytes.size(),
+                    kTagBytes) == 0) {
+    return absl::OkStatus();
+  }
+  return BlobError(absl::StrCat(
+      key != nullptr ? "signature does not verify" : "checksum mismatch",
+      ": the episode state was edited, forged, corrupted or issued for "
+      "another episode_id; send next_state back unchanged, with the "
+      "episode_id it was issued for"));
+}
+
+absl::StatusOr<FlowHistory> EpisodeStateCodec::Decode(
+    absl::string_view blob, absl::string_view episode_id) const {
+  if (blob.empty()) return FlowHistory{};
+  BlobLayout layout;
+  if (absl::Status s = ReadLayout(blob, &layout); !s.ok()) return s;
+  if (absl::Status s = VerifyTag(blob, layout.auth, layout.key_id, episode_id);
+      !s.ok()) {
+    return s;
+  }
+  const absl::string_view fingerprint =
+      blob.substr(kHeaderBytes, layout.fingerprint_bytes);
+  if (fingerprint != model_fingerprint_) {
+    return CannotContinue(absl::StrCat(
+        "episode state is from model ", ForLog(fingerprint, kMaxLoggedIdBytes),
+        ", this server runs ", model_fingerprint_));
+  }
+  return ReadHistory(blob, layout, h_flow_dim_);
+}
+
+std::string EpisodeStateCodec::Description() const {
+  if (keys_.empty()) {
+    return "episode states are integrity-checked only (sha256), not "
+           "authenticated: a client can edit its own state within the "
+           "range checks; --state_key_file=FILE signs them with HMAC-SHA256 "
+           "(docs/SECURITY.md)";
+  }
+  std::string ids;
+  for (const EpisodeStateKeys::Key& key : keys_.keys()) {
+    absl::StrAppend(&ids, ids.empty() ? "" : ", ", KeyIdHex(key.id));
+  }
+  return absl::StrCat(
+      "episode states are signed with HMAC-SHA256 key id ",
+      KeyIdHex(keys_.signing_key().id), "; ", keys_.keys().size(),
+      keys_.keys().size() == 1 ? " key verifies (" : " keys verify (", ids,
+      ")");
 }
 
 uint64_t DefaultSeed(absl::string_view episode_id, int64_t step) {

@@ -5,7 +5,10 @@
 #include <semaphore.h>
 #include <signal.h>
 
+#include <algorithm>
+#include <cstdint>
 #include <cstdio>
+#include <optional>
 #include <thread>
 
 #include "absl/flags/flag.h"
@@ -27,8 +30,24 @@ ABSL_FLAG(int, max_queue_size, 256, "most queued requests; beyond: overload");
 ABSL_FLAG(int, num_workers, 1, "model worker threads");
 ABSL_FLAG(int, intra_op_threads, 0, "libtorch intra-op threads; 0 = default");
 ABSL_FLAG(std::string, device, "cpu", "torch device: cpu, cuda, cuda:1, ...");
-ABSL_FLAG(int, max_message_bytes, 16 << 20, "largest gRPC message, bytes");
 ABSL_FLAG(int, max_instruction_bytes, 1024, "longest instruction, bytes");
+// Bounded work per request and per connection.
+ABSL_FLAG(int, max_message_bytes, 4 << 20, "largest gRPC message, bytes");
+ABSL_FLAG(double, max_abs_normalized_state, 1e4,
+          "most |(state - state_mean) / state_std| accepted per entry");
+ABSL_FLAG(int64_t, max_decoded_pixels_per_request, 0,
+          "most pixels the JPEG/PNG images of one request may decode to, "
+          "checked from their headers first; 0 = 3 x max(1920x1200, "
+          "(8 image_size)^2)");
+ABSL_FLAG(int, max_concurrent_decodes, 4,
+          "most requests decoded at once; beyond: RESOURCE_EXHAUSTED "
+          "before any decode");
+ABSL_FLAG(int, max_concurrent_streams, 64, "most calls per HTTP/2 connection");
+ABSL_FLAG(int64_t, max_connection_idle_s, 300,
+          "close connections without calls for this long");
+ABSL_FLAG(int64_t, max_connection_age_s, 3600,
+          "close connections this old (after a 300 s grace for their "
+          "calls), so clients rebalance across replicas; 0 = never");
 ABSL_FLAG(std::string, metrics_address, "127.0.0.1:9464",
           "HTTP side port for /metrics, /healthz, /readyz; empty = none");
 ABSL_FLAG(bool, access_log, false,
@@ -38,6 +57,31 @@ ABSL_FLAG(bool, keep_freed_memory, true,
           "much faster batches, at the cost of a higher resident size");
 ABSL_FLAG(double, grace_period_s, 10.0,
           "on SIGTERM, how long in-flight calls may take to finish");
+// Transport security and bearer tokens (docs/SECURITY.md).
+ABSL_FLAG(std::string, tls_cert_file, "",
+          "PEM server certificate chain; with --tls_key_file serves TLS; "
+          "empty = plaintext");
+ABSL_FLAG(std::string, tls_key_file, "",
+          "PEM private key of --tls_cert_file (unencrypted; chmod 600)");
+ABSL_FLAG(std::string, tls_client_ca_file, "",
+          "PEM CA bundle; set = mTLS: every client must present a "
+          "certificate this CA signed (needs --tls_cert_file)");
+ABSL_FLAG(std::string, auth_token_file, "",
+          "bearer tokens, one `<token> <role>[,<role>...]` per line, roles "
+          "client, priority, admin, '#' comments; set = every "
+          "gcvla.v1.PolicyService call needs `authorization: Bearer <token>` "
+          "with the client role, PRIORITY_HIGH also the priority role; "
+          "health stays open");
+ABSL_FLAG(std::optional<bool>, reflection, std::nullopt,
+          "--reflection=true|false: serve gRPC server reflection (not behind "
+          "tokens); unset = on, but off when --auth_token_file is given");
+// Episode states (docs/SECURITY.md).
+ABSL_FLAG(std::string, state_key_file, "",
+          "HMAC-SHA256 keys for EpisodeStates, one hex key (>= 32 bytes, "
+          "`openssl rand -hex 32`) per line, '#' comments, not readable by "
+          "every user; the first signs, all verify, so keys rotate without "
+          "ending episodes; replicas sharing it continue each other's "
+          "episodes. Empty = states are integrity-checked only");
 
 namespace gcvla {
 namespace {
@@ -55,6 +99,13 @@ absl::StatusOr<std::unique_ptr<PolicyModel>> LoadModel() {
   return std::unique_ptr<PolicyModel>(*std::move(model));
 }
 
+// Flag seconds as milliseconds, saturated so that no value overflows
+// (negative ones stay negative for PolicyServer::Start to refuse).
+int64_t SecondsToMs(int64_t seconds) {
+  constexpr int64_t kMaxSeconds = int64_t{1} << 40;
+  return std::clamp<int64_t>(seconds, -1, kMaxSeconds) * 1000;
+}
+
 PolicyServer::Options ServerOptions() {
   PolicyServer::Options options;
   options.listen_address = absl::GetFlag(FLAGS_listen);
@@ -63,11 +114,45 @@ PolicyServer::Options ServerOptions() {
   options.batching.max_queue_size = absl::GetFlag(FLAGS_max_queue_size);
   options.batching.num_workers = absl::GetFlag(FLAGS_num_workers);
   options.max_message_bytes = absl::GetFlag(FLAGS_max_message_bytes);
+  options.limits.max_abs_normalized_state =
+      absl::GetFlag(FLAGS_max_abs_normalized_state);
+  options.limits.max_decoded_pixels_per_request =
+      absl::GetFlag(FLAGS_max_decoded_pixels_per_request);
+  options.max_concurrent_decodes = absl::GetFlag(FLAGS_max_concurrent_decodes);
+  options.max_concurrent_streams = absl::GetFlag(FLAGS_max_concurrent_streams);
+  options.max_connection_idle_ms =
+      SecondsToMs(absl::GetFlag(FLAGS_max_connection_idle_s));
+  options.max_connection_age_ms =
+      SecondsToMs(absl::GetFlag(FLAGS_max_connection_age_s));
   options.limits.max_instruction_bytes =
       absl::GetFlag(FLAGS_max_instruction_bytes);
   options.metrics_address = absl::GetFlag(FLAGS_metrics_address);
   options.access_log = absl::GetFlag(FLAGS_access_log);
+  options.tls_cert_file = absl::GetFlag(FLAGS_tls_cert_file);
+  options.tls_key_file = absl::GetFlag(FLAGS_tls_key_file);
+  options.tls_client_ca_file = absl::GetFlag(FLAGS_tls_client_ca_file);
+  options.auth_token_file = absl::GetFlag(FLAGS_auth_token_file);
+  options.state_key_file = absl::GetFlag(FLAGS_state_key_file);
+  options.reflection = absl::GetFlag(FLAGS_reflection);
   return options;
+}
+
+void LogSecurity(const PolicyServer::Options& o) {
+  const bool tls = !o.tls_cert_file.empty();
+  const bool tokens = !o.auth_token_file.empty();
+  std::fprintf(
+      stderr, "gcvla_server: transport %s; bearer tokens %s; reflection %s\n",
+      !tls                           ? "plaintext"
+      : o.tls_client_ca_file.empty() ? "TLS"
+                                     : "mTLS (client certificates "
+                                       "required)",
+      tokens ? "required" : "off", o.reflection_enabled() ? "on" : "off");
+  if (tokens && !tls) {
+    std::fprintf(stderr,
+                 "gcvla_server: WARNING: --auth_token_file without "
+                 "--tls_cert_file: tokens cross the network in clear text; "
+                 "anyone on the path can read and replay them\n");
+  }
 }
 
 void LogStartup(const PolicyServer& server, const PolicyServer::Options& o) {
@@ -95,6 +180,8 @@ void LogStartup(const PolicyServer& server, const PolicyServer::Options& o) {
                  o.metrics_address.c_str(), server.metrics_port(),
                  o.access_log ? "on" : "off");
   }
+  std::fprintf(stderr, "gcvla_server: %s\n",
+               server.episode_state_codec().Description().c_str());
 }
 
 // Libraries start threads before main (OpenBLAS's pool), so blocking the
@@ -130,6 +217,7 @@ int Run() {
     return 1;
   }
   LogStartup(**server, options);
+  LogSecurity(options);
   if (absl::Status s = (*server)->Warmup(); !s.ok()) {
     std::fprintf(stderr, "gcvla_server: warm-up failed: %s\n",
                  s.ToString().c_str());

@@ -18,6 +18,15 @@ struct PixelSize {
   int64_t height = 0;
 };
 
+// What the header of a JPEG or PNG says, read without decoding.
+struct CompressedHeader {
+  PixelSize size;
+  // JPEG: progressive (SOF2/6/10/14): the decoder keeps every coefficient of
+  // the whole image, whatever the DCT scale, and decodes each scan.
+  bool progressive = false;
+  int scans = 0;  // JPEG start-of-scan segments
+};
+
 absl::Status ImageError(absl::string_view field, absl::string_view message) {
   return absl::InvalidArgumentError(absl::StrCat(field, ": ", message));
 }
@@ -49,9 +58,34 @@ bool IsStartOfFrame(unsigned char marker) {
          marker != 0xCC;
 }
 
-// Walks the JPEG marker segments up to the first start-of-frame.
-bool ReadJpegSize(absl::string_view data, PixelSize* size) {
+bool IsProgressiveFrame(unsigned char marker) {
+  return marker == 0xC2 || marker == 0xC6 || marker == 0xCA || marker == 0xCE;
+}
+
+// After an SOS header at `pos`, the entropy-coded data runs to the next
+// marker that is neither a stuffed 0xFF00 nor a restart marker.
+size_t SkipEntropyCodedData(absl::string_view data, size_t pos) {
+  while (pos + 1 < data.size()) {
+    if (static_cast<unsigned char>(data[pos]) != 0xFF) {
+      ++pos;
+      continue;
+    }
+    const unsigned char next = data[pos + 1];
+    if (next == 0x00 || (next >= 0xD0 && next <= 0xD7) || next == 0xFF) {
+      pos += next == 0xFF ? 1 : 2;
+      continue;
+    }
+    return pos;
+  }
+  return data.size();
+}
+
+// Walks every JPEG marker segment: the first start-of-frame gives the size
+// and kind, and each start-of-scan is counted, so a file with thousands of
+// tiny progressive scans is known before it is decoded.
+bool ReadJpegHeader(absl::string_view data, CompressedHeader* header) {
   if (data.size() < 4 || BigEndian(data, 0, 2) != 0xFFD8) return false;
+  bool have_frame = false;
   size_t pos = 2;
   while (pos + 4 <= data.size()) {
     if (static_cast<unsigned char>(data[pos]) != 0xFF) return false;
@@ -64,18 +98,24 @@ bool ReadJpegSize(absl::string_view data, PixelSize* size) {
       pos += 2;
       continue;
     }
-    if (marker == 0xD9 || marker == 0xDA) return false;  // EOI/SOS, no frame
+    if (marker == 0xD9) break;  // EOI
     const size_t length = BigEndian(data, pos + 2, 2);
     if (length < 2) return false;
-    if (IsStartOfFrame(marker)) {
+    if (IsStartOfFrame(marker) && !have_frame) {
       if (pos + 9 > data.size()) return false;
-      size->height = BigEndian(data, pos + 5, 2);
-      size->width = BigEndian(data, pos + 7, 2);
-      return true;
+      header->size.height = BigEndian(data, pos + 5, 2);
+      header->size.width = BigEndian(data, pos + 7, 2);
+      header->progressive = IsProgressiveFrame(marker);
+      have_frame = true;
     }
     pos += 2 + length;
+    if (marker == 0xDA) {  // SOS: a scan, then its entropy-coded data
+      if (!have_frame) return false;
+      ++header->scans;
+      pos = SkipEntropyCodedData(data, pos);
+    }
   }
-  return false;
+  return have_frame;
 }
 
 absl::Status CheckSize(const PixelSize& size, const ImageLimits& limits,
@@ -136,12 +176,11 @@ int ImreadFlags(int reduction) {
   return color | cv::IMREAD_IGNORE_ORIENTATION;
 }
 
-// Checks the header against the limits and the declared size, then decodes
-// (a JPEG at the coarsest scale that still covers image_size).
-absl::StatusOr<cv::Mat> DecodeCompressed(const v1::CameraImage& image,
-                                         int image_size,
-                                         const ImageLimits& limits,
-                                         absl::string_view field) {
+// Checks a JPEG/PNG payload and its header against the limits and the
+// declared width/height, without decoding.
+absl::StatusOr<CompressedHeader> CheckCompressedHeader(
+    const v1::CameraImage& image, const ImageLimits& limits,
+    absl::string_view field) {
   const bool png = image.encoding() == v1::IMAGE_ENCODING_PNG;
   const char* format = png ? "PNG" : "JPEG";
   const absl::string_view data = image.data();
@@ -152,13 +191,15 @@ absl::StatusOr<cv::Mat> DecodeCompressed(const v1::CameraImage& image,
                                           " bytes, more than the limit of ",
                                           limits.max_encoded_bytes));
   }
-  PixelSize size;
-  if (!(png ? ReadPngSize(data, &size) : ReadJpegSize(data, &size))) {
+  CompressedHeader header;
+  if (!(png ? ReadPngSize(data, &header.size)
+            : ReadJpegHeader(data, &header))) {
     return ImageError(field, absl::StrCat(format,
                                           " data could not be decoded: "
                                           "no ",
                                           format, " header found"));
   }
+  const PixelSize& size = header.size;
   if (absl::Status s = CheckSize(size, limits, field); !s.ok()) return s;
   if ((image.width() != 0 && image.width() != size.width) ||
       (image.height() != 0 && image.height() != size.height)) {
@@ -167,7 +208,34 @@ absl::StatusOr<cv::Mat> DecodeCompressed(const v1::CameraImage& image,
                             ", but width/height say ", image.width(), "x",
                             image.height()));
   }
-  const int reduction = png ? 1 : JpegReduction(size, image_size);
+  if (header.scans > limits.max_jpeg_scans) {
+    return ImageError(field, absl::StrCat("JPEG has ", header.scans,
+                                          " scans, more than the limit of ",
+                                          limits.max_jpeg_scans));
+  }
+  return header;
+}
+
+// The DCT reduction a JPEG is decoded at (PNGs: 1).
+int DecodeReduction(const v1::CameraImage& image,
+                    const CompressedHeader& header, int image_size) {
+  if (image.encoding() == v1::IMAGE_ENCODING_PNG) return 1;
+  return JpegReduction(header.size, image_size);
+}
+
+// Checks the header (CheckCompressedHeader), then decodes at Reduction().
+absl::StatusOr<cv::Mat> DecodeCompressed(const v1::CameraImage& image,
+                                         int image_size,
+                                         const ImageLimits& limits,
+                                         absl::string_view field) {
+  const absl::StatusOr<CompressedHeader> header =
+      CheckCompressedHeader(image, limits, field);
+  if (!header.ok()) return header.status();
+  const bool png = image.encoding() == v1::IMAGE_ENCODING_PNG;
+  const char* format = png ? "PNG" : "JPEG";
+  const absl::string_view data = image.data();
+  const PixelSize& size = header->size;
+  const int reduction = DecodeReduction(image, *header, image_size);
   cv::Mat rgb;
   try {
     const cv::Mat raw(1, static_cast<int>(data.size()), CV_8UC1,
@@ -219,6 +287,24 @@ std::vector<uint8_t> ToBytes(const cv::Mat& rgb) {
 }
 
 }  // namespace
+
+absl::StatusOr<int64_t> DecodedPixels(const v1::CameraImage& image,
+                                      int image_size, const ImageLimits& limits,
+                                      absl::string_view field) {
+  if (image.encoding() != v1::IMAGE_ENCODING_JPEG &&
+      image.encoding() != v1::IMAGE_ENCODING_PNG) {
+    return 0;  // RGB8 is in the message already; PrepareImage checks it
+  }
+  const absl::StatusOr<CompressedHeader> header =
+      CheckCompressedHeader(image, limits, field);
+  if (!header.ok()) return header.status();
+  // A progressive JPEG keeps every coefficient of the full image whatever
+  // the scale it is decoded at.
+  const int64_t reduction =
+      header->progressive ? 1 : DecodeReduction(image, *header, image_size);
+  return ((header->size.width + reduction - 1) / reduction) *
+         ((header->size.height + reduction - 1) / reduction);
+}
 
 absl::StatusOr<std::vector<uint8_t>> PrepareImage(const v1::CameraImage& image,
                                                   int image_size,

@@ -23,7 +23,18 @@ struct ImageLimits {
   int max_height = 4096;
   // Largest accepted JPEG/PNG payload (RGB8 is bounded by the sizes above).
   int64_t max_encoded_bytes = 16 << 20;
+  // Most start-of-scan segments in one JPEG (a baseline JPEG has 1, a
+  // progressive one about 10): each scan is a full pass of the decoder.
+  int max_jpeg_scans = 64;
 };
+
+// The pixels decoding `image` takes, from its header alone, checked as
+// PrepareImage checks it (INVALID_ARGUMENT naming `field`): a baseline JPEG
+// at the DCT scale PrepareImage decodes it at, a progressive JPEG and a PNG
+// at full size; 0 for RGB8, which is in the message already.
+absl::StatusOr<int64_t> DecodedPixels(const v1::CameraImage& image,
+                                      int image_size, const ImageLimits& limits,
+                                      absl::string_view field);
 
 // Returns image_size * image_size * 3 bytes. RGB8 of exactly image_size^2 is
 // passed through unchanged. Otherwise the image is shrunk with INTER_AREA or

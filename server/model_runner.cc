@@ -6,6 +6,7 @@
 #include <utility>
 
 #include "absl/strings/str_cat.h"
+#include "server/output_check.h"
 
 namespace gcvla {
 
@@ -28,21 +29,48 @@ std::vector<absl::StatusOr<ActResult>> ModelRunner::Compute(
   return std::vector<absl::StatusOr<ActResult>>(inputs.size(), failure);
 }
 
+void ModelRunner::RefuseInvalidOutputs(
+    std::vector<absl::StatusOr<ActResult>>& results) const {
+  for (absl::StatusOr<ActResult>& result : results) {
+    if (!result.ok()) continue;
+    OutputCheck check = CheckModelOutput(*result, model_->config());
+    if (check.status.ok()) continue;
+    if (metrics_ != nullptr) {
+      metrics_->invalid_model_outputs_total[static_cast<int>(check.part)]
+          ->Increment();
+    }
+    result = std::move(check.status);
+  }
+}
+
 void ModelRunner::RunBatch(std::vector<std::unique_ptr<ActTask>> batch) {
   BatchTiming timing;
   timing.batch_start = absl::Now();
   timing.batch_size = static_cast<int>(batch.size());
   // Move the inputs out for one contiguous Act call, and back afterwards
   // (the response encoder reads which views were present).
-  std::vector<ActInput> inputs;
-  inputs.reserve(batch.size());
-  for (auto& task : batch) inputs.push_back(std::move(task->request().input));
-  std::vector<absl::StatusOr<ActResult>> results = Compute(inputs);
-  timing.compute = absl::Now() - timing.batch_start;
-  if (metrics_ != nullptr) RecordBatch(batch, results, timing);
-  for (size_t i = 0; i < batch.size(); ++i) {
-    batch[i]->request().input = std::move(inputs[i]);
-    batch[i]->Complete(std::move(results[i]), timing);
+  // Whatever throws here (an allocation while assembling or splitting the
+  // batch, a response that cannot be encoded) completes every task not yet
+  // completed with INTERNAL: no exception leaves a model worker.
+  size_t completed = 0;
+  try {
+    std::vector<ActInput> inputs;
+    inputs.reserve(batch.size());
+    for (auto& task : batch) inputs.push_back(std::move(task->request().input));
+    std::vector<absl::StatusOr<ActResult>> results = Compute(inputs);
+    timing.compute = absl::Now() - timing.batch_start;
+    RefuseInvalidOutputs(results);
+    if (metrics_ != nullptr) RecordBatch(batch, results, timing);
+    for (; completed < batch.size(); ++completed) {
+      batch[completed]->request().input = std::move(inputs[completed]);
+      batch[completed]->Complete(std::move(results[completed]), timing);
+    }
+  } catch (const std::exception& e) {
+    const absl::Status failure = absl::InternalError(
+        absl::StrCat("serving the batch failed: ", e.what()));
+    for (; completed < batch.size(); ++completed) {
+      batch[completed]->Complete(failure, timing);
+    }
   }
 }
 

@@ -2,10 +2,13 @@
 // PolicyModel::Act, once per batch, and completes each task with its own row:
 // a row the model refuses fails alone. A model that throws, or answers with
 // the wrong number of rows, fails the batch's rows with INTERNAL and the
-// server goes on. Records per batch (compute time, size) and per row (queue
-// wait, GCRF decisions, valid GC slots) in ServerMetrics.
-// Called on scheduler worker threads (several at once when num_workers > 1);
-// it holds no state of its own, and the metrics are thread-safe.
+// server goes on; so does anything else that throws while the batch is
+// served. A row answered with non-finite or out-of-contract values
+// (CheckModelOutput) fails alone with INTERNAL. Records per batch (compute
+// time, size) and per row (queue wait, GCRF decisions, valid GC slots) in
+// ServerMetrics. Called on scheduler worker threads (several at once when
+// num_workers > 1); it holds no state of its own, and the metrics are
+// thread-safe.
 #ifndef GCVLA_SERVER_MODEL_RUNNER_H_
 #define GCVLA_SERVER_MODEL_RUNNER_H_
 
@@ -36,6 +39,9 @@ class ModelRunner : public BatchRunner<ActTask> {
  private:
   std::vector<absl::StatusOr<ActResult>> Compute(
       const std::vector<ActInput>& inputs);
+  // Replaces each answer CheckModelOutput() refuses with its INTERNAL error.
+  void RefuseInvalidOutputs(
+      std::vector<absl::StatusOr<ActResult>>& results) const;
   void RecordBatch(const std::vector<std::unique_ptr<ActTask>>& batch,
                    const std::vector<absl::StatusOr<ActResult>>& results,
                    const BatchTiming& timing) const;

@@ -3,14 +3,92 @@
 #include <grpcpp/ext/proto_server_reflection_plugin.h>
 #include <grpcpp/health_check_service_interface.h>
 
+#include <algorithm>
+#include <cstdint>
+#include <limits>
+#include <utility>
+#include <vector>
+
 #include "absl/strings/str_cat.h"
 #include "metrics/text_format.h"
 #include "models/synthetic_observation.h"
+#include "server/auth_tokens.h"
+#include "server/episode_state_keys.h"
+#include "server/server_credentials.h"
 
 namespace gcvla {
 
+namespace {
+
+absl::Status ValidateConnectionLimits(const PolicyServer::Options& options) {
+  const std::pair<const char*, int64_t> at_least_one[] = {
+      {"max_message_bytes", options.max_message_bytes},
+      {"max_concurrent_streams", options.max_concurrent_streams},
+      {"max_connection_idle_ms", options.max_connection_idle_ms},
+      {"max_concurrent_decodes", options.max_concurrent_decodes},
+  };
+  for (const auto& [name, value] : at_least_one) {
+    if (value < 1) {
+      return absl::InvalidArgumentError(
+          absl::StrCat(name, " must be at least 1, got ", value));
+    }
+  }
+  const std::pair<const char*, int64_t> not_negative[] = {
+      {"max_connection_age_ms", options.max_connection_age_ms},
+      {"max_connection_age_grace_ms", options.max_connection_age_grace_ms},
+  };
+  for (const auto& [name, value] : not_negative) {
+    if (value < 0) {
+      return absl::InvalidArgumentError(
+          absl::StrCat(name, " must be >= 0, got ", value));
+    }
+  }
+  return absl::OkStatus();
+}
+
+// Keepalive enforcement: a client may ping at most every 10 s; the third
+// ping too early closes its connection. The server pings a connection idle
+// for a minute and drops it when no answer comes within 20 s (a peer gone
+// without a FIN).
+constexpr int kMinClientPingIntervalMs = 10000;
+constexpr int kMaxPingStrikes = 2;
+constexpr int kKeepaliveTimeMs = 60000;
+constexpr int kKeepaliveTimeoutMs = 20000;
+
+// gRPC channel arguments are ints.
+int ClampToInt(int64_t value) {
+  return static_cast<int>(
+      std::min<int64_t>(value, std::numeric_limits<int>::max()));
+}
+
+// Reflection for this server only. Linking grpc++_reflection registers its
+// plugin for every ServerBuilder in the process (a static initializer), so
+// the plugin is removed here when off and added when on.
+class ReflectionOption : public grpc::ServerBuilderOption {
+ public:
+  explicit ReflectionOption(bool enabled) : enabled_(enabled) {}
+  void UpdateArguments(grpc::ChannelArguments*) override {}
+  void UpdatePlugins(std::vector<std::unique_ptr<grpc::ServerBuilderPlugin>>*
+                         plugins) override {
+    auto reflection =
+        std::make_unique<grpc::reflection::ProtoServerReflectionPlugin>();
+    const std::string name = reflection->name();
+    plugins->erase(
+        std::remove_if(plugins->begin(), plugins->end(),
+                       [&](const auto& p) { return p->name() == name; }),
+        plugins->end());
+    if (enabled_) plugins->push_back(std::move(reflection));
+  }
+
+ private:
+  const bool enabled_;
+};
+
+}  // namespace
+
 absl::StatusOr<std::unique_ptr<PolicyServer>> PolicyServer::Start(
     const Options& options, std::unique_ptr<PolicyModel> model) {
+  if (absl::Status s = ValidateConnectionLimits(options); !s.ok()) return s;
   std::unique_ptr<PolicyServer> s(new PolicyServer());
   s->options_ = options;
   s->model_ = std::move(model);
@@ -18,8 +96,20 @@ absl::StatusOr<std::unique_ptr<PolicyServer>> PolicyServer::Start(
       &s->registry_,
       ServerMetrics::Info{GCVLA_VERSION, s->model_->fingerprint(),
                           s->model_->config().name});
-  absl::StatusOr<RequestDecoder> decoder = RequestDecoder::Create(
-      s->model_->config(), s->model_->fingerprint(), options.limits);
+  EpisodeStateKeys state_keys;
+  if (!options.state_key_file.empty()) {
+    absl::StatusOr<EpisodeStateKeys> keys =
+        EpisodeStateKeys::ReadFile(options.state_key_file);
+    if (!keys.ok()) {
+      return absl::Status(
+          keys.status().code(),
+          absl::StrCat("state_key_file ", keys.status().message()));
+    }
+    state_keys = *std::move(keys);
+  }
+  absl::StatusOr<RequestDecoder> decoder =
+      RequestDecoder::Create(s->model_->config(), s->model_->fingerprint(),
+                             options.limits, std::move(state_keys));
   if (!decoder.ok()) return decoder.status();
   s->decoder_ = std::make_unique<RequestDecoder>(*std::move(decoder));
   ModelRunner::Options runner_options;
@@ -31,6 +121,18 @@ absl::StatusOr<std::unique_ptr<PolicyServer>> PolicyServer::Start(
   s->scheduler_ = *std::move(scheduler);
   PolicyService::Options service_options;
   service_options.access_log = options.access_log;
+  service_options.max_concurrent_decodes = options.max_concurrent_decodes;
+  if (!options.auth_token_file.empty()) {
+    absl::StatusOr<AuthTokens> tokens =
+        AuthTokens::ReadFile(options.auth_token_file);
+    if (!tokens.ok()) {
+      return absl::Status(
+          tokens.status().code(),
+          absl::StrCat("auth_token_file ", tokens.status().message()));
+    }
+    service_options.auth_tokens =
+        std::make_shared<const AuthTokens>(*std::move(tokens));
+  }
   s->service_ = std::make_unique<PolicyService>(
       s->model_.get(), s->decoder_.get(), s->scheduler_.get(),
       s->metrics_.get(), service_options);
@@ -50,16 +152,38 @@ absl::StatusOr<std::unique_ptr<PolicyServer>> PolicyServer::Start(
 }
 
 absl::Status PolicyServer::StartGrpc() {
+  absl::StatusOr<std::shared_ptr<grpc::ServerCredentials>> credentials =
+      MakeServerCredentials({options_.tls_cert_file, options_.tls_key_file,
+                             options_.tls_client_ca_file});
+  if (!credentials.ok()) return credentials.status();
   grpc::EnableDefaultHealthCheckService(true);
-  grpc::reflection::InitProtoReflectionServerBuilderPlugin();
   grpc::ServerBuilder builder;
-  builder.AddListeningPort(options_.listen_address,
-                           grpc::InsecureServerCredentials(), &port_);
+  builder.SetOption(
+      std::make_unique<ReflectionOption>(options_.reflection_enabled()));
+  builder.AddListeningPort(options_.listen_address, *credentials, &port_);
   // gRPC sets SO_REUSEPORT by default: a second server on a taken port would
   // start and silently share its calls. Refuse instead.
   builder.AddChannelArgument(GRPC_ARG_ALLOW_REUSEPORT, 0);
   builder.SetMaxReceiveMessageSize(options_.max_message_bytes);
   builder.SetMaxSendMessageSize(options_.max_message_bytes);
+  builder.AddChannelArgument(GRPC_ARG_MAX_CONCURRENT_STREAMS,
+                             options_.max_concurrent_streams);
+  builder.AddChannelArgument(GRPC_ARG_MAX_CONNECTION_IDLE_MS,
+                             ClampToInt(options_.max_connection_idle_ms));
+  if (options_.max_connection_age_ms > 0) {
+    builder.AddChannelArgument(GRPC_ARG_MAX_CONNECTION_AGE_MS,
+                               ClampToInt(options_.max_connection_age_ms));
+    builder.AddChannelArgument(
+        GRPC_ARG_MAX_CONNECTION_AGE_GRACE_MS,
+        ClampToInt(options_.max_connection_age_grace_ms));
+  }
+  builder.AddChannelArgument(
+      GRPC_ARG_HTTP2_MIN_RECV_PING_INTERVAL_WITHOUT_DATA_MS,
+      kMinClientPingIntervalMs);
+  builder.AddChannelArgument(GRPC_ARG_HTTP2_MAX_PING_STRIKES, kMaxPingStrikes);
+  builder.AddChannelArgument(GRPC_ARG_KEEPALIVE_TIME_MS, kKeepaliveTimeMs);
+  builder.AddChannelArgument(GRPC_ARG_KEEPALIVE_TIMEOUT_MS,
+                             kKeepaliveTimeoutMs);
   builder.RegisterService(service_.get());
   server_ = builder.BuildAndStart();
   if (!server_ || port_ == 0) {

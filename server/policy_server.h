@@ -1,8 +1,9 @@
 // PolicyServer: one serving process's parts wired together: the loaded
 // PolicyModel, the request decoder, the BatchScheduler and its ModelRunner,
-// the PolicyService, and the grpc::Server with the standard health service
-// and reflection, plus the metrics Registry and, when metrics_address is
-// set, the HTTP side port (/metrics, /healthz, /readyz = serving()).
+// the PolicyService, and the grpc::Server (TLS or mTLS when configured)
+// with the standard health service and, when on, reflection, plus the
+// metrics Registry and, when metrics_address is set, the HTTP side port
+// (/metrics, /healthz, /readyz = serving()).
 // Lifecycle: Start() (listening, health NOT_SERVING) ->
 // Warmup() (SERVING) -> Drain() (NOT_SERVING, new calls UNAVAILABLE,
 // in-flight calls answered, scheduler stopped). Thread-safety: Drain() may be
@@ -13,6 +14,7 @@
 #include <grpcpp/grpcpp.h>
 
 #include <memory>
+#include <optional>
 #include <string>
 
 #include "absl/status/statusor.h"
@@ -36,13 +38,47 @@ class PolicyServer {
     std::string listen_address = "127.0.0.1:50051";
     BatchScheduler<ActTask>::Options batching;
     RequestLimits limits;
-    // Largest request or response message, in bytes.
-    int max_message_bytes = 16 << 20;
+    // Largest request or response message, in bytes; at least 1. Three
+    // 224x224 JPEGs are ~50 KB, three raw 640x480 RGB8 frames 2.8 MB.
+    int max_message_bytes = 4 << 20;
+    // Concurrent calls (streams) one HTTP/2 connection may carry; at least 1.
+    int max_concurrent_streams = 64;
+    // A connection without calls for this long is closed; at least 1.
+    int64_t max_connection_idle_ms = 5 * 60 * 1000;
+    // Connections are closed (GOAWAY) this old, after max_connection_age
+    // _grace_ms for their calls to finish, so clients spread over replicas
+    // again; 0: never.
+    int64_t max_connection_age_ms = 60 * 60 * 1000;
+    int64_t max_connection_age_grace_ms = 5 * 60 * 1000;
+    // Most requests decoded at once (PolicyService::Options).
+    int max_concurrent_decodes = 4;
     // host:port of the HTTP side port; port 0 picks a free one (see
     // metrics_port()); empty serves no HTTP.
     std::string metrics_address;
     // One stderr line per answered request (errors are always logged).
     bool access_log = false;
+    // Transport security and bearer tokens (docs/SECURITY.md), read at
+    // Start(): a bad file fails Start() naming the field and the path.
+    // PEM certificate chain and its key, both or neither; neither:
+    // plaintext. With tls_client_ca_file too, clients must present a
+    // certificate that CA signed (mTLS).
+    std::string tls_cert_file;
+    std::string tls_key_file;
+    std::string tls_client_ca_file;
+    // One `<token> <role>[,<role>...]` per line (server/auth_tokens.h); set,
+    // every gcvla.v1.PolicyService call needs a bearer token. Health, and
+    // reflection when on, need none.
+    std::string auth_token_file;
+    // One hex HMAC-SHA256 key per line (server/episode_state_keys.h): the
+    // first signs EpisodeStates, all verify. Empty: states carry a sha256
+    // checksum only, so a client may edit its own (docs/SECURITY.md).
+    std::string state_key_file;
+    // gRPC server reflection; unset: on without auth_token_file, off with
+    // it (reflection lists every method to anyone who can connect).
+    std::optional<bool> reflection;
+    bool reflection_enabled() const {
+      return reflection.value_or(auth_token_file.empty());
+    }
   };
 
   static absl::StatusOr<std::unique_ptr<PolicyServer>> Start(
@@ -59,6 +95,9 @@ class PolicyServer {
 
   int port() const { return port_; }
   const PolicyModel& model() const { return *model_; }
+  const EpisodeStateCodec& episode_state_codec() const {
+    return decoder_->codec();
+  }
   bool serving() const;
   // Requests waiting for a batch.
   size_t queue_depth() const { return scheduler_->queue_depth(); }

@@ -2,10 +2,13 @@
 
 #include <cstdio>
 #include <memory>
+#include <optional>
 #include <utility>
 
 #include "absl/strings/escaping.h"
 #include "absl/strings/str_cat.h"
+#include "absl/strings/str_format.h"
+#include "server/log_text.h"
 #include "server/model_info.h"
 #include "server/response_encoder.h"
 
@@ -30,6 +33,15 @@ class PolicyService::StreamReactor
  public:
   StreamReactor(PolicyService* service, grpc::CallbackServerContext* context)
       : service_(service), deadline_(DeadlineOf(context)) {
+    absl::StatusOr<RoleSet> roles = service_->Authenticate(*context);
+    if (!roles.ok()) {
+      const grpc::Status refused = ToGrpcStatus(roles.status());
+      service_->RecordAnswer({Rpc::kStreamActions, "", -1, absl::Now()},
+                             refused);
+      Finish(refused);
+      return;
+    }
+    roles_ = *roles;
     StartRead(&request_);
   }
 
@@ -43,12 +55,19 @@ class PolicyService::StreamReactor
       const grpc::Status status(
           grpc::StatusCode::INVALID_ARGUMENT,
           absl::StrCat("episode_id: a stream carries one episode (\"",
-                       episode_id_, "\"), got \"", request_.episode_id(),
-                       "\""));
+                       ForLog(episode_id_, kMaxLoggedIdBytes), "\"), got \"",
+                       ForLog(request_.episode_id(), kMaxLoggedIdBytes), "\""));
       service_->RecordAnswer(
           {Rpc::kStreamActions, request_.episode_id(), -1, absl::Now()},
           status);
       Finish(status);
+      return;
+    }
+    if (grpc::Status refused = CheckPriority(request_, roles_); !refused.ok()) {
+      service_->RecordAnswer(
+          {Rpc::kStreamActions, request_.episode_id(), -1, absl::Now()},
+          refused);
+      Finish(refused);
       return;
     }
     service_->Submit(
@@ -77,6 +96,7 @@ class PolicyService::StreamReactor
  private:
   PolicyService* const service_;
   const absl::Time deadline_;
+  RoleSet roles_ = kNoRoles;  // the caller's, checked once at stream start
   std::string episode_id_;
   v1::ActRequest request_;
   v1::ActResponse response_;
@@ -97,7 +117,9 @@ PolicyService::PolicyService(const PolicyModel* model,
       scheduler_(scheduler),
       metrics_(metrics),
       options_(options),
-      error_log_limiter_(options.error_log_lines_per_second),
+      admission_(options.max_concurrent_decodes, scheduler->max_queue_size()),
+      error_log_limiter_({options.error_log_lines_per_second,
+                          options.error_log_bytes_per_second}),
       model_info_(MakeModelInfo(model->config(), model->fingerprint(),
                                 model->config().ToJson(), decoder->limits())) {}
 
@@ -105,6 +127,14 @@ grpc::ServerUnaryReactor* PolicyService::Act(
     grpc::CallbackServerContext* context, const v1::ActRequest* request,
     v1::ActResponse* response) {
   grpc::ServerUnaryReactor* reactor = context->DefaultReactor();
+  absl::StatusOr<RoleSet> roles = Authenticate(*context);
+  const grpc::Status refused = roles.ok() ? CheckPriority(*request, *roles)
+                                          : ToGrpcStatus(roles.status());
+  if (!refused.ok()) {
+    RecordAnswer({Rpc::kAct, request->episode_id(), -1, absl::Now()}, refused);
+    reactor->Finish(refused);
+    return reactor;
+  }
   Submit(
       Rpc::kAct, *request, response, DeadlineOf(context),
       [context] { return context->IsCancelled(); },
@@ -121,11 +151,43 @@ grpc::ServerUnaryReactor* PolicyService::GetModelInfo(
     grpc::CallbackServerContext* context, const v1::GetModelInfoRequest*,
     v1::ModelInfo* info) {
   const absl::Time start = absl::Now();
-  *info = model_info_;
+  absl::StatusOr<RoleSet> roles = Authenticate(*context);
+  const grpc::Status status =
+      roles.ok() ? grpc::Status::OK : ToGrpcStatus(roles.status());
+  if (status.ok()) *info = model_info_;
   grpc::ServerUnaryReactor* reactor = context->DefaultReactor();
-  RecordAnswer({Rpc::kGetModelInfo, "", -1, start}, grpc::Status::OK);
-  reactor->Finish(grpc::Status::OK);
+  RecordAnswer({Rpc::kGetModelInfo, "", -1, start}, status);
+  reactor->Finish(status);
   return reactor;
+}
+
+absl::StatusOr<RoleSet> PolicyService::Authenticate(
+    const grpc::CallbackServerContext& context) const {
+  if (options_.auth_tokens == nullptr) return kAllRoles;
+  std::optional<absl::string_view> authorization;
+  const auto& metadata = context.client_metadata();
+  if (auto it = metadata.find("authorization"); it != metadata.end()) {
+    authorization = absl::string_view(it->second.data(), it->second.size());
+  }
+  absl::StatusOr<RoleSet> roles =
+      options_.auth_tokens->Authenticate(authorization);
+  if (!roles.ok()) return roles.status();
+  if (!HasRole(*roles, Role::kClient)) {
+    return absl::PermissionDeniedError(
+        "authorization: the token lacks the client role, which every "
+        "gcvla.v1.PolicyService call needs");
+  }
+  return roles;
+}
+
+grpc::Status PolicyService::CheckPriority(const v1::ActRequest& request,
+                                          RoleSet roles) {
+  if (request.priority() != v1::PRIORITY_HIGH ||
+      HasRole(roles, Role::kPriority)) {
+    return grpc::Status::OK;
+  }
+  return grpc::Status(grpc::StatusCode::PERMISSION_DENIED,
+                      "priority: PRIORITY_HIGH needs the priority role");
 }
 
 void PolicyService::Submit(Rpc rpc, const v1::ActRequest& request,
@@ -139,6 +201,14 @@ void PolicyService::Submit(Rpc rpc, const v1::ActRequest& request,
            grpc::Status(grpc::StatusCode::UNAVAILABLE,
                         "server is draining; retry on another replica"),
            done);
+    return;
+  }
+  // Room first: a request the queue cannot take is not decoded. The slot is
+  // held until the request is queued (or refused), at the end of Submit().
+  const absl::StatusOr<Admission::Slot> slot =
+      admission_.Admit(scheduler_->queue_depth());
+  if (!slot.ok()) {
+    Finish(tag, ToGrpcStatus(slot.status()), done);
     return;
   }
   absl::StatusOr<DecodedRequest> decoded = decoder_->Decode(request);
@@ -180,8 +250,17 @@ void PolicyService::Respond(const ActTask& task,
     Finish(tag, ToGrpcStatus(result.status()), done);
     return;
   }
-  EncodeActResponse(*result, task.request(), model_->config(),
-                    model_->fingerprint(), decoder_->codec(), response);
+  try {
+    EncodeActResponse(*result, task.request(), model_->config(),
+                      model_->fingerprint(), decoder_->codec(), response);
+  } catch (const std::exception& e) {
+    Finish(
+        tag,
+        grpc::Status(grpc::StatusCode::INTERNAL,
+                     absl::StrCat("encoding the response failed: ", e.what())),
+        done);
+    return;
+  }
   v1::ServerTiming* t = response->mutable_timing();
   t->set_queue_us(Micros(timing.batch_start - task.enqueue_time()));
   t->set_preprocess_us(Micros(preprocess));
@@ -206,24 +285,29 @@ void PolicyService::RecordAnswer(const RequestTag& tag,
   const bool error =
       !status.ok() && status.error_code() != grpc::StatusCode::CANCELLED;
   if (!error && !options_.access_log) return;
-  LogRateLimiter::Verdict verdict = LogRateLimiter::Verdict::kLog;
-  if (error) {
-    verdict = error_log_limiter_.Allow(absl::Now());
-    if (verdict == LogRateLimiter::Verdict::kSuppress) return;
+  // Ids and messages carry client bytes: cut and escaped, so one line stays
+  // one bounded line.
+  std::string line = absl::StrFormat(
+      "gcvla_server: %s %s episode=\"%s\" step=%d code=%s latency_us=%d",
+      error ? "error" : "access", RpcName(tag.rpc),
+      ForLog(tag.episode_id, kMaxLoggedIdBytes), tag.step,
+      GrpcCodeName(status.error_code()), Micros(latency));
+  if (!status.ok()) {
+    absl::StrAppend(&line, ": ",
+                    ForLog(status.error_message(), kMaxLoggedMessageBytes));
   }
-  std::fprintf(stderr,
-               "gcvla_server: %s %s episode=\"%s\" step=%lld code=%s "
-               "latency_us=%lld%s%s%s\n",
-               error ? "error" : "access", RpcName(tag.rpc),
-               absl::CHexEscape(tag.episode_id).c_str(),
-               static_cast<long long>(tag.step),
-               GrpcCodeName(status.error_code()),
-               static_cast<long long>(Micros(latency)), status.ok() ? "" : ": ",
-               status.error_message().c_str(),
-               verdict == LogRateLimiter::Verdict::kLogLastThisSecond
-                   ? " (further errors this second not logged; "
-                     "gcvla_requests_total counts them)"
-                   : "");
+  if (error) {
+    const LogRateLimiter::Verdict verdict =
+        error_log_limiter_.Allow(absl::Now(), line.size() + 1);
+    if (verdict == LogRateLimiter::Verdict::kSuppress) return;
+    if (verdict == LogRateLimiter::Verdict::kLogLastThisSecond) {
+      absl::StrAppend(&line,
+                      " (further errors this second not logged; "
+                      "gcvla_requests_total counts them)");
+    }
+  }
+  line.push_back('\n');
+  std::fputs(line.c_str(), stderr);
 }
 
 }  // namespace gcvla

@@ -2,10 +2,14 @@
 // Handlers decode and validate on the gRPC thread that delivered the call,
 // schedule an ActTask and return at once; the model worker that runs the
 // batch fills the response and Finish()es the reactor. Holds no per-episode
-// memory: everything an episode carries is in its EpisodeState.
+// memory: everything an episode carries is in its EpisodeState. With
+// Options::auth_tokens, each call is authenticated before anything else
+// (bearer token, roles: server/auth_tokens.h).
 // Every answer is counted in ServerMetrics before the client sees it; errors
-// other than cancellations are logged to stderr with episode id and step, at
-// most Options::error_log_lines_per_second of them. Its reactors are private
+// other than cancellations are logged to stderr with episode id and step
+// (both escaped, the id and the message cut to a bound: server/log_text.h),
+// at most Options::error_log_lines_per_second of them and
+// error_log_bytes_per_second of their bytes. Its reactors are private
 // nested classes. Thread-safety: all methods may be called concurrently by
 // gRPC threads; BeginDrain() from any thread.
 #ifndef GCVLA_SERVER_POLICY_SERVICE_H_
@@ -15,12 +19,15 @@
 
 #include <atomic>
 #include <functional>
+#include <memory>
 #include <string>
 
 #include "gcvla/v1/policy.grpc.pb.h"
 #include "models/policy_model.h"
 #include "scheduler/batch_scheduler.h"
 #include "server/act_task.h"
+#include "server/admission.h"
+#include "server/auth_tokens.h"
 #include "server/log_rate_limiter.h"
 #include "server/request_decoder.h"
 #include "server/server_metrics.h"
@@ -37,6 +44,17 @@ class PolicyService final : public v1::PolicyService::CallbackService {
     // CANCELLED) per wall-clock second; the rest are only counted in
     // gcvla_requests_total. 0 or less logs no errors.
     int error_log_lines_per_second = 20;
+    // ... and at most about this many bytes of them per second (a line
+    // is under 2 KiB: ids and messages are cut). 0 or less logs no errors.
+    int64_t error_log_bytes_per_second = 8 << 10;
+    // Most requests decoded (images decoded and resized) at once; beyond it
+    // a request is refused RESOURCE_EXHAUSTED before any decode (Admission).
+    // At least 1.
+    int max_concurrent_decodes = 4;
+    // Set: every call needs a bearer token with the client role, and
+    // PRIORITY_HIGH requests the priority role too; refusals are counted
+    // and logged like any answer. Null: no authentication.
+    std::shared_ptr<const AuthTokens> auth_tokens;
   };
 
   // None owned; all must outlive the service.
@@ -86,12 +104,22 @@ class PolicyService final : public v1::PolicyService::CallbackService {
               const Completion& done) const;
   // Counts and, if it is an error or the access log is on, logs one answer.
   void RecordAnswer(const RequestTag& tag, const grpc::Status& status) const;
+  // The caller's roles: all of them without auth_tokens, else those of the
+  // call's bearer token. UNAUTHENTICATED without a known token,
+  // PERMISSION_DENIED without the client role.
+  absl::StatusOr<RoleSet> Authenticate(
+      const grpc::CallbackServerContext& context) const;
+  // PERMISSION_DENIED when `request` asks for PRIORITY_HIGH and `roles`
+  // lack the priority role.
+  static grpc::Status CheckPriority(const v1::ActRequest& request,
+                                    RoleSet roles);
 
   const PolicyModel* const model_;
   const RequestDecoder* const decoder_;
   BatchScheduler<ActTask>* const scheduler_;
   ServerMetrics* const metrics_;
   const Options options_;
+  Admission admission_;
   mutable LogRateLimiter error_log_limiter_;
   const v1::ModelInfo model_info_;
   std::atomic<bool> draining_{false};

@@ -1,5 +1,6 @@
 #include "server/request_decoder.h"
 
+#include <algorithm>
 #include <array>
 #include <cmath>
 #include <utility>
@@ -90,13 +91,14 @@ absl::StatusOr<int> ClaimView(const v1::CameraImage& image, int index,
 
 absl::StatusOr<RequestDecoder> RequestDecoder::Create(
     ModelConfig config, std::string model_fingerprint,
-    const RequestLimits& limits) {
-  const std::array<std::pair<const char*, int64_t>, 5> positive = {{
+    const RequestLimits& limits, EpisodeStateKeys state_keys) {
+  const std::array<std::pair<const char*, int64_t>, 6> positive = {{
       {"max_instruction_bytes", limits.max_instruction_bytes},
       {"max_episode_id_bytes", limits.max_episode_id_bytes},
       {"image.max_width", limits.image.max_width},
       {"image.max_height", limits.image.max_height},
       {"image.max_encoded_bytes", limits.image.max_encoded_bytes},
+      {"image.max_jpeg_scans", limits.image.max_jpeg_scans},
   }};
   for (const auto& [name, value] : positive) {
     if (value <= 0) {
@@ -104,15 +106,39 @@ absl::StatusOr<RequestDecoder> RequestDecoder::Create(
           "RequestLimits.", name, "=", value, " must be positive"));
     }
   }
+  if (!(limits.max_abs_normalized_state > 0) ||
+      !std::isfinite(limits.max_abs_normalized_state)) {
+    return absl::InvalidArgumentError(absl::StrCat(
+        "RequestLimits.max_abs_normalized_state=",
+        limits.max_abs_normalized_state, " must be positive and finite"));
+  }
+  if (limits.max_decoded_pixels_per_request < 0) {
+    return absl::InvalidArgumentError(
+        absl::StrCat("RequestLimits.max_decoded_pixels_per_request=",
+                     limits.max_decoded_pixels_per_request,
+                     " must be >= 0 (0: the default budget)"));
+  }
+  RequestLimits resolved = limits;
+  if (resolved.max_decoded_pixels_per_request == 0) {
+    resolved.max_decoded_pixels_per_request =
+        DefaultDecodedPixelBudget(config.image_size);
+  }
   return RequestDecoder(std::move(config), std::move(model_fingerprint),
-                        limits);
+                        resolved, std::move(state_keys));
+}
+
+int64_t DefaultDecodedPixelBudget(int image_size) {
+  const int64_t side = 8 * int64_t{image_size};
+  return kNumViews * std::max<int64_t>(1920 * 1200, side * side);
 }
 
 RequestDecoder::RequestDecoder(ModelConfig config,
                                std::string model_fingerprint,
-                               const RequestLimits& limits)
+                               const RequestLimits& limits,
+                               EpisodeStateKeys state_keys)
     : config_(std::move(config)),
-      codec_(std::move(model_fingerprint), config_.gcrf_context_part_dim),
+      codec_(std::move(model_fingerprint), config_.gcrf_context_part_dim,
+             std::move(state_keys)),
       limits_(limits) {}
 
 absl::StatusOr<DecodedRequest> RequestDecoder::Decode(
@@ -131,7 +157,8 @@ absl::StatusOr<DecodedRequest> RequestDecoder::Decode(
       !s.ok()) {
     return s;
   }
-  absl::StatusOr<FlowHistory> history = codec_.Decode(request.state().blob());
+  absl::StatusOr<FlowHistory> history =
+      codec_.Decode(request.state().blob(), episode_id);
   if (!history.ok()) return history.status();
   out.step = history->step;
   out.input.history = *std::move(history);
@@ -197,6 +224,16 @@ absl::Status RequestDecoder::DecodeObservationText(
       return FieldError(absl::StrCat("observation.state[", i, "]"),
                         absl::StrCat("is ", value, "; state must be finite"));
     }
+    const double z =
+        (double{value} - config_.state_mean[i]) / config_.state_std[i];
+    if (std::abs(z) > limits_.max_abs_normalized_state) {
+      return FieldError(
+          absl::StrCat("observation.state[", i, "]"),
+          absl::StrCat("is ", value, ", ", std::abs(z),
+                       " standard deviations from the package's state_mean ",
+                       config_.state_mean[i], "; at most ",
+                       limits_.max_abs_normalized_state, " are accepted"));
+    }
   }
   out->input.state.assign(observation.state().begin(),
                           observation.state().end());
@@ -218,6 +255,24 @@ absl::Status RequestDecoder::DecodeImages(const v1::Observation& observation,
         ClaimView(observation.images(i), i, &first_index);
     if (!view.ok()) return view.status();
     views.push_back(*view);
+  }
+  // Then every header, against the request's decode budget.
+  int64_t decoded_pixels = 0;
+  for (int i = 0; i < observation.images_size(); ++i) {
+    absl::StatusOr<int64_t> pixels =
+        DecodedPixels(observation.images(i), config_.image_size, limits_.image,
+                      ImageField(i, views[i]));
+    if (!pixels.ok()) return pixels.status();
+    decoded_pixels += *pixels;
+  }
+  if (decoded_pixels > limits_.max_decoded_pixels_per_request) {
+    return FieldError(
+        "observation.images",
+        absl::StrCat("decoding them takes ", decoded_pixels,
+                     " pixels, more than the per-request budget of ",
+                     limits_.max_decoded_pixels_per_request,
+                     " (--max_decoded_pixels_per_request); send smaller "
+                     "images, ideally at ModelInfo.image_size"));
   }
   for (int i = 0; i < observation.images_size(); ++i) {
     absl::StatusOr<std::vector<uint8_t>> pixels = PrepareImage(

@@ -24,8 +24,20 @@ struct RequestLimits {
   int max_instruction_bytes = 1024;
   // Longest accepted episode_id, in bytes; it must also be non-empty.
   int max_episode_id_bytes = 128;
+  // Most |normalized state| accepted, in the package's state standard
+  // deviations ((q - state_mean) / state_std): beyond it the model's output
+  // is no longer finite or meaningful.
+  double max_abs_normalized_state = 1e4;
   ImageLimits image;
+  // Most pixels the compressed images of one request may decode to
+  // (DecodedPixels, all views together), checked from their headers before
+  // any is decoded. 0: DefaultDecodedPixelBudget(image_size).
+  int64_t max_decoded_pixels_per_request = 0;
 };
+
+// kNumViews x max(1920 x 1200, (8 image_size)^2): three full-HD cameras, or
+// three views at 8x the model's resolution, whichever is larger.
+int64_t DefaultDecodedPixelBudget(int image_size);
 
 // A request ready for the scheduler, plus what the response needs.
 struct DecodedRequest {
@@ -41,9 +53,11 @@ struct DecodedRequest {
 class RequestDecoder {
  public:
   // INVALID_ARGUMENT, quoting the value, if a limit is not positive.
-  static absl::StatusOr<RequestDecoder> Create(ModelConfig config,
-                                               std::string model_fingerprint,
-                                               const RequestLimits& limits);
+  // `state_keys` sign and verify EpisodeStates; none: sha256 checksums.
+  static absl::StatusOr<RequestDecoder> Create(
+      ModelConfig config, std::string model_fingerprint,
+      const RequestLimits& limits,
+      EpisodeStateKeys state_keys = EpisodeStateKeys());
 
   // INVALID_ARGUMENT naming the first bad field ("episode_id: ...",
   // "observation.images[1] (wrist_left): ...", "observation.state[3]: ...",
@@ -57,7 +71,7 @@ class RequestDecoder {
 
  private:
   RequestDecoder(ModelConfig config, std::string model_fingerprint,
-                 const RequestLimits& limits);
+                 const RequestLimits& limits, EpisodeStateKeys state_keys);
 
   absl::Status DecodeOptions(const v1::ActRequest& request,
                              DecodedRequest* out) const;

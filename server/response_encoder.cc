@@ -81,7 +81,8 @@ void EncodeActResponse(const ActResult& result, const DecodedRequest& request,
     EncodeGcFull(result, request.input, out->mutable_gc());
   }
   out->set_model_fingerprint(fingerprint);
-  out->mutable_next_state()->set_blob(codec.Encode(result.next_history));
+  out->mutable_next_state()->set_blob(
+      codec.Encode(result.next_history, request.episode_id));
   out->set_seed(request.seed);
 }
 

@@ -50,6 +50,9 @@ std::optional<RejectReason> ReasonFor(int grpc_code) {
       return RejectReason::kDraining;
     case 1:  // CANCELLED
       return RejectReason::kCancelled;
+    case 16:  // UNAUTHENTICATED
+    case 7:   // PERMISSION_DENIED
+      return RejectReason::kUnauthorized;
     default:
       return std::nullopt;
   }
@@ -92,7 +95,8 @@ const char* GrpcCodeName(int code) {
 
 const char* RejectReasonName(RejectReason reason) {
   static constexpr const char* kNames[kNumRejectReasons] = {
-      "overload", "deadline", "invalid", "draining", "cancelled"};
+      "overload", "deadline",  "invalid",
+      "draining", "cancelled", "unauthorized"};
   return kNames[static_cast<int>(reason)];
 }
 
@@ -162,6 +166,18 @@ ServerMetrics::ServerMetrics(Registry* r, const Info& info)
           SingleHistogram(r, "gcvla_gc_valid_slots",
                           "Valid GC slots (of 300) per computed request.",
                           ValidSlotBuckets())) {
+  auto& invalid =
+      metrics::BuildCounter()
+          .Name("gcvla_invalid_model_outputs_total")
+          .Help(
+              "Rows the model answered with non-finite or out-of-contract "
+              "values, answered INTERNAL instead; by the part at fault.")
+          .LabelNames({"part"})
+          .Register(*r);
+  for (int i = 0; i < kNumOutputParts; ++i) {
+    invalid_model_outputs_total[i] =
+        &invalid.Add({{"part", OutputPartName(static_cast<OutputPart>(i))}});
+  }
   RegisterRequestSeries(r);
   RegisterInfoSeries(r, info);
 }

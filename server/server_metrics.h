@@ -12,6 +12,7 @@
 #include <vector>
 
 #include "metrics/registry.h"
+#include "server/output_check.h"
 
 namespace gcvla {
 
@@ -21,13 +22,14 @@ inline constexpr int kNumRpcs = 3;
 inline constexpr int kNumGrpcCodes = 17;
 
 enum class RejectReason : int {
-  kOverload = 0,   // RESOURCE_EXHAUSTED
-  kDeadline = 1,   // DEADLINE_EXCEEDED
-  kInvalid = 2,    // INVALID_ARGUMENT, FAILED_PRECONDITION
-  kDraining = 3,   // UNAVAILABLE
-  kCancelled = 4,  // CANCELLED
+  kOverload = 0,      // RESOURCE_EXHAUSTED
+  kDeadline = 1,      // DEADLINE_EXCEEDED
+  kInvalid = 2,       // INVALID_ARGUMENT, FAILED_PRECONDITION
+  kDraining = 3,      // UNAVAILABLE
+  kCancelled = 4,     // CANCELLED
+  kUnauthorized = 5,  // UNAUTHENTICATED, PERMISSION_DENIED
 };
-inline constexpr int kNumRejectReasons = 5;
+inline constexpr int kNumRejectReasons = 6;
 
 const char* RpcName(Rpc rpc);
 // "OK", "INVALID_ARGUMENT", ...; "UNKNOWN" outside 0..16.
@@ -66,6 +68,9 @@ struct ServerMetrics {
   metrics::Counter& gcrf_selections_total;
   metrics::Histogram& gcrf_correction_inf_norm;
   metrics::Histogram& gc_valid_slots;
+  // Rows the model answered out of contract (CheckModelOutput), by the
+  // part at fault; each was answered INTERNAL.
+  std::array<metrics::Counter*, kNumOutputParts> invalid_model_outputs_total;
 
  private:
   void RegisterRequestSeries(metrics::Registry* registry);

@@ -40,6 +40,17 @@ ABSL_FLAG(std::string, sweep, "",
 ABSL_FLAG(std::string, json, "", "write the results as JSON to this file");
 ABSL_FLAG(double, wait_for_server_s, 30, "how long to wait for SERVING");
 ABSL_FLAG(bool, quiet, false, "no progress lines");
+// Security (docs/SECURITY.md); the token is read from a file so that it
+// does not show in `ps` or the shell history.
+ABSL_FLAG(std::string, tls_ca_file, "",
+          "PEM CA bundle that signed the server's certificate; set = TLS");
+ABSL_FLAG(std::string, tls_cert_file, "",
+          "PEM client certificate chain, for a server that requires mTLS "
+          "(with --tls_key_file and --tls_ca_file)");
+ABSL_FLAG(std::string, tls_key_file, "", "PEM key of --tls_cert_file");
+ABSL_FLAG(std::string, auth_token_file, "",
+          "file holding only the bearer token, sent as `authorization: "
+          "Bearer <token>`; without --tls_ca_file only to a loopback address");
 
 namespace gcvla::loadgen {
 namespace {
@@ -63,6 +74,10 @@ absl::StatusOr<LoadGenerator::Options> GeneratorOptions() {
   LoadGenerator::Options options;
   options.client.address = absl::GetFlag(FLAGS_target);
   options.client.timeout_ms = absl::GetFlag(FLAGS_timeout_ms);
+  options.client.tls_ca_file = absl::GetFlag(FLAGS_tls_ca_file);
+  options.client.tls_cert_file = absl::GetFlag(FLAGS_tls_cert_file);
+  options.client.tls_key_file = absl::GetFlag(FLAGS_tls_key_file);
+  options.client.auth_token_file = absl::GetFlag(FLAGS_auth_token_file);
   options.wait_for_server_s = absl::GetFlag(FLAGS_wait_for_server_s);
   options.frames.image_size = absl::GetFlag(FLAGS_image_size);
   options.frames.jpeg_quality = absl::GetFlag(FLAGS_jpeg_quality);

@@ -26,7 +26,8 @@ namespace gcvla::loadgen {
 class LoadGenerator {
  public:
   struct Options {
-    client::PolicyClient::Options client;  // address, per-call timeout_ms
+    // address, per-call timeout_ms, TLS files and bearer token
+    client::PolicyClient::Options client;
     // How long Create() waits for the server to report SERVING; >= 0.
     double wait_for_server_s = 30;
     // Frame pool; its state_dim is replaced by the server's

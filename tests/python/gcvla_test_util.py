@@ -19,15 +19,18 @@ def observation(seed, size=32, views=VIEWS, state_scale=2.0):
     return {v: images[v] for v in views}, state
 
 
-def decode_episode_state(blob):
-    """-> (fingerprint, step, h_flow np.float32); checks magic and sha256."""
+def decode_episode_state(blob, episode_id=None):
+    """-> (fingerprint, step, h_flow np.float32); checks magic, version 2
+    and, given the episode id of an unsigned state, its sha256 tag."""
     assert blob[:4] == b"GCES", blob[:4]
-    assert hashlib.sha256(blob[:-32]).digest() == blob[-32:]
-    (version, n) = struct.unpack_from("<HH", blob, 4)
-    assert version == 1
-    fingerprint = blob[8:8 + n].decode()
-    step, count = struct.unpack_from("<qI", blob, 8 + n)
-    h_flow = np.frombuffer(blob, "<f4", count, 8 + n + 12)
+    (version, auth, _key_id, n) = struct.unpack_from("<HHIH", blob, 4)
+    assert version == 2
+    if episode_id is not None and auth == 0:
+        bound = struct.pack("<I", len(episode_id)) + episode_id.encode()
+        assert hashlib.sha256(bound + blob[:-32]).digest() == blob[-32:]
+    fingerprint = blob[14:14 + n].decode()
+    step, count = struct.unpack_from("<qI", blob, 14 + n)
+    h_flow = np.frombuffer(blob, "<f4", count, 14 + n + 12)
     return fingerprint, step, h_flow
 
 

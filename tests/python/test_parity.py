@@ -60,7 +60,8 @@ def run_parity_episode(client, policy, fingerprint, steps=5):
                                            {"gcrf_mode": "forced_on"},
                                            h_flow, result.seed))
         compare(result, ref, fingerprint, record_diff, f"episode step {step}")
-        _, blob_step, _ = decode_episode_state(result.next_state)
+        _, blob_step, _ = decode_episode_state(result.next_state,
+                                               "parity-episode-0")
         assert blob_step == step + 1
         applied_any |= bool(ref["correction_inf_norm"] > 0)
         h_flow = ref["next_h_flow"]

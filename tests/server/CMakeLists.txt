@@ -3,8 +3,11 @@
 # Torch-free request path (gcvla_server_core); they read the shipped tiny
 # config from the source tree.
 foreach(test_name
+    auth_tokens_test
     episode_state_codec_test
+    episode_state_keys_test
     image_preprocessor_test
+    log_text_test
     request_decoder_test
     response_encoder_test
     model_info_test
@@ -25,7 +28,8 @@ target_link_libraries(log_rate_limiter_test PRIVATE
 gtest_discover_tests(log_rate_limiter_test)
 
 # The service on a FakePolicyModel: these link no libtorch.
-foreach(test_name policy_server_test observability_test)
+foreach(test_name policy_server_test observability_test model_runner_test
+    admission_test)
   add_executable(${test_name} ${test_name}.cc)
   target_link_libraries(${test_name} PRIVATE
     gcvla_serving gcvla_fake_model GTest::gtest_main GTest::gmock)
@@ -34,6 +38,16 @@ foreach(test_name policy_server_test observability_test)
   gtest_discover_tests(${test_name} PROPERTIES TIMEOUT 120)
 endforeach()
 
+# TLS, mTLS and bearer tokens through the wire, with the C++ client and
+# certificates that openssl makes at test time.
+add_executable(secure_server_test secure_server_test.cc)
+target_link_libraries(secure_server_test PRIVATE
+  gcvla_serving gcvla_fake_model gcvla_client_lib GTest::gtest_main
+  GTest::gmock)
+target_compile_definitions(secure_server_test PRIVATE
+  GCVLA_SOURCE_DIR="${CMAKE_SOURCE_DIR}")
+gtest_discover_tests(secure_server_test PROPERTIES TIMEOUT 120)
+
 add_executable(server_process_test server_process_test.cc)
 target_link_libraries(server_process_test PRIVATE
   gcvla_proto gRPC::grpc++ GTest::gtest_main)
@@ -41,6 +55,26 @@ target_compile_definitions(server_process_test PRIVATE
   GCVLA_SERVER_BINARY="$<TARGET_FILE:gcvla_server>")
 add_dependencies(server_process_test gcvla_server)
 gtest_discover_tests(server_process_test PROPERTIES TIMEOUT 120)
+
+# Edited episode states, a 1 MiB episode id, a 200 MB POST to the metrics
+# port (issue 12 items 2, 6, 7), against the real binary.
+add_executable(untrusted_client_process_test untrusted_client_process_test.cc)
+target_link_libraries(untrusted_client_process_test PRIVATE
+  gcvla_proto gRPC::grpc++ OpenSSL::Crypto GTest::gtest_main GTest::gmock)
+target_compile_definitions(untrusted_client_process_test PRIVATE
+  GCVLA_SERVER_BINARY="$<TARGET_FILE:gcvla_server>")
+add_dependencies(untrusted_client_process_test gcvla_server)
+gtest_discover_tests(untrusted_client_process_test PROPERTIES TIMEOUT 120)
+
+# The hostile-input findings of issue 12, against the real binary.
+add_executable(hostile_input_test hostile_input_test.cc)
+target_link_libraries(hostile_input_test PRIVATE
+  gcvla_proto gRPC::grpc++ ${OpenCV_LIBS} GTest::gtest_main GTest::gmock)
+target_include_directories(hostile_input_test PRIVATE ${OpenCV_INCLUDE_DIRS})
+target_compile_definitions(hostile_input_test PRIVATE
+  GCVLA_SERVER_BINARY="$<TARGET_FILE:gcvla_server>")
+add_dependencies(hostile_input_test gcvla_server)
+gtest_discover_tests(hostile_input_test PROPERTIES TIMEOUT 120)
 
 
 # /metrics against the real Prometheus tools (Debian's `prometheus` package,

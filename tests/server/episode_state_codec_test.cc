@@ -1,5 +1,9 @@
-// Tests for EpisodeStateCodec (the EpisodeState blob) and DefaultSeed.
+// Tests for EpisodeStateCodec (the EpisodeState blob, unsigned and signed)
+// and DefaultSeed.
 #include "server/episode_state_codec.h"
+
+#include <openssl/evp.h>
+#include <openssl/hmac.h>
 
 #include <cmath>
 #include <cstring>
@@ -20,19 +24,24 @@ using ::testing::HasSubstr;
 
 const std::string kFingerprint = "sha256:" + std::string(64, 'a');
 const std::string kOtherFingerprint = "sha256:" + std::string(64, 'b');
+const std::string kEpisode = "episode-7";
 constexpr int kPartDim = 32;
+constexpr int64_t kInt64Max = std::numeric_limits<int64_t>::max();
 
 void PutLe(uint64_t value, int bytes, std::string* out) {
   for (int i = 0; i < bytes; ++i)
     out->push_back(char((value >> (8 * i)) & 0xff));
 }
 
-// Writes a blob field by field, independently of the codec, and signs it, so
-// a test can build any header the codec must refuse behind a valid checksum.
-std::string SignedBlob(uint16_t version, const std::string& fingerprint,
-                       int64_t step, const std::vector<float>& h_flow) {
+// A blob without its tag, written field by field independently of the
+// codec, so a test can build any content the codec must refuse.
+std::string Body(uint16_t version, uint16_t auth, uint32_t key_id,
+                 const std::string& fingerprint, int64_t step,
+                 const std::vector<float>& h_flow) {
   std::string blob = "GCES";
   PutLe(version, 2, &blob);
+  PutLe(auth, 2, &blob);
+  PutLe(key_id, 4, &blob);
   PutLe(fingerprint.size(), 2, &blob);
   blob += fingerprint;
   PutLe(uint64_t(step), 8, &blob);
@@ -42,7 +51,32 @@ std::string SignedBlob(uint16_t version, const std::string& fingerprint,
     std::memcpy(&bits, &v, 4);
     PutLe(bits, 4, &blob);
   }
-  return blob + absl::HexStringToBytes(Sha256Hex(blob));
+  return blob;
+}
+
+// What the tag covers: the episode id, length-prefixed, then the body.
+std::string Bound(const std::string& episode_id, const std::string& body) {
+  std::string bound;
+  PutLe(episode_id.size(), 4, &bound);
+  return bound + episode_id + body;
+}
+
+// An unsigned (auth 0) blob with its sha256 tag, as any client can make.
+std::string ChecksummedBlob(int64_t step, const std::vector<float>& h_flow,
+                            const std::string& episode_id = kEpisode,
+                            const std::string& fingerprint = kFingerprint,
+                            uint16_t version = 2) {
+  const std::string body = Body(version, 0, 0, fingerprint, step, h_flow);
+  return body + absl::HexStringToBytes(Sha256Hex(Bound(episode_id, body)));
+}
+
+std::string Hmac(const std::string& key, const std::string& bytes) {
+  unsigned char mac[EVP_MAX_MD_SIZE];
+  unsigned int mac_bytes = 0;
+  HMAC(EVP_sha256(), key.data(), int(key.size()),
+       reinterpret_cast<const unsigned char*>(bytes.data()), bytes.size(), mac,
+       &mac_bytes);
+  return std::string(reinterpret_cast<char*>(mac), mac_bytes);
 }
 
 std::vector<float> Ramp(int n) {
@@ -51,30 +85,46 @@ std::vector<float> Ramp(int n) {
   return values;
 }
 
+EpisodeStateKeys Keys(const std::string& text) {
+  absl::StatusOr<EpisodeStateKeys> keys = EpisodeStateKeys::Parse(text, "k");
+  EXPECT_TRUE(keys.ok()) << keys.status();
+  return keys.ok() ? *keys : EpisodeStateKeys();
+}
+
+const std::string kOldKeyHex = std::string(64, '1');
+const std::string kNewKeyHex = std::string(64, '2');
+
+void ExpectRefused(const EpisodeStateCodec& codec, const std::string& blob,
+                   const std::string& episode_id, absl::StatusCode code,
+                   const std::string& message) {
+  absl::StatusOr<FlowHistory> decoded = codec.Decode(blob, episode_id);
+  ASSERT_FALSE(decoded.ok());
+  EXPECT_EQ(decoded.status().code(), code) << decoded.status();
+  EXPECT_THAT(decoded.status().message(), HasSubstr(message));
+}
+
 class EpisodeStateCodecTest : public ::testing::Test {
  protected:
   EpisodeStateCodec codec_{kFingerprint, kPartDim};
 
   void ExpectRefused(const std::string& blob, absl::StatusCode code,
                      const std::string& message) {
-    absl::StatusOr<FlowHistory> decoded = codec_.Decode(blob);
-    ASSERT_FALSE(decoded.ok());
-    EXPECT_EQ(decoded.status().code(), code) << decoded.status();
-    EXPECT_THAT(decoded.status().message(), HasSubstr(message));
+    gcvla::ExpectRefused(codec_, blob, kEpisode, code, message);
   }
 };
 
 TEST_F(EpisodeStateCodecTest, RoundTripIsBitExact) {
   FlowHistory history;
-  history.step = 123456789012;
+  history.step = 123456789;
   history.h_flow = Ramp(kPartDim);
   history.h_flow[0] = -0.0f;
   history.h_flow[1] = std::numeric_limits<float>::denorm_min();
-  history.h_flow[2] = std::numeric_limits<float>::max();
+  history.h_flow[2] = EpisodeStateCodec::kMaxAbsHFlow;
   history.h_flow[3] = 0.1f;
-  absl::StatusOr<FlowHistory> decoded = codec_.Decode(codec_.Encode(history));
+  absl::StatusOr<FlowHistory> decoded =
+      codec_.Decode(codec_.Encode(history, kEpisode), kEpisode);
   ASSERT_TRUE(decoded.ok()) << decoded.status();
-  EXPECT_EQ(decoded->step, 123456789012);
+  EXPECT_EQ(decoded->step, 123456789);
   ASSERT_EQ(decoded->h_flow.size(), 32u);
   EXPECT_EQ(std::memcmp(decoded->h_flow.data(), history.h_flow.data(),
                         32 * sizeof(float)),
@@ -84,112 +134,333 @@ TEST_F(EpisodeStateCodecTest, RoundTripIsBitExact) {
 
 TEST_F(EpisodeStateCodecTest, EncodeWritesTheDocumentedLayout) {
   FlowHistory history{3, Ramp(kPartDim)};
-  const std::string blob = codec_.Encode(history);
-  // 4 magic + 2 version + 2 length + 71 fingerprint + 8 step + 4 count +
-  // 128 floats + 32 checksum.
-  ASSERT_EQ(blob.size(), 251u);
-  EXPECT_EQ(blob, SignedBlob(1, kFingerprint, 3, Ramp(kPartDim)));
-  EXPECT_EQ(blob.substr(0, 8), std::string("GCES\x01\x00\x47\x00", 8));
+  const std::string blob = codec_.Encode(history, kEpisode);
+  // 4 magic + 2 version + 2 auth + 4 key id + 2 length + 71 fingerprint +
+  // 8 step + 4 count + 128 floats + 32 tag.
+  ASSERT_EQ(blob.size(), 257u);
+  EXPECT_EQ(blob, ChecksummedBlob(3, Ramp(kPartDim)));
+  EXPECT_EQ(blob.substr(0, 14),
+            std::string("GCES\x02\x00\x00\x00\x00\x00\x00\x00\x47\x00", 14));
 }
 
 TEST_F(EpisodeStateCodecTest, EmptyBlobIsEpisodeStart) {
-  absl::StatusOr<FlowHistory> decoded = codec_.Decode("");
+  absl::StatusOr<FlowHistory> decoded = codec_.Decode("", kEpisode);
   ASSERT_TRUE(decoded.ok()) << decoded.status();
   EXPECT_EQ(decoded->step, 0);
   EXPECT_TRUE(decoded->h_flow.empty());
 }
 
 TEST_F(EpisodeStateCodecTest, StepZeroWithoutHistoryRoundTrips) {
-  absl::StatusOr<FlowHistory> decoded = codec_.Decode(codec_.Encode({}));
+  absl::StatusOr<FlowHistory> decoded =
+      codec_.Decode(codec_.Encode({}, kEpisode), kEpisode);
   ASSERT_TRUE(decoded.ok()) << decoded.status();
   EXPECT_EQ(decoded->step, 0);
   EXPECT_TRUE(decoded->h_flow.empty());
 }
 
 TEST_F(EpisodeStateCodecTest, RefusesTooShortBlob) {
-  ExpectRefused("GCES\x01", absl::StatusCode::kInvalidArgument,
+  ExpectRefused("GCES\x02", absl::StatusCode::kInvalidArgument,
                 "state.blob: too short: 5 bytes, an episode state has at "
-                "least 52");
+                "least 58");
+  ExpectRefused("garbage", absl::StatusCode::kInvalidArgument,
+                "state.blob: too short: 7 bytes");
 }
 
 TEST_F(EpisodeStateCodecTest, RefusesBadMagic) {
-  std::string blob = codec_.Encode({2, Ramp(kPartDim)});
+  std::string blob = codec_.Encode({2, Ramp(kPartDim)}, kEpisode);
   blob[0] = 'X';
   ExpectRefused(blob, absl::StatusCode::kInvalidArgument,
                 "state.blob: bad magic");
 }
 
 TEST_F(EpisodeStateCodecTest, RefusesUnsupportedVersionNamingIt) {
-  ExpectRefused(SignedBlob(2, kFingerprint, 2, Ramp(kPartDim)),
+  ExpectRefused(ChecksummedBlob(2, Ramp(kPartDim), kEpisode, kFingerprint, 3),
                 absl::StatusCode::kInvalidArgument,
-                "state.blob: unsupported episode state version 2 (this "
-                "server reads version 1)");
+                "state.blob: unsupported episode state version 3 (this "
+                "server reads version 2)");
+}
+
+// The trigger: a version-1 state (sha256 over the blob, no episode
+// binding) edited to step 2^63-1 and h_flow 3e38, checksum recomputed.
+TEST_F(EpisodeStateCodecTest, ForgedVersionOneStateIsNoLongerRead) {
+  std::string v1 = "GCES";
+  PutLe(1, 2, &v1);
+  PutLe(kFingerprint.size(), 2, &v1);
+  v1 += kFingerprint;
+  PutLe(uint64_t(kInt64Max), 8, &v1);
+  PutLe(kPartDim, 4, &v1);
+  const float big = 3e38f;
+  uint32_t bits;
+  std::memcpy(&bits, &big, 4);
+  for (int i = 0; i < kPartDim; ++i) PutLe(bits, 4, &v1);
+  v1 += absl::HexStringToBytes(Sha256Hex(v1));
+  ExpectRefused(v1, absl::StatusCode::kFailedPrecondition,
+                "state.blob: episode state version 1 (unsigned, from an older "
+                "gcvla-serve) is no longer read, this server reads version 2; "
+                "start a new episode");
+}
+
+TEST_F(EpisodeStateCodecTest, RefusesUnknownAuthKind) {
+  std::string body = Body(2, 7, 0, kFingerprint, 2, Ramp(kPartDim));
+  ExpectRefused(body + std::string(32, '\0'),
+                absl::StatusCode::kInvalidArgument,
+                "state.blob: unknown auth kind 7 (0: sha256 checksum, 1: "
+                "HMAC-SHA256)");
 }
 
 TEST_F(EpisodeStateCodecTest, RefusesTruncatedBlob) {
-  std::string blob = codec_.Encode({2, Ramp(kPartDim)});
+  std::string blob = codec_.Encode({2, Ramp(kPartDim)}, kEpisode);
   blob.pop_back();
   ExpectRefused(blob, absl::StatusCode::kInvalidArgument,
-                "state.blob: truncated: 250 bytes, its header describes 251");
+                "state.blob: truncated: 256 bytes, its header describes 257");
 }
 
 TEST_F(EpisodeStateCodecTest, RefusesFingerprintLengthPastTheEnd) {
-  std::string blob = codec_.Encode({2, Ramp(kPartDim)});
-  blob[6] = '\xff';  // fingerprint length 0x00ff + 8 header bytes.
+  std::string blob = codec_.Encode({2, Ramp(kPartDim)}, kEpisode);
+  blob[12] = '\xff';  // fingerprint length 0x00ff + 14 header bytes.
   ExpectRefused(blob, absl::StatusCode::kInvalidArgument,
-                "state.blob: truncated: 251 bytes, the fingerprint length "
-                "alone needs 307");
+                "state.blob: truncated: 257 bytes, the fingerprint length "
+                "alone needs 313");
 }
 
 TEST_F(EpisodeStateCodecTest, RefusesTrailingBytes) {
-  ExpectRefused(codec_.Encode({2, Ramp(kPartDim)}) + "xyz",
+  ExpectRefused(codec_.Encode({2, Ramp(kPartDim)}, kEpisode) + "xyz",
                 absl::StatusCode::kInvalidArgument,
-                "state.blob: 3 trailing bytes after the checksum");
+                "state.blob: 3 trailing bytes after the tag");
 }
 
 TEST_F(EpisodeStateCodecTest, RefusesChecksumMismatch) {
-  std::string blob = codec_.Encode({2, Ramp(kPartDim)});
+  std::string blob = codec_.Encode({2, Ramp(kPartDim)}, kEpisode);
   blob[100] ^= 0x01;  // a bit inside h_flow
   ExpectRefused(blob, absl::StatusCode::kInvalidArgument,
-                "state.blob: checksum mismatch");
+                "state.blob: checksum mismatch: the episode state was edited, "
+                "forged, corrupted or issued for another episode_id");
+}
+
+TEST_F(EpisodeStateCodecTest, StateOfAnotherEpisodeFailsTheChecksum) {
+  const std::string blob = codec_.Encode({2, Ramp(kPartDim)}, kEpisode);
+  gcvla::ExpectRefused(codec_, blob, "episode-8",
+                       absl::StatusCode::kInvalidArgument,
+                       "state.blob: checksum mismatch");
 }
 
 TEST_F(EpisodeStateCodecTest, RefusesNonFiniteHistory) {
   std::vector<float> h_flow = Ramp(kPartDim);
   h_flow[5] = std::numeric_limits<float>::infinity();
-  ExpectRefused(SignedBlob(1, kFingerprint, 2, h_flow),
-                absl::StatusCode::kInvalidArgument,
+  ExpectRefused(ChecksummedBlob(2, h_flow), absl::StatusCode::kInvalidArgument,
                 "state.blob: h_flow[5] is not finite (inf)");
   h_flow[5] = std::nanf("");
-  ExpectRefused(SignedBlob(1, kFingerprint, 2, h_flow),
-                absl::StatusCode::kInvalidArgument,
+  ExpectRefused(ChecksummedBlob(2, h_flow), absl::StatusCode::kInvalidArgument,
                 "state.blob: h_flow[5] is not finite (nan)");
 }
 
-TEST_F(EpisodeStateCodecTest, RefusesNegativeStep) {
-  ExpectRefused(SignedBlob(1, kFingerprint, -1, Ramp(kPartDim)),
+// The trigger on the current format: checksum recomputed.
+TEST_F(EpisodeStateCodecTest, HugeHistoryValueIsRefusedNamingItsIndex) {
+  std::vector<float> h_flow = Ramp(kPartDim);
+  h_flow[7] = 3e38f;
+  ExpectRefused(ChecksummedBlob(2, h_flow), absl::StatusCode::kInvalidArgument,
+                "state.blob: h_flow[7] = 3e+38 is outside [-10000, 10000]");
+  h_flow[7] = -10001.0f;
+  ExpectRefused(ChecksummedBlob(2, h_flow), absl::StatusCode::kInvalidArgument,
+                "state.blob: h_flow[7] = -10001 is outside [-10000, 10000]");
+  h_flow[7] = -10000.0f;
+  EXPECT_TRUE(codec_.Decode(ChecksummedBlob(2, h_flow), kEpisode).ok());
+}
+
+TEST_F(EpisodeStateCodecTest, StepOutsideRangeIsRefusedWhateverTheChecksum) {
+  ExpectRefused(ChecksummedBlob(kInt64Max, Ramp(kPartDim)),
                 absl::StatusCode::kInvalidArgument,
-                "state.blob: step -1 is negative");
+                "state.blob: step 9223372036854775807 is outside [0, "
+                "1000000000)");
+  ExpectRefused(ChecksummedBlob(-1, Ramp(kPartDim)),
+                absl::StatusCode::kInvalidArgument,
+                "state.blob: step -1 is outside [0, 1000000000)");
+  ExpectRefused(ChecksummedBlob(EpisodeStateCodec::kMaxStep, Ramp(kPartDim)),
+                absl::StatusCode::kInvalidArgument,
+                "state.blob: step 1000000000 is outside [0, 1000000000)");
+  absl::StatusOr<FlowHistory> last = codec_.Decode(
+      ChecksummedBlob(EpisodeStateCodec::kMaxStep - 1, Ramp(kPartDim)),
+      kEpisode);
+  ASSERT_TRUE(last.ok()) << last.status();
+  EXPECT_EQ(last->step, 999999999);
 }
 
 TEST_F(EpisodeStateCodecTest, RefusesWrongHistoryLength) {
-  ExpectRefused(SignedBlob(1, kFingerprint, 2, Ramp(31)),
+  ExpectRefused(ChecksummedBlob(2, Ramp(31)),
                 absl::StatusCode::kInvalidArgument,
                 "state.blob: h_flow has 31 floats at step 2, expected 32");
 }
 
 TEST_F(EpisodeStateCodecTest, RefusesEmptyHistoryAfterEpisodeStart) {
-  ExpectRefused(SignedBlob(1, kFingerprint, 4, {}),
-                absl::StatusCode::kInvalidArgument,
+  ExpectRefused(ChecksummedBlob(4, {}), absl::StatusCode::kInvalidArgument,
                 "state.blob: h_flow has 0 floats at step 4, expected 32");
 }
 
 TEST_F(EpisodeStateCodecTest, ForeignFingerprintIsFailedPrecondition) {
   EpisodeStateCodec other(kOtherFingerprint, kPartDim);
-  ExpectRefused(
-      other.Encode({2, Ramp(kPartDim)}), absl::StatusCode::kFailedPrecondition,
-      "state.blob: episode state is from model " + kOtherFingerprint +
-          ", this server runs " + kFingerprint + "; start a new episode");
+  ExpectRefused(other.Encode({2, Ramp(kPartDim)}, kEpisode),
+                absl::StatusCode::kFailedPrecondition,
+                "state.blob: episode state is from model " + kOtherFingerprint +
+                    ", this server runs " + kFingerprint +
+                    "; start a new episode");
+}
+
+TEST_F(EpisodeStateCodecTest, ForeignFingerprintIsCutAndEscapedInTheMessage) {
+  const std::string hostile = std::string(1000, 'f') + "\n";
+  absl::StatusOr<FlowHistory> decoded = codec_.Decode(
+      ChecksummedBlob(2, Ramp(kPartDim), kEpisode, hostile), kEpisode);
+  ASSERT_EQ(decoded.status().code(), absl::StatusCode::kFailedPrecondition);
+  EXPECT_THAT(decoded.status().message(),
+              HasSubstr(std::string(128, 'f') + "...[+873 bytes]"));
+  EXPECT_LT(decoded.status().message().size(), 400u);
+}
+
+TEST_F(EpisodeStateCodecTest, SignedStateIsRefusedWithoutKeys) {
+  EpisodeStateCodec signing(kFingerprint, kPartDim, Keys(kOldKeyHex));
+  ExpectRefused(signing.Encode({2, Ramp(kPartDim)}, kEpisode),
+                absl::StatusCode::kFailedPrecondition,
+                "state.blob: episode state is signed (key id ");
+  ExpectRefused(signing.Encode({2, Ramp(kPartDim)}, kEpisode),
+                absl::StatusCode::kFailedPrecondition,
+                ") and this server has no --state_key_file to verify it; "
+                "start a new episode");
+}
+
+TEST_F(EpisodeStateCodecTest, DescriptionSaysIntegrityCheckedOnly) {
+  EXPECT_THAT(codec_.Description(),
+              HasSubstr("episode states are integrity-checked only (sha256), "
+                        "not authenticated"));
+  EXPECT_THAT(codec_.Description(), HasSubstr("--state_key_file"));
+  EXPECT_FALSE(codec_.authenticated());
+}
+
+// ---- Signed states (--state_key_file) -------------------------------------
+
+class SignedEpisodeStateTest : public ::testing::Test {
+ protected:
+  EpisodeStateKeys old_keys_ = Keys(kOldKeyHex);
+  EpisodeStateKeys rotated_keys_ = Keys(kNewKeyHex + "\n" + kOldKeyHex);
+  EpisodeStateCodec old_{kFingerprint, kPartDim, old_keys_};
+  EpisodeStateCodec rotated_{kFingerprint, kPartDim, rotated_keys_};
+
+  // A blob signed with the old key, whatever it holds: what a holder of
+  // the key (or a server with a bug) could write.
+  std::string SignedWithOldKey(int64_t step, const std::vector<float>& h_flow,
+                               const std::string& fingerprint = kFingerprint) {
+    const std::string body =
+        Body(2, 1, old_keys_.signing_key().id, fingerprint, step, h_flow);
+    return body + Hmac(old_keys_.signing_key().secret, Bound(kEpisode, body));
+  }
+};
+
+TEST_F(SignedEpisodeStateTest, RoundTripIsBitExactAndTagIsHmacSha256) {
+  const FlowHistory history{41, Ramp(kPartDim)};
+  const std::string blob = old_.Encode(history, kEpisode);
+  EXPECT_EQ(blob, SignedWithOldKey(41, Ramp(kPartDim)));
+  EXPECT_EQ(blob.substr(4, 4), std::string("\x02\x00\x01\x00", 4));
+  absl::StatusOr<FlowHistory> decoded = old_.Decode(blob, kEpisode);
+  ASSERT_TRUE(decoded.ok()) << decoded.status();
+  EXPECT_EQ(decoded->step, 41);
+  EXPECT_EQ(decoded->h_flow, history.h_flow);
+}
+
+TEST_F(SignedEpisodeStateTest, KeyIdIsTheSha256PrefixOfTheKey) {
+  // sha256 of 32 bytes of 0x11 begins 02d449a3 (Python hashlib).
+  EXPECT_EQ(KeyIdHex(old_keys_.signing_key().id), "02d449a3");
+  EXPECT_EQ(std::string(old_.Encode({}, kEpisode).substr(8, 4)),
+            std::string("\x02\xd4\x49\xa3", 4));
+}
+
+TEST_F(SignedEpisodeStateTest, OldKeysStateVerifiesAfterRotation) {
+  const std::string from_old = old_.Encode({5, Ramp(kPartDim)}, kEpisode);
+  absl::StatusOr<FlowHistory> decoded = rotated_.Decode(from_old, kEpisode);
+  ASSERT_TRUE(decoded.ok()) << decoded.status();
+  EXPECT_EQ(decoded->step, 5);
+  // The rotated server signs with the new key, which the old one lacks.
+  const std::string from_rotated =
+      rotated_.Encode({6, Ramp(kPartDim)}, kEpisode);
+  EXPECT_NE(from_rotated.substr(8, 4), from_old.substr(8, 4));
+  ExpectRefused(old_, from_rotated, kEpisode,
+                absl::StatusCode::kFailedPrecondition,
+                "state.blob: episode state is signed with key id " +
+                    KeyIdHex(rotated_keys_.signing_key().id) +
+                    ", which this server does not hold; start a new episode");
+}
+
+TEST_F(SignedEpisodeStateTest, EditedByteIsRefused) {
+  std::string blob = old_.Encode({2, Ramp(kPartDim)}, kEpisode);
+  blob[110] ^= 0x01;  // a bit inside h_flow
+  ExpectRefused(old_, blob, kEpisode, absl::StatusCode::kInvalidArgument,
+                "state.blob: signature does not verify: the episode state was "
+                "edited, forged, corrupted or issued for another episode_id; "
+                "send next_state back unchanged, with the episode_id it was "
+                "issued for");
+}
+
+// An attacker edits step and h_flow and recomputes the sha256 tag.
+TEST_F(SignedEpisodeStateTest, ForgedStateWithRecomputedChecksumIsRefused) {
+  std::vector<float> h_flow = Ramp(kPartDim);
+  h_flow[0] = 3e38f;
+  const std::string body =
+      Body(2, 1, old_keys_.signing_key().id, kFingerprint, kInt64Max, h_flow);
+  const std::string forged =
+      body + absl::HexStringToBytes(Sha256Hex(Bound(kEpisode, body)));
+  ExpectRefused(old_, forged, kEpisode, absl::StatusCode::kInvalidArgument,
+                "state.blob: signature does not verify");
+  // Or made into an unsigned state: this server takes only signed ones.
+  ExpectRefused(old_, ChecksummedBlob(kInt64Max, h_flow), kEpisode,
+                absl::StatusCode::kFailedPrecondition,
+                "state.blob: episode state is not signed and this server "
+                "accepts only signed states (--state_key_file); start a new "
+                "episode");
+}
+
+TEST_F(SignedEpisodeStateTest, ReplayIntoAnotherEpisodeIsRefused) {
+  const std::string blob = old_.Encode({2, Ramp(kPartDim)}, kEpisode);
+  ExpectRefused(old_, blob, "episode-8", absl::StatusCode::kInvalidArgument,
+                "state.blob: signature does not verify");
+  // A prefix of the id does not verify either (the length is bound).
+  ExpectRefused(old_, blob, "episode-", absl::StatusCode::kInvalidArgument,
+                "state.blob: signature does not verify");
+}
+
+TEST_F(SignedEpisodeStateTest, OtherModelsStateIsFailedPrecondition) {
+  EpisodeStateCodec other_model(kOtherFingerprint, kPartDim, old_keys_);
+  ExpectRefused(old_, other_model.Encode({2, Ramp(kPartDim)}, kEpisode),
+                kEpisode, absl::StatusCode::kFailedPrecondition,
+                "state.blob: episode state is from model " + kOtherFingerprint +
+                    ", this server runs " + kFingerprint +
+                    "; start a new episode");
+}
+
+TEST_F(SignedEpisodeStateTest, UnknownKeyIdIsFailedPrecondition) {
+  std::string blob = old_.Encode({2, Ramp(kPartDim)}, kEpisode);
+  blob.replace(8, 4, "\xde\xad\xbe\xef", 4);
+  ExpectRefused(old_, blob, kEpisode, absl::StatusCode::kFailedPrecondition,
+                "state.blob: episode state is signed with key id deadbeef, "
+                "which this server does not hold; start a new episode");
+}
+
+// Defence in depth: a leaked key still cannot push the step past its bound
+// or feed the model huge history values.
+TEST_F(SignedEpisodeStateTest, SignedStateIsStillRangeChecked) {
+  ExpectRefused(old_, SignedWithOldKey(kInt64Max, Ramp(kPartDim)), kEpisode,
+                absl::StatusCode::kInvalidArgument,
+                "state.blob: step 9223372036854775807 is outside [0, "
+                "1000000000)");
+  std::vector<float> h_flow = Ramp(kPartDim);
+  h_flow[31] = 3e38f;
+  ExpectRefused(old_, SignedWithOldKey(2, h_flow), kEpisode,
+                absl::StatusCode::kInvalidArgument,
+                "state.blob: h_flow[31] = 3e+38 is outside [-10000, 10000]");
+}
+
+TEST_F(SignedEpisodeStateTest, DescriptionNamesSigningAndVerifyingKeyIds) {
+  EXPECT_TRUE(rotated_.authenticated());
+  // sha256 of 32 bytes of 0x22 begins 9f72ea0c.
+  EXPECT_EQ(rotated_.Description(),
+            "episode states are signed with HMAC-SHA256 key id 9f72ea0c; 2 "
+            "keys verify (9f72ea0c, 02d449a3)");
 }
 
 TEST(DefaultSeedTest, MatchesSha256OfEpisodeAndStep) {

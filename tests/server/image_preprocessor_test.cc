@@ -287,5 +287,74 @@ TEST(PrepareImageTest, RefusesUnknownEncoding) {
                     ": unknown image encoding 0; use RGB8, JPEG or PNG");
 }
 
+std::string EncodeJpeg(const std::vector<uint8_t>& rgb, int width, int height,
+                       bool progressive) {
+  cv::Mat as_rgb(height, width, CV_8UC3, const_cast<uint8_t*>(rgb.data()));
+  cv::Mat bgr;
+  cv::cvtColor(as_rgb, bgr, cv::COLOR_RGB2BGR);
+  std::vector<uint8_t> bytes;
+  EXPECT_TRUE(
+      cv::imencode(".jpg", bgr, bytes,
+                   {cv::IMWRITE_JPEG_QUALITY, 90, cv::IMWRITE_JPEG_PROGRESSIVE,
+                    progressive ? 1 : 0}));
+  return std::string(bytes.begin(), bytes.end());
+}
+
+TEST(DecodedPixelsTest, CountsWhatTheDecodeAllocates) {
+  const std::vector<uint8_t> rgb = PatternRgb(256, 256);
+  // Baseline 256x256 for a 32x32 model: decoded at 1/8 scale.
+  EXPECT_EQ(
+      *DecodedPixels(EncodedImage(v1::CAMERA_SLOT_HEAD, v1::IMAGE_ENCODING_JPEG,
+                                  EncodeJpeg(rgb, 256, 256, false)),
+                     kSize, ImageLimits(), kField),
+      32 * 32);
+  // Progressive: every coefficient of the full image is kept.
+  EXPECT_EQ(
+      *DecodedPixels(EncodedImage(v1::CAMERA_SLOT_HEAD, v1::IMAGE_ENCODING_JPEG,
+                                  EncodeJpeg(rgb, 256, 256, true)),
+                     kSize, ImageLimits(), kField),
+      256 * 256);
+  EXPECT_EQ(
+      *DecodedPixels(EncodedImage(v1::CAMERA_SLOT_HEAD, v1::IMAGE_ENCODING_PNG,
+                                  Encode(rgb, 256, 256, ".png")),
+                     kSize, ImageLimits(), kField),
+      256 * 256);
+  EXPECT_EQ(*DecodedPixels(Rgb8Image(v1::CAMERA_SLOT_HEAD, 256, 256, rgb),
+                           kSize, ImageLimits(), kField),
+            0);
+}
+
+TEST(DecodedPixelsTest, RefusesFromTheHeaderAsPrepareImageDoes) {
+  const absl::StatusOr<int64_t> pixels = DecodedPixels(
+      EncodedImage(v1::CAMERA_SLOT_HEAD, v1::IMAGE_ENCODING_PNG, "not a png"),
+      kSize, ImageLimits(), kField);
+  ASSERT_FALSE(pixels.ok());
+  EXPECT_EQ(pixels.status().message(),
+            std::string(kField) +
+                ": PNG data could not be decoded: no PNG header found");
+}
+
+TEST(PrepareImageTest, RefusesJpegWithMoreScansThanTheLimit) {
+  const std::vector<uint8_t> rgb = PatternRgb(64, 64);
+  const v1::CameraImage progressive =
+      EncodedImage(v1::CAMERA_SLOT_HEAD, v1::IMAGE_ENCODING_JPEG,
+                   EncodeJpeg(rgb, 64, 64, true));
+  const v1::CameraImage baseline =
+      EncodedImage(v1::CAMERA_SLOT_HEAD, v1::IMAGE_ENCODING_JPEG,
+                   EncodeJpeg(rgb, 64, 64, false));
+  ImageLimits limits;
+  limits.max_jpeg_scans = 1;
+  EXPECT_TRUE(Prepare(baseline, ResizePolicy::kLetterbox, limits).ok());
+  const absl::StatusOr<std::vector<uint8_t>> refused =
+      Prepare(progressive, ResizePolicy::kLetterbox, limits);
+  ASSERT_FALSE(refused.ok());
+  EXPECT_THAT(refused.status().message(),
+              HasSubstr(std::string(kField) + ": JPEG has "));
+  EXPECT_THAT(refused.status().message(),
+              HasSubstr(" scans, more than the limit of 1"));
+  // The default limit takes an ordinary progressive JPEG.
+  EXPECT_TRUE(Prepare(progressive).ok());
+}
+
 }  // namespace
 }  // namespace gcvla

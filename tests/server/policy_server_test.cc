@@ -10,6 +10,7 @@
 #include <gtest/gtest.h>
 
 #include <functional>
+#include <limits>
 #include <thread>
 
 #include "gcvla/v1/policy.grpc.pb.h"
@@ -139,6 +140,90 @@ TEST(PolicyServerTest, RowTheModelRefusesFailsAloneInOneModelCall) {
   EXPECT_THAT(model->batch_sizes(), ElementsAre(3));
 }
 
+TEST(PolicyServerTest, NonFiniteRowFailsAloneInternalAndIsCounted) {
+  FakePolicyModel* model = nullptr;
+  auto server = StartServer(/*max_batch_size=*/4, 60000000, 256, &model);
+  auto stub = Connect(*server);
+  const float nan = std::numeric_limits<float>::quiet_NaN();
+  model->set_answer_rule([nan](const ActInput& in, ActResult& r) {
+    if (in.options.seed == 2) r.action_chunk[5] = nan;
+    if (in.options.seed == 3) r.q_mu = nan;
+    if (in.options.seed == 4) {
+      r.next_history.h_flow[0] = std::numeric_limits<float>::infinity();
+    }
+  });
+  std::vector<v1::ActRequest> requests;
+  for (int i = 0; i < 4; ++i) {
+    requests.push_back(MakeRequest("nonfinite-" + std::to_string(i), i));
+    requests.back().mutable_options()->set_seed(1 + i);
+  }
+  std::vector<v1::ActResponse> responses;
+  const std::vector<grpc::Status> statuses =
+      CallConcurrently(*stub, requests, &responses, [] {});
+  EXPECT_TRUE(statuses[0].ok()) << statuses[0].error_message();
+  for (int i = 1; i < 4; ++i) {
+    EXPECT_EQ(statuses[i].error_code(), grpc::StatusCode::INTERNAL) << i;
+    EXPECT_EQ(responses[i].actions().values_size(), 0) << i;
+  }
+  EXPECT_EQ(statuses[1].error_message(),
+            "model produced non-finite actions (nan at index 5) for this "
+            "request; it is not answered");
+  EXPECT_THAT(statuses[2].error_message(), HasSubstr("non-finite Q(c, mu)"));
+  EXPECT_THAT(statuses[3].error_message(),
+              HasSubstr("non-finite next h_flow (inf at index 0)"));
+  EXPECT_THAT(model->batch_sizes(), ElementsAre(4));
+  const std::string metrics = server->MetricsText();
+  EXPECT_THAT(
+      metrics,
+      HasSubstr("gcvla_invalid_model_outputs_total{part=\"actions\"} 1"));
+  EXPECT_THAT(metrics,
+              HasSubstr("gcvla_invalid_model_outputs_total{part=\"gcrf\"} 1"));
+  EXPECT_THAT(
+      metrics,
+      HasSubstr("gcvla_invalid_model_outputs_total{part=\"h_flow\"} 1"));
+  EXPECT_THAT(metrics,
+              HasSubstr("gcvla_invalid_model_outputs_total{part=\"gc\"} 0"));
+}
+
+TEST(PolicyServerTest, FullQueueRefusesBeforeDecoding) {
+  FakePolicyModel* model = nullptr;
+  auto server =
+      StartServer(/*max_batch_size=*/1, 0, /*max_queue_size=*/1, &model);
+  auto stub = Connect(*server);
+  model->Hold();
+  // A runs (held inside the model), B waits in the queue: it is full.
+  std::vector<grpc::Status> statuses(2);
+  std::vector<v1::ActResponse> responses(2);
+  std::thread a(
+      [&] { statuses[0] = Call(*stub, MakeRequest("a", 0), &responses[0]); });
+  ASSERT_TRUE(model->AwaitHeldBatches(1, absl::Seconds(10)));
+  std::thread b(
+      [&] { statuses[1] = Call(*stub, MakeRequest("b", 1), &responses[1]); });
+  for (int i = 0; i < 1000 && server->queue_depth() < 1; ++i) {
+    absl::SleepFor(absl::Milliseconds(5));
+  }
+  ASSERT_EQ(server->queue_depth(), 1u);
+  // C's image cannot be decoded: refused for room before that is found out.
+  v1::ActRequest c = MakeRequest("c", 2);
+  c.mutable_observation()->mutable_images(0)->set_encoding(
+      v1::IMAGE_ENCODING_PNG);
+  c.mutable_observation()->mutable_images(0)->set_data("not a png");
+  v1::ActResponse response;
+  const grpc::Status refused = Call(*stub, c, &response);
+  EXPECT_EQ(refused.error_code(), grpc::StatusCode::RESOURCE_EXHAUSTED);
+  EXPECT_EQ(refused.error_message(),
+            "batch queue is full: 1 tasks queued and 0 being decoded "
+            "(max_queue_size = 1)");
+  model->Release();
+  a.join();
+  b.join();
+  EXPECT_TRUE(statuses[0].ok()) << statuses[0].error_message();
+  EXPECT_TRUE(statuses[1].ok()) << statuses[1].error_message();
+  // With room again, the same request is decoded and refused for its image.
+  EXPECT_EQ(Call(*stub, c, &response).error_code(),
+            grpc::StatusCode::INVALID_ARGUMENT);
+}
+
 TEST(PolicyServerTest, ModelFaultFailsItsBatchInternalAndLaterBatchesServe) {
   FakePolicyModel* model = nullptr;
   auto server = StartServer(/*max_batch_size=*/1, 0, 256, &model);
@@ -262,13 +347,14 @@ TEST(PolicyServerTest, ForeignEpisodeStateIsFailedPrecondition) {
   v1::ActResponse first;
   ASSERT_TRUE(Call(*stub, MakeRequest("ep", 0), &first).ok());
   std::string blob = first.next_state().blob();
-  blob[10] ^= 0x01;  // inside the fingerprint: the checksum no longer holds
+  blob[20] ^= 0x01;  // inside the fingerprint: the checksum no longer holds
   v1::ActRequest request = MakeRequest("ep", 1);
   request.mutable_state()->set_blob(blob);
   v1::ActResponse response;
   const grpc::Status status = Call(*stub, request, &response);
   EXPECT_EQ(status.error_code(), grpc::StatusCode::INVALID_ARGUMENT);
-  EXPECT_THAT(status.error_message(), HasSubstr("state.blob"));
+  EXPECT_THAT(status.error_message(),
+              HasSubstr("state.blob: checksum mismatch"));
 }
 
 TEST(PolicyServerTest, ShortDeadlineExpiresInQueueAndNeverRuns) {

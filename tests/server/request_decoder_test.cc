@@ -117,7 +117,7 @@ TEST_F(RequestDecoderTest, ExplicitOptionsAndPriorityAreMapped) {
 TEST_F(RequestDecoderTest, EpisodeStateSetsStepHistoryAndDefaultSeed) {
   FlowHistory previous{3, std::vector<float>(32, 0.125f)};
   v1::ActRequest request = GoodRequest();
-  request.mutable_state()->set_blob(decoder_.codec().Encode(previous));
+  request.mutable_state()->set_blob(decoder_.codec().Encode(previous, "ep-1"));
   absl::StatusOr<DecodedRequest> decoded = decoder_.Decode(request);
   ASSERT_TRUE(decoded.ok()) << decoded.status();
   EXPECT_EQ(decoded->step, 3);
@@ -307,12 +307,38 @@ TEST_F(RequestDecoderTest, RefusesMalformedEpisodeState) {
       "state.blob: too short: 7 bytes");
 }
 
+TEST_F(RequestDecoderTest, RefusesEpisodeStateIssuedForAnotherEpisodeId) {
+  const std::string blob =
+      decoder_.codec().Encode({1, std::vector<float>(32, 0.f)}, "ep-2");
+  ExpectRefused([&](v1::ActRequest* r) { r->mutable_state()->set_blob(blob); },
+                absl::StatusCode::kInvalidArgument,
+                "state.blob: checksum mismatch");
+}
+
+TEST(SignedRequestDecoderTest, SignedStateOfTheRequestsEpisodeIsAccepted) {
+  absl::StatusOr<EpisodeStateKeys> keys =
+      EpisodeStateKeys::Parse(std::string(64, 'c'), "keys");
+  ASSERT_TRUE(keys.ok()) << keys.status();
+  const RequestDecoder decoder = *RequestDecoder::Create(
+      TinyConfig(), kFingerprint, RequestLimits(), *keys);
+  EXPECT_TRUE(decoder.codec().authenticated());
+  v1::ActRequest request = GoodRequest();
+  request.mutable_state()->set_blob(
+      decoder.codec().Encode({2, std::vector<float>(32, 0.5f)}, "ep-1"));
+  absl::StatusOr<DecodedRequest> decoded = decoder.Decode(request);
+  ASSERT_TRUE(decoded.ok()) << decoded.status();
+  EXPECT_EQ(decoded->step, 2);
+  request.set_episode_id("ep-2");
+  EXPECT_THAT(decoder.Decode(request).status().message(),
+              HasSubstr("state.blob: signature does not verify"));
+}
+
 TEST_F(RequestDecoderTest, RefusesForeignEpisodeStateAsFailedPrecondition) {
   const EpisodeStateCodec other(kOtherFingerprint, 32);
   ExpectRefused(
       [&](v1::ActRequest* r) {
         r->mutable_state()->set_blob(
-            other.Encode({1, std::vector<float>(32, 0.f)}));
+            other.Encode({1, std::vector<float>(32, 0.f)}, "ep-1"));
       },
       absl::StatusCode::kFailedPrecondition,
       "state.blob: episode state is from model " + kOtherFingerprint +
@@ -357,6 +383,74 @@ TEST_F(RequestDecoderTest, RefusesUnknownPriority) {
   ExpectInvalid(
       [](v1::ActRequest* r) { r->set_priority(static_cast<v1::Priority>(3)); },
       "priority: unknown enum value 3");
+}
+
+TEST_F(RequestDecoderTest, RefusesStateFarOutsideTheNormalizationNamingIt) {
+  // tiny normalizes with mean 0, std 1: 3e38 is 3e38 deviations away.
+  ExpectInvalid(
+      [](v1::ActRequest* r) { r->mutable_observation()->set_state(2, -3e38f); },
+      "observation.state[2]: is -3e+38, 3e+38 standard deviations from the "
+      "package's state_mean 0; at most 10000 are accepted");
+}
+
+TEST_F(RequestDecoderTest, AcceptsStateAtTheNormalizationBound) {
+  v1::ActRequest request = GoodRequest();
+  request.mutable_observation()->set_state(0, 1e4f);
+  request.mutable_observation()->set_state(1, -1e4f);
+  EXPECT_TRUE(decoder_.Decode(request).ok());
+}
+
+TEST_F(RequestDecoderTest, RefusesImagesOverThePixelBudgetFromTheirHeaders) {
+  // Three 2048x2048 PNGs: each within the per-image 4096 limit, 12.6 Mpx
+  // together against tiny's default budget of 3 x 1920 x 1200.
+  const std::string png =
+      Encode(std::vector<uint8_t>(2048 * 2048 * 3, 0), 2048, 2048, ".png");
+  ExpectInvalid(
+      [&](v1::ActRequest* r) {
+        v1::Observation* obs = r->mutable_observation();
+        obs->clear_images();
+        for (v1::CameraSlot slot :
+             {v1::CAMERA_SLOT_HEAD, v1::CAMERA_SLOT_WRIST_LEFT,
+              v1::CAMERA_SLOT_WRIST_RIGHT}) {
+          *obs->add_images() = EncodedImage(slot, v1::IMAGE_ENCODING_PNG, png);
+        }
+      },
+      "observation.images: decoding them takes 12582912 pixels, more than "
+      "the per-request budget of 6912000");
+}
+
+TEST(RequestDecoderCreateTest, DefaultPixelBudgetFollowsTheImageSize) {
+  EXPECT_EQ(DefaultDecodedPixelBudget(32), 3 * 1920 * 1200);
+  EXPECT_EQ(DefaultDecodedPixelBudget(512), 3 * 4096 * 4096);
+  RequestLimits limits;
+  limits.max_decoded_pixels_per_request = 100;
+  const absl::StatusOr<RequestDecoder> decoder =
+      RequestDecoder::Create(TinyConfig(), kFingerprint, limits);
+  ASSERT_TRUE(decoder.ok());
+  EXPECT_EQ(decoder->limits().max_decoded_pixels_per_request, 100);
+  // GoodRequest's 64x32 PNG decodes to 2048 pixels, over a budget of 100.
+  EXPECT_EQ(decoder->Decode(GoodRequest()).status().code(),
+            absl::StatusCode::kInvalidArgument);
+  EXPECT_EQ(RequestDecoder::Create(TinyConfig(), kFingerprint, RequestLimits())
+                ->limits()
+                .max_decoded_pixels_per_request,
+            3 * 1920 * 1200);
+}
+
+TEST(RequestDecoderCreateTest, RefusesBadStateBoundAndNegativeBudget) {
+  RequestLimits limits;
+  limits.max_abs_normalized_state = 0;
+  EXPECT_EQ(RequestDecoder::Create(TinyConfig(), kFingerprint, limits)
+                .status()
+                .message(),
+            "RequestLimits.max_abs_normalized_state=0 must be positive and "
+            "finite");
+  limits = RequestLimits();
+  limits.max_decoded_pixels_per_request = -1;
+  EXPECT_EQ(RequestDecoder::Create(TinyConfig(), kFingerprint, limits)
+                .status()
+                .code(),
+            absl::StatusCode::kInvalidArgument);
 }
 
 TEST_F(RequestDecoderTest, ChecksStateBeforeDecodingImages) {

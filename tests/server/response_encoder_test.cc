@@ -85,7 +85,7 @@ TEST_F(ResponseEncoderTest, NoneLevelHasActionsStateAndSeedOnly) {
   EXPECT_FALSE(response.has_gcrf());
   EXPECT_FALSE(response.has_timing());
   absl::StatusOr<FlowHistory> next =
-      codec_.Decode(response.next_state().blob());
+      codec_.Decode(response.next_state().blob(), "ep-9");
   ASSERT_TRUE(next.ok()) << next.status();
   EXPECT_EQ(next->step, 5);
   EXPECT_EQ(next->h_flow, std::vector<float>(32, 0.25f));

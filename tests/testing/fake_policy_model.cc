@@ -55,6 +55,7 @@ ActResult FakePolicyModel::Answer(const ActInput& input) const {
 std::vector<absl::StatusOr<ActResult>> FakePolicyModel::Act(
     absl::Span<const ActInput> batch) {
   RowRule rule;
+  AnswerRule edit;
   Fault fault = Fault::kNone;
   {
     absl::MutexLock lock(&mu_);
@@ -70,6 +71,7 @@ std::vector<absl::StatusOr<ActResult>> FakePolicyModel::Act(
       --fault_batches_;
     }
     rule = row_rule_;
+    edit = answer_rule_;
   }
   if (fault == Fault::kThrowRuntimeError) {
     throw std::runtime_error("injected fault");
@@ -80,7 +82,9 @@ std::vector<absl::StatusOr<ActResult>> FakePolicyModel::Act(
   for (const ActInput& input : batch) {
     absl::Status refused = rule ? rule(input) : absl::OkStatus();
     if (refused.ok()) {
-      results.push_back(Answer(input));
+      ActResult answer = Answer(input);
+      if (edit) edit(input, answer);
+      results.push_back(std::move(answer));
     } else {
       results.push_back(std::move(refused));
     }
@@ -91,6 +95,11 @@ std::vector<absl::StatusOr<ActResult>> FakePolicyModel::Act(
 void FakePolicyModel::set_row_rule(RowRule rule) {
   absl::MutexLock lock(&mu_);
   row_rule_ = std::move(rule);
+}
+
+void FakePolicyModel::set_answer_rule(AnswerRule rule) {
+  absl::MutexLock lock(&mu_);
+  answer_rule_ = std::move(rule);
 }
 
 void FakePolicyModel::InjectFault(Fault fault, int batches) {

@@ -28,6 +28,8 @@ class FakePolicyModel final : public PolicyModel {
   enum class Fault { kNone, kThrowRuntimeError, kThrowBadAlloc };
   // A row for which this returns non-OK fails alone with that status.
   using RowRule = std::function<absl::Status(const ActInput&)>;
+  // Edits a row's answer before it is returned (e.g. a NaN action).
+  using AnswerRule = std::function<void(const ActInput&, ActResult&)>;
 
   FakePolicyModel(ModelConfig config, std::string fingerprint);
 
@@ -44,6 +46,7 @@ class FakePolicyModel final : public PolicyModel {
                                      int64_t step, float state0);
 
   void set_row_rule(RowRule rule);
+  void set_answer_rule(AnswerRule rule);
   // The next `batches` Act() calls fail with `fault`.
   void InjectFault(Fault fault, int batches = 1);
 
@@ -66,6 +69,7 @@ class FakePolicyModel final : public PolicyModel {
   const std::string fingerprint_;
   mutable absl::Mutex mu_;
   RowRule row_rule_ ABSL_GUARDED_BY(mu_);
+  AnswerRule answer_rule_ ABSL_GUARDED_BY(mu_);
   Fault fault_ ABSL_GUARDED_BY(mu_) = Fault::kNone;
   int fault_batches_ ABSL_GUARDED_BY(mu_) = 0;
   bool held_ ABSL_GUARDED_BY(mu_) = false;

@@ -15,7 +15,8 @@ from .broker import ActionChunkBroker  # noqa: F401
 from .client import Episode, PolicyClient, RetryPolicy  # noqa: F401
 from .errors import (Cancelled, DeadlineExceeded, FailedPrecondition,  # noqa
                      GcvlaError, Internal, InvalidArgument, NotFound,
-                     ResourceExhausted, Unavailable, Unimplemented)
+                     PermissionDenied, ResourceExhausted, Unauthenticated,
+                     Unavailable, Unimplemented)
 from .images import encode_image  # noqa: F401
 from .layout import ARM_DIMS, ActionLayout  # noqa: F401
 from .types import (VIEW_NAMES, ActResult, GcDiagnostics,  # noqa: F401
@@ -24,8 +25,9 @@ from .types import (VIEW_NAMES, ActResult, GcDiagnostics,  # noqa: F401
 __all__ = [
     "ActionChunkBroker", "Episode", "PolicyClient", "RetryPolicy",
     "Cancelled", "DeadlineExceeded", "FailedPrecondition", "GcvlaError",
-    "Internal", "InvalidArgument", "NotFound", "ResourceExhausted",
-    "Unavailable", "Unimplemented", "encode_image", "ARM_DIMS",
-    "ActionLayout", "VIEW_NAMES", "ActResult", "GcDiagnostics",
+    "Internal", "InvalidArgument", "NotFound", "PermissionDenied",
+    "ResourceExhausted", "Unauthenticated", "Unavailable", "Unimplemented",
+    "encode_image", "ARM_DIMS", "ActionLayout", "VIEW_NAMES", "ActResult",
+    "GcDiagnostics",
     "GcrfDiagnostics", "ModelInfo", "ServerTiming",
 ]

@@ -13,6 +13,18 @@ call's deadline): a retry is safe because the server keeps no episode
 memory and the same request gives the same answer. Other failures raise the
 matching GcvlaError subclass carrying the server's message.
 
+Security (docs/SECURITY.md): tls_ca_file turns on TLS, tls_cert_file and
+tls_key_file add a client certificate for mTLS, auth_token (or
+auth_token_file) sends `authorization: Bearer <token>` on every call:
+
+    client = PolicyClient("robot-policy:50051", tls_ca_file="ca.pem",
+                          tls_cert_file="client.pem", tls_key_file="client.key",
+                          auth_token_file="/run/secrets/gcvla_token")
+
+Without tls_ca_file a token goes only to a loopback address (gRPC local
+credentials, which check the peer); elsewhere the constructor refuses it,
+as anyone on the path could read it.
+
 Thread-safety: a PolicyClient may be shared by many threads (one gRPC
 channel); an Episode belongs to one thread at a time.
 """
@@ -62,6 +74,82 @@ class RetryPolicy:
         return base * (1.0 - self.jitter * random.random())
 
 
+def _read_file(option, path):
+    try:
+        with open(path, "rb") as f:
+            return f.read()
+    except OSError as e:
+        message = f"{option} {path}: cannot read ({e.strerror})"
+        raise ValueError(message) from None
+
+
+def _token(auth_token, auth_token_file):
+    """The bearer token, from the argument or the one word in the file."""
+    if auth_token is not None and auth_token_file is not None:
+        raise ValueError("auth_token and auth_token_file are both set; "
+                         "give one")
+    source = "auth_token"
+    if auth_token_file is not None:
+        source = f"auth_token_file {auth_token_file}"
+        auth_token = _read_file("auth_token_file", auth_token_file).decode(
+            "ascii", "replace").strip()
+        if not auth_token:
+            raise ValueError(f"{source}: is empty")
+    if auth_token is not None and not all(
+            0x21 <= ord(c) <= 0x7e for c in auth_token):
+        raise ValueError(
+            f"{source}: the token has a space or non-printable character; "
+            "the file holds only the token, not the server's "
+            "`<token> <roles>` line")
+    return auth_token or None
+
+
+def _is_loopback(address):
+    """The host of a gRPC target is a loopback address or localhost."""
+    for scheme in ("dns:///", "ipv4:", "ipv6:"):
+        if address.startswith(scheme):
+            address = address[len(scheme):]
+            break
+    host = address.rsplit(":", 1)[0] if ":" in address else address
+    host = host.strip("[]")
+    return host == "localhost" or host.startswith("127.") or host == "::1"
+
+
+def _channel_credentials(address, tls_ca_file, tls_cert_file, tls_key_file,
+                         token):
+    """grpc.ChannelCredentials for the options, or None for plaintext."""
+    if (tls_cert_file is None) != (tls_key_file is None):
+        given, missing = (("tls_cert_file", "tls_key_file")
+                          if tls_key_file is None else
+                          ("tls_key_file", "tls_cert_file"))
+        raise ValueError(f"{given} is set but {missing} is empty: a client "
+                         "certificate needs its key")
+    if tls_cert_file is not None and tls_ca_file is None:
+        raise ValueError("tls_cert_file needs tls_ca_file: a client "
+                         "certificate is only sent over TLS")
+    if tls_ca_file is not None:
+        credentials = grpc.ssl_channel_credentials(
+            root_certificates=_read_file("tls_ca_file", tls_ca_file),
+            private_key=(None if tls_key_file is None else
+                         _read_file("tls_key_file", tls_key_file)),
+            certificate_chain=(None if tls_cert_file is None else
+                               _read_file("tls_cert_file", tls_cert_file)))
+    elif token is not None:
+        if not _is_loopback(address):
+            raise ValueError(
+                "a bearer token without tls_ca_file is sent only to a "
+                f"loopback address, not to {address!r}: over plaintext "
+                "anyone on the path can read it")
+        credentials = grpc.local_channel_credentials(
+            grpc.LocalConnectionType.LOCAL_TCP)
+    else:
+        return None
+    if token is None:
+        return credentials
+    return grpc.composite_channel_credentials(
+        credentials, grpc.access_token_call_credentials(token))
+
+
 def _check_options(options):
     for key in options:
         if key not in OPTION_NAMES:
@@ -84,15 +172,35 @@ class PolicyClient:
     """A connection to one gcvla_server (or a load balancer in front)."""
 
     def __init__(self, address="127.0.0.1:50051", timeout=10.0, retry=None,
-                 max_message_bytes=16 << 20, channel=None):
+                 max_message_bytes=16 << 20, channel=None, tls_ca_file=None,
+                 tls_cert_file=None, tls_key_file=None, auth_token=None,
+                 auth_token_file=None):
         """timeout: default per-call deadline in seconds (retries included);
-        retry: a RetryPolicy (RetryPolicy(max_attempts=1) disables it)."""
+        retry: a RetryPolicy (RetryPolicy(max_attempts=1) disables it).
+        tls_ca_file: PEM CA that signed the server's certificate (TLS);
+        tls_cert_file, tls_key_file: PEM client certificate and key (mTLS);
+        auth_token or auth_token_file (holding only the token): sent as
+        `authorization: Bearer <token>`. The files are read here; a file
+        that cannot be read or a combination that cannot work raises
+        ValueError naming the argument."""
         self.address = address
         self.timeout = timeout
         self.retry = retry or RetryPolicy()
-        self._channel = channel or grpc.insecure_channel(address, options=[
-            ("grpc.max_send_message_length", max_message_bytes),
-            ("grpc.max_receive_message_length", max_message_bytes)])
+        token = _token(auth_token, auth_token_file)
+        security = (tls_ca_file, tls_cert_file, tls_key_file, token)
+        if channel is not None and any(x is not None for x in security):
+            raise ValueError("channel is given: its credentials are its own; "
+                             "leave the tls_* and auth_token arguments unset")
+        options = [("grpc.max_send_message_length", max_message_bytes),
+                   ("grpc.max_receive_message_length", max_message_bytes)]
+        credentials = _channel_credentials(address, *security)
+        if channel is not None:
+            self._channel = channel
+        elif credentials is None:
+            self._channel = grpc.insecure_channel(address, options=options)
+        else:
+            self._channel = grpc.secure_channel(address, credentials,
+                                                options=options)
         self._stub = pb_grpc.PolicyServiceStub(self._channel)
         self._info = None
         self._info_lock = threading.Lock()

@@ -65,9 +65,21 @@ class Unimplemented(GcvlaError):
     code = grpc.StatusCode.UNIMPLEMENTED
 
 
+class Unauthenticated(GcvlaError):
+    """No bearer token, or one the server does not know."""
+    code = grpc.StatusCode.UNAUTHENTICATED
+
+
+class PermissionDenied(GcvlaError):
+    """The token lacks a role the call needs (client; priority for
+    priority="high")."""
+    code = grpc.StatusCode.PERMISSION_DENIED
+
+
 _BY_CODE = {cls.code: cls for cls in (
     InvalidArgument, FailedPrecondition, ResourceExhausted, Unavailable,
-    DeadlineExceeded, Cancelled, NotFound, Internal, Unimplemented)}
+    DeadlineExceeded, Cancelled, NotFound, Internal, Unimplemented,
+    Unauthenticated, PermissionDenied)}
 
 RETRYABLE = (grpc.StatusCode.UNAVAILABLE, grpc.StatusCode.RESOURCE_EXHAUSTED)
 
