@@ -9,7 +9,6 @@ Run from ctest (test python_client_and_parity), or by hand:
 """
 
 import atexit
-import ctypes
 import os
 import re
 import signal
@@ -59,11 +58,12 @@ def _stop(proc):
     _LIVE.discard(proc)
 
 
-def _die_with_parent():
-    """In the child: SIGKILL when pytest dies, even by SIGKILL (a ctest
-    timeout), so no server outlives the run."""
-    libc = ctypes.CDLL(None, use_errno=True)
-    libc.prctl(1, signal.SIGKILL)  # PR_SET_PDEATHSIG
+# The child gets SIGKILL when pytest dies, even by SIGKILL (a ctest
+# timeout), so no server outlives the run. util-linux's setpriv sets
+# PR_SET_PDEATHSIG and execs the server: a Python preexec_fn would run
+# Python code between fork and exec, which aborts or deadlocks once gRPC's
+# threads are running in this process.
+_DIE_WITH_PARENT = ["setpriv", "--pdeathsig", "KILL"]
 
 
 _FLAGS_CACHE = {}
@@ -90,11 +90,11 @@ class ServerProcess:
             prefix="gcvla_server_", suffix=".log", dir=log_dir, delete=False)
         self.log_path = self._log.name
         self.proc = subprocess.Popen(
+            _DIE_WITH_PARENT +
             [binary, "--listen", "127.0.0.1:0", "--grace_period_s", "1"] +
             _side_port_flags(binary) + list(args),
             stdin=subprocess.DEVNULL, stdout=self._log,
-            stderr=subprocess.STDOUT, start_new_session=True,
-            preexec_fn=_die_with_parent)
+            stderr=subprocess.STDOUT, start_new_session=True)
         _LIVE.add(self.proc)
         try:
             self.port = self._wait_ready(ready_timeout_s)

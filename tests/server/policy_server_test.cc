@@ -197,8 +197,17 @@ TEST(PolicyServerTest, FullQueueRefusesBeforeDecoding) {
   std::thread a(
       [&] { statuses[0] = Call(*stub, MakeRequest("a", 0), &responses[0]); });
   ASSERT_TRUE(model->AwaitHeldBatches(1, absl::Seconds(10)));
-  std::thread b(
-      [&] { statuses[1] = Call(*stub, MakeRequest("b", 1), &responses[1]); });
+  // A's decode slot is given back when its Submit() returns, which may be
+  // after A reached the model: until then B is refused for room; retry.
+  std::thread b([&] {
+    for (int i = 0; i < 1000; ++i) {
+      statuses[1] = Call(*stub, MakeRequest("b", 1), &responses[1]);
+      if (statuses[1].error_code() != grpc::StatusCode::RESOURCE_EXHAUSTED) {
+        break;
+      }
+      absl::SleepFor(absl::Milliseconds(5));
+    }
+  });
   for (int i = 0; i < 1000 && server->queue_depth() < 1; ++i) {
     absl::SleepFor(absl::Milliseconds(5));
   }
@@ -211,9 +220,9 @@ TEST(PolicyServerTest, FullQueueRefusesBeforeDecoding) {
   v1::ActResponse response;
   const grpc::Status refused = Call(*stub, c, &response);
   EXPECT_EQ(refused.error_code(), grpc::StatusCode::RESOURCE_EXHAUSTED);
-  EXPECT_EQ(refused.error_message(),
-            "batch queue is full: 1 tasks queued and 0 being decoded "
-            "(max_queue_size = 1)");
+  // (B's own decode slot may still be held as it returns from Submit.)
+  EXPECT_THAT(refused.error_message(),
+              HasSubstr("batch queue is full: 1 tasks queued and "));
   model->Release();
   a.join();
   b.join();
