@@ -377,10 +377,22 @@ TEST(PolicyServerTest, ShortDeadlineExpiresInQueueAndNeverRuns) {
   const std::vector<grpc::Status> statuses =
       CallConcurrently(*stub, {MakeRequest("busy", 0)}, &responses, [&] {
         ASSERT_TRUE(model->AwaitHeldBatches(1, absl::Seconds(30)));
-        v1::ActResponse response;
-        const grpc::Status status =
-            Call(*stub, MakeRequest("late", 1), &response, /*timeout_ms=*/100);
+        grpc::Status status;
+        std::thread late([&] {
+          v1::ActResponse response;
+          status = Call(*stub, MakeRequest("late", 1), &response,
+                        /*timeout_ms=*/100);
+        });
+        // The server's deadline for "late" is its receipt time + 100 ms
+        // (gRPC sends a timeout, not a time), and it was received by the
+        // time it is queued: release the model only once that has passed.
+        for (int i = 0; i < 6000 && server->queue_depth() < 1; ++i) {
+          absl::SleepFor(absl::Milliseconds(1));
+        }
+        const absl::Time queued = absl::Now();
+        late.join();
         EXPECT_EQ(status.error_code(), grpc::StatusCode::DEADLINE_EXCEEDED);
+        absl::SleepFor(queued + absl::Milliseconds(150) - absl::Now());
         model->Release();
       });
   EXPECT_TRUE(statuses[0].ok()) << statuses[0].error_message();
