@@ -14,6 +14,7 @@
 
 #include "gcvla/v1/policy.grpc.pb.h"
 #include "gmock/gmock.h"
+#include "tests/testing/real_server_calls.h"
 #include "tests/testing/server_process.h"
 
 namespace gcvla {
@@ -37,32 +38,12 @@ class HostileInputTest : public ::testing::Test {
     ASSERT_TRUE(server_.started());
     stub_ = v1::PolicyService::NewStub(grpc::CreateChannel(
         server_.address(), grpc::InsecureChannelCredentials()));
-    grpc::Status status;
-    for (int i = 0; i < 300; ++i) {  // up to ~30 s for start-up
-      grpc::ClientContext context;
-      context.set_deadline(std::chrono::system_clock::now() +
-                           std::chrono::milliseconds(100));
-      status = stub_->GetModelInfo(&context, {}, &info_);
-      if (status.ok()) break;
-      std::this_thread::sleep_for(std::chrono::milliseconds(100));
-    }
+    const grpc::Status status = testing_util::AwaitModelInfo(*stub_, &info_);
     ASSERT_TRUE(status.ok()) << status.error_message();
   }
 
   v1::ActRequest GoodRequest() const {
-    v1::ActRequest request;
-    request.set_episode_id("hostile");
-    v1::CameraImage* image = request.mutable_observation()->add_images();
-    image->set_slot(v1::CAMERA_SLOT_HEAD);
-    image->set_encoding(v1::IMAGE_ENCODING_RGB8);
-    image->set_width(info_.image_size());
-    image->set_height(info_.image_size());
-    image->set_data(
-        std::string(info_.image_size() * info_.image_size() * 3, 'x'));
-    for (uint32_t i = 0; i < info_.state_dim(); ++i) {
-      request.mutable_observation()->add_state(0.f);
-    }
-    return request;
+    return testing_util::MinimalActRequest(info_, "hostile");
   }
 
   grpc::Status Act(const v1::ActRequest& request, v1::ActResponse* response) {

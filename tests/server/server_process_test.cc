@@ -10,6 +10,8 @@
 #include <thread>
 
 #include "gcvla/v1/policy.grpc.pb.h"
+#include "tests/testing/real_server_calls.h"
+#include "tests/testing/real_server_calls.h"
 
 namespace gcvla {
 namespace {
@@ -23,28 +25,11 @@ TEST(ServerProcessTest, SigtermAnswersInFlightRequestAndExitsZero) {
   auto stub = v1::PolicyService::NewStub(
       grpc::CreateChannel(address, grpc::InsecureChannelCredentials()));
   v1::ModelInfo info;
-  grpc::Status info_status;
-  for (int i = 0; i < 300; ++i) {  // up to ~30 s for start-up
-    grpc::ClientContext context;
-    context.set_deadline(std::chrono::system_clock::now() +
-                         std::chrono::milliseconds(100));
-    info_status = stub->GetModelInfo(&context, {}, &info);
-    if (info_status.ok()) break;
-    std::this_thread::sleep_for(std::chrono::milliseconds(100));
-  }
+  const grpc::Status info_status = testing_util::AwaitModelInfo(*stub, &info);
   ASSERT_TRUE(info_status.ok()) << info_status.error_message();
 
-  v1::ActRequest request;
-  request.set_episode_id("sigterm");
-  v1::CameraImage* image = request.mutable_observation()->add_images();
-  image->set_slot(v1::CAMERA_SLOT_HEAD);
-  image->set_encoding(v1::IMAGE_ENCODING_RGB8);
-  image->set_width(info.image_size());
-  image->set_height(info.image_size());
-  image->set_data(std::string(info.image_size() * info.image_size() * 3, 'x'));
-  for (uint32_t i = 0; i < info.state_dim(); ++i) {
-    request.mutable_observation()->add_state(0.f);
-  }
+  const v1::ActRequest request =
+      testing_util::MinimalActRequest(info, "sigterm");
   grpc::Status act_status;
   v1::ActResponse response;
   std::thread in_flight([&] {
