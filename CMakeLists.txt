@@ -8,7 +8,13 @@ if(NOT CMAKE_BUILD_TYPE)
   set(CMAKE_BUILD_TYPE Release CACHE STRING "Build type" FORCE)
 endif()
 
-find_package(Torch REQUIRED)
+# GCVLA_WITH_TORCH=OFF builds everything that does not need libtorch (the
+# sanitizer and fuzzing builds of tests/sanitize/run.sh): no gcvla_model,
+# gcvla_server, benchmarks, or tests that run them.
+option(GCVLA_WITH_TORCH "Build the libtorch model and what needs it" ON)
+if(GCVLA_WITH_TORCH)
+  find_package(Torch REQUIRED)
+endif()
 find_package(absl CONFIG REQUIRED)
 find_package(Protobuf REQUIRED)
 find_package(gRPC CONFIG REQUIRED)
@@ -25,6 +31,9 @@ include_directories(${CMAKE_SOURCE_DIR} ${CMAKE_BINARY_DIR})
 add_compile_options(-Wall -Wextra -Wno-unused-parameter)
 
 option(GCVLA_BUILD_TESTS "Build the tests and benchmarks" ON)
+# Sanitizers, clang's thread-safety analysis and libFuzzer targets
+# (cmake/sanitize.cmake; docs/RELIABILITY.md).
+include(cmake/sanitize.cmake)
 
 # In dependency order: proto/ and metrics/ depend on nothing of ours,
 # server/ on everything above it.

@@ -5,12 +5,17 @@ add_library(gcvla_package
   act_types.cc
   synthetic_observation.cc
   package/sha256.cc
+  package/manifest.cc
   package/safetensors.cc
   package/model_package.cc
 )
 target_link_libraries(gcvla_package PUBLIC
   absl::status absl::statusor absl::strings absl::str_format absl::span
   nlohmann_json::nlohmann_json OpenSSL::Crypto)
+
+if(NOT GCVLA_WITH_TORCH)
+  return()
+endif()
 
 # The libtorch GC-VLA + GCRF modules, TorchPolicyModel (the PolicyModel of
 # models/policy_model.h) and the embedded default model.

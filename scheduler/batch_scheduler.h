@@ -8,6 +8,7 @@
 #include <deque>
 #include <memory>
 #include <optional>
+#include <set>
 #include <thread>
 #include <type_traits>
 #include <utility>
@@ -37,7 +38,10 @@ namespace gcvla {
 // tasks wait, bounded by their deadlines) and drops (Reject()s) tasks that are
 // cancelled or whose deadline has passed, so the runner never sees them.
 // Deadlines are thus checked twice: in Schedule(), and when the batch closes,
-// just before it is handed to the runner.
+// just before it is handed to the runner. A Schedule() that finds the queue
+// full first drops (Reject()s) the queued tasks that are cancelled or
+// expired, so that while every worker is busy (or stuck in RunBatch) dead
+// tasks do not hold the queue against live ones.
 //
 // Invariants: every task is in exactly one place: with the caller (Schedule()
 // failed), queued, handed to the runner, or Reject()ed and destroyed. Once
@@ -46,7 +50,8 @@ namespace gcvla {
 //
 // Threads: Schedule(), Stop() and the observers may be called from any thread,
 // except that Stop() (and so the destructor) must not run inside RunBatch() or
-// Reject(), which it waits for.
+// Reject(), which it waits for. Reject() runs on a worker, or on the thread of
+// the Schedule() call that dropped the task; never with a lock held.
 template <typename TaskType>
 class BatchScheduler {
  public:
@@ -102,8 +107,16 @@ class BatchScheduler {
   //   INVALID_ARGUMENT: `task` is null or its priority is out of range.
   //   UNAVAILABLE: Stop() has begun.
   //   DEADLINE_EXCEEDED: the task's deadline is not after the clock's Now().
-  //   RESOURCE_EXHAUSTED: max_queue_size tasks are already queued.
+  //   RESOURCE_EXHAUSTED: max_queue_size tasks are still queued after the
+  //     cancelled and expired ones were dropped.
   absl::Status Schedule(std::unique_ptr<TaskType>* task);
+
+  // Takes the queued tasks that are cancelled or whose deadline has passed
+  // out of the queue and Reject()s them (on this thread); returns how many.
+  // Schedule() does this itself when it finds the queue full; a caller that
+  // keeps its own count of the queue's room (admission before decoding)
+  // calls it before refusing.
+  int DropDeadTasks();
 
   // Refuses new tasks, closes batches from everything queued without waiting
   // for max_queue_delay_us and runs them (tasks whose deadline passes are
@@ -116,6 +129,10 @@ class BatchScheduler {
   int max_queue_size() const { return options_.max_queue_size; }
   // Batches closed for the runner whose RunBatch() has not returned.
   int in_flight_batches() const;
+  // When the longest-running of those batches was handed to the runner (the
+  // clock's time); absl::InfiniteFuture() when none is in flight. A worker
+  // stuck in RunBatch() shows here as a time that stops moving.
+  absl::Time oldest_in_flight_batch_start() const;
   Stats stats() const;
 
  private:
@@ -124,14 +141,21 @@ class BatchScheduler {
 
   enum class State { kRunning, kDraining, kStopped };
 
+  using Rejects =
+      std::vector<std::pair<std::unique_ptr<TaskType>, absl::Status>>;
   // What one worker took off the queues in one go.
   struct ClosedBatch {
     std::vector<std::unique_ptr<TaskType>> to_run;
-    std::vector<std::pair<std::unique_ptr<TaskType>, absl::Status>> to_reject;
+    Rejects to_reject;
+    absl::Time closed_at;  // when to_run was handed over
   };
 
   BatchScheduler(const Options& options, BatchRunner<TaskType>* runner);
 
+  // Schedule() past its argument checks: takes mu_; the tasks it drops to
+  // make room go to `dropped`, for the caller to Reject() unlocked.
+  absl::Status Enqueue(std::unique_ptr<TaskType>* task, int level,
+                       Rejects* dropped) ABSL_LOCKS_EXCLUDED(mu_);
   static absl::Status Validate(const Options& options,
                                const BatchRunner<TaskType>* runner);
   void StartWorkers();
@@ -143,6 +167,9 @@ class BatchScheduler {
   // OK if `task` may run at `now`; otherwise the status to Reject() it with,
   // counted in stats_.
   absl::Status CheckRunnableLocked(const TaskType& task, absl::Time now)
+      ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_);
+  // Takes the cancelled and expired tasks out of the queues, for Reject().
+  Rejects DropDeadTasksLocked(absl::Time now)
       ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_);
   // Rejects what was dropped, then runs the rest; no lock held.
   void Process(ClosedBatch batch);
@@ -168,7 +195,8 @@ class BatchScheduler {
   // Bumped whenever tasks leave the queues, so a worker timing the oldest
   // task notices when another worker took it.
   int64_t batches_closed_ ABSL_GUARDED_BY(mu_) = 0;
-  int in_flight_batches_ ABSL_GUARDED_BY(mu_) = 0;
+  // closed_at of each batch in the runner's hands.
+  std::multiset<absl::Time> in_flight_since_ ABSL_GUARDED_BY(mu_);
   Stats stats_ ABSL_GUARDED_BY(mu_);
 };
 
@@ -247,6 +275,15 @@ absl::Status BatchScheduler<TaskType>::Schedule(
     return absl::InvalidArgumentError(absl::StrFormat(
         "task priority must be 0 (high) or 1 (normal); got %d", level));
   }
+  Rejects dropped;
+  absl::Status status = Enqueue(task, level, &dropped);
+  for (auto& [dead, why] : dropped) dead->Reject(std::move(why));
+  return status;
+}
+
+template <typename TaskType>
+absl::Status BatchScheduler<TaskType>::Enqueue(std::unique_ptr<TaskType>* task,
+                                               int level, Rejects* dropped) {
   absl::MutexLock lock(&mu_);
   if (state_ != State::kRunning) {
     ++stats_.refused_draining;
@@ -261,7 +298,9 @@ absl::Status BatchScheduler<TaskType>::Schedule(
         absl::StrFormat("task deadline passed %s before it was scheduled",
                         absl::FormatDuration(now - (*task)->deadline())));
   }
-  if (QueueDepthLocked() >= static_cast<size_t>(options_.max_queue_size)) {
+  const size_t max_depth = static_cast<size_t>(options_.max_queue_size);
+  if (QueueDepthLocked() >= max_depth) *dropped = DropDeadTasksLocked(now);
+  if (QueueDepthLocked() >= max_depth) {
     ++stats_.refused_overload;
     return absl::ResourceExhaustedError(absl::StrFormat(
         "batch queue is full: %d tasks queued (max_queue_size = %d)",
@@ -287,6 +326,17 @@ void BatchScheduler<TaskType>::Stop() {
 }
 
 template <typename TaskType>
+int BatchScheduler<TaskType>::DropDeadTasks() {
+  Rejects dropped;
+  {
+    absl::MutexLock lock(&mu_);
+    dropped = DropDeadTasksLocked(clock_->Now());
+  }
+  for (auto& [dead, why] : dropped) dead->Reject(std::move(why));
+  return static_cast<int>(dropped.size());
+}
+
+template <typename TaskType>
 size_t BatchScheduler<TaskType>::queue_depth() const {
   absl::MutexLock lock(&mu_);
   return QueueDepthLocked();
@@ -295,7 +345,14 @@ size_t BatchScheduler<TaskType>::queue_depth() const {
 template <typename TaskType>
 int BatchScheduler<TaskType>::in_flight_batches() const {
   absl::MutexLock lock(&mu_);
-  return in_flight_batches_;
+  return static_cast<int>(in_flight_since_.size());
+}
+
+template <typename TaskType>
+absl::Time BatchScheduler<TaskType>::oldest_in_flight_batch_start() const {
+  absl::MutexLock lock(&mu_);
+  return in_flight_since_.empty() ? absl::InfiniteFuture()
+                                  : *in_flight_since_.begin();
 }
 
 template <typename TaskType>
@@ -370,7 +427,8 @@ BatchScheduler<TaskType>::CloseBatchLocked() {
   }
   ++batches_closed_;
   if (!batch.to_run.empty()) {
-    ++in_flight_batches_;
+    batch.closed_at = now;
+    in_flight_since_.insert(now);
     ++stats_.batches_run;
     stats_.tasks_run += static_cast<int64_t>(batch.to_run.size());
   }
@@ -394,13 +452,33 @@ absl::Status BatchScheduler<TaskType>::CheckRunnableLocked(const TaskType& task,
 }
 
 template <typename TaskType>
+typename BatchScheduler<TaskType>::Rejects
+BatchScheduler<TaskType>::DropDeadTasksLocked(absl::Time now) {
+  Rejects dropped;
+  for (std::deque<std::unique_ptr<TaskType>>& queue : queues_) {
+    std::deque<std::unique_ptr<TaskType>> live;
+    for (std::unique_ptr<TaskType>& task : queue) {
+      absl::Status runnable = CheckRunnableLocked(*task, now);
+      if (runnable.ok()) {
+        live.push_back(std::move(task));
+      } else {
+        dropped.emplace_back(std::move(task), std::move(runnable));
+      }
+    }
+    queue = std::move(live);
+  }
+  if (!dropped.empty()) ++batches_closed_;  // the oldest task may have gone
+  return dropped;
+}
+
+template <typename TaskType>
 void BatchScheduler<TaskType>::Process(ClosedBatch batch) {
   for (auto& [task, status] : batch.to_reject) task->Reject(std::move(status));
   batch.to_reject.clear();
   if (batch.to_run.empty()) return;
   runner_->RunBatch(std::move(batch.to_run));
   absl::MutexLock lock(&mu_);
-  --in_flight_batches_;
+  in_flight_since_.erase(in_flight_since_.find(batch.closed_at));
 }
 
 template <typename TaskType>

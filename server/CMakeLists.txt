@@ -29,6 +29,7 @@ add_library(gcvla_serving
   policy_service.cc
   server_credentials.cc
   server_metrics.cc
+  stall_watchdog.cc
 )
 target_link_libraries(gcvla_serving PUBLIC
   gcvla_server_core gcvla_scheduler gcvla_metrics
@@ -36,6 +37,8 @@ target_link_libraries(gcvla_serving PUBLIC
 target_compile_definitions(gcvla_serving PRIVATE
   GCVLA_VERSION="${PROJECT_VERSION}")
 
-add_executable(gcvla_server gcvla_server_main.cc)
-target_link_libraries(gcvla_server PRIVATE gcvla_serving gcvla_model
-  absl::flags absl::flags_parse absl::log_severity)
+if(GCVLA_WITH_TORCH)
+  add_executable(gcvla_server gcvla_server_main.cc)
+  target_link_libraries(gcvla_server PRIVATE gcvla_serving gcvla_model
+    absl::flags absl::flags_parse absl::log_severity)
+endif()

@@ -57,6 +57,9 @@ ABSL_FLAG(bool, keep_freed_memory, true,
           "much faster batches, at the cost of a higher resident size");
 ABSL_FLAG(double, grace_period_s, 10.0,
           "on SIGTERM, how long in-flight calls may take to finish");
+ABSL_FLAG(int64_t, stall_timeout_ms, 30000,
+          "a model batch running longer than this reports NOT_SERVING "
+          "(health, /readyz) until it returns; 0 = no watchdog");
 // Transport security and bearer tokens (docs/SECURITY.md).
 ABSL_FLAG(std::string, tls_cert_file, "",
           "PEM server certificate chain; with --tls_key_file serves TLS; "
@@ -119,6 +122,7 @@ PolicyServer::Options ServerOptions() {
   options.limits.max_decoded_pixels_per_request =
       absl::GetFlag(FLAGS_max_decoded_pixels_per_request);
   options.max_concurrent_decodes = absl::GetFlag(FLAGS_max_concurrent_decodes);
+  options.stall_timeout_ms = absl::GetFlag(FLAGS_stall_timeout_ms);
   options.max_concurrent_streams = absl::GetFlag(FLAGS_max_concurrent_streams);
   options.max_connection_idle_ms =
       SecondsToMs(absl::GetFlag(FLAGS_max_connection_idle_s));
@@ -194,6 +198,29 @@ void OnStopSignal(int signal_number) {
   sem_post(&stop_requested);  // async-signal-safe
 }
 
+// A stop signal during start-up (model load, warm-up) ends the process
+// cleanly at the next stage boundary, before it ever reports SERVING.
+bool StopRequestedDuring(const char* stage) {
+  if (stop_signal == 0) return false;
+  std::fprintf(stderr, "gcvla_server: signal %d during %s; exiting\n",
+               int(stop_signal), stage);
+  return true;
+}
+
+// What a drained server says last: every request the scheduler accepted was
+// run (and answered with its row) or rejected with an error, none dropped.
+void LogFinalCounts(const PolicyServer& server) {
+  const BatchScheduler<ActTask>::Stats s = server.scheduler_stats();
+  const int64_t rejected = s.rejected_expired + s.rejected_cancelled;
+  std::fprintf(stderr,
+               "gcvla_server: stopped: %lld requests accepted, %lld run, "
+               "%lld rejected in the queue, %lld unaccounted\n",
+               static_cast<long long>(s.accepted),
+               static_cast<long long>(s.tasks_run),
+               static_cast<long long>(rejected),
+               static_cast<long long>(s.accepted - s.tasks_run - rejected));
+}
+
 int Run() {
   sem_init(&stop_requested, /*pshared=*/0, /*value=*/0);
   struct sigaction action = {};
@@ -202,12 +229,17 @@ int Run() {
   sigaction(SIGTERM, &action, nullptr);
   sigaction(SIGINT, &action, nullptr);
 
+  std::fprintf(stderr, "gcvla_server: loading model %s\n",
+               absl::GetFlag(FLAGS_model_dir).empty()
+                   ? "(embedded default)"
+                   : absl::GetFlag(FLAGS_model_dir).c_str());
   absl::StatusOr<std::unique_ptr<PolicyModel>> model = LoadModel();
   if (!model.ok()) {
     std::fprintf(stderr, "gcvla_server: %s\n",
                  model.status().ToString().c_str());
     return 1;
   }
+  if (StopRequestedDuring("model load")) return 0;
   const PolicyServer::Options options = ServerOptions();
   absl::StatusOr<std::unique_ptr<PolicyServer>> server =
       PolicyServer::Start(options, *std::move(model));
@@ -218,11 +250,14 @@ int Run() {
   }
   LogStartup(**server, options);
   LogSecurity(options);
+  std::fprintf(stderr, "gcvla_server: warming up\n");
+  if (StopRequestedDuring("start-up")) return 0;
   if (absl::Status s = (*server)->Warmup(); !s.ok()) {
     std::fprintf(stderr, "gcvla_server: warm-up failed: %s\n",
                  s.ToString().c_str());
     return 1;
   }
+  if (StopRequestedDuring("warm-up")) return 0;
   std::fprintf(stderr, "gcvla_server: warm-up done, SERVING\n");
 
   std::thread stopper([&] {
@@ -234,7 +269,7 @@ int Run() {
   });
   (*server)->Wait();
   stopper.join();
-  std::fprintf(stderr, "gcvla_server: stopped\n");
+  LogFinalCounts(**server);
   return 0;
 }
 

@@ -5,6 +5,7 @@
 
 #include <algorithm>
 #include <cstdint>
+#include <cstdio>
 #include <limits>
 #include <utility>
 #include <vector>
@@ -36,6 +37,7 @@ absl::Status ValidateConnectionLimits(const PolicyServer::Options& options) {
   const std::pair<const char*, int64_t> not_negative[] = {
       {"max_connection_age_ms", options.max_connection_age_ms},
       {"max_connection_age_grace_ms", options.max_connection_age_grace_ms},
+      {"stall_timeout_ms", options.stall_timeout_ms},
   };
   for (const auto& [name, value] : not_negative) {
     if (value < 0) {
@@ -54,6 +56,9 @@ constexpr int kMinClientPingIntervalMs = 10000;
 constexpr int kMaxPingStrikes = 2;
 constexpr int kKeepaliveTimeMs = 60000;
 constexpr int kKeepaliveTimeoutMs = 20000;
+
+// How long Drain() waits for calls to stop arriving before Shutdown.
+constexpr absl::Duration kDrainQuietPeriod = absl::Milliseconds(100);
 
 // gRPC channel arguments are ints.
 int ClampToInt(int64_t value) {
@@ -137,7 +142,20 @@ absl::StatusOr<std::unique_ptr<PolicyServer>> PolicyServer::Start(
       s->model_.get(), s->decoder_.get(), s->scheduler_.get(),
       s->metrics_.get(), service_options);
   if (absl::Status grpc = s->StartGrpc(); !grpc.ok()) return grpc;
-  s->SetServing(false);
+  s->UpdateHealth();
+  if (options.stall_timeout_ms > 0) {
+    StallWatchdog::Options watchdog;
+    watchdog.timeout = absl::Milliseconds(options.stall_timeout_ms);
+    watchdog.poll_interval = std::clamp(
+        watchdog.timeout / 4, absl::Milliseconds(1), absl::Milliseconds(250));
+    PolicyServer* server = s.get();
+    s->watchdog_ = std::make_unique<StallWatchdog>(
+        watchdog,
+        [server] { return server->scheduler_->oldest_in_flight_batch_start(); },
+        [server](bool stalled, absl::Duration running) {
+          server->OnStallChange(stalled, running);
+        });
+  }
   if (!options.metrics_address.empty()) {
     PolicyServer* server = s.get();
     absl::StatusOr<std::unique_ptr<metrics::MetricsHttpServer>> http =
@@ -203,11 +221,33 @@ PolicyServer::~PolicyServer() {
   http_.reset();  // its handlers read the parts below
 }
 
-void PolicyServer::SetServing(bool serving) {
+void PolicyServer::UpdateHealth() {
+  absl::MutexLock lock(&health_mu_);
+  const bool serving = warmed_ && !drained_ && !stalled_;
   serving_ = serving;
   grpc::HealthCheckServiceInterface* health = server_->GetHealthCheckService();
   health->SetServingStatus(serving);  // every service, "" included
   health->SetServingStatus(v1::PolicyService::service_full_name(), serving);
+}
+
+void PolicyServer::OnStallChange(bool stalled, absl::Duration running) {
+  stalled_ = stalled;
+  metrics_->model_stalled.Set(stalled ? 1 : 0);
+  if (stalled) {
+    metrics_->model_stalls_total.Increment();
+    std::fprintf(stderr,
+                 "gcvla_server: model stalled: a batch has run for %s "
+                 "(stall_timeout_ms %lld); NOT_SERVING until it returns\n",
+                 absl::FormatDuration(running).c_str(),
+                 static_cast<long long>(options_.stall_timeout_ms));
+  } else {
+    std::fprintf(stderr, "gcvla_server: model stall over after %s; %s\n",
+                 absl::FormatDuration(running).c_str(),
+                 drained_  ? "draining"
+                 : warmed_ ? "SERVING"
+                           : "warming up");
+  }
+  UpdateHealth();
 }
 
 bool PolicyServer::serving() const { return serving_; }
@@ -224,14 +264,15 @@ absl::Status PolicyServer::Warmup() {
       if (!row.ok()) return row.status();
     }
   }
-  SetServing(true);
+  warmed_ = true;
+  UpdateHealth();
   return absl::OkStatus();
 }
 
 void PolicyServer::Drain(absl::Duration grace) {
   if (drained_.exchange(true)) return;
   if (server_ == nullptr) return;  // Start() failed before listening
-  SetServing(false);
+  UpdateHealth();
   service_->BeginDrain();
   // Stop() closes the open batches at once (queued requests run now rather
   // than wait out max_queue_delay_us) and returns when they are answered;
@@ -239,6 +280,15 @@ void PolicyServer::Drain(absl::Duration grace) {
   // deadline, and cancels them.
   const absl::Time deadline = absl::Now() + grace;
   scheduler_->Stop();
+  // Calls that reach the server once Shutdown has begun are cancelled by
+  // the transport, and a client cannot tell such a call from one cut off
+  // mid-run. Until no call has arrived for kDrainQuietPeriod (within the
+  // grace) they are still answered here, UNAVAILABLE: never ran, retry
+  // elsewhere.
+  while (absl::Now() < deadline &&
+         absl::Now() - service_->last_arrival() < kDrainQuietPeriod) {
+    absl::SleepFor(absl::Milliseconds(5));
+  }
   server_->Shutdown(absl::ToChronoTime(deadline));
 }
 

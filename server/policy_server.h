@@ -6,8 +6,11 @@
 // (/metrics, /healthz, /readyz = serving()).
 // Lifecycle: Start() (listening, health NOT_SERVING) ->
 // Warmup() (SERVING) -> Drain() (NOT_SERVING, new calls UNAVAILABLE,
-// in-flight calls answered, scheduler stopped). Thread-safety: Drain() may be
-// called from any thread, once; the rest from the owning thread.
+// in-flight calls answered, scheduler stopped). While a batch has been in
+// the model longer than stall_timeout_ms the server reports NOT_SERVING too
+// (StallWatchdog), and SERVING again once the batch returns.
+// Thread-safety: Drain() may be called from any thread, once; the rest from
+// the owning thread.
 #ifndef GCVLA_SERVER_POLICY_SERVER_H_
 #define GCVLA_SERVER_POLICY_SERVER_H_
 
@@ -28,6 +31,7 @@
 #include "server/policy_service.h"
 #include "server/request_decoder.h"
 #include "server/server_metrics.h"
+#include "server/stall_watchdog.h"
 
 namespace gcvla {
 
@@ -52,6 +56,10 @@ class PolicyServer {
     int64_t max_connection_age_grace_ms = 5 * 60 * 1000;
     // Most requests decoded at once (PolicyService::Options).
     int max_concurrent_decodes = 4;
+    // A batch in the model longer than this marks the server stalled:
+    // NOT_SERVING on health and /readyz, gcvla_model_stalled 1, one log
+    // line, until the batch returns. 0: no watchdog.
+    int64_t stall_timeout_ms = 30000;
     // host:port of the HTTP side port; port 0 picks a free one (see
     // metrics_port()); empty serves no HTTP.
     std::string metrics_address;
@@ -87,8 +95,10 @@ class PolicyServer {
 
   // Runs the model on a full synthetic batch, then reports SERVING.
   absl::Status Warmup();
-  // NOT_SERVING, refuse new work, wait up to `grace` for in-flight calls,
-  // stop the scheduler. Idempotent.
+  // NOT_SERVING, refuse new work (UNAVAILABLE), stop the scheduler (queued
+  // requests run), keep answering late calls UNAVAILABLE until none has
+  // arrived for 100 ms, then shut gRPC down; all within `grace`, after
+  // which open calls are cancelled. Idempotent.
   void Drain(absl::Duration grace);
   // Blocks until the grpc::Server has shut down (after Drain()).
   void Wait();
@@ -98,9 +108,16 @@ class PolicyServer {
   const EpisodeStateCodec& episode_state_codec() const {
     return decoder_->codec();
   }
+  // Warmed up, not draining and not stalled.
   bool serving() const;
+  bool stalled() const { return stalled_; }
   // Requests waiting for a batch.
   size_t queue_depth() const { return scheduler_->queue_depth(); }
+  // Every request the scheduler accepted, ran and rejected so far; after
+  // Drain(), accepted == tasks_run + rejected_* (nothing left queued).
+  BatchScheduler<ActTask>::Stats scheduler_stats() const {
+    return scheduler_->stats();
+  }
   // The HTTP side port; 0 when metrics_address is empty.
   int metrics_port() const { return http_ ? http_->port() : 0; }
   // What GET /metrics answers: every series, the queue depth sampled now.
@@ -108,7 +125,9 @@ class PolicyServer {
 
  private:
   PolicyServer() = default;
-  void SetServing(bool serving);
+  // Sets health and serving() from warmed_, drained_ and stalled_.
+  void UpdateHealth();
+  void OnStallChange(bool stalled, absl::Duration running);
   absl::Status StartGrpc();
 
   Options options_;
@@ -122,8 +141,13 @@ class PolicyServer {
   std::unique_ptr<grpc::Server> server_;
   std::unique_ptr<metrics::MetricsHttpServer> http_;
   int port_ = 0;
-  std::atomic<bool> serving_{false};
+  std::atomic<bool> warmed_{false};
   std::atomic<bool> drained_{false};
+  std::atomic<bool> stalled_{false};
+  absl::Mutex health_mu_;  // orders UpdateHealth()'s updates
+  std::atomic<bool> serving_{false};
+  // Last: stopped first, as its callback reads the parts above.
+  std::unique_ptr<StallWatchdog> watchdog_;
 };
 
 }  // namespace gcvla

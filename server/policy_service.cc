@@ -190,11 +190,21 @@ grpc::Status PolicyService::CheckPriority(const v1::ActRequest& request,
                       "priority: PRIORITY_HIGH needs the priority role");
 }
 
+absl::StatusOr<Admission::Slot> PolicyService::AdmitForDecode() {
+  absl::StatusOr<Admission::Slot> slot =
+      admission_.Admit(scheduler_->queue_depth());
+  // Queued requests that expired or were cancelled (behind a stuck worker)
+  // give their room up before this one is refused.
+  if (slot.ok() || scheduler_->DropDeadTasks() == 0) return slot;
+  return admission_.Admit(scheduler_->queue_depth());
+}
+
 void PolicyService::Submit(Rpc rpc, const v1::ActRequest& request,
                            v1::ActResponse* response, absl::Time deadline,
                            std::function<bool()> is_cancelled,
                            Completion done) {
   RequestTag tag{rpc, request.episode_id(), -1, absl::Now()};
+  last_arrival_us_ = absl::ToUnixMicros(tag.start);
   metrics_->in_flight_requests.Increment();
   if (draining_) {
     Finish(tag,
@@ -205,8 +215,7 @@ void PolicyService::Submit(Rpc rpc, const v1::ActRequest& request,
   }
   // Room first: a request the queue cannot take is not decoded. The slot is
   // held until the request is queued (or refused), at the end of Submit().
-  const absl::StatusOr<Admission::Slot> slot =
-      admission_.Admit(scheduler_->queue_depth());
+  const absl::StatusOr<Admission::Slot> slot = AdmitForDecode();
   if (!slot.ok()) {
     Finish(tag, ToGrpcStatus(slot.status()), done);
     return;

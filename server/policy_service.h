@@ -64,6 +64,10 @@ class PolicyService final : public v1::PolicyService::CallbackService {
 
   // From now on new requests are answered UNAVAILABLE; in-flight ones finish.
   void BeginDrain() { draining_ = true; }
+  // When the last Act call or stream message arrived (InfinitePast: none).
+  absl::Time last_arrival() const {
+    return absl::FromUnixMicros(last_arrival_us_.load());
+  }
 
   grpc::ServerUnaryReactor* Act(grpc::CallbackServerContext* context,
                                 const v1::ActRequest* request,
@@ -95,6 +99,9 @@ class PolicyService final : public v1::PolicyService::CallbackService {
   void Submit(Rpc rpc, const v1::ActRequest& request, v1::ActResponse* response,
               absl::Time deadline, std::function<bool()> is_cancelled,
               Completion done);
+  // A decode slot (Admission), after dropping dead queued requests if the
+  // queue looked full.
+  absl::StatusOr<Admission::Slot> AdmitForDecode();
   void Respond(const ActTask& task, absl::StatusOr<ActResult> result,
                const BatchTiming& timing, const RequestTag& tag,
                absl::Duration preprocess, v1::ActResponse* response,
@@ -123,6 +130,8 @@ class PolicyService final : public v1::PolicyService::CallbackService {
   mutable LogRateLimiter error_log_limiter_;
   const v1::ModelInfo model_info_;
   std::atomic<bool> draining_{false};
+  std::atomic<int64_t> last_arrival_us_{
+      absl::ToUnixMicros(absl::InfinitePast())};
 };
 
 grpc::Status ToGrpcStatus(const absl::Status& status);

@@ -145,6 +145,13 @@ ServerMetrics::ServerMetrics(Registry* r, const Info& info)
       in_flight_requests(SingleGauge(
           r, "gcvla_in_flight_requests",
           "Act requests and stream messages received and not yet answered.")),
+      model_stalled(SingleGauge(
+          r, "gcvla_model_stalled",
+          "1 while a model batch has run longer than --stall_timeout_ms "
+          "(the server reports NOT_SERVING meanwhile), else 0.")),
+      model_stalls_total(SingleCounter(
+          r, "gcvla_model_stalls_total",
+          "Times a model batch ran longer than --stall_timeout_ms.")),
       gcrf_router_decisions_total(SingleCounter(
           r, "gcvla_gcrf_router_decisions_total",
           "Computed requests whose GCRF router alone decided b_t = 1 "

@@ -63,6 +63,9 @@ struct ServerMetrics {
   metrics::Histogram& batch_size;
   metrics::Gauge& queue_depth;  // set from the scheduler at scrape time
   metrics::Gauge& in_flight_requests;
+  // 1 while a batch has been in the model longer than stall_timeout_ms.
+  metrics::Gauge& model_stalled;
+  metrics::Counter& model_stalls_total;
   metrics::Counter& gcrf_router_decisions_total;
   metrics::Counter& gcrf_interventions_total;
   metrics::Counter& gcrf_selections_total;

@@ -24,13 +24,20 @@ add_library(gcvla_fake_model STATIC testing/fake_policy_model.cc)
 target_link_libraries(gcvla_fake_model PUBLIC
   gcvla_package absl::synchronization absl::time)
 
+# With GCVLA_WITH_TORCH=OFF, the directories below build and run only what
+# needs no libtorch (and so no gcvla_server binary).
 add_subdirectory(proto)
 add_subdirectory(models)
 add_subdirectory(scheduler)
 add_subdirectory(server)
 add_subdirectory(metrics)
-add_subdirectory(bench)
 add_subdirectory(client)
 add_subdirectory(loadgen)
-add_subdirectory(python)
-add_subdirectory(deploy)
+if(GCVLA_WITH_TORCH)
+  add_subdirectory(bench)
+  add_subdirectory(python)
+  add_subdirectory(deploy)
+endif()
+if(GCVLA_FUZZERS)
+  add_subdirectory(fuzz)
+endif()

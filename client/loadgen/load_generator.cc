@@ -176,7 +176,8 @@ bool LoadGenerator::StepAndRecord(client::Episode* episode,
     run->stats.RecordOk(absl::ToInt64Microseconds(done - sent),
                         response->timing());
   } else {
-    run->stats.RecordError(response.status());
+    run->stats.RecordError(response.status(),
+                           absl::ToInt64Microseconds(done - sent));
   }
   return true;
 }
@@ -244,8 +245,12 @@ void LoadGenerator::OpenLoopSender(int index, const Load& load, RunState* run) {
     absl::Time due;
     {
       absl::MutexLock lock(&run->mu);
+      // The condition runs with run->mu held.
       run->mu.Await(absl::Condition(
-          +[](RunState* r) { return r->closed || !r->due.empty(); }, run));
+          +[](RunState* r) ABSL_EXCLUSIVE_LOCKS_REQUIRED(r->mu) {
+            return r->closed || !r->due.empty();
+          },
+          run));
       // After the stop, what is still queued stays unsent.
       if (run->due.empty() || run->stop.load()) break;
       due = run->due.front();

@@ -32,6 +32,10 @@ nlohmann::json LatencySummaryToJson(const LatencySummary& summary) {
 nlohmann::json RunResultToJson(const RunResult& result) {
   nlohmann::json errors = nlohmann::json::object();
   for (const auto& [code, count] : result.errors_by_code) errors[code] = count;
+  nlohmann::json error_latency = nlohmann::json::object();
+  for (const auto& [code, summary] : result.error_latency_by_code) {
+    error_latency[code] = LatencySummaryToJson(summary);
+  }
   nlohmann::json schedule = nullptr;
   if (result.has_schedule) {
     schedule = {{"lag_us", LatencySummaryToJson(result.schedule.lag_us)},
@@ -53,6 +57,7 @@ nlohmann::json RunResultToJson(const RunResult& result) {
           {"throughput_rps", result.throughput_rps},
           {"latency_us", LatencySummaryToJson(result.latency)},
           {"errors_by_code", errors},
+          {"error_latency_us", error_latency},
           {"server", ServerSplitToJson(result.server)},
           {"schedule", schedule}};
 }

@@ -10,6 +10,7 @@
 //    "latency_us": {"count": int, "mean": number, "min": int, "p50": int,
 //                   "p90": int, "p95": int, "p99": int, "max": int},
 //    "errors_by_code": {"<absl code name>": int, ...},
+//    "error_latency_us": {"<absl code name>": <latency_us object>, ...},
 //    "server": {"samples": int, "mean_queue_us": number,
 //               "mean_preprocess_us": number, "mean_compute_us": number,
 //               "mean_total_us": number, "mean_batch_size": number,
@@ -18,8 +19,10 @@
 //    "schedule": null | {"lag_us": <latency_us object>,
 //                        "late_requests": int, "unsent": int}}
 //
-// Percentiles are nearest-rank (latency_summary.h) over successful
-// requests. A sweep writes a JSON array of such objects, one per C.
+// Percentiles are nearest-rank (latency_summary.h): latency_us over
+// successful requests, error_latency_us over each code's failed ones (how
+// fast a refusal comes back). A sweep writes a JSON array of such objects, one
+// per C.
 #ifndef GCVLA_CLIENT_LOADGEN_RESULT_JSON_H_
 #define GCVLA_CLIENT_LOADGEN_RESULT_JSON_H_
 

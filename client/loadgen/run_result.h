@@ -53,6 +53,8 @@ struct RunResult {
   double throughput_rps = 0;  // requests_ok / measured_s
   LatencySummary latency;     // client-measured, successful requests
   std::map<std::string, int64_t> errors_by_code;  // "UNAVAILABLE" -> n
+  // Client latency of the failed requests, per code.
+  std::map<std::string, LatencySummary> error_latency_by_code;
   ServerSplit server;
   bool has_schedule = false;  // true in open-loop mode
   ScheduleLag schedule;

@@ -24,10 +24,13 @@ void StatsRecorder::RecordOk(int64_t latency_us,
   progress_batch_sum_ += batch;
 }
 
-void StatsRecorder::RecordError(const absl::Status& status) {
+void StatsRecorder::RecordError(const absl::Status& status,
+                                int64_t latency_us) {
   absl::MutexLock lock(&mu_);
   ++failed_;
-  ++errors_by_code_[absl::StatusCodeToString(status.code())];
+  const std::string code = absl::StatusCodeToString(status.code());
+  ++errors_by_code_[code];
+  error_latencies_us_[code].push_back(latency_us);
 }
 
 void StatsRecorder::RecordScheduleLag(int64_t lag_us) {
@@ -69,6 +72,10 @@ void StatsRecorder::Finalize(RunResult* result) const {
       result->measured_s > 0 ? static_cast<double>(ok) / result->measured_s : 0;
   result->latency = SummarizeLatencies(latencies_us_);
   result->errors_by_code = errors_by_code_;
+  result->error_latency_by_code.clear();
+  for (const auto& [code, samples] : error_latencies_us_) {
+    result->error_latency_by_code[code] = SummarizeLatencies(samples);
+  }
 
   ServerSplit& server = result->server;
   server = ServerSplit();

@@ -32,8 +32,9 @@ class StatsRecorder {
 
   // A successful request: client latency and the server's timing.
   void RecordOk(int64_t latency_us, const v1::ServerTiming& timing);
-  // A failed request, counted under its status code's name.
-  void RecordError(const absl::Status& status);
+  // A failed request and its client latency, counted under its status
+  // code's name.
+  void RecordError(const absl::Status& status, int64_t latency_us);
   // Open loop: one request sent `lag_us` after its scheduled time.
   void RecordScheduleLag(int64_t lag_us);
   void RecordUnsent(int64_t count);
@@ -51,6 +52,8 @@ class StatsRecorder {
   std::vector<int64_t> latencies_us_ ABSL_GUARDED_BY(mu_);
   std::vector<int64_t> lags_us_ ABSL_GUARDED_BY(mu_);
   std::map<std::string, int64_t> errors_by_code_ ABSL_GUARDED_BY(mu_);
+  std::map<std::string, std::vector<int64_t>> error_latencies_us_
+      ABSL_GUARDED_BY(mu_);
   int64_t failed_ ABSL_GUARDED_BY(mu_) = 0;
   int64_t unsent_ ABSL_GUARDED_BY(mu_) = 0;
   int64_t sum_queue_us_ ABSL_GUARDED_BY(mu_) = 0;

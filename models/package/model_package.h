@@ -13,13 +13,10 @@
 #include "absl/status/statusor.h"
 #include "absl/types/span.h"
 #include "models/model_config.h"
+#include "models/package/manifest.h"
 #include "models/package/safetensors.h"
 
 namespace gcvla {
-
-inline constexpr char kConfigFile[] = "config.json";
-inline constexpr char kWeightsFile[] = "model.safetensors";
-inline constexpr char kManifestFile[] = "manifest.json";
 
 // A tensor the model needs: its module path and shape (dtype is always F32).
 struct ExpectedTensor {

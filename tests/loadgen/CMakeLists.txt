@@ -5,6 +5,9 @@ target_link_libraries(loadgen_stats_test PRIVATE
   gcvla_loadgen_lib GTest::gtest_main)
 gtest_discover_tests(loadgen_stats_test PROPERTIES LABELS loadgen)
 
+if(NOT GCVLA_WITH_TORCH)
+  return()
+endif()
 add_executable(loadgen_smoke_test loadgen_smoke_test.cc)
 target_link_libraries(loadgen_smoke_test PRIVATE
   gcvla_loadgen_lib GTest::gtest_main)

@@ -101,9 +101,9 @@ TEST(StatsRecorderTest, ServerSplitAndBothBatchMeans) {
 TEST(StatsRecorderTest, ErrorsAreCountedByCodeNameAndNotInLatency) {
   StatsRecorder stats;
   stats.RecordOk(50, Timing(0, 0, 0, 1));
-  stats.RecordError(absl::ResourceExhaustedError("queue full"));
-  stats.RecordError(absl::ResourceExhaustedError("queue full"));
-  stats.RecordError(absl::UnavailableError("draining"));
+  stats.RecordError(absl::ResourceExhaustedError("queue full"), 30);
+  stats.RecordError(absl::ResourceExhaustedError("queue full"), 10);
+  stats.RecordError(absl::UnavailableError("draining"), 7);
   RunResult result;
   result.measured_s = 1.0;
   stats.Finalize(&result);
@@ -115,6 +115,13 @@ TEST(StatsRecorderTest, ErrorsAreCountedByCodeNameAndNotInLatency) {
   const std::map<std::string, int64_t> expected = {{"RESOURCE_EXHAUSTED", 2},
                                                    {"UNAVAILABLE", 1}};
   EXPECT_EQ(result.errors_by_code, expected);
+  ASSERT_EQ(result.error_latency_by_code.size(), 2u);
+  const LatencySummary& refused =
+      result.error_latency_by_code.at("RESOURCE_EXHAUSTED");
+  EXPECT_EQ(refused.count, 2);
+  EXPECT_EQ(refused.min_us, 10);
+  EXPECT_EQ(refused.max_us, 30);
+  EXPECT_EQ(result.error_latency_by_code.at("UNAVAILABLE").p99_us, 7);
 }
 
 TEST(StatsRecorderTest, ScheduleLagCountsLateAndUnsent) {
@@ -188,6 +195,7 @@ RunResult HandMadeResult() {
   r.throughput_rps = 1;
   r.latency = SummarizeLatencies({100, 300});
   r.errors_by_code = {{"UNAVAILABLE", 1}};
+  r.error_latency_by_code = {{"UNAVAILABLE", SummarizeLatencies({40})}};
   r.server.samples = 2;
   r.server.mean_batch_size = 4;
   r.server.batch_size_histogram = {{4, 2}};
@@ -220,6 +228,7 @@ TEST(ResultJsonTest, KeysAndTypesFollowTheSchema) {
   EXPECT_EQ(latency.at("p50"), 100);
   EXPECT_EQ(latency.at("max"), 300);
   EXPECT_EQ(j.at("errors_by_code").at("UNAVAILABLE"), 1);
+  EXPECT_EQ(j.at("error_latency_us").at("UNAVAILABLE").at("p99"), 40);
   const nlohmann::json& server = j.at("server");
   for (const char* key :
        {"mean_queue_us", "mean_preprocess_us", "mean_compute_us",
@@ -230,7 +239,7 @@ TEST(ResultJsonTest, KeysAndTypesFollowTheSchema) {
   EXPECT_EQ(server.at("batch_size_histogram").at("4"), 2);
   EXPECT_EQ(j.at("schedule").at("lag_us").at("p99"), 5);
   EXPECT_EQ(j.at("schedule").at("unsent"), 1);
-  EXPECT_EQ(j.size(), 14u);  // no key beyond the documented ones
+  EXPECT_EQ(j.size(), 15u);  // no key beyond the documented ones
 }
 
 TEST(ResultJsonTest, ClosedLoopHasNullScheduleAndSweepIsAnArray) {

@@ -11,6 +11,10 @@ foreach(test_name package_test config_test)
   gtest_discover_tests(${test_name})
 endforeach()
 
+if(NOT GCVLA_WITH_TORCH)
+  return()
+endif()
+
 # The libtorch modules and PolicyModel (tiny package generated per binary).
 add_library(gcvla_model_test_util STATIC policy_test_util.cc)
 target_link_libraries(gcvla_model_test_util PUBLIC gcvla_model GTest::gtest)

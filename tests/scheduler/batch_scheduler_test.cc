@@ -264,6 +264,74 @@ TEST_F(BatchSchedulerTest, FullQueueRefusesWithResourceExhaustedAndKeepsTask) {
   EXPECT_EQ(scheduler_->stats().refused_overload, 1);
 }
 
+// The only worker is stuck in a batch; the queue is full of requests whose
+// deadlines passed (and one cancelled). The next Schedule() drops those,
+// rejecting each once, and takes the new task instead of refusing it.
+TEST_F(BatchSchedulerTest, FullQueueOfDeadTasksMakesRoomForALiveOne) {
+  Scheduler::Options options;
+  options.max_batch_size = 1;
+  options.max_queue_delay_us = 0;
+  options.max_queue_size = 3;
+  Start(options);
+  runner_.Hold();
+  ASSERT_TRUE(Schedule("running").ok());
+  ASSERT_TRUE(runner_.WaitForRunning(1));
+
+  const absl::Time soon = clock_.Now() + absl::Microseconds(100);
+  ASSERT_TRUE(Schedule("expires", Priority::kNormal, soon).ok());
+  ASSERT_TRUE(Schedule("cancelled").ok());
+  ASSERT_TRUE(Schedule("live").ok());
+  probe("cancelled").Cancel();
+  ASSERT_TRUE(Schedule("new").ok());  // in the cancelled one's place
+  EXPECT_EQ(Schedule("refused").code(), absl::StatusCode::kResourceExhausted)
+      << "every queued task is live";
+  AdvanceUs(100);
+  ASSERT_TRUE(Schedule("newer").ok());  // in the expired one's place
+  EXPECT_EQ(scheduler_->queue_depth(), 3u);
+
+  ASSERT_EQ(probe("expires").rejections().size(), 1u);
+  EXPECT_EQ(probe("expires").rejections()[0].code(),
+            absl::StatusCode::kDeadlineExceeded);
+  ASSERT_EQ(probe("cancelled").rejections().size(), 1u);
+  EXPECT_EQ(probe("cancelled").rejections()[0].code(),
+            absl::StatusCode::kCancelled);
+  runner_.Release();
+  ASSERT_TRUE(runner_.WaitForFinished(4));
+  EXPECT_EQ(BatchNames(), (Names{{"running"}, {"live"}, {"new"}, {"newer"}}));
+  const Scheduler::Stats stats = scheduler_->stats();
+  EXPECT_EQ(stats.rejected_expired, 1);
+  EXPECT_EQ(stats.rejected_cancelled, 1);
+  EXPECT_EQ(stats.refused_overload, 1);
+  EXPECT_EQ(stats.accepted, stats.tasks_run + stats.rejected_expired +
+                                stats.rejected_cancelled);
+}
+
+// The longest-running batch's start is what a stall watchdog reads: it
+// stays put while batches are stuck, and is none once they return.
+TEST_F(BatchSchedulerTest, OldestInFlightBatchStartFollowsTheRunningBatches) {
+  Scheduler::Options options;
+  options.max_batch_size = 1;
+  options.max_queue_delay_us = 0;
+  options.num_workers = 2;
+  Start(options);
+  EXPECT_EQ(scheduler_->oldest_in_flight_batch_start(), absl::InfiniteFuture());
+  runner_.Hold();
+  ASSERT_TRUE(Schedule("first").ok());
+  ASSERT_TRUE(runner_.WaitForRunning(1));
+  AdvanceUs(500);
+  ASSERT_TRUE(Schedule("second").ok());
+  ASSERT_TRUE(runner_.WaitForRunning(2));
+  AdvanceUs(500);
+  EXPECT_EQ(scheduler_->oldest_in_flight_batch_start(), t0_);
+  EXPECT_EQ(scheduler_->in_flight_batches(), 2);
+  runner_.Release();
+  ASSERT_TRUE(runner_.WaitForFinished(2));
+  for (int i = 0; i < 10000 && scheduler_->in_flight_batches() > 0; ++i) {
+    absl::SleepFor(absl::Milliseconds(1));
+  }
+  EXPECT_EQ(scheduler_->oldest_in_flight_batch_start(), absl::InfiniteFuture());
+}
+
 TEST_F(BatchSchedulerTest, ExpiredAtEnqueueRefusedWithDeadlineExceeded) {
   Start(DefaultOptions());
 

@@ -48,6 +48,11 @@ target_compile_definitions(secure_server_test PRIVATE
   GCVLA_SOURCE_DIR="${CMAKE_SOURCE_DIR}")
 gtest_discover_tests(secure_server_test PROPERTIES TIMEOUT 120)
 
+# The real binary (libtorch) from here on.
+if(NOT GCVLA_WITH_TORCH)
+  return()
+endif()
+
 add_executable(server_process_test server_process_test.cc)
 target_link_libraries(server_process_test PRIVATE
   gcvla_proto gRPC::grpc++ GTest::gtest_main)

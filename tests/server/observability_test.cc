@@ -353,6 +353,91 @@ TEST(ObservabilityTest, ReadinessFollowsWarmupAndDrainOnGrpcAndHttp) {
   EXPECT_EQ(s.at(R"(gcvla_requests_total{rpc="Act",code="OK"})"), 1);
 }
 
+// Fault injection: the only model worker is stuck in a batch. Once it has
+// run stall_timeout_ms the server reports NOT_SERVING (gRPC health and
+// /readyz; /healthz stays 200: the process is alive), requests queued
+// behind it answer DEADLINE_EXCEEDED at their own deadlines, their queue
+// slots go to live requests, and when the batch returns the server is
+// SERVING again with the stall counted.
+TEST(ObservabilityTest, StalledModelIsNotServingUntilItsBatchReturns) {
+  PolicyServer::Options options;
+  options.listen_address = "127.0.0.1:0";
+  options.metrics_address = "127.0.0.1:0";
+  options.batching.max_batch_size = 1;
+  options.batching.max_queue_delay_us = 0;
+  options.batching.max_queue_size = 4;
+  options.stall_timeout_ms = 200;
+  testing_util::FakePolicyModel* model = nullptr;
+  auto server = testing_util::StartFakeServer(options, &model);
+  ASSERT_TRUE(server->Warmup().ok());
+  auto channel = ChannelTo(*server);
+  auto stub = v1::PolicyService::NewStub(channel);
+  model->Hold();
+  grpc::Status stuck_status;
+  std::thread stuck([&] {
+    v1::ActResponse response;
+    stuck_status = Call(*stub, MakeRequest("stuck", 0), &response);
+  });
+  ASSERT_TRUE(model->AwaitHeldBatches(1, absl::Seconds(30)));
+  for (int i = 0; i < 10000 && server->serving(); ++i) {
+    absl::SleepFor(absl::Milliseconds(1));
+  }
+  EXPECT_TRUE(server->stalled());
+  EXPECT_EQ(CheckHealth(channel), kNotServing);
+  EXPECT_EQ(HttpStatus(*server, "/readyz"), 503);
+  EXPECT_EQ(HttpStatus(*server, "/healthz"), 200);
+  auto s = ParseSamples(Scrape(*server));
+  EXPECT_EQ(s.at("gcvla_model_stalled"), 1);
+  EXPECT_EQ(s.at("gcvla_model_stalls_total"), 1);
+
+  constexpr int kQueued = 4;  // fills the queue
+  constexpr int kDeadlineMs = 300;
+  std::vector<grpc::Status> statuses(kQueued);
+  std::vector<absl::Duration> took(kQueued);
+  std::vector<std::thread> queued;
+  for (int i = 0; i < kQueued; ++i) {
+    queued.emplace_back([&, i] {
+      v1::ActResponse response;
+      const absl::Time start = absl::Now();
+      statuses[i] = Call(*stub, MakeRequest("queued-" + std::to_string(i), i),
+                         &response, kDeadlineMs);
+      took[i] = absl::Now() - start;
+    });
+  }
+  for (auto& t : queued) t.join();
+  for (int i = 0; i < kQueued; ++i) {
+    EXPECT_EQ(statuses[i].error_code(), grpc::StatusCode::DEADLINE_EXCEEDED)
+        << i << ": " << statuses[i].error_message();
+    // On time: at the request's deadline, not when the stuck batch ends.
+    EXPECT_LT(took[i], absl::Milliseconds(kDeadlineMs) + absl::Seconds(2)) << i;
+  }
+  // The expired requests' slots are free: a live one is queued, not refused.
+  grpc::Status live_status;
+  std::thread live([&] {
+    v1::ActResponse response;
+    live_status = Call(*stub, MakeRequest("live", 9), &response);
+  });
+  for (int i = 0; i < 10000 && server->queue_depth() != 1; ++i) {
+    absl::SleepFor(absl::Milliseconds(1));
+  }
+  EXPECT_EQ(server->queue_depth(), 1u);
+  model->Release();
+  stuck.join();
+  live.join();
+  EXPECT_TRUE(stuck_status.ok()) << stuck_status.error_message();
+  EXPECT_TRUE(live_status.ok()) << live_status.error_message();
+  for (int i = 0; i < 10000 && !server->serving(); ++i) {
+    absl::SleepFor(absl::Milliseconds(1));
+  }
+  EXPECT_FALSE(server->stalled());
+  EXPECT_EQ(CheckHealth(channel), kServing);
+  EXPECT_EQ(HttpStatus(*server, "/readyz"), 200);
+  s = ParseSamples(Scrape(*server));
+  EXPECT_EQ(s.at("gcvla_model_stalled"), 0);
+  EXPECT_EQ(s.at("gcvla_model_stalls_total"), 1);
+  EXPECT_EQ(model->rows_seen(), 4);  // warm-up (1 + 1), stuck, live
+}
+
 TEST(ObservabilityTest, StreamMessageDuringDrainCountsAsDraining) {
   auto server = StartServer(/*max_batch_size=*/4, /*max_queue_delay_us=*/0);
   auto stub = v1::PolicyService::NewStub(ChannelTo(*server));

@@ -452,6 +452,51 @@ TEST(PolicyServerTest, DrainAnswersEveryRequestInFlight) {
   EXPECT_EQ(model->rows_seen(), kInFlight);
 }
 
+// Fault injection: Drain() while 8 clients send back to back. Every request
+// the server accepted is answered with its result (the model's rows, the
+// scheduler's runs and the clients' OK answers are one count), the rest are
+// refused UNAVAILABLE, and nothing is rejected, cancelled or lost.
+TEST(PolicyServerTest, DrainUnderLoadAnswersEveryAcceptedRequest) {
+  FakePolicyModel* model = nullptr;
+  auto server = StartServer(/*max_batch_size=*/4, /*max_queue_delay_us=*/1000,
+                            256, &model);
+  auto stub = Connect(*server);
+  constexpr int kClients = 8;
+  std::vector<int> ok(kClients, 0);
+  std::vector<grpc::Status> last(kClients);
+  std::vector<std::thread> clients;
+  for (int c = 0; c < kClients; ++c) {
+    clients.emplace_back([&, c] {
+      for (int step = 0;; ++step) {
+        v1::ActResponse response;
+        last[c] = Call(*stub, MakeRequest("load-" + std::to_string(c), step),
+                       &response);
+        if (!last[c].ok()) return;
+        ASSERT_EQ(response.actions().values_size(), 10 * 32);
+        ++ok[c];
+      }
+    });
+  }
+  for (int i = 0; i < 10000 && model->rows_seen() < 100; ++i) {
+    absl::SleepFor(absl::Milliseconds(1));
+  }
+  server->Drain(absl::Seconds(10));
+  for (auto& t : clients) t.join();
+
+  int answered = 0;
+  for (int c = 0; c < kClients; ++c) {
+    EXPECT_EQ(last[c].error_code(), grpc::StatusCode::UNAVAILABLE)
+        << c << ": " << last[c].error_message();
+    answered += ok[c];
+  }
+  const BatchScheduler<ActTask>::Stats stats = server->scheduler_stats();
+  EXPECT_GE(answered, 100);
+  EXPECT_EQ(model->rows_seen(), answered);
+  EXPECT_EQ(stats.tasks_run, answered);
+  EXPECT_EQ(stats.accepted, stats.tasks_run);
+  EXPECT_EQ(stats.rejected_expired + stats.rejected_cancelled, 0);
+}
+
 TEST(PolicyServerTest, HealthIsServingOnlyBetweenWarmupAndDrain) {
   auto server = StartServer(4, 0);
   EXPECT_FALSE(server->serving());

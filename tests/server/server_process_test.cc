@@ -1,5 +1,7 @@
-// The gcvla_server binary as a process: SIGTERM while a request is in flight
-// answers that request, then exits 0.
+// The gcvla_server binary as a process and SIGTERM: while a request is in
+// flight it answers that request, then exits 0; during warm-up it exits 0
+// without ever reporting SERVING; under load from 8 clients every request
+// the server accepted reaches its client (counted on both sides).
 #include "tests/testing/server_process.h"
 
 #include <grpcpp/grpcpp.h>
@@ -7,14 +9,38 @@
 #include <signal.h>
 #include <sys/wait.h>
 
+#include <fstream>
+#include <regex>
+#include <sstream>
 #include <thread>
+#include <vector>
 
 #include "gcvla/v1/policy.grpc.pb.h"
-#include "tests/testing/real_server_calls.h"
 #include "tests/testing/real_server_calls.h"
 
 namespace gcvla {
 namespace {
+
+std::string ReadText(const std::string& path) {
+  std::ifstream in(path);
+  std::ostringstream text;
+  text << in.rdbuf();
+  return text.str();
+}
+
+// Waits (up to ~60 s) until the file at `path` contains `text`.
+bool AwaitLogLine(const std::string& path, const std::string& text) {
+  for (int i = 0; i < 12000; ++i) {
+    if (ReadText(path).find(text) != std::string::npos) return true;
+    std::this_thread::sleep_for(std::chrono::milliseconds(5));
+  }
+  return false;
+}
+
+std::string StderrPath(const std::string& test) {
+  return ::testing::TempDir() + "/" + test + "." + std::to_string(getpid()) +
+         ".stderr";
+}
 
 TEST(ServerProcessTest, SigtermAnswersInFlightRequestAndExitsZero) {
   testing_util::ServerProcess server(
@@ -47,6 +73,82 @@ TEST(ServerProcessTest, SigtermAnswersInFlightRequestAndExitsZero) {
   ASSERT_NE(wait_status, -1);
   ASSERT_TRUE(WIFEXITED(wait_status));
   EXPECT_EQ(WEXITSTATUS(wait_status), 0);
+}
+
+// Warm-up runs a full batch of 64 (about a second on the tiny model); the
+// signal, sent within milliseconds of the "warming up" line, lands in it.
+// The process exits 0 once the batch returns, never SERVING.
+TEST(ServerProcessTest, SigtermDuringWarmupExitsZeroWithoutServing) {
+  const std::string log = StderrPath("warmup");
+  testing_util::ServerProcess server(GCVLA_SERVER_BINARY,
+                                     {"--max_batch_size=64"}, log);
+  ASSERT_TRUE(server.started());
+  ASSERT_TRUE(AwaitLogLine(log, "warming up")) << ReadText(log);
+  const int wait_status = server.SignalAndWait(SIGTERM);
+  ASSERT_NE(wait_status, -1);
+  ASSERT_TRUE(WIFEXITED(wait_status)) << ReadText(log);
+  EXPECT_EQ(WEXITSTATUS(wait_status), 0);
+  const std::string text = ReadText(log);
+  EXPECT_NE(text.find("signal 15 during"), std::string::npos) << text;
+  EXPECT_EQ(text.find("SERVING\n"), std::string::npos) << text;
+}
+
+TEST(ServerProcessTest, SigtermUnderLoadLosesNoAcceptedRequest) {
+  const std::string log = StderrPath("load");
+  testing_util::ServerProcess server(
+      GCVLA_SERVER_BINARY, {"--max_batch_size=8", "--grace_period_s=20"}, log);
+  ASSERT_TRUE(server.started());
+  auto stub = v1::PolicyService::NewStub(grpc::CreateChannel(
+      server.address(), grpc::InsecureChannelCredentials()));
+  v1::ModelInfo info;
+  const grpc::Status info_status = testing_util::AwaitModelInfo(*stub, &info);
+  ASSERT_TRUE(info_status.ok()) << info_status.error_message();
+  ASSERT_TRUE(AwaitLogLine(log, "SERVING")) << ReadText(log);
+
+  constexpr int kClients = 8;
+  std::vector<int> ok(kClients, 0);
+  std::vector<grpc::Status> last(kClients);
+  std::vector<std::thread> clients;
+  for (int c = 0; c < kClients; ++c) {
+    clients.emplace_back([&, c] {
+      const v1::ActRequest request =
+          testing_util::MinimalActRequest(info, "load-" + std::to_string(c));
+      while (true) {
+        grpc::ClientContext context;
+        context.set_deadline(std::chrono::system_clock::now() +
+                             std::chrono::seconds(30));
+        v1::ActResponse response;
+        last[c] = stub->Act(&context, request, &response);
+        if (!last[c].ok()) return;
+        ++ok[c];
+      }
+    });
+  }
+  std::this_thread::sleep_for(std::chrono::seconds(2));
+  const int wait_status = server.SignalAndWait(SIGTERM);
+  for (auto& t : clients) t.join();
+  ASSERT_NE(wait_status, -1);
+  ASSERT_TRUE(WIFEXITED(wait_status)) << ReadText(log);
+  EXPECT_EQ(WEXITSTATUS(wait_status), 0);
+
+  int answered = 0;
+  for (int c = 0; c < kClients; ++c) {
+    EXPECT_EQ(last[c].error_code(), grpc::StatusCode::UNAVAILABLE)
+        << c << ": " << last[c].error_message();
+    answered += ok[c];
+  }
+  const std::string text = ReadText(log);
+  std::smatch m;
+  ASSERT_TRUE(std::regex_search(
+      text, m,
+      std::regex(R"(stopped: (\d+) requests accepted, (\d+) run, (\d+) )"
+                 R"(rejected in the queue, (-?\d+) unaccounted)")))
+      << text;
+  EXPECT_GT(answered, 0);
+  EXPECT_EQ(std::stoi(m[2].str()), answered) << "run on the server vs OK";
+  EXPECT_EQ(std::stoi(m[1].str()), answered) << text;
+  EXPECT_EQ(m[3].str(), "0");
+  EXPECT_EQ(m[4].str(), "0");
 }
 
 }  // namespace
