@@ -9,23 +9,20 @@
 #include <signal.h>
 #include <sys/wait.h>
 
-#include <fstream>
 #include <regex>
-#include <sstream>
 #include <thread>
 #include <vector>
 
 #include "gcvla/v1/policy.grpc.pb.h"
+#include "server/read_file.h"
 #include "tests/testing/real_server_calls.h"
 
 namespace gcvla {
 namespace {
 
+// The log so far; empty until the server has created it.
 std::string ReadText(const std::string& path) {
-  std::ifstream in(path);
-  std::ostringstream text;
-  text << in.rdbuf();
-  return text.str();
+  return ReadFileToString(path).value_or("");
 }
 
 // Waits (up to ~60 s) until the file at `path` contains `text`.
