@@ -21,6 +21,7 @@
 #include "absl/synchronization/notification.h"
 #include "client/policy_client.h"
 #include "server/policy_server.h"
+#include "server/read_file.h"
 #include "tests/server/serving_test_util.h"
 
 namespace gcvla {
@@ -40,11 +41,9 @@ std::string Pki(const std::string& file) {
                       getpid(), "/", file);
 }
 
+// The whole file; empty when it cannot be read.
 std::string ReadAll(const std::string& path) {
-  std::ifstream in(path);
-  std::ostringstream text;
-  text << in.rdbuf();
-  return text.str();
+  return ReadFileToString(path).value_or("");
 }
 
 class SecureServerTest : public ::testing::Test {

@@ -18,13 +18,13 @@
 #include <cstring>
 #include <fstream>
 #include <limits>
-#include <sstream>
 #include <string>
 #include <thread>
 #include <vector>
 
 #include "gcvla/v1/policy.grpc.pb.h"
 #include "gmock/gmock.h"
+#include "server/read_file.h"
 #include "tests/testing/real_server_calls.h"
 #include "tests/testing/server_process.h"
 
@@ -43,11 +43,9 @@ std::string TempPath(const std::string& stem) {
   return path;
 }
 
+// The whole file; empty when it cannot be read.
 std::string ReadFile(const std::string& path) {
-  std::ifstream in(path, std::ios::binary);
-  std::ostringstream bytes;
-  bytes << in.rdbuf();
-  return bytes.str();
+  return ReadFileToString(path).value_or("");
 }
 
 int64_t RssKib(pid_t pid) {
