@@ -1,7 +1,8 @@
-# Torch-free package layer: safetensors, sha256, manifest, config, the
-# ActInput/ActResult row types and synthetic observations.
+# Torch-free package layer: safetensors, sha256, manifest, config, FLOPs per
+# request, the ActInput/ActResult row types and synthetic observations.
 add_library(gcvla_package
   model_config.cc
+  model_flops.cc
   act_types.cc
   synthetic_observation.cc
   package/sha256.cc
@@ -21,6 +22,7 @@ endif()
 # models/policy_model.h) and the embedded default model.
 add_library(gcvla_model
   allocator_tuning.cc
+  compute_threads.cc
   nn/attention.cc
   nn/transformer_block.cc
   vlm.cc

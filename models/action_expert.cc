@@ -28,7 +28,8 @@ ActionBlockImpl::ActionBlockImpl(const ModelConfig& config) {
 
 ActionExpertImpl::ActionExpertImpl(const ModelConfig& config)
     : reader_index_(config.action_layers, -1),
-      hidden_dim_(config.action_hidden_dim) {
+      hidden_dim_(config.action_hidden_dim),
+      flow_steps_(config.flow_steps) {
   const int64_t d = config.action_hidden_dim;
   in_proj = register_module("in_proj", torch::nn::Linear(config.action_dim, d));
   pos_embed =
@@ -48,23 +49,28 @@ ActionExpertImpl::ActionExpertImpl(const ModelConfig& config)
   }
 }
 
-torch::Tensor ActionExpertImpl::TimeEmbedding(double tau,
-                                              const torch::Tensor& like) const {
+torch::Tensor ActionExpertImpl::TimeEmbeddings(
+    const torch::TensorOptions& options) const {
   const int64_t half = hidden_dim_ / 2;
   const torch::Tensor fraction =
-      at::arange(half, like.options()) / double(std::max<int64_t>(half - 1, 1));
+      at::arange(half, options) / double(std::max<int64_t>(half - 1, 1));
   const torch::Tensor period =
       kMinPeriod * at::pow(kMaxPeriod / kMinPeriod, fraction);
-  const torch::Tensor angle = (2.0 * M_PI * tau) / period;
-  torch::Tensor emb = at::cat({angle.sin(), angle.cos()});
-  if (emb.size(0) < hidden_dim_) {  // odd width: pad one zero
-    emb = at::cat({emb, at::zeros({1}, like.options())});
+  std::vector<float> two_pi_tau;
+  for (int k = 0; k < flow_steps_; ++k) {
+    two_pi_tau.push_back(float(2.0 * M_PI * (double(k) / flow_steps_)));
+  }
+  const torch::Tensor angle = torch::tensor(two_pi_tau, options).unsqueeze(1) /
+                              period.unsqueeze(0);  // (N, half)
+  torch::Tensor emb = at::cat({angle.sin(), angle.cos()}, 1);
+  if (emb.size(1) < hidden_dim_) {  // odd width: pad one zero
+    emb = at::cat({emb, at::zeros({flow_steps_, 1}, options)}, 1);
   }
   return emb;
 }
 
 ActionPrefix ActionExpertImpl::Prepare(const torch::Tensor& vlm_hidden,
-                                       const torch::Tensor& key_mask,
+                                       const torch::Tensor& key_bias,
                                        const torch::Tensor& state,
                                        ReaderPrefix reader) {
   ActionPrefix prefix;
@@ -72,27 +78,27 @@ ActionPrefix ActionExpertImpl::Prepare(const torch::Tensor& vlm_hidden,
     prefix.cross_kv.push_back(
         block->as<ActionBlockImpl>()->cross_attn->ProjectKeyValue(vlm_hidden));
   }
-  prefix.key_mask = key_mask;
-  prefix.state_condition = state_proj(state).unsqueeze(1);
+  prefix.key_bias = key_bias;
+  prefix.token_condition = pos_embed + state_proj(state).unsqueeze(1);
+  prefix.time_condition = time_mlp(TimeEmbeddings(vlm_hidden.options()));
   prefix.reader = std::move(reader);
   return prefix;
 }
 
-torch::Tensor ActionExpertImpl::Velocity(const torch::Tensor& x, double tau,
+torch::Tensor ActionExpertImpl::Velocity(const torch::Tensor& x, int step,
                                          const ActionPrefix& prefix,
                                          GeometryReaderImpl& reader) {
-  const torch::Tensor time = time_mlp(TimeEmbedding(tau, x));
-  torch::Tensor h = in_proj(x) + pos_embed + time + prefix.state_condition;
+  torch::Tensor h =
+      in_proj(x).add_(prefix.token_condition).add_(prefix.time_condition[step]);
   for (size_t b = 0; b < blocks->size(); ++b) {
     auto* block = blocks[b]->as<ActionBlockImpl>();
-    const torch::Tensor normed = block->ln1(h);
-    h = h + block->self_attn(normed, normed, torch::Tensor());
-    h = h + block->cross_attn->Attend(block->ln2(h), prefix.cross_kv[b],
-                                      prefix.key_mask);
+    h.add_(block->self_attn->SelfAttend(block->ln1(h), torch::Tensor()));
+    h.add_(block->cross_attn->Attend(block->ln2(h), prefix.cross_kv[b],
+                                     prefix.key_bias));
     if (reader_index_[b] >= 0) {
-      h = h + reader.Update(reader_index_[b], h, prefix.reader);
+      h.add_(reader.Update(reader_index_[b], h, prefix.reader));
     }
-    h = h + block->mlp(block->ln3(h));
+    h.add_(block->mlp(block->ln3(h)));
   }
   return out_proj(final_norm(h));
 }

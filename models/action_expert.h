@@ -3,7 +3,8 @@
 // self-attention over the chunk, cross-attention to the VLM hidden states
 // h_t (keys/values projected once per request into an ActionPrefix), an
 // optional GeometryReader update, and an MLP. Conditioning on flow time tau
-// (sinusoidal embedding) and state q_t is added to every action token.
+// (sinusoidal embedding) and state q_t is added to every action token;
+// both are computed once per replan.
 // Thread-safety: read-only forward.
 #ifndef GCVLA_MODELS_ACTION_EXPERT_H_
 #define GCVLA_MODELS_ACTION_EXPERT_H_
@@ -19,8 +20,12 @@ namespace gcvla {
 // Everything the 10 velocity evaluations of one replan share.
 struct ActionPrefix {
   std::vector<KeyValue> cross_kv;  // one per ActionExpert block, over h_t
-  torch::Tensor key_mask;          // (B, L) bool, from the VLM
-  torch::Tensor state_condition;   // (B, 1, d_a)
+  torch::Tensor key_bias;          // (B, 1, 1, L): KeyBias() from the VLM
+  // What every step adds to the embedded action tokens: the position and
+  // state condition (B, H_A, d_a), and the flow-time condition of each
+  // step k, time_mlp(embed(k / N)), (N, d_a).
+  torch::Tensor token_condition;
+  torch::Tensor time_condition;
   ReaderPrefix reader;
 };
 
@@ -38,12 +43,13 @@ class ActionExpertImpl : public torch::nn::Module {
   explicit ActionExpertImpl(const ModelConfig& config);
 
   // The per-request part: project h_t into each block's cross-attention
-  // keys/values and embed the (normalized) state.
+  // keys/values, embed the (normalized) state, and embed the flow times
+  // tau_k = k / N of the N steps.
   ActionPrefix Prepare(const torch::Tensor& vlm_hidden,
-                       const torch::Tensor& key_mask,
+                       const torch::Tensor& key_bias,
                        const torch::Tensor& state, ReaderPrefix reader);
-  // v_base(x, tau | o_t): x (B, H_A, action_dim), tau a scalar in [0, 1].
-  torch::Tensor Velocity(const torch::Tensor& x, double tau,
+  // v_base(x, tau_k | o_t) at flow step k in [0, N): x (B, H_A, action_dim).
+  torch::Tensor Velocity(const torch::Tensor& x, int step,
                          const ActionPrefix& prefix,
                          GeometryReaderImpl& reader);
 
@@ -56,11 +62,13 @@ class ActionExpertImpl : public torch::nn::Module {
   torch::nn::Linear out_proj{nullptr};
 
  private:
-  torch::Tensor TimeEmbedding(double tau, const torch::Tensor& like) const;
+  // Sinusoidal embeddings of tau_k = k / N, k = 0..N-1: (N, d_a).
+  torch::Tensor TimeEmbeddings(const torch::TensorOptions& options) const;
   // reader_index_[b] = index into reader_blocks for ActionExpert block b,
   // or -1 when block b has no reader update.
   std::vector<int> reader_index_;
   int64_t hidden_dim_;
+  int flow_steps_;
 };
 TORCH_MODULE(ActionExpert);
 

@@ -3,7 +3,9 @@
 // glibc's defaults each one is a fresh mmap whose pages fault in zeroed and
 // go back to the kernel on free (page faults took a large share of a
 // batch-16 tiny forward here). Keeping freed memory in the heap makes
-// batch 4 about 1.7x faster per request (docs/BENCHMARKS.md).
+// batch 4 about 1.7x faster per request (docs/BENCHMARKS.md). All threads
+// share one arena, so memory freed on another thread (a response encoded
+// on a gRPC thread) is reused by the next batch instead of stranded.
 // Process-wide: call once at start-up, before the model runs, from main().
 #ifndef GCVLA_MODELS_ALLOCATOR_TUNING_H_
 #define GCVLA_MODELS_ALLOCATOR_TUNING_H_

@@ -57,7 +57,7 @@ GcvlaPolicyImpl::Prefix GcvlaPolicyImpl::EncodePrefix(
       vlm_out.gc_hidden, ReaderSlotMask(vlm_out.gc_valid, batch.reader_mode),
       reader_enabled);
   ActionPrefix action_prefix = action_expert->Prepare(
-      vlm_out.hidden, vlm_out.key_mask, state, std::move(reader_prefix));
+      vlm_out.hidden, vlm_out.key_bias, state, std::move(reader_prefix));
   return {std::move(vlm_out), std::move(action_prefix)};
 }
 
@@ -67,7 +67,7 @@ torch::Tensor GcvlaPolicyImpl::Velocity(
   ++velocity_evaluations_;
   const double tau = double(step) / config_.flow_steps;
   if (velocity_override) return velocity_override(x, tau);
-  return action_expert->Velocity(x, tau, prefix.action, *reader);
+  return action_expert->Velocity(x, step, prefix.action, *reader);
 }
 
 PolicyOutput GcvlaPolicyImpl::Act(const PolicyBatch& batch,

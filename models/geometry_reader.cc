@@ -33,7 +33,7 @@ ReaderPrefix GeometryReaderImpl::Prepare(const torch::Tensor& gc_hidden,
       at::where(has_slot.unsqueeze(1), slot_mask, at::ones_like(slot_mask));
   const torch::Tensor pooled = pool(
       queries.unsqueeze(0).expand({batch, queries.size(0), queries.size(1)}),
-      gc_hidden, safe_mask);
+      gc_hidden, KeyBias(safe_mask));
   ReaderPrefix prefix;
   for (const auto& block : *blocks) {
     prefix.block_kv.push_back(

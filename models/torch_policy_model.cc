@@ -3,8 +3,10 @@
 #include <new>
 
 #include "absl/strings/str_cat.h"
+#include "models/compute_threads.h"
 #include "models/gcvla_policy.h"
 #include "models/model_weights.h"
+#include "models/nn/attention.h"
 #include "models/package/model_package.h"
 #include "models/policy_batch.h"
 
@@ -32,8 +34,7 @@ absl::StatusOr<std::unique_ptr<TorchPolicyModel>> TorchPolicyModel::Load(
     return absl::InvalidArgumentError(
         absl::StrCat("device \"", options.device, "\" is not a torch device"));
   }
-  if (options.intra_op_threads > 0)
-    at::set_num_threads(options.intra_op_threads);
+  SetComputeThreads(options.intra_op_threads);
   impl.config = package->config;
   impl.fingerprint = package->fingerprint;
   impl.policy = GcvlaPolicy(impl.config);
@@ -43,6 +44,7 @@ absl::StatusOr<std::unique_ptr<TorchPolicyModel>> TorchPolicyModel::Load(
   }
   try {
     impl.policy->to(impl.device);
+    FuseAttentionProjections(*impl.policy);
   } catch (const c10::Error& e) {
     return absl::FailedPreconditionError(
         absl::StrCat("cannot place the model on device \"", options.device,

@@ -22,8 +22,10 @@ class TorchPolicyModel final : public PolicyModel {
   struct Options {
     // "cpu", "cuda", "cuda:1": every tensor is placed on this device.
     std::string device = "cpu";
-    // libtorch intra-op threads; 0 leaves libtorch's default.
-    int intra_op_threads = 0;
+    // libtorch intra-op threads (0: one per core), set process-wide by
+    // Load() through SetComputeThreads (models/compute_threads.h), which
+    // also keeps OpenBLAS to one thread.
+    int intra_op_threads = 1;
   };
 
   // Loads and verifies a package directory (config.json, model.safetensors,

@@ -69,18 +69,18 @@ VlmOutput VlmImpl::forward(const torch::Tensor& images,
       view_present.unsqueeze(2)
           .expand({batch, kNumViews, kGcSlotsPerView})
           .reshape({batch, kGcSlots});
-  const torch::Tensor key_mask =
-      at::cat({text_mask, state_mask, patch_mask, gc_valid}, 1);
+  const torch::Tensor key_bias =
+      KeyBias(at::cat({text_mask, state_mask, patch_mask, gc_valid}, 1));
 
   for (const auto& block : *blocks) {
-    x = block->as<TransformerBlock>()->forward(x, key_mask);
+    x = block->as<TransformerBlock>()->forward(x, key_bias);
   }
   for (const auto& block : *gc_blocks) {
-    x = block->as<TransformerBlock>()->forward(x, key_mask);
+    x = block->as<TransformerBlock>()->forward(x, key_bias);
   }
   x = final_norm(x);
   const int64_t gc_begin = x.size(1) - kGcSlots;
-  return {x, key_mask, x.narrow(1, gc_begin, kGcSlots), gc_valid};
+  return {x, key_bias, x.narrow(1, gc_begin, kGcSlots), gc_valid};
 }
 
 }  // namespace gcvla

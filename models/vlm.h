@@ -2,7 +2,8 @@
 // instruction tokens, the robot state (one token), the patches of each
 // present view, and the 300 learned GC query tokens; runs backbone_layers
 // then gc_layers pre-LN blocks under one key mask that hides PAD tokens and
-// missing-view patches and GC slots. Thread-safety: read-only forward.
+// missing-view patches and GC slots (as an additive bias built once).
+// Thread-safety: read-only forward.
 #ifndef GCVLA_MODELS_VLM_H_
 #define GCVLA_MODELS_VLM_H_
 
@@ -13,7 +14,7 @@ namespace gcvla {
 
 struct VlmOutput {
   torch::Tensor hidden;     // (B, L, d): final-normed states h_t, all tokens
-  torch::Tensor key_mask;   // (B, L) bool: which tokens others may attend to
+  torch::Tensor key_bias;   // (B, 1, 1, L): KeyBias() of the key mask
   torch::Tensor gc_hidden;  // (B, 300, d): h_t^GC, the GC query states
   torch::Tensor gc_valid;   // (B, 300) bool: m_GC (slot's view present)
 };

@@ -1,9 +1,11 @@
 # Owned by the scheduler work; torch-free and gRPC-free.
 add_library(gcvla_scheduler
+  batching_policy.cc
   clock.cc
 )
 target_link_libraries(gcvla_scheduler PUBLIC
   absl::base absl::memory absl::status absl::statusor absl::str_format
+  absl::strings
   absl::synchronization absl::time Threads::Threads)
 
 # FakeClock and FakeBatchRunner, for tests of the scheduler and its users.

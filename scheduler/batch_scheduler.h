@@ -23,6 +23,7 @@
 #include "absl/time/time.h"
 #include "scheduler/batch_runner.h"
 #include "scheduler/batch_task.h"
+#include "scheduler/batching_policy.h"
 #include "scheduler/clock.h"
 
 namespace gcvla {
@@ -32,8 +33,14 @@ namespace gcvla {
 // Priority, at most max_queue_size tasks in all) and num_workers threads; each
 // worker closes a batch and runs it, so while one runs a batch the next forms.
 //
-// A batch closes when max_batch_size tasks are queued, when the oldest queued
-// task has waited max_queue_delay_us, or at once after Stop(). Closing takes
+// When a batch closes depends on Options::policy (scheduler/batching_policy.h):
+//   kEager (default): as soon as a worker is free and a task is queued; the
+//     worker takes up to max_batch_size tasks at once. Tasks that arrive while
+//     every worker is busy queue up and form the next batch, so batches grow
+//     with load and a lone task at low load never waits for company.
+//   kFixedDelay: when max_batch_size tasks are queued, or when the oldest
+//     queued task has waited max_queue_delay_us.
+// Under either policy a batch also closes at once after Stop(). Closing takes
 // kHigh tasks before kNormal ones (strictly: under sustained kHigh load kNormal
 // tasks wait, bounded by their deadlines) and drops (Reject()s) tasks that are
 // cancelled or whose deadline has passed, so the runner never sees them.
@@ -59,11 +66,16 @@ class BatchScheduler {
                 "BatchScheduler's TaskType must derive from gcvla::BatchTask");
 
   struct Options {
+    // When a batch closes (see the class comment). kEager: a free worker
+    // takes what is queued at once; kFixedDelay: waits for max_batch_size
+    // tasks or max_queue_delay_us.
+    BatchingPolicy policy = BatchingPolicy::kEager;
     // Most tasks in one batch; at least 1.
     int max_batch_size = 16;
-    // How long the oldest queued task may wait for its batch to fill before
-    // the batch closes anyway; at least 0 (0: close whenever a worker is free,
-    // with whatever is queued).
+    // kFixedDelay only (kEager ignores it, but it is still validated): how
+    // long the oldest queued task may wait for its batch to fill before the
+    // batch closes anyway; at least 0 (0: close whenever a worker is free,
+    // with whatever is queued, which is what kEager does).
     int64_t max_queue_delay_us = 2000;
     // Most tasks queued and not yet in a batch, both priorities together; at
     // least 1. Schedule() beyond it answers RESOURCE_EXHAUSTED.
@@ -118,9 +130,10 @@ class BatchScheduler {
   // calls it before refusing.
   int DropDeadTasks();
 
-  // Refuses new tasks, closes batches from everything queued without waiting
-  // for max_queue_delay_us and runs them (tasks whose deadline passes are
-  // still Reject()ed), waits for in-flight batches, and joins the workers.
+  // Refuses new tasks, closes batches from everything queued (under
+  // kFixedDelay without waiting for max_queue_delay_us) and runs them (tasks
+  // whose deadline passes are still Reject()ed), waits for in-flight batches,
+  // and joins the workers.
   // Idempotent; a concurrent call waits for the first to finish.
   void Stop();
 
@@ -219,6 +232,12 @@ BatchScheduler<TaskType>::Create(const Options& options,
 template <typename TaskType>
 absl::Status BatchScheduler<TaskType>::Validate(
     const Options& options, const BatchRunner<TaskType>* runner) {
+  if (options.policy != BatchingPolicy::kEager &&
+      options.policy != BatchingPolicy::kFixedDelay) {
+    return absl::InvalidArgumentError(
+        absl::StrFormat("policy must be kEager or kFixedDelay; got %d",
+                        static_cast<int>(options.policy)));
+  }
   if (options.max_batch_size < 1) {
     return absl::InvalidArgumentError(absl::StrFormat(
         "max_batch_size must be at least 1; got %d", options.max_batch_size));
@@ -378,14 +397,15 @@ BatchScheduler<TaskType>::NextBatch() {
   return CloseBatchLocked();
 }
 
-// Returns once a batch may close now: the queues hold max_batch_size tasks,
-// the oldest has waited max_queue_delay_, or Stop() has begun (in which case
-// the queues may be empty).
+// Returns once a batch may close now, or Stop() has begun (in which case the
+// queues may be empty). kEager: any task is queued. kFixedDelay: the queues
+// hold max_batch_size tasks, or the oldest has waited max_queue_delay_.
 template <typename TaskType>
 void BatchScheduler<TaskType>::WaitForBatchToCloseLocked() {
   while (true) {
     mu_.Await(
         absl::Condition(this, &BatchScheduler::HasTasksOrIsStoppingLocked));
+    if (options_.policy == BatchingPolicy::kEager) return;
     const size_t full = static_cast<size_t>(options_.max_batch_size);
     if (state_ != State::kRunning || QueueDepthLocked() >= full) return;
     const absl::Time close_time = OldestEnqueueTimeLocked() + max_queue_delay_;

@@ -18,17 +18,26 @@
 #include "absl/time/clock.h"
 #include "models/allocator_tuning.h"
 #include "models/default_model.h"
+#include "scheduler/batching_policy.h"
 #include "server/policy_server.h"
 
 ABSL_FLAG(std::string, model_dir, "",
           "model package directory; empty = the embedded tiny model");
 ABSL_FLAG(std::string, listen, "127.0.0.1:50051", "gRPC listen address");
 ABSL_FLAG(int, max_batch_size, 16, "most requests in one model batch");
+ABSL_FLAG(gcvla::BatchingPolicy, batching, gcvla::BatchingPolicy::kEager,
+          "when a batch closes: eager = an idle worker takes what is queued "
+          "at once (up to --max_batch_size), requests arriving while every "
+          "worker is busy form the next batch; fixed_delay = wait for "
+          "--max_batch_size requests or --max_queue_delay_us");
 ABSL_FLAG(int64_t, max_queue_delay_us, 2000,
-          "longest the oldest queued request waits for its batch to fill");
+          "--batching=fixed_delay only: longest the oldest queued request "
+          "waits for its batch to fill");
 ABSL_FLAG(int, max_queue_size, 256, "most queued requests; beyond: overload");
 ABSL_FLAG(int, num_workers, 1, "model worker threads");
-ABSL_FLAG(int, intra_op_threads, 0, "libtorch intra-op threads; 0 = default");
+ABSL_FLAG(int, intra_op_threads, 1,
+          "libtorch intra-op threads per process (0: one per core); OpenBLAS "
+          "always runs one (docs/BENCHMARKS.md)");
 ABSL_FLAG(std::string, device, "cpu", "torch device: cpu, cuda, cuda:1, ...");
 ABSL_FLAG(int, max_instruction_bytes, 1024, "longest instruction, bytes");
 // Bounded work per request and per connection.
@@ -112,6 +121,7 @@ int64_t SecondsToMs(int64_t seconds) {
 PolicyServer::Options ServerOptions() {
   PolicyServer::Options options;
   options.listen_address = absl::GetFlag(FLAGS_listen);
+  options.batching.policy = absl::GetFlag(FLAGS_batching);
   options.batching.max_batch_size = absl::GetFlag(FLAGS_max_batch_size);
   options.batching.max_queue_delay_us = absl::GetFlag(FLAGS_max_queue_delay_us);
   options.batching.max_queue_size = absl::GetFlag(FLAGS_max_queue_size);
@@ -165,13 +175,15 @@ void LogStartup(const PolicyServer& server, const PolicyServer::Options& o) {
   std::fprintf(
       stderr,
       "gcvla_server: model %s (%s) fingerprint %s device %s\n"
-      "gcvla_server: batching max_batch_size=%d max_queue_delay_us=%lld "
-      "max_queue_size=%d num_workers=%d\n"
+      "gcvla_server: batching policy=%s max_batch_size=%d "
+      "max_queue_delay_us=%lld%s max_queue_size=%d num_workers=%d\n"
       "gcvla_server: listening on %s (port %d)\n",
       c.name.c_str(), dir.empty() ? "embedded default" : dir.c_str(),
       server.model().fingerprint().c_str(), absl::GetFlag(FLAGS_device).c_str(),
+      std::string(BatchingPolicyName(o.batching.policy)).c_str(),
       o.batching.max_batch_size,
       static_cast<long long>(o.batching.max_queue_delay_us),
+      o.batching.policy == BatchingPolicy::kEager ? " (unused)" : "",
       o.batching.max_queue_size, o.batching.num_workers,
       o.listen_address.c_str(), server.port());
   if (o.metrics_address.empty()) {

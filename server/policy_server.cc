@@ -275,9 +275,9 @@ void PolicyServer::Drain(absl::Duration grace) {
   UpdateHealth();
   service_->BeginDrain();
   // Stop() closes the open batches at once (queued requests run now rather
-  // than wait out max_queue_delay_us) and returns when they are answered;
-  // Shutdown then waits for the calls still open (streams) until the
-  // deadline, and cancels them.
+  // than wait out a fixed_delay max_queue_delay_us) and returns when they are
+  // answered; Shutdown then waits for the calls still open (streams) until
+  // the deadline, and cancels them.
   const absl::Time deadline = absl::Now() + grace;
   scheduler_->Stop();
   // Calls that reach the server once Shutdown has begun are cancelled by

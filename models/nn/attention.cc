@@ -1,12 +1,36 @@
 #include "models/nn/attention.h"
 
+#include <ATen/Parallel.h>
+
 #include <cmath>
+#include <limits>
 
 namespace gcvla {
+namespace {
+
+// Most bytes of attention scores one chunk of (row, head) pairs holds, so
+// that the scores, their softmax and the value product stay in a core's
+// cache. Measured on tiny at batch 16 (inprocess_bench, one thread): 64 KiB
+// to 4 MiB within noise of each other, no chunking (the whole batch's
+// scores at once, 37 MB per VLM layer) about 12 % slower; small did not
+// care.
+constexpr int64_t kScoresChunkBytes = 256 << 10;
+
+}  // namespace
+
+torch::Tensor KeyBias(const torch::Tensor& key_mask) {
+  return at::zeros(key_mask.sizes(), key_mask.options().dtype(torch::kFloat32))
+      .masked_fill_(key_mask.logical_not(),
+                    -std::numeric_limits<float>::infinity())
+      .view({key_mask.size(0), 1, 1, key_mask.size(1)});
+}
 
 AttentionImpl::AttentionImpl(int64_t query_dim, int64_t context_dim,
                              int64_t num_heads)
-    : num_heads_(num_heads), head_dim_(query_dim / num_heads) {
+    : num_heads_(num_heads),
+      head_dim_(query_dim / num_heads),
+      scale_(1.0 / std::sqrt(double(query_dim / num_heads))),
+      self_fusable_(query_dim == context_dim) {
   TORCH_CHECK(query_dim % num_heads == 0, "query_dim ", query_dim,
               " not divisible by num_heads ", num_heads);
   q_proj = register_module("q_proj", torch::nn::Linear(query_dim, query_dim));
@@ -14,32 +38,106 @@ AttentionImpl::AttentionImpl(int64_t query_dim, int64_t context_dim,
   v_proj = register_module("v_proj", torch::nn::Linear(context_dim, query_dim));
   out_proj =
       register_module("out_proj", torch::nn::Linear(query_dim, query_dim));
+  FuseProjections();
 }
 
-torch::Tensor AttentionImpl::SplitHeads(const torch::Tensor& t) const {
-  // (B, S, H*Dh) -> (B, H, S, Dh)
-  return t.view({t.size(0), t.size(1), num_heads_, head_dim_}).transpose(1, 2);
+void AttentionImpl::FuseProjections() {
+  torch::NoGradGuard no_grad;
+  std::vector<torch::nn::Linear> parts;
+  if (self_fusable_) parts.push_back(q_proj);
+  parts.push_back(k_proj);
+  parts.push_back(v_proj);
+  std::vector<torch::Tensor> weights, biases;
+  for (const torch::nn::Linear& part : parts) {
+    weights.push_back(part->weight);
+    biases.push_back(part->bias);
+  }
+  fused_weight_ = at::cat(weights, 0);
+  fused_bias_ = at::cat(biases, 0);
+  int64_t row = 0;
+  for (torch::nn::Linear& part : parts) {
+    const int64_t rows = part->weight.size(0);
+    part->weight.set_data(fused_weight_.narrow(0, row, rows));
+    part->bias.set_data(fused_bias_.narrow(0, row, rows));
+    row += rows;
+  }
+  const int64_t q_rows = self_fusable_ ? q_proj->weight.size(0) : 0;
+  kv_weight_ = fused_weight_.narrow(0, q_rows, row - q_rows);
+  kv_bias_ = fused_bias_.narrow(0, q_rows, row - q_rows);
+}
+
+std::vector<torch::Tensor> AttentionImpl::SplitHeads(const torch::Tensor& t,
+                                                     int64_t parts) const {
+  // (B, S, parts*H*Dh) -> (parts, B, H, S, Dh), one copy for all parts.
+  return t.view({t.size(0), t.size(1), parts, num_heads_, head_dim_})
+      .permute({2, 0, 3, 1, 4})
+      .contiguous()
+      .unbind(0);
 }
 
 KeyValue AttentionImpl::ProjectKeyValue(const torch::Tensor& context) {
-  return {SplitHeads(k_proj(context)), SplitHeads(v_proj(context))};
+  std::vector<torch::Tensor> kv =
+      SplitHeads(at::linear(context, kv_weight_, kv_bias_), 2);
+  return {kv[0], kv[1]};
 }
 
 torch::Tensor AttentionImpl::Attend(const torch::Tensor& x, const KeyValue& kv,
-                                    const torch::Tensor& key_mask) {
-  const torch::Tensor q = SplitHeads(q_proj(x));
-  torch::Tensor scores =
-      at::matmul(q, kv.key.transpose(-2, -1)) / std::sqrt(double(head_dim_));
-  if (key_mask.defined()) {
-    scores =
-        scores.masked_fill(key_mask.logical_not().unsqueeze(1).unsqueeze(1),
-                           -std::numeric_limits<float>::infinity());
+                                    const torch::Tensor& key_bias) {
+  const torch::Tensor q = SplitHeads(q_proj(x).mul_(scale_), 1)[0];
+  return out_proj(AttendHeads(q, kv, key_bias));
+}
+
+torch::Tensor AttentionImpl::SelfAttend(const torch::Tensor& x,
+                                        const torch::Tensor& key_bias) {
+  TORCH_CHECK(self_fusable_, "SelfAttend needs query_dim == context_dim");
+  std::vector<torch::Tensor> qkv =
+      SplitHeads(at::linear(x, fused_weight_, fused_bias_), 3);
+  qkv[0].mul_(scale_);
+  return out_proj(AttendHeads(qkv[0], {qkv[1], qkv[2]}, key_bias));
+}
+
+torch::Tensor AttentionImpl::AttendHeads(const torch::Tensor& q,
+                                         const KeyValue& kv,
+                                         const torch::Tensor& key_bias) {
+  const int64_t batch = q.size(0);
+  const int64_t queries = q.size(2);
+  const int64_t keys = kv.key.size(2);
+  const int64_t pairs = batch * num_heads_;
+  const torch::Tensor q3 = q.view({pairs, queries, head_dim_});
+  const torch::Tensor k3 = kv.key.view({pairs, keys, head_dim_});
+  const torch::Tensor v3 = kv.value.view({pairs, keys, head_dim_});
+  torch::Tensor bias3;  // (pairs, 1, S): one row of the bias per pair
+  if (key_bias.defined()) {
+    bias3 =
+        key_bias.expand({batch, num_heads_, 1, keys}).reshape({pairs, 1, keys});
   }
-  const torch::Tensor attended = at::matmul(scores.softmax(-1), kv.value);
-  // (B, H, T, Dh) -> (B, T, H*Dh)
-  const torch::Tensor merged =
-      attended.transpose(1, 2).reshape({x.size(0), x.size(1), -1});
-  return out_proj(merged);
+  torch::Tensor heads = at::empty({pairs, queries, head_dim_}, q.options());
+  const int64_t pair_bytes =
+      queries * keys * static_cast<int64_t>(sizeof(float));
+  const int64_t chunk = std::max<int64_t>(1, kScoresChunkBytes / pair_bytes);
+  at::parallel_for(0, pairs, chunk, [&](int64_t begin, int64_t end) {
+    for (int64_t first = begin; first < end; first += chunk) {
+      const int64_t n = std::min(chunk, end - first);
+      torch::Tensor scores = at::bmm(q3.narrow(0, first, n),
+                                     k3.narrow(0, first, n).transpose(1, 2));
+      if (bias3.defined()) scores.add_(bias3.narrow(0, first, n));
+      at::_softmax_out(scores, scores, -1, /*half_to_float=*/false);
+      torch::Tensor out = heads.narrow(0, first, n);
+      at::bmm_out(out, scores, v3.narrow(0, first, n));
+    }
+  });
+  // (B*H, T, Dh) -> (B, T, H*Dh)
+  return heads.view({batch, num_heads_, queries, head_dim_})
+      .transpose(1, 2)
+      .reshape({batch, queries, num_heads_ * head_dim_});
+}
+
+void FuseAttentionProjections(torch::nn::Module& module) {
+  for (const std::shared_ptr<torch::nn::Module>& child : module.modules()) {
+    if (auto* attention = child->as<AttentionImpl>()) {
+      attention->FuseProjections();
+    }
+  }
 }
 
 MlpImpl::MlpImpl(int64_t dim, int64_t hidden_dim, int64_t out_dim) {
@@ -48,7 +146,8 @@ MlpImpl::MlpImpl(int64_t dim, int64_t hidden_dim, int64_t out_dim) {
 }
 
 torch::Tensor MlpImpl::forward(const torch::Tensor& x) {
-  return fc2(at::gelu(fc1(x)));
+  torch::Tensor hidden = fc1(x);
+  return fc2(at::gelu_(hidden));
 }
 
 }  // namespace gcvla

@@ -1,6 +1,17 @@
-// Attention: multi-head (cross- or self-) attention with separate q/k/v/out
+// Attention: multi-head (cross- or self-) attention with q/k/v/out
 // projections, split so that keys/values of a fixed context (the VLM prefix,
 // the reader's pooled GC states) are projected once and reused.
+//
+// Layout for throughput (the math is the paper's; only the order of work
+// differs): the q/k/v weights are views into one fused (3d, d) matrix (k/v
+// into a (2d, d_ctx) one for cross-attention), so a self-attention block runs
+// one projection GEMM and a context one K/V GEMM. Keys and values are kept
+// contiguous per head, (B, heads, S, head_dim), so the 10 flow steps reuse
+// them without copies. The softmax scale is applied to Q; masks arrive as an
+// additive key bias built once per batch (KeyBias). Scores are computed in
+// chunks of (row, head) pairs small enough to stay in cache, and the chunks
+// run on libtorch's intra-op threads.
+//
 // Thread-safety: forward calls are read-only on the weights; safe to call
 // from several threads at once under InferenceMode.
 #ifndef GCVLA_MODELS_NN_ATTENTION_H_
@@ -10,11 +21,16 @@
 
 namespace gcvla {
 
-// Projected keys and values, (B, heads, S, head_dim) each.
+// Projected keys and values, (B, heads, S, head_dim) each, contiguous.
 struct KeyValue {
   torch::Tensor key;
   torch::Tensor value;
 };
+
+// The additive form of a key mask: (B, S) bool (true = may attend) ->
+// (B, 1, 1, S) float, 0 where a key may be attended and -inf where not.
+// Every row must keep at least one key.
+torch::Tensor KeyBias(const torch::Tensor& key_mask);
 
 class AttentionImpl : public torch::nn::Module {
  public:
@@ -23,24 +39,47 @@ class AttentionImpl : public torch::nn::Module {
   AttentionImpl(int64_t query_dim, int64_t context_dim, int64_t num_heads);
 
   KeyValue ProjectKeyValue(const torch::Tensor& context);
-  // x: (B, T, query_dim); key_mask: (B, S) bool, true = may attend, or an
-  // undefined tensor for no mask. Every row must keep at least one key.
+  // x: (B, T, query_dim); key_bias: KeyBias() of the keys, or an undefined
+  // tensor when every key may be attended.
   torch::Tensor Attend(const torch::Tensor& x, const KeyValue& kv,
-                       const torch::Tensor& key_mask);
+                       const torch::Tensor& key_bias);
+  // Attention of x over itself (query_dim == context_dim): one fused
+  // projection for q, k and v.
+  torch::Tensor SelfAttend(const torch::Tensor& x,
+                           const torch::Tensor& key_bias);
   torch::Tensor forward(const torch::Tensor& x, const torch::Tensor& context,
-                        const torch::Tensor& key_mask) {
-    return Attend(x, ProjectKeyValue(context), key_mask);
+                        const torch::Tensor& key_bias) {
+    return Attend(x, ProjectKeyValue(context), key_bias);
   }
+
+  // Re-points q/k/v_proj's weights and biases at the fused matrices. The
+  // constructor does it; call it again after moving the module to another
+  // device (Module::to gives each parameter storage of its own).
+  void FuseProjections();
 
   torch::nn::Linear q_proj{nullptr}, k_proj{nullptr}, v_proj{nullptr},
       out_proj{nullptr};
 
  private:
-  torch::Tensor SplitHeads(const torch::Tensor& t) const;
+  // (B, S, parts * H * Dh) -> parts tensors of (B, H, S, Dh), contiguous.
+  std::vector<torch::Tensor> SplitHeads(const torch::Tensor& t,
+                                        int64_t parts) const;
+  torch::Tensor AttendHeads(const torch::Tensor& q, const KeyValue& kv,
+                            const torch::Tensor& key_bias);
+
   int64_t num_heads_;
   int64_t head_dim_;
+  double scale_;
+  bool self_fusable_;
+  // Rows [q; k; v] (self_fusable_) or [k; v]; q/k/v_proj's parameters are
+  // views into these.
+  torch::Tensor fused_weight_, fused_bias_;
+  torch::Tensor kv_weight_, kv_bias_;  // the [k; v] rows of fused_*
 };
 TORCH_MODULE(Attention);
+
+// Fuses the projections of every Attention in `module` (after Module::to).
+void FuseAttentionProjections(torch::nn::Module& module);
 
 // Mlp: fc1 -> GELU (tanh approximation off) -> fc2.
 class MlpImpl : public torch::nn::Module {

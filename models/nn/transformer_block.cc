@@ -16,10 +16,9 @@ TransformerBlockImpl::TransformerBlockImpl(int64_t dim, int64_t num_heads,
 }
 
 torch::Tensor TransformerBlockImpl::forward(torch::Tensor x,
-                                            const torch::Tensor& key_mask) {
-  const torch::Tensor normed = ln1(x);
-  x = x + attn(normed, normed, key_mask);
-  return x + mlp(ln2(x));
+                                            const torch::Tensor& key_bias) {
+  x = x + attn->SelfAttend(ln1(x), key_bias);
+  return x.add_(mlp(ln2(x)));
 }
 
 }  // namespace gcvla

@@ -44,14 +44,51 @@ def ms(us):
     return f"{us / 1000:.2f}"
 
 
+def mflop(flops):
+    m = flops / 1e6
+    return f"{m:,.0f}" if m >= 1000 else f"{m:.4g}"
+
+
+def flops_line(inproc):
+    """Matmul work per request and the same-run sgemm probe, or [] when the
+    JSON predates them."""
+    f = inproc.get("flops_per_request")
+    if not f:
+        return []
+    line = (f"Matmul FLOPs per request (`models/model_flops.h`): "
+            f"**{mflop(f['total'])} MFLOP** = prefix {mflop(f['prefix'])} + "
+            f"{f['flow_steps']} flow steps × {mflop(f['flow_step'])} + GCRF "
+            f"{mflop(f['gcrf'])} MFLOP.")
+    probe = inproc.get("sgemm_probe_gflops")
+    if probe:
+        line += (f" Same-run sgemm probe (1024³ float32 `torch::mm`, best "
+                 f"run): {probe:.1f} GFLOP/s.")
+    return [line, ""]
+
+
 def inprocess_table(config, inproc):
-    lines = [f"### `{config}` ({inproc['fingerprint'][:19]}…)", "",
-             "| batch | mean batch ms | p50 batch ms | p99 batch ms | "
-             "requests/s | µs/request |", "|---|---|---|---|---|---|"]
+    has_flops = all("gflops" in r for r in inproc["results"])
+    has_probe = all("fraction_of_probe" in r for r in inproc["results"])
+    head = ("| batch | mean batch ms | p50 batch ms | p99 batch ms | "
+            "requests/s | µs/request |")
+    rule = "|---|---|---|---|---|---|"
+    if has_flops:
+        head += " GFLOP/s |"
+        rule += "---|"
+    if has_probe:
+        head += " % of sgemm probe |"
+        rule += "---|"
+    lines = [f"### `{config}` ({inproc['fingerprint'][:19]}…)", ""]
+    lines += flops_line(inproc) + [head, rule]
     for r in inproc["results"]:
-        lines.append(f"| {r['batch_size']} | {r['mean_batch_ms']:.2f} | "
-                     f"{r['p50_batch_ms']:.2f} | {r['p99_batch_ms']:.2f} | "
-                     f"{r['requests_per_s']:.1f} | {r['us_per_request']:.0f} |")
+        row = (f"| {r['batch_size']} | {r['mean_batch_ms']:.2f} | "
+               f"{r['p50_batch_ms']:.2f} | {r['p99_batch_ms']:.2f} | "
+               f"{r['requests_per_s']:.1f} | {r['us_per_request']:.0f} |")
+        if has_flops:
+            row += f" {r['gflops']:.1f} |"
+        if has_probe:
+            row += f" {100 * r['fraction_of_probe']:.1f} % |"
+        lines.append(row)
     return lines
 
 
@@ -89,48 +126,83 @@ def verdict(ok):
     return "**held**" if ok else "**missed**"
 
 
-def targets(args, res):
+SERVERS = (("eager", "eager ≤ {mb}"), ("fixed_delay", "fixed delay ≤ {mb}"),
+           ("unbatched", "max_batch_size=1"))
+
+
+def server_overhead_ms(point):
+    """Mean client latency − mean server compute, in ms, within one run."""
+    return (point["latency_us"]["mean"] - point["server"]["mean_compute_us"]) / 1000
+
+
+def inprocess_targets(config, inproc, probe_target):
+    lines = []
+    one, sixteen = inproc_row(inproc, 1), inproc_row(inproc, 16)
+    if one and sixteen:
+        ratio = sixteen["us_per_request"] / one["us_per_request"]
+        lines.append(
+            f"- {config}, in-process cost per request at batch 16 ÷ batch 1: "
+            f"{sixteen['us_per_request']:.0f} / {one['us_per_request']:.0f} µs "
+            f"= **{ratio:.2f}** (target ≤ 0.5): {verdict(ratio <= 0.5)}")
+    if sixteen and "fraction_of_probe" in sixteen:
+        frac = 100 * sixteen["fraction_of_probe"]
+        lines.append(
+            f"- {config} at batch 16: {sixteen['gflops']:.1f} GFLOP/s = "
+            f"**{frac:.1f} %** of the sgemm probe "
+            f"({inproc['sgemm_probe_gflops']:.1f} GFLOP/s) (target ≥ "
+            f"{probe_target} %): {verdict(frac >= probe_target)}")
+    return lines
+
+
+def targets(args, res, base):
+    lines = []
+    for config, probe_target in (("tiny", 25), ("small", 40)):
+        if config in res:
+            lines += inprocess_targets(config, res[config]["inproc"],
+                                       probe_target)
+    if base:
+        rows = ", ".join(
+            f"batch {r['batch_size']}: {r['us_per_request'] / 1e6:.2f} s per "
+            f"request, {r['gflops']:.1f} GFLOP/s = "
+            f"{100 * r['fraction_of_probe']:.1f} % of the probe"
+            for r in base["results"])
+        lines.append(f"- base (reported, no target): {rows}")
     tiny = res.get("tiny")
     if tiny is None:
-        return ["(tiny was not run)"]
-    lines = []
-    inproc1 = inproc_row(tiny["inproc"], 1)
-    for label, sweep in (("batching on", tiny["batched"]),
-                         ("max_batch_size=1", tiny["unbatched"])):
-        c1 = at_c(sweep, 1)
-        if c1 and inproc1:
-            over = c1["latency_us"]["p50"] / 1000 - inproc1["p50_batch_ms"]
-            same_run = (c1["latency_us"]["mean"] -
-                        c1["server"]["mean_compute_us"]) / 1000
-            judged = (verdict(over <= 0.5) if over >= 0 else
-                      "**not measurable this way** (negative: the machine's "
-                      "load changed between the two runs)")
-            lines.append(
-                f"- Server overhead at C=1 ({label}): p50 served "
-                f"{ms(c1['latency_us']['p50'])} ms − p50 in-process Act(batch 1) "
-                f"{inproc1['p50_batch_ms']:.2f} ms = **{over:.2f} ms** "
-                f"(target ≤ 0.5 ms): {judged}. Within the same run, mean "
-                f"client latency − mean server compute_us = **{same_run:.2f} "
-                f"ms** (queue {c1['server']['mean_queue_us']:.0f} µs, "
-                f"preprocess {c1['server']['mean_preprocess_us']:.0f} µs, the "
-                f"rest RPC and hand-offs): {verdict(same_run <= 0.5)}")
+        return lines + ["(tiny was not served)"]
+    raw, jpeg = tiny["raw"]["eager"], at_c(tiny["eager"], 1)
+    for label, point, budget in (("raw RGB8 at the model's size", raw, 0.5),
+                                 ("three 224×224 JPEGs", jpeg, 1.0)):
+        if point is None:
+            continue
+        over = server_overhead_ms(point)
+        s = point["server"]
+        lines.append(
+            f"- Served C=1 (eager), {label}: mean client latency − mean server "
+            f"compute = **{over:.2f} ms** (queue {s['mean_queue_us']:.0f} µs, "
+            f"preprocess {s['mean_preprocess_us']:.0f} µs, the rest RPC and "
+            f"hand-offs; target ≤ {budget} ms): {verdict(over <= budget)}")
+    on, off = at_c(tiny["eager"], 16), at_c(tiny["unbatched"], 16)
     best = best_inprocess(tiny["inproc"], args.max_batch)
-    peak = max(tiny["batched"], key=lambda r: r["throughput_rps"])
-    ratio = peak["throughput_rps"] / best["requests_per_s"]
-    lines.append(
-        f"- Saturation: best served {peak['throughput_rps']:.1f} req/s (C="
-        f"{peak['concurrency']}) vs best in-process {best['requests_per_s']:.1f}"
-        f" req/s (batch {best['batch_size']} ≤ {args.max_batch}) = "
-        f"**{ratio:.2f}×** (target ≥ 0.9×): {verdict(ratio >= 0.9)}")
-    on, off = at_c(tiny["batched"], 16), at_c(tiny["unbatched"], 16)
     if on and off:
         gain = on["throughput_rps"] / off["throughput_rps"]
+        vs_best = on["throughput_rps"] / best["requests_per_s"]
         spread = on["latency_us"]["p99"] / max(1, on["latency_us"]["p50"])
         lines.append(
-            f"- Batching at C=16: {on['throughput_rps']:.1f} vs "
-            f"{off['throughput_rps']:.1f} req/s = **{gain:.2f}×** (target ≥ "
-            f"1.5×): {verdict(gain >= 1.5)}; p99/p50 = {spread:.2f} (target ≤ "
-            f"2): {verdict(spread <= 2)}")
+            f"- Served C=16 (eager): {on['throughput_rps']:.1f} req/s vs "
+            f"{off['throughput_rps']:.1f} with max_batch_size=1 = "
+            f"**{gain:.2f}×** (target ≥ 2×): {verdict(gain >= 2)}; vs best "
+            f"in-process {best['requests_per_s']:.1f} req/s (batch "
+            f"{best['batch_size']}) = **{vs_best:.2f}×** (target ≥ 0.9×): "
+            f"{verdict(vs_best >= 0.9)}; p99/p50 = {spread:.2f}")
+    fixed = at_c(tiny["fixed_delay"], 1)
+    if fixed and jpeg:
+        lines.append(
+            f"- Eager vs fixed delay at C=1 (JPEG): p50 "
+            f"{ms(jpeg['latency_us']['p50'])} vs "
+            f"{ms(fixed['latency_us']['p50'])} ms, queue "
+            f"{jpeg['server']['mean_queue_us']:.0f} vs "
+            f"{fixed['server']['mean_queue_us']:.0f} µs")
     return lines
 
 
@@ -138,19 +210,30 @@ def model_bench_table(path):
     if not os.path.exists(path):
         return ["(model_bench was not run)"]
     data = load(path)
-    lines = ["| benchmark | wall ms per call | wall ms per request | "
-             "requests/s (wall) | iterations |", "|---|---|---|---|---|"]
+    has_flops = all("gflops" in b for b in data["benchmarks"])
+    head = ("| benchmark | wall ms per call | wall ms per request | "
+            "requests/s (wall) | iterations |")
+    rule = "|---|---|---|---|---|"
+    if has_flops:
+        head += " GFLOP/s (wall) | % of sgemm probe |"
+        rule += "---|---|"
+    lines = [head, rule]
     times = {}
     for b in data["benchmarks"]:
         t_ms = b["real_time"] if b["time_unit"] == "ms" else b["real_time"] / 1e3
         batch = int(b["name"].rsplit("/", 1)[1])
         times[b["name"]] = t_ms
-        lines.append(f"| {b['name']} | {t_ms:.2f} | {t_ms / batch:.2f} | "
-                     f"{1000 * batch / t_ms:.1f} | {b['iterations']} |")
+        row = (f"| {b['name']} | {t_ms:.2f} | {t_ms / batch:.2f} | "
+               f"{1000 * batch / t_ms:.1f} | {b['iterations']} |")
+        if has_flops:
+            row += (f" {b['gflops']:.1f} | "
+                    f"{100 * b['fraction_of_probe']:.1f} % |")
+        lines.append(row)
     lines += ["", "(Per request from wall time ÷ batch; model_bench's own "
               "`us_per_request` counter divides by the main thread's CPU "
               "time, which undercounts when libtorch's intra-op threads do the "
-              "work, so it is not shown.)"]
+              "work, so it is not shown. GFLOP/s is model_bench's own wall-clock "
+              "counter against its sgemm probe, measured once per run.)"]
     flow, prefix = times.get("BM_FlowSteps/tiny/1"), times.get(
         "BM_PrefixEncode/tiny/1")
     if flow is not None and prefix is not None:
@@ -160,17 +243,25 @@ def model_bench_table(path):
     return lines
 
 
-def plot(args, res):
+def pyplot():
+    """matplotlib's pyplot on the Agg backend, or None when it is missing."""
     try:
         import matplotlib
         matplotlib.use("Agg")
         import matplotlib.pyplot as plt
     except ImportError:
+        return None
+    return plt
+
+
+def plot(args, res):
+    plt = pyplot()
+    if plt is None:
         return False
     fig, (ax_t, ax_p) = plt.subplots(1, 2, figsize=(11, 4.2))
     for config, r in res.items():
-        for key, label, style in (("batched", f"batch ≤ {args.max_batch}", "-o"),
-                                  ("unbatched", "max_batch_size=1", "--s")):
+        for (key, label), style in zip(SERVERS, ("-o", ":^", "--s")):
+            label = label.format(mb=args.max_batch)
             points = [x for x in r[key] if x["requests"]["ok"] > 0]
             cs = [x["concurrency"] for x in points]
             ax_t.plot(cs, [x["throughput_rps"] for x in points], style,
@@ -193,11 +284,46 @@ def plot(args, res):
     return True
 
 
+def cost_plot(path, inprocs):
+    """Per-request cost against batch size, relative to batch 1."""
+    plt = pyplot()
+    if plt is None:
+        return False
+    fig, (ax_c, ax_f) = plt.subplots(1, 2, figsize=(11, 4.2))
+    for config, inproc in inprocs.items():
+        one = inproc_row(inproc, 1)
+        if one is None:
+            continue
+        rows = inproc["results"]
+        bs = [r["batch_size"] for r in rows]
+        ax_c.plot(bs, [r["us_per_request"] / one["us_per_request"] for r in rows],
+                  "-o", label=f"{config} (batch 1: {one['us_per_request'] / 1000:.1f} ms)")
+        if all("fraction_of_probe" in r for r in rows):
+            ax_f.plot(bs, [100 * r["fraction_of_probe"] for r in rows], "-o",
+                      label=config)
+    ax_c.axhline(0.5, color="grey", ls=":", label="target 0.5")
+    ax_c.set_ylabel("cost per request ÷ batch 1")
+    ax_c.set_title("in-process cost per request")
+    ax_f.set_ylabel("% of the same-run sgemm probe")
+    ax_f.set_title("matmul FLOP efficiency")
+    for ax in (ax_c, ax_f):
+        ax.set_xscale("log", base=2)
+        ax.set_xlabel("batch size")
+        ax.set_ylim(bottom=0)
+        ax.grid(True, which="both", alpha=0.3)
+        ax.legend(fontsize=8)
+    fig.suptitle(f"PolicyModel::Act alone ({os.cpu_count()} cores, one "
+                 "libtorch and one OpenBLAS thread)")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    return True
+
+
 def main():
     p = argparse.ArgumentParser()
     for flag in ("results", "configs", "max_batch", "queue_delay_us",
                  "point_s", "warmup_s", "sweep", "elapsed_s", "markdown",
-                 "plot"):
+                 "plot", "cost_plot"):
         p.add_argument("--" + flag, required=True)
     args = p.parse_args()
     args.max_batch = int(args.max_batch)
@@ -205,16 +331,20 @@ def main():
     for c in args.configs.split():
         d = args.results
         res[c] = {"inproc": load(f"{d}/inprocess_{c}.json"),
-                  "batched": load(f"{d}/sweep_{c}_batched.json"),
-                  "unbatched": load(f"{d}/sweep_{c}_unbatched.json"),
                   "act": load(f"{d}/act_{c}_c16.json"),
-                  "stream": load(f"{d}/stream_{c}_c16.json")}
+                  "stream": load(f"{d}/stream_{c}_c16.json"),
+                  "raw": {}}
+        for key, _ in SERVERS:
+            res[c][key] = load(f"{d}/sweep_{c}_{key}.json")
+            res[c]["raw"][key] = load(f"{d}/raw_{c}_{key}.json")
+    base_path = f"{args.results}/inprocess_base.json"
+    base = load(base_path) if os.path.exists(base_path) else None
     lg = (f"build-load/client/loadgen/gcvla_loadgen --target 127.0.0.1:PORT "
           f"--duration_s {args.point_s} --warmup_s {args.warmup_s} --quiet "
           f"--wait_for_server_s 120 --timeout_ms 60000")
     srv = (f"build-load/server/gcvla_server --model_dir PKG --listen "
            f"127.0.0.1:PORT --metrics_address 127.0.0.1:PORT2 "
-           f"--max_batch_size {args.max_batch} "
+           f"--max_batch_size {args.max_batch} --batching eager|fixed_delay "
            f"--max_queue_delay_us {args.queue_delay_us} --max_queue_size 256 "
            f"--num_workers 1")
     out = ["# Benchmarks", "",
@@ -227,7 +357,7 @@ def main():
            "diagnostics SUMMARY, closed loop (each episode sends its next "
            "observation with the returned EpisodeState when its chunk "
            "arrives). Latency is client-measured, percentiles nearest-rank.",
-           "", "## Targets (tiny)", ""] + targets(args, res)
+           "", "## Targets (issue #11)", ""] + targets(args, res, base)
     notes = os.path.join(os.path.dirname(__file__), "bench_notes.md")
     if os.path.exists(notes):
         out += ["", open(notes).read().rstrip()]
@@ -235,12 +365,19 @@ def main():
             "No RPC, no decoding or resizing: `SyntheticActInput` observations "
             "already at the model's image size. Command: "
             "`build-load/tests/bench/inprocess_bench --model_dir PKG "
-            "--min_time_s 1 --min_iterations 3` (libtorch default threads, as "
-            "the server).", ""]
-    for c, r in res.items():
-        out += inprocess_table(c, r["inproc"]) + [""]
+            "--min_time_s 1 --min_iterations 3` (one libtorch and one OpenBLAS "
+            "thread, as the server; base: `--batch_sizes 1,4 --min_iterations 1`"
+            ").", ""]
+    inprocs = {c: r["inproc"] for c, r in res.items()}
+    if base:
+        inprocs["base"] = base
+    for c, inproc in inprocs.items():
+        out += inprocess_table(c, inproc) + [""]
+    if cost_plot(args.cost_plot, inprocs):
+        out += ["![cost per request and FLOP efficiency against batch size]"
+                "(bench_batch_cost.png)", ""]
     out += ["## Served: closed-loop concurrency sweep", "",
-            f"Server: `{srv}` (and the same with `--max_batch_size 1`). "
+            f"Server: `{srv}` (and `--max_batch_size 1`). "
             f"Loadgen: `{lg} --sweep {args.sweep} --json FILE`.", "",
             "served / in-process = served throughput ÷ the best in-process "
             "throughput at a batch the server may form (≤ max_batch_size; "
@@ -248,12 +385,29 @@ def main():
             "an average request ran in) / per batch (the batches themselves).",
             ""]
     for c, r in res.items():
-        for key, label, mb in (("batched", f"≤ {args.max_batch}", args.max_batch),
-                               ("unbatched", "1", 1)):
-            base = best_inprocess(r["inproc"], mb)["requests_per_s"]
-            out += sweep_table(c, label, r[key], base) + [""]
+        for key, label in SERVERS:
+            mb = 1 if key == "unbatched" else args.max_batch
+            baseline = best_inprocess(r["inproc"], mb)["requests_per_s"]
+            out += sweep_table(c, label.format(mb=args.max_batch), r[key],
+                               baseline) + [""]
+    out += ["C=1 with raw RGB8 views at the model's image size "
+            "(`--image_encoding rgb8 --image_size S`): no decode, no resize.",
+            "", "| config | server | p50 ms | mean ms | mean compute µs | "
+            "queue µs | preprocess µs | latency − compute ms |",
+            "|---|---|---|---|---|---|---|---|"]
+    for c, r in res.items():
+        for key, label in SERVERS:
+            x = r["raw"][key]
+            out.append(f"| {c} | {label.format(mb=args.max_batch)} | "
+                       f"{ms(x['latency_us']['p50'])} | "
+                       f"{ms(x['latency_us']['mean'])} | "
+                       f"{x['server']['mean_compute_us']:.0f} | "
+                       f"{x['server']['mean_queue_us']:.0f} | "
+                       f"{x['server']['mean_preprocess_us']:.0f} | "
+                       f"{server_overhead_ms(x):.2f} |")
+    out.append("")
     out += ["![throughput and p99 against concurrency](bench_concurrency.png)",
-            "", "## Act vs StreamActions at C=16 (batching on)", "",
+            "", "## Act vs StreamActions at C=16 (eager batching)", "",
             f"Loadgen: `{lg} --concurrency 16 [--stream]`.", "",
             "| config | transport | throughput req/s | p50 ms | p99 ms | mean "
             "batch | errors |", "|---|---|---|---|---|---|---|"]
@@ -267,7 +421,8 @@ def main():
                        f"{x['requests']['failed']} |")
     out += ["", "## model_bench", "",
             "Command: `build-load/tests/bench/model_bench "
-            "--benchmark_min_time=0.5` (libtorch's default intra-op threads).", ""]
+            "--benchmark_min_time=0.5` (the server's threads: one libtorch, "
+            "one OpenBLAS).", ""]
     out += model_bench_table(f"{args.results}/model_bench.json")
     if not plot(args, res):
         out += ["", "(plot skipped: matplotlib is missing; "

@@ -1,12 +1,24 @@
 // inprocess_bench: TorchPolicyModel::Act called directly (no RPC, no decoding
 // or resizing) at batch sizes 1..64 on SyntheticActInput observations, so that
 // served numbers (gcvla_loadgen) can be read against what the model alone
-// does. Prints one JSON object on stdout:
+// does, and achieved FLOP/s against a dense sgemm run in the same process
+// under the same thread settings. Prints one JSON object on stdout:
 //   {"config": str, "fingerprint": str, "intra_op_threads": int,
+//    "flops_per_request": {"prefix": num, "gc_head": num, "flow_step": num,
+//                          "flow_steps": int, "gcrf": num, "total": num},
+//    "sgemm_probe_gflops": num,
+//    "sgemm_probe": {"size": int, "before": {"best_gflops": num,
+//                    "median_gflops": num}, "after": {...}},
 //    "results": [{"batch_size": int, "iterations": int,
 //                 "mean_batch_ms": num, "p50_batch_ms": num,
 //                 "p99_batch_ms": num, "requests_per_s": num,
-//                 "us_per_request": num}, ...]}
+//                 "us_per_request": num, "gflops": num,
+//                 "fraction_of_probe": num}, ...]}
+// flops_per_request: matmul FLOPs of one request (models/model_flops.h;
+// gc_head is included in prefix). gflops = requests_per_s x total / 1e9.
+// sgemm_probe_gflops: the best 1024^3 float32 matmul, over runs before and
+// after the batches (tests/bench/sgemm_probe.h); fraction_of_probe = gflops
+// / sgemm_probe_gflops.
 // Run: build/tests/bench/inprocess_bench --config tiny (or --model_dir DIR).
 #include <algorithm>
 #include <chrono>
@@ -23,8 +35,10 @@
 #include "absl/strings/str_split.h"
 #include "models/allocator_tuning.h"
 #include "models/init_package.h"
+#include "models/model_flops.h"
 #include "models/synthetic_observation.h"
 #include "models/torch_policy_model.h"
+#include "tests/bench/sgemm_probe.h"
 
 ABSL_FLAG(bool, keep_freed_memory, true,
           "glibc malloc tuning as gcvla_server applies it by default; false "
@@ -36,8 +50,8 @@ ABSL_FLAG(std::string, batch_sizes, "1,2,4,8,16,32,64", "comma-separated");
 ABSL_FLAG(double, min_time_s, 1.0, "measured seconds per batch size");
 ABSL_FLAG(int, min_iterations, 5,
           "measured Act calls per batch size, at least");
-ABSL_FLAG(int, intra_op_threads, 0,
-          "libtorch threads; 0 = libtorch's default, as gcvla_server");
+ABSL_FLAG(int, intra_op_threads, 1,
+          "libtorch threads (0: one per core); the default is gcvla_server's");
 
 namespace gcvla {
 namespace {
@@ -82,7 +96,8 @@ void ActAll(PolicyModel& model, const std::vector<ActInput>& inputs) {
   for (const absl::StatusOr<ActResult>& row : model.Act(inputs)) row.value();
 }
 
-nlohmann::json MeasureBatch(PolicyModel& model, int batch) {
+nlohmann::json MeasureBatch(PolicyModel& model, int batch,
+                            double flops_per_request) {
   const std::vector<ActInput> inputs = Inputs(model.config(), batch);
   for (int i = 0; i < 2; ++i) ActAll(model, inputs);  // warm-up
   std::vector<double> batch_ms;
@@ -99,13 +114,26 @@ nlohmann::json MeasureBatch(PolicyModel& model, int batch) {
     batch_ms.push_back(took.count() * 1e3);
   }
   const double n = static_cast<double>(batch_ms.size());
+  const double requests_per_s = n * batch / total_s;
   return {{"batch_size", batch},
           {"iterations", batch_ms.size()},
           {"mean_batch_ms", total_s * 1e3 / n},
           {"p50_batch_ms", Percentile(batch_ms, 50)},
           {"p99_batch_ms", Percentile(batch_ms, 99)},
-          {"requests_per_s", n * batch / total_s},
-          {"us_per_request", total_s * 1e6 / (n * batch)}};
+          {"requests_per_s", requests_per_s},
+          {"us_per_request", total_s * 1e6 / (n * batch)},
+          {"gflops", requests_per_s * flops_per_request * 1e-9}};
+}
+
+nlohmann::json FlopsJson(const RequestFlops& flops) {
+  return {{"prefix", flops.prefix},       {"gc_head", flops.gc_head},
+          {"flow_step", flops.flow_step}, {"flow_steps", flops.flow_steps},
+          {"gcrf", flops.gcrf},           {"total", flops.total()}};
+}
+
+nlohmann::json ProbeJson(const SgemmProbeResult& probe) {
+  return {{"best_gflops", probe.best_gflops},
+          {"median_gflops", probe.median_gflops}};
 }
 
 int Run() {
@@ -132,15 +160,31 @@ int Run() {
                  model.status().ToString().c_str());
     return 1;
   }
+  const RequestFlops flops = CountRequestFlops((*model)->config());
+  // Probed on both sides of the batches: the machine is shared, and the
+  // best of the two is the ceiling this run could have reached.
+  const SgemmProbeOptions probe_options;
+  const SgemmProbeResult before = MeasureSgemm(probe_options);
   nlohmann::json results = nlohmann::json::array();
   for (int b : batches) {
-    results.push_back(MeasureBatch(**model, b));
+    results.push_back(MeasureBatch(**model, b, flops.total()));
     std::fprintf(stderr, "inprocess_bench: %s\n",
                  results.back().dump().c_str());
+  }
+  const SgemmProbeResult after = MeasureSgemm(probe_options);
+  const double probe_gflops = std::max(before.best_gflops, after.best_gflops);
+  for (nlohmann::json& r : results) {
+    r["fraction_of_probe"] = r["gflops"].get<double>() / probe_gflops;
   }
   const nlohmann::json out = {{"config", (*model)->config().name},
                               {"fingerprint", (*model)->fingerprint()},
                               {"intra_op_threads", options.intra_op_threads},
+                              {"flops_per_request", FlopsJson(flops)},
+                              {"sgemm_probe_gflops", probe_gflops},
+                              {"sgemm_probe",
+                               {{"size", probe_options.size},
+                                {"before", ProbeJson(before)},
+                                {"after", ProbeJson(after)}}},
                               {"results", results}};
   std::printf("%s\n", out.dump(2).c_str());
   return 0;

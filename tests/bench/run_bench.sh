@@ -1,9 +1,11 @@
 #!/usr/bin/env bash
 # Serving benchmarks: builds Release, makes the tiny and small packages, and
 # for each runs the in-process baseline (PolicyModel::Act alone), a
-# closed-loop concurrency sweep against gcvla_server with batching on and
-# with --max_batch_size=1, and Act vs StreamActions at C=16. Then writes
-# docs/BENCHMARKS.md and docs/bench_concurrency.png (tests/bench/bench_report.py).
+# closed-loop concurrency sweep against gcvla_server with eager batching,
+# with the fixed-delay rule and with --max_batch_size=1, a C=1 point with raw
+# input for each, and Act vs StreamActions at C=16; base runs in-process
+# only. Then writes docs/BENCHMARKS.md, docs/bench_concurrency.png and
+# docs/bench_batch_cost.png (tests/bench/bench_report.py).
 # About 10-15 minutes on 2 cores. Every server it starts is killed on exit.
 #
 #   tests/bench/run_bench.sh                 # everything
@@ -25,6 +27,7 @@ SMALL_WARMUP_S="${SMALL_WARMUP_S:-4}"
 MAX_BATCH="${MAX_BATCH:-16}"
 QUEUE_DELAY_US="${QUEUE_DELAY_US:-2000}"
 JOBS="${JOBS:-2}"
+BASE_BATCHES="${BASE_BATCHES-1,4}"   # empty: skip the base in-process run
 
 SERVER_PID=""
 cleanup() {
@@ -44,16 +47,17 @@ free_port() {
   /usr/bin/python3 -c 'import socket; s=socket.socket(); s.bind(("127.0.0.1",0)); print(s.getsockname()[1]); s.close()'
 }
 
-# start_server PACKAGE MAX_BATCH LOG: starts gcvla_server, sets PORT.
+# start_server PACKAGE MAX_BATCH POLICY LOG: starts gcvla_server, sets PORT.
 start_server() {
   cleanup
   PORT="$(free_port)"
   "$BUILD/server/gcvla_server" --model_dir "$1" --listen "127.0.0.1:$PORT" \
     --metrics_address "127.0.0.1:$(free_port)" \
-    --max_batch_size "$2" --max_queue_delay_us "$QUEUE_DELAY_US" \
-    --max_queue_size 256 --num_workers 1 >"$3" 2>&1 &
+    --max_batch_size "$2" --batching "$3" \
+    --max_queue_delay_us "$QUEUE_DELAY_US" \
+    --max_queue_size 256 --num_workers 1 >"$4" 2>&1 &
   SERVER_PID=$!
-  log "gcvla_server pid $SERVER_PID on port $PORT (max_batch_size=$2)"
+  log "gcvla_server pid $SERVER_PID on port $PORT (max_batch_size=$2, batching=$3)"
 }
 
 loadgen() {
@@ -84,18 +88,38 @@ for config in $CONFIGS; do
   "$BUILD/tests/bench/inprocess_bench" --model_dir "$pkg" --min_time_s 1 \
     --min_iterations 3 >"$OUT/inprocess_$config.json"
 
-  start_server "$pkg" "$MAX_BATCH" "$OUT/server_${config}_batched.log"
-  log "$config: sweep $sweep, max_batch_size=$MAX_BATCH"
-  loadgen --sweep "$sweep" --json "$OUT/sweep_${config}_batched.json"
-  log "$config: Act vs StreamActions at C=16"
-  loadgen --concurrency 16 --json "$OUT/act_${config}_c16.json"
-  loadgen --concurrency 16 --stream --json "$OUT/stream_${config}_c16.json"
-
-  start_server "$pkg" 1 "$OUT/server_${config}_unbatched.log"
-  log "$config: sweep $sweep, max_batch_size=1"
-  loadgen --sweep "$sweep" --json "$OUT/sweep_${config}_unbatched.json"
+  # Three servers: eager batching (the default), the fixed-delay rule, and
+  # no batching. Each gets the JPEG sweep and a C=1 point with raw RGB8 at
+  # the model's image size (no decode, no resize).
+  image_size="$(/usr/bin/python3 -c 'import json,sys; print(json.load(open(sys.argv[1]))["image"]["size"])' "$pkg/config.json")"
+  for server in eager fixed_delay unbatched; do
+    max_batch="$MAX_BATCH"; policy="$server"
+    if [ "$server" = unbatched ]; then max_batch=1; policy=eager; fi
+    start_server "$pkg" "$max_batch" "$policy" "$OUT/server_${config}_${server}.log"
+    log "$config: sweep $sweep, $server"
+    loadgen --sweep "$sweep" --json "$OUT/sweep_${config}_${server}.json"
+    loadgen --concurrency 1 --image_encoding rgb8 --image_size "$image_size" \
+      --json "$OUT/raw_${config}_${server}.json"
+    if [ "$server" = eager ]; then
+      log "$config: Act vs StreamActions at C=16"
+      loadgen --concurrency 16 --json "$OUT/act_${config}_c16.json"
+      loadgen --concurrency 16 --stream --json "$OUT/stream_${config}_c16.json"
+    fi
+  done
   cleanup
 done
+
+# base: in-process only (one request is ~140 GFLOP, seconds on 2 cores).
+if [ -n "$BASE_BATCHES" ]; then
+  pkg="$OUT/pkg_base"
+  rm -rf "$pkg"
+  "$BUILD/models/gcvla-model" init --config "$ROOT/models/configs/base.json" \
+    --seed 0 --out "$pkg" >/dev/null
+  log "base: in-process, batches $BASE_BATCHES"
+  "$BUILD/tests/bench/inprocess_bench" --model_dir "$pkg" --min_time_s 0 \
+    --min_iterations 1 --batch_sizes "$BASE_BATCHES" >"$OUT/inprocess_base.json"
+  rm -rf "$pkg"
+fi
 
 log "model_bench"
 "$BUILD/tests/bench/model_bench" --benchmark_min_time=0.5 \
@@ -107,5 +131,6 @@ log "report (benchmarks took $((SECONDS - START_S)) s)"
   --queue_delay_us "$QUEUE_DELAY_US" --point_s "$POINT_S" \
   --warmup_s "$WARMUP_S" --sweep "$SWEEP (small: $SMALL_SWEEP, warm-up $SMALL_WARMUP_S s)" \
   --elapsed_s "$((SECONDS - START_S))" \
-  --markdown "$ROOT/docs/BENCHMARKS.md" --plot "$ROOT/docs/bench_concurrency.png"
-log "wrote docs/BENCHMARKS.md and docs/bench_concurrency.png"
+  --markdown "$ROOT/docs/BENCHMARKS.md" --plot "$ROOT/docs/bench_concurrency.png" \
+  --cost_plot "$ROOT/docs/bench_batch_cost.png"
+log "wrote docs/BENCHMARKS.md, docs/bench_concurrency.png and docs/bench_batch_cost.png"

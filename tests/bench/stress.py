@@ -315,13 +315,10 @@ def main():
     parser.add_argument("--overload_s", type=float, default=20)
     parser.add_argument("--recovery_s", type=float, default=6)
     parser.add_argument("--soak_s", type=float, default=600)
-    # With the defaults, a full batch of 16 on 2 cores takes 180 ms or
-    # 860 ms depending on what ran before: glibc's per-thread arenas fault
-    # their pages in again every batch, and OpenBLAS's own thread pool spins
-    # against libtorch's (docs/RELIABILITY.md). These two settings make the
-    # capacity, and so "3 x capacity", a stable figure.
-    parser.add_argument("--server_env",
-                        default="MALLOC_ARENA_MAX=1 OPENBLAS_NUM_THREADS=1",
+    # gcvla_server sets its own threads and malloc arenas (issue #11: with
+    # glibc's and OpenBLAS's defaults a full batch of 16 took 180 ms or
+    # 860 ms depending on what ran before), so nothing is needed here.
+    parser.add_argument("--server_env", default="",
                         help="NAME=VALUE ... for the server's environment")
     args = parser.parse_args()
 

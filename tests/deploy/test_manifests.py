@@ -545,9 +545,11 @@ def check_resources(dep, c, values, env, findings):
         findings.add(dep.origin, obj, "containers[0].resources.limits.cpu", limit,
                      f"below --num_workers x --intra_op_threads = "
                      f"{workers} x {threads}: the threads would be throttled")
-    if "OPENBLAS_NUM_THREADS" in env and env["OPENBLAS_NUM_THREADS"] != threads:
+    if "OPENBLAS_NUM_THREADS" in env and env["OPENBLAS_NUM_THREADS"] != "1":
         findings.add(dep.origin, obj, "env OPENBLAS_NUM_THREADS",
-                     env["OPENBLAS_NUM_THREADS"], f"differs from --intra_op_threads {threads}")
+                     env["OPENBLAS_NUM_THREADS"],
+                     "should be 1: the server runs OpenBLAS on one thread "
+                     "(models/compute_threads.h); more only starts idle threads")
 
 
 def check_security(dep, spec, c, facts, findings):

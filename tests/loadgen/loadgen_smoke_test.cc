@@ -14,13 +14,14 @@ namespace {
 
 using testing_util::ServerProcess;
 
-// The default model, batching on, one intra-op thread.
+// The default model, batching on (a fixed 2 ms delay gathers the batches
+// the smoke test checks for), one intra-op thread.
 class SmokeServer : public ServerProcess {
  public:
   SmokeServer()
       : ServerProcess(GCVLA_SERVER_BINARY,
-                      {"--max_batch_size=16", "--max_queue_delay_us=2000",
-                       "--intra_op_threads=1"}) {}
+                      {"--max_batch_size=16", "--batching=fixed_delay",
+                       "--max_queue_delay_us=2000", "--intra_op_threads=1"}) {}
 };
 
 std::unique_ptr<LoadGenerator> Connect(const ServerProcess& server) {

@@ -33,3 +33,14 @@ endforeach()
 add_executable(allocator_tuning_test allocator_tuning_test.cc)
 target_link_libraries(allocator_tuning_test PRIVATE gcvla_model GTest::gtest_main)
 gtest_discover_tests(allocator_tuning_test)
+
+add_executable(compute_threads_test compute_threads_test.cc)
+target_link_libraries(compute_threads_test PRIVATE gcvla_model GTest::gtest_main)
+gtest_discover_tests(compute_threads_test)
+
+# CountRequestFlops against a walk of the real modules' GEMM shapes.
+add_executable(model_flops_test model_flops_test.cc)
+target_link_libraries(model_flops_test PRIVATE gcvla_model GTest::gtest_main)
+target_compile_definitions(model_flops_test PRIVATE
+  GCVLA_SOURCE_DIR="${CMAKE_SOURCE_DIR}")
+gtest_discover_tests(model_flops_test DISCOVERY_TIMEOUT 60)

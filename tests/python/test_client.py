@@ -204,7 +204,8 @@ def _concurrent_acts(address, retry, calls, obs):
 
 
 def test_overload_is_resource_exhausted_and_retried(start_server, obs):
-    server = start_server("--max_queue_size=1", "--max_queue_delay_us=300000",
+    server = start_server("--max_queue_size=1", "--batching=fixed_delay",
+                          "--max_queue_delay_us=300000",
                           "--intra_op_threads", "1")
     no_retry = _concurrent_acts(server.address, RetryPolicy(max_attempts=1),
                                 4, obs)

@@ -1,6 +1,7 @@
 # Tests for scheduler/.
 add_executable(scheduler_test
   batch_scheduler_test.cc
+  batching_policy_test.cc
   fake_clock_test.cc
 )
 target_link_libraries(scheduler_test PRIVATE

@@ -138,8 +138,118 @@ class BatchSchedulerTest : public ::testing::Test {
   std::unique_ptr<Scheduler> scheduler_;  // last: stopped before the rest go
 };
 
+// ---------------------------------------------------------------------------
+// kEager (the default): a free worker takes what is queued at once.
+
+TEST_F(BatchSchedulerTest, DefaultPolicyIsEager) {
+  EXPECT_EQ(Scheduler::Options().policy, BatchingPolicy::kEager);
+}
+
+// Fake time never moves here: a lone task runs at t0 even with a long
+// max_queue_delay_us, which kEager does not use.
+TEST_F(BatchSchedulerTest, EagerRunsALoneTaskWithoutWaiting) {
+  Scheduler::Options options;
+  options.max_queue_delay_us = 60'000'000;
+  Start(options);
+
+  ASSERT_TRUE(Schedule("a").ok());
+  ASSERT_TRUE(runner_.WaitForFinished(1));
+  ASSERT_TRUE(Schedule("b").ok());
+  ASSERT_TRUE(runner_.WaitForFinished(2));
+  EXPECT_EQ(BatchNames(), (Names{{"a"}, {"b"}}));
+  EXPECT_EQ(clock_.Now(), t0_);
+  EXPECT_EQ(clock_.num_timed_waiters(), 0);  // no worker times a batch
+  EXPECT_EQ(runner_.batches()[0][0]->enqueue_time(), t0_);
+}
+
+TEST_F(BatchSchedulerTest, EagerBatchesWhatArrivedWhileTheWorkerWasBusy) {
+  Scheduler::Options options;
+  options.max_batch_size = 4;
+  Start(options);
+  runner_.Hold();
+  ASSERT_TRUE(Schedule("busy").ok());
+  ASSERT_TRUE(runner_.WaitForRunning(1));
+
+  for (const std::string name : {"a", "b", "c"}) {
+    ASSERT_TRUE(Schedule(name).ok());
+  }
+  EXPECT_EQ(scheduler_->queue_depth(), 3u);  // not closed: the worker is busy
+  EXPECT_EQ(runner_.num_started(), 1);
+
+  runner_.Release();
+  ASSERT_TRUE(runner_.WaitForFinished(2));
+  EXPECT_EQ(BatchNames(), (Names{{"busy"}, {"a", "b", "c"}}));
+  EXPECT_EQ(scheduler_->queue_depth(), 0u);
+  EXPECT_EQ(clock_.Now(), t0_);
+}
+
+TEST_F(BatchSchedulerTest, EagerSplitsABacklogIntoFullBatches) {
+  Scheduler::Options options;
+  options.max_batch_size = 2;
+  Start(options);
+  runner_.Hold();
+  ASSERT_TRUE(Schedule("busy").ok());
+  ASSERT_TRUE(runner_.WaitForRunning(1));
+
+  for (const std::string name : {"a", "b", "c", "d", "e"}) {
+    ASSERT_TRUE(Schedule(name).ok());
+  }
+  runner_.Release();
+  ASSERT_TRUE(runner_.WaitForFinished(4));
+  EXPECT_EQ(BatchNames(),
+            (Names{{"busy"}, {"a", "b"}, {"c", "d"}, {"e"}}));
+  EXPECT_EQ(clock_.Now(), t0_);
+}
+
+// A second idle worker takes the next lone task at once; only what arrives
+// while both are busy waits, and it forms one batch.
+TEST_F(BatchSchedulerTest, EagerUsesEveryIdleWorkerBeforeQueueing) {
+  Scheduler::Options options;
+  options.max_batch_size = 4;
+  options.num_workers = 2;
+  Start(options);
+  runner_.Hold();
+
+  ASSERT_TRUE(Schedule("a").ok());
+  ASSERT_TRUE(runner_.WaitForRunning(1));
+  ASSERT_TRUE(Schedule("b").ok());
+  ASSERT_TRUE(runner_.WaitForRunning(2));
+  for (const std::string name : {"c", "d", "e"}) {
+    ASSERT_TRUE(Schedule(name).ok());
+  }
+  EXPECT_EQ(scheduler_->queue_depth(), 3u);
+
+  runner_.Release();
+  ASSERT_TRUE(runner_.WaitForFinished(3));
+  EXPECT_EQ(BatchNames(), (Names{{"a"}, {"b"}, {"c", "d", "e"}}));
+  EXPECT_EQ(clock_.Now(), t0_);
+}
+
+// ---------------------------------------------------------------------------
+// kFixedDelay: a batch waits for max_batch_size tasks or max_queue_delay_us.
+
+TEST_F(BatchSchedulerTest, FixedDelayHoldsALoneTaskUntilTheDelayPasses) {
+  Scheduler::Options options;
+  options.policy = BatchingPolicy::kFixedDelay;
+  options.max_queue_delay_us = 2000;
+  Start(options);
+
+  ASSERT_TRUE(Schedule("a").ok());
+  ASSERT_TRUE(clock_.BlockUntilTimedWaiters(1));
+  EXPECT_EQ(runner_.num_started(), 0);
+  AdvanceUs(1999);
+  ASSERT_TRUE(clock_.BlockUntilTimedWaiters(1));
+  EXPECT_EQ(runner_.num_started(), 0);
+  EXPECT_EQ(scheduler_->queue_depth(), 1u);
+
+  AdvanceUs(1);
+  ASSERT_TRUE(runner_.WaitForStarted(1));
+  EXPECT_EQ(BatchNames(), (Names{{"a"}}));
+}
+
 TEST_F(BatchSchedulerTest, ClosesAtMaxBatchSizeWithoutWaiting) {
   Scheduler::Options options;
+  options.policy = BatchingPolicy::kFixedDelay;
   options.max_batch_size = 3;
   options.max_queue_delay_us = 2000;
   Start(options);
@@ -159,6 +269,7 @@ TEST_F(BatchSchedulerTest, ClosesAtMaxBatchSizeWithoutWaiting) {
 
 TEST_F(BatchSchedulerTest, ClosesWhenOldestTaskHasWaitedMaxQueueDelay) {
   Scheduler::Options options;
+  options.policy = BatchingPolicy::kFixedDelay;
   options.max_queue_delay_us = 2000;
   Start(options);
 
@@ -193,6 +304,7 @@ TEST_F(BatchSchedulerTest, ClosesWhenOldestTaskHasWaitedMaxQueueDelay) {
 
 TEST_F(BatchSchedulerTest, ZeroDelayRunsEachTaskAloneUnlessOthersAreQueued) {
   Scheduler::Options options;
+  options.policy = BatchingPolicy::kFixedDelay;
   options.max_queue_delay_us = 0;
   Start(options);
   runner_.Hold();
@@ -216,6 +328,7 @@ TEST_F(BatchSchedulerTest, ZeroDelayRunsEachTaskAloneUnlessOthersAreQueued) {
 // "c" from c's own enqueue, not from a's.
 TEST_F(BatchSchedulerTest, DelayRestartsFromOldestRemainingTaskAcrossWorkers) {
   Scheduler::Options options;
+  options.policy = BatchingPolicy::kFixedDelay;
   options.max_batch_size = 2;
   options.max_queue_delay_us = 2000;
   options.num_workers = 2;
@@ -242,6 +355,7 @@ TEST_F(BatchSchedulerTest, DelayRestartsFromOldestRemainingTaskAcrossWorkers) {
 
 TEST_F(BatchSchedulerTest, FullQueueRefusesWithResourceExhaustedAndKeepsTask) {
   Scheduler::Options options;
+  options.policy = BatchingPolicy::kFixedDelay;
   options.max_batch_size = 4;
   options.max_queue_size = 2;
   Start(options);
@@ -270,7 +384,6 @@ TEST_F(BatchSchedulerTest, FullQueueRefusesWithResourceExhaustedAndKeepsTask) {
 TEST_F(BatchSchedulerTest, FullQueueOfDeadTasksMakesRoomForALiveOne) {
   Scheduler::Options options;
   options.max_batch_size = 1;
-  options.max_queue_delay_us = 0;
   options.max_queue_size = 3;
   Start(options);
   runner_.Hold();
@@ -311,7 +424,6 @@ TEST_F(BatchSchedulerTest, FullQueueOfDeadTasksMakesRoomForALiveOne) {
 TEST_F(BatchSchedulerTest, OldestInFlightBatchStartFollowsTheRunningBatches) {
   Scheduler::Options options;
   options.max_batch_size = 1;
-  options.max_queue_delay_us = 0;
   options.num_workers = 2;
   Start(options);
   EXPECT_EQ(scheduler_->oldest_in_flight_batch_start(), absl::InfiniteFuture());
@@ -333,7 +445,9 @@ TEST_F(BatchSchedulerTest, OldestInFlightBatchStartFollowsTheRunningBatches) {
 }
 
 TEST_F(BatchSchedulerTest, ExpiredAtEnqueueRefusedWithDeadlineExceeded) {
-  Start(DefaultOptions());
+  Scheduler::Options options;
+  options.policy = BatchingPolicy::kFixedDelay;  // "in_time" stays queued
+  Start(options);
 
   for (const absl::Duration before :
        {absl::ZeroDuration(), absl::Microseconds(1)}) {
@@ -355,6 +469,7 @@ TEST_F(BatchSchedulerTest, ExpiredAtEnqueueRefusedWithDeadlineExceeded) {
 // deadline at or before that instant is rejected, one after it runs.
 TEST_F(BatchSchedulerTest, ExpiredWhileQueuedIsRejectedAndNeverRuns) {
   Scheduler::Options options;
+  options.policy = BatchingPolicy::kFixedDelay;
   options.max_queue_delay_us = 2000;
   Start(options);
 
@@ -381,6 +496,7 @@ TEST_F(BatchSchedulerTest, ExpiredWhileQueuedIsRejectedAndNeverRuns) {
 
 TEST_F(BatchSchedulerTest, CancelledWhileQueuedIsRejectedAndNeverRuns) {
   Scheduler::Options options;
+  options.policy = BatchingPolicy::kFixedDelay;
   options.max_queue_delay_us = 2000;
   Start(options);
 
@@ -409,7 +525,6 @@ TEST_F(BatchSchedulerTest, CancelledWhileQueuedIsRejectedAndNeverRuns) {
 TEST_F(BatchSchedulerTest, HighPriorityTasksGoFirst) {
   Scheduler::Options options;
   options.max_batch_size = 2;
-  options.max_queue_delay_us = 0;
   Start(options);
   runner_.Hold();
   ASSERT_TRUE(Schedule("busy").ok());
@@ -430,7 +545,6 @@ TEST_F(BatchSchedulerTest, HighPriorityTasksGoFirst) {
 TEST_F(BatchSchedulerTest, MixedPrioritiesFillOneBatch) {
   Scheduler::Options options;
   options.max_batch_size = 4;
-  options.max_queue_delay_us = 0;
   Start(options);
   runner_.Hold();
   ASSERT_TRUE(Schedule("busy").ok());
@@ -449,6 +563,7 @@ TEST_F(BatchSchedulerTest, MixedPrioritiesFillOneBatch) {
 
 TEST_F(BatchSchedulerTest, TwoWorkersRunTwoBatchesConcurrently) {
   Scheduler::Options options;
+  options.policy = BatchingPolicy::kFixedDelay;
   options.max_batch_size = 2;
   options.num_workers = 2;
   Start(options);
@@ -471,6 +586,7 @@ TEST_F(BatchSchedulerTest, TwoWorkersRunTwoBatchesConcurrently) {
 
 TEST_F(BatchSchedulerTest, StopRunsQueuedTasksThenRefusesWithUnavailable) {
   Scheduler::Options options;
+  options.policy = BatchingPolicy::kFixedDelay;
   options.max_batch_size = 2;
   options.max_queue_delay_us = 2000;
   Start(options);
@@ -535,6 +651,8 @@ TEST_F(BatchSchedulerTest, CreateRejectsEachBadOptionQuotingTheValue) {
     std::string message;
   };
   const std::vector<BadOption> cases = {
+      {[](auto& o) { o.policy = static_cast<BatchingPolicy>(7); },
+       "policy must be kEager or kFixedDelay; got 7"},
       {[](auto& o) { o.max_batch_size = 0; },
        "max_batch_size must be at least 1; got 0"},
       {[](auto& o) { o.max_batch_size = -4; },
@@ -583,6 +701,7 @@ TEST_F(BatchSchedulerTest, ScheduleRefusesNullAndOutOfRangePriority) {
 
 TEST_F(BatchSchedulerTest, StatsAndObserversCountEveryOutcome) {
   Scheduler::Options options;
+  options.policy = BatchingPolicy::kFixedDelay;
   options.max_batch_size = 2;
   options.max_queue_delay_us = 1000;
   options.max_queue_size = 3;
@@ -674,12 +793,16 @@ class CountingRunner : public BatchRunner<StressTask> {
   const int max_batch_size_;
 };
 
-TEST(BatchSchedulerStressTest, EveryTaskRunsOrIsRejectedExactlyOnce) {
+class BatchSchedulerStressTest
+    : public ::testing::TestWithParam<BatchingPolicy> {};
+
+TEST_P(BatchSchedulerStressTest, EveryTaskRunsOrIsRejectedExactlyOnce) {
   constexpr int kProducers = 8;
   constexpr int kTasksPerProducer = 500;
   constexpr int kTasks = kProducers * kTasksPerProducer;
   StressLedger ledger(kTasks);
   BatchScheduler<StressTask>::Options options;
+  options.policy = GetParam();
   options.max_batch_size = 8;
   options.max_queue_delay_us = 100;
   options.max_queue_size = 64;
@@ -755,6 +878,13 @@ TEST(BatchSchedulerStressTest, EveryTaskRunsOrIsRejectedExactlyOnce) {
             0);  // the seeded deadlines include past ones
   EXPECT_LT(elapsed, absl::Seconds(20));
 }
+
+INSTANTIATE_TEST_SUITE_P(
+    Policies, BatchSchedulerStressTest,
+    ::testing::Values(BatchingPolicy::kEager, BatchingPolicy::kFixedDelay),
+    [](const ::testing::TestParamInfo<BatchingPolicy>& info) {
+      return std::string(BatchingPolicyName(info.param));
+    });
 
 }  // namespace
 }  // namespace gcvla

@@ -27,13 +27,16 @@ namespace {
 
 using ::testing::HasSubstr;
 
-// `model`, if given, points at the server's fake model afterwards.
+// `model`, if given, points at the server's fake model afterwards. Fixed
+// delay, so that a long max_queue_delay_us gathers a batch (0: close whenever
+// the worker is free, as the eager policy does).
 std::unique_ptr<PolicyServer> StartServer(
     int max_batch_size, int64_t max_queue_delay_us,
     testing_util::FakePolicyModel** model = nullptr) {
   PolicyServer::Options options;
   options.listen_address = "127.0.0.1:0";
   options.metrics_address = "127.0.0.1:0";
+  options.batching.policy = BatchingPolicy::kFixedDelay;
   options.batching.max_batch_size = max_batch_size;
   options.batching.max_queue_delay_us = max_queue_delay_us;
   return testing_util::StartFakeServer(options, model);
@@ -364,7 +367,6 @@ TEST(ObservabilityTest, StalledModelIsNotServingUntilItsBatchReturns) {
   options.listen_address = "127.0.0.1:0";
   options.metrics_address = "127.0.0.1:0";
   options.batching.max_batch_size = 1;
-  options.batching.max_queue_delay_us = 0;
   options.batching.max_queue_size = 4;
   options.stall_timeout_ms = 200;
   testing_util::FakePolicyModel* model = nullptr;

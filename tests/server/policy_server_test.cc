@@ -26,13 +26,16 @@ using ::testing::ElementsAreArray;
 using ::testing::HasSubstr;
 using testing_util::FakePolicyModel;
 
-// `model`, if given, points at the server's fake model afterwards.
+// `model`, if given, points at the server's fake model afterwards. Fixed
+// delay: these tests gather a batch by giving it a long max_queue_delay_us
+// (0: close whenever the worker is free, as the eager policy does).
 std::unique_ptr<PolicyServer> StartServer(int max_batch_size,
                                           int64_t max_queue_delay_us,
                                           int max_queue_size = 256,
                                           FakePolicyModel** model = nullptr) {
   PolicyServer::Options options;
   options.listen_address = "127.0.0.1:0";
+  options.batching.policy = BatchingPolicy::kFixedDelay;
   options.batching.max_batch_size = max_batch_size;
   options.batching.max_queue_delay_us = max_queue_delay_us;
   options.batching.max_queue_size = max_queue_size;

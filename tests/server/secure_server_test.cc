@@ -62,7 +62,6 @@ class SecureServerTest : public ::testing::Test {
   // The fake model on a free port, warmed up (health SERVING).
   static std::unique_ptr<PolicyServer> Start(PolicyServer::Options options) {
     options.listen_address = "127.0.0.1:0";
-    options.batching.max_queue_delay_us = 0;
     std::unique_ptr<PolicyServer> server =
         testing_util::StartFakeServer(options);
     if (server != nullptr) {

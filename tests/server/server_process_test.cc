@@ -42,7 +42,8 @@ std::string StderrPath(const std::string& test) {
 TEST(ServerProcessTest, SigtermAnswersInFlightRequestAndExitsZero) {
   testing_util::ServerProcess server(
       GCVLA_SERVER_BINARY,
-      {"--max_queue_delay_us=1000000", "--max_batch_size=8"});
+      {"--batching=fixed_delay", "--max_queue_delay_us=1000000",
+       "--max_batch_size=8"});
   ASSERT_TRUE(server.started());
   const std::string& address = server.address();
   auto stub = v1::PolicyService::NewStub(

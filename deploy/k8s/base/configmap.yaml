@@ -20,6 +20,10 @@ data:
   GCVLA_NUM_WORKERS: "1"
   GCVLA_INTRA_OP_THREADS: "1"
   GCVLA_MAX_BATCH_SIZE: "16"
+  # eager: an idle worker runs what is queued at once, and requests that
+  # arrive while it is busy form the next batch. fixed_delay: a batch waits
+  # up to GCVLA_MAX_QUEUE_DELAY_US to fill (that key is used only then).
+  GCVLA_BATCHING: eager
   GCVLA_MAX_QUEUE_DELAY_US: "2000"
   GCVLA_MAX_QUEUE_SIZE: "256"
   GCVLA_MAX_CONCURRENT_DECODES: "4"

@@ -69,6 +69,7 @@ spec:
             - --num_workers=$(GCVLA_NUM_WORKERS)
             - --intra_op_threads=$(GCVLA_INTRA_OP_THREADS)
             - --max_batch_size=$(GCVLA_MAX_BATCH_SIZE)
+            - --batching=$(GCVLA_BATCHING)
             - --max_queue_delay_us=$(GCVLA_MAX_QUEUE_DELAY_US)
             - --max_queue_size=$(GCVLA_MAX_QUEUE_SIZE)
             - --max_concurrent_decodes=$(GCVLA_MAX_CONCURRENT_DECODES)
@@ -83,13 +84,11 @@ spec:
             - configMapRef:
                 name: gcvla-serve-flags
           env:
-            # OpenBLAS starts one thread per core it sees (the node's, not
-            # the CPU limit); keep it to the libtorch thread count.
+            # The server runs OpenBLAS on one thread whatever this says
+            # (models/compute_threads.h); 1 here also stops OpenBLAS from
+            # starting an idle thread per node core at load.
             - name: OPENBLAS_NUM_THREADS
-              valueFrom:
-                configMapKeyRef:
-                  name: gcvla-serve-flags
-                  key: GCVLA_INTRA_OP_THREADS
+              value: "1"
           ports:
             - name: grpc
               containerPort: 50051

@@ -1,0 +1,44 @@
+#include "scheduler/batching_policy.h"
+
+#include <string>
+
+#include "absl/status/status.h"
+#include "absl/strings/str_format.h"
+
+namespace gcvla {
+
+absl::string_view BatchingPolicyName(BatchingPolicy policy) {
+  switch (policy) {
+    case BatchingPolicy::kEager:
+      return "eager";
+    case BatchingPolicy::kFixedDelay:
+      return "fixed_delay";
+  }
+  return "unknown";
+}
+
+absl::StatusOr<BatchingPolicy> ParseBatchingPolicy(absl::string_view name) {
+  for (BatchingPolicy policy :
+       {BatchingPolicy::kEager, BatchingPolicy::kFixedDelay}) {
+    if (name == BatchingPolicyName(policy)) return policy;
+  }
+  return absl::InvalidArgumentError(absl::StrFormat(
+      "batching policy must be eager or fixed_delay; got '%s'", name));
+}
+
+bool AbslParseFlag(absl::string_view text, BatchingPolicy* policy,
+                   std::string* error) {
+  absl::StatusOr<BatchingPolicy> parsed = ParseBatchingPolicy(text);
+  if (!parsed.ok()) {
+    *error = std::string(parsed.status().message());
+    return false;
+  }
+  *policy = *parsed;
+  return true;
+}
+
+std::string AbslUnparseFlag(BatchingPolicy policy) {
+  return std::string(BatchingPolicyName(policy));
+}
+
+}  // namespace gcvla
