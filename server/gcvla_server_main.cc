@@ -172,20 +172,20 @@ void LogSecurity(const PolicyServer::Options& o) {
 void LogStartup(const PolicyServer& server, const PolicyServer::Options& o) {
   const ModelConfig& c = server.model().config();
   const std::string dir = absl::GetFlag(FLAGS_model_dir);
-  std::fprintf(
-      stderr,
-      "gcvla_server: model %s (%s) fingerprint %s device %s\n"
-      "gcvla_server: batching policy=%s max_batch_size=%d "
-      "max_queue_delay_us=%lld%s max_queue_size=%d num_workers=%d\n"
-      "gcvla_server: listening on %s (port %d)\n",
-      c.name.c_str(), dir.empty() ? "embedded default" : dir.c_str(),
-      server.model().fingerprint().c_str(), absl::GetFlag(FLAGS_device).c_str(),
-      std::string(BatchingPolicyName(o.batching.policy)).c_str(),
-      o.batching.max_batch_size,
-      static_cast<long long>(o.batching.max_queue_delay_us),
-      o.batching.policy == BatchingPolicy::kEager ? " (unused)" : "",
-      o.batching.max_queue_size, o.batching.num_workers,
-      o.listen_address.c_str(), server.port());
+  std::fprintf(stderr,
+               "gcvla_server: model %s (%s) fingerprint %s device %s\n"
+               "gcvla_server: batching policy=%s max_batch_size=%d "
+               "max_queue_delay_us=%lld%s max_queue_size=%d num_workers=%d\n"
+               "gcvla_server: listening on %s (port %d)\n",
+               c.name.c_str(), dir.empty() ? "embedded default" : dir.c_str(),
+               server.model().fingerprint().c_str(),
+               absl::GetFlag(FLAGS_device).c_str(),
+               std::string(BatchingPolicyName(o.batching.policy)).c_str(),
+               o.batching.max_batch_size,
+               static_cast<long long>(o.batching.max_queue_delay_us),
+               o.batching.policy == BatchingPolicy::kEager ? " (unused)" : "",
+               o.batching.max_queue_size, o.batching.num_workers,
+               o.listen_address.c_str(), server.port());
   if (o.metrics_address.empty()) {
     std::fprintf(stderr, "gcvla_server: metrics off, access log %s\n",
                  o.access_log ? "on" : "off");

@@ -196,8 +196,7 @@ TEST_F(BatchSchedulerTest, EagerSplitsABacklogIntoFullBatches) {
   }
   runner_.Release();
   ASSERT_TRUE(runner_.WaitForFinished(4));
-  EXPECT_EQ(BatchNames(),
-            (Names{{"busy"}, {"a", "b"}, {"c", "d"}, {"e"}}));
+  EXPECT_EQ(BatchNames(), (Names{{"busy"}, {"a", "b"}, {"c", "d"}, {"e"}}));
   EXPECT_EQ(clock_.Now(), t0_);
 }
 
