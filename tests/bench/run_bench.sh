@@ -60,6 +60,16 @@ start_server() {
   log "gcvla_server pid $SERVER_PID on port $PORT (max_batch_size=$2, batching=$3)"
 }
 
+# make_package CONFIG: a fresh seed-0 package of a shipped config in $OUT;
+# prints its directory.
+make_package() {
+  local pkg="$OUT/pkg_$1"
+  rm -rf "$pkg"
+  "$BUILD/models/gcvla-model" init --config "$ROOT/models/configs/$1.json" \
+    --seed 0 --out "$pkg" >/dev/null
+  echo "$pkg"
+}
+
 loadgen() {
   "$BUILD/client/loadgen/gcvla_loadgen" --target "127.0.0.1:$PORT" \
     --duration_s "$POINT_S" --warmup_s "$warmup_s" --quiet \
@@ -80,10 +90,7 @@ for config in $CONFIGS; do
     sweep="$SMALL_SWEEP"
     warmup_s="$SMALL_WARMUP_S"
   fi
-  pkg="$OUT/pkg_$config"
-  rm -rf "$pkg"
-  "$BUILD/models/gcvla-model" init --config "$ROOT/models/configs/$config.json" \
-    --seed 0 --out "$pkg" >/dev/null
+  pkg="$(make_package "$config")"
   log "$config: in-process baseline"
   "$BUILD/tests/bench/inprocess_bench" --model_dir "$pkg" --min_time_s 1 \
     --min_iterations 3 >"$OUT/inprocess_$config.json"
@@ -111,10 +118,7 @@ done
 
 # base: in-process only (one request is ~140 GFLOP, seconds on 2 cores).
 if [ -n "$BASE_BATCHES" ]; then
-  pkg="$OUT/pkg_base"
-  rm -rf "$pkg"
-  "$BUILD/models/gcvla-model" init --config "$ROOT/models/configs/base.json" \
-    --seed 0 --out "$pkg" >/dev/null
+  pkg="$(make_package base)"
   log "base: in-process, batches $BASE_BATCHES"
   "$BUILD/tests/bench/inprocess_bench" --model_dir "$pkg" --min_time_s 0 \
     --min_iterations 1 --batch_sizes "$BASE_BATCHES" >"$OUT/inprocess_base.json"

@@ -16,6 +16,7 @@
 #include "gcvla/v1/policy.grpc.pb.h"
 #include "models/synthetic_observation.h"
 #include "tests/server/serving_test_util.h"
+#include "tests/testing/clients_until_refused.h"
 #include "tests/testing/fake_policy_model.h"
 
 namespace gcvla {
@@ -464,34 +465,24 @@ TEST(PolicyServerTest, DrainUnderLoadAnswersEveryAcceptedRequest) {
   auto server = StartServer(/*max_batch_size=*/4, /*max_queue_delay_us=*/1000,
                             256, &model);
   auto stub = Connect(*server);
-  constexpr int kClients = 8;
-  std::vector<int> ok(kClients, 0);
-  std::vector<grpc::Status> last(kClients);
-  std::vector<std::thread> clients;
-  for (int c = 0; c < kClients; ++c) {
-    clients.emplace_back([&, c] {
-      for (int step = 0;; ++step) {
-        v1::ActResponse response;
-        last[c] = Call(*stub, MakeRequest("load-" + std::to_string(c), step),
-                       &response);
-        if (!last[c].ok()) return;
-        ASSERT_EQ(response.actions().values_size(), 10 * 32);
-        ++ok[c];
-      }
-    });
-  }
+  testing_util::ClientsUntilRefused clients(8, [&](int c, int step) {
+    v1::ActResponse response;
+    const grpc::Status status =
+        Call(*stub, MakeRequest("load-" + std::to_string(c), step), &response);
+    if (status.ok()) EXPECT_EQ(response.actions().values_size(), 10 * 32);
+    return status;
+  });
   for (int i = 0; i < 10000 && model->rows_seen() < 100; ++i) {
     absl::SleepFor(absl::Milliseconds(1));
   }
   server->Drain(absl::Seconds(10));
-  for (auto& t : clients) t.join();
+  clients.Join();
 
-  int answered = 0;
-  for (int c = 0; c < kClients; ++c) {
-    EXPECT_EQ(last[c].error_code(), grpc::StatusCode::UNAVAILABLE)
-        << c << ": " << last[c].error_message();
-    answered += ok[c];
+  for (int c = 0; c < clients.size(); ++c) {
+    EXPECT_EQ(clients.last(c).error_code(), grpc::StatusCode::UNAVAILABLE)
+        << c << ": " << clients.last(c).error_message();
   }
+  const int answered = clients.answered();
   const BatchScheduler<ActTask>::Stats stats = server->scheduler_stats();
   EXPECT_GE(answered, 100);
   EXPECT_EQ(model->rows_seen(), answered);

@@ -15,6 +15,7 @@
 
 #include "gcvla/v1/policy.grpc.pb.h"
 #include "server/read_file.h"
+#include "tests/testing/clients_until_refused.h"
 #include "tests/testing/real_server_calls.h"
 
 namespace gcvla {
@@ -104,37 +105,30 @@ TEST(ServerProcessTest, SigtermUnderLoadLosesNoAcceptedRequest) {
   ASSERT_TRUE(AwaitLogLine(log, "SERVING")) << ReadText(log);
 
   constexpr int kClients = 8;
-  std::vector<int> ok(kClients, 0);
-  std::vector<grpc::Status> last(kClients);
-  std::vector<std::thread> clients;
+  std::vector<v1::ActRequest> requests;
   for (int c = 0; c < kClients; ++c) {
-    clients.emplace_back([&, c] {
-      const v1::ActRequest request =
-          testing_util::MinimalActRequest(info, "load-" + std::to_string(c));
-      while (true) {
-        grpc::ClientContext context;
-        context.set_deadline(std::chrono::system_clock::now() +
-                             std::chrono::seconds(30));
-        v1::ActResponse response;
-        last[c] = stub->Act(&context, request, &response);
-        if (!last[c].ok()) return;
-        ++ok[c];
-      }
-    });
+    requests.push_back(
+        testing_util::MinimalActRequest(info, "load-" + std::to_string(c)));
   }
+  testing_util::ClientsUntilRefused clients(kClients, [&](int c, int) {
+    grpc::ClientContext context;
+    context.set_deadline(std::chrono::system_clock::now() +
+                         std::chrono::seconds(30));
+    v1::ActResponse response;
+    return stub->Act(&context, requests[c], &response);
+  });
   std::this_thread::sleep_for(std::chrono::seconds(2));
   const int wait_status = server.SignalAndWait(SIGTERM);
-  for (auto& t : clients) t.join();
+  clients.Join();
   ASSERT_NE(wait_status, -1);
   ASSERT_TRUE(WIFEXITED(wait_status)) << ReadText(log);
   EXPECT_EQ(WEXITSTATUS(wait_status), 0);
 
-  int answered = 0;
-  for (int c = 0; c < kClients; ++c) {
-    EXPECT_EQ(last[c].error_code(), grpc::StatusCode::UNAVAILABLE)
-        << c << ": " << last[c].error_message();
-    answered += ok[c];
+  for (int c = 0; c < clients.size(); ++c) {
+    EXPECT_EQ(clients.last(c).error_code(), grpc::StatusCode::UNAVAILABLE)
+        << c << ": " << clients.last(c).error_message();
   }
+  const int answered = clients.answered();
   const std::string text = ReadText(log);
   std::smatch m;
   ASSERT_TRUE(std::regex_search(
