@@ -2,12 +2,14 @@
 add_library(gcvla_client_lib
   act_stream.cc
   action_columns.cc
+  channel_target.cc
   episode.cc
   gc_overlay.cc
   json_text.cc
   observation_builder.cc
   policy_client.cc
   response_json.cc
+  retry_policy.cc
   step_summary.cc
 )
 target_link_libraries(gcvla_client_lib PUBLIC

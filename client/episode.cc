@@ -2,6 +2,10 @@
 
 #include <utility>
 
+#include "absl/time/clock.h"
+#include "absl/time/time.h"
+#include "client/retry_policy.h"
+
 namespace gcvla::client {
 
 Episode::Episode(PolicyClient* client, std::string episode_id,
@@ -30,9 +34,21 @@ absl::StatusOr<v1::ActResponse> Episode::Step(
 
 absl::StatusOr<v1::ActResponse> Episode::Send(const v1::ActRequest& request) {
   if (transport_ == Transport::kUnary) return client_->Act(request);
-  if (stream_ == nullptr) stream_ = client_->OpenStream();
-  absl::StatusOr<v1::ActResponse> response = stream_->Act(request);
-  if (!response.ok()) stream_.reset();
+  // A failed step has ended its stream; a retry opens a new one (on a
+  // balanced channel, likely to another replica) and sends the same state.
+  const absl::Time give_up =
+      absl::Now() + absl::Milliseconds(client_->options().timeout_ms);
+  int retries = 0;
+  absl::StatusOr<v1::ActResponse> response = CallWithRetries<v1::ActResponse>(
+      client_->options().retry, give_up,
+      [&]() -> absl::StatusOr<v1::ActResponse> {
+        if (stream_ == nullptr) stream_ = client_->OpenStream();
+        absl::StatusOr<v1::ActResponse> answer = stream_->Act(request);
+        if (!answer.ok()) stream_.reset();
+        return answer;
+      },
+      &retries);
+  client_->CountRetries(retries);
   return response;
 }
 

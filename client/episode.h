@@ -32,8 +32,10 @@ class Episode {
 
   // One replan. `options_override`, when given, replaces the default options
   // for this step only. Over kStream, a failed step ends the stream (the
-  // protocol's rule); the next Step() opens a new one and carries on from
-  // the last good state, which the stateless server accepts.
+  // protocol's rule); a retryable failure is tried again on a new stream
+  // under the client's RetryPolicy (for at most its timeout_ms), and after
+  // any failure the next Step() opens a new one and carries on from the
+  // last good state, which the stateless server accepts.
   absl::StatusOr<v1::ActResponse> Step(
       v1::Observation observation,
       const v1::ActOptions* options_override = nullptr);

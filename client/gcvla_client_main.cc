@@ -35,8 +35,14 @@
 #include "gcvla/v1/policy.pb.h"
 #include "proto/enum_names.h"
 
-ABSL_FLAG(std::string, address, "127.0.0.1:50051", "server host:port");
-ABSL_FLAG(int64_t, timeout_ms, 5000, "deadline of each unary call");
+ABSL_FLAG(std::string, address, "127.0.0.1:50051",
+          "server host:port; or replicas, balanced round robin: "
+          "ip:port,ip:port,... or dns:///name:port (docs/DEPLOY.md)");
+ABSL_FLAG(int64_t, timeout_ms, 5000,
+          "deadline of each unary call, retries included");
+ABSL_FLAG(int, max_attempts, 5,
+          "tries per call of UNAVAILABLE / RESOURCE_EXHAUSTED (another "
+          "replica, same episode state), within --timeout_ms; 1 = none");
 ABSL_FLAG(int64_t, wait_for_serving_ms, 0,
           "first wait this long for the health service to say SERVING");
 // Security (docs/SECURITY.md); the token is read from a file so that it
@@ -246,6 +252,7 @@ absl::Status RunClient() {
   PolicyClient::Options client_options;
   client_options.address = absl::GetFlag(FLAGS_address);
   client_options.timeout_ms = absl::GetFlag(FLAGS_timeout_ms);
+  client_options.retry.max_attempts = absl::GetFlag(FLAGS_max_attempts);
   client_options.tls_ca_file = absl::GetFlag(FLAGS_tls_ca_file);
   client_options.tls_cert_file = absl::GetFlag(FLAGS_tls_cert_file);
   client_options.tls_key_file = absl::GetFlag(FLAGS_tls_key_file);

@@ -119,20 +119,6 @@ absl::StatusOr<std::string> TokenOf(const PolicyClient::Options& o) {
   return token;
 }
 
-// The host of a gRPC target ("127.0.0.1:50051", "ipv4:127.0.0.1:1",
-// "dns:///localhost:1", "[::1]:1") is a loopback address or localhost.
-bool IsLoopbackTarget(absl::string_view target) {
-  for (absl::string_view scheme : {"dns:///", "ipv4:", "ipv6:"}) {
-    if (absl::ConsumePrefix(&target, scheme)) break;
-  }
-  const size_t colon = target.rfind(':');
-  absl::string_view host =
-      colon == absl::string_view::npos ? target : target.substr(0, colon);
-  absl::ConsumePrefix(&host, "[");
-  absl::ConsumeSuffix(&host, "]");
-  return host == "localhost" || absl::StartsWith(host, "127.") || host == "::1";
-}
-
 // TLS trusting tls_ca_file, presenting tls_cert_file when it is set.
 absl::StatusOr<std::shared_ptr<grpc::ChannelCredentials>> TlsCredentials(
     const PolicyClient::Options& o) {
@@ -156,7 +142,8 @@ absl::StatusOr<std::shared_ptr<grpc::ChannelCredentials>> TlsCredentials(
 // Transport credentials from Options, with the bearer token as call
 // credentials on every call when `token` is not empty.
 absl::StatusOr<std::shared_ptr<grpc::ChannelCredentials>> MakeCredentials(
-    const PolicyClient::Options& o, const std::string& token) {
+    const PolicyClient::Options& o, const std::string& target,
+    const std::string& token) {
   if (o.tls_cert_file.empty() != o.tls_key_file.empty()) {
     return absl::InvalidArgumentError(
         absl::StrCat(o.tls_cert_file.empty() ? "tls_key_file" : "tls_cert_file",
@@ -176,7 +163,7 @@ absl::StatusOr<std::shared_ptr<grpc::ChannelCredentials>> MakeCredentials(
     if (!tls.ok()) return tls.status();
     transport = *std::move(tls);
   } else if (!token.empty()) {
-    if (!IsLoopbackTarget(o.address)) {
+    if (!IsLoopbackTarget(target)) {
       return absl::InvalidArgumentError(absl::StrCat(
           "a bearer token without tls_ca_file is sent only to a loopback "
           "address, not to \"",
@@ -195,9 +182,8 @@ absl::StatusOr<std::shared_ptr<grpc::ChannelCredentials>> MakeCredentials(
 
 absl::StatusOr<std::unique_ptr<PolicyClient>> PolicyClient::Create(
     const Options& options) {
-  if (options.address.empty()) {
-    return absl::InvalidArgumentError("address must not be empty");
-  }
+  absl::StatusOr<ChannelTarget> target = ParseAddress(options.address);
+  if (!target.ok()) return target.status();
   if (options.timeout_ms <= 0) {
     return absl::InvalidArgumentError(
         absl::StrCat("timeout_ms must be > 0, got ", options.timeout_ms));
@@ -206,44 +192,68 @@ absl::StatusOr<std::unique_ptr<PolicyClient>> PolicyClient::Create(
     return absl::InvalidArgumentError(absl::StrCat(
         "max_message_bytes must be > 0, got ", options.max_message_bytes));
   }
+  if (absl::Status retry = ValidateRetryPolicy(options.retry); !retry.ok()) {
+    return retry;
+  }
   absl::StatusOr<std::string> token = TokenOf(options);
   if (!token.ok()) return token.status();
   absl::StatusOr<std::shared_ptr<grpc::ChannelCredentials>> credentials =
-      MakeCredentials(options, *token);
+      MakeCredentials(options, target->target, *token);
   if (!credentials.ok()) return credentials.status();
   grpc::ChannelArguments args;
   args.SetMaxReceiveMessageSize(options.max_message_bytes);
+  if (target->balanced) args.SetServiceConfigJSON(kBalancedServiceConfig);
   std::shared_ptr<grpc::Channel> channel =
-      grpc::CreateCustomChannel(options.address, *credentials, args);
+      grpc::CreateCustomChannel(target->target, *credentials, args);
   return std::unique_ptr<PolicyClient>(
-      new PolicyClient(options, std::move(channel)));
+      new PolicyClient(options, *std::move(target), std::move(channel)));
 }
 
-PolicyClient::PolicyClient(const Options& options,
+PolicyClient::PolicyClient(const Options& options, ChannelTarget target,
                            std::shared_ptr<grpc::Channel> channel)
     : options_(options),
+      target_(std::move(target)),
       channel_(std::move(channel)),
       stub_(v1::PolicyService::NewStub(channel_)) {}
 
 absl::StatusOr<v1::ActResponse> PolicyClient::Act(
     const v1::ActRequest& request) {
-  grpc::ClientContext context;
-  context.set_deadline(
-      ToChrono(absl::Now() + absl::Milliseconds(options_.timeout_ms)));
-  v1::ActResponse response;
-  absl::Status status = ToAbslStatus(stub_->Act(&context, request, &response));
-  if (!status.ok()) return status;
+  const absl::Time deadline =
+      absl::Now() + absl::Milliseconds(options_.timeout_ms);
+  int retries = 0;
+  absl::StatusOr<v1::ActResponse> response = CallWithRetries<v1::ActResponse>(
+      options_.retry, deadline,
+      [&]() -> absl::StatusOr<v1::ActResponse> {
+        grpc::ClientContext context;
+        context.set_deadline(ToChrono(deadline));
+        v1::ActResponse answer;
+        absl::Status status =
+            ToAbslStatus(stub_->Act(&context, request, &answer));
+        if (!status.ok()) return status;
+        return answer;
+      },
+      &retries);
+  CountRetries(retries);
   return response;
 }
 
 absl::StatusOr<v1::ModelInfo> PolicyClient::GetModelInfo() {
-  grpc::ClientContext context;
-  context.set_deadline(
-      ToChrono(absl::Now() + absl::Milliseconds(options_.timeout_ms)));
-  v1::ModelInfo info;
-  absl::Status status = ToAbslStatus(
-      stub_->GetModelInfo(&context, v1::GetModelInfoRequest(), &info));
-  if (!status.ok()) return status;
+  const absl::Time deadline =
+      absl::Now() + absl::Milliseconds(options_.timeout_ms);
+  int retries = 0;
+  absl::StatusOr<v1::ModelInfo> info = CallWithRetries<v1::ModelInfo>(
+      options_.retry, deadline,
+      [&]() -> absl::StatusOr<v1::ModelInfo> {
+        grpc::ClientContext context;
+        context.set_deadline(ToChrono(deadline));
+        v1::ModelInfo answer;
+        absl::Status status = ToAbslStatus(
+            stub_->GetModelInfo(&context, v1::GetModelInfoRequest(), &answer));
+        if (!status.ok()) return status;
+        return answer;
+      },
+      &retries);
+  CountRetries(retries);
   return info;
 }
 

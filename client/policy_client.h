@@ -3,6 +3,7 @@
 
 #include <grpcpp/channel.h>
 
+#include <atomic>
 #include <cstdint>
 #include <memory>
 #include <string>
@@ -11,26 +12,39 @@
 #include "absl/status/statusor.h"
 #include "absl/time/time.h"
 #include "client/act_stream.h"
+#include "client/channel_target.h"
+#include "client/retry_policy.h"
 #include "gcvla/v1/policy.grpc.pb.h"
 #include "gcvla/v1/policy.pb.h"
 
 namespace gcvla::client {
 
-// A blocking client of one gcvla.v1.PolicyService, over plaintext, TLS or
-// mTLS, with an optional bearer token on every call. Owns the channel and
-// the stub; reads the credential files once, in Create(). Thread-safe:
+// A blocking client of gcvla.v1.PolicyService: one server, a proxy, or
+// several replicas balanced round robin (channel_target.h), over plaintext,
+// TLS or mTLS, with an optional bearer token on every call. Owns the channel
+// and the stub; reads the credential files once, in Create(). Thread-safe:
 // calls from any number of threads share the channel; each call gets its
 // own context and deadline.
+// Unary calls that fail UNAVAILABLE or RESOURCE_EXHAUSTED are tried again
+// under `retry`, within the call's deadline: on a balanced channel the retry
+// goes to the next replica, so a replica killed mid-call costs the episode
+// nothing (Episode retries its stream steps the same way).
 // Every failure is the server's (or gRPC's) status with the same code and
 // message, as an absl::Status.
 class PolicyClient {
  public:
   struct Options {
-    // host:port of the server; any target grpc::CreateChannel accepts.
+    // host:port of the server; or several replicas: "ip:port,ip:port,..."
+    // or a target with a scheme ("dns:///name:port", "ipv4:a:1,b:2"); the
+    // rules are ParseAddress's (channel_target.h).
     std::string address = "127.0.0.1:50051";
-    // Deadline of each unary call (Act, GetModelInfo, one health check);
-    // must be > 0. Streams have no deadline (an episode may run for hours).
+    // Deadline of each unary call, retries included (Act, GetModelInfo, one
+    // health check); must be > 0. A stream step has no deadline (an episode
+    // may run for hours), but its retries stop once this much has passed.
     int64_t timeout_ms = 5000;
+    // Retries of UNAVAILABLE and RESOURCE_EXHAUSTED; max_attempts = 1
+    // turns them off.
+    RetryPolicy retry;
     // Largest response the channel accepts, in bytes; must be > 0. FULL
     // diagnostics of a large package can exceed gRPC's 4 MiB default.
     int max_message_bytes = 64 << 20;
@@ -58,7 +72,7 @@ class PolicyClient {
   static absl::StatusOr<std::unique_ptr<PolicyClient>> Create(
       const Options& options);
 
-  // One replan, with the per-call deadline.
+  // One replan, with the per-call deadline and retries.
   absl::StatusOr<v1::ActResponse> Act(const v1::ActRequest& request);
 
   absl::StatusOr<v1::ModelInfo> GetModelInfo();
@@ -73,16 +87,26 @@ class PolicyClient {
   std::unique_ptr<ActStream> OpenStream();
 
   const Options& options() const { return options_; }
+  // What options().address became on the channel.
+  const ChannelTarget& target() const { return target_; }
+
+  // Tries made after a first one failed, over every call so far (Episode's
+  // stream steps included).
+  int64_t retries() const { return retries_.load(); }
+  void CountRetries(int n) { retries_.fetch_add(n); }
 
  private:
-  PolicyClient(const Options& options, std::shared_ptr<grpc::Channel> channel);
+  PolicyClient(const Options& options, ChannelTarget target,
+               std::shared_ptr<grpc::Channel> channel);
 
   // One health check; its result is the SERVING status or why not.
   absl::Status CheckHealthOnce(absl::Time deadline);
 
   const Options options_;
+  const ChannelTarget target_;
   const std::shared_ptr<grpc::Channel> channel_;
   const std::unique_ptr<v1::PolicyService::Stub> stub_;
+  std::atomic<int64_t> retries_{0};
 };
 
 }  // namespace gcvla::client

@@ -20,7 +20,9 @@
 #include "client/loadgen/result_json.h"
 #include "proto/enum_names.h"
 
-ABSL_FLAG(std::string, target, "127.0.0.1:50051", "server host:port");
+ABSL_FLAG(std::string, target, "127.0.0.1:50051",
+          "server host:port; or replicas, balanced round robin: "
+          "ip:port,ip:port,... or dns:///name:port (docs/DEPLOY.md)");
 ABSL_FLAG(int, concurrency, 1,
           "closed loop: concurrent episodes; open loop: most in flight");
 ABSL_FLAG(double, rate_rps, 0, "> 0: open loop at this request rate");
@@ -34,6 +36,9 @@ ABSL_FLAG(int, jpeg_quality, 90, "1..100");
 ABSL_FLAG(int, frames, 8, "distinct observations, encoded once up front");
 ABSL_FLAG(std::string, diagnostics, "summary", "none | summary | full");
 ABSL_FLAG(int64_t, timeout_ms, 5000, "deadline of each Act call");
+ABSL_FLAG(int, max_attempts, 1,
+          "tries per request of UNAVAILABLE / RESOURCE_EXHAUSTED, within "
+          "--timeout_ms; 1 = none, so refusals are counted, not retried");
 ABSL_FLAG(int64_t, episode_steps, 200, "steps before an episode restarts");
 ABSL_FLAG(std::string, sweep, "",
           "comma-separated concurrencies: a closed-loop sweep, JSON array");
@@ -74,6 +79,7 @@ absl::StatusOr<LoadGenerator::Options> GeneratorOptions() {
   LoadGenerator::Options options;
   options.client.address = absl::GetFlag(FLAGS_target);
   options.client.timeout_ms = absl::GetFlag(FLAGS_timeout_ms);
+  options.client.retry.max_attempts = absl::GetFlag(FLAGS_max_attempts);
   options.client.tls_ca_file = absl::GetFlag(FLAGS_tls_ca_file);
   options.client.tls_cert_file = absl::GetFlag(FLAGS_tls_cert_file);
   options.client.tls_key_file = absl::GetFlag(FLAGS_tls_key_file);
@@ -116,6 +122,9 @@ void PrintSummary(const RunResult& r) {
   for (const auto& [code, count] : r.errors_by_code) {
     std::printf("  errors %s: %lld\n", code.c_str(),
                 static_cast<long long>(count));
+  }
+  if (r.retries > 0) {
+    std::printf("  retries: %lld\n", static_cast<long long>(r.retries));
   }
   if (r.has_schedule) {
     std::printf(

@@ -121,6 +121,7 @@ LoadGenerator::LoadGenerator(const Options& options,
 absl::StatusOr<RunResult> LoadGenerator::Run(const Load& load) {
   if (absl::Status s = ValidateLoad(load); !s.ok()) return s;
   RunState run;
+  const int64_t retries_before = client_->retries();
   run.start = absl::Now();
   run.measure_start = run.start + absl::Seconds(load.warmup_s);
   run.measure_end = load.duration_s > 0
@@ -154,6 +155,7 @@ absl::StatusOr<RunResult> LoadGenerator::Run(const Load& load) {
       std::max<double>(0, (run.last_done_us.load() * 1e-6) - load.warmup_s);
   result.has_schedule = load.rate_rps > 0;
   run.stats.Finalize(&result);
+  result.retries = client_->retries() - retries_before;
   return result;
 }
 

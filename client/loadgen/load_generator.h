@@ -26,7 +26,9 @@ namespace gcvla::loadgen {
 class LoadGenerator {
  public:
   struct Options {
-    // address, per-call timeout_ms, TLS files and bearer token
+    // address (one server, a proxy, or replicas), per-call timeout_ms,
+    // retries (gcvla_loadgen turns them off unless --max_attempts > 1, so
+    // refusals are measured, not hidden), TLS files and bearer token
     client::PolicyClient::Options client;
     // How long Create() waits for the server to report SERVING; >= 0.
     double wait_for_server_s = 30;

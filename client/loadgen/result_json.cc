@@ -58,6 +58,7 @@ nlohmann::json RunResultToJson(const RunResult& result) {
           {"latency_us", LatencySummaryToJson(result.latency)},
           {"errors_by_code", errors},
           {"error_latency_us", error_latency},
+          {"retries", result.retries},
           {"server", ServerSplitToJson(result.server)},
           {"schedule", schedule}};
 }

@@ -11,6 +11,7 @@
 //                   "p90": int, "p95": int, "p99": int, "max": int},
 //    "errors_by_code": {"<absl code name>": int, ...},
 //    "error_latency_us": {"<absl code name>": <latency_us object>, ...},
+//    "retries": int,            // tries after a failed one, warm-up included
 //    "server": {"samples": int, "mean_queue_us": number,
 //               "mean_preprocess_us": number, "mean_compute_us": number,
 //               "mean_total_us": number, "mean_batch_size": number,

@@ -55,6 +55,9 @@ struct RunResult {
   std::map<std::string, int64_t> errors_by_code;  // "UNAVAILABLE" -> n
   // Client latency of the failed requests, per code.
   std::map<std::string, LatencySummary> error_latency_by_code;
+  // Tries made after a failed one (--max_attempts > 1), over the whole run,
+  // warm-up included: a retried request counts once above, as its last try.
+  int64_t retries = 0;
   ServerSplit server;
   bool has_schedule = false;  // true in open-loop mode
   ScheduleLag schedule;

@@ -1,5 +1,7 @@
 # Tests for client/, against an in-process fake PolicyService.
 add_executable(client_test
+  balanced_client_test.cc
+  channel_target_test.cc
   episode_test.cc
   fake_policy_server.cc
   gc_overlay_test.cc
@@ -7,9 +9,22 @@ add_executable(client_test
   observation_builder_test.cc
   policy_client_test.cc
   response_json_test.cc
+  retry_policy_test.cc
   step_summary_test.cc
 )
 target_link_libraries(client_test PRIVATE
   gcvla_client_lib absl::synchronization absl::time
   GTest::gtest_main GTest::gmock)
 gtest_discover_tests(client_test PROPERTIES TIMEOUT 60 LABELS client)
+
+# Failover across real gcvla_server replicas (libtorch).
+if(GCVLA_WITH_TORCH)
+  add_executable(failover_process_test failover_process_test.cc)
+  target_link_libraries(failover_process_test PRIVATE
+    gcvla_client_lib GTest::gtest_main)
+  target_compile_definitions(failover_process_test PRIVATE
+    GCVLA_SERVER_BINARY="$<TARGET_FILE:gcvla_server>")
+  add_dependencies(failover_process_test gcvla_server)
+  gtest_discover_tests(failover_process_test PROPERTIES TIMEOUT 300
+    LABELS client)
+endif()

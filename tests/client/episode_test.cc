@@ -101,6 +101,53 @@ TEST_P(EpisodeTest, OverrideReplacesDefaultOptionsForOneStep) {
   EXPECT_EQ(defaulted.options().gcrf_mode(), v1::GCRF_MODE_OFF);
 }
 
+TEST_P(EpisodeTest, UnavailableStepIsRetriedWithTheSameState) {
+  Episode episode(client_.get(), "ep-retry", GetParam());
+  ASSERT_TRUE(episode.Step(GoodObservation()).ok());
+  server_.FailNext(2, grpc::StatusCode::UNAVAILABLE);
+
+  absl::StatusOr<v1::ActResponse> response = episode.Step(GoodObservation());
+
+  ASSERT_TRUE(response.ok()) << response.status();
+  EXPECT_EQ(response->step(), 1);
+  EXPECT_EQ(server_.last_request().state().blob(), "s");
+  EXPECT_THAT(server_.steps_seen(), ElementsAre(0, 1));
+  EXPECT_EQ(client_->retries(), 2);
+  // A failed stream step ends its stream: each retry opened a new one.
+  EXPECT_EQ(server_.streams_opened(),
+            GetParam() == Episode::Transport::kStream ? 3 : 0);
+}
+
+TEST_P(EpisodeTest, RetriesStopAtMaxAttempts) {
+  Episode episode(client_.get(), "ep-give-up", GetParam());
+  server_.FailNext(100, grpc::StatusCode::UNAVAILABLE);
+
+  absl::StatusOr<v1::ActResponse> response = episode.Step(GoodObservation());
+
+  EXPECT_EQ(response.status(), absl::UnavailableError("injected failure"));
+  EXPECT_EQ(client_->retries(), RetryPolicy().max_attempts - 1);
+  EXPECT_EQ(episode.step(), 0);
+}
+
+TEST_P(EpisodeTest, NoRetriesWithOneAttempt) {
+  PolicyClient::Options options;
+  options.address = server_.address();
+  options.retry.max_attempts = 1;
+  absl::StatusOr<std::unique_ptr<PolicyClient>> client =
+      PolicyClient::Create(options);
+  ASSERT_TRUE(client.ok()) << client.status();
+  Episode episode(client->get(), "ep-once", GetParam());
+  server_.FailNext(1, grpc::StatusCode::RESOURCE_EXHAUSTED);
+
+  absl::StatusOr<v1::ActResponse> first = episode.Step(GoodObservation());
+  absl::StatusOr<v1::ActResponse> second = episode.Step(GoodObservation());
+
+  EXPECT_EQ(first.status(), absl::ResourceExhaustedError("injected failure"));
+  ASSERT_TRUE(second.ok()) << second.status();
+  EXPECT_EQ(second->step(), 0);
+  EXPECT_EQ((*client)->retries(), 0);
+}
+
 INSTANTIATE_TEST_SUITE_P(
     Transports, EpisodeTest,
     ::testing::Values(Episode::Transport::kUnary, Episode::Transport::kStream),

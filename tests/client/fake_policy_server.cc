@@ -34,6 +34,12 @@ void FakePolicyServer::SetServing(bool serving) {
   server_->GetHealthCheckService()->SetServingStatus(serving);
 }
 
+void FakePolicyServer::FailNext(int requests, grpc::StatusCode code) {
+  absl::MutexLock lock(&mu_);
+  fail_next_ = requests;
+  fail_code_ = code;
+}
+
 std::vector<int64_t> FakePolicyServer::steps_seen() const {
   absl::MutexLock lock(&mu_);
   return steps_seen_;
@@ -55,6 +61,10 @@ grpc::Status FakePolicyServer::Answer(grpc::ServerContext* context,
   {
     absl::MutexLock lock(&mu_);
     last_request_ = request;
+    if (fail_next_ > 0) {
+      --fail_next_;
+      return grpc::Status(fail_code_, "injected failure");
+    }
   }
   if (request.observation().state().empty()) {
     return grpc::Status(grpc::StatusCode::INVALID_ARGUMENT,

@@ -17,7 +17,8 @@ namespace gcvla::client::testing {
 // A deterministic PolicyService on 127.0.0.1:<free port>, with gRPC's
 // default health service. Each answer: next_state.blob = "s" + blob,
 // step = number of 's' in the incoming blob; INVALID_ARGUMENT when the state
-// is empty; waits (until cancelled, at most 5 s) when instruction == "slow".
+// is empty; waits (until cancelled, at most 5 s) when instruction == "slow";
+// the next n requests fail with a chosen code after FailNext(n, code).
 // Handlers run on gRPC's sync threads; what they saw is read under a lock.
 class FakePolicyServer final : public v1::PolicyService::Service {
  public:
@@ -26,6 +27,9 @@ class FakePolicyServer final : public v1::PolicyService::Service {
 
   std::string address() const;
   void SetServing(bool serving);
+  // The next `requests` Act or stream requests fail with `code` (message
+  // "injected failure"), and are not counted in steps_seen().
+  void FailNext(int requests, grpc::StatusCode code);
 
   // The step of every answered request, in arrival order.
   std::vector<int64_t> steps_seen() const;
@@ -53,6 +57,8 @@ class FakePolicyServer final : public v1::PolicyService::Service {
   std::vector<int64_t> steps_seen_ ABSL_GUARDED_BY(mu_);
   v1::ActRequest last_request_ ABSL_GUARDED_BY(mu_);
   int streams_opened_ ABSL_GUARDED_BY(mu_) = 0;
+  int fail_next_ ABSL_GUARDED_BY(mu_) = 0;
+  grpc::StatusCode fail_code_ ABSL_GUARDED_BY(mu_) = grpc::StatusCode::OK;
 };
 
 }  // namespace gcvla::client::testing

@@ -196,6 +196,7 @@ RunResult HandMadeResult() {
   r.latency = SummarizeLatencies({100, 300});
   r.errors_by_code = {{"UNAVAILABLE", 1}};
   r.error_latency_by_code = {{"UNAVAILABLE", SummarizeLatencies({40})}};
+  r.retries = 7;
   r.server.samples = 2;
   r.server.mean_batch_size = 4;
   r.server.batch_size_histogram = {{4, 2}};
@@ -229,6 +230,7 @@ TEST(ResultJsonTest, KeysAndTypesFollowTheSchema) {
   EXPECT_EQ(latency.at("max"), 300);
   EXPECT_EQ(j.at("errors_by_code").at("UNAVAILABLE"), 1);
   EXPECT_EQ(j.at("error_latency_us").at("UNAVAILABLE").at("p99"), 40);
+  EXPECT_EQ(j.at("retries"), 7);
   const nlohmann::json& server = j.at("server");
   for (const char* key :
        {"mean_queue_us", "mean_preprocess_us", "mean_compute_us",
@@ -239,7 +241,7 @@ TEST(ResultJsonTest, KeysAndTypesFollowTheSchema) {
   EXPECT_EQ(server.at("batch_size_histogram").at("4"), 2);
   EXPECT_EQ(j.at("schedule").at("lag_us").at("p99"), 5);
   EXPECT_EQ(j.at("schedule").at("unsent"), 1);
-  EXPECT_EQ(j.size(), 15u);  // no key beyond the documented ones
+  EXPECT_EQ(j.size(), 16u);  // no key beyond the documented ones
 }
 
 TEST(ResultJsonTest, ClosedLoopHasNullScheduleAndSweepIsAnArray) {

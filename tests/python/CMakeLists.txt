@@ -5,9 +5,20 @@ set(_pytest_env
   "GCVLA_SERVER_BINARY=$<TARGET_FILE:gcvla_server>;GCVLA_MODEL_BINARY=$<TARGET_FILE:gcvla-model>;GCVLA_CLIENT_BINARY=$<TARGET_FILE:gcvla_client>;PYTHONPATH=${CMAKE_SOURCE_DIR}/client/python:${CMAKE_SOURCE_DIR}/models/python;PYTHONDONTWRITEBYTECODE=1")
 add_test(NAME python_client_and_parity
   COMMAND /usr/bin/python3 -m pytest -q -p no:cacheprovider
+          --ignore=${CMAKE_CURRENT_SOURCE_DIR}/test_failover.py
           ${CMAKE_CURRENT_SOURCE_DIR})
 set_tests_properties(python_client_and_parity PROPERTIES
   TIMEOUT 300 ENVIRONMENT "${_pytest_env}")
+# Episodes across replicas (shared --state_key_file) behind nginx
+# (deploy/nginx/gcvla-grpc.conf) and behind the client's round_robin, with
+# one replica SIGKILLed or drained by SIGTERM under load; needs nginx
+# (deploy/install-deps.sh installs nginx-light) and fails without it.
+# Measured ~50-60 s on the 2-vCPU development host.
+add_test(NAME python_failover
+  COMMAND /usr/bin/python3 -m pytest -q -p no:cacheprovider
+          ${CMAKE_CURRENT_SOURCE_DIR}/test_failover.py)
+set_tests_properties(python_failover PROPERTIES
+  TIMEOUT 180 ENVIRONMENT "${_pytest_env}")
 # The parity suites again under each forced OpenBLAS kernel: the server and
 # the reference both inherit it.
 gcvla_add_kernel_reruns(python_parity

@@ -1,19 +1,26 @@
 """gcvla_client against a live gcvla_server (the embedded tiny model):
 the numpy API, every option, episodes and streams, error mapping with the
 server's message, retries on overload, the chunk broker and the layout
-adapter."""
+adapter; the address rules, and round_robin with health checking over
+several replicas."""
 
 import concurrent.futures
+import re
 import socket
+import threading
 import time
+import urllib.error
+import urllib.request
 
+import grpc
 import numpy as np
 import pytest
 
 import gcvla_client
 import gcvla_ref
 from gcvla_client import (ActionChunkBroker, ActionLayout, PolicyClient,
-                          RetryPolicy)
+                          RetryPolicy, errors)
+from gcvla_client.client import parse_address
 from gcvla_test_util import observation
 
 TINY_NAMES = ["dx", "dy", "dz", "drx", "dry", "drz", "gripper"]
@@ -273,3 +280,220 @@ def test_sim_loop_example_runs_parallel_episodes(server, capsys):
     assert [r[0] for r in rows] == ["0", "1", "2"]
     assert all(r[1] == "8" and r[2] == "2" for r in rows), out
     assert "total: 24 steps" in out
+
+
+# ---- several replicas -------------------------------------------------
+
+ACCEPTED_ADDRESSES = [
+    # (address, target, balanced)
+    ("127.0.0.1:50051", "127.0.0.1:50051", False),
+    ("robot-policy:50051", "robot-policy:50051", False),
+    ("[::1]:50051", "[::1]:50051", False),
+    ("dns:///gcvla-serve-headless.gcvla.svc:50051",
+     "dns:///gcvla-serve-headless.gcvla.svc:50051", True),
+    ("ipv4:10.0.0.1:50051", "ipv4:10.0.0.1:50051", False),
+    ("ipv4:10.0.0.1:50051,10.0.0.2:50051",
+     "ipv4:10.0.0.1:50051,10.0.0.2:50051", True),
+    ("ipv6:[::1]:1,[::1]:2", "ipv6:[::1]:1,[::1]:2", True),
+    ("unix:/run/gcvla.sock", "unix:/run/gcvla.sock", False),
+    ("10.0.0.1:50051,10.0.0.2:50052", "ipv4:10.0.0.1:50051,10.0.0.2:50052",
+     True),
+    (" 10.0.0.1:1 , localhost:2", "ipv4:10.0.0.1:1,127.0.0.1:2", True),
+    (["localhost:1", "127.0.0.2:2"], "ipv4:127.0.0.1:1,127.0.0.2:2", True),
+    (("[::1]:1", "[fe80::1]:2"), "ipv6:[::1]:1,[fe80::1]:2", True),
+    ("unix-abstract:gcvla", "unix-abstract:gcvla", False),
+    (["10.0.0.1:50051"], "ipv4:10.0.0.1:50051", True),
+]
+
+
+@pytest.mark.parametrize("address,target,balanced", ACCEPTED_ADDRESSES)
+def test_address_forms(address, target, balanced):
+    assert parse_address(address) == (target, balanced)
+    with PolicyClient(address) as c:  # connects lazily: nothing listens
+        assert c.address == address and c.target == target
+
+
+REFUSED_ADDRESSES = [
+    ("10.0.0.1:1,robot-policy:50051",
+     'address entry "robot-policy:50051": a list takes IP literals ([v6] '
+     "bracketed) or localhost; for a host name use "
+     "dns:///robot-policy:50051, which balances over every address the name "
+     "resolves to (a Kubernetes headless Service)"),
+    (["10.0.0.1", "10.0.0.2:1"],
+     'address entry "10.0.0.1": expected host:port'),
+    (["[::1]", "[::1]:1"], 'address entry "[::1]": expected host:port'),
+    ("10.0.0.1:1,10.0.0.2:0",
+     'address entry "10.0.0.2:0": the port must be 1..65535'),
+    ("10.0.0.1:1,10.0.0.2:65536",
+     'address entry "10.0.0.2:65536": the port must be 1..65535'),
+    ("10.0.0.1:1,10.0.0.2:http",
+     'address entry "10.0.0.2:http": the port must be 1..65535'),
+    ("10.0.0.1:1,", "address has an empty entry (a list is "
+     "host:port,host:port,...)"),
+    ([], "address must not be empty"),
+    (" ", "address must not be empty"),
+    (["10.0.0.1:1", "[::1]:2"], 'address entry "[::1]:2": a list is all '
+     "IPv4 or all IPv6; mixed families need a dns:/// name"),
+    (["[::1]:1", "localhost:2"], 'address entry "localhost:2": a list is '
+     "all IPv4"),
+    (["::1:1", "[::1]:2"], 'address entry "::1:1": an IPv6 literal needs '
+     "brackets ([::1]:50051)"),
+    (["[::g]:1", "[::1]:2"], 'address entry "[::g]:1": a list takes IP '
+     "literals"),
+    (["10.0.0.256:1", "10.0.0.1:2"], 'address entry "10.0.0.256:1": a list '
+     "takes IP literals"),
+    (["dns:///a:1", "10.0.0.1:2"], 'address entry "dns:///a:1": a list '
+     "entry is host:port, without a scheme"),
+]
+
+
+@pytest.mark.parametrize("address,message", REFUSED_ADDRESSES)
+def test_address_errors_name_the_entry(address, message):
+    with pytest.raises(ValueError) as e:
+        PolicyClient(address)
+    assert message in str(e.value)
+
+
+def test_address_of_another_type_is_a_type_error():
+    with pytest.raises(TypeError, match="not int"):
+        PolicyClient(50051)
+    with pytest.raises(TypeError, match="a list holds host:port strings"):
+        PolicyClient(["10.0.0.1:1", 2])
+
+
+def test_a_token_without_tls_needs_every_address_on_loopback():
+    for address in (["127.0.0.1:1", "localhost:2"],
+                    "127.0.0.1:1,127.0.0.2:2", ["[::1]:1", "[::1]:2"],
+                    "ipv4:127.0.0.1:1,127.0.0.1:2", "dns:///localhost:1"):
+        PolicyClient(address, auth_token="t0k3n").close()
+    for address, target in (
+            (["127.0.0.1:1", "10.0.0.1:2"], "ipv4:127.0.0.1:1,10.0.0.1:2"),
+            ("ipv4:127.0.0.1:1,10.0.0.1:2", "ipv4:127.0.0.1:1,10.0.0.1:2"),
+            ("dns:///robot-policy:1", "dns:///robot-policy:1")):
+        with pytest.raises(ValueError, match="a bearer token without "
+                           "tls_ca_file is sent only to a loopback address, "
+                           f"not to {re.escape(repr(target))}"):
+            PolicyClient(address, auth_token="t0k3n")
+
+
+def _served(server):
+    return server.served("Act") + server.served("StreamActions")
+
+
+def test_calls_spread_over_every_replica_of_a_list(start_replicas, obs):
+    images, state = obs
+    replicas = start_replicas(2)
+    with PolicyClient([r.address for r in replicas], timeout=60) as client:
+        assert client.target.startswith("ipv4:127.0.0.1:")
+        for i in range(400):  # round_robin: until each has answered
+            if all(_served(r) for r in replicas):
+                break
+            client.act(f"spread-{i}", images, state)
+        assert all(_served(r) for r in replicas), [r.log() for r in replicas]
+        # One episode, its steps on both replicas (the states are signed
+        # with the shared key), and the same answers as on one replica.
+        with PolicyClient(replicas[0].address, timeout=60) as single:
+            alone = single.episode("spread-episode")
+            spread = client.episode("spread-episode")
+            for _ in range(4):
+                a, b = alone.act(images, state), spread.act(images, state)
+                assert a.step == b.step
+                np.testing.assert_allclose(a.raw_actions, b.raw_actions,
+                                           atol=1e-4, rtol=0)
+        with client.episode("spread-stream", stream=True) as ep:
+            assert [ep.act(images, state).step for _ in range(3)] == [0, 1, 2]
+    for r in replicas:
+        r.stop()
+
+
+def test_a_draining_replica_gets_no_calls(start_replicas, obs):
+    """grpc.health.v1 health checking: once a replica says NOT_SERVING
+    (here: draining after SIGTERM, kept draining by other clients' calls),
+    round_robin sends it nothing, so no call needs a retry."""
+    images, state = obs
+    draining, other = start_replicas(2, "--grace_period_s", "120")
+    stop = threading.Event()
+
+    def keep_draining():
+        # Calls arriving within 100 ms of each other hold the server in
+        # its UNAVAILABLE phase (server/policy_server.cc Drain()).
+        with PolicyClient(draining.address, timeout=10,
+                          retry=RetryPolicy(max_attempts=1)) as pinned:
+            while not stop.is_set():
+                try:
+                    pinned.act("pinned", images, state)
+                except gcvla_client.GcvlaError:
+                    pass
+
+    pinners = [threading.Thread(target=keep_draining, daemon=True)
+               for _ in range(3)]
+    no_retry = RetryPolicy(max_attempts=1)
+    with PolicyClient([draining.address, other.address], timeout=60,
+                      retry=no_retry) as client:
+        for i in range(400):
+            if _served(draining) and _served(other):
+                break
+            client.act(f"drain-{i}", images, state)
+        assert _served(draining) and _served(other)
+        for pinner in pinners:
+            pinner.start()
+        draining.terminate()
+        readyz = f"http://127.0.0.1:{draining.metrics_port}/readyz"
+        deadline = time.monotonic() + 60
+        while time.monotonic() < deadline:
+            try:
+                urllib.request.urlopen(readyz, timeout=5).close()
+            except urllib.error.HTTPError:
+                break  # 503: NOT_SERVING
+            time.sleep(0.01)
+        time.sleep(2)  # for the health Watch to reach the client
+        before = _served(other)
+        results = [client.act(f"drain-after-{i}", images, state)
+                   for i in range(40)]
+        assert all(r.attempts == 1 for r in results)
+        assert _served(other) - before == 40
+        assert draining.proc.poll() is None, "it stopped draining early"
+        log = draining.log()
+        assert 'episode="pinned"' in log
+        assert 'error Act episode="drain-after' not in log
+    stop.set()
+    for pinner in pinners:
+        pinner.join(timeout=30)
+    assert draining.wait(timeout_s=60) == 0
+    other.stop()
+class _FakeRpcError:
+    """What the retry reads of a grpc.RpcError."""
+
+    def __init__(self, code, details):
+        self._code, self._details = code, details
+
+    def code(self):
+        return self._code
+
+    def details(self):
+        return self._details
+
+
+def test_only_transport_resets_of_internal_are_retried():
+    """A proxy's RST_STREAM is retried; the server's INTERNAL answer (a
+    model failure) is not."""
+    internal = grpc.StatusCode.INTERNAL
+    reset = _FakeRpcError(internal, "Received RST_STREAM with error code 2")
+    assert errors.is_transport_reset(reset) and errors.is_retryable(reset)
+    model = _FakeRpcError(internal, "model failed: non-finite actions")
+    assert not errors.is_transport_reset(model)
+    assert not errors.is_retryable(model)
+    assert errors.is_retryable(_FakeRpcError(
+        grpc.StatusCode.UNAVAILABLE, "server is draining; retry on another "
+        "replica"))
+    assert not errors.is_retryable(_FakeRpcError(
+        grpc.StatusCode.INVALID_ARGUMENT, "observation.state: ..."))
+
+
+def test_a_message_over_the_size_limit_is_not_retried():
+    """Every replica refuses it the same way; a full queue is retried."""
+    exhausted = grpc.StatusCode.RESOURCE_EXHAUSTED
+    assert errors.is_retryable(_FakeRpcError(exhausted, "queue full"))
+    for details in ("Received message larger than max (5242893 vs. 4194304)",
+                    "Sent message larger than max (5242893 vs. 4194304)"):
+        assert not errors.is_retryable(_FakeRpcError(exhausted, details))

@@ -7,11 +7,32 @@
             ...
 
 An Episode carries the opaque EpisodeState from each response into the
-next request. Calls that fail with UNAVAILABLE or RESOURCE_EXHAUSTED are
+next request. Calls that fail with UNAVAILABLE or RESOURCE_EXHAUSTED, or
+that a proxy reset (INTERNAL "Received RST_STREAM with error code N"), are
 retried with exponential backoff (bounded attempts, and never past the
 call's deadline): a retry is safe because the server keeps no episode
-memory and the same request gives the same answer. Other failures raise the
-matching GcvlaError subclass carrying the server's message.
+memory and the same request gives the same answer on any replica (with the
+same --state_key_file). Other failures raise the matching GcvlaError
+subclass carrying the server's message.
+
+Several replicas (the address rules are parse_address's):
+
+    PolicyClient(["10.0.0.11:50051", "10.0.0.12:50051"])    # or one string
+    PolicyClient("10.0.0.11:50051,10.0.0.12:50051")           # with commas
+    PolicyClient("dns:///gcvla-serve-headless.gcvla.svc:50051")
+
+A list (IP literals or localhost; a host name raises ValueError pointing to
+dns:///name:port) becomes the target ipv4:a:p,b:p,... (`client.target`).
+A list, a dns: target and a multi-address ipv4:/ipv6: target are balanced:
+round_robin over every address, per call (a stream is one call: it stays
+on its replica), with grpc.health.v1 health checking, so a replica that is
+not SERVING (draining on SIGTERM, or stalled) gets no new calls. A failed
+call is retried with the same EpisodeState and lands on another replica:
+a replica killed mid-call (UNAVAILABLE directly; behind nginx, UNAVAILABLE
+"... status: 502" for a unary call, an RST_STREAM for a stream) or a
+draining one (UNAVAILABLE "server is draining; ...") costs the episode no
+step. One host:port keeps gRPC's default pick_first: one connection, one
+replica behind a connection-level (L4) balancer.
 
 Security (docs/SECURITY.md): tls_ca_file turns on TLS, tls_cert_file and
 tls_key_file add a client certificate for mTLS, auth_token (or
@@ -21,15 +42,17 @@ auth_token_file) sends `authorization: Bearer <token>` on every call:
                           tls_cert_file="client.pem", tls_key_file="client.key",
                           auth_token_file="/run/secrets/gcvla_token")
 
-Without tls_ca_file a token goes only to a loopback address (gRPC local
-credentials, which check the peer); elsewhere the constructor refuses it,
-as anyone on the path could read it.
+Without tls_ca_file a token goes only to a loopback address (every
+address of a list; gRPC local credentials, which check the peer);
+elsewhere the constructor refuses it, as anyone on the path could read it.
 
 Thread-safety: a PolicyClient may be shared by many threads (one gRPC
 channel); an Episode belongs to one thread at a time.
 """
 
 import dataclasses
+import ipaddress
+import json
 import queue
 import random
 import threading
@@ -104,18 +127,144 @@ def _token(auth_token, auth_token_file):
     return auth_token or None
 
 
-def _is_loopback(address):
-    """The host of a gRPC target is a loopback address or localhost."""
-    for scheme in ("dns:///", "ipv4:", "ipv6:"):
-        if address.startswith(scheme):
-            address = address[len(scheme):]
-            break
-    host = address.rsplit(":", 1)[0] if ":" in address else address
-    host = host.strip("[]")
-    return host == "localhost" or host.startswith("127.") or host == "::1"
+# The target schemes gRPC resolves that an address may name (as in the C++
+# client, client/channel_target.cc); anything else before a colon is a host.
+_SCHEMES = ("dns:", "ipv4:", "ipv6:", "unix:", "unix-abstract:")
+
+# Balanced targets: calls spread per call over every address (round_robin),
+# and a replica whose grpc.health.v1 status is not SERVING (draining, or a
+# model batch stalled) gets none.
+_BALANCED_SERVICE_CONFIG = json.dumps({
+    "loadBalancingConfig": [{"round_robin": {}}],
+    "healthCheckConfig": {"serviceName": ""}})
 
 
-def _channel_credentials(address, tls_ca_file, tls_cert_file, tls_key_file,
+def _entry_error(entry, why):
+    return ValueError(f'address entry "{entry}": {why}')
+
+
+def _is_ip(host, version):
+    try:
+        return ipaddress.ip_address(host).version == version
+    except ValueError:
+        return False
+
+
+def _parse_entry(entry):
+    """One host:port of a list -> (is_ipv6, "host:port" as gRPC's
+    ipv4:/ipv6: schemes want it)."""
+    if not entry:
+        raise ValueError("address has an empty entry (a list is "
+                         "host:port,host:port,...)")
+    if entry.startswith(_SCHEMES):
+        raise _entry_error(entry, "a list entry is host:port, without a "
+                           "scheme")
+    host, colon, port = entry.rpartition(":")
+    if not colon or not host or (entry.startswith("[") and
+                                 not host.endswith("]")):
+        raise _entry_error(entry, "expected host:port")
+    if not (port.isascii() and port.isdigit() and 1 <= int(port) <= 65535):
+        raise _entry_error(entry, "the port must be 1..65535")
+    port = int(port)
+    if host.startswith("[") and host.endswith("]"):
+        if _is_ip(host[1:-1], 6):
+            return True, f"{host}:{port}"
+    elif ":" in host:
+        raise _entry_error(entry, "an IPv6 literal needs brackets "
+                           "([::1]:50051)")
+    elif host == "localhost":
+        return False, f"127.0.0.1:{port}"
+    elif _is_ip(host, 4):
+        return False, f"{host}:{port}"
+    raise _entry_error(
+        entry, "a list takes IP literals ([v6] bracketed) or localhost; for "
+        f"a host name use dns:///{entry}, which balances over every address "
+        "the name resolves to (a Kubernetes headless Service)")
+
+
+def parse_address(address):
+    """What PolicyClient(address=...) gives gRPC -> (target, balanced).
+    The same rules as the C++ client's (client/channel_target.h):
+
+    - A target with a scheme ("dns:///name:port", "ipv4:...", "ipv6:...",
+      "unix:...") goes to gRPC as is; "dns:" targets and multi-address
+      "ipv4:"/"ipv6:" ones (with a comma) are balanced. A dns: target
+      balances over every address the name resolves to (a Kubernetes
+      headless Service) and follows them as they change.
+    - A list/tuple of host:port strings, or one string with two or more
+      comma-separated host:port entries: each host an IPv4 literal, a
+      bracketed IPv6 literal or localhost (127.0.0.1), all of one family;
+      they become one "ipv4:"/"ipv6:" target, balanced.
+    - Otherwise one host:port, as is: gRPC's default pick_first.
+
+    ValueError quoting the entry at fault; TypeError for what is neither a
+    string nor a list of strings."""
+    if isinstance(address, (list, tuple)):
+        if not address:
+            raise ValueError("address must not be empty")
+        for entry in address:
+            if not isinstance(entry, str):
+                raise TypeError("address: a list holds host:port strings, "
+                                f"not {type(entry).__name__}")
+        entries = list(address)
+    elif isinstance(address, str):
+        if not address.strip():
+            raise ValueError("address must not be empty")
+        if address.startswith(_SCHEMES):
+            balanced = address.startswith("dns:") or (
+                address.startswith(("ipv4:", "ipv6:")) and "," in address)
+            return address, balanced
+        if "," not in address:
+            return address, False
+        entries = address.split(",")
+    else:
+        raise TypeError("address is a host:port string or a list of them, "
+                        f"not {type(address).__name__}")
+    host_ports, first_ipv6 = [], None
+    for raw in entries:
+        ipv6, host_port = _parse_entry(raw.strip())
+        if first_ipv6 is None:
+            first_ipv6 = ipv6
+        elif ipv6 != first_ipv6:
+            raise _entry_error(raw.strip(), "a list is all IPv4 or all "
+                               "IPv6; mixed families need a dns:/// name")
+        host_ports.append(host_port)
+    scheme = "ipv6:" if first_ipv6 else "ipv4:"
+    return scheme + ",".join(host_ports), True
+
+
+def _target_hosts(target):
+    """The hosts a gRPC target names (each address of a multi-address
+    target); None where it names none (unix:)."""
+    if target.startswith("unix:"):
+        return None
+    if target.startswith("dns:"):
+        target = target[len("dns:"):]
+        if target.startswith("//"):  # dns://authority/name:port
+            target = target[2:].partition("/")[2]
+        entries = [target]
+    elif target.startswith(("ipv4:", "ipv6:")):
+        entries = target[len("ipv4:"):].split(",")
+    else:
+        entries = [target]
+    hosts = []
+    for entry in entries:
+        if entry.startswith("["):
+            hosts.append(entry[1:].partition("]")[0])
+        else:
+            hosts.append(entry.rsplit(":", 1)[0] if ":" in entry else entry)
+    return hosts
+
+
+def _is_loopback(target):
+    """Every host of a gRPC target is a loopback address or localhost."""
+    hosts = _target_hosts(target)
+    return bool(hosts) and all(
+        host == "localhost" or host.startswith("127.") or host == "::1"
+        for host in hosts)
+
+
+def _channel_credentials(target, tls_ca_file, tls_cert_file, tls_key_file,
                          token):
     """grpc.ChannelCredentials for the options, or None for plaintext."""
     if (tls_cert_file is None) != (tls_key_file is None):
@@ -135,10 +284,10 @@ def _channel_credentials(address, tls_ca_file, tls_cert_file, tls_key_file,
             certificate_chain=(None if tls_cert_file is None else
                                _read_file("tls_cert_file", tls_cert_file)))
     elif token is not None:
-        if not _is_loopback(address):
+        if not _is_loopback(target):
             raise ValueError(
                 "a bearer token without tls_ca_file is sent only to a "
-                f"loopback address, not to {address!r}: over plaintext "
+                f"loopback address, not to {target!r}: over plaintext "
                 "anyone on the path can read it")
         credentials = grpc.local_channel_credentials(
             grpc.LocalConnectionType.LOCAL_TCP)
@@ -169,41 +318,61 @@ def _check_options(options):
 
 
 class PolicyClient:
-    """A connection to one gcvla_server (or a load balancer in front)."""
+    """A connection to gcvla_server replicas (or a load balancer in
+    front)."""
 
     def __init__(self, address="127.0.0.1:50051", timeout=10.0, retry=None,
                  max_message_bytes=16 << 20, channel=None, tls_ca_file=None,
                  tls_cert_file=None, tls_key_file=None, auth_token=None,
                  auth_token_file=None):
-        """timeout: default per-call deadline in seconds (retries included);
+        """address: host:port; a gRPC target with a scheme (dns:///name:port
+        balances over every address of the name); or several replicas, as a
+        list of host:port or one comma-separated string (IP literals or
+        localhost), balanced per call (parse_address has the rules).
+        timeout: default per-call deadline in seconds (retries included);
         retry: a RetryPolicy (RetryPolicy(max_attempts=1) disables it).
         tls_ca_file: PEM CA that signed the server's certificate (TLS);
         tls_cert_file, tls_key_file: PEM client certificate and key (mTLS);
         auth_token or auth_token_file (holding only the token): sent as
         `authorization: Bearer <token>`. The files are read here; a file
-        that cannot be read or a combination that cannot work raises
-        ValueError naming the argument."""
+        that cannot be read, an address that breaks the rules or a
+        combination that cannot work raises ValueError naming the argument
+        or the entry."""
         self.address = address
         self.timeout = timeout
         self.retry = retry or RetryPolicy()
         token = _token(auth_token, auth_token_file)
         security = (tls_ca_file, tls_cert_file, tls_key_file, token)
-        if channel is not None and any(x is not None for x in security):
-            raise ValueError("channel is given: its credentials are its own; "
-                             "leave the tls_* and auth_token arguments unset")
-        options = [("grpc.max_send_message_length", max_message_bytes),
-                   ("grpc.max_receive_message_length", max_message_bytes)]
-        credentials = _channel_credentials(address, *security)
         if channel is not None:
+            if any(x is not None for x in security):
+                raise ValueError("channel is given: its credentials are its "
+                                 "own; leave the tls_* and auth_token "
+                                 "arguments unset")
+            self._target = None
             self._channel = channel
-        elif credentials is None:
-            self._channel = grpc.insecure_channel(address, options=options)
         else:
-            self._channel = grpc.secure_channel(address, credentials,
-                                                options=options)
+            self._target, balanced = parse_address(address)
+            options = [("grpc.max_send_message_length", max_message_bytes),
+                       ("grpc.max_receive_message_length", max_message_bytes)]
+            if balanced:
+                options.append(("grpc.service_config",
+                                _BALANCED_SERVICE_CONFIG))
+            credentials = _channel_credentials(self._target, *security)
+            if credentials is None:
+                self._channel = grpc.insecure_channel(self._target,
+                                                      options=options)
+            else:
+                self._channel = grpc.secure_channel(self._target, credentials,
+                                                    options=options)
         self._stub = pb_grpc.PolicyServiceStub(self._channel)
         self._info = None
         self._info_lock = threading.Lock()
+
+    @property
+    def target(self):
+        """The target given to gRPC (ipv4:a:p,b:p for a list); None when
+        the client was given a channel."""
+        return self._target
 
     def close(self):
         self._channel.close()
@@ -227,8 +396,7 @@ class PolicyClient:
             try:
                 return method(request, timeout=remaining), attempt
             except grpc.RpcError as e:
-                code = e.code()
-                if (code not in errors.RETRYABLE or
+                if (not errors.is_retryable(e) or
                         attempt >= self.retry.max_attempts):
                     raise errors.from_rpc_error(e, attempt) from None
                 pause = self.retry.backoff_s(attempt)
@@ -389,15 +557,19 @@ class Episode:
         while True:
             attempt += 1
             if self._stream is None or self._stream.dead:
+                # On a balanced target a new stream goes to the next
+                # replica that is SERVING.
                 self._stream = self.client._open_stream()
+            remaining = None if timeout is None else max(
+                timeout - (time.monotonic() - start), 0.0)
             try:
-                reply = self._stream.send(request, timeout)
+                reply = self._stream.send(request, remaining)
                 return ActResult.from_proto(reply, time.monotonic() - start,
                                             attempt)
             except grpc.RpcError as e:
                 # The stream ended with this status; the state lives here,
                 # so a retryable failure can go on a fresh stream.
-                if (e.code() not in errors.RETRYABLE or
+                if (not errors.is_retryable(e) or
                         attempt >= self.client.retry.max_attempts):
                     raise errors.from_rpc_error(e, attempt) from None
                 pause = self.client.retry.backoff_s(attempt)

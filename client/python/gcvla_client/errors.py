@@ -83,6 +83,38 @@ _BY_CODE = {cls.code: cls for cls in (
 
 RETRYABLE = (grpc.StatusCode.UNAVAILABLE, grpc.StatusCode.RESOURCE_EXHAUSTED)
 
+# The status gRPC makes up on the client when the peer resets the call
+# (HTTP/2 RST_STREAM) instead of answering it: INTERNAL, "Received RST_STREAM
+# with error code N", for most N. nginx resets a client's StreamActions
+# stream this way (N = 2) when the replica behind it dies once the stream's
+# first response went out, or when grpc_read_timeout ends an idle stream
+# (N = 1 for client_body_timeout); directly, a dead replica gives
+# UNAVAILABLE. The server's own INTERNAL answer (a model failure) arrives as
+# a status with the server's message and is never retried.
+_RESET_BY_PEER = "Received RST_STREAM with error code "
+
+
+def is_transport_reset(error):
+    """The call was reset by the peer (a proxy), not answered."""
+    return (error.code() == grpc.StatusCode.INTERNAL and
+            (error.details() or "").startswith(_RESET_BY_PEER))
+
+
+# gRPC's RESOURCE_EXHAUSTED for a message over a size limit ("Received
+# message larger than max (5242893 vs. 4194304)", "Sent message ..."): the
+# same message fails the same way on every replica.
+_TOO_LARGE = "message larger than max"
+
+
+def is_retryable(error):
+    """A grpc.RpcError the client retries: UNAVAILABLE, RESOURCE_EXHAUSTED
+    (a full queue, not a message over a size limit), or a transport reset
+    (is_transport_reset)."""
+    if (error.code() == grpc.StatusCode.RESOURCE_EXHAUSTED and
+            _TOO_LARGE in (error.details() or "")):
+        return False
+    return error.code() in RETRYABLE or is_transport_reset(error)
+
 
 def from_rpc_error(error, attempts=1):
     """grpc.RpcError -> the matching GcvlaError subclass."""
