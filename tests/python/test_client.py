@@ -446,7 +446,17 @@ def test_a_draining_replica_gets_no_calls(start_replicas, obs):
             except urllib.error.HTTPError:
                 break  # 503: NOT_SERVING
             time.sleep(0.01)
-        time.sleep(2)  # for the health Watch to reach the client
+        # The health Watch reaches the client some time after /readyz
+        # turns: until then a call may still land on the draining replica.
+        # Wait (bounded) for ten calls in a row to be answered at once.
+        in_a_row, deadline = 0, time.monotonic() + 60
+        while in_a_row < 10 and time.monotonic() < deadline:
+            try:
+                client.act("drain-probe", images, state)
+                in_a_row += 1
+            except gcvla_client.Unavailable:
+                in_a_row = 0
+        assert in_a_row == 10, "health checking never skipped the replica"
         before = _served(other)
         results = [client.act(f"drain-after-{i}", images, state)
                    for i in range(40)]
@@ -461,6 +471,8 @@ def test_a_draining_replica_gets_no_calls(start_replicas, obs):
         pinner.join(timeout=30)
     assert draining.wait(timeout_s=60) == 0
     other.stop()
+
+
 class _FakeRpcError:
     """What the retry reads of a grpc.RpcError."""
 
