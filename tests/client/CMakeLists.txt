@@ -23,7 +23,8 @@ if(GCVLA_WITH_TORCH)
   target_link_libraries(failover_process_test PRIVATE
     gcvla_client_lib GTest::gtest_main)
   target_compile_definitions(failover_process_test PRIVATE
-    GCVLA_SERVER_BINARY="$<TARGET_FILE:gcvla_server>")
+    GCVLA_SERVER_BINARY="$<TARGET_FILE:gcvla_server>"
+    GCVLA_SOURCE_DIR="${CMAKE_SOURCE_DIR}")
   add_dependencies(failover_process_test gcvla_server)
   gtest_discover_tests(failover_process_test PROPERTIES TIMEOUT 300
     LABELS client)

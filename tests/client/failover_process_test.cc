@@ -1,10 +1,11 @@
 // Failover across real gcvla_server replicas (issue 14 item 5), client-side
 // balancing: three replicas sharing one state key, one PolicyClient over all
-// three, 16 episodes of 30 steps (half unary, half streamed). One replica is
-// killed with SIGKILL, or drained with SIGTERM, a third of the way in: every
-// episode still answers every step once, in order, and its actions equal a
-// run of the same episodes against a single replica. (The Python client and
-// the nginx proxy get the same checks in tests/python/test_failover.py.)
+// three (or nginx in front of them, deploy/nginx/gcvla-grpc.conf), 16
+// episodes of 30 steps (half unary, half streamed). One replica is killed
+// with SIGKILL, or drained with SIGTERM, a third of the way in: every episode
+// still answers every step once, in order, and its actions equal a run of
+// the same episodes against a single replica. (The Python client gets the
+// same checks in tests/python/test_failover.py.)
 #include <sys/stat.h>
 #include <sys/wait.h>
 
@@ -25,6 +26,7 @@
 #include "client/observation_builder.h"
 #include "client/policy_client.h"
 #include "gtest/gtest.h"
+#include "tests/testing/nginx_process.h"
 #include "tests/testing/server_process.h"
 
 namespace gcvla::client {
@@ -209,6 +211,26 @@ TEST_F(FailoverProcessTest, KillNineMidRunLosesNoStep) {
   EXPECT_TRUE(WIFSIGNALED(wait_status) && WTERMSIG(wait_status) == SIGKILL);
   // The calls in flight on the killed replica, and its streams, failed over.
   EXPECT_GT(client_->retries(), 0);
+}
+
+TEST_F(FailoverProcessTest, KillNineBehindNginxLosesNoStep) {
+  std::vector<std::string> upstreams;
+  for (const auto& replica : replicas_) upstreams.push_back(replica->address());
+  testing_util::NginxProcess nginx(
+      GCVLA_SOURCE_DIR, ::testing::TempDir() + "failover_nginx", upstreams);
+  ASSERT_EQ(nginx.error(), "");
+  // One address, the proxy's: nginx spreads the calls. A stream cut off
+  // behind it ends INTERNAL "Received RST_STREAM ...", which is retried.
+  std::unique_ptr<PolicyClient> proxied = ClientOf(nginx.address());
+  ASSERT_FALSE(proxied->target().balanced);
+  int wait_status = -1;
+  const std::vector<EpisodeRecord> records =
+      RunEpisodes(proxied.get(), *info_, kEpisodes * kSteps / 3,
+                  [&] { wait_status = replicas_[1]->SignalAndWait(SIGKILL); });
+
+  ExpectEveryStepOnceWithTheReferenceActions(records);
+  EXPECT_TRUE(WIFSIGNALED(wait_status) && WTERMSIG(wait_status) == SIGKILL);
+  EXPECT_GT(proxied->retries(), 0);
 }
 
 TEST_F(FailoverProcessTest, SigtermMidRunIsInvisibleToClients) {

@@ -26,7 +26,7 @@ import urllib.request
 import pytest
 
 REPO = os.path.abspath(os.path.join(os.path.dirname(__file__), "..", ".."))
-for sub in ("client/python", "models/python"):
+for sub in ("client/python", "models/python", "tests/testing"):
     path = os.path.join(REPO, sub)
     if path not in sys.path:
         sys.path.insert(0, path)
@@ -234,40 +234,9 @@ def nginx_binary():
     return found
 
 
-NGINX_CONF = os.path.join(REPO, "deploy", "nginx", "gcvla-grpc.conf")
-
-
-def nginx_config(upstreams, port, directory, source=NGINX_CONF):
-    """deploy/nginx/gcvla-grpc.conf for a test: its upstream servers
-    replaced by `upstreams` (host:port, keeping the first line's
-    parameters), its listen address by 127.0.0.1:port, its absolute paths
-    (pid, logs) moved into `directory`, and temp paths there too."""
-    with open(source) as f:
-        text = f.read()
-    block = re.search(r"upstream\s+gcvla_replicas\s*\{.*?\n\s*\}", text,
-                      re.S)
-    assert block, f"{source}: no `upstream gcvla_replicas {{ ... }}` block"
-    lines = re.findall(r"^([ \t]*)server\s+(\S+)([^;]*);", block.group(0),
-                       re.M)
-    assert lines, f"{source}: the upstream block has no server line"
-    indent, _, params = lines[0]
-    servers = "\n".join(f"{indent}server {u}{params};" for u in upstreams)
-    body = re.sub(r"^[ \t]*server\s+\S+[^;]*;\n", "", block.group(0),
-                  flags=re.M)
-    body = body.replace("{\n", "{\n" + servers + "\n", 1)
-    text = text.replace(block.group(0), body)
-    text, listens = re.subn(r"^(\s*listen\s+)\S+", rf"\g<1>127.0.0.1:{port}",
-                            text, flags=re.M)
-    assert listens == 1, f"{source}: {listens} listen lines, expected 1"
-    for prefix in ("/var/log/nginx/", "/run/", "/var/run/"):
-        text = text.replace(prefix, directory + "/")
-    temp = "".join(f"    {name}_temp_path {directory}/{name}_temp;\n"
-                   for name in ("client_body", "proxy", "fastcgi", "uwsgi",
-                                "scgi"))
-    text, n = re.subn(r"^http\s*\{\n", lambda m: m.group(0) + temp, text,
-                      count=1, flags=re.M)
-    assert n == 1, f"{source}: no `http {{` line"
-    return text
+# deploy/nginx/gcvla-grpc.conf made fit for a test (tests/testing/; the
+# C++ failover test runs the same file as a script).
+from nginx_test_config import nginx_config  # noqa: E402
 
 
 def _free_port():
