@@ -469,7 +469,9 @@ TEST(PolicyServerTest, DrainUnderLoadAnswersEveryAcceptedRequest) {
     v1::ActResponse response;
     const grpc::Status status =
         Call(*stub, MakeRequest("load-" + std::to_string(c), step), &response);
-    if (status.ok()) EXPECT_EQ(response.actions().values_size(), 10 * 32);
+    if (status.ok()) {
+      EXPECT_EQ(response.actions().values_size(), 10 * 32);
+    }
     return status;
   });
   for (int i = 0; i < 10000 && model->rows_seen() < 100; ++i) {
