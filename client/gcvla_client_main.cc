@@ -67,6 +67,9 @@ ABSL_FLAG(std::string, state, "",
 ABSL_FLAG(std::string, episode_id, "gcvla-client", "names the episode");
 ABSL_FLAG(int, steps, 1, "replans in the episode, same observation each");
 ABSL_FLAG(bool, stream, false, "use StreamActions instead of unary Act");
+ABSL_FLAG(std::string, report_outcome, "",
+          "success | failure: after the steps, label --episode_id in the "
+          "server's rollout log (ReportOutcome; Stage 4)");
 ABSL_FLAG(std::optional<uint64_t>, seed, std::nullopt,
           "x_0 seed; unset: the server derives it from (episode_id, step)");
 // The ActOptions fields, by their proto names, taking the enum value names
@@ -243,6 +246,11 @@ absl::Status RunClient() {
   if (absl::GetFlag(FLAGS_transport_rows) && !absl::GetFlag(FLAGS_json)) {
     return absl::InvalidArgumentError("--transport_rows needs --json");
   }
+  const std::string outcome = absl::GetFlag(FLAGS_report_outcome);
+  if (!outcome.empty() && outcome != "success" && outcome != "failure") {
+    return absl::InvalidArgumentError(absl::StrCat(
+        "--report_outcome: \"", outcome, "\"; use success or failure"));
+  }
   // Bad flags are refused before any connection is tried.
   absl::StatusOr<v1::ActOptions> options = OptionsFromFlags();
   if (!options.ok()) return options.status();
@@ -274,7 +282,10 @@ absl::Status RunClient() {
   absl::StatusOr<v1::Observation> observation =
       ObservationFromFlags(*info, *encoding);
   if (!observation.ok()) return observation.status();
-  return RunEpisode(**client, *info, *observation, *options);
+  absl::Status episode = RunEpisode(**client, *info, *observation, *options);
+  if (!episode.ok() || outcome.empty()) return episode;
+  return (*client)->ReportOutcome(absl::GetFlag(FLAGS_episode_id),
+                                  outcome == "success");
 }
 
 }  // namespace

@@ -257,6 +257,31 @@ absl::StatusOr<v1::ModelInfo> PolicyClient::GetModelInfo() {
   return info;
 }
 
+absl::Status PolicyClient::ReportOutcome(const std::string& episode_id,
+                                         bool success) {
+  const absl::Time deadline =
+      absl::Now() + absl::Milliseconds(options_.timeout_ms);
+  v1::ReportOutcomeRequest request;
+  request.set_episode_id(episode_id);
+  request.set_success(success);
+  int retries = 0;
+  absl::StatusOr<v1::ReportOutcomeResponse> answer =
+      CallWithRetries<v1::ReportOutcomeResponse>(
+          options_.retry, deadline,
+          [&]() -> absl::StatusOr<v1::ReportOutcomeResponse> {
+            grpc::ClientContext context;
+            context.set_deadline(ToChrono(deadline));
+            v1::ReportOutcomeResponse response;
+            absl::Status status = ToAbslStatus(
+                stub_->ReportOutcome(&context, request, &response));
+            if (!status.ok()) return status;
+            return response;
+          },
+          &retries);
+  CountRetries(retries);
+  return answer.status();
+}
+
 std::unique_ptr<ActStream> PolicyClient::OpenStream() {
   return std::make_unique<ActStream>(stub_.get());
 }

@@ -77,6 +77,11 @@ class PolicyClient {
 
   absl::StatusOr<v1::ModelInfo> GetModelInfo();
 
+  // Labels a finished episode in the server's Stage-4 rollout log
+  // (gcvla_server --rollout_log_dir); FAILED_PRECONDITION from a server
+  // that writes none. With the per-call deadline and retries.
+  absl::Status ReportOutcome(const std::string& episode_id, bool success);
+
   // Polls grpc.health.v1.Health/Check (overall service, "") until the server
   // answers SERVING. DEADLINE_EXCEEDED after `max_wait`, quoting the last
   // answer; UNIMPLEMENTED at once if the server has no health service.

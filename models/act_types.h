@@ -30,6 +30,11 @@ struct ActOptions {
   GcrfMode gcrf_mode = GcrfMode::kRouter;
   ResidualPlacement placement = ResidualPlacement::kAllSteps;
   ReaderMode reader_mode = ReaderMode::kFull;
+  // Stage-4 collection (exploration): > 0 replaces the value-guided
+  // selection with a sampled latent z = mu + latent_sigma * eps, eps ~ N(0, I)
+  // drawn from the row's seed on a stream of its own (x_0 is unchanged), so
+  // the same request still gives the same answer. 0: selection as usual.
+  float latent_sigma = 0.f;
 };
 
 // One observation, already prepared: images decoded and resized to
@@ -59,6 +64,13 @@ struct ActResult {
   float q_zero = 0.f;               // Q(c, 0)
   bool mu_selected = false;         // z = mu
   float correction_inf_norm = 0.f;  // ||d_t||_inf of the selected d_t
+  // What Stage 4 learns from (server/rollout_log.h): the context c_t
+  // (gcrf_context_dim), mu_theta(c_t) and the latent z behind d_t (each
+  // H_A x action_dim row-major): mu or 0 as selected, or the sampled one
+  // under latent_sigma > 0.
+  std::vector<float> gcrf_context;
+  std::vector<float> mu;
+  std::vector<float> latent;
   FlowHistory next_history;
 };
 

@@ -38,7 +38,9 @@ torch::Tensor GcrfImpl::Value(const torch::Tensor& context,
   return value(at::cat({context, z}, 1)).squeeze(1);
 }
 
-GcrfDecision GcrfImpl::Decide(const torch::Tensor& context) {
+GcrfDecision GcrfImpl::Decide(const torch::Tensor& context,
+                              const torch::Tensor& exploration,
+                              const torch::Tensor& explore) {
   GcrfDecision out;
   out.router_probability = router(context).squeeze(1).sigmoid();
   out.router_decision = out.router_probability.ge(config_.router_threshold);
@@ -46,8 +48,12 @@ GcrfDecision GcrfImpl::Decide(const torch::Tensor& context) {
   out.q_mu = Value(context, mu);
   out.q_zero = Value(context, at::zeros_like(mu));
   out.mu_selected = out.q_mu.gt(out.q_zero + config_.selection_margin);
-  const torch::Tensor z =
+  const torch::Tensor selected =
       at::where(out.mu_selected.unsqueeze(1), mu, at::zeros_like(mu));
+  const torch::Tensor z =
+      at::where(explore.unsqueeze(1), mu + exploration, selected);
+  out.mu = mu;
+  out.latent = z;
   out.correction = (config_.residual_scale_epsilon * z.tanh())
                        .view({-1, config_.action_horizon, config_.action_dim}) *
                    physical_mask;

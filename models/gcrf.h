@@ -18,7 +18,9 @@ struct GcrfDecision {
   torch::Tensor router_decision;     // (B) bool: b_t before the mode override
   torch::Tensor q_mu;                // (B) Q(c, mu)
   torch::Tensor q_zero;              // (B) Q(c, 0)
-  torch::Tensor mu_selected;         // (B) bool
+  torch::Tensor mu_selected;         // (B) bool: Q(c, mu) > Q(c, 0) + m
+  torch::Tensor mu;                  // (B, L): mu_theta(c), L = H_A * A
+  torch::Tensor latent;              // (B, L): z behind d_t
   torch::Tensor correction;          // (B, H_A, action_dim): d_t
 };
 
@@ -32,7 +34,12 @@ class GcrfImpl : public torch::nn::Module {
                         const torch::Tensor& gc_hidden,
                         const torch::Tensor& gc_valid,
                         const torch::Tensor& h_flow);
-  GcrfDecision Decide(const torch::Tensor& context);
+  // z is mu where mu is selected, else 0; but mu + exploration on the rows
+  // where `explore` (B, bool) is set (Stage-4 collection; exploration is
+  // (B, L), sigma * eps).
+  GcrfDecision Decide(const torch::Tensor& context,
+                      const torch::Tensor& exploration,
+                      const torch::Tensor& explore);
   // h_flow for the next replan, from this replan's normalized chunk x_N and
   // the correction actually applied (b_t * d_t).
   torch::Tensor NextFlowHistory(const torch::Tensor& final_x,

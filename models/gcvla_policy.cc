@@ -87,8 +87,9 @@ PolicyOutput GcvlaPolicyImpl::Integrate(
   // k = 0: the base velocity feeds both the GCRF context and the first step.
   torch::Tensor x = batch.noise;
   torch::Tensor velocity = Velocity(x, 0, prefix, velocity_override);
-  out.gcrf = gcrf->Decide(gcrf->Context(velocity, prefix.vlm.gc_hidden,
-                                        prefix.vlm.gc_valid, batch.h_flow));
+  out.gcrf_context = gcrf->Context(velocity, prefix.vlm.gc_hidden,
+                                   prefix.vlm.gc_valid, batch.h_flow);
+  out.gcrf = gcrf->Decide(out.gcrf_context, batch.exploration, batch.explore);
   out.intervened =
       at::where(RowsEqual(batch.gcrf_mode, int(GcrfMode::kRouter)),
                 out.gcrf.router_decision,

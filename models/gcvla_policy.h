@@ -32,13 +32,18 @@ struct PolicyBatch {
   torch::Tensor gcrf_mode;     // (B) GcrfMode
   torch::Tensor placement;     // (B) ResidualPlacement
   torch::Tensor reader_mode;   // (B) ReaderMode
+  // Stage-4 collection: latent_sigma * eps per row (B, H_A * A), and
+  // whether the row samples its latent (B) bool (act_types.h).
+  torch::Tensor exploration;
+  torch::Tensor explore;
 };
 
 struct PolicyOutput {
   torch::Tensor action_chunk;  // (B, H_A, A) un-normalized, masked
   torch::Tensor final_x;       // (B, H_A, A) x_N, normalized space
   GcPrediction gc;
-  torch::Tensor gc_valid;  // (B, 300) bool
+  torch::Tensor gc_valid;      // (B, 300) bool
+  torch::Tensor gcrf_context;  // (B, gcrf_context_dim): c_t
   GcrfDecision gcrf;
   torch::Tensor intervened;   // (B) bool: b_t after the row's GCRF mode
   torch::Tensor next_h_flow;  // (B, 32)

@@ -7,6 +7,10 @@
 namespace gcvla {
 namespace {
 
+// Mixed into a row's seed for its exploration noise, so eps and x_0 come
+// from different streams.
+constexpr uint64_t kExplorationSeedSalt = 0x9e3779b97f4a7c15ull;
+
 absl::Status RowError(size_t row, absl::string_view message) {
   return absl::InvalidArgumentError(
       absl::StrCat("batch row ", row, ": ", message));
@@ -56,6 +60,12 @@ absl::Status ValidateActInput(const ModelConfig& config, size_t row,
                                       config.gcrf_context_part_dim,
                                       " finite floats, got ", h.size()));
   }
+  if (!(in.options.latent_sigma >= 0) ||
+      !std::isfinite(in.options.latent_sigma)) {
+    return RowError(row, absl::StrCat("options.latent_sigma must be finite "
+                                      "and >= 0, got ",
+                                      in.options.latent_sigma));
+  }
   return absl::OkStatus();
 }
 
@@ -74,6 +84,9 @@ PolicyBatch BuildPolicyBatch(const ModelConfig& config,
   b.gcrf_mode = torch::empty({batch}, torch::kInt64);
   b.placement = torch::empty({batch}, torch::kInt64);
   b.reader_mode = torch::empty({batch}, torch::kInt64);
+  const int64_t latent = int64_t{config.action_horizon} * config.action_dim;
+  b.exploration = torch::zeros({batch, latent});
+  b.explore = torch::zeros({batch}, torch::kBool);
   for (int64_t r = 0; r < batch; ++r) {
     const ActInput& in = inputs[r];
     for (int v = 0; v < kNumViews; ++v) {
@@ -98,6 +111,14 @@ PolicyBatch BuildPolicyBatch(const ModelConfig& config,
     b.gcrf_mode[r] = int64_t(in.options.gcrf_mode);
     b.placement[r] = int64_t(in.options.placement);
     b.reader_mode[r] = int64_t(in.options.reader_mode);
+    if (in.options.latent_sigma > 0) {
+      // Its own stream: x_0 above stays what it is without exploration.
+      at::Generator eps_gen = at::detail::createCPUGenerator(
+          in.options.seed ^ kExplorationSeedSalt);
+      b.exploration[r].copy_(in.options.latent_sigma *
+                             at::randn({latent}, eps_gen));
+      b.explore[r] = true;
+    }
   }
   return b;
 }
@@ -113,6 +134,8 @@ PolicyBatch ToDevice(const PolicyBatch& b, const torch::Device& device) {
   out.gcrf_mode = b.gcrf_mode.to(device);
   out.placement = b.placement.to(device);
   out.reader_mode = b.reader_mode.to(device);
+  out.exploration = b.exploration.to(device);
+  out.explore = b.explore.to(device);
   return out;
 }
 
@@ -141,6 +164,8 @@ std::vector<ActResult> SplitPolicyOutput(const PolicyOutput& o,
   const torch::Tensor intervened = cpu(o.intervened);
   const torch::Tensor d_norm = cpu(o.gcrf.correction.abs().flatten(1).amax(1));
   const torch::Tensor h_flow = cpu(o.next_h_flow);
+  const torch::Tensor context = cpu(o.gcrf_context);
+  const torch::Tensor mu = cpu(o.gcrf.mu), latent = cpu(o.gcrf.latent);
   std::vector<ActResult> results(inputs.size());
   for (size_t r = 0; r < inputs.size(); ++r) {
     ActResult& res = results[r];
@@ -157,6 +182,9 @@ std::vector<ActResult> SplitPolicyOutput(const PolicyOutput& o,
     res.q_zero = q_zero[r].item<float>();
     res.mu_selected = selected[r].item<bool>();
     res.correction_inf_norm = d_norm[r].item<float>();
+    res.gcrf_context = RowVector<float>(context, r);
+    res.mu = RowVector<float>(mu, r);
+    res.latent = RowVector<float>(latent, r);
     res.next_history.step = inputs[r].history.step + 1;
     res.next_history.h_flow = RowVector<float>(h_flow, r);
   }

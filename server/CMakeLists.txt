@@ -27,6 +27,7 @@ add_library(gcvla_serving
   output_check.cc
   policy_server.cc
   policy_service.cc
+  rollout_log.cc
   server_credentials.cc
   server_metrics.cc
   stall_watchdog.cc

@@ -87,6 +87,16 @@ ABSL_FLAG(std::string, auth_token_file, "",
 ABSL_FLAG(std::optional<bool>, reflection, std::nullopt,
           "--reflection=true|false: serve gRPC server reflection (not behind "
           "tokens); unset = on, but off when --auth_token_file is given");
+// Stage 4 (models/python/README.md).
+ABSL_FLAG(std::string, rollout_log_dir, "",
+          "write one JSON-lines record per computed request (GCRF context, "
+          "mu, latent, b_t, router p, Q values, episode id and step) and per "
+          "ReportOutcome call to shards in this directory (made if missing); "
+          "empty = no log, ReportOutcome is FAILED_PRECONDITION");
+ABSL_FLAG(double, rollout_sigma, 0,
+          "> 0 (with --rollout_log_dir): Stage-4 collection, every request "
+          "samples its residual latent z = mu + sigma * eps (eps from the "
+          "request's seed) instead of the value-guided selection");
 // Episode states (docs/SECURITY.md).
 ABSL_FLAG(std::string, state_key_file, "",
           "HMAC-SHA256 keys for EpisodeStates, one hex key (>= 32 bytes, "
@@ -147,6 +157,9 @@ PolicyServer::Options ServerOptions() {
   options.tls_client_ca_file = absl::GetFlag(FLAGS_tls_client_ca_file);
   options.auth_token_file = absl::GetFlag(FLAGS_auth_token_file);
   options.state_key_file = absl::GetFlag(FLAGS_state_key_file);
+  options.rollout_log_dir = absl::GetFlag(FLAGS_rollout_log_dir);
+  options.rollout_sigma =
+      static_cast<float>(absl::GetFlag(FLAGS_rollout_sigma));
   options.reflection = absl::GetFlag(FLAGS_reflection);
   return options;
 }

@@ -1,6 +1,7 @@
 #include "server/model_runner.h"
 
 #include <algorithm>
+#include <cstdio>
 #include <exception>
 #include <new>
 #include <utility>
@@ -60,6 +61,7 @@ void ModelRunner::RunBatch(std::vector<std::unique_ptr<ActTask>> batch) {
     std::vector<absl::StatusOr<ActResult>> results = Compute(inputs);
     timing.compute = absl::Now() - timing.batch_start;
     RefuseInvalidOutputs(results);
+    if (rollout_log_ != nullptr) LogRollouts(batch, inputs, results);
     if (metrics_ != nullptr) RecordBatch(batch, results, timing);
     for (; completed < batch.size(); ++completed) {
       batch[completed]->request().input = std::move(inputs[completed]);
@@ -71,6 +73,38 @@ void ModelRunner::RunBatch(std::vector<std::unique_ptr<ActTask>> batch) {
     for (; completed < batch.size(); ++completed) {
       batch[completed]->Complete(failure, timing);
     }
+  }
+}
+
+void ModelRunner::LogRollouts(
+    const std::vector<std::unique_ptr<ActTask>>& batch,
+    const std::vector<ActInput>& inputs,
+    const std::vector<absl::StatusOr<ActResult>>& results) {
+  std::vector<RolloutStep> steps;
+  for (size_t i = 0; i < batch.size(); ++i) {
+    if (!results[i].ok()) continue;
+    const DecodedRequest& request = batch[i]->request();
+    steps.push_back({request.episode_id, request.step,
+                     inputs[i].options.gcrf_mode,
+                     inputs[i].options.latent_sigma, &*results[i]});
+  }
+  const absl::Status written = rollout_log_->AppendSteps(steps);
+  if (metrics_ != nullptr) {
+    if (written.ok()) {
+      metrics_->rollout_step_records_total->Increment(
+          static_cast<double>(steps.size()));
+    } else {
+      metrics_->rollout_write_errors_total.Increment();
+    }
+  }
+  if (!written.ok() && !rollout_log_failing_.exchange(true)) {
+    std::fprintf(stderr,
+                 "gcvla_server: %s (counted in "
+                 "gcvla_rollout_write_errors_total; said once until a write "
+                 "succeeds)\n",
+                 std::string(written.message()).c_str());
+  } else if (written.ok()) {
+    rollout_log_failing_ = false;
   }
 }
 

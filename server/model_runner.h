@@ -12,12 +12,14 @@
 #ifndef GCVLA_SERVER_MODEL_RUNNER_H_
 #define GCVLA_SERVER_MODEL_RUNNER_H_
 
+#include <atomic>
 #include <memory>
 #include <vector>
 
 #include "models/policy_model.h"
 #include "scheduler/batch_runner.h"
 #include "server/act_task.h"
+#include "server/rollout_log.h"
 #include "server/server_metrics.h"
 
 namespace gcvla {
@@ -28,11 +30,16 @@ class ModelRunner : public BatchRunner<ActTask> {
     // Where batches and rows are recorded; not owned, must outlive the
     // runner. Null records nothing.
     ServerMetrics* metrics = nullptr;
+    // Where each computed row is recorded for Stage 4; not owned. Null:
+    // no rollout log.
+    RolloutLog* rollout_log = nullptr;
   };
 
   // `model` is not owned and must outlive the runner.
   ModelRunner(PolicyModel* model, const Options& options)
-      : model_(model), metrics_(options.metrics) {}
+      : model_(model),
+        metrics_(options.metrics),
+        rollout_log_(options.rollout_log) {}
 
   void RunBatch(std::vector<std::unique_ptr<ActTask>> batch) override;
 
@@ -42,12 +49,19 @@ class ModelRunner : public BatchRunner<ActTask> {
   // Replaces each answer CheckModelOutput() refuses with its INTERNAL error.
   void RefuseInvalidOutputs(
       std::vector<absl::StatusOr<ActResult>>& results) const;
+  // One rollout record per answered row; a failed write is counted (and
+  // logged when it follows a good one), never the request's failure.
+  void LogRollouts(const std::vector<std::unique_ptr<ActTask>>& batch,
+                   const std::vector<ActInput>& inputs,
+                   const std::vector<absl::StatusOr<ActResult>>& results);
   void RecordBatch(const std::vector<std::unique_ptr<ActTask>>& batch,
                    const std::vector<absl::StatusOr<ActResult>>& results,
                    const BatchTiming& timing) const;
 
   PolicyModel* const model_;
   ServerMetrics* const metrics_;
+  RolloutLog* const rollout_log_;
+  std::atomic<bool> rollout_log_failing_{false};
 };
 
 }  // namespace gcvla

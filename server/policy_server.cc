@@ -4,6 +4,7 @@
 #include <grpcpp/health_check_service_interface.h>
 
 #include <algorithm>
+#include <cmath>
 #include <cstdint>
 #include <cstdio>
 #include <limits>
@@ -117,8 +118,25 @@ absl::StatusOr<std::unique_ptr<PolicyServer>> PolicyServer::Start(
                              options.limits, std::move(state_keys));
   if (!decoder.ok()) return decoder.status();
   s->decoder_ = std::make_unique<RequestDecoder>(*std::move(decoder));
+  if (!(options.rollout_sigma >= 0) || !std::isfinite(options.rollout_sigma)) {
+    return absl::InvalidArgumentError(
+        absl::StrCat("--rollout_sigma must be finite and >= 0, got ",
+                     options.rollout_sigma));
+  }
+  if (options.rollout_sigma > 0 && options.rollout_log_dir.empty()) {
+    return absl::InvalidArgumentError(
+        "--rollout_sigma > 0 samples latents for Stage-4 collection and "
+        "needs --rollout_log_dir to record them");
+  }
+  if (!options.rollout_log_dir.empty()) {
+    absl::StatusOr<std::unique_ptr<RolloutLog>> log =
+        RolloutLog::Open({options.rollout_log_dir, s->model_->fingerprint()});
+    if (!log.ok()) return log.status();
+    s->rollout_log_ = *std::move(log);
+  }
   ModelRunner::Options runner_options;
   runner_options.metrics = s->metrics_.get();
+  runner_options.rollout_log = s->rollout_log_.get();
   s->runner_ = std::make_unique<ModelRunner>(s->model_.get(), runner_options);
   absl::StatusOr<std::unique_ptr<BatchScheduler<ActTask>>> scheduler =
       BatchScheduler<ActTask>::Create(options.batching, s->runner_.get());
@@ -127,6 +145,8 @@ absl::StatusOr<std::unique_ptr<PolicyServer>> PolicyServer::Start(
   PolicyService::Options service_options;
   service_options.access_log = options.access_log;
   service_options.max_concurrent_decodes = options.max_concurrent_decodes;
+  service_options.rollout_log = s->rollout_log_.get();
+  service_options.rollout_sigma = options.rollout_sigma;
   if (!options.auth_token_file.empty()) {
     absl::StatusOr<AuthTokens> tokens =
         AuthTokens::ReadFile(options.auth_token_file);

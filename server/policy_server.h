@@ -30,6 +30,7 @@
 #include "server/model_runner.h"
 #include "server/policy_service.h"
 #include "server/request_decoder.h"
+#include "server/rollout_log.h"
 #include "server/server_metrics.h"
 #include "server/stall_watchdog.h"
 
@@ -84,6 +85,13 @@ class PolicyServer {
     // gRPC server reflection; unset: on without auth_token_file, off with
     // it (reflection lists every method to anyone who can connect).
     std::optional<bool> reflection;
+    // Stage 4 (server/rollout_log.h): set, one record per computed request
+    // and per ReportOutcome call goes to shards in this directory.
+    std::string rollout_log_dir;
+    // > 0 (needs rollout_log_dir): collection mode, every request samples
+    // its residual latent z = mu + rollout_sigma * eps instead of the
+    // value-guided selection (ActOptions::latent_sigma).
+    float rollout_sigma = 0.f;
     bool reflection_enabled() const {
       return reflection.value_or(auth_token_file.empty());
     }
@@ -135,6 +143,7 @@ class PolicyServer {
   std::unique_ptr<ServerMetrics> metrics_;
   std::unique_ptr<PolicyModel> model_;
   std::unique_ptr<RequestDecoder> decoder_;
+  std::unique_ptr<RolloutLog> rollout_log_;
   std::unique_ptr<ModelRunner> runner_;
   std::unique_ptr<BatchScheduler<ActTask>> scheduler_;
   std::unique_ptr<PolicyService> service_;

@@ -161,6 +161,43 @@ grpc::ServerUnaryReactor* PolicyService::GetModelInfo(
   return reactor;
 }
 
+grpc::ServerUnaryReactor* PolicyService::ReportOutcome(
+    grpc::CallbackServerContext* context,
+    const v1::ReportOutcomeRequest* request, v1::ReportOutcomeResponse*) {
+  const absl::Time start = absl::Now();
+  absl::Status status = Authenticate(*context).status();
+  if (status.ok()) status = RecordOutcome(*request);
+  const grpc::Status answer = ToGrpcStatus(status);
+  RecordAnswer({Rpc::kReportOutcome, request->episode_id(), -1, start}, answer);
+  grpc::ServerUnaryReactor* reactor = context->DefaultReactor();
+  reactor->Finish(answer);
+  return reactor;
+}
+
+absl::Status PolicyService::RecordOutcome(
+    const v1::ReportOutcomeRequest& request) const {
+  if (options_.rollout_log == nullptr) {
+    return absl::FailedPreconditionError(
+        "ReportOutcome: this server writes no rollout log (start it with "
+        "--rollout_log_dir)");
+  }
+  const int max_id_bytes = decoder_->limits().max_episode_id_bytes;
+  if (request.episode_id().empty() ||
+      request.episode_id().size() > size_t(max_id_bytes)) {
+    return absl::InvalidArgumentError(
+        absl::StrCat("episode_id: must be 1..", max_id_bytes, " bytes, got ",
+                     request.episode_id().size()));
+  }
+  const absl::Status written = options_.rollout_log->AppendOutcome(
+      request.episode_id(), request.success());
+  if (written.ok()) {
+    metrics_->rollout_outcome_records_total->Increment();
+  } else {
+    metrics_->rollout_write_errors_total.Increment();
+  }
+  return written;
+}
+
 absl::StatusOr<RoleSet> PolicyService::Authenticate(
     const grpc::CallbackServerContext& context) const {
   if (options_.auth_tokens == nullptr) return kAllRoles;
@@ -226,6 +263,7 @@ void PolicyService::Submit(Rpc rpc, const v1::ActRequest& request,
     return;
   }
   tag.step = decoded->step;
+  decoded->input.options.latent_sigma = options_.rollout_sigma;
   const absl::Duration preprocess = absl::Now() - tag.start;
   metrics_->preprocess_seconds.Observe(absl::ToDoubleSeconds(preprocess));
   const Priority priority =

@@ -30,6 +30,7 @@
 #include "server/auth_tokens.h"
 #include "server/log_rate_limiter.h"
 #include "server/request_decoder.h"
+#include "server/rollout_log.h"
 #include "server/server_metrics.h"
 
 namespace gcvla {
@@ -55,6 +56,10 @@ class PolicyService final : public v1::PolicyService::CallbackService {
     // PRIORITY_HIGH requests the priority role too; refusals are counted
     // and logged like any answer. Null: no authentication.
     std::shared_ptr<const AuthTokens> auth_tokens;
+    // Stage 4: where ReportOutcome writes (not owned; null: ReportOutcome
+    // is FAILED_PRECONDITION), and the latent_sigma every request gets.
+    RolloutLog* rollout_log = nullptr;
+    float rollout_sigma = 0.f;
   };
 
   // None owned; all must outlive the service.
@@ -77,6 +82,10 @@ class PolicyService final : public v1::PolicyService::CallbackService {
   grpc::ServerUnaryReactor* GetModelInfo(grpc::CallbackServerContext* context,
                                          const v1::GetModelInfoRequest* request,
                                          v1::ModelInfo* info) override;
+  grpc::ServerUnaryReactor* ReportOutcome(
+      grpc::CallbackServerContext* context,
+      const v1::ReportOutcomeRequest* request,
+      v1::ReportOutcomeResponse* response) override;
 
  private:
   // One StreamActions call: one episode, its messages answered in order.
@@ -116,6 +125,10 @@ class PolicyService final : public v1::PolicyService::CallbackService {
   // PERMISSION_DENIED without the client role.
   absl::StatusOr<RoleSet> Authenticate(
       const grpc::CallbackServerContext& context) const;
+  // Appends the outcome to the rollout log: FAILED_PRECONDITION without
+  // one, INVALID_ARGUMENT for a bad episode id, DATA_LOSS if the write
+  // failed.
+  absl::Status RecordOutcome(const v1::ReportOutcomeRequest& request) const;
   // PERMISSION_DENIED when `request` asks for PRIORITY_HIGH and `roles`
   // lack the priority role.
   static grpc::Status CheckPriority(const v1::ActRequest& request,

@@ -85,6 +85,8 @@ const char* RpcName(Rpc rpc) {
       return "StreamActions";
     case Rpc::kGetModelInfo:
       return "GetModelInfo";
+    case Rpc::kReportOutcome:
+      return "ReportOutcome";
   }
   return "unknown";
 }
@@ -169,10 +171,23 @@ ServerMetrics::ServerMetrics(Registry* r, const Info& info)
           "Infinity norm of the selected GCRF correction d_t, per computed "
           "request (bounded by epsilon).",
           CorrectionInfNormBuckets())),
-      gc_valid_slots(
-          SingleHistogram(r, "gcvla_gc_valid_slots",
-                          "Valid GC slots (of 300) per computed request.",
-                          ValidSlotBuckets())) {
+      gc_valid_slots(SingleHistogram(
+          r, "gcvla_gc_valid_slots",
+          "Valid GC slots (of 300) per computed request.", ValidSlotBuckets())),
+      rollout_write_errors_total(SingleCounter(
+          r, "gcvla_rollout_write_errors_total",
+          "Appends to the rollout log (--rollout_log_dir) that failed; their "
+          "records are lost.")) {
+  auto& rollout = metrics::BuildCounter()
+                      .Name("gcvla_rollout_records_total")
+                      .Help(
+                          "Records written to the rollout log "
+                          "(--rollout_log_dir), by kind: one step per "
+                          "computed request, one outcome per ReportOutcome.")
+                      .LabelNames({"kind"})
+                      .Register(*r);
+  rollout_step_records_total = &rollout.Add({{"kind", "step"}});
+  rollout_outcome_records_total = &rollout.Add({{"kind", "outcome"}});
   auto& invalid =
       metrics::BuildCounter()
           .Name("gcvla_invalid_model_outputs_total")

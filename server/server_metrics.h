@@ -16,8 +16,13 @@
 
 namespace gcvla {
 
-enum class Rpc : int { kAct = 0, kStreamActions = 1, kGetModelInfo = 2 };
-inline constexpr int kNumRpcs = 3;
+enum class Rpc : int {
+  kAct = 0,
+  kStreamActions = 1,
+  kGetModelInfo = 2,
+  kReportOutcome = 3
+};
+inline constexpr int kNumRpcs = 4;
 // grpc::StatusCode runs 0 (OK) .. 16 (UNAUTHENTICATED).
 inline constexpr int kNumGrpcCodes = 17;
 
@@ -74,6 +79,11 @@ struct ServerMetrics {
   // Rows the model answered out of contract (CheckModelOutput), by the
   // part at fault; each was answered INTERNAL.
   std::array<metrics::Counter*, kNumOutputParts> invalid_model_outputs_total;
+  // The Stage-4 rollout log (--rollout_log_dir): records written, by kind,
+  // and appends that failed (their records are lost).
+  metrics::Counter* rollout_step_records_total = nullptr;
+  metrics::Counter* rollout_outcome_records_total = nullptr;
+  metrics::Counter& rollout_write_errors_total;
 
  private:
   void RegisterRequestSeries(metrics::Registry* registry);

@@ -50,6 +50,23 @@ v1::ActRequest FakePolicyServer::last_request() const {
   return last_request_;
 }
 
+std::vector<std::pair<std::string, bool>> FakePolicyServer::outcomes() const {
+  absl::MutexLock lock(&mu_);
+  return outcomes_;
+}
+
+grpc::Status FakePolicyServer::ReportOutcome(
+    grpc::ServerContext*, const v1::ReportOutcomeRequest* request,
+    v1::ReportOutcomeResponse*) {
+  absl::MutexLock lock(&mu_);
+  if (fail_next_ > 0) {
+    --fail_next_;
+    return grpc::Status(fail_code_, "injected failure");
+  }
+  outcomes_.emplace_back(request->episode_id(), request->success());
+  return grpc::Status::OK;
+}
+
 int FakePolicyServer::streams_opened() const {
   absl::MutexLock lock(&mu_);
   return streams_opened_;

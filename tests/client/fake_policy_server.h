@@ -6,6 +6,7 @@
 #include <cstdint>
 #include <memory>
 #include <string>
+#include <utility>
 #include <vector>
 
 #include "absl/synchronization/mutex.h"
@@ -36,6 +37,8 @@ class FakePolicyServer final : public v1::PolicyService::Service {
   // The most recent request the server received.
   v1::ActRequest last_request() const;
   int streams_opened() const;
+  // Every ReportOutcome received: (episode id, success), in order.
+  std::vector<std::pair<std::string, bool>> outcomes() const;
 
   grpc::Status Act(grpc::ServerContext* context, const v1::ActRequest* request,
                    v1::ActResponse* response) override;
@@ -46,6 +49,9 @@ class FakePolicyServer final : public v1::PolicyService::Service {
   grpc::Status GetModelInfo(grpc::ServerContext* context,
                             const v1::GetModelInfoRequest* request,
                             v1::ModelInfo* info) override;
+  grpc::Status ReportOutcome(grpc::ServerContext* context,
+                             const v1::ReportOutcomeRequest* request,
+                             v1::ReportOutcomeResponse* response) override;
 
  private:
   grpc::Status Answer(grpc::ServerContext* context,
@@ -57,6 +63,7 @@ class FakePolicyServer final : public v1::PolicyService::Service {
   std::vector<int64_t> steps_seen_ ABSL_GUARDED_BY(mu_);
   v1::ActRequest last_request_ ABSL_GUARDED_BY(mu_);
   int streams_opened_ ABSL_GUARDED_BY(mu_) = 0;
+  std::vector<std::pair<std::string, bool>> outcomes_ ABSL_GUARDED_BY(mu_);
   int fail_next_ ABSL_GUARDED_BY(mu_) = 0;
   grpc::StatusCode fail_code_ ABSL_GUARDED_BY(mu_) = grpc::StatusCode::OK;
 };

@@ -85,6 +85,19 @@ TEST_F(PolicyClientTest, GetModelInfoReturnsTheServersInfo) {
   EXPECT_EQ(info->image_size(), 32u);
 }
 
+TEST_F(PolicyClientTest, ReportOutcomeReachesTheServerThroughARetry) {
+  std::unique_ptr<PolicyClient> client = MakeClient();
+  server_.FailNext(1, grpc::StatusCode::UNAVAILABLE);
+
+  EXPECT_TRUE(client->ReportOutcome("ep-7", true).ok());
+  EXPECT_TRUE(client->ReportOutcome("ep-8", false).ok());
+
+  EXPECT_THAT(server_.outcomes(),
+              ElementsAre(std::make_pair(std::string("ep-7"), true),
+                          std::make_pair(std::string("ep-8"), false)));
+  EXPECT_EQ(client->retries(), 1);
+}
+
 TEST_F(PolicyClientTest, WaitForServingReturnsOkWhenHealthy) {
   EXPECT_EQ(MakeClient()->WaitForServing(absl::Seconds(5)), absl::OkStatus());
 }

@@ -3,7 +3,10 @@
 // against a hand-integrated analytic field, and call counts.
 #include "models/gcvla_policy.h"
 
+#include <gmock/gmock.h>
 #include <gtest/gtest.h>
+
+#include <cmath>
 
 #include "models/model_weights.h"
 #include "models/policy_batch.h"
@@ -289,6 +292,70 @@ TEST(GcvlaPolicyTest, TerminalImpulseAddsExactlyTheIntegratedCorrection) {
   const torch::Tensor moved = out.final_x[0] - out.final_x[1];
   EXPECT_GT(MaxAbs(out.gcrf.correction[0]), 0.05f);
   EXPECT_LE(MaxAbs(moved - out.gcrf.correction[0]), 1e-6f);
+}
+
+TEST(GcvlaPolicyTest, ExplorationSamplesTheLatentAroundMu) {
+  const ModelConfig config = TinyConfig();
+  GcvlaPolicy policy = MakePolicy(config);
+  const auto batch_with = [&](float sigma, uint64_t seed_offset,
+                              GcrfMode mode) {
+    return MakeBatch(config, 2, [&](int, ActInput& in) {
+      in.options.seed += seed_offset;
+      in.options.latent_sigma = sigma;
+      in.options.gcrf_mode = mode;
+    });
+  };
+  const PolicyBatch plain = batch_with(0.f, 0, GcrfMode::kForcedOn);
+  const PolicyBatch explored = batch_with(0.5f, 0, GcrfMode::kForcedOn);
+  const PolicyOutput a = policy->Act(plain);
+  const PolicyOutput b = policy->Act(explored);
+
+  // x_0 is the row seed's alone; eps has a stream of its own, fixed by it.
+  EXPECT_TRUE(at::equal(plain.noise, explored.noise));
+  EXPECT_TRUE(at::equal(explored.exploration,
+                        batch_with(0.5f, 0, GcrfMode::kForcedOn).exploration));
+  EXPECT_FALSE(at::equal(explored.exploration,
+                         batch_with(0.5f, 1, GcrfMode::kForcedOn).exploration));
+  const int64_t latent = int64_t{config.action_horizon} * config.action_dim;
+  for (int64_t row = 0; row < 2; ++row) {
+    SCOPED_TRACE(row);
+    ASSERT_EQ(b.gcrf.latent[row].numel(), latent);
+    // Without exploration z is the selection: mu or 0.
+    const torch::Tensor selected = a.gcrf.mu_selected[row].item<bool>()
+                                       ? a.gcrf.mu[row]
+                                       : at::zeros_like(a.gcrf.mu[row]);
+    EXPECT_TRUE(at::equal(a.gcrf.latent[row], selected));
+    // With it, z - mu is sigma * N(0, I).
+    const torch::Tensor eps = (b.gcrf.latent[row] - b.gcrf.mu[row]) / 0.5;
+    EXPECT_LT(std::abs(eps.mean().item<float>()), 0.3f);
+    EXPECT_NEAR(eps.std().item<float>(), 1.0f, 0.3f);
+    // d_t comes from the sampled z.
+    const torch::Tensor expected_d =
+        (config.residual_scale_epsilon * b.gcrf.latent[row].tanh())
+            .view({config.action_horizon, config.action_dim}) *
+        policy->gcrf->physical_mask;
+    EXPECT_TRUE(at::allclose(b.gcrf.correction[row], expected_d));
+  }
+  EXPECT_EQ(b.gcrf_context.size(1), config.gcrf_context_dim());
+  // Not intervening, the sampled latent changes no action.
+  const PolicyOutput off_plain =
+      policy->Act(batch_with(0.f, 0, GcrfMode::kOff));
+  const PolicyOutput off_explored =
+      policy->Act(batch_with(0.5f, 0, GcrfMode::kOff));
+  ExpectRowBitwiseEqual(off_plain.action_chunk, off_explored.action_chunk, 0,
+                        "gcrf off, exploring");
+}
+
+TEST(GcvlaPolicyTest, NegativeOrNonFiniteLatentSigmaIsRefused) {
+  const ModelConfig config = TinyConfig();
+  for (float sigma : {-0.1f, std::nanf(""), INFINITY}) {
+    ActInput in = SyntheticActInput(config, 0);
+    in.options.latent_sigma = sigma;
+    const absl::Status status = ValidateActInput(config, 3, in);
+    EXPECT_EQ(status.code(), absl::StatusCode::kInvalidArgument) << sigma;
+    EXPECT_THAT(std::string(status.message()),
+                ::testing::HasSubstr("batch row 3: options.latent_sigma"));
+  }
 }
 
 TEST(GcvlaPolicyTest, PrefixOncePerRequestAndVelocityOncePerStep) {

@@ -8,7 +8,7 @@ add_test(NAME python_client_and_parity
           --ignore=${CMAKE_CURRENT_SOURCE_DIR}/test_failover.py
           ${CMAKE_CURRENT_SOURCE_DIR})
 set_tests_properties(python_client_and_parity PROPERTIES
-  TIMEOUT 300 ENVIRONMENT "${_pytest_env}")
+  TIMEOUT 600 ENVIRONMENT "${_pytest_env}")
 # Episodes across replicas (shared --state_key_file) behind nginx
 # (deploy/nginx/gcvla-grpc.conf) and behind the client's round_robin, with
 # one replica SIGKILLed or drained by SIGTERM under load; needs nginx

@@ -224,9 +224,16 @@ TEST(ObservabilityTest, CountersMatchAScriptedMixOfRequestsExactly) {
             1);
   EXPECT_EQ(s[R"(gcvla_build_info{version="0.1.0"})"], 1);
   EXPECT_GT(s["gcvla_process_start_time_seconds"], 1.7e9);
-  // 3 request-latency series, queue wait, preprocess, compute, batch size,
-  // correction norm and valid slots.
-  EXPECT_EQ(CheckHistogramsConsistent(text), 9);
+  // 4 request-latency series (one per RPC), queue wait, preprocess,
+  // compute, batch size, correction norm and valid slots.
+  EXPECT_EQ(CheckHistogramsConsistent(text), 10);
+  // No rollout log here: its series exist and stay 0.
+  for (const char* series : {R"(gcvla_rollout_records_total{kind="step"})",
+                             R"(gcvla_rollout_records_total{kind="outcome"})",
+                             "gcvla_rollout_write_errors_total"}) {
+    ASSERT_EQ(s.count(series), 1u) << series;
+    EXPECT_EQ(s[series], 0) << series;
+  }
 }
 
 TEST(ObservabilityTest, StreamMessagesAreCountedOnePerMessage) {

@@ -86,6 +86,8 @@ class SecureServerTest : public ::testing::Test {
   static PolicyServer::Options TlsWithTokens() {
     PolicyServer::Options options = Tls();
     options.auth_token_file = Pki("tokens.txt");
+    // So that ReportOutcome has somewhere to write (CallEveryRpc).
+    options.rollout_log_dir = ::testing::TempDir() + "secure_server_rollouts";
     return options;
   }
 
@@ -125,7 +127,8 @@ class SecureServerTest : public ::testing::Test {
   static std::vector<absl::Status> CallEveryRpc(PolicyClient& client,
                                                 const v1::ActRequest& request) {
     return {client.Act(request).status(), client.GetModelInfo().status(),
-            client.OpenStream()->Act(request).status()};
+            client.OpenStream()->Act(request).status(),
+            client.ReportOutcome(request.episode_id(), true)};
   }
 };
 

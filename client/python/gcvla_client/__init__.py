@@ -19,6 +19,7 @@ from .errors import (Cancelled, DeadlineExceeded, FailedPrecondition,  # noqa
                      Unavailable, Unimplemented)
 from .images import encode_image  # noqa: F401
 from .layout import ARM_DIMS, ActionLayout  # noqa: F401
+from .rollouts import Rollouts, load_rollouts  # noqa: F401
 from .types import (VIEW_NAMES, ActResult, GcDiagnostics,  # noqa: F401
                     GcrfDiagnostics, ModelInfo, ServerTiming)
 

@@ -466,6 +466,18 @@ class PolicyClient:
         return Episode(self, episode_id or uuid.uuid4().hex, stream,
                        instruction, default_options)
 
+    def report_outcome(self, episode_id, success, timeout=None):
+        """Labels a finished episode in the server's rollout log (Stage 4:
+        gcvla_server --rollout_log_dir): its logged steps take this label
+        when the GCRF is trained from the log; reporting again replaces it.
+        FailedPrecondition when the server writes no log. With several
+        replicas the outcome lands in one replica's log and the steps in
+        all of theirs: give them one directory, or merge the directories
+        before training (models/python/README.md)."""
+        request = pb.ReportOutcomeRequest(episode_id=episode_id,
+                                          success=bool(success))
+        self._call_with_retry(self._stub.ReportOutcome, request, timeout)
+
     def _open_stream(self):
         return _ActStream(self._stub)
 
@@ -577,6 +589,10 @@ class Episode:
                         time.monotonic() + pause - start >= timeout):
                     raise errors.from_rpc_error(e, attempt) from None
                 time.sleep(pause)
+
+    def report_outcome(self, success, timeout=None):
+        """client.report_outcome for this episode (call it before reset)."""
+        self.client.report_outcome(self.episode_id, success, timeout)
 
     def reset(self, episode_id=None):
         """Starts a new episode (fresh state, step 0)."""

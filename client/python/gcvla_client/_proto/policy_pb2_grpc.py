@@ -30,6 +30,11 @@ class PolicyServiceStub(object):
                 request_serializer=gcvla_dot_v1_dot_policy__pb2.GetModelInfoRequest.SerializeToString,
                 response_deserializer=gcvla_dot_v1_dot_policy__pb2.ModelInfo.FromString,
                 )
+        self.ReportOutcome = channel.unary_unary(
+                '/gcvla.v1.PolicyService/ReportOutcome',
+                request_serializer=gcvla_dot_v1_dot_policy__pb2.ReportOutcomeRequest.SerializeToString,
+                response_deserializer=gcvla_dot_v1_dot_policy__pb2.ReportOutcomeResponse.FromString,
+                )
 
 
 class PolicyServiceServicer(object):
@@ -55,6 +60,13 @@ class PolicyServiceServicer(object):
         context.set_details('Method not implemented!')
         raise NotImplementedError('Method not implemented!')
 
+    def ReportOutcome(self, request, context):
+        """FAILED_PRECONDITION unless the server writes a rollout log.
+        """
+        context.set_code(grpc.StatusCode.UNIMPLEMENTED)
+        context.set_details('Method not implemented!')
+        raise NotImplementedError('Method not implemented!')
+
 
 def add_PolicyServiceServicer_to_server(servicer, server):
     rpc_method_handlers = {
@@ -72,6 +84,11 @@ def add_PolicyServiceServicer_to_server(servicer, server):
                     servicer.GetModelInfo,
                     request_deserializer=gcvla_dot_v1_dot_policy__pb2.GetModelInfoRequest.FromString,
                     response_serializer=gcvla_dot_v1_dot_policy__pb2.ModelInfo.SerializeToString,
+            ),
+            'ReportOutcome': grpc.unary_unary_rpc_method_handler(
+                    servicer.ReportOutcome,
+                    request_deserializer=gcvla_dot_v1_dot_policy__pb2.ReportOutcomeRequest.FromString,
+                    response_serializer=gcvla_dot_v1_dot_policy__pb2.ReportOutcomeResponse.SerializeToString,
             ),
     }
     generic_handler = grpc.method_handlers_generic_handler(
@@ -131,5 +148,22 @@ class PolicyService(object):
         return grpc.experimental.unary_unary(request, target, '/gcvla.v1.PolicyService/GetModelInfo',
             gcvla_dot_v1_dot_policy__pb2.GetModelInfoRequest.SerializeToString,
             gcvla_dot_v1_dot_policy__pb2.ModelInfo.FromString,
+            options, channel_credentials,
+            insecure, call_credentials, compression, wait_for_ready, timeout, metadata)
+
+    @staticmethod
+    def ReportOutcome(request,
+            target,
+            options=(),
+            channel_credentials=None,
+            call_credentials=None,
+            insecure=False,
+            compression=None,
+            wait_for_ready=None,
+            timeout=None,
+            metadata=None):
+        return grpc.experimental.unary_unary(request, target, '/gcvla.v1.PolicyService/ReportOutcome',
+            gcvla_dot_v1_dot_policy__pb2.ReportOutcomeRequest.SerializeToString,
+            gcvla_dot_v1_dot_policy__pb2.ReportOutcomeResponse.FromString,
             options, channel_credentials,
             insecure, call_credentials, compression, wait_for_ready, timeout, metadata)

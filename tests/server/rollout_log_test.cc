@@ -1,0 +1,308 @@
+// The Stage-4 rollout log: its records (every field, floats that read back
+// to the same float, escaped ids), shards and their rotation, concurrent
+// appends, a directory that cannot be written; and through a served
+// PolicyServer on a FakePolicyModel: one step record per computed request,
+// ReportOutcome, collection mode's sigma reaching the model, and the flags'
+// refusals.
+#include "server/rollout_log.h"
+
+#include <dirent.h>
+#include <grpcpp/grpcpp.h>
+#include <sys/stat.h>
+
+#include <algorithm>
+#include <cmath>
+#include <fstream>
+#include <limits>
+#include <nlohmann/json.hpp>
+#include <string>
+#include <thread>
+#include <vector>
+
+#include "gmock/gmock.h"
+#include "gtest/gtest.h"
+#include "tests/server/serving_test_util.h"
+
+namespace gcvla {
+namespace {
+
+using ::testing::HasSubstr;
+using ::testing::MatchesRegex;
+using testing_util::FakePolicyModel;
+
+std::string FreshDirectory(const std::string& name) {
+  const std::string dir = ::testing::TempDir() + "rollout_log_test_" + name +
+                          "_" + std::to_string(getpid());
+  std::system(("rm -rf '" + dir + "'").c_str());
+  return dir;
+}
+
+std::vector<std::string> Shards(const std::string& dir) {
+  std::vector<std::string> names;
+  if (DIR* d = opendir(dir.c_str())) {
+    while (dirent* e = readdir(d)) {
+      if (e->d_name[0] != '.') names.push_back(e->d_name);
+    }
+    closedir(d);
+  }
+  std::sort(names.begin(), names.end());
+  return names;
+}
+
+std::vector<nlohmann::json> Records(const std::string& dir) {
+  std::vector<nlohmann::json> records;
+  for (const std::string& shard : Shards(dir)) {
+    std::ifstream in(dir + "/" + shard);
+    for (std::string line; std::getline(in, line);) {
+      records.push_back(nlohmann::json::parse(line));
+    }
+  }
+  return records;
+}
+
+ActResult SomeResult() {
+  ActResult r;
+  r.gcrf_context = {0.1f, -1e-7f, 3.4e38f, 1.0f / 3};
+  r.mu = {0.25f, -0.5f};
+  r.latent = {std::numeric_limits<float>::quiet_NaN(), 2.0f};
+  r.intervened = true;
+  r.router_decision = false;
+  r.router_probability = 0.4931f;
+  r.q_mu = -0.0123f;
+  r.q_zero = 0.5f;
+  r.mu_selected = true;
+  return r;
+}
+
+TEST(RolloutRecordTest, StepRecordCarriesEveryFieldExactly) {
+  const ActResult result = SomeResult();
+  const std::string id = "ep \"7\"\\\n\x01";
+  const nlohmann::json j = nlohmann::json::parse(RolloutStepRecord(
+      {id, 12, GcrfMode::kForcedOn, 0.25f, &result}, "sha256:ab", 1234567));
+  EXPECT_EQ(j.at("kind"), "step");
+  EXPECT_EQ(j.at("episode_id"), id);
+  EXPECT_EQ(j.at("step"), 12);
+  EXPECT_EQ(j.at("fingerprint"), "sha256:ab");
+  EXPECT_EQ(j.at("gcrf_mode"), "forced_on");
+  EXPECT_EQ(j.at("sigma").get<float>(), 0.25f);
+  ASSERT_EQ(j.at("context").size(), result.gcrf_context.size());
+  for (size_t i = 0; i < result.gcrf_context.size(); ++i) {
+    // 9 significant digits read back to the same float.
+    EXPECT_EQ(static_cast<float>(j.at("context")[i].get<double>()),
+              result.gcrf_context[i])
+        << i;
+  }
+  EXPECT_EQ(j.at("mu")[1].get<float>(), -0.5f);
+  EXPECT_TRUE(j.at("latent")[0].is_null());  // NaN: JSON has none
+  EXPECT_EQ(j.at("latent")[1].get<float>(), 2.0f);
+  EXPECT_EQ(j.at("intervened"), true);
+  EXPECT_EQ(j.at("router_decision"), false);
+  EXPECT_EQ(j.at("router_probability").get<float>(), 0.4931f);
+  EXPECT_EQ(j.at("q_mu").get<float>(), -0.0123f);
+  EXPECT_EQ(j.at("q_zero").get<float>(), 0.5f);
+  EXPECT_EQ(j.at("mu_selected"), true);
+  EXPECT_EQ(j.at("time_unix_us"), 1234567);
+  EXPECT_EQ(j.size(), 16u);  // no field beyond the documented ones
+}
+
+TEST(RolloutRecordTest, OutcomeRecord) {
+  const nlohmann::json j =
+      nlohmann::json::parse(RolloutOutcomeRecord("ep-1", true, 99));
+  EXPECT_EQ(j, nlohmann::json::parse(
+                   R"({"kind":"outcome","episode_id":"ep-1","success":true,)"
+                   R"("time_unix_us":99})"));
+}
+
+TEST(RolloutLogTest, ShardsRotateAfterRecordsPerShard) {
+  const std::string dir = FreshDirectory("rotate");
+  absl::StatusOr<std::unique_ptr<RolloutLog>> log =
+      RolloutLog::Open({dir, "sha256:ab", /*records_per_shard=*/3});
+  ASSERT_TRUE(log.ok()) << log.status();
+  const ActResult result = SomeResult();
+  const std::vector<RolloutStep> two(
+      2, {"ep", 0, GcrfMode::kRouter, 0.f, &result});
+  ASSERT_TRUE((*log)->AppendSteps(two).ok());
+  ASSERT_TRUE((*log)->AppendOutcome("ep", false).ok());  // 3: shard full
+  ASSERT_TRUE((*log)->AppendSteps(two).ok());            // a new shard
+
+  const std::vector<std::string> shards = Shards(dir);
+  ASSERT_EQ(shards.size(), 2u);
+  for (const std::string& name : shards) {
+    EXPECT_THAT(name, MatchesRegex(R"(rollouts-[0-9]{8}T[0-9]{6}Z-[0-9]+-)"
+                                   R"([0-9]{6}\.jsonl)"));
+  }
+  EXPECT_THAT(shards[0], HasSubstr("-000000.jsonl"));
+  EXPECT_THAT(shards[1], HasSubstr("-000001.jsonl"));
+  const std::vector<nlohmann::json> records = Records(dir);
+  ASSERT_EQ(records.size(), 5u);
+  EXPECT_EQ(records[2].at("kind"), "outcome");
+  struct stat st;
+  ASSERT_EQ(stat((dir + "/" + shards[0]).c_str(), &st), 0);
+  EXPECT_EQ(st.st_mode & 0777, 0640u);
+}
+
+TEST(RolloutLogTest, TwoLogsInOneDirectoryNeverShareAShard) {
+  const std::string dir = FreshDirectory("shared");
+  absl::StatusOr<std::unique_ptr<RolloutLog>> a =
+      RolloutLog::Open({dir, "sha256:ab"});
+  absl::StatusOr<std::unique_ptr<RolloutLog>> b =
+      RolloutLog::Open({dir, "sha256:ab"});
+  ASSERT_TRUE(a.ok()) << a.status();
+  ASSERT_TRUE(b.ok()) << b.status();
+  EXPECT_NE((*a)->current_shard(), (*b)->current_shard());
+  ASSERT_TRUE((*a)->AppendOutcome("ep-a", true).ok());
+  ASSERT_TRUE((*b)->AppendOutcome("ep-b", false).ok());
+  EXPECT_EQ(Shards(dir).size(), 2u);
+  EXPECT_EQ(Records(dir).size(), 2u);
+}
+
+TEST(RolloutLogTest, ConcurrentAppendsNeverInterleaveLines) {
+  const std::string dir = FreshDirectory("concurrent");
+  absl::StatusOr<std::unique_ptr<RolloutLog>> log =
+      RolloutLog::Open({dir, "sha256:ab", /*records_per_shard=*/50});
+  ASSERT_TRUE(log.ok()) << log.status();
+  const ActResult result = SomeResult();
+  std::vector<std::thread> threads;
+  for (int t = 0; t < 4; ++t) {
+    threads.emplace_back([&, t] {
+      const std::string id = "ep-" + std::to_string(t);
+      for (int i = 0; i < 40; ++i) {
+        const std::vector<RolloutStep> batch(
+            3, {id, i, GcrfMode::kRouter, 0.f, &result});
+        EXPECT_TRUE((*log)->AppendSteps(batch).ok());
+        EXPECT_TRUE((*log)->AppendOutcome(id, i % 2 == 0).ok());
+      }
+    });
+  }
+  for (std::thread& t : threads) t.join();
+  EXPECT_EQ(Records(dir).size(), 4u * 40u * 4u);  // every line parses
+}
+
+TEST(RolloutLogTest, DirectoryThatCannotBeMadeIsNamed) {
+  const std::string file = FreshDirectory("file");
+  std::ofstream(file) << "not a directory";
+  absl::StatusOr<std::unique_ptr<RolloutLog>> log =
+      RolloutLog::Open({file + "/logs", "sha256:ab"});
+  ASSERT_FALSE(log.ok());
+  EXPECT_THAT(std::string(log.status().message()),
+              HasSubstr("--rollout_log_dir " + file + "/logs"));
+}
+
+// ---- through the served PolicyService -------------------------------------
+
+class RolloutServingTest : public ::testing::Test {
+ protected:
+  std::unique_ptr<PolicyServer> Start(const std::string& dir, float sigma) {
+    PolicyServer::Options options;
+    options.listen_address = "127.0.0.1:0";
+    options.rollout_log_dir = dir;
+    options.rollout_sigma = sigma;
+    std::unique_ptr<PolicyServer> server =
+        testing_util::StartFakeServer(options, &model_);
+    if (server != nullptr) {
+      stub_ = v1::PolicyService::NewStub(
+          grpc::CreateChannel("127.0.0.1:" + std::to_string(server->port()),
+                              grpc::InsecureChannelCredentials()));
+    }
+    return server;
+  }
+
+  grpc::Status Report(const std::string& episode_id, bool success) {
+    grpc::ClientContext context;
+    v1::ReportOutcomeRequest request;
+    request.set_episode_id(episode_id);
+    request.set_success(success);
+    v1::ReportOutcomeResponse response;
+    return stub_->ReportOutcome(&context, request, &response);
+  }
+
+  FakePolicyModel* model_ = nullptr;
+  std::unique_ptr<v1::PolicyService::Stub> stub_;
+};
+
+TEST_F(RolloutServingTest, EveryComputedRequestAndOutcomeIsLogged) {
+  const std::string dir = FreshDirectory("serving");
+  auto server = Start(dir, /*sigma=*/0.5f);
+  ASSERT_NE(server, nullptr);
+  // The fake model shows the sigma it was given in its answer's latent.
+  model_->set_answer_rule([](const ActInput& in, ActResult& r) {
+    r.gcrf_context.assign(96, 0.5f);
+    r.mu.assign(4, 0.f);
+    r.latent.assign(4, in.options.latent_sigma);
+  });
+  v1::ActRequest request = testing_util::MakeSyntheticRequest("ep-log", 1);
+  std::vector<v1::ActResponse> responses(3);
+  for (int step = 0; step < 3; ++step) {
+    grpc::Status status =
+        testing_util::CallAct(*stub_, request, &responses[step], 5000);
+    ASSERT_TRUE(status.ok()) << status.error_message();
+    *request.mutable_state() = responses[step].next_state();
+  }
+  v1::ActRequest invalid = request;
+  invalid.mutable_observation()->clear_state();
+  v1::ActResponse ignored;
+  ASSERT_FALSE(testing_util::CallAct(*stub_, invalid, &ignored, 5000).ok());
+  ASSERT_TRUE(Report("ep-log", true).ok());
+
+  const std::vector<nlohmann::json> records = Records(dir);
+  ASSERT_EQ(records.size(), 4u);  // the refused request computed nothing
+  for (int step = 0; step < 3; ++step) {
+    const nlohmann::json& r = records[step];
+    EXPECT_EQ(r.at("kind"), "step");
+    EXPECT_EQ(r.at("episode_id"), "ep-log");
+    EXPECT_EQ(r.at("step"), step);
+    EXPECT_EQ(r.at("fingerprint"), server->model().fingerprint());
+    EXPECT_EQ(r.at("sigma").get<float>(), 0.5f);
+    EXPECT_EQ(r.at("latent")[0].get<float>(), 0.5f);
+    EXPECT_EQ(r.at("context").size(), 96u);
+    EXPECT_EQ(r.at("router_probability").get<float>(),
+              responses[step].gcrf().router_probability());
+    EXPECT_EQ(r.at("intervened"), responses[step].gcrf().intervened());
+  }
+  EXPECT_EQ(records[3].at("kind"), "outcome");
+  EXPECT_EQ(records[3].at("success"), true);
+  const std::string metrics = server->MetricsText();
+  EXPECT_THAT(metrics,
+              HasSubstr("gcvla_rollout_records_total{kind=\"step\"} 3"));
+  EXPECT_THAT(metrics,
+              HasSubstr("gcvla_rollout_records_total{kind=\"outcome\"} 1"));
+  EXPECT_THAT(metrics, HasSubstr("gcvla_rollout_write_errors_total 0"));
+}
+
+TEST_F(RolloutServingTest, ReportOutcomeNamesWhatIsWrong) {
+  auto server = Start("", 0.f);
+  ASSERT_NE(server, nullptr);
+  grpc::Status status = Report("ep", true);
+  EXPECT_EQ(status.error_code(), grpc::StatusCode::FAILED_PRECONDITION);
+  EXPECT_THAT(status.error_message(), HasSubstr("--rollout_log_dir"));
+
+  auto logging = Start(FreshDirectory("bad_id"), 0.f);
+  ASSERT_NE(logging, nullptr);
+  status = Report("", true);
+  EXPECT_EQ(status.error_code(), grpc::StatusCode::INVALID_ARGUMENT);
+  EXPECT_THAT(status.error_message(), HasSubstr("episode_id: must be 1..128"));
+  status = Report(std::string(129, 'x'), false);
+  EXPECT_EQ(status.error_code(), grpc::StatusCode::INVALID_ARGUMENT);
+}
+
+TEST(RolloutOptionsTest, SigmaNeedsALogAndMustBeFiniteAndNonNegative) {
+  PolicyServer::Options options;
+  options.listen_address = "127.0.0.1:0";
+  options.rollout_sigma = 0.1f;
+  absl::StatusOr<std::unique_ptr<PolicyServer>> server =
+      PolicyServer::Start(options, testing_util::MakeFakeModel());
+  ASSERT_FALSE(server.ok());
+  EXPECT_THAT(std::string(server.status().message()),
+              HasSubstr("needs --rollout_log_dir"));
+  options.rollout_log_dir = FreshDirectory("sigma");
+  for (float sigma : {-1.f, std::nanf("")}) {
+    options.rollout_sigma = sigma;
+    server = PolicyServer::Start(options, testing_util::MakeFakeModel());
+    ASSERT_FALSE(server.ok()) << sigma;
+    EXPECT_THAT(std::string(server.status().message()),
+                HasSubstr("--rollout_sigma must be finite and >= 0"));
+  }
+}
+
+}  // namespace
+}  // namespace gcvla
