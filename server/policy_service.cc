@@ -251,12 +251,16 @@ void PolicyService::Submit(Rpc rpc, const v1::ActRequest& request,
     return;
   }
   // Room first: a request the queue cannot take is not decoded. The slot is
-  // held until the request is queued (or refused), at the end of Submit().
-  const absl::StatusOr<Admission::Slot> slot = AdmitForDecode();
-  if (!slot.ok()) {
-    Finish(tag, ToGrpcStatus(slot.status()), done);
+  // held while the request is decoded and given back just before it is
+  // scheduled: held past Schedule(), an idle worker could already be running
+  // the task while it still counted as being decoded, and a request that
+  // fits would be refused (the scheduler enforces the queue's bound itself).
+  absl::StatusOr<Admission::Slot> admitted = AdmitForDecode();
+  if (!admitted.ok()) {
+    Finish(tag, ToGrpcStatus(admitted.status()), done);
     return;
   }
+  std::optional<Admission::Slot> slot(*std::move(admitted));
   absl::StatusOr<DecodedRequest> decoded = decoder_->Decode(request);
   if (!decoded.ok()) {
     Finish(tag, ToGrpcStatus(decoded.status()), done);
@@ -282,6 +286,7 @@ void PolicyService::Submit(Rpc rpc, const v1::ActRequest& request,
         Respond(task, std::move(result), timing, tag, preprocess, response,
                 done);
       });
+  slot.reset();
   if (absl::Status status = scheduler_->Schedule(&task); !status.ok()) {
     Finish(tag, ToGrpcStatus(status), done);  // the task stayed with us
   }

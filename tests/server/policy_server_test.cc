@@ -428,6 +428,7 @@ TEST(PolicyServerTest, FullQueueAnswersResourceExhaustedAtOnce) {
               EXPECT_THAT(status.error_message(), HasSubstr("queue"));
               model->Release();
             });
+        model->Release();  // again, should an assertion above have failed
         EXPECT_TRUE(queued[0].ok()) << queued[0].error_message();
       });
   EXPECT_TRUE(statuses[0].ok()) << statuses[0].error_message();
