@@ -21,7 +21,7 @@ gtest_discover_tests(client_test PROPERTIES TIMEOUT 60 LABELS client)
 if(GCVLA_WITH_TORCH)
   add_executable(failover_process_test failover_process_test.cc)
   target_link_libraries(failover_process_test PRIVATE
-    gcvla_client_lib GTest::gtest_main)
+    gcvla_client_lib gcvla_metrics GTest::gtest_main)
   target_compile_definitions(failover_process_test PRIVATE
     GCVLA_SERVER_BINARY="$<TARGET_FILE:gcvla_server>"
     GCVLA_SOURCE_DIR="${CMAKE_SOURCE_DIR}")

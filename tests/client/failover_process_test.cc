@@ -6,6 +6,7 @@
 // still answers every step once, in order, and its actions equal a run of
 // the same episodes against a single replica. (The Python client gets the
 // same checks in tests/python/test_failover.py.)
+#include <httplib.h>
 #include <sys/stat.h>
 #include <sys/wait.h>
 
@@ -14,6 +15,7 @@
 #include <fstream>
 #include <functional>
 #include <memory>
+#include <sstream>
 #include <string>
 #include <thread>
 #include <vector>
@@ -103,6 +105,25 @@ std::vector<EpisodeRecord> RunEpisodes(PolicyClient* client,
   if (disruption.joinable()) disruption.join();
   EXPECT_TRUE(disrupt == nullptr || disrupted) << "the run never got that far";
   return records;
+}
+
+// StreamActions messages `replica` answered OK, from its /metrics.
+double StreamMessagesAnswered(const ServerProcess& replica) {
+  const std::string& address = replica.metrics_address();
+  const size_t colon = address.rfind(':');
+  httplib::Client http(address.substr(0, colon),
+                       std::stoi(address.substr(colon + 1)));
+  const httplib::Result metrics = http.Get("/metrics");
+  EXPECT_TRUE(metrics && metrics->status == 200) << address;
+  if (!metrics) return 0;
+  const std::string series =
+      R"(gcvla_requests_total{rpc="StreamActions",code="OK"} )";
+  std::istringstream text(metrics->body);
+  for (std::string line; std::getline(text, line);) {
+    if (line.rfind(series, 0) == 0)
+      return std::stod(line.substr(series.size()));
+  }
+  return 0;
 }
 
 std::unique_ptr<PolicyClient> ClientOf(const std::string& address) {
@@ -245,8 +266,8 @@ TEST_F(FailoverProcessTest, SigtermMidRunIsInvisibleToClients) {
 }
 
 TEST_F(FailoverProcessTest, IdleStreamOutlivesItsReplicasRollingUpdate) {
-  // One stream episode per replica (round robin over three READY ones),
-  // each idle between steps while replica 0 drains and exits.
+  // Three stream episodes, each one step in; then a replica holding at
+  // least one of the streams drains and exits while they are idle.
   std::vector<std::unique_ptr<Episode>> episodes;
   for (int e = 0; e < kReplicas; ++e) {
     episodes.push_back(std::make_unique<Episode>(
@@ -255,7 +276,12 @@ TEST_F(FailoverProcessTest, IdleStreamOutlivesItsReplicasRollingUpdate) {
         episodes.back()->Step(ObservationAt(*info_, e, 0));
     ASSERT_TRUE(first.ok()) << first.status();
   }
-  const int wait_status = replicas_[0]->SignalAndWait(SIGTERM);
+  int holder = -1;
+  for (int r = 0; r < kReplicas && holder < 0; ++r) {
+    if (StreamMessagesAnswered(*replicas_[r]) > 0) holder = r;
+  }
+  ASSERT_GE(holder, 0) << "no replica answered a stream message";
+  const int wait_status = replicas_[holder]->SignalAndWait(SIGTERM);
   ASSERT_TRUE(WIFEXITED(wait_status) && WEXITSTATUS(wait_status) == 0);
 
   for (int e = 0; e < kReplicas; ++e) {
@@ -264,7 +290,7 @@ TEST_F(FailoverProcessTest, IdleStreamOutlivesItsReplicasRollingUpdate) {
     ASSERT_TRUE(next.ok()) << "episode " << e << ": " << next.status();
     EXPECT_EQ(next->step(), 1);
   }
-  // The stream replica 0 held had ended; its step went to a new one.
+  // The holder's streams had ended; their steps went to new ones.
   EXPECT_GT(client_->retries(), 0);
 }
 
