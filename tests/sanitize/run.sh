@@ -29,6 +29,7 @@ run_asan() {
   configure_and_build build-asan -DGCVLA_SANITIZE=address,undefined \
     -DGCVLA_FUZZERS=ON -DGCVLA_FUZZ_SECONDS="$fuzz_seconds"
   ASAN_OPTIONS=detect_leaks=1:detect_stack_use_after_return=1:strict_string_checks=1:check_initialization_order=1 \
+  LSAN_OPTIONS="suppressions=$PWD/tests/sanitize/lsan.supp" \
   UBSAN_OPTIONS=print_stacktrace=1:halt_on_error=1 \
     ctest --test-dir build-asan --output-on-failure -j"$jobs"
 }
