@@ -6,9 +6,10 @@
 // served. A row answered with non-finite or out-of-contract values
 // (CheckModelOutput) fails alone with INTERNAL. Records per batch (compute
 // time, size) and per row (queue wait, GCRF decisions, valid GC slots) in
-// ServerMetrics. Called on scheduler worker threads (several at once when
-// num_workers > 1); it holds no state of its own, and the metrics are
-// thread-safe.
+// ServerMetrics, and each answered row in the Stage-4 RolloutLog when one is
+// given. Called on scheduler worker threads (several at once when
+// num_workers > 1); its only state is whether the last rollout write failed
+// (atomic), and the metrics and the log are thread-safe.
 #ifndef GCVLA_SERVER_MODEL_RUNNER_H_
 #define GCVLA_SERVER_MODEL_RUNNER_H_
 
