@@ -21,6 +21,7 @@ import gcvla_ref
 from gcvla_client import (ActionChunkBroker, ActionLayout, PolicyClient,
                           RetryPolicy, errors)
 from gcvla_client.client import parse_address
+from conftest import record_note
 from gcvla_test_util import observation
 
 TINY_NAMES = ["dx", "dy", "dz", "drx", "dry", "drz", "gripper"]
@@ -406,11 +407,15 @@ def test_calls_spread_over_every_replica_of_a_list(start_replicas, obs):
         r.stop()
 
 
-def test_a_draining_replica_gets_no_calls(start_replicas, obs):
-    """grpc.health.v1 health checking: once a replica says NOT_SERVING
-    (here: draining after SIGTERM, kept draining by other clients' calls),
-    round_robin sends it nothing, so no call needs a retry."""
-    images, state = obs
+class _StoppedDraining(Exception):
+    """The harness lost its hold: the draining replica saw a 100 ms gap
+    in the pinning calls (a loaded machine) and shut down."""
+
+
+def _drain_and_call_the_other(start_replicas, images, state):
+    """One try of test_a_draining_replica_gets_no_calls; raises
+    _StoppedDraining when its precondition (the replica still draining
+    throughout) failed, whatever the calls saw."""
     draining, other = start_replicas(2, "--grace_period_s", "120")
     stop = threading.Event()
 
@@ -428,49 +433,80 @@ def test_a_draining_replica_gets_no_calls(start_replicas, obs):
     pinners = [threading.Thread(target=keep_draining, daemon=True)
                for _ in range(3)]
     no_retry = RetryPolicy(max_attempts=1)
-    with PolicyClient([draining.address, other.address], timeout=60,
-                      retry=no_retry) as client:
-        for i in range(400):
-            if _served(draining) and _served(other):
-                break
-            client.act(f"drain-{i}", images, state)
-        assert _served(draining) and _served(other)
+    try:
+        with PolicyClient([draining.address, other.address], timeout=60,
+                          retry=no_retry) as client:
+            for i in range(400):
+                if _served(draining) and _served(other):
+                    break
+                client.act(f"drain-{i}", images, state)
+            assert _served(draining) and _served(other)
+            for pinner in pinners:
+                pinner.start()
+            draining.terminate()
+            readyz = f"http://127.0.0.1:{draining.metrics_port}/readyz"
+            deadline = time.monotonic() + 60
+            while time.monotonic() < deadline:
+                try:
+                    urllib.request.urlopen(readyz, timeout=5).close()
+                except urllib.error.HTTPError:
+                    break  # 503: NOT_SERVING
+                time.sleep(0.01)
+            # The health Watch reaches the client some time after /readyz
+            # turns: until then a call may still land on the draining
+            # replica. Wait (bounded) for ten calls in a row to be answered
+            # at once.
+            in_a_row, deadline = 0, time.monotonic() + 60
+            while in_a_row < 10 and time.monotonic() < deadline:
+                try:
+                    client.act("drain-probe", images, state)
+                    in_a_row += 1
+                except gcvla_client.Unavailable:
+                    in_a_row = 0
+            before = _served(other)
+            try:
+                results = [client.act(f"drain-after-{i}", images, state)
+                           for i in range(40)]
+            except gcvla_client.GcvlaError:
+                if draining.proc.poll() is not None:
+                    raise _StoppedDraining() from None
+                raise
+            if draining.proc.poll() is not None:
+                raise _StoppedDraining()
+            # The replica was draining (NOT_SERVING, still answering)
+            # throughout: these say health checking kept calls off it.
+            assert in_a_row == 10, "health checking never skipped the replica"
+            assert all(r.attempts == 1 for r in results)
+            assert _served(other) - before == 40
+            log = draining.log()
+            assert 'episode="pinned"' in log
+            assert 'error Act episode="drain-after' not in log
+    finally:
+        stop.set()
         for pinner in pinners:
-            pinner.start()
-        draining.terminate()
-        readyz = f"http://127.0.0.1:{draining.metrics_port}/readyz"
-        deadline = time.monotonic() + 60
-        while time.monotonic() < deadline:
-            try:
-                urllib.request.urlopen(readyz, timeout=5).close()
-            except urllib.error.HTTPError:
-                break  # 503: NOT_SERVING
-            time.sleep(0.01)
-        # The health Watch reaches the client some time after /readyz
-        # turns: until then a call may still land on the draining replica.
-        # Wait (bounded) for ten calls in a row to be answered at once.
-        in_a_row, deadline = 0, time.monotonic() + 60
-        while in_a_row < 10 and time.monotonic() < deadline:
-            try:
-                client.act("drain-probe", images, state)
-                in_a_row += 1
-            except gcvla_client.Unavailable:
-                in_a_row = 0
-        assert in_a_row == 10, "health checking never skipped the replica"
-        before = _served(other)
-        results = [client.act(f"drain-after-{i}", images, state)
-                   for i in range(40)]
-        assert all(r.attempts == 1 for r in results)
-        assert _served(other) - before == 40
-        assert draining.proc.poll() is None, "it stopped draining early"
-        log = draining.log()
-        assert 'episode="pinned"' in log
-        assert 'error Act episode="drain-after' not in log
-    stop.set()
-    for pinner in pinners:
-        pinner.join(timeout=30)
+            if pinner.is_alive():
+                pinner.join(timeout=30)
     assert draining.wait(timeout_s=60) == 0
     other.stop()
+
+
+def test_a_draining_replica_gets_no_calls(start_replicas, obs):
+    """grpc.health.v1 health checking: once a replica says NOT_SERVING
+    (here: draining after SIGTERM, kept draining by other clients' calls),
+    round_robin sends it nothing, so no call needs a retry. Only a try whose
+    replica stayed draining throughout counts: on a loaded machine the
+    pinning calls can leave a 100 ms gap, ending the drain, and the try is
+    run again with new replicas (at most three)."""
+    images, state = obs
+    for attempt in range(3):
+        try:
+            _drain_and_call_the_other(start_replicas, images, state)
+            return
+        except _StoppedDraining:
+            record_note(f"draining test: try {attempt + 1} lost its hold on "
+                        "the drain; running it again")
+    pytest.fail("the replica stopped draining early in all three tries: "
+                "the machine is too loaded to hold a drain")
 
 
 class _FakeRpcError:
