@@ -12,6 +12,7 @@
 #include <chrono>
 #include <cstring>
 #include <fstream>
+#include <functional>
 #include <sstream>
 #include <string>
 #include <utility>
@@ -216,70 +217,53 @@ PolicyClient::PolicyClient(const Options& options, ChannelTarget target,
       channel_(std::move(channel)),
       stub_(v1::PolicyService::NewStub(channel_)) {}
 
-absl::StatusOr<v1::ActResponse> PolicyClient::Act(
-    const v1::ActRequest& request) {
+template <typename Response>
+absl::StatusOr<Response> PolicyClient::CallUnary(
+    const std::function<grpc::Status(grpc::ClientContext*, Response*)>& rpc) {
   const absl::Time deadline =
       absl::Now() + absl::Milliseconds(options_.timeout_ms);
   int retries = 0;
-  absl::StatusOr<v1::ActResponse> response = CallWithRetries<v1::ActResponse>(
+  absl::StatusOr<Response> answer = CallWithRetries<Response>(
       options_.retry, deadline,
-      [&]() -> absl::StatusOr<v1::ActResponse> {
+      [&]() -> absl::StatusOr<Response> {
         grpc::ClientContext context;
         context.set_deadline(ToChrono(deadline));
-        v1::ActResponse answer;
-        absl::Status status =
-            ToAbslStatus(stub_->Act(&context, request, &answer));
+        Response response;
+        absl::Status status = ToAbslStatus(rpc(&context, &response));
         if (!status.ok()) return status;
-        return answer;
+        return response;
       },
       &retries);
   CountRetries(retries);
-  return response;
+  return answer;
+}
+
+absl::StatusOr<v1::ActResponse> PolicyClient::Act(
+    const v1::ActRequest& request) {
+  return CallUnary<v1::ActResponse>(
+      [&](grpc::ClientContext* context, v1::ActResponse* response) {
+        return stub_->Act(context, request, response);
+      });
 }
 
 absl::StatusOr<v1::ModelInfo> PolicyClient::GetModelInfo() {
-  const absl::Time deadline =
-      absl::Now() + absl::Milliseconds(options_.timeout_ms);
-  int retries = 0;
-  absl::StatusOr<v1::ModelInfo> info = CallWithRetries<v1::ModelInfo>(
-      options_.retry, deadline,
-      [&]() -> absl::StatusOr<v1::ModelInfo> {
-        grpc::ClientContext context;
-        context.set_deadline(ToChrono(deadline));
-        v1::ModelInfo answer;
-        absl::Status status = ToAbslStatus(
-            stub_->GetModelInfo(&context, v1::GetModelInfoRequest(), &answer));
-        if (!status.ok()) return status;
-        return answer;
-      },
-      &retries);
-  CountRetries(retries);
-  return info;
+  return CallUnary<v1::ModelInfo>(
+      [&](grpc::ClientContext* context, v1::ModelInfo* info) {
+        return stub_->GetModelInfo(context, v1::GetModelInfoRequest(), info);
+      });
 }
 
 absl::Status PolicyClient::ReportOutcome(const std::string& episode_id,
                                          bool success) {
-  const absl::Time deadline =
-      absl::Now() + absl::Milliseconds(options_.timeout_ms);
   v1::ReportOutcomeRequest request;
   request.set_episode_id(episode_id);
   request.set_success(success);
-  int retries = 0;
-  absl::StatusOr<v1::ReportOutcomeResponse> answer =
-      CallWithRetries<v1::ReportOutcomeResponse>(
-          options_.retry, deadline,
-          [&]() -> absl::StatusOr<v1::ReportOutcomeResponse> {
-            grpc::ClientContext context;
-            context.set_deadline(ToChrono(deadline));
-            v1::ReportOutcomeResponse response;
-            absl::Status status = ToAbslStatus(
-                stub_->ReportOutcome(&context, request, &response));
-            if (!status.ok()) return status;
-            return response;
-          },
-          &retries);
-  CountRetries(retries);
-  return answer.status();
+  return CallUnary<v1::ReportOutcomeResponse>(
+             [&](grpc::ClientContext* context,
+                 v1::ReportOutcomeResponse* response) {
+               return stub_->ReportOutcome(context, request, response);
+             })
+      .status();
 }
 
 std::unique_ptr<ActStream> PolicyClient::OpenStream() {

@@ -5,6 +5,7 @@
 
 #include <atomic>
 #include <cstdint>
+#include <functional>
 #include <memory>
 #include <string>
 
@@ -103,6 +104,12 @@ class PolicyClient {
  private:
   PolicyClient(const Options& options, ChannelTarget target,
                std::shared_ptr<grpc::Channel> channel);
+
+  // One unary call under the per-call deadline and the retry policy; `rpc`
+  // makes one try with the context it is given.
+  template <typename Response>
+  absl::StatusOr<Response> CallUnary(
+      const std::function<grpc::Status(grpc::ClientContext*, Response*)>& rpc);
 
   // One health check; its result is the SERVING status or why not.
   absl::Status CheckHealthOnce(absl::Time deadline);
