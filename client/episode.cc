@@ -23,6 +23,9 @@ absl::StatusOr<v1::ActResponse> Episode::Step(
   request.set_episode_id(episode_id_);
   *request.mutable_observation() = std::move(observation);
   *request.mutable_state() = state_;
+  if (!client_->options().model.name().empty()) {
+    *request.mutable_model() = client_->options().model;
+  }
   *request.mutable_options() =
       options_override != nullptr ? *options_override : default_options_;
   absl::StatusOr<v1::ActResponse> response = Send(request);

@@ -65,6 +65,9 @@ ABSL_FLAG(std::string, instruction, "", "the language instruction");
 ABSL_FLAG(std::string, state, "",
           "comma-separated robot state; empty: zeros of ModelInfo.state_dim");
 ABSL_FLAG(std::string, episode_id, "gcvla-client", "names the episode");
+ABSL_FLAG(std::string, model, "",
+          "which served model: name or name:version (a --model_repository "
+          "server serves several); empty = the server's default");
 ABSL_FLAG(int, steps, 1, "replans in the episode, same observation each");
 ABSL_FLAG(bool, stream, false, "use StreamActions instead of unary Act");
 ABSL_FLAG(std::string, report_outcome, "",
@@ -265,6 +268,11 @@ absl::Status RunClient() {
   client_options.tls_cert_file = absl::GetFlag(FLAGS_tls_cert_file);
   client_options.tls_key_file = absl::GetFlag(FLAGS_tls_key_file);
   client_options.auth_token_file = absl::GetFlag(FLAGS_auth_token_file);
+  if (const std::string model = absl::GetFlag(FLAGS_model); !model.empty()) {
+    absl::StatusOr<v1::ModelSpec> spec = PolicyClient::ParseModelSpec(model);
+    if (!spec.ok()) return spec.status();
+    client_options.model = *std::move(spec);
+  }
   absl::StatusOr<std::unique_ptr<PolicyClient>> client =
       PolicyClient::Create(client_options);
   if (!client.ok()) return client.status();

@@ -20,7 +20,9 @@
 
 #include "absl/strings/ascii.h"
 #include "absl/strings/match.h"
+#include "absl/strings/numbers.h"
 #include "absl/strings/str_cat.h"
+#include "absl/strings/str_split.h"
 #include "absl/strings/strip.h"
 #include "absl/synchronization/notification.h"
 #include "absl/time/clock.h"
@@ -238,6 +240,25 @@ absl::StatusOr<Response> PolicyClient::CallUnary(
   return answer;
 }
 
+absl::StatusOr<v1::ModelSpec> PolicyClient::ParseModelSpec(
+    absl::string_view text) {
+  const std::pair<absl::string_view, absl::string_view> name_version =
+      absl::StrSplit(text, absl::MaxSplits(':', 1));
+  v1::ModelSpec spec;
+  int64_t version = 0;
+  const bool has_version = text.find(':') != absl::string_view::npos;
+  if (name_version.first.empty() ||
+      (has_version &&
+       (!absl::SimpleAtoi(name_version.second, &version) || version < 1))) {
+    return absl::InvalidArgumentError(
+        absl::StrCat("model: \"", text,
+                     "\" is not \"name\" or \"name:version\" (version >= 1)"));
+  }
+  spec.set_name(std::string(name_version.first));
+  spec.set_version(version);
+  return spec;
+}
+
 absl::StatusOr<v1::ActResponse> PolicyClient::Act(
     const v1::ActRequest& request) {
   return CallUnary<v1::ActResponse>(
@@ -249,7 +270,9 @@ absl::StatusOr<v1::ActResponse> PolicyClient::Act(
 absl::StatusOr<v1::ModelInfo> PolicyClient::GetModelInfo() {
   return CallUnary<v1::ModelInfo>(
       [&](grpc::ClientContext* context, v1::ModelInfo* info) {
-        return stub_->GetModelInfo(context, v1::GetModelInfoRequest(), info);
+        v1::GetModelInfoRequest request;
+        *request.mutable_model() = options_.model;
+        return stub_->GetModelInfo(context, request, info);
       });
 }
 

@@ -65,6 +65,9 @@ class PolicyClient {
     // elsewhere Create() refuses, as anyone on the path could read it.
     std::string auth_token;
     std::string auth_token_file;
+    // Which served model (docs/MODELS.md) GetModelInfo and every Episode
+    // step name; unset: the server's default model.
+    v1::ModelSpec model;
   };
 
   // Validates `options` (quoting the bad value, naming the field and path of
@@ -72,6 +75,10 @@ class PolicyClient {
   // wait for the server: see WaitForServing().
   static absl::StatusOr<std::unique_ptr<PolicyClient>> Create(
       const Options& options);
+
+  // "name" or "name:version" (version >= 1) as a ModelSpec;
+  // INVALID_ARGUMENT quoting `text` otherwise.
+  static absl::StatusOr<v1::ModelSpec> ParseModelSpec(absl::string_view text);
 
   // One replan, with the per-call deadline and retries.
   absl::StatusOr<v1::ActResponse> Act(const v1::ActRequest& request);

@@ -3,7 +3,8 @@
 // Built by Builder<T>::Register(); owns its series, and the references Add()
 // returns stay valid for the family's lifetime. Add series at start-up or
 // from bounded label sets only.
-// Thread-safe: Add() and Collect() lock; the series themselves are lock-free.
+// Thread-safe: Add(), Remove() and Collect() lock; the series themselves are
+// lock-free.
 #ifndef GCVLA_METRICS_FAMILY_H_
 #define GCVLA_METRICS_FAMILY_H_
 
@@ -48,6 +49,16 @@ class Family : public Collectable {
       series = std::make_unique<T>(std::forward<Args>(args)...);
     }
     return *series;
+  }
+
+  // Drops the series for `labels` (no effect when there is none). A
+  // reference Add() returned for it is dangling afterwards: only for series
+  // whose owner is gone (an unloaded model version), so that a label set
+  // that grows over a process's life does not grow the scrape.
+  void Remove(const Labels& labels) {
+    std::vector<std::string> label_values = ValuesInOrder(labels);
+    absl::MutexLock lock(&mu_);
+    series_.erase(label_values);
   }
 
   FamilySnapshot Collect() const override {

@@ -23,11 +23,14 @@ target_include_directories(gcvla_server_core PUBLIC ${OpenCV_INCLUDE_DIRS})
 # libtorch, so its tests run on a fake model. gcvla_server injects the
 # libtorch one.
 add_library(gcvla_serving
+  model_manager.cc
+  model_repository.cc
   model_runner.cc
   output_check.cc
   policy_server.cc
   policy_service.cc
   rollout_log.cc
+  served_version.cc
   server_credentials.cc
   server_metrics.cc
   stall_watchdog.cc

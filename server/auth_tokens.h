@@ -20,9 +20,9 @@ namespace gcvla {
 
 // What a token lets its holder do. One bit each, so a RoleSet holds several.
 enum class Role : uint32_t {
-  kClient = 1u << 0,    // Act, StreamActions, GetModelInfo
+  kClient = 1u << 0,    // every call but ReloadModels
   kPriority = 1u << 1,  // requests with PRIORITY_HIGH (with kClient)
-  kAdmin = 1u << 2,     // reserved for operator RPCs; none need it yet
+  kAdmin = 1u << 2,     // ReloadModels (alone: it needs no kClient)
 };
 using RoleSet = uint32_t;
 inline constexpr RoleSet kNoRoles = 0;

@@ -254,6 +254,20 @@ absl::Status EpisodeStateCodec::VerifyTag(absl::string_view blob, uint16_t auth,
       "episode_id it was issued for"));
 }
 
+absl::StatusOr<std::string> EpisodeStateCodec::Fingerprint(
+    absl::string_view blob) {
+  BlobLayout layout;
+  if (absl::Status s = ReadLayout(blob, &layout); !s.ok()) return s;
+  return std::string(blob.substr(kHeaderBytes, layout.fingerprint_bytes));
+}
+
+absl::Status EpisodeStateCodec::Verify(absl::string_view blob,
+                                       absl::string_view episode_id) const {
+  BlobLayout layout;
+  if (absl::Status s = ReadLayout(blob, &layout); !s.ok()) return s;
+  return VerifyTag(blob, layout.auth, layout.key_id, episode_id);
+}
+
 absl::StatusOr<FlowHistory> EpisodeStateCodec::Decode(
     absl::string_view blob, absl::string_view episode_id) const {
   if (blob.empty()) return FlowHistory{};

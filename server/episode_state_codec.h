@@ -59,6 +59,17 @@ class EpisodeStateCodec {
   absl::StatusOr<FlowHistory> Decode(absl::string_view blob,
                                      absl::string_view episode_id) const;
 
+  // The model fingerprint a non-empty blob names, NOT verified (Decode by
+  // the codec of that model verifies the blob): to route a step to the
+  // model version its episode started on. INVALID_ARGUMENT as Decode for a
+  // malformed blob.
+  static absl::StatusOr<std::string> Fingerprint(absl::string_view blob);
+  // OK when a non-empty `blob` is well formed and its tag verifies for
+  // `episode_id` under this codec's keys, whatever model it names; the
+  // errors are Decode's.
+  absl::Status Verify(absl::string_view blob,
+                      absl::string_view episode_id) const;
+
   const std::string& model_fingerprint() const { return model_fingerprint_; }
   bool authenticated() const { return !keys_.empty(); }
   // One sentence for the start-up log: how states are protected.

@@ -1,7 +1,8 @@
-// gcvla_server: serves a GC-VLA package over gRPC (gcvla.v1.PolicyService,
-// grpc.health.v1, reflection). With no --model_dir it serves the embedded
-// tiny model. SIGTERM/SIGINT: NOT_SERVING, stop accepting, finish in-flight
-// calls within --grace_period_s, exit 0.
+// gcvla_server: serves GC-VLA packages over gRPC (gcvla.v1.PolicyService,
+// grpc.health.v1, reflection): one package (--model_dir), a model
+// repository of versioned packages it reloads (--model_repository), or with
+// neither the embedded tiny model. SIGTERM/SIGINT: NOT_SERVING, stop accepting,
+// finish in-flight calls within --grace_period_s, exit 0.
 #include <semaphore.h>
 #include <signal.h>
 
@@ -18,11 +19,30 @@
 #include "absl/time/clock.h"
 #include "models/allocator_tuning.h"
 #include "models/default_model.h"
+#include "proto/enum_names.h"
 #include "scheduler/batching_policy.h"
 #include "server/policy_server.h"
 
 ABSL_FLAG(std::string, model_dir, "",
           "model package directory; empty = the embedded tiny model");
+// The model repository (docs/MODELS.md).
+ABSL_FLAG(std::string, model_repository, "",
+          "serve DIR/<name>/<version>/ packages (instead of --model_dir), "
+          "several models at once, reloading versions as they appear");
+ABSL_FLAG(std::string, default_model, "",
+          "--model_repository: the model requests without a model name get; "
+          "empty = the only model (with several, requests must name one)");
+ABSL_FLAG(std::string, version_policy, "latest:1",
+          "--model_repository: versions served of a model without a "
+          "DIR/<name>/version_policy file: latest:N, all, specific:V[,V...]");
+ABSL_FLAG(double, repository_poll_s, 5,
+          "--model_repository: seconds between scans for new and removed "
+          "versions; 0 = only at start and on ReloadModels");
+ABSL_FLAG(double, retired_idle_s, 60,
+          "a retired version (no longer selected) is unloaded after this "
+          "long without a request for its episodes...");
+ABSL_FLAG(double, retired_retention_s, 1800,
+          "... or this long after it retired, whichever comes first");
 ABSL_FLAG(std::string, listen, "127.0.0.1:50051", "gRPC listen address");
 ABSL_FLAG(int, max_batch_size, 16, "most requests in one model batch");
 ABSL_FLAG(gcvla::BatchingPolicy, batching, gcvla::BatchingPolicy::kEager,
@@ -108,11 +128,15 @@ ABSL_FLAG(std::string, state_key_file, "",
 namespace gcvla {
 namespace {
 
-// The one place that picks the PolicyModel implementation the server gets.
-absl::StatusOr<std::unique_ptr<PolicyModel>> LoadModel() {
+TorchPolicyModel::Options TorchOptions() {
   TorchPolicyModel::Options options;
   options.device = absl::GetFlag(FLAGS_device);
   options.intra_op_threads = absl::GetFlag(FLAGS_intra_op_threads);
+  return options;
+}
+// The one place that picks the PolicyModel implementation the server gets.
+absl::StatusOr<std::unique_ptr<PolicyModel>> LoadModel() {
+  const TorchPolicyModel::Options options = TorchOptions();
   const std::string dir = absl::GetFlag(FLAGS_model_dir);
   absl::StatusOr<std::unique_ptr<TorchPolicyModel>> model =
       dir.empty() ? LoadDefaultModel(options)
@@ -121,6 +145,20 @@ absl::StatusOr<std::unique_ptr<PolicyModel>> LoadModel() {
   return std::unique_ptr<PolicyModel>(*std::move(model));
 }
 
+// How a repository's versions are loaded.
+absl::StatusOr<std::unique_ptr<PolicyModel>> LoadVersion(
+    const std::string& dir) {
+  absl::StatusOr<std::unique_ptr<TorchPolicyModel>> model =
+      TorchPolicyModel::Load(dir, TorchOptions());
+  if (!model.ok()) return model.status();
+  return std::unique_ptr<PolicyModel>(*std::move(model));
+}
+// Flag seconds as a duration; NaN and negative ones stay negative for
+// PolicyServer::Start to refuse.
+absl::Duration Seconds(double seconds) {
+  if (!(seconds >= 0)) return absl::Seconds(-1);
+  return absl::Seconds(std::min(seconds, 1e9));
+}
 // Flag seconds as milliseconds, saturated so that no value overflows
 // (negative ones stay negative for PolicyServer::Start to refuse).
 int64_t SecondsToMs(int64_t seconds) {
@@ -161,6 +199,12 @@ PolicyServer::Options ServerOptions() {
   options.rollout_sigma =
       static_cast<float>(absl::GetFlag(FLAGS_rollout_sigma));
   options.reflection = absl::GetFlag(FLAGS_reflection);
+  options.model_repository = absl::GetFlag(FLAGS_model_repository);
+  options.default_model = absl::GetFlag(FLAGS_default_model);
+  options.repository_poll_interval =
+      Seconds(absl::GetFlag(FLAGS_repository_poll_s));
+  options.retired_idle = Seconds(absl::GetFlag(FLAGS_retired_idle_s));
+  options.retired_retention = Seconds(absl::GetFlag(FLAGS_retired_retention_s));
   return options;
 }
 
@@ -183,15 +227,28 @@ void LogSecurity(const PolicyServer::Options& o) {
 }
 
 void LogStartup(const PolicyServer& server, const PolicyServer::Options& o) {
-  const ModelConfig& c = server.model().config();
   const std::string dir = absl::GetFlag(FLAGS_model_dir);
+  const std::string source = !o.model_repository.empty()
+                                 ? "repository " + o.model_repository
+                             : dir.empty() ? "embedded default"
+                                           : dir;
+  const v1::ListModelsResponse models = server.models().List();
+  for (const v1::ModelStatus& model : models.models()) {
+    for (const v1::ModelVersionStatus& v : model.versions()) {
+      std::fprintf(
+          stderr,
+          "gcvla_server: model %s%s version %lld (%s) %s, fingerprint %s%s%s\n",
+          model.name().c_str(), model.default_model() ? " (default)" : "",
+          static_cast<long long>(v.version()), source.c_str(),
+          WireName(v.state()).c_str(), v.fingerprint().c_str(),
+          v.reason().empty() ? "" : ": ", v.reason().c_str());
+    }
+  }
   std::fprintf(stderr,
-               "gcvla_server: model %s (%s) fingerprint %s device %s\n"
+               "gcvla_server: device %s\n"
                "gcvla_server: batching policy=%s max_batch_size=%d "
                "max_queue_delay_us=%lld%s max_queue_size=%d num_workers=%d\n"
                "gcvla_server: listening on %s (port %d)\n",
-               c.name.c_str(), dir.empty() ? "embedded default" : dir.c_str(),
-               server.model().fingerprint().c_str(),
                absl::GetFlag(FLAGS_device).c_str(),
                std::string(BatchingPolicyName(o.batching.policy)).c_str(),
                o.batching.max_batch_size,
@@ -210,7 +267,7 @@ void LogStartup(const PolicyServer& server, const PolicyServer::Options& o) {
                  o.access_log ? "on" : "off");
   }
   std::fprintf(stderr, "gcvla_server: %s\n",
-               server.episode_state_codec().Description().c_str());
+               server.episode_state_description().c_str());
 }
 
 // Libraries start threads before main (OpenBLAS's pool), so blocking the
@@ -254,20 +311,41 @@ int Run() {
   sigaction(SIGTERM, &action, nullptr);
   sigaction(SIGINT, &action, nullptr);
 
-  std::fprintf(stderr, "gcvla_server: loading model %s\n",
-               absl::GetFlag(FLAGS_model_dir).empty()
-                   ? "(embedded default)"
-                   : absl::GetFlag(FLAGS_model_dir).c_str());
-  absl::StatusOr<std::unique_ptr<PolicyModel>> model = LoadModel();
-  if (!model.ok()) {
+  PolicyServer::Options options = ServerOptions();
+  absl::StatusOr<VersionPolicy> policy = VersionPolicy::Parse(
+      absl::GetFlag(FLAGS_version_policy), "--version_policy");
+  if (!policy.ok()) {
     std::fprintf(stderr, "gcvla_server: %s\n",
-                 model.status().ToString().c_str());
+                 policy.status().ToString().c_str());
     return 1;
   }
-  if (StopRequestedDuring("model load")) return 0;
-  const PolicyServer::Options options = ServerOptions();
-  absl::StatusOr<std::unique_ptr<PolicyServer>> server =
-      PolicyServer::Start(options, *std::move(model));
+  options.version_policy = *std::move(policy);
+  absl::StatusOr<std::unique_ptr<PolicyServer>> server;
+  if (!options.model_repository.empty()) {
+    if (!absl::GetFlag(FLAGS_model_dir).empty()) {
+      std::fprintf(stderr,
+                   "gcvla_server: --model_dir and --model_repository are "
+                   "exclusive: a single package is a repository of one "
+                   "model (DIR/<name>/1/)\n");
+      return 1;
+    }
+    std::fprintf(stderr, "gcvla_server: loading model repository %s\n",
+                 options.model_repository.c_str());
+    server = PolicyServer::Start(options, LoadVersion);
+  } else {
+    std::fprintf(stderr, "gcvla_server: loading model %s\n",
+                 absl::GetFlag(FLAGS_model_dir).empty()
+                     ? "(embedded default)"
+                     : absl::GetFlag(FLAGS_model_dir).c_str());
+    absl::StatusOr<std::unique_ptr<PolicyModel>> model = LoadModel();
+    if (!model.ok()) {
+      std::fprintf(stderr, "gcvla_server: %s\n",
+                   model.status().ToString().c_str());
+      return 1;
+    }
+    if (StopRequestedDuring("model load")) return 0;
+    server = PolicyServer::Start(options, *std::move(model));
+  }
   if (!server.ok()) {
     std::fprintf(stderr, "gcvla_server: %s\n",
                  server.status().ToString().c_str());

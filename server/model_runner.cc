@@ -36,8 +36,8 @@ void ModelRunner::RefuseInvalidOutputs(
     if (!result.ok()) continue;
     OutputCheck check = CheckModelOutput(*result, model_->config());
     if (check.status.ok()) continue;
-    if (metrics_ != nullptr) {
-      metrics_->invalid_model_outputs_total[static_cast<int>(check.part)]
+    if (series_ != nullptr) {
+      series_->invalid_model_outputs_total[static_cast<int>(check.part)]
           ->Increment();
     }
     result = std::move(check.status);
@@ -62,7 +62,7 @@ void ModelRunner::RunBatch(std::vector<std::unique_ptr<ActTask>> batch) {
     timing.compute = absl::Now() - timing.batch_start;
     RefuseInvalidOutputs(results);
     if (rollout_log_ != nullptr) LogRollouts(batch, inputs, results);
-    if (metrics_ != nullptr) RecordBatch(batch, results, timing);
+    if (series_ != nullptr) RecordBatch(batch, results, timing);
     for (; completed < batch.size(); ++completed) {
       batch[completed]->request().input = std::move(inputs[completed]);
       batch[completed]->Complete(std::move(results[completed]), timing);
@@ -112,18 +112,18 @@ void ModelRunner::RecordBatch(
     const std::vector<std::unique_ptr<ActTask>>& batch,
     const std::vector<absl::StatusOr<ActResult>>& results,
     const BatchTiming& timing) const {
-  metrics_->compute_seconds.Observe(absl::ToDoubleSeconds(timing.compute));
-  metrics_->batch_size.Observe(timing.batch_size);
+  series_->compute_seconds->Observe(absl::ToDoubleSeconds(timing.compute));
+  series_->batch_size->Observe(timing.batch_size);
   for (size_t i = 0; i < batch.size(); ++i) {
-    metrics_->queue_wait_seconds.Observe(
+    series_->queue_wait_seconds->Observe(
         absl::ToDoubleSeconds(timing.batch_start - batch[i]->enqueue_time()));
     if (!results[i].ok()) continue;
     const ActResult& r = *results[i];
-    if (r.router_decision) metrics_->gcrf_router_decisions_total.Increment();
-    if (r.intervened) metrics_->gcrf_interventions_total.Increment();
-    if (r.mu_selected) metrics_->gcrf_selections_total.Increment();
-    metrics_->gcrf_correction_inf_norm.Observe(r.correction_inf_norm);
-    metrics_->gc_valid_slots.Observe(static_cast<double>(
+    if (r.router_decision) series_->gcrf_router_decisions_total->Increment();
+    if (r.intervened) series_->gcrf_interventions_total->Increment();
+    if (r.mu_selected) series_->gcrf_selections_total->Increment();
+    series_->gcrf_correction_inf_norm->Observe(r.correction_inf_norm);
+    series_->gc_valid_slots->Observe(static_cast<double>(
         std::count(r.gc_slot_valid.begin(), r.gc_slot_valid.end(), true)));
   }
 }

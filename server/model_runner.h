@@ -28,8 +28,10 @@ namespace gcvla {
 class ModelRunner : public BatchRunner<ActTask> {
  public:
   struct Options {
-    // Where batches and rows are recorded; not owned, must outlive the
-    // runner. Null records nothing.
+    // Where the model's batches and rows are recorded; not owned, must
+    // outlive the runner. Null records nothing.
+    ModelSeries* series = nullptr;
+    // Where rollout records are counted; not owned. Null counts nothing.
     ServerMetrics* metrics = nullptr;
     // Where each computed row is recorded for Stage 4; not owned. Null:
     // no rollout log.
@@ -39,6 +41,7 @@ class ModelRunner : public BatchRunner<ActTask> {
   // `model` is not owned and must outlive the runner.
   ModelRunner(PolicyModel* model, const Options& options)
       : model_(model),
+        series_(options.series),
         metrics_(options.metrics),
         rollout_log_(options.rollout_log) {}
 
@@ -60,6 +63,7 @@ class ModelRunner : public BatchRunner<ActTask> {
                    const BatchTiming& timing) const;
 
   PolicyModel* const model_;
+  ModelSeries* const series_;
   ServerMetrics* const metrics_;
   RolloutLog* const rollout_log_;
   std::atomic<bool> rollout_log_failing_{false};

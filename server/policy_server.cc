@@ -13,7 +13,6 @@
 
 #include "absl/strings/str_cat.h"
 #include "metrics/text_format.h"
-#include "models/synthetic_observation.h"
 #include "server/auth_tokens.h"
 #include "server/episode_state_keys.h"
 #include "server/server_credentials.h"
@@ -94,14 +93,48 @@ class ReflectionOption : public grpc::ServerBuilderOption {
 
 absl::StatusOr<std::unique_ptr<PolicyServer>> PolicyServer::Start(
     const Options& options, std::unique_ptr<PolicyModel> model) {
+  if (model == nullptr) {
+    return absl::InvalidArgumentError("PolicyServer::Start needs a model");
+  }
+  Options fixed = options;
+  fixed.model_repository.clear();
+  const std::string fingerprint = model->fingerprint();
+  return StartWith(fixed, nullptr, fingerprint, [&model](ModelManager& models) {
+    return models.AddFixed(std::move(model));
+  });
+}
+
+absl::StatusOr<std::unique_ptr<PolicyServer>> PolicyServer::Start(
+    const Options& options, ModelManager::Loader loader) {
+  if (options.model_repository.empty()) {
+    return absl::InvalidArgumentError(
+        "model_repository: a directory is needed to serve a repository");
+  }
+  if (!options.rollout_log_dir.empty()) {
+    return absl::InvalidArgumentError(
+        "--rollout_log_dir records Stage-4 rollouts of one frozen policy: "
+        "serve it with --model_dir, not --model_repository");
+  }
+  return StartWith(options, std::move(loader), "", [](ModelManager& models) {
+    return models.Reload(/*warm=*/false, /*retry_failed=*/false);
+  });
+}
+
+absl::StatusOr<std::unique_ptr<PolicyServer>> PolicyServer::StartWith(
+    const Options& options, ModelManager::Loader loader,
+    const std::string& rollout_fingerprint,
+    const std::function<absl::Status(ModelManager&)>& add_models) {
   if (absl::Status s = ValidateConnectionLimits(options); !s.ok()) return s;
+  if (options.repository_poll_interval < absl::ZeroDuration() ||
+      options.retired_idle < absl::ZeroDuration() ||
+      options.retired_retention < absl::ZeroDuration()) {
+    return absl::InvalidArgumentError(
+        "repository_poll_interval, retired_idle and retired_retention must "
+        "be >= 0");
+  }
   std::unique_ptr<PolicyServer> s(new PolicyServer());
   s->options_ = options;
-  s->model_ = std::move(model);
-  s->metrics_ = std::make_unique<ServerMetrics>(
-      &s->registry_,
-      ServerMetrics::Info{GCVLA_VERSION, s->model_->fingerprint(),
-                          s->model_->config().name});
+  s->metrics_ = std::make_unique<ServerMetrics>(&s->registry_, GCVLA_VERSION);
   EpisodeStateKeys state_keys;
   if (!options.state_key_file.empty()) {
     absl::StatusOr<EpisodeStateKeys> keys =
@@ -113,11 +146,7 @@ absl::StatusOr<std::unique_ptr<PolicyServer>> PolicyServer::Start(
     }
     state_keys = *std::move(keys);
   }
-  absl::StatusOr<RequestDecoder> decoder =
-      RequestDecoder::Create(s->model_->config(), s->model_->fingerprint(),
-                             options.limits, std::move(state_keys));
-  if (!decoder.ok()) return decoder.status();
-  s->decoder_ = std::make_unique<RequestDecoder>(*std::move(decoder));
+  s->state_description_ = EpisodeStateCodec("", 0, state_keys).Description();
   if (!(options.rollout_sigma >= 0) || !std::isfinite(options.rollout_sigma)) {
     return absl::InvalidArgumentError(
         absl::StrCat("--rollout_sigma must be finite and >= 0, got ",
@@ -130,18 +159,26 @@ absl::StatusOr<std::unique_ptr<PolicyServer>> PolicyServer::Start(
   }
   if (!options.rollout_log_dir.empty()) {
     absl::StatusOr<std::unique_ptr<RolloutLog>> log =
-        RolloutLog::Open({options.rollout_log_dir, s->model_->fingerprint()});
+        RolloutLog::Open({options.rollout_log_dir, rollout_fingerprint});
     if (!log.ok()) return log.status();
     s->rollout_log_ = *std::move(log);
   }
-  ModelRunner::Options runner_options;
-  runner_options.metrics = s->metrics_.get();
-  runner_options.rollout_log = s->rollout_log_.get();
-  s->runner_ = std::make_unique<ModelRunner>(s->model_.get(), runner_options);
-  absl::StatusOr<std::unique_ptr<BatchScheduler<ActTask>>> scheduler =
-      BatchScheduler<ActTask>::Create(options.batching, s->runner_.get());
-  if (!scheduler.ok()) return scheduler.status();
-  s->scheduler_ = *std::move(scheduler);
+  ModelManager::Options manager;
+  manager.repository = options.model_repository;
+  manager.default_policy = options.version_policy;
+  manager.default_model = options.default_model;
+  manager.retired_idle = options.retired_idle;
+  manager.retired_retention = options.retired_retention;
+  manager.version.batching = options.batching;
+  manager.version.limits = options.limits;
+  manager.version.state_keys = std::move(state_keys);
+  manager.version.runner.metrics = s->metrics_.get();
+  manager.version.runner.rollout_log = s->rollout_log_.get();
+  manager.metrics = s->metrics_.get();
+  s->models_ = std::make_unique<ModelManager>(manager, std::move(loader));
+  if (absl::Status added = add_models(*s->models_); !added.ok()) {
+    return added;
+  }
   PolicyService::Options service_options;
   service_options.access_log = options.access_log;
   service_options.max_concurrent_decodes = options.max_concurrent_decodes;
@@ -159,8 +196,12 @@ absl::StatusOr<std::unique_ptr<PolicyServer>> PolicyServer::Start(
         std::make_shared<const AuthTokens>(*std::move(tokens));
   }
   s->service_ = std::make_unique<PolicyService>(
-      s->model_.get(), s->decoder_.get(), s->scheduler_.get(),
-      s->metrics_.get(), service_options);
+      s->models_.get(), s->metrics_.get(), options.batching.max_queue_size,
+      service_options);
+  ModelManager* models = s->models_.get();
+  s->service_->set_reloader([models] {
+    return models->Reload(/*warm=*/true, /*retry_failed=*/true);
+  });
   if (absl::Status grpc = s->StartGrpc(); !grpc.ok()) return grpc;
   s->UpdateHealth();
   if (options.stall_timeout_ms > 0) {
@@ -171,7 +212,7 @@ absl::StatusOr<std::unique_ptr<PolicyServer>> PolicyServer::Start(
     PolicyServer* server = s.get();
     s->watchdog_ = std::make_unique<StallWatchdog>(
         watchdog,
-        [server] { return server->scheduler_->oldest_in_flight_batch_start(); },
+        [server] { return server->models_->oldest_in_flight_batch_start(); },
         [server](bool stalled, absl::Duration running) {
           server->OnStallChange(stalled, running);
         });
@@ -232,7 +273,7 @@ absl::Status PolicyServer::StartGrpc() {
 }
 
 std::string PolicyServer::MetricsText() const {
-  metrics_->queue_depth.Set(static_cast<double>(scheduler_->queue_depth()));
+  models_->PublishMetrics();
   return metrics::FormatText(registry_.Collect());
 }
 
@@ -273,16 +314,9 @@ void PolicyServer::OnStallChange(bool stalled, absl::Duration running) {
 bool PolicyServer::serving() const { return serving_; }
 
 absl::Status PolicyServer::Warmup() {
-  const ModelConfig& config = model_->config();
-  std::vector<ActInput> batch;
-  for (int i = 0; i < options_.batching.max_batch_size; ++i) {
-    batch.push_back(SyntheticActInput(config, i));
-  }
-  for (int size : {1, options_.batching.max_batch_size}) {
-    for (const absl::StatusOr<ActResult>& row :
-         model_->Act(absl::MakeConstSpan(batch.data(), size))) {
-      if (!row.ok()) return row.status();
-    }
+  if (absl::Status warmed = models_->Warmup(); !warmed.ok()) return warmed;
+  if (models_->has_repository()) {
+    models_->StartMaintenance(options_.repository_poll_interval);
   }
   warmed_ = true;
   UpdateHealth();
@@ -299,7 +333,7 @@ void PolicyServer::Drain(absl::Duration grace) {
   // answered; Shutdown then waits for the calls still open (streams) until
   // the deadline, and cancels them.
   const absl::Time deadline = absl::Now() + grace;
-  scheduler_->Stop();
+  models_->Stop();
   // Calls that reach the server once Shutdown has begun are cancelled by
   // the transport, and a client cannot tell such a call from one cut off
   // mid-run. Until no call has arrived for kDrainQuietPeriod (within the

@@ -1,12 +1,15 @@
-// PolicyServer: one serving process's parts wired together: the loaded
-// PolicyModel, the request decoder, the BatchScheduler and its ModelRunner,
-// the PolicyService, and the grpc::Server (TLS or mTLS when configured)
-// with the standard health service and, when on, reflection, plus the
-// metrics Registry and, when metrics_address is set, the HTTP side port
+// PolicyServer: one serving process's parts wired together: the
+// ModelManager with the served model versions (one fixed PolicyModel, or a
+// model repository it reloads: server/model_manager.h), each with its own
+// decoder, BatchScheduler and ModelRunner, the PolicyService, and the
+// grpc::Server (TLS or mTLS when configured) with the standard health service
+// and, when on, reflection, plus the metrics Registry and, when metrics_address
+// is set, the HTTP side port
 // (/metrics, /healthz, /readyz = serving()).
-// Lifecycle: Start() (listening, health NOT_SERVING) ->
-// Warmup() (SERVING) -> Drain() (NOT_SERVING, new calls UNAVAILABLE,
-// in-flight calls answered, scheduler stopped). While a batch has been in
+// Lifecycle: Start() (models loaded, listening, health NOT_SERVING) ->
+// Warmup() (SERVING; the repository is polled from then on) -> Drain()
+// (NOT_SERVING, new calls UNAVAILABLE, in-flight calls answered,
+// schedulers stopped). While a batch has been in
 // the model longer than stall_timeout_ms the server reports NOT_SERVING too
 // (StallWatchdog), and SERVING again once the batch returns.
 // Thread-safety: Drain() may be called from any thread, once; the rest from
@@ -27,6 +30,7 @@
 #include "models/policy_model.h"
 #include "scheduler/batch_scheduler.h"
 #include "server/act_task.h"
+#include "server/model_manager.h"
 #include "server/model_runner.h"
 #include "server/policy_service.h"
 #include "server/request_decoder.h"
@@ -92,16 +96,36 @@ class PolicyServer {
     // its residual latent z = mu + rollout_sigma * eps instead of the
     // value-guided selection (ActOptions::latent_sigma).
     float rollout_sigma = 0.f;
+    // The model repository (server/model_repository.h) for Start() with a
+    // loader; unused by Start() with a fixed model.
+    std::string model_repository;
+    VersionPolicy version_policy;  // for models without a version_policy file
+    std::string default_model;     // empty: the only model
+    // How often the repository is scanned for new and removed versions;
+    // zero: only at start and on ReloadModels.
+    absl::Duration repository_poll_interval = absl::Seconds(5);
+    // A retired version is unloaded once it has had no request for
+    // retired_idle, or retired_retention after it retired, whichever comes
+    // first; a step of its episodes is FAILED_PRECONDITION after that.
+    absl::Duration retired_idle = absl::Seconds(60);
+    absl::Duration retired_retention = absl::Minutes(30);
     bool reflection_enabled() const {
       return reflection.value_or(auth_token_file.empty());
     }
   };
 
+  // Serves `model` alone, as version 1 of its config's name.
   static absl::StatusOr<std::unique_ptr<PolicyServer>> Start(
       const Options& options, std::unique_ptr<PolicyModel> model);
+  // Serves options.model_repository, loading each version with `loader`;
+  // fails when the repository cannot be read or its default model has no
+  // version that loads.
+  static absl::StatusOr<std::unique_ptr<PolicyServer>> Start(
+      const Options& options, ModelManager::Loader loader);
   ~PolicyServer();
 
-  // Runs the model on a full synthetic batch, then reports SERVING.
+  // Runs every loaded version on synthetic batches, then reports SERVING
+  // and starts polling the repository.
   absl::Status Warmup();
   // NOT_SERVING, refuse new work (UNAVAILABLE), stop the scheduler (queued
   // requests run), keep answering late calls UNAVAILABLE until none has
@@ -112,19 +136,23 @@ class PolicyServer {
   void Wait();
 
   int port() const { return port_; }
-  const PolicyModel& model() const { return *model_; }
-  const EpisodeStateCodec& episode_state_codec() const {
-    return decoder_->codec();
+  const ModelManager& models() const { return *models_; }
+  // Scans the repository now (ReloadModels); FAILED_PRECONDITION for a
+  // fixed model.
+  absl::Status Reload() { return models_->Reload(true, true); }
+  // One sentence for the start-up log: how episode states are protected.
+  const std::string& episode_state_description() const {
+    return state_description_;
   }
   // Warmed up, not draining and not stalled.
   bool serving() const;
   bool stalled() const { return stalled_; }
   // Requests waiting for a batch.
-  size_t queue_depth() const { return scheduler_->queue_depth(); }
+  size_t queue_depth() const { return models_->queue_depth(); }
   // Every request the scheduler accepted, ran and rejected so far; after
   // Drain(), accepted == tasks_run + rejected_* (nothing left queued).
   BatchScheduler<ActTask>::Stats scheduler_stats() const {
-    return scheduler_->stats();
+    return models_->scheduler_stats();
   }
   // The HTTP side port; 0 when metrics_address is empty.
   int metrics_port() const { return http_ ? http_->port() : 0; }
@@ -133,6 +161,12 @@ class PolicyServer {
 
  private:
   PolicyServer() = default;
+  // Everything but the models; `add_models` fills models_ before the
+  // service starts.
+  static absl::StatusOr<std::unique_ptr<PolicyServer>> StartWith(
+      const Options& options, ModelManager::Loader loader,
+      const std::string& rollout_fingerprint,
+      const std::function<absl::Status(ModelManager&)>& add_models);
   // Sets health and serving() from warmed_, drained_ and stalled_.
   void UpdateHealth();
   void OnStallChange(bool stalled, absl::Duration running);
@@ -141,11 +175,9 @@ class PolicyServer {
   Options options_;
   metrics::Registry registry_;
   std::unique_ptr<ServerMetrics> metrics_;
-  std::unique_ptr<PolicyModel> model_;
-  std::unique_ptr<RequestDecoder> decoder_;
   std::unique_ptr<RolloutLog> rollout_log_;
-  std::unique_ptr<ModelRunner> runner_;
-  std::unique_ptr<BatchScheduler<ActTask>> scheduler_;
+  std::unique_ptr<ModelManager> models_;
+  std::string state_description_;
   std::unique_ptr<PolicyService> service_;
   std::unique_ptr<grpc::Server> server_;
   std::unique_ptr<metrics::MetricsHttpServer> http_;

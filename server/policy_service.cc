@@ -108,20 +108,14 @@ grpc::Status ToGrpcStatus(const absl::Status& status) {
                       std::string(status.message()));
 }
 
-PolicyService::PolicyService(const PolicyModel* model,
-                             const RequestDecoder* decoder,
-                             BatchScheduler<ActTask>* scheduler,
-                             ServerMetrics* metrics, const Options& options)
-    : model_(model),
-      decoder_(decoder),
-      scheduler_(scheduler),
+PolicyService::PolicyService(const ModelManager* models, ServerMetrics* metrics,
+                             int max_queue_size, const Options& options)
+    : models_(models),
       metrics_(metrics),
       options_(options),
-      admission_(options.max_concurrent_decodes, scheduler->max_queue_size()),
+      admission_(options.max_concurrent_decodes, max_queue_size),
       error_log_limiter_({options.error_log_lines_per_second,
-                          options.error_log_bytes_per_second}),
-      model_info_(MakeModelInfo(model->config(), model->fingerprint(),
-                                model->config().ToJson(), decoder->limits())) {}
+                          options.error_log_bytes_per_second}) {}
 
 grpc::ServerUnaryReactor* PolicyService::Act(
     grpc::CallbackServerContext* context, const v1::ActRequest* request,
@@ -148,13 +142,19 @@ PolicyService::StreamActions(grpc::CallbackServerContext* context) {
 }
 
 grpc::ServerUnaryReactor* PolicyService::GetModelInfo(
-    grpc::CallbackServerContext* context, const v1::GetModelInfoRequest*,
-    v1::ModelInfo* info) {
+    grpc::CallbackServerContext* context,
+    const v1::GetModelInfoRequest* request, v1::ModelInfo* info) {
   const absl::Time start = absl::Now();
-  absl::StatusOr<RoleSet> roles = Authenticate(*context);
-  const grpc::Status status =
-      roles.ok() ? grpc::Status::OK : ToGrpcStatus(roles.status());
-  if (status.ok()) *info = model_info_;
+  absl::Status answer = Authenticate(*context).status();
+  if (answer.ok()) {
+    absl::StatusOr<v1::ModelInfo> found = models_->Info(request->model());
+    if (found.ok()) {
+      *info = *std::move(found);
+    } else {
+      answer = found.status();
+    }
+  }
+  const grpc::Status status = ToGrpcStatus(answer);
   grpc::ServerUnaryReactor* reactor = context->DefaultReactor();
   RecordAnswer({Rpc::kGetModelInfo, "", -1, start}, status);
   reactor->Finish(status);
@@ -174,6 +174,39 @@ grpc::ServerUnaryReactor* PolicyService::ReportOutcome(
   return reactor;
 }
 
+grpc::ServerUnaryReactor* PolicyService::ListModels(
+    grpc::CallbackServerContext* context, const v1::ListModelsRequest*,
+    v1::ListModelsResponse* response) {
+  const absl::Time start = absl::Now();
+  const grpc::Status status = ToGrpcStatus(Authenticate(*context).status());
+  if (status.ok()) *response = models_->List();
+  RecordAnswer({Rpc::kListModels, "", -1, start}, status);
+  grpc::ServerUnaryReactor* reactor = context->DefaultReactor();
+  reactor->Finish(status);
+  return reactor;
+}
+
+grpc::ServerUnaryReactor* PolicyService::ReloadModels(
+    grpc::CallbackServerContext* context, const v1::ReloadModelsRequest*,
+    v1::ListModelsResponse* response) {
+  const absl::Time start = absl::Now();
+  absl::Status answer = Authenticate(*context, Role::kAdmin).status();
+  if (answer.ok() && draining_) {
+    answer = absl::UnavailableError("server is draining");
+  }
+  if (answer.ok()) {
+    answer = reload_
+                 ? reload_()
+                 : absl::FailedPreconditionError("ReloadModels: no reloader");
+  }
+  if (answer.ok()) *response = models_->List();
+  const grpc::Status status = ToGrpcStatus(answer);
+  RecordAnswer({Rpc::kReloadModels, "", -1, start}, status);
+  grpc::ServerUnaryReactor* reactor = context->DefaultReactor();
+  reactor->Finish(status);
+  return reactor;
+}
+
 absl::Status PolicyService::RecordOutcome(
     const v1::ReportOutcomeRequest& request) const {
   if (options_.rollout_log == nullptr) {
@@ -181,7 +214,7 @@ absl::Status PolicyService::RecordOutcome(
         "ReportOutcome: this server writes no rollout log (start it with "
         "--rollout_log_dir)");
   }
-  const int max_id_bytes = decoder_->limits().max_episode_id_bytes;
+  const int max_id_bytes = models_->limits().max_episode_id_bytes;
   if (request.episode_id().empty() ||
       request.episode_id().size() > size_t(max_id_bytes)) {
     return absl::InvalidArgumentError(
@@ -199,7 +232,7 @@ absl::Status PolicyService::RecordOutcome(
 }
 
 absl::StatusOr<RoleSet> PolicyService::Authenticate(
-    const grpc::CallbackServerContext& context) const {
+    const grpc::CallbackServerContext& context, Role needed) const {
   if (options_.auth_tokens == nullptr) return kAllRoles;
   std::optional<absl::string_view> authorization;
   const auto& metadata = context.client_metadata();
@@ -209,10 +242,15 @@ absl::StatusOr<RoleSet> PolicyService::Authenticate(
   absl::StatusOr<RoleSet> roles =
       options_.auth_tokens->Authenticate(authorization);
   if (!roles.ok()) return roles.status();
-  if (!HasRole(*roles, Role::kClient)) {
+  if (needed == Role::kAdmin && !HasRole(*roles, Role::kAdmin)) {
+    return absl::PermissionDeniedError(
+        "authorization: the token lacks the admin role, which ReloadModels "
+        "needs");
+  }
+  if (needed == Role::kClient && !HasRole(*roles, Role::kClient)) {
     return absl::PermissionDeniedError(
         "authorization: the token lacks the client role, which every "
-        "gcvla.v1.PolicyService call needs");
+        "gcvla.v1.PolicyService call but ReloadModels needs");
   }
   return roles;
 }
@@ -227,13 +265,14 @@ grpc::Status PolicyService::CheckPriority(const v1::ActRequest& request,
                       "priority: PRIORITY_HIGH needs the priority role");
 }
 
-absl::StatusOr<Admission::Slot> PolicyService::AdmitForDecode() {
+absl::StatusOr<Admission::Slot> PolicyService::AdmitForDecode(
+    BatchScheduler<ActTask>& scheduler) {
   absl::StatusOr<Admission::Slot> slot =
-      admission_.Admit(scheduler_->queue_depth());
+      admission_.Admit(scheduler.queue_depth());
   // Queued requests that expired or were cancelled (behind a stuck worker)
   // give their room up before this one is refused.
-  if (slot.ok() || scheduler_->DropDeadTasks() == 0) return slot;
-  return admission_.Admit(scheduler_->queue_depth());
+  if (slot.ok() || scheduler.DropDeadTasks() == 0) return slot;
+  return admission_.Admit(scheduler.queue_depth());
 }
 
 void PolicyService::Submit(Rpc rpc, const v1::ActRequest& request,
@@ -255,13 +294,21 @@ void PolicyService::Submit(Rpc rpc, const v1::ActRequest& request,
   // scheduled: held past Schedule(), an idle worker could already be running
   // the task while it still counted as being decoded, and a request that
   // fits would be refused (the scheduler enforces the queue's bound itself).
-  absl::StatusOr<Admission::Slot> admitted = AdmitForDecode();
+  absl::StatusOr<std::shared_ptr<ServedVersion>> routed = models_->Route(
+      request.model(), request.state().blob(), request.episode_id());
+  if (!routed.ok()) {
+    Finish(tag, ToGrpcStatus(routed.status()), done);
+    return;
+  }
+  std::shared_ptr<ServedVersion> version = *std::move(routed);
+  absl::StatusOr<Admission::Slot> admitted =
+      AdmitForDecode(version->scheduler());
   if (!admitted.ok()) {
     Finish(tag, ToGrpcStatus(admitted.status()), done);
     return;
   }
   std::optional<Admission::Slot> slot(*std::move(admitted));
-  absl::StatusOr<DecodedRequest> decoded = decoder_->Decode(request);
+  absl::StatusOr<DecodedRequest> decoded = version->decoder().Decode(request);
   if (!decoded.ok()) {
     Finish(tag, ToGrpcStatus(decoded.status()), done);
     return;
@@ -280,19 +327,21 @@ void PolicyService::Submit(Rpc rpc, const v1::ActRequest& request,
   };
   auto task = std::make_unique<ActTask>(
       std::move(*decoded), deadline, priority, std::move(cancelled_by_client),
-      [this, tag, preprocess, response, done](const ActTask& task,
-                                              absl::StatusOr<ActResult> result,
-                                              const BatchTiming& timing) {
-        Respond(task, std::move(result), timing, tag, preprocess, response,
-                done);
+      // The version stays loaded until the request is answered.
+      [this, version, tag, preprocess, response, done](
+          const ActTask& task, absl::StatusOr<ActResult> result,
+          const BatchTiming& timing) {
+        Respond(*version, task, std::move(result), timing, tag, preprocess,
+                response, done);
       });
   slot.reset();
-  if (absl::Status status = scheduler_->Schedule(&task); !status.ok()) {
+  if (absl::Status status = version->scheduler().Schedule(&task);
+      !status.ok()) {
     Finish(tag, ToGrpcStatus(status), done);  // the task stayed with us
   }
 }
 
-void PolicyService::Respond(const ActTask& task,
+void PolicyService::Respond(const ServedVersion& version, const ActTask& task,
                             absl::StatusOr<ActResult> result,
                             const BatchTiming& timing, const RequestTag& tag,
                             absl::Duration preprocess,
@@ -303,8 +352,11 @@ void PolicyService::Respond(const ActTask& task,
     return;
   }
   try {
-    EncodeActResponse(*result, task.request(), model_->config(),
-                      model_->fingerprint(), decoder_->codec(), response);
+    EncodeActResponse(*result, task.request(), version.model().config(),
+                      version.fingerprint(), version.decoder().codec(),
+                      response);
+    response->mutable_model()->set_name(version.name());
+    response->mutable_model()->set_version(version.version());
   } catch (const std::exception& e) {
     Finish(
         tag,

@@ -1,6 +1,8 @@
 // PolicyService: the gcvla.v1.PolicyService callback implementation.
-// Handlers decode and validate on the gRPC thread that delivered the call,
-// schedule an ActTask and return at once; the model worker that runs the
+// Handlers route each request to a model version (ModelManager::Route),
+// decode and validate it with that version's decoder on the gRPC thread
+// that delivered the call, schedule an ActTask on that version's scheduler
+// and return at once; the model worker that runs the
 // batch fills the response and Finish()es the reactor. Holds no per-episode
 // memory: everything an episode carries is in its EpisodeState. With
 // Options::auth_tokens, each call is authenticated before anything else
@@ -29,6 +31,7 @@
 #include "server/admission.h"
 #include "server/auth_tokens.h"
 #include "server/log_rate_limiter.h"
+#include "server/model_manager.h"
 #include "server/request_decoder.h"
 #include "server/rollout_log.h"
 #include "server/server_metrics.h"
@@ -62,10 +65,10 @@ class PolicyService final : public v1::PolicyService::CallbackService {
     float rollout_sigma = 0.f;
   };
 
-  // None owned; all must outlive the service.
-  PolicyService(const PolicyModel* model, const RequestDecoder* decoder,
-                BatchScheduler<ActTask>* scheduler, ServerMetrics* metrics,
-                const Options& options);
+  // None owned; both must outlive the service. `max_queue_size` bounds
+  // what Admission lets each version's queue hold.
+  PolicyService(const ModelManager* models, ServerMetrics* metrics,
+                int max_queue_size, const Options& options);
 
   // From now on new requests are answered UNAVAILABLE; in-flight ones finish.
   void BeginDrain() { draining_ = true; }
@@ -86,6 +89,20 @@ class PolicyService final : public v1::PolicyService::CallbackService {
       grpc::CallbackServerContext* context,
       const v1::ReportOutcomeRequest* request,
       v1::ReportOutcomeResponse* response) override;
+  grpc::ServerUnaryReactor* ListModels(
+      grpc::CallbackServerContext* context,
+      const v1::ListModelsRequest* request,
+      v1::ListModelsResponse* response) override;
+  // Runs on the gRPC thread: a reload loads and warms on it.
+  grpc::ServerUnaryReactor* ReloadModels(
+      grpc::CallbackServerContext* context,
+      const v1::ReloadModelsRequest* request,
+      v1::ListModelsResponse* response) override;
+
+  // Where ReloadModels goes (PolicyServer's ModelManager, not const).
+  void set_reloader(std::function<absl::Status()> reload) {
+    reload_ = std::move(reload);
+  }
 
  private:
   // One StreamActions call: one episode, its messages answered in order.
@@ -108,13 +125,14 @@ class PolicyService final : public v1::PolicyService::CallbackService {
   void Submit(Rpc rpc, const v1::ActRequest& request, v1::ActResponse* response,
               absl::Time deadline, std::function<bool()> is_cancelled,
               Completion done);
-  // A decode slot (Admission), after dropping dead queued requests if the
-  // queue looked full.
-  absl::StatusOr<Admission::Slot> AdmitForDecode();
-  void Respond(const ActTask& task, absl::StatusOr<ActResult> result,
-               const BatchTiming& timing, const RequestTag& tag,
-               absl::Duration preprocess, v1::ActResponse* response,
-               const Completion& done) const;
+  // A decode slot (Admission), after dropping dead queued requests from
+  // `scheduler` if its queue looked full.
+  absl::StatusOr<Admission::Slot> AdmitForDecode(
+      BatchScheduler<ActTask>& scheduler);
+  void Respond(const ServedVersion& version, const ActTask& task,
+               absl::StatusOr<ActResult> result, const BatchTiming& timing,
+               const RequestTag& tag, absl::Duration preprocess,
+               v1::ActResponse* response, const Completion& done) const;
   // RecordAnswer(), one fewer in flight, then `done`.
   void Finish(const RequestTag& tag, const grpc::Status& status,
               const Completion& done) const;
@@ -122,9 +140,11 @@ class PolicyService final : public v1::PolicyService::CallbackService {
   void RecordAnswer(const RequestTag& tag, const grpc::Status& status) const;
   // The caller's roles: all of them without auth_tokens, else those of the
   // call's bearer token. UNAUTHENTICATED without a known token,
-  // PERMISSION_DENIED without the client role.
+  // PERMISSION_DENIED without `needed` (the client role, for every call
+  // but ReloadModels, which needs admin).
   absl::StatusOr<RoleSet> Authenticate(
-      const grpc::CallbackServerContext& context) const;
+      const grpc::CallbackServerContext& context,
+      Role needed = Role::kClient) const;
   // Appends the outcome to the rollout log: FAILED_PRECONDITION without
   // one, INVALID_ARGUMENT for a bad episode id, DATA_LOSS if the write
   // failed.
@@ -134,14 +154,12 @@ class PolicyService final : public v1::PolicyService::CallbackService {
   static grpc::Status CheckPriority(const v1::ActRequest& request,
                                     RoleSet roles);
 
-  const PolicyModel* const model_;
-  const RequestDecoder* const decoder_;
-  BatchScheduler<ActTask>* const scheduler_;
+  const ModelManager* const models_;
   ServerMetrics* const metrics_;
   const Options options_;
   Admission admission_;
   mutable LogRateLimiter error_log_limiter_;
-  const v1::ModelInfo model_info_;
+  std::function<absl::Status()> reload_;
   std::atomic<bool> draining_{false};
   std::atomic<int64_t> last_arrival_us_{
       absl::ToUnixMicros(absl::InfinitePast())};

@@ -87,6 +87,10 @@ const char* RpcName(Rpc rpc) {
       return "GetModelInfo";
     case Rpc::kReportOutcome:
       return "ReportOutcome";
+    case Rpc::kListModels:
+      return "ListModels";
+    case Rpc::kReloadModels:
+      return "ReloadModels";
   }
   return "unknown";
 }
@@ -125,25 +129,11 @@ const std::vector<double>& CorrectionInfNormBuckets() {
   return kBounds;
 }
 
-ServerMetrics::ServerMetrics(Registry* r, const Info& info)
-    : queue_wait_seconds(SingleHistogram(
-          r, "gcvla_queue_wait_seconds",
-          "Time a computed request waited in the batch queue (enqueue to "
-          "batch start).",
-          LatencyBucketsSeconds())),
-      preprocess_seconds(SingleHistogram(
+ServerMetrics::ServerMetrics(Registry* r, const std::string& version)
+    : preprocess_seconds(SingleHistogram(
           r, "gcvla_preprocess_seconds",
           "Time to validate and decode one request (images decoded, resized).",
           LatencyBucketsSeconds())),
-      compute_seconds(SingleHistogram(
-          r, "gcvla_compute_seconds",
-          "Time of one model batch (PolicyModel::Act), per batch.",
-          LatencyBucketsSeconds())),
-      batch_size(SingleHistogram(r, "gcvla_batch_size",
-                                 "Requests per model batch.",
-                                 BatchSizeBuckets())),
-      queue_depth(SingleGauge(r, "gcvla_queue_depth",
-                              "Requests queued and not yet in a batch.")),
       in_flight_requests(SingleGauge(
           r, "gcvla_in_flight_requests",
           "Act requests and stream messages received and not yet answered.")),
@@ -154,26 +144,6 @@ ServerMetrics::ServerMetrics(Registry* r, const Info& info)
       model_stalls_total(SingleCounter(
           r, "gcvla_model_stalls_total",
           "Times a model batch ran longer than --stall_timeout_ms.")),
-      gcrf_router_decisions_total(SingleCounter(
-          r, "gcvla_gcrf_router_decisions_total",
-          "Computed requests whose GCRF router alone decided b_t = 1 "
-          "(p >= router_threshold), whatever the request's GCRF mode.")),
-      gcrf_interventions_total(SingleCounter(
-          r, "gcvla_gcrf_interventions_total",
-          "Computed requests where the GCRF correction was applied (b_t = 1 "
-          "after the request's GCRF mode).")),
-      gcrf_selections_total(SingleCounter(
-          r, "gcvla_gcrf_selections_total",
-          "Computed requests whose value head kept the residual mu "
-          "(Q(c, mu) > Q(c, 0) + m).")),
-      gcrf_correction_inf_norm(SingleHistogram(
-          r, "gcvla_gcrf_correction_inf_norm",
-          "Infinity norm of the selected GCRF correction d_t, per computed "
-          "request (bounded by epsilon).",
-          CorrectionInfNormBuckets())),
-      gc_valid_slots(SingleHistogram(
-          r, "gcvla_gc_valid_slots",
-          "Valid GC slots (of 300) per computed request.", ValidSlotBuckets())),
       rollout_write_errors_total(SingleCounter(
           r, "gcvla_rollout_write_errors_total",
           "Appends to the rollout log (--rollout_log_dir) that failed; their "
@@ -188,20 +158,141 @@ ServerMetrics::ServerMetrics(Registry* r, const Info& info)
                       .Register(*r);
   rollout_step_records_total = &rollout.Add({{"kind", "step"}});
   rollout_outcome_records_total = &rollout.Add({{"kind", "outcome"}});
-  auto& invalid =
-      metrics::BuildCounter()
-          .Name("gcvla_invalid_model_outputs_total")
-          .Help(
-              "Rows the model answered with non-finite or out-of-contract "
-              "values, answered INTERNAL instead; by the part at fault.")
-          .LabelNames({"part"})
-          .Register(*r);
-  for (int i = 0; i < kNumOutputParts; ++i) {
-    invalid_model_outputs_total[i] =
-        &invalid.Add({{"part", OutputPartName(static_cast<OutputPart>(i))}});
-  }
   RegisterRequestSeries(r);
-  RegisterInfoSeries(r, info);
+  RegisterModelFamilies(r);
+  RegisterInfoSeries(r, version);
+}
+
+void ServerMetrics::RegisterModelFamilies(Registry* r) {
+  auto histogram = [r](const char* name, const char* help) {
+    return &metrics::BuildHistogram()
+                .Name(name)
+                .Help(help)
+                .LabelNames({"model"})
+                .Register(*r);
+  };
+  auto counter = [r](const char* name, const char* help) {
+    return &metrics::BuildCounter()
+                .Name(name)
+                .Help(help)
+                .LabelNames({"model"})
+                .Register(*r);
+  };
+  queue_wait_family_ = histogram(
+      "gcvla_queue_wait_seconds",
+      "Time a computed request waited in the batch queue (enqueue to batch "
+      "start).");
+  compute_family_ =
+      histogram("gcvla_compute_seconds",
+                "Time of one model batch (PolicyModel::Act), per batch.");
+  batch_size_family_ =
+      histogram("gcvla_batch_size", "Requests per model batch.");
+  queue_depth_family_ = &metrics::BuildGauge()
+                             .Name("gcvla_queue_depth")
+                             .Help("Requests queued and not yet in a batch.")
+                             .LabelNames({"model"})
+                             .Register(*r);
+  router_decisions_family_ =
+      counter("gcvla_gcrf_router_decisions_total",
+              "Computed requests whose GCRF router alone decided b_t = 1 (p >= "
+              "router_threshold), whatever the request's GCRF mode.");
+  interventions_family_ = counter(
+      "gcvla_gcrf_interventions_total",
+      "Computed requests where the GCRF correction was applied (b_t = 1 "
+      "after the request's GCRF mode).");
+  selections_family_ = counter(
+      "gcvla_gcrf_selections_total",
+      "Computed requests whose value head kept the residual mu (Q(c, mu) > "
+      "Q(c, 0) + m).");
+  correction_family_ = histogram(
+      "gcvla_gcrf_correction_inf_norm",
+      "Infinity norm of the selected GCRF correction d_t, per computed "
+      "request (bounded by epsilon).");
+  valid_slots_family_ = histogram(
+      "gcvla_gc_valid_slots", "Valid GC slots (of 300) per computed request.");
+  invalid_outputs_family_ =
+      &metrics::BuildCounter()
+           .Name("gcvla_invalid_model_outputs_total")
+           .Help(
+               "Rows the model answered with non-finite or out-of-contract "
+               "values, answered INTERNAL instead; by the part at fault.")
+           .LabelNames({"model", "part"})
+           .Register(*r);
+  loads_family_ =
+      counter("gcvla_model_loads_total",
+              "Model versions verified, loaded, warmed up and switched in.");
+  load_failures_family_ = counter(
+      "gcvla_model_load_failures_total",
+      "Model versions that failed to verify, load or warm up (each try); "
+      "the version serving before stays.");
+  model_info_family_ =
+      &metrics::BuildGauge()
+           .Name("gcvla_model_info")
+           .Help("Each loaded model version; always 1.")
+           .LabelNames({"model", "version", "fingerprint", "config_name"})
+           .Register(*r);
+  model_versions_family_ =
+      &metrics::BuildGauge()
+           .Name("gcvla_model_versions")
+           .Help(
+               "Versions of each model by state (loading, warming, serving, "
+               "retired, failed).")
+           .LabelNames({"model", "state"})
+           .Register(*r);
+}
+
+ModelSeries* ServerMetrics::ForModel(const std::string& name) {
+  absl::MutexLock lock(&models_mu_);
+  std::unique_ptr<ModelSeries>& series = models_[name];
+  if (series != nullptr) return series.get();
+  series = std::make_unique<ModelSeries>();
+  const metrics::Labels model = {{"model", name}};
+  series->queue_wait_seconds =
+      &queue_wait_family_->Add(model, LatencyBucketsSeconds());
+  series->compute_seconds =
+      &compute_family_->Add(model, LatencyBucketsSeconds());
+  series->batch_size = &batch_size_family_->Add(model, BatchSizeBuckets());
+  series->queue_depth = &queue_depth_family_->Add(model);
+  series->gcrf_router_decisions_total = &router_decisions_family_->Add(model);
+  series->gcrf_interventions_total = &interventions_family_->Add(model);
+  series->gcrf_selections_total = &selections_family_->Add(model);
+  series->gcrf_correction_inf_norm =
+      &correction_family_->Add(model, CorrectionInfNormBuckets());
+  series->gc_valid_slots = &valid_slots_family_->Add(model, ValidSlotBuckets());
+  for (int i = 0; i < kNumOutputParts; ++i) {
+    series->invalid_model_outputs_total[i] = &invalid_outputs_family_->Add(
+        {{"model", name},
+         {"part", OutputPartName(static_cast<OutputPart>(i))}});
+  }
+  series->loads_total = &loads_family_->Add(model);
+  series->load_failures_total = &load_failures_family_->Add(model);
+  return series.get();
+}
+
+void ServerMetrics::AddModelVersion(const std::string& name, int64_t version,
+                                    const std::string& fingerprint,
+                                    const std::string& config_name) {
+  model_info_family_
+      ->Add({{"model", name},
+             {"version", std::to_string(version)},
+             {"fingerprint", fingerprint},
+             {"config_name", config_name}})
+      .Set(1);
+}
+
+void ServerMetrics::RemoveModelVersion(const std::string& name, int64_t version,
+                                       const std::string& fingerprint,
+                                       const std::string& config_name) {
+  model_info_family_->Remove({{"model", name},
+                              {"version", std::to_string(version)},
+                              {"fingerprint", fingerprint},
+                              {"config_name", config_name}});
+}
+
+void ServerMetrics::SetModelVersionCount(const std::string& name,
+                                         const std::string& state, int count) {
+  model_versions_family_->Add({{"model", name}, {"state", state}})
+      .Set(static_cast<double>(count));
 }
 
 void ServerMetrics::RegisterRequestSeries(Registry* r) {
@@ -241,21 +332,14 @@ void ServerMetrics::RegisterRequestSeries(Registry* r) {
   }
 }
 
-void ServerMetrics::RegisterInfoSeries(Registry* r, const Info& info) {
-  metrics::BuildGauge()
-      .Name("gcvla_model_info")
-      .Help("The served model; always 1.")
-      .LabelNames({"fingerprint", "config_name"})
-      .Register(*r)
-      .Add({{"fingerprint", info.model_fingerprint},
-            {"config_name", info.model_config_name}})
-      .Set(1);
+void ServerMetrics::RegisterInfoSeries(Registry* r,
+                                       const std::string& version) {
   metrics::BuildGauge()
       .Name("gcvla_build_info")
       .Help("The gcvla-serve build; always 1.")
       .LabelNames({"version"})
       .Register(*r)
-      .Add({{"version", info.version}})
+      .Add({{"version", version}})
       .Set(1);
   SingleGauge(r, "gcvla_process_start_time_seconds",
               "Start time of the process since the Unix epoch, in seconds.")

@@ -1,16 +1,26 @@
 // ServerMetrics: every series gcvla_server exports, registered once in a
 // metrics::Registry and held here by reference, so that the request path only
-// touches lock-free counters. Built by PolicyServer::Start(); PolicyService,
-// ModelRunner and the HTTP side port read it. gRPC codes are plain ints
-// (grpc::StatusCode values), so that ModelRunner needs no gRPC header.
-// Thread-safe: every member may be updated from any thread.
+// touches lock-free counters. What a model's batches record is in that
+// model's ModelSeries (label model="<name>": one per model name the server
+// has served, a bounded set); what one loaded version is, in
+// gcvla_model_info{model, version, ...}, removed when it is unloaded. Built by
+// PolicyServer::Start(); PolicyService, ModelRunner and the HTTP side port read
+// it. gRPC codes are plain ints (grpc::StatusCode values), so that ModelRunner
+// needs no gRPC header. Thread-safe: every member may be updated from any
+// thread.
 #ifndef GCVLA_SERVER_SERVER_METRICS_H_
 #define GCVLA_SERVER_SERVER_METRICS_H_
 
 #include <array>
+#include <cstdint>
+#include <map>
+#include <memory>
 #include <string>
 #include <vector>
 
+#include "absl/base/thread_annotations.h"
+#include "absl/synchronization/mutex.h"
+#include "metrics/family.h"
 #include "metrics/registry.h"
 #include "server/output_check.h"
 
@@ -20,9 +30,11 @@ enum class Rpc : int {
   kAct = 0,
   kStreamActions = 1,
   kGetModelInfo = 2,
-  kReportOutcome = 3
+  kReportOutcome = 3,
+  kListModels = 4,
+  kReloadModels = 5,
 };
-inline constexpr int kNumRpcs = 4;
+inline constexpr int kNumRpcs = 6;
 // grpc::StatusCode runs 0 (OK) .. 16 (UNAUTHENTICATED).
 inline constexpr int kNumGrpcCodes = 17;
 
@@ -41,17 +53,47 @@ const char* RpcName(Rpc rpc);
 const char* GrpcCodeName(int code);
 const char* RejectReasonName(RejectReason reason);
 
-struct ServerMetrics {
-  // What the info series carry.
-  struct Info {
-    std::string version;
-    std::string model_fingerprint;
-    std::string model_config_name;
-  };
+// The series one served model's batches and rows record, label
+// model="<name>"; every version of the model shares them.
+struct ModelSeries {
+  metrics::Histogram* queue_wait_seconds = nullptr;
+  metrics::Histogram* compute_seconds = nullptr;
+  metrics::Histogram* batch_size = nullptr;
+  metrics::Gauge* queue_depth = nullptr;  // set at scrape time
+  metrics::Counter* gcrf_router_decisions_total = nullptr;
+  metrics::Counter* gcrf_interventions_total = nullptr;
+  metrics::Counter* gcrf_selections_total = nullptr;
+  metrics::Histogram* gcrf_correction_inf_norm = nullptr;
+  metrics::Histogram* gc_valid_slots = nullptr;
+  // Rows the model answered out of contract (CheckModelOutput), by the
+  // part at fault; each was answered INTERNAL.
+  std::array<metrics::Counter*, kNumOutputParts> invalid_model_outputs_total{};
+  // Versions that failed to verify, load or warm up (each once per try).
+  metrics::Counter* load_failures_total = nullptr;
+  // Versions loaded, warmed and switched in.
+  metrics::Counter* loads_total = nullptr;
+};
 
+struct ServerMetrics {
   // Registers every family in `registry` (which must outlive this) and
-  // creates every series, so all of them are exported from the first scrape.
-  ServerMetrics(metrics::Registry* registry, const Info& info);
+  // creates every series not per model, so all of them are exported from
+  // the first scrape. `version` is the build's, for gcvla_build_info.
+  ServerMetrics(metrics::Registry* registry, const std::string& version);
+
+  // The series of model `name`, created on first use and kept.
+  ModelSeries* ForModel(const std::string& name);
+  // gcvla_model_info{model, version, fingerprint, config_name} = 1 while
+  // that version is loaded.
+  void AddModelVersion(const std::string& name, int64_t version,
+                       const std::string& fingerprint,
+                       const std::string& config_name);
+  void RemoveModelVersion(const std::string& name, int64_t version,
+                          const std::string& fingerprint,
+                          const std::string& config_name);
+  // gcvla_model_versions{model, state}: how many of the model's versions
+  // are in each state (state: the ModelVersionState name), set at scrape.
+  void SetModelVersionCount(const std::string& name, const std::string& state,
+                            int count);
 
   // One finished request (or stream message): requests_total{rpc, code},
   // its latency, and for a refused one rejected_requests_total{reason}.
@@ -62,23 +104,11 @@ struct ServerMetrics {
       requests_total;
   std::array<metrics::Histogram*, kNumRpcs> request_latency_seconds;
   std::array<metrics::Counter*, kNumRejectReasons> rejected_requests_total;
-  metrics::Histogram& queue_wait_seconds;
   metrics::Histogram& preprocess_seconds;
-  metrics::Histogram& compute_seconds;
-  metrics::Histogram& batch_size;
-  metrics::Gauge& queue_depth;  // set from the scheduler at scrape time
   metrics::Gauge& in_flight_requests;
   // 1 while a batch has been in the model longer than stall_timeout_ms.
   metrics::Gauge& model_stalled;
   metrics::Counter& model_stalls_total;
-  metrics::Counter& gcrf_router_decisions_total;
-  metrics::Counter& gcrf_interventions_total;
-  metrics::Counter& gcrf_selections_total;
-  metrics::Histogram& gcrf_correction_inf_norm;
-  metrics::Histogram& gc_valid_slots;
-  // Rows the model answered out of contract (CheckModelOutput), by the
-  // part at fault; each was answered INTERNAL.
-  std::array<metrics::Counter*, kNumOutputParts> invalid_model_outputs_total;
   // The Stage-4 rollout log (--rollout_log_dir): records written, by kind,
   // and appends that failed (their records are lost).
   metrics::Counter* rollout_step_records_total = nullptr;
@@ -87,7 +117,27 @@ struct ServerMetrics {
 
  private:
   void RegisterRequestSeries(metrics::Registry* registry);
-  static void RegisterInfoSeries(metrics::Registry* registry, const Info& info);
+  void RegisterModelFamilies(metrics::Registry* registry);
+  static void RegisterInfoSeries(metrics::Registry* registry,
+                                 const std::string& version);
+
+  metrics::Family<metrics::Histogram>* queue_wait_family_ = nullptr;
+  metrics::Family<metrics::Histogram>* compute_family_ = nullptr;
+  metrics::Family<metrics::Histogram>* batch_size_family_ = nullptr;
+  metrics::Family<metrics::Gauge>* queue_depth_family_ = nullptr;
+  metrics::Family<metrics::Counter>* router_decisions_family_ = nullptr;
+  metrics::Family<metrics::Counter>* interventions_family_ = nullptr;
+  metrics::Family<metrics::Counter>* selections_family_ = nullptr;
+  metrics::Family<metrics::Histogram>* correction_family_ = nullptr;
+  metrics::Family<metrics::Histogram>* valid_slots_family_ = nullptr;
+  metrics::Family<metrics::Counter>* invalid_outputs_family_ = nullptr;
+  metrics::Family<metrics::Counter>* load_failures_family_ = nullptr;
+  metrics::Family<metrics::Counter>* loads_family_ = nullptr;
+  metrics::Family<metrics::Gauge>* model_info_family_ = nullptr;
+  metrics::Family<metrics::Gauge>* model_versions_family_ = nullptr;
+  absl::Mutex models_mu_;
+  std::map<std::string, std::unique_ptr<ModelSeries>> models_
+      ABSL_GUARDED_BY(models_mu_);
 };
 
 // Histogram bounds, exposed for tests and docs.

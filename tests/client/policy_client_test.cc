@@ -175,5 +175,21 @@ TEST_F(PolicyClientTest, StreamFinishesOkAfterACleanEpisode) {
   EXPECT_EQ(stream->Finish(), absl::OkStatus());
 }
 
+TEST(ParseModelSpecTest, NameOrNameAndVersion) {
+  absl::StatusOr<v1::ModelSpec> spec = PolicyClient::ParseModelSpec("arm");
+  ASSERT_TRUE(spec.ok()) << spec.status();
+  EXPECT_EQ(spec->name(), "arm");
+  EXPECT_EQ(spec->version(), 0);
+  spec = PolicyClient::ParseModelSpec("arm:12");
+  ASSERT_TRUE(spec.ok()) << spec.status();
+  EXPECT_EQ(spec->version(), 12);
+  for (const char* bad : {"", ":3", "arm:", "arm:0", "arm:-1", "arm:x"}) {
+    spec = PolicyClient::ParseModelSpec(bad);
+    ASSERT_FALSE(spec.ok()) << bad;
+    EXPECT_THAT(spec.status().message(),
+                HasSubstr(std::string("model: \"") + bad + "\""));
+  }
+}
+
 }  // namespace
 }  // namespace gcvla::client

@@ -205,28 +205,36 @@ TEST(ObservabilityTest, CountersMatchAScriptedMixOfRequestsExactly) {
   // Decoded: the good ones and the expired ones, not the invalid ones.
   EXPECT_EQ(s["gcvla_preprocess_seconds_count"], kGood + kExpired);
   // Computed: the good ones only.
-  EXPECT_EQ(s["gcvla_queue_wait_seconds_count"], kGood);
-  EXPECT_EQ(s["gcvla_batch_size_sum"], kGood);
-  EXPECT_EQ(s["gcvla_compute_seconds_count"], s["gcvla_batch_size_count"]);
-  EXPECT_GE(s["gcvla_batch_size_count"], 5);  // at most 8 per batch
-  EXPECT_EQ(s["gcvla_gcrf_router_decisions_total"], router_decisions);
-  EXPECT_EQ(s["gcvla_gcrf_interventions_total"], intervened);
-  EXPECT_EQ(s["gcvla_gcrf_selections_total"], mu_selected);
-  EXPECT_EQ(s["gcvla_gcrf_correction_inf_norm_count"], kGood);
+  // The model's own series carry its name (the fixed model: its config's).
+  EXPECT_EQ(s[R"(gcvla_queue_wait_seconds_count{model="tiny"})"], kGood);
+  EXPECT_EQ(s[R"(gcvla_batch_size_sum{model="tiny"})"], kGood);
+  EXPECT_EQ(s[R"(gcvla_compute_seconds_count{model="tiny"})"],
+            s[R"(gcvla_batch_size_count{model="tiny"})"]);
+  // at most 8 per batch
+  EXPECT_GE(s[R"(gcvla_batch_size_count{model="tiny"})"], 5);
+  EXPECT_EQ(s[R"(gcvla_gcrf_router_decisions_total{model="tiny"})"],
+            router_decisions);
+  EXPECT_EQ(s[R"(gcvla_gcrf_interventions_total{model="tiny"})"], intervened);
+  EXPECT_EQ(s[R"(gcvla_gcrf_selections_total{model="tiny"})"], mu_selected);
+  EXPECT_EQ(s[R"(gcvla_gcrf_correction_inf_norm_count{model="tiny"})"], kGood);
   // Every view present: 300 valid slots each.
-  EXPECT_EQ(s[R"(gcvla_gc_valid_slots_bucket{le="200"})"], 0);
-  EXPECT_EQ(s[R"(gcvla_gc_valid_slots_bucket{le="300"})"], kGood);
-  EXPECT_EQ(s["gcvla_gc_valid_slots_sum"], 300 * kGood);
+  EXPECT_EQ(s[R"(gcvla_gc_valid_slots_bucket{model="tiny",le="200"})"], 0);
+  EXPECT_EQ(s[R"(gcvla_gc_valid_slots_bucket{model="tiny",le="300"})"], kGood);
+  EXPECT_EQ(s[R"(gcvla_gc_valid_slots_sum{model="tiny"})"], 300 * kGood);
   EXPECT_EQ(s["gcvla_in_flight_requests"], 0);
-  EXPECT_EQ(s["gcvla_queue_depth"], 0);
-  EXPECT_EQ(s["gcvla_model_info{fingerprint=\"" +
-              server->model().fingerprint() + "\",config_name=\"tiny\"}"],
+  EXPECT_EQ(s[R"(gcvla_queue_depth{model="tiny"})"], 0);
+  EXPECT_EQ(s["gcvla_model_info{model=\"tiny\",version=\"1\",fingerprint=\"" +
+              testing_util::kFingerprint + "\",config_name=\"tiny\"}"],
             1);
+  EXPECT_EQ(s[R"(gcvla_model_versions{model="tiny",state="serving"})"], 1);
+  EXPECT_EQ(s[R"(gcvla_model_versions{model="tiny",state="failed"})"], 0);
+  EXPECT_EQ(s[R"(gcvla_model_loads_total{model="tiny"})"], 1);
+  EXPECT_EQ(s[R"(gcvla_model_load_failures_total{model="tiny"})"], 0);
   EXPECT_EQ(s[R"(gcvla_build_info{version="0.1.0"})"], 1);
   EXPECT_GT(s["gcvla_process_start_time_seconds"], 1.7e9);
-  // 4 request-latency series (one per RPC), queue wait, preprocess,
+  // 6 request-latency series (one per RPC), queue wait, preprocess,
   // compute, batch size, correction norm and valid slots.
-  EXPECT_EQ(CheckHistogramsConsistent(text), 10);
+  EXPECT_EQ(CheckHistogramsConsistent(text), 12);
   // No rollout log here: its series exist and stay 0.
   for (const char* series : {R"(gcvla_rollout_records_total{kind="step"})",
                              R"(gcvla_rollout_records_total{kind="outcome"})",

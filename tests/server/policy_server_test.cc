@@ -106,7 +106,7 @@ TEST(PolicyServerTest, SixteenConcurrentEpisodesShareABatchAndGetTheirOwnRow) {
     EXPECT_EQ(responses[i].seed(), uint64_t(100 + i));
     EXPECT_THAT(responses[i].actions().values(),
                 ElementsAreArray(FakePolicyModel::ChunkFor(
-                    server->model().config(), 100 + i, /*step=*/0,
+                    testing_util::TinyConfig(), 100 + i, /*step=*/0,
                     requests[i].observation().state(0))))
         << i;
     // Modes router, off, forced_on in turn; the fake router fires on odd
@@ -177,16 +177,18 @@ TEST(PolicyServerTest, NonFiniteRowFailsAloneInternalAndIsCounted) {
               HasSubstr("non-finite next h_flow (inf at index 0)"));
   EXPECT_THAT(model->batch_sizes(), ElementsAre(4));
   const std::string metrics = server->MetricsText();
+  EXPECT_THAT(metrics, HasSubstr("gcvla_invalid_model_outputs_total{model="
+                                 "\"tiny\",part=\"actions\"} 1"));
   EXPECT_THAT(
       metrics,
-      HasSubstr("gcvla_invalid_model_outputs_total{part=\"actions\"} 1"));
-  EXPECT_THAT(metrics,
-              HasSubstr("gcvla_invalid_model_outputs_total{part=\"gcrf\"} 1"));
+      HasSubstr(
+          "gcvla_invalid_model_outputs_total{model=\"tiny\",part=\"gcrf\"} 1"));
+  EXPECT_THAT(metrics, HasSubstr("gcvla_invalid_model_outputs_total{model="
+                                 "\"tiny\",part=\"h_flow\"} 1"));
   EXPECT_THAT(
       metrics,
-      HasSubstr("gcvla_invalid_model_outputs_total{part=\"h_flow\"} 1"));
-  EXPECT_THAT(metrics,
-              HasSubstr("gcvla_invalid_model_outputs_total{part=\"gc\"} 0"));
+      HasSubstr(
+          "gcvla_invalid_model_outputs_total{model=\"tiny\",part=\"gc\"} 0"));
 }
 
 TEST(PolicyServerTest, FullQueueRefusesBeforeDecoding) {
@@ -510,7 +512,7 @@ TEST(PolicyServerTest, ModelInfoDescribesTheServedModel) {
   v1::ModelInfo info;
   ASSERT_TRUE(stub->GetModelInfo(&context, {}, &info).ok());
   EXPECT_EQ(info.config_name(), "tiny");
-  EXPECT_EQ(info.fingerprint(), server->model().fingerprint());
+  EXPECT_EQ(info.fingerprint(), testing_util::kFingerprint);
   EXPECT_EQ(info.action_horizon(), 10u);
   EXPECT_EQ(info.action_dim(), 32u);
   EXPECT_EQ(info.physical_dims_size(), 7);

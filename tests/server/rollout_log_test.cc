@@ -251,7 +251,7 @@ TEST_F(RolloutServingTest, EveryComputedRequestAndOutcomeIsLogged) {
     EXPECT_EQ(r.at("kind"), "step");
     EXPECT_EQ(r.at("episode_id"), "ep-log");
     EXPECT_EQ(r.at("step"), step);
-    EXPECT_EQ(r.at("fingerprint"), server->model().fingerprint());
+    EXPECT_EQ(r.at("fingerprint"), testing_util::kFingerprint);
     EXPECT_EQ(r.at("sigma").get<float>(), 0.5f);
     EXPECT_EQ(r.at("latent")[0].get<float>(), 0.5f);
     EXPECT_EQ(r.at("context").size(), 96u);

@@ -21,7 +21,8 @@ from .images import encode_image  # noqa: F401
 from .layout import ARM_DIMS, ActionLayout  # noqa: F401
 from .rollouts import Rollouts, load_rollouts  # noqa: F401
 from .types import (VIEW_NAMES, ActResult, GcDiagnostics,  # noqa: F401
-                    GcrfDiagnostics, ModelInfo, ServerTiming)
+                    GcrfDiagnostics, ModelInfo, ModelStatus,
+                    ModelVersionStatus, ServerTiming)
 
 __all__ = [
     "ActionChunkBroker", "Episode", "PolicyClient", "RetryPolicy",
@@ -30,5 +31,6 @@ __all__ = [
     "ResourceExhausted", "Unauthenticated", "Unavailable", "Unimplemented",
     "encode_image", "ARM_DIMS", "ActionLayout", "VIEW_NAMES", "ActResult",
     "GcDiagnostics",
-    "GcrfDiagnostics", "ModelInfo", "ServerTiming",
+    "GcrfDiagnostics", "ModelInfo", "ModelStatus", "ModelVersionStatus",
+    "ServerTiming",
 ]

@@ -66,7 +66,8 @@ from . import errors
 from ._stubs import policy_pb2 as pb
 from ._stubs import policy_pb2_grpc as pb_grpc
 from .images import ENCODINGS, encode_image
-from .types import OPTION_ENUMS, PRIORITIES, ActResult, ModelInfo
+from .types import (OPTION_ENUMS, PRIORITIES, ActResult, ModelInfo,
+                    ModelStatus)
 
 # The enum options by name, each with its {name: number} table: every enum
 # field of ActOptions, and the request's priority.
@@ -299,6 +300,28 @@ def _channel_credentials(target, tls_ca_file, tls_cert_file, tls_key_file,
         credentials, grpc.access_token_call_credentials(token))
 
 
+def parse_model(model):
+    """The ModelSpec for PolicyClient(model=...): None, "name",
+    "name:version" or (name, version); ValueError naming `model`
+    otherwise."""
+    if model is None:
+        return pb.ModelSpec()
+    if isinstance(model, tuple):
+        name, version = model
+    else:
+        name, _, version = str(model).partition(":")
+        version = version or 0
+    try:
+        version = int(version)
+    except ValueError:
+        raise ValueError(f"model={model!r}: the version after ':' must be "
+                         f"an integer") from None
+    if not name or version < 0:
+        raise ValueError(f"model={model!r}: expected \"name\" or "
+                         f"\"name:version\" with version >= 1")
+    return pb.ModelSpec(name=name, version=version)
+
+
 def _check_options(options):
     for key in options:
         if key not in OPTION_NAMES:
@@ -324,7 +347,7 @@ class PolicyClient:
     def __init__(self, address="127.0.0.1:50051", timeout=10.0, retry=None,
                  max_message_bytes=16 << 20, channel=None, tls_ca_file=None,
                  tls_cert_file=None, tls_key_file=None, auth_token=None,
-                 auth_token_file=None):
+                 auth_token_file=None, model=None):
         """address: host:port; a gRPC target with a scheme (dns:///name:port
         balances over every address of the name); or several replicas, as a
         list of host:port or one comma-separated string (IP literals or
@@ -334,13 +357,18 @@ class PolicyClient:
         tls_ca_file: PEM CA that signed the server's certificate (TLS);
         tls_cert_file, tls_key_file: PEM client certificate and key (mTLS);
         auth_token or auth_token_file (holding only the token): sent as
-        `authorization: Bearer <token>`. The files are read here; a file
+        `authorization: Bearer <token>`. model: which served model every
+        request and model_info() ask for, "name" or "name:version" (a
+        server with --model_repository serves several); None: the
+        server's default model, on the version it serves new episodes on.
+        The files are read here; a file
         that cannot be read, an address that breaks the rules or a
         combination that cannot work raises ValueError naming the argument
         or the entry."""
         self.address = address
         self.timeout = timeout
         self.retry = retry or RetryPolicy()
+        self.model_spec = parse_model(model)
         token = _token(auth_token, auth_token_file)
         security = (tls_ca_file, tls_cert_file, tls_key_file, token)
         if channel is not None:
@@ -409,9 +437,9 @@ class PolicyClient:
         """ModelInfo of the served model (cached after the first call)."""
         with self._info_lock:
             if self._info is None or refresh:
-                reply, _ = self._call_with_retry(self._stub.GetModelInfo,
-                                                 pb.GetModelInfoRequest(),
-                                                 timeout)
+                reply, _ = self._call_with_retry(
+                    self._stub.GetModelInfo,
+                    pb.GetModelInfoRequest(model=self.model_spec), timeout)
                 self._info = ModelInfo.from_proto(reply)
             return self._info
 
@@ -431,7 +459,8 @@ class PolicyClient:
                 images=[encode_image(v, img, encoding, quality)
                         for v, img in images.items()],
                 state=np.asarray(state, dtype=np.float32).ravel().tolist()),
-            state=pb.EpisodeState(blob=episode_state or b""))
+            state=pb.EpisodeState(blob=episode_state or b""),
+            model=self.model_spec)
         o = request.options
         if options.get("seed") is not None:
             o.seed = int(options["seed"])
@@ -477,6 +506,27 @@ class PolicyClient:
         request = pb.ReportOutcomeRequest(episode_id=episode_id,
                                           success=bool(success))
         self._call_with_retry(self._stub.ReportOutcome, request, timeout)
+
+    def list_models(self, timeout=None):
+        """Every served model with its versions and their states, as
+        ModelStatus."""
+        reply, _ = self._call_with_retry(self._stub.ListModels,
+                                         pb.ListModelsRequest(), timeout)
+        return ModelStatus.list_from_proto(reply)
+
+    def reload_models(self, timeout=None):
+        """Makes a --model_repository server scan its repository now
+        (loading, warming and switching in new versions, retiring the
+        ones no longer selected) and returns the states after it. Needs
+        the admin role when the server checks tokens. Not retried: a
+        reload is not idempotent under a changing repository."""
+        try:
+            reply = self._stub.ReloadModels(
+                pb.ReloadModelsRequest(),
+                timeout=self.timeout if timeout is None else timeout)
+        except grpc.RpcError as e:
+            raise errors.from_rpc_error(e, 1) from None
+        return ModelStatus.list_from_proto(reply)
 
     def _open_stream(self):
         return _ActStream(self._stub)

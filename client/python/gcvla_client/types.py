@@ -42,6 +42,7 @@ OPTION_ENUMS = {f.name: enum_names(f.enum_type)
                 for f in pb.ActOptions.DESCRIPTOR.fields
                 if f.enum_type is not None}
 PRIORITIES = enum_names(pb.Priority.DESCRIPTOR)
+MODEL_VERSION_STATES = enum_names(pb.ModelVersionState.DESCRIPTOR)
 
 
 @dataclasses.dataclass
@@ -63,6 +64,8 @@ class ModelInfo:
     residual_scale_epsilon: float
     selection_margin: float
     router_threshold: float
+    model_name: str = ""  # the server's name and version for it
+    model_version: int = 0
 
     @classmethod
     def from_proto(cls, m):
@@ -79,7 +82,37 @@ class ModelInfo:
             flow_steps=m.flow_steps,
             residual_scale_epsilon=m.residual_scale_epsilon,
             selection_margin=m.selection_margin,
-            router_threshold=m.router_threshold)
+            router_threshold=m.router_threshold, model_name=m.model_name,
+            model_version=m.model_version)
+
+
+@dataclasses.dataclass
+class ModelVersionStatus:
+    version: int
+    state: str  # loading, warming, serving, retired, failed
+    fingerprint: str
+    reason: str  # why it failed
+    default_version: bool  # the one new episodes get
+
+
+@dataclasses.dataclass
+class ModelStatus:
+    name: str
+    default_model: bool
+    version_policy: str
+    versions: List[ModelVersionStatus]
+
+    @classmethod
+    def list_from_proto(cls, response):
+        return [cls(name=m.name, default_model=m.default_model,
+                    version_policy=m.version_policy,
+                    versions=[ModelVersionStatus(
+                        version=v.version,
+                        state=name_of(MODEL_VERSION_STATES, v.state),
+                        fingerprint=v.fingerprint, reason=v.reason,
+                        default_version=v.default_version)
+                        for v in m.versions])
+                for m in response.models]
 
 
 @dataclasses.dataclass
@@ -158,6 +191,8 @@ class ActResult:
     next_state: bytes  # the opaque EpisodeState blob
     latency_s: float = 0.0  # client-side, including retries
     attempts: int = 1  # tries it took (> 1 after UNAVAILABLE/overload)
+    model_name: str = ""  # the model and version that answered
+    model_version: int = 0
 
     @classmethod
     def from_proto(cls, r, latency_s=0.0, attempts=1):
@@ -174,4 +209,5 @@ class ActResult:
             timing=ServerTiming.from_proto(r.timing),
             model_fingerprint=r.model_fingerprint, seed=r.seed,
             next_state=r.next_state.blob, latency_s=latency_s,
-            attempts=attempts)
+            attempts=attempts, model_name=r.model.name,
+            model_version=r.model.version)

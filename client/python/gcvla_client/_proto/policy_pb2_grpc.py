@@ -35,6 +35,16 @@ class PolicyServiceStub(object):
                 request_serializer=gcvla_dot_v1_dot_policy__pb2.ReportOutcomeRequest.SerializeToString,
                 response_deserializer=gcvla_dot_v1_dot_policy__pb2.ReportOutcomeResponse.FromString,
                 )
+        self.ListModels = channel.unary_unary(
+                '/gcvla.v1.PolicyService/ListModels',
+                request_serializer=gcvla_dot_v1_dot_policy__pb2.ListModelsRequest.SerializeToString,
+                response_deserializer=gcvla_dot_v1_dot_policy__pb2.ListModelsResponse.FromString,
+                )
+        self.ReloadModels = channel.unary_unary(
+                '/gcvla.v1.PolicyService/ReloadModels',
+                request_serializer=gcvla_dot_v1_dot_policy__pb2.ReloadModelsRequest.SerializeToString,
+                response_deserializer=gcvla_dot_v1_dot_policy__pb2.ListModelsResponse.FromString,
+                )
 
 
 class PolicyServiceServicer(object):
@@ -67,6 +77,23 @@ class PolicyServiceServicer(object):
         context.set_details('Method not implemented!')
         raise NotImplementedError('Method not implemented!')
 
+    def ListModels(self, request, context):
+        """Every served model, its versions and their states.
+        """
+        context.set_code(grpc.StatusCode.UNIMPLEMENTED)
+        context.set_details('Method not implemented!')
+        raise NotImplementedError('Method not implemented!')
+
+    def ReloadModels(self, request, context):
+        """Scans the model repository now, loads what its version policies select
+        (failed versions are tried again), retires what they no longer select,
+        and answers the states after it. Needs the admin role when the server
+        checks tokens; FAILED_PRECONDITION when it serves no repository.
+        """
+        context.set_code(grpc.StatusCode.UNIMPLEMENTED)
+        context.set_details('Method not implemented!')
+        raise NotImplementedError('Method not implemented!')
+
 
 def add_PolicyServiceServicer_to_server(servicer, server):
     rpc_method_handlers = {
@@ -89,6 +116,16 @@ def add_PolicyServiceServicer_to_server(servicer, server):
                     servicer.ReportOutcome,
                     request_deserializer=gcvla_dot_v1_dot_policy__pb2.ReportOutcomeRequest.FromString,
                     response_serializer=gcvla_dot_v1_dot_policy__pb2.ReportOutcomeResponse.SerializeToString,
+            ),
+            'ListModels': grpc.unary_unary_rpc_method_handler(
+                    servicer.ListModels,
+                    request_deserializer=gcvla_dot_v1_dot_policy__pb2.ListModelsRequest.FromString,
+                    response_serializer=gcvla_dot_v1_dot_policy__pb2.ListModelsResponse.SerializeToString,
+            ),
+            'ReloadModels': grpc.unary_unary_rpc_method_handler(
+                    servicer.ReloadModels,
+                    request_deserializer=gcvla_dot_v1_dot_policy__pb2.ReloadModelsRequest.FromString,
+                    response_serializer=gcvla_dot_v1_dot_policy__pb2.ListModelsResponse.SerializeToString,
             ),
     }
     generic_handler = grpc.method_handlers_generic_handler(
@@ -165,5 +202,39 @@ class PolicyService(object):
         return grpc.experimental.unary_unary(request, target, '/gcvla.v1.PolicyService/ReportOutcome',
             gcvla_dot_v1_dot_policy__pb2.ReportOutcomeRequest.SerializeToString,
             gcvla_dot_v1_dot_policy__pb2.ReportOutcomeResponse.FromString,
+            options, channel_credentials,
+            insecure, call_credentials, compression, wait_for_ready, timeout, metadata)
+
+    @staticmethod
+    def ListModels(request,
+            target,
+            options=(),
+            channel_credentials=None,
+            call_credentials=None,
+            insecure=False,
+            compression=None,
+            wait_for_ready=None,
+            timeout=None,
+            metadata=None):
+        return grpc.experimental.unary_unary(request, target, '/gcvla.v1.PolicyService/ListModels',
+            gcvla_dot_v1_dot_policy__pb2.ListModelsRequest.SerializeToString,
+            gcvla_dot_v1_dot_policy__pb2.ListModelsResponse.FromString,
+            options, channel_credentials,
+            insecure, call_credentials, compression, wait_for_ready, timeout, metadata)
+
+    @staticmethod
+    def ReloadModels(request,
+            target,
+            options=(),
+            channel_credentials=None,
+            call_credentials=None,
+            insecure=False,
+            compression=None,
+            wait_for_ready=None,
+            timeout=None,
+            metadata=None):
+        return grpc.experimental.unary_unary(request, target, '/gcvla.v1.PolicyService/ReloadModels',
+            gcvla_dot_v1_dot_policy__pb2.ReloadModelsRequest.SerializeToString,
+            gcvla_dot_v1_dot_policy__pb2.ListModelsResponse.FromString,
             options, channel_credentials,
             insecure, call_credentials, compression, wait_for_ready, timeout, metadata)

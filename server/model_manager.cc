@@ -1,0 +1,671 @@
+#include "server/model_manager.h"
+
+#include <malloc.h>
+
+#include <algorithm>
+#include <cstdio>
+#include <exception>
+#include <set>
+#include <utility>
+
+#include "absl/strings/str_cat.h"
+#include "absl/strings/str_join.h"
+#include "proto/enum_names.h"
+#include "server/episode_state_codec.h"
+
+namespace gcvla {
+namespace {
+
+// How many unloaded versions the errors of their episodes can still name.
+constexpr size_t kGoneVersionsRemembered = 64;
+constexpr absl::Duration kMaintenanceTick = absl::Milliseconds(250);
+
+std::string StateName(v1::ModelVersionState state) { return WireName(state); }
+
+void Add(BatchScheduler<ActTask>::Stats* total,
+         const BatchScheduler<ActTask>::Stats& s) {
+  total->accepted += s.accepted;
+  total->tasks_run += s.tasks_run;
+  total->batches_run += s.batches_run;
+  total->refused_overload += s.refused_overload;
+  total->refused_expired += s.refused_expired;
+  total->refused_draining += s.refused_draining;
+  total->rejected_expired += s.rejected_expired;
+  total->rejected_cancelled += s.rejected_cancelled;
+}
+
+}  // namespace
+
+ModelManager::ModelManager(const Options& options, Loader loader)
+    : options_(options), loader_(std::move(loader)) {}
+
+ModelManager::~ModelManager() { Stop(); }
+
+absl::Status ModelManager::AddFixed(std::unique_ptr<PolicyModel> model) {
+  const std::string name = model->config().name;
+  ModelSeries* series = options_.metrics->ForModel(name);
+  ServedVersion::Options version_options = options_.version;
+  version_options.runner.series = series;
+  absl::StatusOr<std::unique_ptr<ServedVersion>> served =
+      ServedVersion::Create(name, 1, std::move(model), version_options);
+  if (!served.ok()) return served.status();
+  options_.metrics->AddModelVersion(name, 1, (*served)->fingerprint(),
+                                    (*served)->model().config().name);
+  absl::MutexLock lock(&mu_);
+  ModelEntry& entry = models_[name];
+  entry.series = series;
+  entry.policy = VersionPolicy{};
+  VersionEntry& v = entry.versions[1];
+  v.served = *std::move(served);
+  v.state = v1::MODEL_VERSION_STATE_SERVING;
+  v.since = absl::Now();
+  series->loads_total->Increment();
+  return absl::OkStatus();
+}
+
+void ModelManager::SetState(const std::string& name, int64_t version,
+                            v1::ModelVersionState state,
+                            const std::string& reason) {
+  VersionEntry& v = models_[name].versions[version];
+  v.state = state;
+  v.reason = reason;
+  v.since = absl::Now();
+}
+
+void ModelManager::LoadVersion(const std::string& name, int64_t version,
+                               const RepositoryVersion& files, bool warm) {
+  ModelSeries* series;
+  {
+    absl::MutexLock lock(&mu_);
+    SetState(name, version, v1::MODEL_VERSION_STATE_LOADING, "");
+    models_[name].versions[version].signature = files.signature;
+    series = models_[name].series;
+  }
+  const absl::Time start = absl::Now();
+  absl::Status failure;
+  std::shared_ptr<ServedVersion> served;
+  try {
+    absl::StatusOr<std::unique_ptr<PolicyModel>> model = loader_(files.path);
+    if (model.ok()) {
+      ServedVersion::Options version_options = options_.version;
+      version_options.runner.series = series;
+      absl::StatusOr<std::unique_ptr<ServedVersion>> created =
+          ServedVersion::Create(name, version, *std::move(model),
+                                version_options);
+      if (created.ok()) {
+        served = *std::move(created);
+      } else {
+        failure = created.status();
+      }
+    } else {
+      failure = model.status();
+    }
+    if (served != nullptr && warm) {
+      {
+        absl::MutexLock lock(&mu_);
+        SetState(name, version, v1::MODEL_VERSION_STATE_WARMING, "");
+      }
+      failure = served->Warmup();
+      if (!failure.ok()) {
+        failure = absl::Status(failure.code(),
+                               absl::StrCat("warm-up: ", failure.message()));
+      }
+    }
+  } catch (const std::exception& e) {
+    failure = absl::InternalError(absl::StrCat("loading threw: ", e.what()));
+  }
+  if (!failure.ok()) {
+    served.reset();  // on this thread, outside the lock
+    series->load_failures_total->Increment();
+    std::fprintf(stderr,
+                 "gcvla_server: model %s version %lld (%s) failed: %s; the "
+                 "versions serving stay\n",
+                 name.c_str(), static_cast<long long>(version),
+                 files.path.c_str(), failure.ToString().c_str());
+    absl::MutexLock lock(&mu_);
+    SetState(name, version, v1::MODEL_VERSION_STATE_FAILED, failure.ToString());
+    return;
+  }
+  options_.metrics->AddModelVersion(name, version, served->fingerprint(),
+                                    served->model().config().name);
+  std::fprintf(stderr,
+               "gcvla_server: model %s version %lld loaded%s from %s in %s, "
+               "fingerprint %s\n",
+               name.c_str(), static_cast<long long>(version),
+               warm ? " and warmed" : "", files.path.c_str(),
+               absl::FormatDuration(absl::Now() - start).c_str(),
+               served->fingerprint().c_str());
+  absl::MutexLock lock(&mu_);
+  SetState(name, version, v1::MODEL_VERSION_STATE_WARMING, "");
+  models_[name].versions[version].served = std::move(served);
+  models_[name].versions[version].warmed = warm;
+}
+
+void ModelManager::Publish(const std::string& name,
+                           const std::vector<int64_t>& selected) {
+  ModelEntry& model = models_[name];
+  const absl::Time now = absl::Now();
+  for (auto& [version, v] : model.versions) {
+    if (v.served == nullptr) continue;
+    const bool wanted =
+        std::find(selected.begin(), selected.end(), version) != selected.end();
+    if (wanted) {
+      if (v.state == v1::MODEL_VERSION_STATE_RETIRED ||
+          v.state == v1::MODEL_VERSION_STATE_WARMING) {
+        if (v.state == v1::MODEL_VERSION_STATE_WARMING) {
+          model.series->loads_total->Increment();
+        }
+        v.state = v1::MODEL_VERSION_STATE_SERVING;
+        v.since = now;
+        v.retired_at = absl::InfinitePast();
+        std::fprintf(
+            stderr,
+            "gcvla_server: model %s version %lld serving new episodes\n",
+            name.c_str(), static_cast<long long>(version));
+      }
+    } else if (v.state != v1::MODEL_VERSION_STATE_RETIRED) {
+      v.state = v1::MODEL_VERSION_STATE_RETIRED;
+      v.since = now;
+      v.retired_at = now;
+      std::fprintf(stderr,
+                   "gcvla_server: model %s version %lld retired: continues "
+                   "its episodes, takes no new ones\n",
+                   name.c_str(), static_cast<long long>(version));
+    }
+  }
+}
+
+void ModelManager::RetireModel(ModelEntry& model, absl::Time now) {
+  for (auto it = model.versions.begin(); it != model.versions.end();) {
+    VersionEntry& v = it->second;
+    if (v.served == nullptr) {
+      it = model.versions.erase(it);
+      continue;
+    }
+    if (v.state != v1::MODEL_VERSION_STATE_RETIRED) {
+      v.state = v1::MODEL_VERSION_STATE_RETIRED;
+      v.since = now;
+      v.retired_at = now;
+    }
+    ++it;
+  }
+}
+
+absl::Status ModelManager::Reload(bool warm, bool retry_failed) {
+  if (!has_repository()) {
+    return absl::FailedPreconditionError(
+        "ReloadModels: this server serves one fixed model; start it with "
+        "--model_repository to reload models");
+  }
+  absl::MutexLock reload_lock(&reload_mu_);
+  absl::StatusOr<std::vector<RepositoryModel>> listing =
+      ScanRepository(options_.repository, options_.default_policy);
+  if (!listing.ok()) return listing.status();
+  std::set<std::string> present;
+  for (const RepositoryModel& repo_model : *listing) {
+    present.insert(repo_model.name);
+    {
+      absl::MutexLock lock(&mu_);
+      ModelEntry& model = models_[repo_model.name];
+      model.policy = repo_model.policy;
+      if (model.series == nullptr) {
+        model.series = options_.metrics->ForModel(repo_model.name);
+      }
+      // Versions whose directory is gone and that hold nothing.
+      for (auto it = model.versions.begin(); it != model.versions.end();) {
+        if (it->second.served == nullptr &&
+            repo_model.versions.count(it->first) == 0) {
+          it = model.versions.erase(it);
+        } else {
+          ++it;
+        }
+      }
+    }
+    std::set<int64_t> tried;  // in this call
+    std::vector<int64_t> selected;
+    while (true) {
+      std::vector<int64_t> candidates;
+      std::vector<int64_t> to_load;
+      {
+        absl::MutexLock lock(&mu_);
+        const ModelEntry& model = models_[repo_model.name];
+        for (const auto& [version, files] : repo_model.versions) {
+          auto it = model.versions.find(version);
+          const bool failed =
+              it != model.versions.end() &&
+              it->second.state == v1::MODEL_VERSION_STATE_FAILED;
+          const bool skip =
+              failed &&
+              (tried.count(version) > 0 ||
+               (!retry_failed && it->second.signature == files.signature));
+          if (!skip) candidates.push_back(version);
+        }
+        selected = repo_model.policy.Select(candidates);
+        for (int64_t version : selected) {
+          auto it = model.versions.find(version);
+          if (it == model.versions.end() || it->second.served == nullptr) {
+            to_load.push_back(version);
+          }
+        }
+      }
+      if (to_load.empty()) break;
+      for (int64_t version : to_load) {
+        tried.insert(version);
+        LoadVersion(repo_model.name, version, repo_model.versions.at(version),
+                    warm);
+      }
+    }
+    absl::MutexLock lock(&mu_);
+    Publish(repo_model.name, selected);
+  }
+  absl::MutexLock lock(&mu_);
+  for (auto& [name, model] : models_) {
+    if (present.count(name) == 0) RetireModel(model, absl::Now());
+  }
+  if (!warm) {  // start-up: the default model must be there
+    const std::string name = DefaultModelLocked();
+    if (models_.empty()) {
+      return absl::FailedPreconditionError(
+          absl::StrCat("model_repository: ", options_.repository,
+                       " holds no model (expected <name>/<version>/ "
+                       "package directories)"));
+    }
+    if (!options_.default_model.empty() &&
+        present.count(options_.default_model) == 0) {
+      return absl::NotFoundError(
+          absl::StrCat("default_model: the repository has no model \"",
+                       options_.default_model, "\" (it has ",
+                       absl::StrJoin(present, ", "), ")"));
+    }
+    for (const auto& [model_name, model] : models_) {
+      bool loaded = false;
+      for (const auto& [version, v] : model.versions) {
+        loaded |= v.served != nullptr;
+      }
+      if (!loaded && (model_name == name || name.empty())) {
+        return absl::FailedPreconditionError(absl::StrCat(
+            "model_repository: model ", model_name,
+            " has no version that loads: ", Describe(model_name, model)));
+      }
+    }
+  }
+  return absl::OkStatus();
+}
+
+absl::Status ModelManager::Warmup() {
+  std::vector<std::pair<std::string, std::shared_ptr<ServedVersion>>> cold;
+  {
+    absl::MutexLock lock(&mu_);
+    for (const auto& [name, model] : models_) {
+      for (const auto& [version, v] : model.versions) {
+        if (v.served != nullptr && !v.warmed) cold.emplace_back(name, v.served);
+      }
+    }
+  }
+  for (const auto& [name, served] : cold) {
+    if (absl::Status warmed = served->Warmup(); !warmed.ok()) {
+      return absl::Status(
+          warmed.code(),
+          absl::StrCat("model ", name, " version ", served->version(),
+                       " warm-up: ", warmed.message()));
+    }
+    absl::MutexLock lock(&mu_);
+    auto it = models_[name].versions.find(served->version());
+    if (it != models_[name].versions.end()) it->second.warmed = true;
+  }
+  return absl::OkStatus();
+}
+
+std::string ModelManager::DefaultModelLocked() const {
+  if (!options_.default_model.empty()) return options_.default_model;
+  if (models_.size() == 1) return models_.begin()->first;
+  return "";
+}
+
+std::string ModelManager::Describe(const std::string& name,
+                                   const ModelEntry& model) {
+  std::vector<std::string> parts;
+  for (const auto& [version, v] : model.versions) {
+    std::string part =
+        absl::StrCat("version ", version, " ", StateName(v.state));
+    if (!v.reason.empty()) absl::StrAppend(&part, " (", v.reason, ")");
+    parts.push_back(std::move(part));
+  }
+  if (parts.empty()) return absl::StrCat(name, " has no versions");
+  return absl::StrJoin(parts, "; ");
+}
+
+const ModelManager::VersionEntry* ModelManager::NewestServing(
+    const ModelEntry& model) {
+  for (auto it = model.versions.rbegin(); it != model.versions.rend(); ++it) {
+    if (it->second.state == v1::MODEL_VERSION_STATE_SERVING) {
+      return &it->second;
+    }
+  }
+  return nullptr;
+}
+
+absl::StatusOr<const ModelManager::ModelEntry*> ModelManager::FindModelLocked(
+    const v1::ModelSpec& spec, std::string* name) const {
+  if (spec.version() < 0) {
+    return absl::InvalidArgumentError(absl::StrCat(
+        "model.version: must be >= 0 (0: the serving version), got ",
+        spec.version()));
+  }
+  std::vector<std::string> names;
+  for (const auto& [model_name, model] : models_) names.push_back(model_name);
+  *name = spec.name().empty() ? DefaultModelLocked() : spec.name();
+  if (name->empty()) {
+    return absl::InvalidArgumentError(absl::StrCat(
+        "model.name: required: this server serves several models (",
+        absl::StrJoin(names, ", "), ") and has no default (--default_model)"));
+  }
+  auto it = models_.find(*name);
+  if (it == models_.end()) {
+    const std::string shown =
+        spec.name().size() > 64 ? spec.name().substr(0, 64) + "..." : *name;
+    return absl::NotFoundError(
+        absl::StrCat("model.name: this server serves no model \"", shown,
+                     "\" (it serves ", absl::StrJoin(names, ", "), ")"));
+  }
+  return &it->second;
+}
+
+absl::StatusOr<std::shared_ptr<ServedVersion>> ModelManager::ForNewEpisode(
+    const std::string& name, const ModelEntry& model, int64_t version) const {
+  if (version == 0) {
+    const VersionEntry* serving = NewestServing(model);
+    if (serving == nullptr) {
+      return absl::UnavailableError(absl::StrCat(
+          "model ", name, " has no serving version: ", Describe(name, model)));
+    }
+    return serving->served;
+  }
+  auto it = model.versions.find(version);
+  if (it == model.versions.end() || it->second.served == nullptr) {
+    return absl::NotFoundError(
+        absl::StrCat("model.version: model ", name, " has no version ", version,
+                     " loaded (", Describe(name, model), ")"));
+  }
+  if (it->second.state != v1::MODEL_VERSION_STATE_SERVING) {
+    return absl::FailedPreconditionError(absl::StrCat(
+        "model.version: version ", version, " of model ", name, " is ",
+        StateName(it->second.state), " and takes no new episodes (",
+        Describe(name, model), ")"));
+  }
+  return it->second.served;
+}
+
+absl::StatusOr<std::shared_ptr<ServedVersion>> ModelManager::Route(
+    const v1::ModelSpec& spec, const std::string& state_blob,
+    const std::string& episode_id) const {
+  std::shared_ptr<ServedVersion> routed;
+  {
+    absl::ReaderMutexLock lock(&mu_);
+    std::string name;
+    absl::StatusOr<const ModelEntry*> model = FindModelLocked(spec, &name);
+    if (!model.ok()) return model.status();
+    absl::StatusOr<std::string> fingerprint =
+        state_blob.empty() ? absl::NotFoundError("episode start")
+                           : EpisodeStateCodec::Fingerprint(state_blob);
+    if (fingerprint.ok()) {
+      for (const auto& [version, v] : (*model)->versions) {
+        if (v.served != nullptr && v.served->fingerprint() == *fingerprint) {
+          routed = v.served;  // the newest such version wins
+        }
+      }
+      if (routed != nullptr && spec.version() != 0 &&
+          spec.version() != routed->version()) {
+        return absl::InvalidArgumentError(
+            absl::StrCat("model.version: ", spec.version(),
+                         ", but the episode state is "
+                         "from version ",
+                         routed->version(), " of model ", name,
+                         "; an episode stays on the version it started on"));
+      }
+      const VersionEntry* serving = NewestServing(**model);
+      if (routed == nullptr && serving != nullptr) {
+        // An edited or forged state is refused as such, not as gone.
+        if (absl::Status verified = serving->served->decoder().codec().Verify(
+                state_blob, episode_id);
+            !verified.ok()) {
+          return verified;
+        }
+      }
+      if (routed == nullptr) {
+        std::string was = absl::StrCat("model fingerprint ", *fingerprint);
+        for (const GoneVersion& gone : gone_) {
+          if (gone.fingerprint == *fingerprint) {
+            was =
+                absl::StrCat("version ", gone.version, " of model ", gone.model,
+                             " (", gone.fingerprint, "), since unloaded");
+          }
+        }
+        return absl::FailedPreconditionError(absl::StrCat(
+            "state.blob: this episode started on ", was,
+            ", which this server no longer serves; model ", name,
+            serving == nullptr
+                ? " has no serving version"
+                : absl::StrCat(" serves version ", serving->served->version(),
+                               " (", serving->served->fingerprint(), ")"),
+            " now: start a new episode (empty state)"));
+      }
+    } else {
+      // An episode start, or a malformed state: the version that would
+      // start it decodes (and refuses) it.
+      absl::StatusOr<std::shared_ptr<ServedVersion>> fresh =
+          ForNewEpisode(name, **model, spec.version());
+      if (!fresh.ok()) return fresh.status();
+      routed = *std::move(fresh);
+    }
+  }
+  routed->Touch(absl::Now());
+  return routed;
+}
+
+absl::StatusOr<v1::ModelInfo> ModelManager::Info(
+    const v1::ModelSpec& spec) const {
+  absl::ReaderMutexLock lock(&mu_);
+  std::string name;
+  absl::StatusOr<const ModelEntry*> model = FindModelLocked(spec, &name);
+  if (!model.ok()) return model.status();
+  if (spec.version() != 0) {
+    auto it = (*model)->versions.find(spec.version());
+    if (it == (*model)->versions.end() || it->second.served == nullptr) {
+      return absl::NotFoundError(absl::StrCat(
+          "model.version: model ", name, " has no version ", spec.version(),
+          " loaded (", Describe(name, **model), ")"));
+    }
+    return it->second.served->info();
+  }
+  absl::StatusOr<std::shared_ptr<ServedVersion>> serving =
+      ForNewEpisode(name, **model, 0);
+  if (!serving.ok()) return serving.status();
+  return (*serving)->info();
+}
+
+v1::ListModelsResponse ModelManager::List() const {
+  v1::ListModelsResponse response;
+  absl::ReaderMutexLock lock(&mu_);
+  const std::string default_name = DefaultModelLocked();
+  for (const auto& [name, model] : models_) {
+    v1::ModelStatus* status = response.add_models();
+    status->set_name(name);
+    status->set_default_model(name == default_name);
+    status->set_version_policy(model.policy.ToString());
+    const VersionEntry* serving = NewestServing(model);
+    for (const auto& [version, v] : model.versions) {
+      v1::ModelVersionStatus* vs = status->add_versions();
+      vs->set_version(version);
+      vs->set_state(v.state);
+      if (v.served != nullptr) vs->set_fingerprint(v.served->fingerprint());
+      vs->set_reason(v.reason);
+      vs->set_state_since_unix_us(absl::ToUnixMicros(v.since));
+      vs->set_default_version(&v == serving);
+    }
+  }
+  return response;
+}
+
+void ModelManager::StartMaintenance(absl::Duration poll_interval) {
+  maintenance_ = std::thread([this, poll_interval] {
+    absl::Time next_poll = absl::Now() + poll_interval;
+    while (true) {
+      {
+        absl::MutexLock lock(&mu_);
+        if (mu_.AwaitWithTimeout(absl::Condition(&stopped_),
+                                 kMaintenanceTick)) {
+          return;
+        }
+      }
+      const absl::Time now = absl::Now();
+      if (poll_interval > absl::ZeroDuration() && now >= next_poll) {
+        if (absl::Status s = Reload(/*warm=*/true, /*retry_failed=*/false);
+            !s.ok()) {
+          std::fprintf(stderr,
+                       "gcvla_server: model repository poll failed: %s; "
+                       "serving what is loaded\n",
+                       s.ToString().c_str());
+        }
+        next_poll = absl::Now() + poll_interval;
+      }
+      UnloadRetired(absl::Now());
+    }
+  });
+}
+
+void ModelManager::UnloadRetired(absl::Time now) {
+  std::vector<std::pair<std::string, std::shared_ptr<ServedVersion>>> unload;
+  {
+    absl::MutexLock lock(&mu_);
+    for (auto model_it = models_.begin(); model_it != models_.end();) {
+      ModelEntry& model = model_it->second;
+      for (auto it = model.versions.begin(); it != model.versions.end();) {
+        VersionEntry& v = it->second;
+        const bool due =
+            v.state == v1::MODEL_VERSION_STATE_RETIRED && v.served &&
+            (now - std::max(v.retired_at, v.served->last_request()) >=
+                 options_.retired_idle ||
+             now - v.retired_at >= options_.retired_retention);
+        // Only this map holds it: no request is queued or running on it,
+        // and none can be routed to it while the lock is held.
+        if (due && v.served.use_count() == 1) {
+          unload.emplace_back(model_it->first, std::move(v.served));
+          it = model.versions.erase(it);
+        } else {
+          ++it;
+        }
+      }
+      if (model.versions.empty() && model_it->first != options_.default_model) {
+        model_it = models_.erase(model_it);
+      } else {
+        ++model_it;
+      }
+    }
+  }
+  for (auto& [name, served] : unload) {
+    const int64_t version = served->version();
+    Unload(name, version, std::move(served));
+  }
+}
+
+void ModelManager::Unload(const std::string& name, int64_t version,
+                          std::shared_ptr<ServedVersion> served) {
+  const std::string fingerprint = served->fingerprint();
+  const std::string config_name = served->model().config().name;
+  const BatchScheduler<ActTask>::Stats stats = served->scheduler().stats();
+  const absl::Time idle_since = served->last_request();
+  served.reset();  // stops its scheduler, frees the weights
+  malloc_trim(0);  // hand the freed heap back to the system
+  options_.metrics->RemoveModelVersion(name, version, fingerprint, config_name);
+  std::fprintf(stderr,
+               "gcvla_server: model %s version %lld unloaded (last request "
+               "%s)\n",
+               name.c_str(), static_cast<long long>(version),
+               idle_since == absl::InfinitePast()
+                   ? "never"
+                   : absl::FormatTime(idle_since).c_str());
+  absl::MutexLock lock(&mu_);
+  Add(&unloaded_stats_, stats);
+  gone_.push_back({name, version, fingerprint});
+  if (gone_.size() > kGoneVersionsRemembered) gone_.pop_front();
+}
+
+void ModelManager::Stop() {
+  {
+    absl::MutexLock lock(&mu_);
+    if (stopped_) return;
+    stopped_ = true;
+  }
+  if (maintenance_.joinable()) maintenance_.join();
+  std::vector<std::shared_ptr<ServedVersion>> loaded;
+  {
+    absl::ReaderMutexLock lock(&mu_);
+    for (const auto& [name, model] : models_) {
+      for (const auto& [version, v] : model.versions) {
+        if (v.served) loaded.push_back(v.served);
+      }
+    }
+  }
+  for (const auto& served : loaded) served->scheduler().Stop();
+}
+
+size_t ModelManager::queue_depth() const {
+  absl::ReaderMutexLock lock(&mu_);
+  size_t depth = 0;
+  for (const auto& [name, model] : models_) {
+    for (const auto& [version, v] : model.versions) {
+      if (v.served) depth += v.served->scheduler().queue_depth();
+    }
+  }
+  return depth;
+}
+
+absl::Time ModelManager::oldest_in_flight_batch_start() const {
+  absl::ReaderMutexLock lock(&mu_);
+  absl::Time oldest = absl::InfiniteFuture();
+  for (const auto& [name, model] : models_) {
+    for (const auto& [version, v] : model.versions) {
+      if (v.served) {
+        oldest = std::min(oldest,
+                          v.served->scheduler().oldest_in_flight_batch_start());
+      }
+    }
+  }
+  return oldest;
+}
+
+BatchScheduler<ActTask>::Stats ModelManager::scheduler_stats() const {
+  absl::ReaderMutexLock lock(&mu_);
+  BatchScheduler<ActTask>::Stats total = unloaded_stats_;
+  for (const auto& [name, model] : models_) {
+    for (const auto& [version, v] : model.versions) {
+      if (v.served) Add(&total, v.served->scheduler().stats());
+    }
+  }
+  return total;
+}
+
+void ModelManager::PublishMetrics() const {
+  absl::ReaderMutexLock lock(&mu_);
+  static constexpr v1::ModelVersionState kStates[] = {
+      v1::MODEL_VERSION_STATE_LOADING, v1::MODEL_VERSION_STATE_WARMING,
+      v1::MODEL_VERSION_STATE_SERVING, v1::MODEL_VERSION_STATE_RETIRED,
+      v1::MODEL_VERSION_STATE_FAILED};
+  for (const auto& [name, model] : models_) {
+    size_t depth = 0;
+    for (v1::ModelVersionState state : kStates) {
+      int count = 0;
+      for (const auto& [version, v] : model.versions) {
+        count += v.state == state;
+      }
+      options_.metrics->SetModelVersionCount(name, StateName(state), count);
+    }
+    for (const auto& [version, v] : model.versions) {
+      if (v.served) depth += v.served->scheduler().queue_depth();
+    }
+    model.series->queue_depth->Set(static_cast<double>(depth));
+  }
+}
+
+}  // namespace gcvla

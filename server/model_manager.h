@@ -1,0 +1,182 @@
+// ModelManager: the models a server serves, each in versions, and their
+// lifecycle. Either one fixed model (--model_dir, the embedded default:
+// AddFixed) or a model repository (server/model_repository.h: Reload):
+//   LOADING -> WARMING -> SERVING -> RETIRED -> unloaded
+//                 \-> FAILED (reason kept; the versions serving stay)
+// A reload scans the repository, verifies, loads and warms the versions the
+// model's VersionPolicy selects off the serving path, then switches them
+// in under one lock: from then on new episodes start on the newest serving
+// version. A version the policy no longer selects is RETIRED: it takes no
+// new episodes but continues those whose EpisodeState names its
+// fingerprint, until it has had no request for `retired_idle` (or has been
+// retired for `retired_retention`), and is unloaded once no request routed
+// to it is left (a request holds its ServedVersion). A version that fails
+// is FAILED and the policy is applied again without it, so the version
+// that served before keeps serving. The maintenance thread (StartMaintenance)
+// polls the repository and unloads retired versions.
+// Thread-safety: Route, Info, List, PublishMetrics and the aggregates may be
+// called from any thread at any time; Reload is serialized internally;
+// AddFixed, Warmup before serving; Stop once, from any thread.
+#ifndef GCVLA_SERVER_MODEL_MANAGER_H_
+#define GCVLA_SERVER_MODEL_MANAGER_H_
+
+#include <cstdint>
+#include <deque>
+#include <functional>
+#include <map>
+#include <memory>
+#include <string>
+#include <thread>
+#include <vector>
+
+#include "absl/base/thread_annotations.h"
+#include "absl/status/statusor.h"
+#include "absl/synchronization/mutex.h"
+#include "absl/time/time.h"
+#include "gcvla/v1/policy.pb.h"
+#include "models/policy_model.h"
+#include "server/model_repository.h"
+#include "server/served_version.h"
+#include "server/server_metrics.h"
+
+namespace gcvla {
+
+class ModelManager {
+ public:
+  // Loads and verifies the package in a version's directory.
+  using Loader = std::function<absl::StatusOr<std::unique_ptr<PolicyModel>>(
+      const std::string& dir)>;
+
+  struct Options {
+    // Empty: a fixed model (AddFixed), no reloads.
+    std::string repository;
+    // For models without a version_policy file.
+    VersionPolicy default_policy;
+    // The model a request without a name gets; empty: the only model, and
+    // with several, every request must name one.
+    std::string default_model;
+    absl::Duration retired_idle = absl::Seconds(60);
+    absl::Duration retired_retention = absl::Minutes(30);
+    // Every version's scheduler, limits and keys; runner.series is set per
+    // model here.
+    ServedVersion::Options version;
+    ServerMetrics* metrics = nullptr;  // not owned; required
+  };
+
+  ModelManager(const Options& options, Loader loader);
+  ~ModelManager();  // Stop()s
+
+  // The fixed model, as version 1 of `model.config().name`, SERVING (its
+  // warm-up runs in Warmup()).
+  absl::Status AddFixed(std::unique_ptr<PolicyModel> model);
+  // Scans the repository and applies every model's policy (see above).
+  // `warm`: load, warm and switch in (hot reload); false (start-up): switch
+  // in what loaded and leave its warm-up to Warmup(). `retry_failed`: try
+  // FAILED versions again even if their files did not change. Fails only when
+  // the repository cannot be scanned (NOT_FOUND / INVALID_ARGUMENT) or, at
+  // start-up, when a model named by default_model is missing or has no
+  // version that loads.
+  absl::Status Reload(bool warm, bool retry_failed);
+  // Runs the warm-up of every loaded version not warmed yet (start-up).
+  absl::Status Warmup();
+
+  // The version a request runs on: the version its EpisodeState names
+  // (`state_blob` non-empty), else the one `spec` names, else the model's
+  // newest serving version. A state naming no loaded version must verify
+  // (EpisodeStateCodec::Verify) before it is called gone. NOT_FOUND
+  // "model.name: ..." / "model.version:
+  // ..." for a model or version not served; FAILED_PRECONDITION for a
+  // state whose version is gone (naming the version now serving) or a
+  // version that takes no new episodes; INVALID_ARGUMENT for a bad spec or
+  // a spec that contradicts the state; UNAVAILABLE when the model has no
+  // serving version. Marks the version used now.
+  absl::StatusOr<std::shared_ptr<ServedVersion>> Route(
+      const v1::ModelSpec& spec, const std::string& state_blob,
+      const std::string& episode_id) const;
+  absl::StatusOr<v1::ModelInfo> Info(const v1::ModelSpec& spec) const;
+  v1::ListModelsResponse List() const;
+
+  bool has_repository() const { return !options_.repository.empty(); }
+  const RequestLimits& limits() const { return options_.version.limits; }
+
+  // Polls the repository every `poll_interval` (zero: never) and unloads
+  // retired versions; on its own thread until Stop().
+  void StartMaintenance(absl::Duration poll_interval);
+  // Unloads the retired versions that are idle or past retention and hold
+  // no request; what the maintenance thread does every tick.
+  void UnloadRetired(absl::Time now);
+  // Stops the maintenance thread, then every scheduler (queued requests
+  // run). Idempotent.
+  void Stop();
+
+  // Over every loaded version (and, for stats, those unloaded before).
+  size_t queue_depth() const;
+  absl::Time oldest_in_flight_batch_start() const;
+  BatchScheduler<ActTask>::Stats scheduler_stats() const;
+  // Sets the per-model gauges (queue depth, versions by state).
+  void PublishMetrics() const;
+
+ private:
+  struct VersionEntry {
+    v1::ModelVersionState state = v1::MODEL_VERSION_STATE_LOADING;
+    std::string reason;
+    std::string signature;  // the files it was loaded or failed from
+    absl::Time since;
+    absl::Time retired_at = absl::InfinitePast();
+    std::shared_ptr<ServedVersion> served;  // WARMING, SERVING, RETIRED
+    bool warmed = false;                    // its warm-up batches have run
+  };
+  struct ModelEntry {
+    VersionPolicy policy;
+    ModelSeries* series = nullptr;
+    std::map<int64_t, VersionEntry> versions;
+  };
+  // What a gone version was, for the error its episodes get.
+  struct GoneVersion {
+    std::string model;
+    int64_t version;
+    std::string fingerprint;
+  };
+
+  // Loads (and, with `warm`, warms) one version outside the lock; FAILED
+  // with the reason on failure.
+  void LoadVersion(const std::string& name, int64_t version,
+                   const RepositoryVersion& files, bool warm);
+  void SetState(const std::string& name, int64_t version,
+                v1::ModelVersionState state, const std::string& reason)
+      ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_);
+  // Makes the selected loaded versions SERVING and retires the loaded ones
+  // not selected.
+  void Publish(const std::string& name, const std::vector<int64_t>& selected)
+      ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_);
+  // Retires every version of a model gone from the repository.
+  void RetireModel(ModelEntry& model, absl::Time now)
+      ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_);
+  // Frees a version; its scheduler's stats are kept.
+  void Unload(const std::string& name, int64_t version,
+              std::shared_ptr<ServedVersion> served) ABSL_LOCKS_EXCLUDED(mu_);
+  std::string DefaultModelLocked() const ABSL_SHARED_LOCKS_REQUIRED(mu_);
+  absl::StatusOr<const ModelEntry*> FindModelLocked(const v1::ModelSpec& spec,
+                                                    std::string* name) const
+      ABSL_SHARED_LOCKS_REQUIRED(mu_);
+  // The version new episodes get: the newest SERVING one.
+  static const VersionEntry* NewestServing(const ModelEntry& model);
+  static std::string Describe(const std::string& name, const ModelEntry& model);
+  absl::StatusOr<std::shared_ptr<ServedVersion>> ForNewEpisode(
+      const std::string& name, const ModelEntry& model, int64_t version) const
+      ABSL_SHARED_LOCKS_REQUIRED(mu_);
+
+  const Options options_;
+  const Loader loader_;
+  absl::Mutex reload_mu_;  // one Reload at a time
+  mutable absl::Mutex mu_;
+  std::map<std::string, ModelEntry> models_ ABSL_GUARDED_BY(mu_);
+  std::deque<GoneVersion> gone_ ABSL_GUARDED_BY(mu_);  // the last few
+  BatchScheduler<ActTask>::Stats unloaded_stats_ ABSL_GUARDED_BY(mu_);
+  bool stopped_ ABSL_GUARDED_BY(mu_) = false;
+  std::thread maintenance_;
+};
+
+}  // namespace gcvla
+
+#endif  // GCVLA_SERVER_MODEL_MANAGER_H_

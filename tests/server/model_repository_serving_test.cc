@@ -1,0 +1,488 @@
+// A model repository served over loopback gRPC on FakePolicyModels (no
+// libtorch): a fake "package" is a version directory holding a file
+// `fingerprint`; one holding `broken` fails to load like a corrupt package.
+// Routing by name and version, ListModels, hot reload under closed-loop
+// load, failed versions, episodes pinned to their version, retirement and
+// unloading, and the admin role of ReloadModels. The real packages through
+// the real binary: tests/python/test_model_repository.py.
+#include <gmock/gmock.h>
+#include <grpcpp/grpcpp.h>
+#include <gtest/gtest.h>
+
+#include <atomic>
+#include <filesystem>
+#include <fstream>
+#include <map>
+#include <thread>
+
+#include "absl/synchronization/mutex.h"
+#include "gcvla/v1/policy.grpc.pb.h"
+#include "server/model_repository.h"
+#include "server/policy_server.h"
+#include "tests/server/serving_test_util.h"
+#include "tests/testing/fake_policy_model.h"
+
+namespace gcvla {
+namespace {
+
+namespace fs = std::filesystem;
+using ::testing::ElementsAre;
+using ::testing::HasSubstr;
+using testing_util::FakePolicyModel;
+
+std::string Fingerprint(char c) { return "sha256:" + std::string(64, c); }
+
+// The fakes the loader made, by directory (owned by the server).
+struct LoadedFakes {
+  absl::Mutex mu;
+  std::map<std::string, FakePolicyModel*> by_dir;
+  int loads = 0;
+};
+
+ModelManager::Loader FakeLoader(LoadedFakes* fakes) {
+  return [fakes](const std::string& dir)
+             -> absl::StatusOr<std::unique_ptr<PolicyModel>> {
+    if (fs::exists(fs::path(dir) / "broken")) {
+      return absl::DataLossError("checksum mismatch for model.safetensors");
+    }
+    std::ifstream in(fs::path(dir) / "fingerprint");
+    std::string fingerprint;
+    std::getline(in, fingerprint);
+    auto model = std::make_unique<FakePolicyModel>(testing_util::TinyConfig(),
+                                                   fingerprint);
+    absl::MutexLock lock(&fakes->mu);
+    fakes->by_dir[dir] = model.get();
+    ++fakes->loads;
+    return std::unique_ptr<PolicyModel>(std::move(model));
+  };
+}
+
+class RepositoryTest : public ::testing::Test {
+ protected:
+  void SetUp() override {
+    root_ = fs::path(::testing::TempDir()) /
+            ("repo-" + std::to_string(::getpid()) + "-" +
+             ::testing::UnitTest::GetInstance()->current_test_info()->name());
+    fs::remove_all(root_);
+    fs::create_directories(root_);
+  }
+  void TearDown() override {
+    server_.reset();
+    fs::remove_all(root_);
+  }
+
+  // Publishes version `version` of `model` as a rename, as a deployment
+  // would.
+  void AddVersion(const std::string& model, int version, char fingerprint,
+                  bool broken = false) {
+    const fs::path staging = root_ / model / ".staging";
+    fs::create_directories(staging);
+    std::ofstream(staging / "fingerprint") << Fingerprint(fingerprint) << "\n";
+    if (broken) std::ofstream(staging / "broken") << "x";
+    fs::rename(staging, root_ / model / std::to_string(version));
+  }
+
+  void Start(const std::string& default_model = "",
+             absl::Duration poll = absl::ZeroDuration(),
+             absl::Duration retired_idle = absl::Seconds(60),
+             const std::string& auth_token_file = "") {
+    PolicyServer::Options options;
+    options.listen_address = "127.0.0.1:0";
+    options.batching.max_batch_size = 8;
+    options.model_repository = root_.string();
+    options.default_model = default_model;
+    options.repository_poll_interval = poll;
+    options.retired_idle = retired_idle;
+    options.auth_token_file = auth_token_file;
+    absl::StatusOr<std::unique_ptr<PolicyServer>> server =
+        PolicyServer::Start(options, FakeLoader(&fakes_));
+    ASSERT_TRUE(server.ok()) << server.status();
+    server_ = *std::move(server);
+    ASSERT_TRUE(server_->Warmup().ok());
+    stub_ = v1::PolicyService::NewStub(
+        grpc::CreateChannel("127.0.0.1:" + std::to_string(server_->port()),
+                            grpc::InsecureChannelCredentials()));
+  }
+
+  grpc::Status Act(const std::string& episode, const std::string& model,
+                   const std::string& state, v1::ActResponse* response,
+                   int64_t version = 0) {
+    v1::ActRequest request = testing_util::MakeSyntheticRequest(episode, 1);
+    request.mutable_model()->set_name(model);
+    request.mutable_model()->set_version(version);
+    request.mutable_state()->set_blob(state);
+    return testing_util::CallAct(*stub_, request, response, 20000);
+  }
+
+  v1::ListModelsResponse List() {
+    grpc::ClientContext context;
+    v1::ListModelsResponse list;
+    EXPECT_TRUE(stub_->ListModels(&context, {}, &list).ok());
+    return list;
+  }
+
+  // (version, state) of `model`'s versions, ascending.
+  std::vector<std::pair<int64_t, v1::ModelVersionState>> States(
+      const std::string& model) {
+    std::vector<std::pair<int64_t, v1::ModelVersionState>> states;
+    const v1::ListModelsResponse list = List();
+    for (const v1::ModelStatus& m : list.models()) {
+      if (m.name() != model) continue;
+      for (const v1::ModelVersionStatus& v : m.versions()) {
+        states.emplace_back(v.version(), v.state());
+      }
+    }
+    return states;
+  }
+
+  fs::path root_;
+  LoadedFakes fakes_;
+  std::unique_ptr<PolicyServer> server_;
+  std::unique_ptr<v1::PolicyService::Stub> stub_;
+};
+
+constexpr auto kServing = v1::MODEL_VERSION_STATE_SERVING;
+constexpr auto kRetired = v1::MODEL_VERSION_STATE_RETIRED;
+constexpr auto kFailed = v1::MODEL_VERSION_STATE_FAILED;
+
+TEST_F(RepositoryTest, TwoModelsAnswerByNameAndEachBatchHasOneModel) {
+  AddVersion("arm", 1, 'a');
+  AddVersion("gripper", 3, 'b');
+  Start("arm");
+  v1::ActResponse response;
+  ASSERT_TRUE(Act("e1", "", "", &response).ok());  // the default model
+  EXPECT_EQ(response.model_fingerprint(), Fingerprint('a'));
+  EXPECT_EQ(response.model().name(), "arm");
+  EXPECT_EQ(response.model().version(), 1);
+  ASSERT_TRUE(Act("e2", "gripper", "", &response).ok());
+  EXPECT_EQ(response.model_fingerprint(), Fingerprint('b'));
+  EXPECT_EQ(response.model().version(), 3);
+
+  // Concurrent episodes of both models: each fake sees only its own rows.
+  std::vector<std::thread> threads;
+  std::atomic<int> failures{0};
+  for (int i = 0; i < 8; ++i) {
+    threads.emplace_back([&, i] {
+      const std::string model = i % 2 ? "gripper" : "arm";
+      v1::ActResponse r;
+      grpc::Status s = Act("c" + std::to_string(i), model, "", &r);
+      if (!s.ok() || r.model().name() != model) ++failures;
+    });
+  }
+  for (auto& t : threads) t.join();
+  EXPECT_EQ(failures, 0);
+  absl::MutexLock lock(&fakes_.mu);
+  EXPECT_EQ(fakes_.by_dir.at((root_ / "arm" / "1").string())->rows_seen(),
+            1 + 4 + /*warm-up*/ 1 + 8);
+  EXPECT_EQ(fakes_.by_dir.at((root_ / "gripper" / "3").string())->rows_seen(),
+            1 + 4 + 1 + 8);
+
+  const v1::ListModelsResponse list = List();
+  ASSERT_EQ(list.models_size(), 2);
+  EXPECT_EQ(list.models(0).name(), "arm");
+  EXPECT_TRUE(list.models(0).default_model());
+  EXPECT_EQ(list.models(0).version_policy(), "latest:1");
+  EXPECT_EQ(list.models(1).versions(0).fingerprint(), Fingerprint('b'));
+  EXPECT_TRUE(list.models(1).versions(0).default_version());
+
+  grpc::ClientContext context;
+  v1::GetModelInfoRequest info_request;
+  info_request.mutable_model()->set_name("gripper");
+  v1::ModelInfo info;
+  ASSERT_TRUE(stub_->GetModelInfo(&context, info_request, &info).ok());
+  EXPECT_EQ(info.fingerprint(), Fingerprint('b'));
+  EXPECT_EQ(info.model_name(), "gripper");
+  EXPECT_EQ(info.model_version(), 3);
+}
+
+TEST_F(RepositoryTest, BadModelSpecsNameTheField) {
+  AddVersion("arm", 1, 'a');
+  AddVersion("gripper", 1, 'b');
+  Start();  // two models, no default
+  v1::ActResponse response;
+  grpc::Status s = Act("e", "", "", &response);
+  EXPECT_EQ(s.error_code(), grpc::StatusCode::INVALID_ARGUMENT);
+  EXPECT_THAT(s.error_message(),
+              HasSubstr("model.name: required: this server serves several "
+                        "models (arm, gripper)"));
+  s = Act("e", "leg", "", &response);
+  EXPECT_EQ(s.error_code(), grpc::StatusCode::NOT_FOUND);
+  EXPECT_THAT(s.error_message(), HasSubstr("model.name: this server serves "
+                                           "no model \"leg\""));
+  s = Act("e", "arm", "", &response, /*version=*/7);
+  EXPECT_EQ(s.error_code(), grpc::StatusCode::NOT_FOUND);
+  EXPECT_THAT(s.error_message(),
+              HasSubstr("model.version: model arm has no version 7"));
+  s = Act("e", "arm", "", &response, /*version=*/-1);
+  EXPECT_EQ(s.error_code(), grpc::StatusCode::INVALID_ARGUMENT);
+  EXPECT_THAT(s.error_message(), HasSubstr("model.version: must be >= 0"));
+  EXPECT_TRUE(Act("e", "arm", "", &response, /*version=*/1).ok());
+}
+
+TEST_F(RepositoryTest, ReloadSwitchesNewEpisodesAndPinsRunningOnes) {
+  AddVersion("arm", 1, 'a');
+  Start();
+  v1::ActResponse step0;
+  ASSERT_TRUE(Act("old", "", "", &step0).ok());
+  AddVersion("arm", 2, 'b');
+  ASSERT_TRUE(server_->Reload().ok());
+  EXPECT_THAT(States("arm"), ElementsAre(std::pair{int64_t{1}, kRetired},
+                                         std::pair{int64_t{2}, kServing}));
+  v1::ActResponse fresh;
+  ASSERT_TRUE(Act("new", "", "", &fresh).ok());
+  EXPECT_EQ(fresh.model().version(), 2);
+  EXPECT_EQ(fresh.model_fingerprint(), Fingerprint('b'));
+  // The running episode stays on version 1 for all its steps.
+  std::string state = step0.next_state().blob();
+  for (int step = 1; step < 4; ++step) {
+    v1::ActResponse r;
+    ASSERT_TRUE(Act("old", "", state, &r).ok());
+    EXPECT_EQ(r.model().version(), 1);
+    EXPECT_EQ(r.model_fingerprint(), Fingerprint('a'));
+    EXPECT_EQ(r.step(), step);
+    state = r.next_state().blob();
+  }
+  // Naming another version than the state's is a contradiction.
+  v1::ActResponse r;
+  grpc::Status s = Act("old", "", state, &r, /*version=*/2);
+  EXPECT_EQ(s.error_code(), grpc::StatusCode::INVALID_ARGUMENT);
+  EXPECT_THAT(s.error_message(), HasSubstr("an episode stays on the version"));
+  // A retired version takes no new episode.
+  s = Act("another", "", "", &r, /*version=*/1);
+  EXPECT_EQ(s.error_code(), grpc::StatusCode::FAILED_PRECONDITION);
+  EXPECT_THAT(s.error_message(), HasSubstr("is retired"));
+}
+
+TEST_F(RepositoryTest, BrokenVersionLeavesTheServingOneAndIsReported) {
+  AddVersion("arm", 1, 'a');
+  Start();
+  AddVersion("arm", 2, 'b', /*broken=*/true);
+  ASSERT_TRUE(server_->Reload().ok());
+  EXPECT_THAT(States("arm"), ElementsAre(std::pair{int64_t{1}, kServing},
+                                         std::pair{int64_t{2}, kFailed}));
+  const v1::ListModelsResponse list = List();
+  EXPECT_THAT(list.models(0).versions(1).reason(),
+              HasSubstr("checksum mismatch for model.safetensors"));
+  v1::ActResponse r;
+  ASSERT_TRUE(Act("e", "", "", &r).ok());
+  EXPECT_EQ(r.model().version(), 1);
+  EXPECT_THAT(server_->MetricsText(),
+              HasSubstr("gcvla_model_load_failures_total{model=\"arm\"} 1"));
+  // One try per reload of unchanged files; fixed files load on the next.
+  fs::remove(root_ / "arm" / "2" / "broken");
+  ASSERT_TRUE(server_->Reload().ok());
+  EXPECT_THAT(States("arm"), ElementsAre(std::pair{int64_t{1}, kRetired},
+                                         std::pair{int64_t{2}, kServing}));
+}
+
+TEST_F(RepositoryTest, PollingSwapsUnderClosedLoopLoadWithoutAFailure) {
+  AddVersion("arm", 1, 'a');
+  Start("", /*poll=*/absl::Milliseconds(100));
+  std::atomic<bool> stop{false};
+  std::atomic<int> failures{0}, wrong_fingerprint{0}, on_v2{0};
+  std::vector<std::thread> clients;
+  for (int c = 0; c < 4; ++c) {
+    clients.emplace_back([&, c] {
+      for (int episode = 0; !stop; ++episode) {
+        std::string state;
+        int64_t version = -1;
+        const std::string id =
+            "c" + std::to_string(c) + "-" + std::to_string(episode);
+        for (int step = 0; step < 5; ++step) {
+          v1::ActResponse r;
+          grpc::Status s = Act(id, "", state, &r);
+          if (!s.ok()) {
+            ++failures;
+            break;
+          }
+          const char expected = r.model().version() == 1 ? 'a' : 'b';
+          if (r.model_fingerprint() != Fingerprint(expected)) {
+            ++wrong_fingerprint;
+          }
+          if (version == -1) version = r.model().version();
+          if (r.model().version() != version) ++wrong_fingerprint;
+          if (version == 2) ++on_v2;
+          state = r.next_state().blob();
+        }
+      }
+    });
+  }
+  absl::SleepFor(absl::Milliseconds(300));
+  const absl::Time published = absl::Now();
+  AddVersion("arm", 2, 'b');
+  absl::Time switched = absl::InfiniteFuture();
+  while (absl::Now() - published < absl::Seconds(20)) {
+    if (States("arm").back() == std::pair{int64_t{2}, kServing}) {
+      switched = absl::Now();
+      break;
+    }
+    absl::SleepFor(absl::Milliseconds(10));
+  }
+  absl::SleepFor(absl::Milliseconds(300));
+  stop = true;
+  for (auto& t : clients) t.join();
+  EXPECT_LT(switched - published, absl::Seconds(5))
+      << "poll every 100 ms, then a fake load";
+  EXPECT_EQ(failures, 0);
+  EXPECT_EQ(wrong_fingerprint, 0);
+  EXPECT_GT(on_v2, 0);
+}
+
+TEST_F(RepositoryTest, RetiredVersionIsUnloadedWhenIdleAndItsEpisodesAreTold) {
+  AddVersion("arm", 1, 'a');
+  Start("", absl::ZeroDuration(), /*retired_idle=*/absl::Milliseconds(200));
+  v1::ActResponse step0;
+  ASSERT_TRUE(Act("old", "", "", &step0).ok());
+  AddVersion("arm", 2, 'b');
+  ASSERT_TRUE(server_->Reload().ok());
+  // Its episode keeps it loaded while it steps...
+  std::string state = step0.next_state().blob();
+  for (int i = 0; i < 5; ++i) {
+    v1::ActResponse r;
+    ASSERT_TRUE(Act("old", "", state, &r).ok()) << i;
+    state = r.next_state().blob();
+    absl::SleepFor(absl::Milliseconds(100));
+  }
+  // ... and it goes once idle.
+  for (int i = 0; i < 200 && States("arm").size() > 1; ++i) {
+    absl::SleepFor(absl::Milliseconds(20));
+  }
+  EXPECT_THAT(States("arm"), ElementsAre(std::pair{int64_t{2}, kServing}));
+  EXPECT_THAT(server_->MetricsText(),
+              ::testing::Not(HasSubstr("version=\"1\"")));
+  v1::ActResponse r;
+  grpc::Status s = Act("old", "", state, &r);
+  EXPECT_EQ(s.error_code(), grpc::StatusCode::FAILED_PRECONDITION);
+  EXPECT_THAT(s.error_message(),
+              HasSubstr("this episode started on version 1 of model arm"));
+  EXPECT_THAT(s.error_message(),
+              HasSubstr("model arm serves version 2 (" + Fingerprint('b')));
+  // An edited state is still refused as edited, not as gone.
+  state[state.size() - 1] ^= 1;
+  s = Act("old", "", state, &r);
+  EXPECT_EQ(s.error_code(), grpc::StatusCode::INVALID_ARGUMENT);
+  EXPECT_THAT(s.error_message(), HasSubstr("state.blob: checksum mismatch"));
+}
+
+TEST_F(RepositoryTest, ReloadModelsNeedsTheAdminRole) {
+  AddVersion("arm", 1, 'a');
+  const fs::path tokens =
+      root_.parent_path() / ("tokens-" + std::to_string(::getpid()) + ".txt");
+  std::ofstream(tokens)
+      << "client-token-0123456789 client\nadmin-token-0123456789 admin\n";
+  fs::permissions(tokens, fs::perms::owner_read | fs::perms::owner_write);
+  Start("", absl::ZeroDuration(), absl::Seconds(60), tokens.string());
+  AddVersion("arm", 2, 'b');
+  auto reload = [&](const std::string& token) {
+    grpc::ClientContext context;
+    context.AddMetadata("authorization", "Bearer " + token);
+    v1::ListModelsResponse list;
+    return std::pair{stub_->ReloadModels(&context, {}, &list), list};
+  };
+  auto [refused, unused] = reload("client-token-0123456789");
+  EXPECT_EQ(refused.error_code(), grpc::StatusCode::PERMISSION_DENIED);
+  EXPECT_THAT(refused.error_message(), HasSubstr("admin role"));
+  auto [ok, list] = reload("admin-token-0123456789");
+  ASSERT_TRUE(ok.ok()) << ok.error_message();
+  ASSERT_EQ(list.models(0).versions_size(), 2);
+  EXPECT_EQ(list.models(0).versions(1).state(), kServing);
+  fs::remove(tokens);
+}
+
+TEST_F(RepositoryTest, StartFailsWithoutALoadableDefaultModel) {
+  AddVersion("arm", 1, 'a', /*broken=*/true);
+  PolicyServer::Options options;
+  options.listen_address = "127.0.0.1:0";
+  options.model_repository = root_.string();
+  absl::StatusOr<std::unique_ptr<PolicyServer>> server =
+      PolicyServer::Start(options, FakeLoader(&fakes_));
+  ASSERT_FALSE(server.ok());
+  EXPECT_THAT(server.status().message(),
+              HasSubstr("model arm has no version that loads"));
+  EXPECT_THAT(server.status().message(), HasSubstr("checksum mismatch"));
+  options.model_repository = (root_ / "missing").string();
+  server = PolicyServer::Start(options, FakeLoader(&fakes_));
+  EXPECT_EQ(server.status().code(), absl::StatusCode::kNotFound);
+}
+
+TEST(FixedModelTest, ReloadModelsIsFailedPreconditionWithoutARepository) {
+  PolicyServer::Options options;
+  options.listen_address = "127.0.0.1:0";
+  std::unique_ptr<PolicyServer> server = testing_util::StartFakeServer(options);
+  ASSERT_NE(server, nullptr);
+  auto stub = v1::PolicyService::NewStub(
+      grpc::CreateChannel("127.0.0.1:" + std::to_string(server->port()),
+                          grpc::InsecureChannelCredentials()));
+  grpc::ClientContext context;
+  v1::ListModelsResponse list;
+  const grpc::Status s = stub->ReloadModels(&context, {}, &list);
+  EXPECT_EQ(s.error_code(), grpc::StatusCode::FAILED_PRECONDITION);
+  EXPECT_THAT(s.error_message(), HasSubstr("--model_repository"));
+  grpc::ClientContext list_context;
+  ASSERT_TRUE(stub->ListModels(&list_context, {}, &list).ok());
+  ASSERT_EQ(list.models_size(), 1);
+  EXPECT_EQ(list.models(0).name(), "tiny");
+  EXPECT_EQ(list.models(0).versions(0).state(), kServing);
+}
+
+// ---- The repository on disk, without a server ------------------------------
+
+TEST(VersionPolicyTest, ParsesSelectsAndRefusesWithTheField) {
+  const std::vector<int64_t> present = {1, 2, 5, 9};
+  EXPECT_THAT(VersionPolicy::Parse("latest:1", "f")->Select(present),
+              ElementsAre(9));
+  EXPECT_THAT(VersionPolicy::Parse("latest:3", "f")->Select(present),
+              ElementsAre(2, 5, 9));
+  EXPECT_THAT(VersionPolicy::Parse("latest:9", "f")->Select(present),
+              ElementsAre(1, 2, 5, 9));
+  EXPECT_THAT(VersionPolicy::Parse("all", "f")->Select(present),
+              ElementsAre(1, 2, 5, 9));
+  EXPECT_THAT(VersionPolicy::Parse("specific:5,1,7", "f")->Select(present),
+              ElementsAre(1, 5));
+  EXPECT_EQ(VersionPolicy::Parse("specific:5,1,5", "f")->ToString(),
+            "specific:1,5");
+  for (const char* bad : {"", "latest", "latest:0", "latest:x", "specific:",
+                          "specific:0", "specific:01", "newest:1", "all:2"}) {
+    absl::StatusOr<VersionPolicy> policy = VersionPolicy::Parse(bad, "--f");
+    ASSERT_FALSE(policy.ok()) << bad;
+    EXPECT_THAT(policy.status().message(),
+                HasSubstr(std::string("--f: \"") + bad + "\""));
+  }
+}
+
+TEST(ScanRepositoryTest, ListsModelsAndVersionsAndSkipsTheRest) {
+  const fs::path root =
+      fs::path(::testing::TempDir()) / ("scan-" + std::to_string(::getpid()));
+  fs::remove_all(root);
+  for (const char* dir : {"arm/1", "arm/12", "arm/012", "arm/.3.partial",
+                          "arm/x", ".hidden/1", "bad name/1", "gripper/2"}) {
+    fs::create_directories(root / dir);
+  }
+  std::ofstream(root / "README") << "not a model";
+  std::ofstream(root / "gripper" / "version_policy") << "all\n";
+  absl::StatusOr<std::vector<RepositoryModel>> models =
+      ScanRepository(root.string(), *VersionPolicy::Parse("latest:1", "f"));
+  ASSERT_TRUE(models.ok()) << models.status();
+  ASSERT_EQ(models->size(), 2u);
+  EXPECT_EQ((*models)[0].name, "arm");
+  std::vector<int64_t> versions;
+  for (const auto& [v, files] : (*models)[0].versions) versions.push_back(v);
+  EXPECT_THAT(versions, ElementsAre(1, 12));
+  EXPECT_EQ((*models)[0].policy.ToString(), "latest:1");
+  EXPECT_EQ((*models)[1].policy.ToString(), "all");
+
+  // A file change shows in the signature.
+  const std::string before = (*models)[0].versions.at(1).signature;
+  std::ofstream(root / "arm" / "1" / "config.json") << "{}";
+  models = ScanRepository(root.string(), VersionPolicy());
+  EXPECT_NE((*models)[0].versions.at(1).signature, before);
+
+  std::ofstream(root / "gripper" / "version_policy") << "newest";
+  models = ScanRepository(root.string(), VersionPolicy());
+  ASSERT_FALSE(models.ok());
+  EXPECT_THAT(models.status().message(), HasSubstr("gripper/version_policy"));
+  fs::remove_all(root);
+}
+
+}  // namespace
+}  // namespace gcvla
