@@ -134,22 +134,21 @@ TorchPolicyModel::Options TorchOptions() {
   options.intra_op_threads = absl::GetFlag(FLAGS_intra_op_threads);
   return options;
 }
-// The one place that picks the PolicyModel implementation the server gets.
-absl::StatusOr<std::unique_ptr<PolicyModel>> LoadModel() {
-  const TorchPolicyModel::Options options = TorchOptions();
-  const std::string dir = absl::GetFlag(FLAGS_model_dir);
-  absl::StatusOr<std::unique_ptr<TorchPolicyModel>> model =
-      dir.empty() ? LoadDefaultModel(options)
-                  : TorchPolicyModel::Load(dir, options);
-  if (!model.ok()) return model.status();
-  return std::unique_ptr<PolicyModel>(*std::move(model));
-}
-
-// How a repository's versions are loaded.
-absl::StatusOr<std::unique_ptr<PolicyModel>> LoadVersion(
+// The one place that picks the PolicyModel implementation the server gets:
+// a package directory (--model_dir, each version of --model_repository).
+absl::StatusOr<std::unique_ptr<PolicyModel>> LoadPackage(
     const std::string& dir) {
   absl::StatusOr<std::unique_ptr<TorchPolicyModel>> model =
       TorchPolicyModel::Load(dir, TorchOptions());
+  if (!model.ok()) return model.status();
+  return std::unique_ptr<PolicyModel>(*std::move(model));
+}
+// --model_dir, or the embedded default without it.
+absl::StatusOr<std::unique_ptr<PolicyModel>> LoadModel() {
+  const std::string dir = absl::GetFlag(FLAGS_model_dir);
+  if (!dir.empty()) return LoadPackage(dir);
+  absl::StatusOr<std::unique_ptr<TorchPolicyModel>> model =
+      LoadDefaultModel(TorchOptions());
   if (!model.ok()) return model.status();
   return std::unique_ptr<PolicyModel>(*std::move(model));
 }
@@ -331,7 +330,7 @@ int Run() {
     }
     std::fprintf(stderr, "gcvla_server: loading model repository %s\n",
                  options.model_repository.c_str());
-    server = PolicyServer::Start(options, LoadVersion);
+    server = PolicyServer::Start(options, LoadPackage);
   } else {
     std::fprintf(stderr, "gcvla_server: loading model %s\n",
                  absl::GetFlag(FLAGS_model_dir).empty()

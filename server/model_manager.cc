@@ -41,13 +41,20 @@ ModelManager::ModelManager(const Options& options, Loader loader)
 
 ModelManager::~ModelManager() { Stop(); }
 
+absl::StatusOr<std::unique_ptr<ServedVersion>> ModelManager::CreateVersion(
+    const std::string& name, int64_t version,
+    std::unique_ptr<PolicyModel> model, ModelSeries* series) const {
+  ServedVersion::Options version_options = options_.version;
+  version_options.runner.series = series;
+  return ServedVersion::Create(name, version, std::move(model),
+                               version_options);
+}
+
 absl::Status ModelManager::AddFixed(std::unique_ptr<PolicyModel> model) {
   const std::string name = model->config().name;
   ModelSeries* series = options_.metrics->ForModel(name);
-  ServedVersion::Options version_options = options_.version;
-  version_options.runner.series = series;
   absl::StatusOr<std::unique_ptr<ServedVersion>> served =
-      ServedVersion::Create(name, 1, std::move(model), version_options);
+      CreateVersion(name, 1, std::move(model), series);
   if (!served.ok()) return served.status();
   options_.metrics->AddModelVersion(name, 1, (*served)->fingerprint(),
                                     (*served)->model().config().name);
@@ -87,11 +94,8 @@ void ModelManager::LoadVersion(const std::string& name, int64_t version,
   try {
     absl::StatusOr<std::unique_ptr<PolicyModel>> model = loader_(files.path);
     if (model.ok()) {
-      ServedVersion::Options version_options = options_.version;
-      version_options.runner.series = series;
       absl::StatusOr<std::unique_ptr<ServedVersion>> created =
-          ServedVersion::Create(name, version, *std::move(model),
-                                version_options);
+          CreateVersion(name, version, *std::move(model), series);
       if (created.ok()) {
         served = *std::move(created);
       } else {
@@ -396,70 +400,73 @@ absl::StatusOr<std::shared_ptr<ServedVersion>> ModelManager::ForNewEpisode(
   return it->second.served;
 }
 
+absl::StatusOr<std::shared_ptr<ServedVersion>> ModelManager::ForEpisodeState(
+    const std::string& name, const ModelEntry& model, const v1::ModelSpec& spec,
+    const std::string& fingerprint, const std::string& state_blob,
+    const std::string& episode_id) const {
+  std::shared_ptr<ServedVersion> routed;
+  for (const auto& [version, v] : model.versions) {
+    if (v.served != nullptr && v.served->fingerprint() == fingerprint) {
+      routed = v.served;  // the newest such version wins
+    }
+  }
+  if (routed != nullptr) {
+    if (spec.version() != 0 && spec.version() != routed->version()) {
+      return absl::InvalidArgumentError(
+          absl::StrCat("model.version: ", spec.version(),
+                       ", but the episode state is from version ",
+                       routed->version(), " of model ", name,
+                       "; an episode stays on the version it started on"));
+    }
+    return routed;
+  }
+  const VersionEntry* serving = NewestServing(model);
+  if (serving != nullptr) {
+    // An edited or forged state is refused as such, not as gone.
+    if (absl::Status verified =
+            serving->served->decoder().codec().Verify(state_blob, episode_id);
+        !verified.ok()) {
+      return verified;
+    }
+  }
+  std::string was = absl::StrCat("model fingerprint ", fingerprint);
+  for (const GoneVersion& gone : gone_) {
+    if (gone.fingerprint == fingerprint) {
+      was = absl::StrCat("version ", gone.version, " of model ", gone.model,
+                         " (", gone.fingerprint, "), since unloaded");
+    }
+  }
+  return absl::FailedPreconditionError(absl::StrCat(
+      "state.blob: this episode started on ", was,
+      ", which this server no longer serves; model ", name,
+      serving == nullptr
+          ? " has no serving version"
+          : absl::StrCat(" serves version ", serving->served->version(), " (",
+                         serving->served->fingerprint(), ")"),
+      " now: start a new episode (empty state)"));
+}
+
 absl::StatusOr<std::shared_ptr<ServedVersion>> ModelManager::Route(
     const v1::ModelSpec& spec, const std::string& state_blob,
     const std::string& episode_id) const {
-  std::shared_ptr<ServedVersion> routed;
+  absl::StatusOr<std::shared_ptr<ServedVersion>> routed;
   {
     absl::ReaderMutexLock lock(&mu_);
     std::string name;
     absl::StatusOr<const ModelEntry*> model = FindModelLocked(spec, &name);
     if (!model.ok()) return model.status();
-    absl::StatusOr<std::string> fingerprint =
-        state_blob.empty() ? absl::NotFoundError("episode start")
-                           : EpisodeStateCodec::Fingerprint(state_blob);
-    if (fingerprint.ok()) {
-      for (const auto& [version, v] : (*model)->versions) {
-        if (v.served != nullptr && v.served->fingerprint() == *fingerprint) {
-          routed = v.served;  // the newest such version wins
-        }
-      }
-      if (routed != nullptr && spec.version() != 0 &&
-          spec.version() != routed->version()) {
-        return absl::InvalidArgumentError(
-            absl::StrCat("model.version: ", spec.version(),
-                         ", but the episode state is "
-                         "from version ",
-                         routed->version(), " of model ", name,
-                         "; an episode stays on the version it started on"));
-      }
-      const VersionEntry* serving = NewestServing(**model);
-      if (routed == nullptr && serving != nullptr) {
-        // An edited or forged state is refused as such, not as gone.
-        if (absl::Status verified = serving->served->decoder().codec().Verify(
-                state_blob, episode_id);
-            !verified.ok()) {
-          return verified;
-        }
-      }
-      if (routed == nullptr) {
-        std::string was = absl::StrCat("model fingerprint ", *fingerprint);
-        for (const GoneVersion& gone : gone_) {
-          if (gone.fingerprint == *fingerprint) {
-            was =
-                absl::StrCat("version ", gone.version, " of model ", gone.model,
-                             " (", gone.fingerprint, "), since unloaded");
-          }
-        }
-        return absl::FailedPreconditionError(absl::StrCat(
-            "state.blob: this episode started on ", was,
-            ", which this server no longer serves; model ", name,
-            serving == nullptr
-                ? " has no serving version"
-                : absl::StrCat(" serves version ", serving->served->version(),
-                               " (", serving->served->fingerprint(), ")"),
-            " now: start a new episode (empty state)"));
-      }
-    } else {
-      // An episode start, or a malformed state: the version that would
-      // start it decodes (and refuses) it.
-      absl::StatusOr<std::shared_ptr<ServedVersion>> fresh =
-          ForNewEpisode(name, **model, spec.version());
-      if (!fresh.ok()) return fresh.status();
-      routed = *std::move(fresh);
+    // A malformed state goes where an episode start would: the version
+    // that would start it decodes (and refuses) it.
+    absl::StatusOr<std::string> fingerprint;
+    if (!state_blob.empty()) {
+      fingerprint = EpisodeStateCodec::Fingerprint(state_blob);
     }
+    routed = !state_blob.empty() && fingerprint.ok()
+                 ? ForEpisodeState(name, **model, spec, *fingerprint,
+                                   state_blob, episode_id)
+                 : ForNewEpisode(name, **model, spec.version());
   }
-  routed->Touch(absl::Now());
+  if (routed.ok()) (*routed)->Touch(absl::Now());
   return routed;
 }
 

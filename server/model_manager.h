@@ -165,6 +165,17 @@ class ModelManager {
   absl::StatusOr<std::shared_ptr<ServedVersion>> ForNewEpisode(
       const std::string& name, const ModelEntry& model, int64_t version) const
       ABSL_SHARED_LOCKS_REQUIRED(mu_);
+  // The loaded version whose fingerprint the episode state names, else why
+  // it cannot continue (a state naming no loaded version must verify first).
+  absl::StatusOr<std::shared_ptr<ServedVersion>> ForEpisodeState(
+      const std::string& name, const ModelEntry& model,
+      const v1::ModelSpec& spec, const std::string& fingerprint,
+      const std::string& state_blob, const std::string& episode_id) const
+      ABSL_SHARED_LOCKS_REQUIRED(mu_);
+  // A ServedVersion recording into `series`, from options_.version.
+  absl::StatusOr<std::unique_ptr<ServedVersion>> CreateVersion(
+      const std::string& name, int64_t version,
+      std::unique_ptr<PolicyModel> model, ModelSeries* series) const;
 
   const Options options_;
   const Loader loader_;

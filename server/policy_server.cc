@@ -198,10 +198,6 @@ absl::StatusOr<std::unique_ptr<PolicyServer>> PolicyServer::StartWith(
   s->service_ = std::make_unique<PolicyService>(
       s->models_.get(), s->metrics_.get(), options.batching.max_queue_size,
       service_options);
-  ModelManager* models = s->models_.get();
-  s->service_->set_reloader([models] {
-    return models->Reload(/*warm=*/true, /*retry_failed=*/true);
-  });
   if (absl::Status grpc = s->StartGrpc(); !grpc.ok()) return grpc;
   s->UpdateHealth();
   if (options.stall_timeout_ms > 0) {

@@ -108,7 +108,7 @@ grpc::Status ToGrpcStatus(const absl::Status& status) {
                       std::string(status.message()));
 }
 
-PolicyService::PolicyService(const ModelManager* models, ServerMetrics* metrics,
+PolicyService::PolicyService(ModelManager* models, ServerMetrics* metrics,
                              int max_queue_size, const Options& options)
     : models_(models),
       metrics_(metrics),
@@ -195,9 +195,7 @@ grpc::ServerUnaryReactor* PolicyService::ReloadModels(
     answer = absl::UnavailableError("server is draining");
   }
   if (answer.ok()) {
-    answer = reload_
-                 ? reload_()
-                 : absl::FailedPreconditionError("ReloadModels: no reloader");
+    answer = models_->Reload(/*warm=*/true, /*retry_failed=*/true);
   }
   if (answer.ok()) *response = models_->List();
   const grpc::Status status = ToGrpcStatus(answer);

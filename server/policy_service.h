@@ -67,7 +67,7 @@ class PolicyService final : public v1::PolicyService::CallbackService {
 
   // None owned; both must outlive the service. `max_queue_size` bounds
   // what Admission lets each version's queue hold.
-  PolicyService(const ModelManager* models, ServerMetrics* metrics,
+  PolicyService(ModelManager* models, ServerMetrics* metrics,
                 int max_queue_size, const Options& options);
 
   // From now on new requests are answered UNAVAILABLE; in-flight ones finish.
@@ -98,11 +98,6 @@ class PolicyService final : public v1::PolicyService::CallbackService {
       grpc::CallbackServerContext* context,
       const v1::ReloadModelsRequest* request,
       v1::ListModelsResponse* response) override;
-
-  // Where ReloadModels goes (PolicyServer's ModelManager, not const).
-  void set_reloader(std::function<absl::Status()> reload) {
-    reload_ = std::move(reload);
-  }
 
  private:
   // One StreamActions call: one episode, its messages answered in order.
@@ -154,12 +149,11 @@ class PolicyService final : public v1::PolicyService::CallbackService {
   static grpc::Status CheckPriority(const v1::ActRequest& request,
                                     RoleSet roles);
 
-  const ModelManager* const models_;
+  ModelManager* const models_;
   ServerMetrics* const metrics_;
   const Options options_;
   Admission admission_;
   mutable LogRateLimiter error_log_limiter_;
-  std::function<absl::Status()> reload_;
   std::atomic<bool> draining_{false};
   std::atomic<int64_t> last_arrival_us_{
       absl::ToUnixMicros(absl::InfinitePast())};
