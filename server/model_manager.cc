@@ -557,6 +557,12 @@ void ModelManager::UnloadRetired(absl::Time now) {
         // Only this map holds it: no request is queued or running on it,
         // and none can be routed to it while the lock is held.
         if (due && v.served.use_count() == 1) {
+          // Known gone (and counted) from the moment it leaves the map, so
+          // a step of its episodes is told so even while it is freed.
+          Add(&unloaded_stats_, v.served->scheduler().stats());
+          gone_.push_back(
+              {model_it->first, v.served->version(), v.served->fingerprint()});
+          if (gone_.size() > kGoneVersionsRemembered) gone_.pop_front();
           unload.emplace_back(model_it->first, std::move(v.served));
           it = model.versions.erase(it);
         } else {
@@ -570,17 +576,14 @@ void ModelManager::UnloadRetired(absl::Time now) {
       }
     }
   }
-  for (auto& [name, served] : unload) {
-    const int64_t version = served->version();
-    Unload(name, version, std::move(served));
-  }
+  for (auto& [name, served] : unload) Unload(name, std::move(served));
 }
 
-void ModelManager::Unload(const std::string& name, int64_t version,
+void ModelManager::Unload(const std::string& name,
                           std::shared_ptr<ServedVersion> served) {
+  const int64_t version = served->version();
   const std::string fingerprint = served->fingerprint();
   const std::string config_name = served->model().config().name;
-  const BatchScheduler<ActTask>::Stats stats = served->scheduler().stats();
   const absl::Time idle_since = served->last_request();
   served.reset();  // stops its scheduler, frees the weights
   malloc_trim(0);  // hand the freed heap back to the system
@@ -592,10 +595,6 @@ void ModelManager::Unload(const std::string& name, int64_t version,
                idle_since == absl::InfinitePast()
                    ? "never"
                    : absl::FormatTime(idle_since).c_str());
-  absl::MutexLock lock(&mu_);
-  Add(&unloaded_stats_, stats);
-  gone_.push_back({name, version, fingerprint});
-  if (gone_.size() > kGoneVersionsRemembered) gone_.pop_front();
 }
 
 void ModelManager::Stop() {

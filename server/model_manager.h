@@ -152,9 +152,10 @@ class ModelManager {
   // Retires every version of a model gone from the repository.
   void RetireModel(ModelEntry& model, absl::Time now)
       ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_);
-  // Frees a version; its scheduler's stats are kept.
-  void Unload(const std::string& name, int64_t version,
-              std::shared_ptr<ServedVersion> served) ABSL_LOCKS_EXCLUDED(mu_);
+  // Frees a version UnloadRetired took out of the map (and recorded as
+  // gone, its stats kept), hands the heap back, drops its info series.
+  void Unload(const std::string& name, std::shared_ptr<ServedVersion> served)
+      ABSL_LOCKS_EXCLUDED(mu_);
   std::string DefaultModelLocked() const ABSL_SHARED_LOCKS_REQUIRED(mu_);
   absl::StatusOr<const ModelEntry*> FindModelLocked(const v1::ModelSpec& spec,
                                                     std::string* name) const
