@@ -358,6 +358,10 @@ def parse_args(argv):
                    help="one StreamActions stream per episode")
     p.add_argument("--timeout_s", type=float, default=60.0,
                    help="deadline per server call, retries included")
+    p.add_argument("--report_outcomes", action="store_true",
+                   help="ReportOutcome(episode id, success) after each "
+                   "episode: Stage-4 collection against a server with "
+                   "--rollout_log_dir")
     p.add_argument("--expert", action="store_true",
                    help="run the scripted expert instead of the server")
     p.add_argument("--out", default="", help="results JSON path")
@@ -397,7 +401,8 @@ def _make_policy(args):
     from gcvla_client import PolicyClient
     client = PolicyClient(args.address, timeout=args.timeout_s)
     return ServerPolicy(client, args.actions_per_chunk, args.image_encoding,
-                        args.stream), client
+                        args.stream,
+                        report_outcomes=args.report_outcomes), client
 
 
 def main(argv=None):

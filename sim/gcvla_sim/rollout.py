@@ -174,8 +174,9 @@ class ServerPolicy:
     """gcvla_server through one shared PolicyClient."""
 
     def __init__(self, client, actions_per_chunk=5, image_encoding="rgb8",
-                 stream=False, timeout_s=None):
+                 stream=False, timeout_s=None, report_outcomes=False):
         self.client = client
+        self.report_outcomes = report_outcomes
         self.info = client.model_info()
         self.actions_per_chunk = actions_per_chunk
         self.image_encoding = image_encoding
@@ -232,6 +233,8 @@ class ServerPolicy:
                 if spec.task.success(scene):
                     record.success = True
                     break
+            if self.report_outcomes:  # Stage 4: label the rollout log
+                episode.report_outcome(record.success)
         finally:
             episode.close()
         record.replans = broker.replans

@@ -406,3 +406,26 @@ def test_package_installs_offline_with_its_console_script(tmp_path):
     results = json.loads(out.read_text())
     assert results["table"]["mean_over_suites"]["cells"]["expert"][
         "successes"] == 6
+
+
+def test_eval_reports_outcomes_into_the_rollout_log(start_server, tmp_path,
+                                                    capsys):
+    """--report_outcomes labels every episode in a Stage-4 log: the loader
+    joins each episode's steps to the success the eval recorded."""
+    from gcvla_client.rollouts import load_rollouts
+    log_dir = tmp_path / "rollouts"
+    served = start_server("--intra_op_threads", "1", "--rollout_log_dir",
+                          str(log_dir), "--rollout_sigma", "0.3")
+    results, _ = _eval(TINY_PROTOCOL + [
+        "--address", served.address, "--ablations", "forced_on",
+        "--report_outcomes"], capsys)
+    rollouts = load_rollouts(str(log_dir))
+    episodes = results["episodes"]
+    assert rollouts.episodes == len(episodes) == 4
+    assert rollouts.unlabeled_steps == 0
+    replans = sum(e["replans"] for e in episodes)
+    assert len(rollouts.success) == replans
+    by_id = {e["episode_id"]: e["success"] for e in episodes}
+    for episode_id, success in zip(rollouts.episode_id, rollouts.success):
+        assert bool(success) == by_id[episode_id]
+    assert (rollouts.sigma == np.float32(0.3)).all()

@@ -1,0 +1,111 @@
+#!/usr/bin/env bash
+# Issue #16 item 5, the measured result: random weights vs a trained base
+# vs the base with a Stage-4 GCRF, on the protocol (docs/EVAL.md, "Trained
+# policies").
+#   sim/closed_loop_result.sh BASE_PACKAGE OUT_DIR
+#     (BUILD_DIR, COLLECT_SEED=3000, COLLECT_STATES=100, SIGMA=0.3, STATES=50,
+#      TASKS=all)
+# 1. Stage-4 collection on a cohort of its own (seed 3000: neither the
+#    protocol's 1000 nor the demonstrations' 2000): the base served with
+#    --rollout_log_dir and --rollout_sigma, GCRF forced on, every
+#    episode's outcome reported.
+# 2. gcvla_ref.stage4 trains the router, residual and value head from that
+#    log and writes OUT_DIR/stage4 (verified by gcvla-model).
+# 3. The protocol (seed 1000) against the embedded random-weights tiny, the
+#    base and the Stage-4 package, one server each, the same episode ids.
+set -euo pipefail
+ROOT="$(cd "$(dirname "$0")/.." && pwd)"
+B="${BUILD_DIR:-$ROOT/build}"
+PKG="${1:?usage: closed_loop_result.sh BASE_PACKAGE OUT_DIR}"
+OUT="${2:?usage: closed_loop_result.sh BASE_PACKAGE OUT_DIR}"
+COLLECT_SEED=${COLLECT_SEED:-3000}; COLLECT_STATES=${COLLECT_STATES:-100}
+SIGMA=${SIGMA:-0.3}
+STATES=${STATES:-50}; TASKS=${TASKS:-}
+export PYTHONPATH="$ROOT/client/python:$ROOT/sim:$ROOT/models/python"
+mkdir -p "$OUT"
+PID=""
+trap '[ -n "$PID" ] && kill "$PID" 2>/dev/null; true' EXIT
+
+port() { /usr/bin/python3 -c 'import socket; s=socket.socket(); s.bind(("127.0.0.1",0)); print(s.getsockname()[1])'; }
+# serve NAME FLAGS...: a server on a free port, log OUT/NAME.server.log;
+# returns once it answers GetModelInfo.
+serve() {
+  local name=$1; shift
+  PORT=$(port)
+  "$B/server/gcvla_server" --listen "127.0.0.1:$PORT" --metrics_address= \
+    --intra_op_threads 1 --grace_period_s 1 "$@" \
+    >"$OUT/$name.server.log" 2>&1 &
+  PID=$!
+  /usr/bin/python3 - "$PORT" <<'EOF'
+import sys, time
+from gcvla_client import PolicyClient
+deadline = time.monotonic() + 120
+while True:
+    try:
+        with PolicyClient(f"127.0.0.1:{sys.argv[1]}", timeout=5) as c:
+            c.model_info()
+        break
+    except Exception:
+        if time.monotonic() > deadline:
+            raise
+        time.sleep(0.5)
+EOF
+}
+stop() { kill "$PID"; wait "$PID" || true; PID=""; }
+ev() {
+  local tasks=()
+  [ -n "$TASKS" ] && tasks=(--tasks "$TASKS")
+  /usr/bin/python3 -m gcvla_sim.eval --address "127.0.0.1:$PORT" --quiet \
+    "${tasks[@]}" "$@"
+}
+
+echo "== 1. Stage-4 collection: seed $COLLECT_SEED, $COLLECT_STATES states per task, sigma $SIGMA"
+rm -rf "$OUT/rollouts"
+serve collect --model_dir "$PKG" --rollout_log_dir "$OUT/rollouts" \
+  --rollout_sigma "$SIGMA"
+ev --seed "$COLLECT_SEED" --initial_states "$COLLECT_STATES" \
+  --ablations forced_on --report_outcomes --out "$OUT/collect.json"
+stop
+
+echo "== 2. Stage 4"
+rm -rf "$OUT/stage4"
+/usr/bin/python3 -m gcvla_ref.stage4 --package "$PKG" \
+  --rollouts "$OUT/rollouts" --out "$OUT/stage4" --seed 0 --threads 2
+"$B/models/gcvla-model" verify "$OUT/stage4"
+
+echo "== 3. The protocol: seed 1000, $STATES states per task"
+serve random
+ev --initial_states "$STATES" --ablations off,router --markdown \
+  --out "$OUT/random.json"
+stop
+serve base --model_dir "$PKG"
+ev --initial_states "$STATES" --ablations off,router --markdown \
+  --out "$OUT/base.json"
+stop
+# Its log (sigma 0: nothing sampled, answers unchanged) says per replan
+# whether the GCRF acted and which latent selection chose.
+rm -rf "$OUT/stage4_eval_log"
+serve stage4 --model_dir "$OUT/stage4" --rollout_log_dir "$OUT/stage4_eval_log"
+ev --initial_states "$STATES" --ablations off,router,forced_on --markdown \
+  --out "$OUT/stage4.json"
+stop
+/usr/bin/python3 - "$OUT/stage4_eval_log" <<'EOF'
+import collections, glob, json, os, sys
+count = collections.defaultdict(collections.Counter)
+for shard in sorted(glob.glob(os.path.join(sys.argv[1], "*.jsonl"))):
+    for line in open(shard, encoding="utf-8"):
+        r = json.loads(line)
+        if r["kind"] != "step":
+            continue
+        c = count[r["gcrf_mode"]]
+        c["replans"] += 1
+        c["router_fires"] += r["router_decision"]
+        c["intervened"] += r["intervened"]
+        c["mu_selected"] += r["intervened"] and r["mu_selected"]
+for mode, c in sorted(count.items()):
+    n, i = c["replans"], max(c["intervened"], 1)
+    print(f"stage4 {mode}: {n} replans, router fires on "
+          f"{c['router_fires'] / n:.1%}, GCRF applied on "
+          f"{c['intervened'] / n:.1%}, selection takes mu on "
+          f"{c['mu_selected'] / i:.1%} of those (else z = 0)")
+EOF

@@ -1,0 +1,627 @@
+"""Scripted-expert demonstrations -> a trained tiny GC-VLA package, on CPU.
+
+    PYTHONPATH=client/python:sim:models/python /usr/bin/python3 \\
+        -m gcvla_sim.train --out /tmp/gcvla-tiny-reach --seed 0
+
+Stages 1-3 of the paper compressed into one recipe (issue #16 item 3):
+
+1. demonstrations: the scripted expert on HELD_OUT_SEED (2000) initial
+   states (never the protocol's 1000), half the episodes with Gaussian
+   noise on the executed action (the labels stay the expert's: DART-style
+   state coverage), --keep_fraction of the ticks recorded. Per kept tick:
+   head + wrist_left RGB at the model's image size, the 8-entry state, the
+   label chunk = the expert's next H_A actions from this state (an
+   open-loop roll-out of the stateless expert on a copy of the scene), and
+   depth of the current frame and of the frame --gc_horizon ticks later on
+   that roll-out.
+2. GC targets: per view, per cell of the 10x10 grid, the depth change
+   future - current sampled 4x4 inside the cell (a 16-dim vector, depth
+   rendered at 40x40), clipped to +-0.1 m; k-means (numpy, k = the config's
+   codebook_size) over the training cells; token = nearest centroid. The
+   centroids are shipped as gc_head.codebook (so the server's magnitude maps
+   are metres of predicted depth change).
+3. training: flow matching in the normalized action space with the model's
+   convention (noise at tau = 0, data at tau = 1): x_tau = (1 - tau) x0 +
+   tau x1, target velocity x1 - x0, several (tau, x0) draws per VLM pass;
+   plus cross-entropy of the GC head on the valid slots (head, wrist_left;
+   wrist_right is absent, as in the simulator). The GCRF keeps its fresh
+   initialization (Stage 4, gcvla_ref.stage4, trains it from rollouts).
+   The normalization stats in config.json come from the demonstrations;
+   the image patch size is --patch_size (4; tiny's is 8).
+4. export with gcvla_ref.export_package; the trained config and a
+   train_meta.json (recipe, seed, dataset size, losses, timing) are written
+   next to the package.
+
+Deterministic for a --seed (numpy and torch generators; torch on
+--threads CPU threads).
+"""
+
+import argparse
+import json
+import math
+import os
+import sys
+import time
+
+import numpy as np
+
+try:
+    import gcvla_ref  # noqa: F401
+except ImportError:  # run from the repository without models/python on path
+    sys.path.insert(0, os.path.join(os.path.dirname(__file__), "..", "..",
+                                    "models", "python"))
+
+import torch  # noqa: E402
+import torch.nn.functional as F  # noqa: E402
+
+from gcvla_ref.config import GC_SLOTS_PER_VIEW, TEXT_PAD, ModelConfig  # noqa: E402
+from gcvla_ref.export_package import export_package  # noqa: E402
+from gcvla_ref.inputs import (GCRF_MODES, Observation,  # noqa: E402
+                              build_batch, default_seed, tokenize)
+from gcvla_ref.model import GcvlaPolicy  # noqa: E402
+
+from . import render  # noqa: E402
+from .expert import expert_action  # noqa: E402
+from .tasks import HELD_OUT_SEED, PROTOCOL_SEED, all_tasks  # noqa: E402
+
+REPO = os.path.abspath(os.path.join(os.path.dirname(__file__), "..", ".."))
+GC_GRID = 10
+GC_SUB = 4  # depth samples per cell side: 4x4 = codebook_dim 16
+GC_CLIP_M = 0.1
+TRAIN_VIEWS = ("head", "wrist_left")  # what the simulator sends
+
+
+def log(msg, t0):
+    print(f"[{time.monotonic() - t0:7.1f}s] {msg}", flush=True)
+
+
+# ---- 1. demonstrations ----------------------------------------------------
+
+def gc_features(depth_now, depth_future):
+    """(S, S) depth at S = 10 * GC_SUB -> (100, GC_SUB**2) clipped deltas,
+    row-major over the 10x10 grid."""
+    d = np.clip(depth_future - depth_now, -GC_CLIP_M, GC_CLIP_M)
+    d = d.reshape(GC_GRID, GC_SUB, GC_GRID, GC_SUB).transpose(0, 2, 1, 3)
+    return d.reshape(GC_GRID * GC_GRID, GC_SUB * GC_SUB).astype(np.float32)
+
+
+def collect(tasks, states_per_task, seed, image_size, horizon, gc_horizon,
+            noise_m, rng, t0, keep_fraction=1.0):
+    """-> dict of arrays, one row per kept tick. Each tick is kept with
+    probability keep_fraction: rendering is most of the cost, and more
+    scenes with fewer ticks each generalize better than as many ticks from
+    fewer scenes."""
+    rows = {"images": [], "state": [], "chunk": [], "gc": [], "task": []}
+    episodes = 0
+    for ti, task in enumerate(tasks):
+        for i in range(states_per_task):
+            scene = task.initial_state(i, seed)
+            noisy = i % 2 == 1
+            for _ in range(task.max_steps):
+                if rng.random() < keep_fraction:
+                    row = _demo_row(task, scene, image_size, horizon,
+                                    gc_horizon)
+                    for key, value in row.items():
+                        rows[key].append(value)
+                    rows["task"].append(ti)
+                    action = row["chunk"][0].copy()
+                else:
+                    action = expert_action(task, scene)
+                if noisy:
+                    action[:3] += rng.normal(0.0, noise_m, 3)
+                scene.step(action)
+                if task.success(scene):
+                    break
+            episodes += 1
+        log(f"demos: {task.task_id}: {states_per_task} episodes, "
+            f"{len(rows['task'])} ticks so far", t0)
+    out = {k: np.stack(v) for k, v in rows.items()}
+    out["episodes"] = episodes
+    return out
+
+
+def _demo_row(task, scene, image_size, horizon, gc_horizon):
+    """One tick's training row: both views, the state, the expert's next
+    `horizon` actions (an open-loop roll-out of the stateless expert on a
+    copy of the scene) and the GC features of the depth change to the
+    frame `gc_horizon` ticks ahead on that roll-out."""
+    size_gc = GC_GRID * GC_SUB
+    sim = scene.copy()
+    chunk, future_depth = [], None
+    for k in range(max(horizon, gc_horizon)):
+        a = expert_action(task, sim)
+        if k < horizon:
+            chunk.append(a)
+        sim.step(a)
+        if k + 1 == gc_horizon:
+            future_depth = {v: render.render_depth(sim, v, size_gc)
+                            for v in TRAIN_VIEWS}
+    return {
+        "images": np.stack([render.render_rgb(scene, v, image_size)
+                            for v in TRAIN_VIEWS]),
+        "state": scene.robot_state(),
+        "chunk": np.stack(chunk),
+        "gc": np.stack([gc_features(render.render_depth(scene, v, size_gc),
+                                    future_depth[v]) for v in TRAIN_VIEWS]),
+    }
+
+
+# ---- 2. GC codebook -------------------------------------------------------
+
+def kmeans(x, k, iters, rng):
+    """Plain Lloyd's with k-means++ seeding; deterministic for rng."""
+    n = x.shape[0]
+    centers = [x[rng.integers(n)]]
+    d2 = ((x - centers[0]) ** 2).sum(1)
+    for _ in range(1, k):
+        p = d2 / d2.sum() if d2.sum() > 0 else np.full(n, 1.0 / n)
+        c = x[rng.choice(n, p=p)]
+        centers.append(c)
+        d2 = np.minimum(d2, ((x - c) ** 2).sum(1))
+    centers = np.stack(centers).astype(np.float64)
+    for _ in range(iters):
+        assign = assign_tokens(x, centers)
+        for j in range(k):
+            members = x[assign == j]
+            if len(members):
+                centers[j] = members.mean(0)
+    return centers.astype(np.float32)
+
+
+def assign_tokens(x, centers, block=65536):
+    out = np.empty(x.shape[0], np.int64)
+    cn = (centers ** 2).sum(1)
+    for s in range(0, x.shape[0], block):
+        xb = x[s:s + block]
+        d = cn[None, :] - 2.0 * xb @ centers.T
+        out[s:s + block] = d.argmin(1)
+    return out
+
+
+# ---- 3. training ----------------------------------------------------------
+
+def time_embedding_rows(expert, tau):
+    """ActionExpert.time_embedding for a per-row tau (B,) -> (B, d): the
+    same formula, batched."""
+    half = expert.hidden_dim // 2
+    fraction = torch.arange(half, dtype=torch.float32) / float(max(half - 1, 1))
+    period = 4e-3 * torch.pow(torch.tensor(4.0 / 4e-3), fraction)
+    angle = (2.0 * math.pi * tau).unsqueeze(1) / period.unsqueeze(0)
+    emb = torch.cat([angle.sin(), angle.cos()], 1)
+    if emb.size(1) < expert.hidden_dim:
+        emb = torch.cat([emb, torch.zeros(emb.size(0), 1)], 1)
+    return emb
+
+
+def velocity_rows(model, x, tau, prefix):
+    """ActionExpert.velocity with a per-row flow time."""
+    ae = model.action_expert
+    cross_kv, key_mask, state_condition, reader_prefix = prefix
+    time_c = ae.time_mlp(time_embedding_rows(ae, tau)).unsqueeze(1)
+    h = ae.in_proj(x) + ae.pos_embed + time_c + state_condition
+    for b, block in enumerate(ae.blocks):
+        normed = block.ln1(h)
+        h = h + block.self_attn(normed, normed, None)
+        h = h + block.cross_attn.attend(block.ln2(h), cross_kv[b], key_mask)
+        if ae.reader_index[b] >= 0:
+            h = h + model.reader.update(ae.reader_index[b], h, reader_prefix)
+        h = h + block.mlp(block.ln3(h))
+    return ae.out_proj(ae.final_norm(h))
+
+
+def repeat_rows(tree, m):
+    """Every tensor of a nested tuple/list repeated m times along rows."""
+    if isinstance(tree, torch.Tensor):
+        return tree.repeat(m, *([1] * (tree.dim() - 1)))
+    return type(tree)(repeat_rows(x, m) for x in tree)
+
+
+def vlm_pruned(vlm, images, view_present, text_tokens, state):
+    """Vlm.forward without the columns no row may attend to (text padding,
+    the absent view's patches and GC slots). Masked keys get zero attention
+    weight and their own outputs are never read (cross-attention, reader
+    and GC head all mask them), so for every kept token this is the same
+    computation as the full sequence, at a fraction of the O(S^2) cost.
+    Needs the same views present in every row. Returns (hidden, key_mask,
+    gc_hidden of the present views' slots)."""
+    b, d = images.size(0), vlm.c.vlm_hidden_dim
+    patches = vlm.c.num_patches_per_view
+    text = vlm.text_embed(text_tokens) + vlm.text_pos
+    state_token = vlm.state_proj(state).unsqueeze(1)
+    patch_tokens = vlm._embed_patches(images).reshape(b, -1, d)
+    gc_tokens = (vlm.gc_queries.view(3, GC_SLOTS_PER_VIEW, d) +
+                 vlm.view_embed.unsqueeze(1)).reshape(1, -1, d).expand(
+                     b, 3 * GC_SLOTS_PER_VIEW, d)
+    x = torch.cat([text, state_token, patch_tokens, gc_tokens], 1)
+    text_mask = text_tokens.ne(TEXT_PAD)
+    state_mask = torch.ones(b, 1, dtype=torch.bool)
+    patch_mask = view_present.unsqueeze(2).expand(b, 3, patches).reshape(
+        b, -1)
+    gc_valid = view_present.unsqueeze(2).expand(
+        b, 3, GC_SLOTS_PER_VIEW).reshape(b, -1)
+    key_mask = torch.cat([text_mask, state_mask, patch_mask, gc_valid], 1)
+    cols = key_mask.any(0).nonzero().squeeze(1)
+    x, key_mask = x[:, cols], key_mask[:, cols]
+    for block in vlm.blocks:
+        x = block(x, key_mask)
+    for block in vlm.gc_blocks:
+        x = block(x, key_mask)
+    x = vlm.final_norm(x)
+    n_gc = int(gc_valid[0].sum())
+    return x, key_mask, x.narrow(1, x.size(1) - n_gc, n_gc)
+
+
+def init_model(config, seed):
+    torch.manual_seed(seed)
+    model = GcvlaPolicy(config)
+    g = torch.Generator().manual_seed(seed + 1)
+    with torch.no_grad():
+        for name, p in model.named_parameters():
+            if name in ("vlm.text_pos", "vlm.patch_pos", "vlm.view_embed",
+                        "vlm.gc_queries", "reader.queries",
+                        "action_expert.pos_embed"):
+                p.copy_(0.02 * torch.randn(p.shape, generator=g))
+        # nn.Embedding's default N(0, 1) makes the text tokens ~8x the norm
+        # of the patch tokens in the residual stream; GPT-style 0.02.
+        model.vlm.text_embed.weight.copy_(
+            0.02 * torch.randn(model.vlm.text_embed.weight.shape,
+                               generator=g))
+        for block in model.reader.blocks:  # a fresh reader is a no-op
+            block.attn.out_proj.weight.zero_()
+            block.attn.out_proj.bias.zero_()
+    return model
+
+
+def make_config(cfg, base, families, data):
+    """config.json dict with the demonstrations' normalization stats."""
+    phys = list(base.physical_dims)
+    adim, sd = base.action_dim, base.state_dim
+    st = data["state"].astype(np.float64)
+    s_mean, s_std = st.mean(0), st.std(0)
+    s_std[s_std < 1e-4] = 1.0
+    ch = data["chunk"].reshape(-1, len(phys)).astype(np.float64)
+    a_mean, a_std = ch.mean(0), ch.std(0)
+    a_std[a_std < 1e-4] = 1.0
+    action_mean = [0.0] * adim
+    action_std = [1.0] * adim
+    for j, d in enumerate(phys):
+        action_mean[d], action_std[d] = float(a_mean[j]), float(a_std[j])
+    state_mean = [0.0] * sd
+    state_std = [1.0] * sd
+    for j in range(min(sd, st.shape[1])):
+        state_mean[j], state_std[j] = float(s_mean[j]), float(s_std[j])
+    cfg = dict(cfg)
+    cfg["name"] = f"{base.name}-sim-{'-'.join(families)}"
+    cfg["normalization"] = {"state_mean": state_mean, "state_std": state_std,
+                            "action_mean": action_mean,
+                            "action_std": action_std}
+    return ModelConfig.from_json_dict(cfg)
+
+
+def make_tensors(data, tasks, config, tokens):
+    """Training tensors; actions normalized with the config's stats (the
+    same numbers the server de-normalizes with)."""
+    n = len(data["task"])
+    s, sd = config.image_size, config.state_dim
+    horizon, adim = config.action_horizon, config.action_dim
+    phys = list(config.physical_dims)
+    t = {}
+    images = torch.zeros(n, 3, 3, s, s)
+    images[:, :len(TRAIN_VIEWS)] = torch.from_numpy(
+        data["images"]).permute(0, 1, 4, 2, 3).float() / 127.5 - 1.0
+    t["images"] = images
+    vp = torch.zeros(n, 3, dtype=torch.bool)
+    vp[:, :len(TRAIN_VIEWS)] = True
+    t["view_present"] = vp
+    text_by_task = torch.tensor([tokenize(tk.instruction,
+                                          config.max_text_tokens)
+                                 for tk in tasks])
+    t["text"] = text_by_task[torch.from_numpy(data["task"])]
+    raw = data["state"]
+    state = torch.zeros(n, sd)
+    state[:, :min(sd, raw.shape[1])] = torch.from_numpy(raw[:, :sd])
+    t["state"] = state
+    a_mean = np.asarray(config.action_mean, np.float64)[phys]
+    a_std = np.asarray(config.action_std, np.float64)[phys]
+    x1 = torch.zeros(n, horizon, adim)
+    x1[:, :, phys] = torch.from_numpy(
+        ((data["chunk"] - a_mean) / a_std).astype(np.float32))
+    t["x1"] = x1
+    gc_target = torch.full((n, 3, GC_SLOTS_PER_VIEW), -100, dtype=torch.int64)
+    gc_target[:, :len(TRAIN_VIEWS)] = torch.from_numpy(tokens)
+    t["gc_target"] = gc_target.reshape(n, 3 * GC_SLOTS_PER_VIEW)
+    t["n"] = n
+    return t
+
+
+def train_model(model, t, config, args, log_fn):
+    """Flow matching + GC cross-entropy; -> loss history [(fm, gc)]."""
+    k = config.gc_codebook_size
+    phys = list(config.physical_dims)
+    for prm in model.gcrf.parameters():  # Stage 4's
+        prm.requires_grad_(False)
+    model.gc_head.codebook.requires_grad_(False)
+    params = [q for q in model.parameters() if q.requires_grad]
+    opt = torch.optim.AdamW(params, lr=args.lr, weight_decay=1e-4)
+    warm = max(1, args.steps // 20)
+
+    def lr_at(step):
+        if step < warm:
+            return args.lr * (step + 1) / warm
+        prog = (step - warm) / max(1, args.steps - warm)
+        return args.lr * (0.05 + 0.95 * 0.5 * (1 + math.cos(math.pi * prog)))
+
+    g = torch.Generator().manual_seed(args.seed + 2)
+    m = args.flow_samples
+    # The rows the broker executes before replanning weigh 1, the rest
+    # (never executed, only there for the chunk's shape) less.
+    row_w = torch.full((config.action_horizon,),
+                       float(getattr(args, "late_row_weight", 1.0)))
+    row_w[:getattr(args, "executed_rows", config.action_horizon)] = 1.0
+    n = t["n"]
+    model.train()
+    hist = []
+    t_train = time.monotonic()
+    perm, pos = torch.randperm(n, generator=g), 0
+    for step in range(args.steps):
+        if pos + args.batch > n:
+            perm, pos = torch.randperm(n, generator=g), 0
+        idx = perm[pos:pos + args.batch]
+        pos += args.batch
+        b = idx.numel()
+        st_n = (t["state"][idx] - model.state_mean) / model.state_std
+        hidden, key_mask, gc_hidden = vlm_pruned(
+            model.vlm, t["images"][idx], t["view_present"][idx],
+            t["text"][idx], st_n)
+        gc_valid = torch.ones(gc_hidden.shape[:2], dtype=torch.bool)
+        logits = model.gc_head.proj(gc_hidden)
+        loss_gc = F.cross_entropy(
+            logits.reshape(-1, k),
+            t["gc_target"][idx][:, :gc_hidden.size(1)].reshape(-1),
+            ignore_index=-100)
+
+        # The prefix (cross-attention K/V, reader K/V, state condition) is
+        # projected once per observation and then repeated for its m flow
+        # draws: row r of a draw batch is observation r % b.
+        enabled = torch.ones(b, dtype=torch.bool)
+        reader_prefix = model.reader.prepare(gc_hidden, gc_valid, enabled)
+        prefix = repeat_rows(model.action_expert.prepare(
+            hidden, key_mask, st_n, reader_prefix), m)
+        target = repeat_rows(t["x1"][idx], m)
+        x0 = torch.randn(target.shape, generator=g)
+        # half the draws on the sampler's grid k / N, half uniform
+        tau_u = torch.rand(b * m, generator=g)
+        if getattr(args, "tau_dist", "uniform") == "low":
+            tau_u = tau_u ** 2  # density ~ 1/sqrt(tau): more near the noise
+        tau_grid = torch.randint(0, config.flow_steps, (b * m,),
+                                 generator=g).float() / config.flow_steps
+        tau = torch.where(torch.arange(b * m) % 2 == 0, tau_u, tau_grid)
+        xt = (1 - tau).view(-1, 1, 1) * x0 + tau.view(-1, 1, 1) * target
+        v = velocity_rows(model, xt, tau, prefix)
+        err = ((v - (target - x0)) ** 2)[:, :, phys].mean(2)
+        loss_fm = (err * row_w).sum(1).mean() / row_w.sum()
+        loss = loss_fm + args.gc_weight * loss_gc
+        for group in opt.param_groups:
+            group["lr"] = lr_at(step)
+        opt.zero_grad(set_to_none=True)
+        loss.backward()
+        torch.nn.utils.clip_grad_norm_(params, 1.0)
+        opt.step()
+        hist.append((float(loss_fm), float(loss_gc)))
+        if step % 50 == 0 or step == args.steps - 1:
+            w = hist[-50:]
+            log_fn(f"step {step:5d}/{args.steps} flow "
+                   f"{np.mean([a for a, _ in w]):.4f} gc_ce "
+                   f"{np.mean([c for _, c in w]):.4f} lr {lr_at(step):.2e}"
+                   f" ({(step + 1) / (time.monotonic() - t_train):.2f} it/s)")
+    model.eval()
+    return hist
+
+
+# ---- 4. closed-loop evaluation in PyTorch -----------------------------------
+
+def sample_chunks(model, config, t, idx, seed=0, gcrf_mode="off"):
+    """The served sampler (GcvlaPolicy.act, N Euler steps) on training rows
+    idx -> (normalized final_x (B, H, A), de-normalized action_chunk)."""
+    b = len(idx)
+    gen = torch.Generator().manual_seed(seed)
+    mode = GCRF_MODES[gcrf_mode]
+    batch = {
+        "images": t["images"][idx], "view_present": t["view_present"][idx],
+        "text_tokens": t["text"][idx], "state": t["state"][idx],
+        "h_flow": torch.zeros(b, config.gcrf_context_part_dim),
+        "noise": torch.randn(b, config.action_horizon, config.action_dim,
+                             generator=gen),
+        "gcrf_mode": torch.full((b,), mode, dtype=torch.int64),
+        "placement": torch.zeros(b, dtype=torch.int64),
+        "reader_mode": torch.zeros(b, dtype=torch.int64),
+    }
+    out = model.act(batch)
+    return out["final_x"], out["action_chunk"]
+
+
+def evaluate(model, config, tasks, states, seed, actions_per_chunk=5,
+             gcrf_mode="router", max_steps=None):
+    """Closed loop as gcvla-eval runs it against the server, with the
+    PyTorch model in its place: render head + wrist_left at the model's
+    size, the 8-entry state, the instruction; act() (x_0 from the server's
+    default seed of (episode id, step)), the first actions_per_chunk rows
+    of the chunk's [dx..gripper] columns, replan. All episodes of a task
+    run as one batch. -> {task_id: [success per state]}."""
+    results = {}
+    phys = list(config.physical_dims)
+    for task in tasks:
+        scenes = [task.initial_state(i, seed) for i in states]
+        ids = [f"gcvla-sim/{seed}/{task.task_id}/{i:03d}" for i in states]
+        done = [False] * len(scenes)
+        success = [False] * len(scenes)
+        h_flow = [None] * len(scenes)
+        limit = task.max_steps if max_steps is None else max_steps
+        tick, replan = 0, 0
+        while tick < limit and not all(done):
+            alive = [j for j in range(len(scenes)) if not done[j]]
+            obs = [Observation(
+                images={v: render.render_rgb(scenes[j], v, config.image_size)
+                        for v in TRAIN_VIEWS},
+                state=_state_vector(scenes[j], config.state_dim),
+                instruction=task.instruction,
+                seed=default_seed(ids[j], replan), gcrf_mode=gcrf_mode,
+                h_flow=h_flow[j]) for j in alive]
+            out = model.act(build_batch(config, obs))
+            chunk = out["action_chunk"][:, :, phys].numpy()
+            for r, j in enumerate(alive):
+                h_flow[j] = out["next_h_flow"][r].numpy()
+            for k in range(actions_per_chunk):
+                if tick + k >= limit:
+                    break
+                for r, j in enumerate(alive):
+                    if done[j]:
+                        continue
+                    scenes[j].step(chunk[r, k])
+                    if task.success(scenes[j]):
+                        done[j] = success[j] = True
+            tick += actions_per_chunk
+            replan += 1
+        results[task.task_id] = success
+    return results
+
+
+def _state_vector(scene, state_dim):
+    q = np.zeros(state_dim, np.float32)
+    raw = scene.robot_state()[:state_dim]
+    q[:raw.size] = raw
+    return q
+
+
+def main(argv=None):
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--out", required=True, help="package directory to write")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--config", default=os.path.join(
+        REPO, "models/configs/tiny.json"))
+    p.add_argument("--patch_size", type=int, default=4,
+                   help="image.patch_size of the trained package, replacing "
+                   "the config's (tiny: 8); at 4 a 2-3 px cube in the head "
+                   "view fills much of a patch; 0 keeps the config's")
+    p.add_argument("--families", default="reach",
+                   help="task families to train on (comma-separated)")
+    p.add_argument("--states_per_task", type=int, default=400)
+    p.add_argument("--demo_seed", type=int, default=HELD_OUT_SEED)
+    p.add_argument("--noise_m", type=float, default=0.02,
+                   help="executed-action noise (std, metres) on odd episodes")
+    p.add_argument("--gc_horizon", type=int, default=5,
+                   help="ticks from the current to the future depth frame")
+    p.add_argument("--steps", type=int, default=650)
+    p.add_argument("--batch", type=int, default=16)
+    p.add_argument("--flow_samples", type=int, default=8,
+                   help="(tau, x0) draws per observation per step")
+    p.add_argument("--lr", type=float, default=3e-3)
+    p.add_argument("--tau_dist", choices=("low", "uniform"), default="low",
+                   help="the non-grid half of the flow times: u**2 (more "
+                   "weight near the noise, where only the observation "
+                   "tells the chunk) or uniform")
+    p.add_argument("--gc_weight", type=float, default=0.1)
+    p.add_argument("--keep_fraction", type=float, default=0.35,
+                   help="fraction of demonstration ticks kept (rendered): "
+                   "more scenes for the same rendering time")
+    p.add_argument("--executed_rows", type=int, default=5,
+                   help="chunk rows executed per replan (gcvla-eval's "
+                   "--actions_per_chunk): flow loss weight 1")
+    p.add_argument("--late_row_weight", type=float, default=0.25,
+                   help="flow loss weight of the later chunk rows")
+    p.add_argument("--threads", type=int, default=2)
+    p.add_argument("--eval_states", type=int, default=0,
+                   help="after training, evaluate in PyTorch on this many "
+                   "initial states of --eval_seed (0: skip)")
+    p.add_argument("--eval_seed", type=int, default=3000)
+    p.add_argument("--eval_gcrf_modes", default="off,router")
+    args = p.parse_args(argv)
+    if PROTOCOL_SEED in (args.demo_seed, args.eval_seed):
+        p.error("seed 1000 is the evaluation cohort")
+    for name in ("states_per_task", "steps", "batch", "flow_samples",
+                 "threads"):
+        if getattr(args, name) < 1:
+            p.error(f"--{name} must be >= 1")
+    if not 0.0 < args.keep_fraction <= 1.0:
+        p.error("--keep_fraction must be in (0, 1]")
+    t0 = time.monotonic()
+
+    def log_fn(msg):
+        log(msg, t0)
+    torch.set_num_threads(args.threads)
+    rng = np.random.default_rng(args.seed)
+
+    with open(args.config, encoding="utf-8") as f:
+        cfg = json.load(f)
+    if args.patch_size:
+        cfg["image"]["patch_size"] = args.patch_size
+    base = ModelConfig.from_json_dict(cfg)
+    families = args.families.split(",")
+    tasks = [t for t in all_tasks() if t.family in families]
+
+    data = collect(tasks, args.states_per_task, args.demo_seed,
+                   base.image_size, base.action_horizon, args.gc_horizon,
+                   args.noise_m, rng, t0, args.keep_fraction)
+    n = len(data["task"])
+    log_fn(f"dataset: {data['episodes']} episodes, {n} ticks")
+    config = make_config(cfg, base, families, data)
+
+    # GC codebook and tokens
+    k, kd = config.gc_codebook_size, config.gc_codebook_dim
+    feats = data["gc"].reshape(-1, GC_SUB * GC_SUB)
+    sub = feats[rng.choice(len(feats), min(len(feats), 100000),
+                           replace=False)]
+    centers = kmeans(sub, k, 15, rng)
+    tokens = assign_tokens(feats, centers).reshape(n, len(TRAIN_VIEWS),
+                                                   GC_SLOTS_PER_VIEW)
+    counts = np.bincount(tokens.ravel(), minlength=k)
+    log_fn(f"codebook: k={k}, most common token "
+           f"{counts.max() / counts.sum():.1%} of cells, "
+           f"{int((counts > 0).sum())} used")
+    tensors = make_tensors(data, tasks, config, tokens)
+    del data
+
+    model = init_model(config, args.seed)
+    with torch.no_grad():
+        model.gc_head.codebook.copy_(torch.from_numpy(centers[:, :kd]))
+    t_train = time.monotonic()
+    hist = train_model(model, tensors, config, args, log_fn)
+    train_s = time.monotonic() - t_train
+
+    state_dict = {kk: vv.detach().clone() for kk, vv in
+                  model.state_dict().items()}
+    fingerprint = export_package(state_dict, config, args.out)
+    tail = hist[-100:]
+    meta = {
+        "recipe": "gcvla_sim.train", "argv": sys.argv[1:] if argv is None
+        else list(argv), "args": vars(args),
+        "tasks": [t.task_id for t in tasks], "demo_seed": args.demo_seed,
+        "dataset_ticks": n, "fingerprint": fingerprint,
+        "final_flow_loss": float(np.mean([a for a, _ in tail])),
+        "final_gc_ce": float(np.mean([c for _, c in tail])),
+        "first_flow_loss": hist[0][0], "first_gc_ce": hist[0][1],
+        "train_s": round(train_s, 1),
+        "torch": torch.__version__,
+    }
+    log_fn(f"wrote {args.out} fingerprint {fingerprint}")
+    if args.eval_states:
+        meta["eval"] = {"seed": args.eval_seed, "states": args.eval_states}
+        for mode in args.eval_gcrf_modes.split(","):
+            res = evaluate(model, config, tasks, range(args.eval_states),
+                           args.eval_seed, gcrf_mode=mode)
+            meta["eval"][mode] = {tid: [int(sum(s)), len(s)]
+                                  for tid, s in res.items()}
+            for tid, s in res.items():
+                log_fn(f"eval gcrf {mode} {tid} (seed {args.eval_seed}): "
+                       f"{sum(s)}/{len(s)}")
+    meta["total_s"] = round(time.monotonic() - t0, 1)
+    with open(os.path.join(os.path.dirname(os.path.abspath(args.out)),
+                           os.path.basename(os.path.abspath(args.out)) +
+                           ".train_meta.json"), "w") as f:
+        json.dump(meta, f, indent=1)
+    print(json.dumps(meta, indent=1))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

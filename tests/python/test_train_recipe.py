@@ -1,0 +1,135 @@
+"""gcvla_sim.train: the scripted-expert training recipe (issue #16 item 3).
+
+Its parts (demonstration rows, tick sampling, repeated prefixes) and a
+miniature end-to-end run: a few demos, a few steps, an exported package
+that verifies, loads in the reference and is the same package when run
+again with the same seed."""
+
+import json
+import os
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+import torch
+
+REPO = os.path.abspath(os.path.join(os.path.dirname(__file__), "..", ".."))
+for path in (os.path.join(REPO, "sim"), os.path.join(REPO, "models/python")):
+    if path not in sys.path:
+        sys.path.insert(0, path)
+
+import gcvla_ref  # noqa: E402
+from gcvla_sim import HELD_OUT_SEED, expert_action, get_task  # noqa: E402
+from gcvla_sim import train  # noqa: E402
+from gcvla_ref.config import ModelConfig  # noqa: E402
+
+TINY = os.path.join(REPO, "models/configs/tiny.json")
+
+
+def tiny_config():
+    with open(TINY, encoding="utf-8") as f:
+        return ModelConfig.from_json_dict(json.load(f))
+
+
+def test_demo_row_is_the_experts_next_actions_and_leaves_the_scene():
+    task = get_task("tabletop/reach_red_cube")
+    scene = task.initial_state(0, HELD_OUT_SEED)
+    before = json.dumps(scene.to_dict(), sort_keys=True)
+    row = train._demo_row(task, scene, 32, 10, 5)
+    assert json.dumps(scene.to_dict(), sort_keys=True) == before
+    sim = scene.copy()
+    for k in range(10):
+        a = expert_action(task, sim)
+        np.testing.assert_array_equal(row["chunk"][k], a)
+        sim.step(a)
+    assert row["images"].shape == (2, 32, 32, 3)
+    assert row["gc"].shape == (2, 100, 16)
+    # The arm moves in the next 5 ticks, so some cell's depth changes.
+    assert np.abs(row["gc"]).max() > 0.01
+
+
+def test_collect_keeps_a_fraction_of_ticks_and_every_episode():
+    task = get_task("tabletop/reach_red_cube")
+    rng = np.random.default_rng(0)
+    every = train.collect([task], 4, HELD_OUT_SEED, 32, 10, 5, 0.0, rng, 0.0)
+    rng = np.random.default_rng(0)
+    some = train.collect([task], 4, HELD_OUT_SEED, 32, 10, 5, 0.0, rng, 0.0,
+                         keep_fraction=0.3)
+    assert every["episodes"] == some["episodes"] == 4
+    assert 0 < len(some["task"]) < len(every["task"])
+    # Kept rows are rows of the same noise-free episodes.
+    for chunk in some["chunk"]:
+        assert any(np.array_equal(chunk, c) for c in every["chunk"])
+
+
+def test_repeat_rows_repeats_every_tensor_of_a_prefix():
+    a, b = torch.arange(6.0).view(2, 3), torch.ones(2, 1, 4)
+    out = train.repeat_rows(([(a, b)], a, (b, [a])), 3)
+    assert out[0][0][0].shape == (6, 3) and out[0][0][1].shape == (6, 1, 4)
+    torch.testing.assert_close(out[1][4], a[0])  # row r is row r % 2
+    torch.testing.assert_close(out[2][1][0][5], a[1])
+
+
+def run_recipe(out, seed=0):
+    return train.main([
+        "--out", out, "--seed", str(seed), "--states_per_task", "2",
+        "--keep_fraction", "0.5", "--steps", "3", "--batch", "2",
+        "--flow_samples", "2", "--threads", "1", "--eval_states", "1"])
+
+
+@pytest.fixture(scope="module")
+def recipe_packages(tmp_path_factory):
+    root = tmp_path_factory.mktemp("recipe")
+    first, second = str(root / "a"), str(root / "b")
+    assert run_recipe(first) == 0
+    assert run_recipe(second) == 0
+    return first, second
+
+
+def test_recipe_exports_a_package_the_reference_and_model_tool_load(
+        recipe_packages):
+    out, _ = recipe_packages
+    with open(out + ".train_meta.json", encoding="utf-8") as f:
+        meta = json.load(f)
+    assert meta["demo_seed"] == HELD_OUT_SEED
+    assert meta["tasks"] == ["tabletop/reach_red_cube",
+                             "clutter/reach_yellow_cube"]
+    assert set(meta["eval"]) >= {"off", "router"}
+    _, package = gcvla_ref.load_policy(out)
+    assert package.config.name == "tiny-sim-reach"
+    assert package.config.image_size == tiny_config().image_size
+    assert package.config.patch_size == 4  # the recipe's, not tiny's 8
+    assert meta["fingerprint"].startswith("sha256:")
+    model_binary = os.environ.get("GCVLA_MODEL_BINARY")
+    if model_binary:
+        verify = subprocess.run([model_binary, "verify", out],
+                                capture_output=True, timeout=120)
+        assert verify.returncode == 0, verify.stderr
+        assert meta["fingerprint"].encode() in verify.stdout
+
+
+def test_recipe_is_reproducible_for_a_seed(recipe_packages):
+    first, second = recipe_packages
+    fingerprints = []
+    for out in (first, second):
+        with open(out + ".train_meta.json", encoding="utf-8") as f:
+            fingerprints.append(json.load(f)["fingerprint"])
+    # Same machine, same process, one thread: the same package.
+    assert fingerprints[0] == fingerprints[1]
+
+
+@pytest.mark.parametrize("flags,named", [
+    (["--demo_seed", "1000"], "evaluation cohort"),
+    (["--eval_seed", "1000"], "evaluation cohort"),
+    (["--steps", "0"], "--steps"),
+    (["--flow_samples", "0"], "--flow_samples"),
+    (["--keep_fraction", "0"], "--keep_fraction"),
+    (["--keep_fraction", "1.5"], "--keep_fraction"),
+])
+def test_recipe_refuses_bad_flags_naming_them(tmp_path, capsys, flags,
+                                              named):
+    with pytest.raises(SystemExit):
+        train.main(["--out", str(tmp_path / "p")] + flags)
+    assert named in capsys.readouterr().err
+    assert not (tmp_path / "p").exists()
