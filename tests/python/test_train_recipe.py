@@ -133,3 +133,60 @@ def test_recipe_refuses_bad_flags_naming_them(tmp_path, capsys, flags,
         train.main(["--out", str(tmp_path / "p")] + flags)
     assert named in capsys.readouterr().err
     assert not (tmp_path / "p").exists()
+
+
+def test_pruned_vlm_equals_the_full_forward_on_every_kept_token():
+    """vlm_pruned drops the columns no row may attend to (text padding, the
+    absent view's patches and GC slots); every token it keeps must come
+    out as in Vlm.forward on the whole sequence."""
+    config = tiny_config()
+    model = train.init_model(config, 0)
+    g = torch.Generator().manual_seed(1)
+    b = 3
+    images = torch.rand(b, 3, 3, 32, 32, generator=g) * 2 - 1
+    present = torch.tensor([[True, True, False]] * b)
+    text = torch.tensor([gcvla_ref.tokenize(s, 32) for s in (
+        "reach the red cube", "touch the yellow cube", "reach")])
+    state = torch.randn(b, 8, generator=g)
+    with torch.no_grad():
+        full, full_mask, full_gc, full_gc_valid = model.vlm(
+            images, present, text, state)
+        pruned, pruned_mask, pruned_gc = train.vlm_pruned(
+            model.vlm, images, present, text, state)
+    kept = full_mask.any(0)
+    assert pruned.size(1) == int(kept.sum()) < full.size(1)
+    torch.testing.assert_close(pruned, full[:, kept], atol=1e-5, rtol=0)
+    torch.testing.assert_close(pruned_mask, full_mask[:, kept])
+    torch.testing.assert_close(pruned_gc, full_gc[:, full_gc_valid[0]],
+                               atol=1e-5, rtol=0)
+
+
+def test_per_row_velocity_equals_the_served_velocity_at_each_flow_time():
+    """The training loss's velocity (one flow time per row) is the
+    sampler's ActionExpert.velocity (one flow time per call)."""
+    config = tiny_config()
+    model = train.init_model(config, 0)
+    with torch.no_grad():  # a non-trivial reader (a fresh one is a no-op)
+        for block in model.reader.blocks:
+            block.attn.out_proj.weight.normal_(0, 0.1)
+    g = torch.Generator().manual_seed(2)
+    b = 2
+    images = torch.rand(b, 3, 3, 32, 32, generator=g) * 2 - 1
+    present = torch.tensor([[True, True, False]] * b)
+    text = torch.tensor([gcvla_ref.tokenize("reach the red cube", 32)] * b)
+    state = torch.randn(b, 8, generator=g)
+    x = torch.randn(b, config.action_horizon, config.action_dim, generator=g)
+    with torch.no_grad():
+        hidden, key_mask, gc_hidden = train.vlm_pruned(
+            model.vlm, images, present, text, state)
+        gc_valid = torch.ones(gc_hidden.shape[:2], dtype=torch.bool)
+        reader_prefix = model.reader.prepare(
+            gc_hidden, gc_valid, torch.ones(b, dtype=torch.bool))
+        prefix = model.action_expert.prepare(hidden, key_mask, state,
+                                             reader_prefix)
+        for tau in (0.0, 0.3, 0.9):
+            served = model.action_expert.velocity(x, tau, prefix,
+                                                  model.reader)
+            rows = train.velocity_rows(model, x, torch.full((b,), tau),
+                                       prefix)
+            torch.testing.assert_close(rows, served, atol=1e-5, rtol=0)
