@@ -177,12 +177,15 @@ TEST(ObservabilityTest, CountersMatchAScriptedMixOfRequestsExactly) {
   }
 
   // The client gave up at 100 ms; the server answers when the batch closes.
+  // An answer is counted just before it leaves the in-flight gauge, so wait
+  // for both: a scrape between the two saw in_flight 2 (CI, ASan tree).
   std::string text;
   std::map<std::string, double> s;
   for (int i = 0; i < 100; ++i) {
     text = Scrape(*server);
     s = ParseSamples(text);
-    if (s[R"(gcvla_rejected_requests_total{reason="deadline"})"] >= kExpired)
+    if (s[R"(gcvla_rejected_requests_total{reason="deadline"})"] >= kExpired &&
+        s["gcvla_in_flight_requests"] == 0)
       break;
     std::this_thread::sleep_for(std::chrono::milliseconds(50));
   }
