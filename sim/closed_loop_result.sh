@@ -11,8 +11,9 @@
 #    episode's outcome reported.
 # 2. gcvla_ref.stage4 trains the router, residual and value head from that
 #    log and writes OUT_DIR/stage4 (verified by gcvla-model).
-# 3. The protocol (seed 1000) against the embedded random-weights tiny, the
-#    base and the Stage-4 package, one server each, the same episode ids.
+# 3. The protocol (seed 1000) against the embedded random-weights tiny
+#    (GCRF off and router), the base (GCRF off) and the Stage-4 package
+#    (router and forced on), one server each, the same episode ids.
 set -euo pipefail
 ROOT="$(cd "$(dirname "$0")/.." && pwd)"
 B="${BUILD_DIR:-$ROOT/build}"
@@ -78,15 +79,17 @@ serve random
 ev --initial_states "$STATES" --ablations off,router --markdown \
   --out "$OUT/random.json"
 stop
+# The base alone is GCRF off. The Stage-4 package has the base's weights
+# outside the GCRF, so its `off` column would repeat this one.
 serve base --model_dir "$PKG"
-ev --initial_states "$STATES" --ablations off,router --markdown \
+ev --initial_states "$STATES" --ablations off --markdown \
   --out "$OUT/base.json"
 stop
 # Its log (sigma 0: nothing sampled, answers unchanged) says per replan
 # whether the GCRF acted and which latent selection chose.
 rm -rf "$OUT/stage4_eval_log"
 serve stage4 --model_dir "$OUT/stage4" --rollout_log_dir "$OUT/stage4_eval_log"
-ev --initial_states "$STATES" --ablations off,router,forced_on --markdown \
+ev --initial_states "$STATES" --ablations router,forced_on --markdown \
   --out "$OUT/stage4.json"
 stop
 /usr/bin/python3 - "$OUT/stage4_eval_log" <<'EOF'
