@@ -58,10 +58,12 @@ from gcvla_ref.config import GC_SLOTS_PER_VIEW, TEXT_PAD, ModelConfig  # noqa: E
 from gcvla_ref.export_package import export_package  # noqa: E402
 from gcvla_ref.inputs import (GCRF_MODES, Observation,  # noqa: E402
                               build_batch, default_seed, tokenize)
-from gcvla_ref.model import GcvlaPolicy  # noqa: E402
+from gcvla_ref.model import (_MAX_PERIOD, _MIN_PERIOD,  # noqa: E402
+                             GcvlaPolicy)
 
 from . import render  # noqa: E402
 from .expert import expert_action  # noqa: E402
+from .rollout import EpisodeSpec, state_vector  # noqa: E402
 from .tasks import HELD_OUT_SEED, PROTOCOL_SEED, all_tasks  # noqa: E402
 
 REPO = os.path.abspath(os.path.join(os.path.dirname(__file__), "..", ".."))
@@ -185,7 +187,8 @@ def time_embedding_rows(expert, tau):
     same formula, batched."""
     half = expert.hidden_dim // 2
     fraction = torch.arange(half, dtype=torch.float32) / float(max(half - 1, 1))
-    period = 4e-3 * torch.pow(torch.tensor(4.0 / 4e-3), fraction)
+    period = _MIN_PERIOD * torch.pow(
+        torch.tensor(_MAX_PERIOD / _MIN_PERIOD), fraction)
     angle = (2.0 * math.pi * tau).unsqueeze(1) / period.unsqueeze(0)
     emb = torch.cat([angle.sin(), angle.cos()], 1)
     if emb.size(1) < expert.hidden_dim:
@@ -451,19 +454,21 @@ def evaluate(model, config, tasks, states, seed, actions_per_chunk=5,
     results = {}
     phys = list(config.physical_dims)
     for task in tasks:
+        specs = [EpisodeSpec(task, i, max_steps=max_steps, seed=seed)
+                 for i in states]
         scenes = [task.initial_state(i, seed) for i in states]
-        ids = [f"gcvla-sim/{seed}/{task.task_id}/{i:03d}" for i in states]
+        ids = [spec.episode_id for spec in specs]
         done = [False] * len(scenes)
         success = [False] * len(scenes)
         h_flow = [None] * len(scenes)
-        limit = task.max_steps if max_steps is None else max_steps
+        limit = specs[0].step_limit if specs else 0
         tick, replan = 0, 0
         while tick < limit and not all(done):
             alive = [j for j in range(len(scenes)) if not done[j]]
             obs = [Observation(
                 images={v: render.render_rgb(scenes[j], v, config.image_size)
                         for v in TRAIN_VIEWS},
-                state=_state_vector(scenes[j], config.state_dim),
+                state=state_vector(scenes[j], config.state_dim),
                 instruction=task.instruction,
                 seed=default_seed(ids[j], replan), gcrf_mode=gcrf_mode,
                 h_flow=h_flow[j]) for j in alive]
@@ -484,13 +489,6 @@ def evaluate(model, config, tasks, states, seed, actions_per_chunk=5,
             replan += 1
         results[task.task_id] = success
     return results
-
-
-def _state_vector(scene, state_dim):
-    q = np.zeros(state_dim, np.float32)
-    raw = scene.robot_state()[:state_dim]
-    q[:raw.size] = raw
-    return q
 
 
 def main(argv=None):
