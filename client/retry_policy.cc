@@ -24,6 +24,11 @@ constexpr absl::string_view kResetByPeer =
 // same message fails the same way on every replica.
 constexpr absl::string_view kTooLarge = "message larger than max";
 
+// The whole message of the CANCELLED gRPC core gives a call that a
+// shutting-down server never handed to a handler (filter_stack_call.cc's
+// ExternalUnref; grpc/grpc#41785).
+constexpr absl::string_view kDroppedAtShutdown = "CANCELLED";
+
 }  // namespace
 
 absl::Status ValidateRetryPolicy(const RetryPolicy& p) {
@@ -53,11 +58,15 @@ bool IsTransportReset(const absl::Status& status) {
          absl::StartsWith(status.message(), kResetByPeer);
 }
 
+bool IsDroppedAtShutdown(const absl::Status& status) {
+  return absl::IsCancelled(status) && status.message() == kDroppedAtShutdown;
+}
+
 bool IsRetryable(const absl::Status& status) {
   return absl::IsUnavailable(status) ||
          (absl::IsResourceExhausted(status) &&
           !absl::StrContains(status.message(), kTooLarge)) ||
-         IsTransportReset(status);
+         IsTransportReset(status) || IsDroppedAtShutdown(status);
 }
 
 absl::Duration BackoffBefore(const RetryPolicy& p, int attempt,

@@ -15,9 +15,10 @@ namespace gcvla::client {
 // memory, so the same request (the same EpisodeState) gives the same answer
 // on any replica. Only UNAVAILABLE (no replica reachable, a connection
 // dropped mid-call, a draining replica), RESOURCE_EXHAUSTED (a full queue;
-// not a message over a size limit, which every replica refuses) and a call
-// reset by a proxy (IsTransportReset) are retried; every other status is
-// the answer.
+// not a message over a size limit, which every replica refuses), a call
+// reset by a proxy (IsTransportReset) and a call a shutting-down server
+// dropped before it ran (IsDroppedAtShutdown) are retried; every other
+// status is the answer.
 struct RetryPolicy {
   // Tries in all, the first included; 1 = no retries.
   int max_attempts = 5;
@@ -35,6 +36,13 @@ absl::Status ValidateRetryPolicy(const RetryPolicy& policy);
 // INTERNAL "Received RST_STREAM with error code N": gRPC's status for a
 // call the peer (a proxy whose replica died) reset instead of answering.
 bool IsTransportReset(const absl::Status& status);
+
+// CANCELLED "CANCELLED": gRPC's status for a call that reached a server
+// whose Shutdown had begun before any handler took the call
+// (grpc/grpc#41785). It never ran. Behind a proxy that keeps sending a
+// draining replica calls (nginx), some arrive in that window. This client
+// cancels a call only when it abandons it, and never retries those.
+bool IsDroppedAtShutdown(const absl::Status& status);
 
 bool IsRetryable(const absl::Status& status);
 

@@ -331,10 +331,12 @@ void PolicyServer::Drain(absl::Duration grace) {
   const absl::Time deadline = absl::Now() + grace;
   models_->Stop();
   // Calls that reach the server once Shutdown has begun are cancelled by
-  // the transport, and a client cannot tell such a call from one cut off
-  // mid-run. Until no call has arrived for kDrainQuietPeriod (within the
-  // grace) they are still answered here, UNAVAILABLE: never ran, retry
-  // elsewhere.
+  // gRPC before any handler sees them (CANCELLED "CANCELLED",
+  // grpc/grpc#41785; the clients retry those too). Until no call has
+  // arrived for kDrainQuietPeriod (within the grace) they are still
+  // answered here, UNAVAILABLE: never ran, retry elsewhere. Behind nginx,
+  // which keeps sending until the replica is gone, that takes the whole
+  // grace, and the calls in flight as it ends meet the cancel.
   while (absl::Now() < deadline &&
          absl::Now() - service_->last_arrival() < kDrainQuietPeriod) {
     absl::SleepFor(absl::Milliseconds(5));

@@ -97,6 +97,16 @@ TEST(RetryPolicyTest, ACallResetByAProxyIsRetriedButNotTheServersInternal) {
       absl::CancelledError("Received RST_STREAM with error code 8")));
 }
 
+TEST(RetryPolicyTest, ACallDroppedByAShuttingDownServerIsRetried) {
+  EXPECT_TRUE(IsDroppedAtShutdown(absl::CancelledError("CANCELLED")));
+  EXPECT_TRUE(IsRetryable(absl::CancelledError("CANCELLED")));
+  // Cancelled by anything else (the caller, a handler's own answer).
+  EXPECT_FALSE(IsRetryable(absl::CancelledError("Cancelled")));
+  EXPECT_FALSE(IsRetryable(absl::CancelledError("")));
+  EXPECT_FALSE(IsRetryable(absl::CancelledError("CANCELLED by the robot")));
+  EXPECT_FALSE(IsRetryable(absl::InternalError("CANCELLED")));
+}
+
 TEST(RetryPolicyTest, AMessageOverTheSizeLimitIsNotRetried) {
   EXPECT_TRUE(IsRetryable(absl::ResourceExhaustedError(
       "queue full: 256 requests waiting; retry later")));

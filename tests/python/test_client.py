@@ -538,6 +538,20 @@ def test_only_transport_resets_of_internal_are_retried():
         grpc.StatusCode.INVALID_ARGUMENT, "observation.state: ..."))
 
 
+def test_a_call_dropped_by_a_shutting_down_server_is_retried():
+    """gRPC's CANCELLED "CANCELLED" for a call no handler took before
+    Shutdown; any other CANCELLED (a local cancel) is not retried."""
+    cancelled = grpc.StatusCode.CANCELLED
+    dropped = _FakeRpcError(cancelled, "CANCELLED")
+    assert errors.is_dropped_at_shutdown(dropped)
+    assert errors.is_retryable(dropped)
+    for details in ("Locally cancelled by application!", "Cancelled", "",
+                    None):
+        assert not errors.is_retryable(_FakeRpcError(cancelled, details))
+    assert not errors.is_retryable(_FakeRpcError(grpc.StatusCode.INTERNAL,
+                                                 "CANCELLED"))
+
+
 def test_a_message_over_the_size_limit_is_not_retried():
     """Every replica refuses it the same way; a full queue is retried."""
     exhausted = grpc.StatusCode.RESOURCE_EXHAUSTED

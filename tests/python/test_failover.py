@@ -315,3 +315,62 @@ def test_statuses_of_a_call_cut_off_by_sigkill(start_replicas, start_nginx,
         assert stream.message == "Received RST_STREAM with error code 2"
     else:
         assert isinstance(stream, gcvla_client.Unavailable), repr(stream)
+
+
+class _AsRpcError:
+    """A GcvlaError's status as errors.is_retryable reads a grpc.RpcError."""
+
+    def __init__(self, error):
+        self._error = error
+
+    def code(self):
+        return self._error.code
+
+    def details(self):
+        return self._error.message
+
+
+@pytest.mark.parametrize("via_nginx", [False, True], ids=["direct", "nginx"])
+def test_statuses_of_calls_that_meet_a_drain(start_replicas, start_nginx,
+                                             via_nginx):
+    """What a client sees, retries off, while it keeps calling a replica
+    that drains (SIGTERM) and exits, as nginx keeps sending a draining
+    replica its share: every refused call is UNAVAILABLE, or CANCELLED
+    "CANCELLED" (gRPC's status for a call that reached the server after
+    its Shutdown began and never ran, grpc/grpc#41785), and the client
+    retries each of them."""
+    (replica,) = start_replicas(1, *QUEUED, "--grace_period_s", "1")
+    proxy = start_nginx([replica.address]) if via_nginx else None
+    stop = threading.Event()
+    refused = []
+    with PolicyClient(proxy.address if proxy else replica.address,
+                      timeout=30, retry=NO_RETRY) as client:
+        images, state = episode_observation(client.model_info(), 0, 0)
+
+        def call(c):
+            while not stop.is_set():
+                try:
+                    client.act(f"drain-{c}", images, state)
+                except gcvla_client.GcvlaError as e:
+                    refused.append(e)
+
+        callers = [threading.Thread(target=call, args=(c,), daemon=True)
+                   for c in range(8)]
+        for t in callers:
+            t.start()
+        assert wait_for_in_flight(replica)
+        replica.terminate()
+        assert replica.wait(timeout_s=60) == 0, replica.log()
+        time.sleep(0.3)  # calls after the exit: refused at connect
+        stop.set()
+        for t in callers:
+            t.join(timeout=60)
+    seen = sorted({(e.code.name, e.message) for e in refused})
+    where = "nginx" if via_nginx else "direct"
+    record_note(f"drain, {where}, 8 callers, retries off: {len(refused)} "
+                f"refused: {seen}")
+    assert refused, "no call met the drain"
+    for e in refused:
+        assert gcvla_client.errors.is_retryable(_AsRpcError(e)), str(e)
+    if proxy:
+        proxy.stop()

@@ -38,6 +38,8 @@ foreach(test_name policy_server_test observability_test model_runner_test
     GCVLA_SOURCE_DIR="${CMAKE_SOURCE_DIR}")
   gtest_discover_tests(${test_name} PROPERTIES TIMEOUT 120)
 endforeach()
+# The drain test checks that every refusal is one the C++ client retries.
+target_link_libraries(policy_server_test PRIVATE gcvla_client_lib)
 
 # TLS, mTLS and bearer tokens through the wire, with the C++ client and
 # certificates that openssl makes at test time.

@@ -9,10 +9,13 @@
 #include <grpcpp/grpcpp.h>
 #include <gtest/gtest.h>
 
+#include <atomic>
 #include <functional>
 #include <limits>
 #include <thread>
 
+#include "client/grpc_status.h"
+#include "client/retry_policy.h"
 #include "gcvla/v1/policy.grpc.pb.h"
 #include "models/synthetic_observation.h"
 #include "tests/server/serving_test_util.h"
@@ -494,6 +497,61 @@ TEST(PolicyServerTest, DrainUnderLoadAnswersEveryAcceptedRequest) {
   EXPECT_EQ(stats.tasks_run, answered);
   EXPECT_EQ(stats.accepted, stats.tasks_run);
   EXPECT_EQ(stats.rejected_expired + stats.rejected_cancelled, 0);
+}
+
+// A proxy (nginx) keeps sending a draining replica its share of calls until
+// the replica is gone, so calls never stop arriving and Drain() runs to the
+// end of its grace. Every call must still get an answer the client retries
+// elsewhere: UNAVAILABLE (never ran), or gRPC's CANCELLED "CANCELLED" for a
+// call that reached the server after Shutdown began, before any handler
+// took it (grpc/grpc#41785; client::IsDroppedAtShutdown). Several short
+// drains, each with clients that keep calling after refusals.
+TEST(PolicyServerTest, DrainThatNeverGoesQuietRefusesEveryLateCallRetryably) {
+  for (int round = 0; round < 4; ++round) {
+    FakePolicyModel* model = nullptr;
+    auto server = StartServer(4, /*max_queue_delay_us=*/1000, 256, &model);
+    auto stub = Connect(*server);
+    std::atomic<bool> stop{false};
+    constexpr int kClients = 8;
+    std::vector<std::vector<grpc::Status>> refusals(kClients);
+    std::vector<int> answered(kClients, 0);
+    std::vector<std::thread> clients;
+    for (int c = 0; c < kClients; ++c) {
+      clients.emplace_back([&, c] {
+        for (int step = 0; !stop.load(); ++step) {
+          v1::ActResponse response;
+          const grpc::Status status =
+              Call(*stub, MakeRequest("late-" + std::to_string(c), step),
+                   &response, /*timeout_ms=*/5000);
+          if (status.ok()) {
+            ++answered[c];
+          } else {
+            refusals[c].push_back(status);
+          }
+        }
+      });
+    }
+    for (int i = 0; i < 5000 && model->rows_seen() < 5 * kClients; ++i) {
+      absl::SleepFor(absl::Milliseconds(1));
+    }
+    server->Drain(absl::Milliseconds(300));
+    stop = true;
+    for (std::thread& t : clients) t.join();
+    int refused = 0, ok = 0;
+    for (int c = 0; c < kClients; ++c) {
+      ok += answered[c];
+      for (const grpc::Status& status : refusals[c]) {
+        EXPECT_TRUE(client::IsRetryable(client::ToAbslStatus(status)) &&
+                    (status.error_code() == grpc::StatusCode::UNAVAILABLE ||
+                     client::IsDroppedAtShutdown(client::ToAbslStatus(status))))
+            << "round " << round << " client " << c << ": "
+            << status.error_code() << " " << status.error_message();
+      }
+      refused += static_cast<int>(refusals[c].size());
+    }
+    EXPECT_GE(ok, 5 * kClients) << "round " << round;
+    EXPECT_GT(refused, kClients) << "the calls went quiet during the drain";
+  }
 }
 
 TEST(PolicyServerTest, HealthIsServingOnlyBetweenWarmupAndDrain) {

@@ -7,8 +7,9 @@
             ...
 
 An Episode carries the opaque EpisodeState from each response into the
-next request. Calls that fail with UNAVAILABLE or RESOURCE_EXHAUSTED, or
-that a proxy reset (INTERNAL "Received RST_STREAM with error code N"), are
+next request. Calls that fail with UNAVAILABLE or RESOURCE_EXHAUSTED, that
+a proxy reset (INTERNAL "Received RST_STREAM with error code N"), or that a
+shutting-down server dropped before they ran (CANCELLED "CANCELLED"), are
 retried with exponential backoff (bounded attempts, and never past the
 call's deadline): a retry is safe because the server keeps no episode
 memory and the same request gives the same answer on any replica (with the

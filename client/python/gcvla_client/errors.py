@@ -106,14 +106,30 @@ def is_transport_reset(error):
 _TOO_LARGE = "message larger than max"
 
 
+# The whole message of the CANCELLED gRPC core gives a call that reached a
+# server whose Shutdown had begun before any handler took it
+# (grpc/grpc#41785): it never ran. Behind a proxy that keeps sending a
+# draining replica calls (nginx), some arrive in that window. This client
+# cancels only calls it abandons, and never retries those.
+_DROPPED_AT_SHUTDOWN = "CANCELLED"
+
+
+def is_dropped_at_shutdown(error):
+    """The call reached a shutting-down server and never ran."""
+    return (error.code() == grpc.StatusCode.CANCELLED and
+            error.details() == _DROPPED_AT_SHUTDOWN)
+
+
 def is_retryable(error):
     """A grpc.RpcError the client retries: UNAVAILABLE, RESOURCE_EXHAUSTED
-    (a full queue, not a message over a size limit), or a transport reset
-    (is_transport_reset)."""
+    (a full queue, not a message over a size limit), a transport reset
+    (is_transport_reset) or a call dropped at shutdown
+    (is_dropped_at_shutdown)."""
     if (error.code() == grpc.StatusCode.RESOURCE_EXHAUSTED and
             _TOO_LARGE in (error.details() or "")):
         return False
-    return error.code() in RETRYABLE or is_transport_reset(error)
+    return (error.code() in RETRYABLE or is_transport_reset(error) or
+            is_dropped_at_shutdown(error))
 
 
 def from_rpc_error(error, attempts=1):
