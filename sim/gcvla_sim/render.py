@@ -249,10 +249,15 @@ def _boxes_for(scene, view):
     return scene_boxes(scene, with_arm=(view == "head"))
 
 
+def _supersample(size):
+    """Rays per pixel side: objects are a few pixels wide up to 64 x 64."""
+    return 2 if size <= 64 else 1
+
+
 def render_rgb(scene, view, size, supersample=None):
     """-> (size, size, 3) uint8."""
     if supersample is None:
-        supersample = 2 if size <= 64 else 1
+        supersample = _supersample(size)
     cam = camera(scene, view)
     boxes = _boxes_for(scene, view)
     dirs = cam.rays(size, supersample)
@@ -272,6 +277,20 @@ def render_depth(scene, view, size):
     dirs = cam.rays(size)
     t, _ = cast(cam, dirs, _boxes_for(scene, view))
     return (t * (dirs * cam.forward).sum(-1)).astype(np.float32)
+
+
+def render_mask(scene, view, size, cube_name):
+    """-> (size, size) float32, the fraction of each pixel's k x k rays
+    (k as render_rgb's) that first hit the cube named cube_name: what the
+    view shows of it. For training targets only."""
+    k = _supersample(size)
+    cam = camera(scene, view)
+    target = scene.cube(cube_name)  # KeyError naming the scene's cubes
+    cube = next(i for i, c in enumerate(scene.cubes) if c is target)
+    _, index = cast(cam, cam.rays(size, k), _boxes_for(scene, view))
+    # scene_boxes' order: the table, the pads, the trays, the cubes, ...
+    hit = index == 1 + len(scene.pads) + len(scene.trays) + cube
+    return hit.reshape(size, k, size, k).mean(axis=(1, 3)).astype(np.float32)
 
 
 def render_views(scene, size, views=VIEWS, depth=False, supersample=None):

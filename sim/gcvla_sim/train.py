@@ -24,8 +24,13 @@ Stages 1-3 of the paper compressed into one recipe (issue #16 item 3):
    convention (noise at tau = 0, data at tau = 1): x_tau = (1 - tau) x0 +
    tau x1, target velocity x1 - x0, several (tau, x0) draws per VLM pass;
    plus cross-entropy of the GC head on the valid slots (head, wrist_left;
-   wrist_right is absent, as in the simulator). The GCRF keeps its fresh
-   initialization (Stage 4, gcvla_ref.stage4, trains it from rollouts).
+   wrist_right is absent, as in the simulator); plus the grounding losses
+   of GroundingHeads (training-only, not exported: which patches show the
+   instructed cube, and where it is from the grasp point), the stand-in
+   for the pretrained VLM the paper starts from. The patch positions and
+   GC queries start as a 2-D sine-cosine grid embedding. The GCRF keeps
+   its fresh initialization (Stage 4, gcvla_ref.stage4, trains it from
+   rollouts).
    The normalization stats in config.json come from the demonstrations;
    the image patch size is --patch_size (4; tiny's is 8).
 4. export with gcvla_ref.export_package; the trained config and a
@@ -37,6 +42,7 @@ Deterministic for a --seed (numpy and torch generators; torch on
 """
 
 import argparse
+import dataclasses
 import json
 import math
 import os
@@ -70,6 +76,7 @@ REPO = os.path.abspath(os.path.join(os.path.dirname(__file__), "..", ".."))
 GC_GRID = 10
 GC_SUB = 4  # depth samples per cell side: 4x4 = codebook_dim 16
 GC_CLIP_M = 0.1
+REL_SCALE_M = 0.1  # the grounding head's unit for cube - grasp point
 TRAIN_VIEWS = ("head", "wrist_left")  # what the simulator sends
 
 
@@ -93,7 +100,8 @@ def collect(tasks, states_per_task, seed, image_size, horizon, gc_horizon,
     probability keep_fraction: rendering is most of the cost, and more
     scenes with fewer ticks each generalize better than as many ticks from
     fewer scenes."""
-    rows = {"images": [], "state": [], "chunk": [], "gc": [], "task": []}
+    rows = {"images": [], "state": [], "chunk": [], "gc": [],
+            "target_mask": [], "target_rel": [], "task": []}
     episodes = 0
     for ti, task in enumerate(tasks):
         for i in range(states_per_task):
@@ -126,7 +134,9 @@ def _demo_row(task, scene, image_size, horizon, gc_horizon):
     """One tick's training row: both views, the state, the expert's next
     `horizon` actions (an open-loop roll-out of the stateless expert on a
     copy of the scene) and the GC features of the depth change to the
-    frame `gc_horizon` ticks ahead on that roll-out."""
+    frame `gc_horizon` ticks ahead on that roll-out; and the grounding
+    targets: what each view shows of the instructed cube, and the cube's
+    centre relative to the grasp point."""
     size_gc = GC_GRID * GC_SUB
     sim = scene.copy()
     chunk, future_depth = [], None
@@ -145,6 +155,11 @@ def _demo_row(task, scene, image_size, horizon, gc_horizon):
         "chunk": np.stack(chunk),
         "gc": np.stack([gc_features(render.render_depth(scene, v, size_gc),
                                     future_depth[v]) for v in TRAIN_VIEWS]),
+        "target_mask": np.stack([render.render_mask(scene, v, image_size,
+                                                    task.target)
+                                 for v in TRAIN_VIEWS]),
+        "target_rel": (scene.cube(task.target).position -
+                       scene.effector.position).astype(np.float32),
     }
 
 
@@ -225,8 +240,7 @@ def vlm_pruned(vlm, images, view_present, text_tokens, state):
     weight and their own outputs are never read (cross-attention, reader
     and GC head all mask them), so for every kept token this is the same
     computation as the full sequence, at a fraction of the O(S^2) cost.
-    Needs the same views present in every row. Returns (hidden, key_mask,
-    gc_hidden of the present views' slots)."""
+    Needs the same views present in every row. -> PrunedVlm."""
     b, d = images.size(0), vlm.c.vlm_hidden_dim
     patches = vlm.c.num_patches_per_view
     text = vlm.text_embed(text_tokens) + vlm.text_pos
@@ -250,11 +264,42 @@ def vlm_pruned(vlm, images, view_present, text_tokens, state):
     for block in vlm.gc_blocks:
         x = block(x, key_mask)
     x = vlm.final_norm(x)
-    n_gc = int(gc_valid[0].sum())
-    return x, key_mask, x.narrow(1, x.size(1) - n_gc, n_gc)
+    n_text = int((cols < text.size(1)).sum())
+    n_patch, n_gc = int(patch_mask[0].sum()), int(gc_valid[0].sum())
+    return PrunedVlm(x, key_mask, x.narrow(1, x.size(1) - n_gc, n_gc),
+                     x[:, n_text], x.narrow(1, n_text + 1, n_patch))
 
 
-def init_model(config, seed):
+@dataclasses.dataclass
+class PrunedVlm:
+    hidden: torch.Tensor  # (B, S', d): the kept tokens
+    key_mask: torch.Tensor  # (B, S')
+    gc_hidden: torch.Tensor  # (B, present views x GC slots, d)
+    state_hidden: torch.Tensor  # (B, d): the state token
+    patch_hidden: torch.Tensor  # (B, present views x patches, d)
+
+
+def grid_embedding(cells, dim):
+    """(cells**2, dim) 2-D sine-cosine embedding (MAE's) of the centres of
+    a cells x cells grid over the image, row-major, in image coordinates in
+    [0, 1]: the 8 x 8 patches and the 10 x 10 GC cells of one place get
+    alike vectors. Unit RMS per entry."""
+    centre = (torch.arange(cells, dtype=torch.float32) + 0.5) / cells
+    row, col = torch.meshgrid(centre, centre, indexing="ij")
+    n_freq = dim // 4
+    freq = math.pi * torch.pow(2.0, torch.linspace(0.0, 3.0, n_freq))
+    parts = []
+    for coord in (row.reshape(-1), col.reshape(-1)):
+        angle = coord.unsqueeze(1) * freq.unsqueeze(0)
+        parts += [angle.sin(), angle.cos()]
+    emb = torch.cat(parts, 1) * math.sqrt(2.0)
+    return torch.cat([emb, torch.zeros(emb.size(0), dim - emb.size(1))], 1)
+
+
+def init_model(config, seed, position_scale=0.0):
+    """GcvlaPolicy for training. position_scale > 0: the patch positions
+    and GC queries start as grid_embedding times it (plus the small random
+    part), so attention can tell places apart from the first step."""
     torch.manual_seed(seed)
     model = GcvlaPolicy(config)
     g = torch.Generator().manual_seed(seed + 1)
@@ -264,6 +309,13 @@ def init_model(config, seed):
                         "vlm.gc_queries", "reader.queries",
                         "action_expert.pos_embed"):
                 p.copy_(0.02 * torch.randn(p.shape, generator=g))
+        if position_scale > 0:
+            d = config.vlm_hidden_dim
+            grid = int(round(math.sqrt(config.num_patches_per_view)))
+            model.vlm.patch_pos.add_(position_scale * grid_embedding(grid, d))
+            views = model.vlm.gc_queries.size(0) // GC_GRID ** 2
+            model.vlm.gc_queries.add_(position_scale * grid_embedding(
+                GC_GRID, d).repeat(views, 1))  # every view's 10 x 10 slots
         # nn.Embedding's default N(0, 1) makes the text tokens ~8x the norm
         # of the patch tokens in the residual stream; GPT-style 0.02.
         model.vlm.text_embed.weight.copy_(
@@ -333,8 +385,50 @@ def make_tensors(data, tasks, config, tokens):
     gc_target = torch.full((n, 3, GC_SLOTS_PER_VIEW), -100, dtype=torch.int64)
     gc_target[:, :len(TRAIN_VIEWS)] = torch.from_numpy(tokens)
     t["gc_target"] = gc_target.reshape(n, 3 * GC_SLOTS_PER_VIEW)
+    t["ground"] = torch.from_numpy(grounding_targets(
+        data["target_mask"], config.patch_size))
+    t["target_rel"] = torch.from_numpy(data["target_rel"] / REL_SCALE_M)
     t["n"] = n
     return t
+
+
+def grounding_targets(mask, patch_size):
+    """(n, V, S, S) pixel fractions of the instructed cube -> (n, V, P + 1):
+    per view, a distribution over its P patches (row-major, as the patch
+    embedding flattens them) and, last, "not in this view"."""
+    n, v, s, _ = mask.shape
+    g = s // patch_size
+    cover = mask.reshape(n, v, g, patch_size, g, patch_size).mean(
+        axis=(3, 5)).reshape(n, v, g * g)
+    total = cover.sum(2, keepdims=True)
+    out = np.concatenate([cover, (total == 0).astype(np.float32)], 2)
+    return (out / np.maximum(out.sum(2, keepdims=True), 1e-12)).astype(
+        np.float32)
+
+
+class GroundingHeads(torch.nn.Module):
+    """Training-only heads, not exported: the stand-in for the pretrained
+    VLM the paper starts from. `patch` scores each image patch for "the
+    instructed cube is here" (against a learned "not in this view"
+    logit); `rel` reads the instructed cube's centre relative to the grasp
+    point from the state token."""
+
+    def __init__(self, d):
+        super().__init__()
+        self.patch = torch.nn.Linear(d, 1)
+        self.absent = torch.nn.Parameter(torch.zeros(1))
+        self.rel = torch.nn.Sequential(torch.nn.Linear(d, d),
+                                       torch.nn.GELU(),
+                                       torch.nn.Linear(d, 3))
+
+    def losses(self, pv, ground, target_rel):
+        b, views = ground.shape[:2]
+        ph = pv.patch_hidden.reshape(b, views, -1, pv.patch_hidden.size(-1))
+        logits = torch.cat([self.patch(ph).squeeze(-1),
+                            self.absent.expand(b, views, 1)], 2)
+        loss_patch = -(ground * logits.log_softmax(2)).sum(2).mean()
+        loss_rel = ((self.rel(pv.state_hidden) - target_rel) ** 2).mean()
+        return loss_patch, loss_rel
 
 
 def train_model(model, t, config, args, log_fn):
@@ -344,7 +438,9 @@ def train_model(model, t, config, args, log_fn):
     for prm in model.gcrf.parameters():  # Stage 4's
         prm.requires_grad_(False)
     model.gc_head.codebook.requires_grad_(False)
+    heads = GroundingHeads(config.vlm_hidden_dim)
     params = [q for q in model.parameters() if q.requires_grad]
+    params += list(heads.parameters())
     opt = torch.optim.AdamW(params, lr=args.lr, weight_decay=1e-4)
     warm = max(1, args.steps // 20)
 
@@ -373,9 +469,11 @@ def train_model(model, t, config, args, log_fn):
         pos += args.batch
         b = idx.numel()
         st_n = (t["state"][idx] - model.state_mean) / model.state_std
-        hidden, key_mask, gc_hidden = vlm_pruned(
-            model.vlm, t["images"][idx], t["view_present"][idx],
-            t["text"][idx], st_n)
+        pv = vlm_pruned(model.vlm, t["images"][idx], t["view_present"][idx],
+                        t["text"][idx], st_n)
+        hidden, key_mask, gc_hidden = pv.hidden, pv.key_mask, pv.gc_hidden
+        loss_patch, loss_rel = heads.losses(
+            pv, t["ground"][idx][:, :len(TRAIN_VIEWS)], t["target_rel"][idx])
         gc_valid = torch.ones(gc_hidden.shape[:2], dtype=torch.bool)
         logits = model.gc_head.proj(gc_hidden)
         loss_gc = F.cross_entropy(
@@ -403,19 +501,21 @@ def train_model(model, t, config, args, log_fn):
         v = velocity_rows(model, xt, tau, prefix)
         err = ((v - (target - x0)) ** 2)[:, :, phys].mean(2)
         loss_fm = (err * row_w).sum(1).mean() / row_w.sum()
-        loss = loss_fm + args.gc_weight * loss_gc
+        loss = (loss_fm + args.gc_weight * loss_gc +
+                args.ground_weight * loss_patch + args.rel_weight * loss_rel)
         for group in opt.param_groups:
             group["lr"] = lr_at(step)
         opt.zero_grad(set_to_none=True)
         loss.backward()
         torch.nn.utils.clip_grad_norm_(params, 1.0)
         opt.step()
-        hist.append((float(loss_fm), float(loss_gc)))
+        hist.append((float(loss_fm), float(loss_gc), float(loss_patch),
+                     float(loss_rel)))
         if step % 50 == 0 or step == args.steps - 1:
-            w = hist[-50:]
-            log_fn(f"step {step:5d}/{args.steps} flow "
-                   f"{np.mean([a for a, _ in w]):.4f} gc_ce "
-                   f"{np.mean([c for _, c in w]):.4f} lr {lr_at(step):.2e}"
+            w = np.mean(hist[-50:], 0)
+            log_fn(f"step {step:5d}/{args.steps} flow {w[0]:.4f} gc_ce "
+                   f"{w[1]:.4f} ground_ce {w[2]:.4f} rel {w[3]:.4f} "
+                   f"lr {lr_at(step):.2e}"
                    f" ({(step + 1) / (time.monotonic() - t_train):.2f} it/s)")
     model.eval()
     return hist
@@ -491,7 +591,7 @@ def evaluate(model, config, tasks, states, seed, actions_per_chunk=5,
     return results
 
 
-def main(argv=None):
+def parser():
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--out", required=True, help="package directory to write")
     p.add_argument("--seed", type=int, default=0)
@@ -519,6 +619,15 @@ def main(argv=None):
                    "weight near the noise, where only the observation "
                    "tells the chunk) or uniform")
     p.add_argument("--gc_weight", type=float, default=0.1)
+    p.add_argument("--position_scale", type=float, default=0.6,
+                   help="initial patch positions and GC queries: this times "
+                   "a 2-D sine-cosine grid embedding (0: small random only)")
+    p.add_argument("--ground_weight", type=float, default=0.3,
+                   help="weight of the training-only patch grounding loss "
+                   "(which patches show the instructed cube)")
+    p.add_argument("--rel_weight", type=float, default=0.3,
+                   help="weight of the training-only regression of the "
+                   "instructed cube relative to the grasp point")
     p.add_argument("--keep_fraction", type=float, default=0.35,
                    help="fraction of demonstration ticks kept (rendered): "
                    "more scenes for the same rendering time")
@@ -533,6 +642,11 @@ def main(argv=None):
                    "initial states of --eval_seed (0: skip)")
     p.add_argument("--eval_seed", type=int, default=3000)
     p.add_argument("--eval_gcrf_modes", default="off,router")
+    return p
+
+
+def main(argv=None):
+    p = parser()
     args = p.parse_args(argv)
     if PROTOCOL_SEED in (args.demo_seed, args.eval_seed):
         p.error("seed 1000 is the evaluation cohort")
@@ -579,7 +693,7 @@ def main(argv=None):
     tensors = make_tensors(data, tasks, config, tokens)
     del data
 
-    model = init_model(config, args.seed)
+    model = init_model(config, args.seed, args.position_scale)
     with torch.no_grad():
         model.gc_head.codebook.copy_(torch.from_numpy(centers[:, :kd]))
     t_train = time.monotonic()
@@ -589,14 +703,14 @@ def main(argv=None):
     state_dict = {kk: vv.detach().clone() for kk, vv in
                   model.state_dict().items()}
     fingerprint = export_package(state_dict, config, args.out)
-    tail = hist[-100:]
+    tail = np.mean(hist[-100:], 0)
     meta = {
         "recipe": "gcvla_sim.train", "argv": sys.argv[1:] if argv is None
         else list(argv), "args": vars(args),
         "tasks": [t.task_id for t in tasks], "demo_seed": args.demo_seed,
         "dataset_ticks": n, "fingerprint": fingerprint,
-        "final_flow_loss": float(np.mean([a for a, _ in tail])),
-        "final_gc_ce": float(np.mean([c for _, c in tail])),
+        "final_flow_loss": float(tail[0]), "final_gc_ce": float(tail[1]),
+        "final_ground_ce": float(tail[2]), "final_rel_mse": float(tail[3]),
         "first_flow_loss": hist[0][0], "first_gc_ce": hist[0][1],
         "train_s": round(train_s, 1),
         "torch": torch.__version__,

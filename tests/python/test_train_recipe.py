@@ -20,6 +20,7 @@ for path in (os.path.join(REPO, "sim"), os.path.join(REPO, "models/python")):
         sys.path.insert(0, path)
 
 import gcvla_ref  # noqa: E402
+import gcvla_sim.render  # noqa: E402
 from gcvla_sim import HELD_OUT_SEED, expert_action, get_task  # noqa: E402
 from gcvla_sim import train  # noqa: E402
 from gcvla_ref.config import ModelConfig  # noqa: E402
@@ -47,6 +48,97 @@ def test_demo_row_is_the_experts_next_actions_and_leaves_the_scene():
     assert row["gc"].shape == (2, 100, 16)
     # The arm moves in the next 5 ticks, so some cell's depth changes.
     assert np.abs(row["gc"]).max() > 0.01
+
+
+def test_demo_row_grounding_targets_are_the_instructed_cube():
+    """target_mask is what each view shows of the instructed cube (its
+    pixels have the cube's colour) and target_rel is the cube's centre
+    from the grasp point."""
+    task = get_task("clutter/reach_yellow_cube")
+    scene = task.initial_state(0, HELD_OUT_SEED)
+    row = train._demo_row(task, scene, 32, 10, 5)
+    mask = row["target_mask"]
+    assert mask.shape == (2, 32, 32) and mask.dtype == np.float32
+    assert 0.0 <= mask.min() and mask.max() <= 1.0
+    head = mask[0]
+    assert head.sum() > 0  # the head camera sees the whole table
+    full = head == 1.0
+    assert full.any()
+    rgb = row["images"][0][full].astype(float)
+    # yellow: red and green high, blue low (shaded)
+    assert (rgb[:, 0] > 2 * rgb[:, 2]).all() and (rgb[:, 1] > 2 * rgb[:, 2]).all()
+    # Another cube's mask is elsewhere.
+    other = gcvla_sim.render.render_mask(scene, "head", 32, "red")
+    assert other.sum() > 0 and (other * head).sum() == 0
+    with pytest.raises(KeyError, match="no cube 'green'"):
+        gcvla_sim.render.render_mask(scene, "head", 32, "green")
+    np.testing.assert_allclose(
+        row["target_rel"], scene.cube("yellow").position -
+        scene.effector.position, atol=1e-6)
+
+
+def test_grounding_targets_are_a_distribution_over_patches_or_absent():
+    mask = np.zeros((2, 2, 32, 32), np.float32)
+    mask[0, 0, 0:2, 0:4] = 1.0  # patch (0, 0) at patch size 4
+    mask[0, 0, 4:6, 4:8] = 0.5  # patch (1, 1): half as much
+    targets = train.grounding_targets(mask, 4)
+    assert targets.shape == (2, 2, 65)
+    np.testing.assert_allclose(targets.sum(2), 1.0, rtol=1e-6)
+    np.testing.assert_allclose(targets[0, 0, [0, 9]], [2 / 3, 1 / 3],
+                               rtol=1e-6)
+    assert targets[0, 0, 64] == 0.0
+    # not in the view: all on "absent"
+    assert targets[0, 1, 64] == targets[1, 0, 64] == 1.0
+
+
+def test_grid_embedding_is_alike_for_one_place_on_both_grids():
+    """A patch centre and the nearest GC cell centre get closer vectors
+    than cells far apart: attention can match a GC slot to its patches."""
+    patches, cells = train.grid_embedding(8, 64), train.grid_embedding(10, 64)
+    assert patches.shape == (64, 64) and cells.shape == (100, 64)
+    np.testing.assert_allclose(float(patches.pow(2).mean()), 1.0, rtol=1e-5)
+    same = float(patches[0] @ cells[0])  # both at the top-left corner
+    far = float(patches[0] @ cells[99])  # bottom-right
+    assert same > 0.8 * 64 and far < 0.2 * 64
+    model = train.init_model(tiny_config(), 0, position_scale=0.3)
+    grid = int(np.sqrt(model.vlm.patch_pos.size(0)))
+    torch.testing.assert_close(
+        model.vlm.patch_pos, 0.3 * train.grid_embedding(grid, 64),
+        atol=0.1, rtol=0)
+
+
+def test_grounding_heads_losses_train_toward_the_targets():
+    """The training-only heads' losses are finite and fall when fitted to a
+    fixed batch (their gradients reach the VLM)."""
+    config = tiny_config()
+    model = train.init_model(config, 0)
+    heads = train.GroundingHeads(config.vlm_hidden_dim)
+    g = torch.Generator().manual_seed(3)
+    b = 4
+    images = torch.rand(b, 3, 3, 32, 32, generator=g) * 2 - 1
+    present = torch.tensor([[True, True, False]] * b)
+    text = torch.tensor([gcvla_ref.tokenize("reach the red cube", 32)] * b)
+    state = torch.randn(b, 8, generator=g)
+    p = config.num_patches_per_view
+    ground = torch.zeros(b, 2, p + 1)
+    ground[:, 0, 3] = 1.0
+    ground[:, 1, p] = 1.0
+    rel = torch.randn(b, 3, generator=g)
+    params = list(model.vlm.parameters()) + list(heads.parameters())
+    opt = torch.optim.Adam(params, lr=3e-3)
+    first = None
+    for _ in range(30):
+        pv = train.vlm_pruned(model.vlm, images, present, text, state)
+        loss_patch, loss_rel = heads.losses(pv, ground, rel)
+        loss = loss_patch + loss_rel
+        assert torch.isfinite(loss)
+        first = first if first is not None else (float(loss_patch),
+                                                 float(loss_rel))
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+    assert float(loss_patch) < 0.5 * first[0]
+    assert float(loss_rel) < 0.5 * first[1]
 
 
 def test_collect_keeps_a_fraction_of_ticks_and_every_episode():
@@ -151,13 +243,19 @@ def test_pruned_vlm_equals_the_full_forward_on_every_kept_token():
     with torch.no_grad():
         full, full_mask, full_gc, full_gc_valid = model.vlm(
             images, present, text, state)
-        pruned, pruned_mask, pruned_gc = train.vlm_pruned(
-            model.vlm, images, present, text, state)
+        out = train.vlm_pruned(model.vlm, images, present, text, state)
+    pruned, pruned_mask, pruned_gc = out.hidden, out.key_mask, out.gc_hidden
     kept = full_mask.any(0)
     assert pruned.size(1) == int(kept.sum()) < full.size(1)
     torch.testing.assert_close(pruned, full[:, kept], atol=1e-5, rtol=0)
     torch.testing.assert_close(pruned_mask, full_mask[:, kept])
     torch.testing.assert_close(pruned_gc, full_gc[:, full_gc_valid[0]],
+                               atol=1e-5, rtol=0)
+    # the full sequence: 32 text tokens, the state token, 3 views' patches
+    p = config.num_patches_per_view
+    torch.testing.assert_close(out.state_hidden, full[:, 32], atol=1e-5,
+                               rtol=0)
+    torch.testing.assert_close(out.patch_hidden, full[:, 33:33 + 2 * p],
                                atol=1e-5, rtol=0)
 
 
@@ -177,8 +275,8 @@ def test_per_row_velocity_equals_the_served_velocity_at_each_flow_time():
     state = torch.randn(b, 8, generator=g)
     x = torch.randn(b, config.action_horizon, config.action_dim, generator=g)
     with torch.no_grad():
-        hidden, key_mask, gc_hidden = train.vlm_pruned(
-            model.vlm, images, present, text, state)
+        out = train.vlm_pruned(model.vlm, images, present, text, state)
+        hidden, key_mask, gc_hidden = out.hidden, out.key_mask, out.gc_hidden
         gc_valid = torch.ones(gc_hidden.shape[:2], dtype=torch.bool)
         reader_prefix = model.reader.prepare(
             gc_hidden, gc_valid, torch.ones(b, dtype=torch.bool))
@@ -190,3 +288,29 @@ def test_per_row_velocity_equals_the_served_velocity_at_each_flow_time():
             rows = train.velocity_rows(model, x, torch.full((b,), tau),
                                        prefix)
             torch.testing.assert_close(rows, served, atol=1e-5, rtol=0)
+
+
+SHIPPED = os.path.join(REPO, "sim/packages/tiny-sim-reach")
+
+
+def test_shipped_package_is_the_recipes_default_run():
+    """sim/packages/tiny-sim-reach is what `python -m gcvla_sim.train --out
+    DIR --seed 0 --eval_states 50` wrote: its record's arguments are the
+    recipe's defaults today (so the one command still makes it), and its
+    fingerprint is the one the record and gcvla-model verify report."""
+    with open(SHIPPED + ".train_meta.json", encoding="utf-8") as f:
+        meta = json.load(f)
+    defaults = vars(train.parser().parse_args(["--out", "x"]))
+    recorded = dict(meta["args"])
+    for name in ("out", "eval_states", "eval_gcrf_modes"):  # not training
+        recorded.pop(name)
+        defaults.pop(name)
+    assert recorded == defaults
+    _, package = gcvla_ref.load_policy(SHIPPED)
+    assert package.config.name == "tiny-sim-reach"
+    model_binary = os.environ.get("GCVLA_MODEL_BINARY")
+    if model_binary:
+        verify = subprocess.run([model_binary, "verify", SHIPPED],
+                                capture_output=True, timeout=120)
+        assert verify.returncode == 0, verify.stderr
+        assert meta["fingerprint"].encode() in verify.stdout
