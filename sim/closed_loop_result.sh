@@ -3,8 +3,8 @@
 # vs the base with a Stage-4 GCRF, on the protocol (docs/EVAL.md, "Trained
 # policies").
 #   sim/closed_loop_result.sh BASE_PACKAGE OUT_DIR
-#     (BUILD_DIR, COLLECT_SEED=3000, COLLECT_STATES=100, SIGMA=0.3, STATES=50,
-#      TASKS=all)
+#     (BUILD_DIR, COLLECT_SEED=3000, COLLECT_STATES=100, COLLECT_TASKS=all,
+#      SIGMA=0.3, STATES=50, TASKS=all)
 # 1. Stage-4 collection on a cohort of its own (seed 3000: neither the
 #    protocol's 1000 nor the demonstrations' 2000): the base served with
 #    --rollout_log_dir and --rollout_sigma, GCRF forced on, every
@@ -20,6 +20,7 @@ B="${BUILD_DIR:-$ROOT/build}"
 PKG="${1:?usage: closed_loop_result.sh BASE_PACKAGE OUT_DIR}"
 OUT="${2:?usage: closed_loop_result.sh BASE_PACKAGE OUT_DIR}"
 COLLECT_SEED=${COLLECT_SEED:-3000}; COLLECT_STATES=${COLLECT_STATES:-100}
+COLLECT_TASKS=${COLLECT_TASKS:-}
 SIGMA=${SIGMA:-0.3}
 STATES=${STATES:-50}; TASKS=${TASKS:-}
 export PYTHONPATH="$ROOT/client/python:$ROOT/sim:$ROOT/models/python"
@@ -53,19 +54,26 @@ while True:
 EOF
 }
 stop() { kill "$PID"; wait "$PID" || true; PID=""; }
+# ev [--tasks T] FLAGS...: the eval runner against the server on PORT; the
+# first --tasks given wins over TASKS.
 ev() {
   local tasks=()
   [ -n "$TASKS" ] && tasks=(--tasks "$TASKS")
+  if [ "${1:-}" = --tasks ]; then
+    tasks=(); [ -n "$2" ] && tasks=(--tasks "$2")
+    shift 2
+  fi
   /usr/bin/python3 -m gcvla_sim.eval --address "127.0.0.1:$PORT" --quiet \
     "${tasks[@]}" "$@"
 }
 
-echo "== 1. Stage-4 collection: seed $COLLECT_SEED, $COLLECT_STATES states per task, sigma $SIGMA"
+echo "== 1. Stage-4 collection: seed $COLLECT_SEED, $COLLECT_STATES states per task (${COLLECT_TASKS:-${TASKS:-all tasks}}), sigma $SIGMA"
 rm -rf "$OUT/rollouts"
 serve collect --model_dir "$PKG" --rollout_log_dir "$OUT/rollouts" \
   --rollout_sigma "$SIGMA"
-ev --seed "$COLLECT_SEED" --initial_states "$COLLECT_STATES" \
-  --ablations forced_on --report_outcomes --out "$OUT/collect.json"
+ev --tasks "${COLLECT_TASKS:-$TASKS}" --seed "$COLLECT_SEED" \
+  --initial_states "$COLLECT_STATES" --ablations forced_on --report_outcomes \
+  --out "$OUT/collect.json"
 stop
 
 echo "== 2. Stage 4"

@@ -429,3 +429,26 @@ def test_eval_reports_outcomes_into_the_rollout_log(start_server, tmp_path,
     for episode_id, success in zip(rollouts.episode_id, rollouts.success):
         assert bool(success) == by_id[episode_id]
     assert (rollouts.sigma == np.float32(0.3)).all()
+
+
+SHIPPED_REACH = os.path.join(os.path.dirname(__file__), "..", "..", "sim",
+                             "packages", "tiny-sim-reach")
+
+
+def test_shipped_reach_policy_reaches_the_cube_when_served(start_server,
+                                                           capsys):
+    """sim/packages/tiny-sim-reach (gcvla_sim.train's result) served by
+    gcvla_server, closed loop on held-out states: the trained policy
+    reaches the red cube where random weights do not (95 % in the
+    recipe's PyTorch evaluation; a rate, not bits, so it holds on any
+    CPU)."""
+    served = start_server("--model_dir", SHIPPED_REACH,
+                          "--intra_op_threads", "1")
+    results, _ = _eval([
+        "--address", served.address, "--suites", "tabletop", "--tasks",
+        "reach_red_cube", "--seed", "3000", "--initial_states", "8",
+        "--ablations", "off", "--episodes_in_parallel", "4"], capsys)
+    assert results["model"]["config_name"] == "tiny-sim-reach"
+    successes = sum(e["success"] for e in results["episodes"])
+    assert len(results["episodes"]) == 8
+    assert successes >= 6, results["episodes"]
