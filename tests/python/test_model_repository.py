@@ -280,6 +280,10 @@ def test_unloading_a_version_returns_its_memory(model_binary, start_server,
         two = rss_kib(server.pid)
         wait_for(lambda: 1 not in versions(client, "arm"), 30,
                  "version 1 unloaded")
+        # The listing drops a version before its weights are freed and
+        # trimmed; the server logs the unload once both are done.
+        wait_for(lambda: "model arm version 1 unloaded" in server.log(), 30,
+                 "version 1 freed")
         after = rss_kib(server.pid)
     print(f"\nRSS: one version {one} KiB, two {two} KiB, after unloading "
           f"v1 {after} KiB; weights {weights_kib} KiB per version")

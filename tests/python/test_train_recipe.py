@@ -33,6 +33,17 @@ def tiny_config():
         return ModelConfig.from_json_dict(json.load(f))
 
 
+def vlm_inputs(instructions, g):
+    """Random views (head and wrist_left present), the instructions'
+    tokens and random states, one row per instruction, drawn from g."""
+    b = len(instructions)
+    images = torch.rand(b, 3, 3, 32, 32, generator=g) * 2 - 1
+    present = torch.tensor([[True, True, False]] * b)
+    text = torch.tensor([gcvla_ref.tokenize(s, 32) for s in instructions])
+    state = torch.randn(b, 8, generator=g)
+    return images, present, text, state
+
+
 def test_demo_row_is_the_experts_next_actions_and_leaves_the_scene():
     task = get_task("tabletop/reach_red_cube")
     scene = task.initial_state(0, HELD_OUT_SEED)
@@ -115,10 +126,7 @@ def test_grounding_heads_losses_train_toward_the_targets():
     heads = train.GroundingHeads(config.vlm_hidden_dim)
     g = torch.Generator().manual_seed(3)
     b = 4
-    images = torch.rand(b, 3, 3, 32, 32, generator=g) * 2 - 1
-    present = torch.tensor([[True, True, False]] * b)
-    text = torch.tensor([gcvla_ref.tokenize("reach the red cube", 32)] * b)
-    state = torch.randn(b, 8, generator=g)
+    images, present, text, state = vlm_inputs(["reach the red cube"] * b, g)
     p = config.num_patches_per_view
     ground = torch.zeros(b, 2, p + 1)
     ground[:, 0, 3] = 1.0
@@ -234,12 +242,8 @@ def test_pruned_vlm_equals_the_full_forward_on_every_kept_token():
     config = tiny_config()
     model = train.init_model(config, 0)
     g = torch.Generator().manual_seed(1)
-    b = 3
-    images = torch.rand(b, 3, 3, 32, 32, generator=g) * 2 - 1
-    present = torch.tensor([[True, True, False]] * b)
-    text = torch.tensor([gcvla_ref.tokenize(s, 32) for s in (
-        "reach the red cube", "touch the yellow cube", "reach")])
-    state = torch.randn(b, 8, generator=g)
+    images, present, text, state = vlm_inputs(
+        ["reach the red cube", "touch the yellow cube", "reach"], g)
     with torch.no_grad():
         full, full_mask, full_gc, full_gc_valid = model.vlm(
             images, present, text, state)
@@ -269,10 +273,7 @@ def test_per_row_velocity_equals_the_served_velocity_at_each_flow_time():
             block.attn.out_proj.weight.normal_(0, 0.1)
     g = torch.Generator().manual_seed(2)
     b = 2
-    images = torch.rand(b, 3, 3, 32, 32, generator=g) * 2 - 1
-    present = torch.tensor([[True, True, False]] * b)
-    text = torch.tensor([gcvla_ref.tokenize("reach the red cube", 32)] * b)
-    state = torch.randn(b, 8, generator=g)
+    images, present, text, state = vlm_inputs(["reach the red cube"] * b, g)
     x = torch.randn(b, config.action_horizon, config.action_dim, generator=g)
     with torch.no_grad():
         out = train.vlm_pruned(model.vlm, images, present, text, state)
@@ -305,6 +306,10 @@ def test_shipped_package_is_the_recipes_default_run():
     for name in ("out", "eval_states", "eval_gcrf_modes"):  # not training
         recorded.pop(name)
         defaults.pop(name)
+    # the config by its place in the checkout it was trained in
+    tail = os.path.join("models", "configs", "tiny.json")
+    assert recorded.pop("config").endswith(tail)
+    assert defaults.pop("config") == os.path.join(REPO, tail)
     assert recorded == defaults
     _, package = gcvla_ref.load_policy(SHIPPED)
     assert package.config.name == "tiny-sim-reach"
