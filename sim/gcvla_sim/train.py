@@ -422,6 +422,8 @@ class GroundingHeads(torch.nn.Module):
                                        torch.nn.Linear(d, 3))
 
     def losses(self, pv, ground, target_rel):
+        """PrunedVlm, (B, V, P + 1) grounding_targets, (B, 3) relative
+        position in REL_SCALE_M -> (patch cross-entropy, squared error)."""
         b, views = ground.shape[:2]
         ph = pv.patch_hidden.reshape(b, views, -1, pv.patch_hidden.size(-1))
         logits = torch.cat([self.patch(ph).squeeze(-1),
@@ -432,7 +434,8 @@ class GroundingHeads(torch.nn.Module):
 
 
 def train_model(model, t, config, args, log_fn):
-    """Flow matching + GC cross-entropy; -> loss history [(fm, gc)]."""
+    """Flow matching + GC cross-entropy + the grounding losses; -> loss
+    history [(flow, gc, ground, rel)] per step."""
     k = config.gc_codebook_size
     phys = list(config.physical_dims)
     for prm in model.gcrf.parameters():  # Stage 4's
@@ -472,8 +475,8 @@ def train_model(model, t, config, args, log_fn):
         pv = vlm_pruned(model.vlm, t["images"][idx], t["view_present"][idx],
                         t["text"][idx], st_n)
         hidden, key_mask, gc_hidden = pv.hidden, pv.key_mask, pv.gc_hidden
-        loss_patch, loss_rel = heads.losses(
-            pv, t["ground"][idx][:, :len(TRAIN_VIEWS)], t["target_rel"][idx])
+        loss_patch, loss_rel = heads.losses(pv, t["ground"][idx],
+                                            t["target_rel"][idx])
         gc_valid = torch.ones(gc_hidden.shape[:2], dtype=torch.bool)
         logits = model.gc_head.proj(gc_hidden)
         loss_gc = F.cross_entropy(
