@@ -137,6 +137,14 @@ def scene_boxes(scene, with_arm=True):
             np.array(yaws, float), np.array(colors, float))
 
 
+def cube_box_index(scene, cube_name):
+    """The index of the named cube among scene_boxes(scene): after the
+    table, the pads and the trays. KeyError naming the scene's cubes."""
+    target = scene.cube(cube_name)
+    cube = next(i for i, c in enumerate(scene.cubes) if c is target)
+    return 1 + len(scene.pads) + len(scene.trays) + cube
+
+
 def _gripper_boxes(e, with_arm):
     c, s = math.cos(e.yaw), math.sin(e.yaw)
     x, y, z = e.position
@@ -285,11 +293,9 @@ def render_mask(scene, view, size, cube_name):
     view shows of it. For training targets only."""
     k = _supersample(size)
     cam = camera(scene, view)
-    target = scene.cube(cube_name)  # KeyError naming the scene's cubes
-    cube = next(i for i, c in enumerate(scene.cubes) if c is target)
+    box = cube_box_index(scene, cube_name)
     _, index = cast(cam, cam.rays(size, k), _boxes_for(scene, view))
-    # scene_boxes' order: the table, the pads, the trays, the cubes, ...
-    hit = index == 1 + len(scene.pads) + len(scene.trays) + cube
+    hit = index == box
     return hit.reshape(size, k, size, k).mean(axis=(1, 3)).astype(np.float32)
 
 

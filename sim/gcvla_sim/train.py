@@ -62,8 +62,8 @@ import torch.nn.functional as F  # noqa: E402
 
 from gcvla_ref.config import GC_SLOTS_PER_VIEW, TEXT_PAD, ModelConfig  # noqa: E402
 from gcvla_ref.export_package import export_package  # noqa: E402
-from gcvla_ref.inputs import (GCRF_MODES, Observation,  # noqa: E402
-                              build_batch, default_seed, tokenize)
+from gcvla_ref.inputs import (Observation, build_batch,  # noqa: E402
+                              default_seed, tokenize)
 from gcvla_ref.model import (_MAX_PERIOD, _MIN_PERIOD,  # noqa: E402
                              GcvlaPolicy)
 
@@ -525,26 +525,6 @@ def train_model(model, t, config, args, log_fn):
 
 
 # ---- 4. closed-loop evaluation in PyTorch -----------------------------------
-
-def sample_chunks(model, config, t, idx, seed=0, gcrf_mode="off"):
-    """The served sampler (GcvlaPolicy.act, N Euler steps) on training rows
-    idx -> (normalized final_x (B, H, A), de-normalized action_chunk)."""
-    b = len(idx)
-    gen = torch.Generator().manual_seed(seed)
-    mode = GCRF_MODES[gcrf_mode]
-    batch = {
-        "images": t["images"][idx], "view_present": t["view_present"][idx],
-        "text_tokens": t["text"][idx], "state": t["state"][idx],
-        "h_flow": torch.zeros(b, config.gcrf_context_part_dim),
-        "noise": torch.randn(b, config.action_horizon, config.action_dim,
-                             generator=gen),
-        "gcrf_mode": torch.full((b,), mode, dtype=torch.int64),
-        "placement": torch.zeros(b, dtype=torch.int64),
-        "reader_mode": torch.zeros(b, dtype=torch.int64),
-    }
-    out = model.act(batch)
-    return out["final_x"], out["action_chunk"]
-
 
 def evaluate(model, config, tasks, states, seed, actions_per_chunk=5,
              gcrf_mode="router", max_steps=None):

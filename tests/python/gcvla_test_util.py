@@ -1,6 +1,7 @@
-"""Helpers shared by the Python tests: observations and the EpisodeState
-blob layout (server/episode_state_codec.h), read here only to compare the
-server's h_flow with the reference's."""
+"""Helpers shared by the Python tests: observations, a status as the
+client's retry rules read it, and the EpisodeState blob layout
+(server/episode_state_codec.h), read here only to compare the server's
+h_flow with the reference's."""
 
 import hashlib
 import os
@@ -17,6 +18,19 @@ def observation(seed, size=32, views=VIEWS, state_scale=2.0):
               for v in VIEWS}
     state = (rng.normal(size=8) * state_scale).astype(np.float32)
     return {v: images[v] for v in views}, state
+
+
+class FakeRpcError:
+    """What gcvla_client.errors' retry rules read of a grpc.RpcError."""
+
+    def __init__(self, code, details):
+        self._code, self._details = code, details
+
+    def code(self):
+        return self._code
+
+    def details(self):
+        return self._details
 
 
 def decode_episode_state(blob, episode_id=None):

@@ -22,7 +22,7 @@ from gcvla_client import (ActionChunkBroker, ActionLayout, PolicyClient,
                           RetryPolicy, errors)
 from gcvla_client.client import parse_address
 from conftest import record_note
-from gcvla_test_util import observation
+from gcvla_test_util import FakeRpcError, observation
 
 TINY_NAMES = ["dx", "dy", "dz", "drx", "dry", "drz", "gripper"]
 
@@ -509,32 +509,19 @@ def test_a_draining_replica_gets_no_calls(start_replicas, obs):
                 "the machine is too loaded to hold a drain")
 
 
-class _FakeRpcError:
-    """What the retry reads of a grpc.RpcError."""
-
-    def __init__(self, code, details):
-        self._code, self._details = code, details
-
-    def code(self):
-        return self._code
-
-    def details(self):
-        return self._details
-
-
 def test_only_transport_resets_of_internal_are_retried():
     """A proxy's RST_STREAM is retried; the server's INTERNAL answer (a
     model failure) is not."""
     internal = grpc.StatusCode.INTERNAL
-    reset = _FakeRpcError(internal, "Received RST_STREAM with error code 2")
+    reset = FakeRpcError(internal, "Received RST_STREAM with error code 2")
     assert errors.is_transport_reset(reset) and errors.is_retryable(reset)
-    model = _FakeRpcError(internal, "model failed: non-finite actions")
+    model = FakeRpcError(internal, "model failed: non-finite actions")
     assert not errors.is_transport_reset(model)
     assert not errors.is_retryable(model)
-    assert errors.is_retryable(_FakeRpcError(
+    assert errors.is_retryable(FakeRpcError(
         grpc.StatusCode.UNAVAILABLE, "server is draining; retry on another "
         "replica"))
-    assert not errors.is_retryable(_FakeRpcError(
+    assert not errors.is_retryable(FakeRpcError(
         grpc.StatusCode.INVALID_ARGUMENT, "observation.state: ..."))
 
 
@@ -542,20 +529,20 @@ def test_a_call_dropped_by_a_shutting_down_server_is_retried():
     """gRPC's CANCELLED "CANCELLED" for a call no handler took before
     Shutdown; any other CANCELLED (a local cancel) is not retried."""
     cancelled = grpc.StatusCode.CANCELLED
-    dropped = _FakeRpcError(cancelled, "CANCELLED")
+    dropped = FakeRpcError(cancelled, "CANCELLED")
     assert errors.is_dropped_at_shutdown(dropped)
     assert errors.is_retryable(dropped)
     for details in ("Locally cancelled by application!", "Cancelled", "",
                     None):
-        assert not errors.is_retryable(_FakeRpcError(cancelled, details))
-    assert not errors.is_retryable(_FakeRpcError(grpc.StatusCode.INTERNAL,
+        assert not errors.is_retryable(FakeRpcError(cancelled, details))
+    assert not errors.is_retryable(FakeRpcError(grpc.StatusCode.INTERNAL,
                                                  "CANCELLED"))
 
 
 def test_a_message_over_the_size_limit_is_not_retried():
     """Every replica refuses it the same way; a full queue is retried."""
     exhausted = grpc.StatusCode.RESOURCE_EXHAUSTED
-    assert errors.is_retryable(_FakeRpcError(exhausted, "queue full"))
+    assert errors.is_retryable(FakeRpcError(exhausted, "queue full"))
     for details in ("Received message larger than max (5242893 vs. 4194304)",
                     "Sent message larger than max (5242893 vs. 4194304)"):
-        assert not errors.is_retryable(_FakeRpcError(exhausted, details))
+        assert not errors.is_retryable(FakeRpcError(exhausted, details))

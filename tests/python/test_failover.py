@@ -25,6 +25,7 @@ import pytest
 
 import gcvla_client
 from conftest import record_note
+from gcvla_test_util import FakeRpcError
 from gcvla_client import PolicyClient, RetryPolicy
 
 EPISODES = 16
@@ -317,19 +318,6 @@ def test_statuses_of_a_call_cut_off_by_sigkill(start_replicas, start_nginx,
         assert isinstance(stream, gcvla_client.Unavailable), repr(stream)
 
 
-class _AsRpcError:
-    """A GcvlaError's status as errors.is_retryable reads a grpc.RpcError."""
-
-    def __init__(self, error):
-        self._error = error
-
-    def code(self):
-        return self._error.code
-
-    def details(self):
-        return self._error.message
-
-
 @pytest.mark.parametrize("via_nginx", [False, True], ids=["direct", "nginx"])
 def test_statuses_of_calls_that_meet_a_drain(start_replicas, start_nginx,
                                              via_nginx):
@@ -371,6 +359,7 @@ def test_statuses_of_calls_that_meet_a_drain(start_replicas, start_nginx,
                 f"refused: {seen}")
     assert refused, "no call met the drain"
     for e in refused:
-        assert gcvla_client.errors.is_retryable(_AsRpcError(e)), str(e)
+        assert gcvla_client.errors.is_retryable(
+            FakeRpcError(e.code, e.message)), str(e)
     if proxy:
         proxy.stop()

@@ -21,6 +21,7 @@ for path in (os.path.join(REPO, "sim"), os.path.join(REPO, "models/python")):
 
 import gcvla_ref  # noqa: E402
 import gcvla_sim.render  # noqa: E402
+import gcvla_sim.scene  # noqa: E402
 from gcvla_sim import HELD_OUT_SEED, expert_action, get_task  # noqa: E402
 from gcvla_sim import train  # noqa: E402
 from gcvla_ref.config import ModelConfig  # noqa: E402
@@ -83,6 +84,12 @@ def test_demo_row_grounding_targets_are_the_instructed_cube():
     assert other.sum() > 0 and (other * head).sum() == 0
     with pytest.raises(KeyError, match="no cube 'green'"):
         gcvla_sim.render.render_mask(scene, "head", 32, "green")
+    box = gcvla_sim.render.cube_box_index(scene, "yellow")
+    centers, _, _, colors = gcvla_sim.render.scene_boxes(scene)
+    np.testing.assert_array_equal(centers[box],
+                                  scene.cube("yellow").position)
+    np.testing.assert_array_equal(colors[box],
+                                  gcvla_sim.scene.COLORS["yellow"])
     np.testing.assert_allclose(
         row["target_rel"], scene.cube("yellow").position -
         scene.effector.position, atol=1e-6)
@@ -178,6 +185,17 @@ def run_recipe(out, seed=0):
         "--flow_samples", "2", "--threads", "1", "--eval_states", "1"])
 
 
+def assert_model_tool_verifies(package_dir, fingerprint):
+    """`gcvla-model verify` (when GCVLA_MODEL_BINARY is set) accepts the
+    package and reports this fingerprint."""
+    model_binary = os.environ.get("GCVLA_MODEL_BINARY")
+    if model_binary:
+        verify = subprocess.run([model_binary, "verify", package_dir],
+                                capture_output=True, timeout=120)
+        assert verify.returncode == 0, verify.stderr
+        assert fingerprint.encode() in verify.stdout
+
+
 @pytest.fixture(scope="module")
 def recipe_packages(tmp_path_factory):
     root = tmp_path_factory.mktemp("recipe")
@@ -201,12 +219,7 @@ def test_recipe_exports_a_package_the_reference_and_model_tool_load(
     assert package.config.image_size == tiny_config().image_size
     assert package.config.patch_size == 4  # the recipe's, not tiny's 8
     assert meta["fingerprint"].startswith("sha256:")
-    model_binary = os.environ.get("GCVLA_MODEL_BINARY")
-    if model_binary:
-        verify = subprocess.run([model_binary, "verify", out],
-                                capture_output=True, timeout=120)
-        assert verify.returncode == 0, verify.stderr
-        assert meta["fingerprint"].encode() in verify.stdout
+    assert_model_tool_verifies(out, meta["fingerprint"])
 
 
 def test_recipe_is_reproducible_for_a_seed(recipe_packages):
@@ -313,9 +326,4 @@ def test_shipped_package_is_the_recipes_default_run():
     assert recorded == defaults
     _, package = gcvla_ref.load_policy(SHIPPED)
     assert package.config.name == "tiny-sim-reach"
-    model_binary = os.environ.get("GCVLA_MODEL_BINARY")
-    if model_binary:
-        verify = subprocess.run([model_binary, "verify", SHIPPED],
-                                capture_output=True, timeout=120)
-        assert verify.returncode == 0, verify.stderr
-        assert meta["fingerprint"].encode() in verify.stdout
+    assert_model_tool_verifies(SHIPPED, meta["fingerprint"])

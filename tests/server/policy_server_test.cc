@@ -14,6 +14,7 @@
 #include <limits>
 #include <thread>
 
+#include "absl/status/status.h"
 #include "client/grpc_status.h"
 #include "client/retry_policy.h"
 #include "gcvla/v1/policy.grpc.pb.h"
@@ -540,12 +541,12 @@ TEST(PolicyServerTest, DrainThatNeverGoesQuietRefusesEveryLateCallRetryably) {
     int refused = 0, ok = 0;
     for (int c = 0; c < kClients; ++c) {
       ok += answered[c];
-      for (const grpc::Status& status : refusals[c]) {
-        EXPECT_TRUE(client::IsRetryable(client::ToAbslStatus(status)) &&
-                    (status.error_code() == grpc::StatusCode::UNAVAILABLE ||
-                     client::IsDroppedAtShutdown(client::ToAbslStatus(status))))
-            << "round " << round << " client " << c << ": "
-            << status.error_code() << " " << status.error_message();
+      for (const grpc::Status& grpc_status : refusals[c]) {
+        const absl::Status status = client::ToAbslStatus(grpc_status);
+        EXPECT_TRUE(client::IsRetryable(status) &&
+                    (absl::IsUnavailable(status) ||
+                     client::IsDroppedAtShutdown(status)))
+            << "round " << round << " client " << c << ": " << status;
       }
       refused += static_cast<int>(refusals[c].size());
     }
