@@ -557,12 +557,16 @@ void ModelManager::UnloadRetired(absl::Time now) {
         // Only this map holds it: no request is queued or running on it,
         // and none can be routed to it while the lock is held.
         if (due && v.served.use_count() == 1) {
-          // Known gone (and counted) from the moment it leaves the map, so
-          // a step of its episodes is told so even while it is freed.
+          // Gone from the listing, from /metrics and from routing in this
+          // one step, so a step of its episodes is told so (and a scrape
+          // no longer shows it) even while its weights are being freed.
           Add(&unloaded_stats_, v.served->scheduler().stats());
           gone_.push_back(
               {model_it->first, v.served->version(), v.served->fingerprint()});
           if (gone_.size() > kGoneVersionsRemembered) gone_.pop_front();
+          options_.metrics->RemoveModelVersion(
+              model_it->first, v.served->version(), v.served->fingerprint(),
+              v.served->model().config().name);
           unload.emplace_back(model_it->first, std::move(v.served));
           it = model.versions.erase(it);
         } else {
@@ -582,12 +586,9 @@ void ModelManager::UnloadRetired(absl::Time now) {
 void ModelManager::Unload(const std::string& name,
                           std::shared_ptr<ServedVersion> served) {
   const int64_t version = served->version();
-  const std::string fingerprint = served->fingerprint();
-  const std::string config_name = served->model().config().name;
   const absl::Time idle_since = served->last_request();
   served.reset();  // stops its scheduler, frees the weights
   malloc_trim(0);  // hand the freed heap back to the system
-  options_.metrics->RemoveModelVersion(name, version, fingerprint, config_name);
   std::fprintf(stderr,
                "gcvla_server: model %s version %lld unloaded (last request "
                "%s)\n",

@@ -10,7 +10,9 @@
 // new episodes but continues those whose EpisodeState names its
 // fingerprint, until it has had no request for `retired_idle` (or has been
 // retired for `retired_retention`), and is unloaded once no request routed
-// to it is left (a request holds its ServedVersion). A version that fails
+// to it is left (a request holds its ServedVersion). Unloading takes a
+// version out of List(), Route() and /metrics in one locked step; its
+// weights are freed after that, outside the lock. A version that fails
 // is FAILED and the policy is applied again without it, so the version
 // that served before keeps serving. The maintenance thread (StartMaintenance)
 // polls the repository and unloads retired versions.
@@ -152,8 +154,9 @@ class ModelManager {
   // Retires every version of a model gone from the repository.
   void RetireModel(ModelEntry& model, absl::Time now)
       ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_);
-  // Frees a version UnloadRetired took out of the map (and recorded as
-  // gone, its stats kept), hands the heap back, drops its info series.
+  // Frees a version UnloadRetired took out of the map (and, in the same
+  // locked step, out of the listing and /metrics, recorded as gone with
+  // its stats kept), hands the heap back and logs "unloaded".
   void Unload(const std::string& name, std::shared_ptr<ServedVersion> served)
       ABSL_LOCKS_EXCLUDED(mu_);
   std::string DefaultModelLocked() const ABSL_SHARED_LOCKS_REQUIRED(mu_);
