@@ -23,6 +23,7 @@ target_include_directories(gcvla_server_core PUBLIC ${OpenCV_INCLUDE_DIRS})
 # libtorch, so its tests run on a fake model. gcvla_server injects the
 # libtorch one.
 add_library(gcvla_serving
+  grpc_transport.cc
   model_manager.cc
   model_repository.cc
   model_runner.cc
@@ -33,6 +34,7 @@ add_library(gcvla_serving
   served_version.cc
   server_credentials.cc
   server_metrics.cc
+  server_security.cc
   stall_watchdog.cc
 )
 target_link_libraries(gcvla_serving PUBLIC

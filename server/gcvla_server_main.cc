@@ -165,57 +165,71 @@ int64_t SecondsToMs(int64_t seconds) {
   return std::clamp<int64_t>(seconds, -1, kMaxSeconds) * 1000;
 }
 
+// Each flag sets one field of one group of PolicyServer::Options.
 PolicyServer::Options ServerOptions() {
-  PolicyServer::Options options;
-  options.listen_address = absl::GetFlag(FLAGS_listen);
-  options.batching.policy = absl::GetFlag(FLAGS_batching);
-  options.batching.max_batch_size = absl::GetFlag(FLAGS_max_batch_size);
-  options.batching.max_queue_delay_us = absl::GetFlag(FLAGS_max_queue_delay_us);
-  options.batching.max_queue_size = absl::GetFlag(FLAGS_max_queue_size);
-  options.batching.num_workers = absl::GetFlag(FLAGS_num_workers);
-  options.max_message_bytes = absl::GetFlag(FLAGS_max_message_bytes);
-  options.limits.max_abs_normalized_state =
-      absl::GetFlag(FLAGS_max_abs_normalized_state);
-  options.limits.max_decoded_pixels_per_request =
-      absl::GetFlag(FLAGS_max_decoded_pixels_per_request);
-  options.max_concurrent_decodes = absl::GetFlag(FLAGS_max_concurrent_decodes);
-  options.stall_timeout_ms = absl::GetFlag(FLAGS_stall_timeout_ms);
-  options.max_concurrent_streams = absl::GetFlag(FLAGS_max_concurrent_streams);
-  options.max_connection_idle_ms =
+  PolicyServer::Options o;
+  TransportOptions& transport = o.transport;
+  transport.listen_address = absl::GetFlag(FLAGS_listen);
+  transport.max_message_bytes = absl::GetFlag(FLAGS_max_message_bytes);
+  transport.max_concurrent_streams =
+      absl::GetFlag(FLAGS_max_concurrent_streams);
+  transport.max_connection_idle_ms =
       SecondsToMs(absl::GetFlag(FLAGS_max_connection_idle_s));
-  options.max_connection_age_ms =
+  transport.max_connection_age_ms =
       SecondsToMs(absl::GetFlag(FLAGS_max_connection_age_s));
-  options.limits.max_instruction_bytes =
-      absl::GetFlag(FLAGS_max_instruction_bytes);
-  options.metrics_address = absl::GetFlag(FLAGS_metrics_address);
-  options.access_log = absl::GetFlag(FLAGS_access_log);
-  options.tls_cert_file = absl::GetFlag(FLAGS_tls_cert_file);
-  options.tls_key_file = absl::GetFlag(FLAGS_tls_key_file);
-  options.tls_client_ca_file = absl::GetFlag(FLAGS_tls_client_ca_file);
-  options.auth_token_file = absl::GetFlag(FLAGS_auth_token_file);
-  options.state_key_file = absl::GetFlag(FLAGS_state_key_file);
-  options.rollout_log_dir = absl::GetFlag(FLAGS_rollout_log_dir);
-  options.rollout_sigma =
+
+  SecurityOptions& security = o.security;
+  security.tls.tls_cert_file = absl::GetFlag(FLAGS_tls_cert_file);
+  security.tls.tls_key_file = absl::GetFlag(FLAGS_tls_key_file);
+  security.tls.tls_client_ca_file = absl::GetFlag(FLAGS_tls_client_ca_file);
+  security.auth_token_file = absl::GetFlag(FLAGS_auth_token_file);
+  security.state_key_file = absl::GetFlag(FLAGS_state_key_file);
+  security.reflection = absl::GetFlag(FLAGS_reflection);
+
+  ModelManager::RepositoryOptions& repository = o.repository;
+  repository.directory = absl::GetFlag(FLAGS_model_repository);
+  repository.default_model = absl::GetFlag(FLAGS_default_model);
+  repository.poll_interval = Seconds(absl::GetFlag(FLAGS_repository_poll_s));
+  repository.retired_idle = Seconds(absl::GetFlag(FLAGS_retired_idle_s));
+  repository.retired_retention =
+      Seconds(absl::GetFlag(FLAGS_retired_retention_s));
+
+  BatchScheduler<ActTask>::Options& batching = o.batching;
+  batching.policy = absl::GetFlag(FLAGS_batching);
+  batching.max_batch_size = absl::GetFlag(FLAGS_max_batch_size);
+  batching.max_queue_delay_us = absl::GetFlag(FLAGS_max_queue_delay_us);
+  batching.max_queue_size = absl::GetFlag(FLAGS_max_queue_size);
+  batching.num_workers = absl::GetFlag(FLAGS_num_workers);
+
+  RequestLimits& limits = o.limits;
+  limits.max_instruction_bytes = absl::GetFlag(FLAGS_max_instruction_bytes);
+  limits.max_abs_normalized_state =
+      absl::GetFlag(FLAGS_max_abs_normalized_state);
+  limits.max_decoded_pixels_per_request =
+      absl::GetFlag(FLAGS_max_decoded_pixels_per_request);
+
+  o.service.access_log = absl::GetFlag(FLAGS_access_log);
+  o.service.max_concurrent_decodes =
+      absl::GetFlag(FLAGS_max_concurrent_decodes);
+
+  o.rollout.directory = absl::GetFlag(FLAGS_rollout_log_dir);
+  o.rollout.latent_sigma =
       static_cast<float>(absl::GetFlag(FLAGS_rollout_sigma));
-  options.reflection = absl::GetFlag(FLAGS_reflection);
-  options.model_repository = absl::GetFlag(FLAGS_model_repository);
-  options.default_model = absl::GetFlag(FLAGS_default_model);
-  options.repository_poll_interval =
-      Seconds(absl::GetFlag(FLAGS_repository_poll_s));
-  options.retired_idle = Seconds(absl::GetFlag(FLAGS_retired_idle_s));
-  options.retired_retention = Seconds(absl::GetFlag(FLAGS_retired_retention_s));
-  return options;
+
+  o.health.metrics_address = absl::GetFlag(FLAGS_metrics_address);
+  o.health.stall_timeout_ms = absl::GetFlag(FLAGS_stall_timeout_ms);
+  return o;
 }
 
-void LogSecurity(const PolicyServer::Options& o) {
-  const bool tls = !o.tls_cert_file.empty();
+void LogSecurity(const SecurityOptions& o) {
+  const bool tls = !o.tls.tls_cert_file.empty();
   const bool tokens = !o.auth_token_file.empty();
   std::fprintf(
       stderr, "gcvla_server: transport %s; bearer tokens %s; reflection %s\n",
-      !tls                           ? "plaintext"
-      : o.tls_client_ca_file.empty() ? "TLS"
-                                     : "mTLS (client certificates "
-                                       "required)",
+      !tls                               ? "plaintext"
+      : o.tls.tls_client_ca_file.empty() ? "TLS"
+                                         : "mTLS (client certificates "
+                                           "required)",
       tokens ? "required" : "off", o.reflection_enabled() ? "on" : "off");
   if (tokens && !tls) {
     std::fprintf(stderr,
@@ -227,8 +241,8 @@ void LogSecurity(const PolicyServer::Options& o) {
 
 void LogStartup(const PolicyServer& server, const PolicyServer::Options& o) {
   const std::string dir = absl::GetFlag(FLAGS_model_dir);
-  const std::string source = !o.model_repository.empty()
-                                 ? "repository " + o.model_repository
+  const std::string source = !o.repository.directory.empty()
+                                 ? "repository " + o.repository.directory
                              : dir.empty() ? "embedded default"
                                            : dir;
   const v1::ListModelsResponse models = server.models().List();
@@ -254,16 +268,16 @@ void LogStartup(const PolicyServer& server, const PolicyServer::Options& o) {
                static_cast<long long>(o.batching.max_queue_delay_us),
                o.batching.policy == BatchingPolicy::kEager ? " (unused)" : "",
                o.batching.max_queue_size, o.batching.num_workers,
-               o.listen_address.c_str(), server.port());
-  if (o.metrics_address.empty()) {
+               o.transport.listen_address.c_str(), server.port());
+  if (o.health.metrics_address.empty()) {
     std::fprintf(stderr, "gcvla_server: metrics off, access log %s\n",
-                 o.access_log ? "on" : "off");
+                 o.service.access_log ? "on" : "off");
   } else {
     std::fprintf(stderr,
                  "gcvla_server: metrics on http://%s/metrics (port %d), "
                  "/healthz, /readyz; access log %s\n",
-                 o.metrics_address.c_str(), server.metrics_port(),
-                 o.access_log ? "on" : "off");
+                 o.health.metrics_address.c_str(), server.metrics_port(),
+                 o.service.access_log ? "on" : "off");
   }
   std::fprintf(stderr, "gcvla_server: %s\n",
                server.episode_state_description().c_str());
@@ -318,9 +332,9 @@ int Run() {
                  policy.status().ToString().c_str());
     return 1;
   }
-  options.version_policy = *std::move(policy);
+  options.repository.default_policy = *std::move(policy);
   absl::StatusOr<std::unique_ptr<PolicyServer>> server;
-  if (!options.model_repository.empty()) {
+  if (!options.repository.directory.empty()) {
     if (!absl::GetFlag(FLAGS_model_dir).empty()) {
       std::fprintf(stderr,
                    "gcvla_server: --model_dir and --model_repository are "
@@ -329,7 +343,7 @@ int Run() {
       return 1;
     }
     std::fprintf(stderr, "gcvla_server: loading model repository %s\n",
-                 options.model_repository.c_str());
+                 options.repository.directory.c_str());
     server = PolicyServer::Start(options, LoadPackage);
   } else {
     std::fprintf(stderr, "gcvla_server: loading model %s\n",
@@ -351,7 +365,7 @@ int Run() {
     return 1;
   }
   LogStartup(**server, options);
-  LogSecurity(options);
+  LogSecurity(options.security);
   std::fprintf(stderr, "gcvla_server: warming up\n");
   if (StopRequestedDuring("start-up")) return 0;
   if (absl::Status s = (*server)->Warmup(); !s.ok()) {

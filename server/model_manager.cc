@@ -36,6 +36,21 @@ void Add(BatchScheduler<ActTask>::Stats* total,
 
 }  // namespace
 
+absl::Status ModelManager::RepositoryOptions::Validate() const {
+  const std::pair<const char*, absl::Duration> durations[] = {
+      {"repository_poll_interval", poll_interval},
+      {"retired_idle", retired_idle},
+      {"retired_retention", retired_retention},
+  };
+  for (const auto& [name, value] : durations) {
+    if (value < absl::ZeroDuration()) {
+      return absl::InvalidArgumentError(absl::StrCat(
+          name, " must be >= 0, got ", absl::FormatDuration(value)));
+    }
+  }
+  return absl::OkStatus();
+}
+
 ModelManager::ModelManager(const Options& options, Loader loader)
     : options_(options), loader_(std::move(loader)) {}
 
@@ -202,8 +217,8 @@ absl::Status ModelManager::Reload(bool warm, bool retry_failed) {
         "--model_repository to reload models");
   }
   absl::MutexLock reload_lock(&reload_mu_);
-  absl::StatusOr<std::vector<RepositoryModel>> listing =
-      ScanRepository(options_.repository, options_.default_policy);
+  absl::StatusOr<std::vector<RepositoryModel>> listing = ScanRepository(
+      options_.repository.directory, options_.repository.default_policy);
   if (!listing.ok()) return listing.status();
   std::set<std::string> present;
   for (const RepositoryModel& repo_model : *listing) {
@@ -270,15 +285,15 @@ absl::Status ModelManager::Reload(bool warm, bool retry_failed) {
     const std::string name = DefaultModelLocked();
     if (models_.empty()) {
       return absl::FailedPreconditionError(
-          absl::StrCat("model_repository: ", options_.repository,
+          absl::StrCat("model_repository: ", options_.repository.directory,
                        " holds no model (expected <name>/<version>/ "
                        "package directories)"));
     }
-    if (!options_.default_model.empty() &&
-        present.count(options_.default_model) == 0) {
+    if (!options_.repository.default_model.empty() &&
+        present.count(options_.repository.default_model) == 0) {
       return absl::NotFoundError(
           absl::StrCat("default_model: the repository has no model \"",
-                       options_.default_model, "\" (it has ",
+                       options_.repository.default_model, "\" (it has ",
                        absl::StrJoin(present, ", "), ")"));
     }
     for (const auto& [model_name, model] : models_) {
@@ -321,7 +336,8 @@ absl::Status ModelManager::Warmup() {
 }
 
 std::string ModelManager::DefaultModelLocked() const {
-  if (!options_.default_model.empty()) return options_.default_model;
+  if (!options_.repository.default_model.empty())
+    return options_.repository.default_model;
   if (models_.size() == 1) return models_.begin()->first;
   return "";
 }
@@ -514,7 +530,8 @@ v1::ListModelsResponse ModelManager::List() const {
   return response;
 }
 
-void ModelManager::StartMaintenance(absl::Duration poll_interval) {
+void ModelManager::StartMaintenance() {
+  const absl::Duration poll_interval = options_.repository.poll_interval;
   maintenance_ = std::thread([this, poll_interval] {
     absl::Time next_poll = absl::Now() + poll_interval;
     while (true) {
@@ -552,8 +569,8 @@ void ModelManager::UnloadRetired(absl::Time now) {
         const bool due =
             v.state == v1::MODEL_VERSION_STATE_RETIRED && v.served &&
             (now - std::max(v.retired_at, v.served->last_request()) >=
-                 options_.retired_idle ||
-             now - v.retired_at >= options_.retired_retention);
+                 options_.repository.retired_idle ||
+             now - v.retired_at >= options_.repository.retired_retention);
         // Only this map holds it: no request is queued or running on it,
         // and none can be routed to it while the lock is held.
         if (due && v.served.use_count() == 1) {
@@ -573,7 +590,8 @@ void ModelManager::UnloadRetired(absl::Time now) {
           ++it;
         }
       }
-      if (model.versions.empty() && model_it->first != options_.default_model) {
+      if (model.versions.empty() &&
+          model_it->first != options_.repository.default_model) {
         model_it = models_.erase(model_it);
       } else {
         ++model_it;

@@ -49,16 +49,30 @@ class ModelManager {
   using Loader = std::function<absl::StatusOr<std::unique_ptr<PolicyModel>>(
       const std::string& dir)>;
 
-  struct Options {
+  // What gcvla_server's repository flags set.
+  struct RepositoryOptions {
     // Empty: a fixed model (AddFixed), no reloads.
-    std::string repository;
+    std::string directory;
     // For models without a version_policy file.
     VersionPolicy default_policy;
     // The model a request without a name gets; empty: the only model, and
     // with several, every request must name one.
     std::string default_model;
+    // How often the maintenance thread scans the repository for new and
+    // removed versions; zero: only at start and on ReloadModels.
+    absl::Duration poll_interval = absl::Seconds(5);
+    // A retired version is unloaded once it has had no request for
+    // retired_idle, or retired_retention after it retired, whichever comes
+    // first; a step of its episodes is FAILED_PRECONDITION after that.
     absl::Duration retired_idle = absl::Seconds(60);
     absl::Duration retired_retention = absl::Minutes(30);
+
+    // INVALID_ARGUMENT naming a negative duration.
+    absl::Status Validate() const;
+  };
+
+  struct Options {
+    RepositoryOptions repository;
     // Every version's scheduler, limits and keys; runner.series is set per
     // model here.
     ServedVersion::Options version;
@@ -98,12 +112,12 @@ class ModelManager {
   absl::StatusOr<v1::ModelInfo> Info(const v1::ModelSpec& spec) const;
   v1::ListModelsResponse List() const;
 
-  bool has_repository() const { return !options_.repository.empty(); }
+  bool has_repository() const { return !options_.repository.directory.empty(); }
   const RequestLimits& limits() const { return options_.version.limits; }
 
-  // Polls the repository every `poll_interval` (zero: never) and unloads
-  // retired versions; on its own thread until Stop().
-  void StartMaintenance(absl::Duration poll_interval);
+  // Polls the repository every repository.poll_interval (zero: never) and
+  // unloads retired versions; on its own thread until Stop().
+  void StartMaintenance();
   // Unloads the retired versions that are idle or past retention and hold
   // no request; what the maintenance thread does every tick.
   void UnloadRetired(absl::Time now);

@@ -1,93 +1,21 @@
 #include "server/policy_server.h"
 
-#include <grpcpp/ext/proto_server_reflection_plugin.h>
 #include <grpcpp/health_check_service_interface.h>
 
 #include <algorithm>
-#include <cmath>
-#include <cstdint>
 #include <cstdio>
-#include <limits>
 #include <utility>
 #include <vector>
 
 #include "absl/strings/str_cat.h"
 #include "metrics/text_format.h"
-#include "server/auth_tokens.h"
-#include "server/episode_state_keys.h"
-#include "server/server_credentials.h"
 
 namespace gcvla {
 
 namespace {
 
-absl::Status ValidateConnectionLimits(const PolicyServer::Options& options) {
-  const std::pair<const char*, int64_t> at_least_one[] = {
-      {"max_message_bytes", options.max_message_bytes},
-      {"max_concurrent_streams", options.max_concurrent_streams},
-      {"max_connection_idle_ms", options.max_connection_idle_ms},
-      {"max_concurrent_decodes", options.max_concurrent_decodes},
-  };
-  for (const auto& [name, value] : at_least_one) {
-    if (value < 1) {
-      return absl::InvalidArgumentError(
-          absl::StrCat(name, " must be at least 1, got ", value));
-    }
-  }
-  const std::pair<const char*, int64_t> not_negative[] = {
-      {"max_connection_age_ms", options.max_connection_age_ms},
-      {"max_connection_age_grace_ms", options.max_connection_age_grace_ms},
-      {"stall_timeout_ms", options.stall_timeout_ms},
-  };
-  for (const auto& [name, value] : not_negative) {
-    if (value < 0) {
-      return absl::InvalidArgumentError(
-          absl::StrCat(name, " must be >= 0, got ", value));
-    }
-  }
-  return absl::OkStatus();
-}
-
-// Keepalive enforcement: a client may ping at most every 10 s; the third
-// ping too early closes its connection. The server pings a connection idle
-// for a minute and drops it when no answer comes within 20 s (a peer gone
-// without a FIN).
-constexpr int kMinClientPingIntervalMs = 10000;
-constexpr int kMaxPingStrikes = 2;
-constexpr int kKeepaliveTimeMs = 60000;
-constexpr int kKeepaliveTimeoutMs = 20000;
-
 // How long Drain() waits for calls to stop arriving before Shutdown.
 constexpr absl::Duration kDrainQuietPeriod = absl::Milliseconds(100);
-
-// gRPC channel arguments are ints.
-int ClampToInt(int64_t value) {
-  return static_cast<int>(
-      std::min<int64_t>(value, std::numeric_limits<int>::max()));
-}
-
-// Reflection for this server only. Linking grpc++_reflection registers its
-// plugin for every ServerBuilder in the process (a static initializer), so
-// the plugin is removed here when off and added when on.
-class ReflectionOption : public grpc::ServerBuilderOption {
- public:
-  explicit ReflectionOption(bool enabled) : enabled_(enabled) {}
-  void UpdateArguments(grpc::ChannelArguments*) override {}
-  void UpdatePlugins(std::vector<std::unique_ptr<grpc::ServerBuilderPlugin>>*
-                         plugins) override {
-    auto reflection =
-        std::make_unique<grpc::reflection::ProtoServerReflectionPlugin>();
-    const std::string name = reflection->name();
-    plugins->erase(
-        std::remove_if(plugins->begin(), plugins->end(),
-                       [&](const auto& p) { return p->name() == name; }),
-        plugins->end());
-    if (enabled_) plugins->push_back(std::move(reflection));
-  }
-
- private:
-  const bool enabled_;
-};
 
 }  // namespace
 
@@ -97,7 +25,7 @@ absl::StatusOr<std::unique_ptr<PolicyServer>> PolicyServer::Start(
     return absl::InvalidArgumentError("PolicyServer::Start needs a model");
   }
   Options fixed = options;
-  fixed.model_repository.clear();
+  fixed.repository.directory.clear();
   const std::string fingerprint = model->fingerprint();
   return StartWith(fixed, nullptr, fingerprint, [&model](ModelManager& models) {
     return models.AddFixed(std::move(model));
@@ -106,11 +34,11 @@ absl::StatusOr<std::unique_ptr<PolicyServer>> PolicyServer::Start(
 
 absl::StatusOr<std::unique_ptr<PolicyServer>> PolicyServer::Start(
     const Options& options, ModelManager::Loader loader) {
-  if (options.model_repository.empty()) {
+  if (options.repository.directory.empty()) {
     return absl::InvalidArgumentError(
         "model_repository: a directory is needed to serve a repository");
   }
-  if (!options.rollout_log_dir.empty()) {
+  if (!options.rollout.directory.empty()) {
     return absl::InvalidArgumentError(
         "--rollout_log_dir records Stage-4 rollouts of one frozen policy: "
         "serve it with --model_dir, not --model_repository");
@@ -120,58 +48,45 @@ absl::StatusOr<std::unique_ptr<PolicyServer>> PolicyServer::Start(
   });
 }
 
+absl::Status PolicyServer::Validate(const Options& options) {
+  for (const absl::Status& s :
+       {options.transport.Validate(), options.repository.Validate(),
+        options.service.Validate(), options.rollout.Validate()}) {
+    if (!s.ok()) return s;
+  }
+  if (options.health.stall_timeout_ms < 0) {
+    return absl::InvalidArgumentError(
+        absl::StrCat("stall_timeout_ms must be >= 0, got ",
+                     options.health.stall_timeout_ms));
+  }
+  return absl::OkStatus();
+}
+
 absl::StatusOr<std::unique_ptr<PolicyServer>> PolicyServer::StartWith(
     const Options& options, ModelManager::Loader loader,
     const std::string& rollout_fingerprint,
     const std::function<absl::Status(ModelManager&)>& add_models) {
-  if (absl::Status s = ValidateConnectionLimits(options); !s.ok()) return s;
-  if (options.repository_poll_interval < absl::ZeroDuration() ||
-      options.retired_idle < absl::ZeroDuration() ||
-      options.retired_retention < absl::ZeroDuration()) {
-    return absl::InvalidArgumentError(
-        "repository_poll_interval, retired_idle and retired_retention must "
-        "be >= 0");
-  }
+  if (absl::Status valid = Validate(options); !valid.ok()) return valid;
+  absl::StatusOr<ServerSecurity> security =
+      ServerSecurity::Load(options.security);
+  if (!security.ok()) return security.status();
   std::unique_ptr<PolicyServer> s(new PolicyServer());
   s->options_ = options;
   s->metrics_ = std::make_unique<ServerMetrics>(&s->registry_, GCVLA_VERSION);
-  EpisodeStateKeys state_keys;
-  if (!options.state_key_file.empty()) {
-    absl::StatusOr<EpisodeStateKeys> keys =
-        EpisodeStateKeys::ReadFile(options.state_key_file);
-    if (!keys.ok()) {
-      return absl::Status(
-          keys.status().code(),
-          absl::StrCat("state_key_file ", keys.status().message()));
-    }
-    state_keys = *std::move(keys);
-  }
-  s->state_description_ = EpisodeStateCodec("", 0, state_keys).Description();
-  if (!(options.rollout_sigma >= 0) || !std::isfinite(options.rollout_sigma)) {
-    return absl::InvalidArgumentError(
-        absl::StrCat("--rollout_sigma must be finite and >= 0, got ",
-                     options.rollout_sigma));
-  }
-  if (options.rollout_sigma > 0 && options.rollout_log_dir.empty()) {
-    return absl::InvalidArgumentError(
-        "--rollout_sigma > 0 samples latents for Stage-4 collection and "
-        "needs --rollout_log_dir to record them");
-  }
-  if (!options.rollout_log_dir.empty()) {
-    absl::StatusOr<std::unique_ptr<RolloutLog>> log =
-        RolloutLog::Open({options.rollout_log_dir, rollout_fingerprint});
+  s->state_description_ =
+      EpisodeStateCodec("", 0, security->state_keys).Description();
+  if (!options.rollout.directory.empty()) {
+    RolloutLog::Options rollout = options.rollout;
+    rollout.fingerprint = rollout_fingerprint;
+    absl::StatusOr<std::unique_ptr<RolloutLog>> log = RolloutLog::Open(rollout);
     if (!log.ok()) return log.status();
     s->rollout_log_ = *std::move(log);
   }
   ModelManager::Options manager;
-  manager.repository = options.model_repository;
-  manager.default_policy = options.version_policy;
-  manager.default_model = options.default_model;
-  manager.retired_idle = options.retired_idle;
-  manager.retired_retention = options.retired_retention;
+  manager.repository = options.repository;
   manager.version.batching = options.batching;
   manager.version.limits = options.limits;
-  manager.version.state_keys = std::move(state_keys);
+  manager.version.state_keys = security->state_keys;
   manager.version.runner.metrics = s->metrics_.get();
   manager.version.runner.rollout_log = s->rollout_log_.get();
   manager.metrics = s->metrics_.get();
@@ -179,92 +94,52 @@ absl::StatusOr<std::unique_ptr<PolicyServer>> PolicyServer::StartWith(
   if (absl::Status added = add_models(*s->models_); !added.ok()) {
     return added;
   }
-  PolicyService::Options service_options;
-  service_options.access_log = options.access_log;
-  service_options.max_concurrent_decodes = options.max_concurrent_decodes;
-  service_options.rollout_log = s->rollout_log_.get();
-  service_options.rollout_sigma = options.rollout_sigma;
-  if (!options.auth_token_file.empty()) {
-    absl::StatusOr<AuthTokens> tokens =
-        AuthTokens::ReadFile(options.auth_token_file);
-    if (!tokens.ok()) {
-      return absl::Status(
-          tokens.status().code(),
-          absl::StrCat("auth_token_file ", tokens.status().message()));
-    }
-    service_options.auth_tokens =
-        std::make_shared<const AuthTokens>(*std::move(tokens));
-  }
-  s->service_ = std::make_unique<PolicyService>(
-      s->models_.get(), s->metrics_.get(), options.batching.max_queue_size,
-      service_options);
-  if (absl::Status grpc = s->StartGrpc(); !grpc.ok()) return grpc;
+  PolicyService::Parts parts;
+  parts.models = s->models_.get();
+  parts.metrics = s->metrics_.get();
+  parts.auth_tokens = security->auth_tokens;
+  parts.rollout_log = s->rollout_log_.get();
+  parts.max_queue_size = options.batching.max_queue_size;
+  s->service_ = std::make_unique<PolicyService>(options.service, parts);
+  if (absl::Status grpc = s->StartGrpc(*security); !grpc.ok()) return grpc;
   s->UpdateHealth();
-  if (options.stall_timeout_ms > 0) {
-    StallWatchdog::Options watchdog;
-    watchdog.timeout = absl::Milliseconds(options.stall_timeout_ms);
-    watchdog.poll_interval = std::clamp(
-        watchdog.timeout / 4, absl::Milliseconds(1), absl::Milliseconds(250));
-    PolicyServer* server = s.get();
-    s->watchdog_ = std::make_unique<StallWatchdog>(
-        watchdog,
-        [server] { return server->models_->oldest_in_flight_batch_start(); },
-        [server](bool stalled, absl::Duration running) {
-          server->OnStallChange(stalled, running);
-        });
-  }
-  if (!options.metrics_address.empty()) {
-    PolicyServer* server = s.get();
-    absl::StatusOr<std::unique_ptr<metrics::MetricsHttpServer>> http =
-        metrics::MetricsHttpServer::Start(
-            options.metrics_address,
-            {[server] { return server->MetricsText(); },
-             [server] { return server->serving(); }});
-    if (!http.ok()) return http.status();
-    s->http_ = *std::move(http);
+  if (absl::Status health = s->StartHealthReporting(); !health.ok()) {
+    return health;
   }
   return s;
 }
 
-absl::Status PolicyServer::StartGrpc() {
-  absl::StatusOr<std::shared_ptr<grpc::ServerCredentials>> credentials =
-      MakeServerCredentials({options_.tls_cert_file, options_.tls_key_file,
-                             options_.tls_client_ca_file});
-  if (!credentials.ok()) return credentials.status();
-  grpc::EnableDefaultHealthCheckService(true);
-  grpc::ServerBuilder builder;
-  builder.SetOption(
-      std::make_unique<ReflectionOption>(options_.reflection_enabled()));
-  builder.AddListeningPort(options_.listen_address, *credentials, &port_);
-  // gRPC sets SO_REUSEPORT by default: a second server on a taken port would
-  // start and silently share its calls. Refuse instead.
-  builder.AddChannelArgument(GRPC_ARG_ALLOW_REUSEPORT, 0);
-  builder.SetMaxReceiveMessageSize(options_.max_message_bytes);
-  builder.SetMaxSendMessageSize(options_.max_message_bytes);
-  builder.AddChannelArgument(GRPC_ARG_MAX_CONCURRENT_STREAMS,
-                             options_.max_concurrent_streams);
-  builder.AddChannelArgument(GRPC_ARG_MAX_CONNECTION_IDLE_MS,
-                             ClampToInt(options_.max_connection_idle_ms));
-  if (options_.max_connection_age_ms > 0) {
-    builder.AddChannelArgument(GRPC_ARG_MAX_CONNECTION_AGE_MS,
-                               ClampToInt(options_.max_connection_age_ms));
-    builder.AddChannelArgument(
-        GRPC_ARG_MAX_CONNECTION_AGE_GRACE_MS,
-        ClampToInt(options_.max_connection_age_grace_ms));
+absl::Status PolicyServer::StartHealthReporting() {
+  const HealthOptions& health = options_.health;
+  if (health.stall_timeout_ms > 0) {
+    StallWatchdog::Options watchdog;
+    watchdog.timeout = absl::Milliseconds(health.stall_timeout_ms);
+    watchdog.poll_interval = std::clamp(
+        watchdog.timeout / 4, absl::Milliseconds(1), absl::Milliseconds(250));
+    watchdog_ = std::make_unique<StallWatchdog>(
+        watchdog, [this] { return models_->oldest_in_flight_batch_start(); },
+        [this](bool stalled, absl::Duration running) {
+          OnStallChange(stalled, running);
+        });
   }
-  builder.AddChannelArgument(
-      GRPC_ARG_HTTP2_MIN_RECV_PING_INTERVAL_WITHOUT_DATA_MS,
-      kMinClientPingIntervalMs);
-  builder.AddChannelArgument(GRPC_ARG_HTTP2_MAX_PING_STRIKES, kMaxPingStrikes);
-  builder.AddChannelArgument(GRPC_ARG_KEEPALIVE_TIME_MS, kKeepaliveTimeMs);
-  builder.AddChannelArgument(GRPC_ARG_KEEPALIVE_TIMEOUT_MS,
-                             kKeepaliveTimeoutMs);
-  builder.RegisterService(service_.get());
-  server_ = builder.BuildAndStart();
-  if (!server_ || port_ == 0) {
-    return absl::UnavailableError(
-        absl::StrCat("cannot listen on ", options_.listen_address));
+  if (!health.metrics_address.empty()) {
+    absl::StatusOr<std::unique_ptr<metrics::MetricsHttpServer>> http =
+        metrics::MetricsHttpServer::Start(
+            health.metrics_address,
+            {[this] { return MetricsText(); }, [this] { return serving(); }});
+    if (!http.ok()) return http.status();
+    http_ = *std::move(http);
   }
+  return absl::OkStatus();
+}
+
+absl::Status PolicyServer::StartGrpc(const ServerSecurity& security) {
+  absl::StatusOr<GrpcServer> grpc =
+      StartGrpcServer(options_.transport, security.credentials,
+                      security.reflection, service_.get());
+  if (!grpc.ok()) return grpc.status();
+  server_ = std::move(grpc->server);
+  port_ = grpc->port;
   return absl::OkStatus();
 }
 
@@ -296,7 +171,7 @@ void PolicyServer::OnStallChange(bool stalled, absl::Duration running) {
                  "gcvla_server: model stalled: a batch has run for %s "
                  "(stall_timeout_ms %lld); NOT_SERVING until it returns\n",
                  absl::FormatDuration(running).c_str(),
-                 static_cast<long long>(options_.stall_timeout_ms));
+                 static_cast<long long>(options_.health.stall_timeout_ms));
   } else {
     std::fprintf(stderr, "gcvla_server: model stall over after %s; %s\n",
                  absl::FormatDuration(running).c_str(),
@@ -312,7 +187,7 @@ bool PolicyServer::serving() const { return serving_; }
 absl::Status PolicyServer::Warmup() {
   if (absl::Status warmed = models_->Warmup(); !warmed.ok()) return warmed;
   if (models_->has_repository()) {
-    models_->StartMaintenance(options_.repository_poll_interval);
+    models_->StartMaintenance();
   }
   warmed_ = true;
   UpdateHealth();

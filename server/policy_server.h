@@ -30,88 +30,48 @@
 #include "models/policy_model.h"
 #include "scheduler/batch_scheduler.h"
 #include "server/act_task.h"
+#include "server/grpc_transport.h"
 #include "server/model_manager.h"
 #include "server/model_runner.h"
 #include "server/policy_service.h"
 #include "server/request_decoder.h"
 #include "server/rollout_log.h"
 #include "server/server_metrics.h"
+#include "server/server_security.h"
 #include "server/stall_watchdog.h"
 
 namespace gcvla {
 
 class PolicyServer {
  public:
-  struct Options {
-    // host:port; port 0 picks a free one (see port()).
-    std::string listen_address = "127.0.0.1:50051";
-    BatchScheduler<ActTask>::Options batching;
-    RequestLimits limits;
-    // Largest request or response message, in bytes; at least 1. Three
-    // 224x224 JPEGs are ~50 KB, three raw 640x480 RGB8 frames 2.8 MB.
-    int max_message_bytes = 4 << 20;
-    // Concurrent calls (streams) one HTTP/2 connection may carry; at least 1.
-    int max_concurrent_streams = 64;
-    // A connection without calls for this long is closed; at least 1.
-    int64_t max_connection_idle_ms = 5 * 60 * 1000;
-    // Connections are closed (GOAWAY) this old, after max_connection_age
-    // _grace_ms for their calls to finish, so clients spread over replicas
-    // again; 0: never.
-    int64_t max_connection_age_ms = 60 * 60 * 1000;
-    int64_t max_connection_age_grace_ms = 5 * 60 * 1000;
-    // Most requests decoded at once (PolicyService::Options).
-    int max_concurrent_decodes = 4;
+  // Whether the server reports itself healthy, and where it says so.
+  struct HealthOptions {
+    // host:port of the HTTP side port (/metrics, /healthz, /readyz); port 0
+    // picks a free one (see metrics_port()); empty serves no HTTP.
+    std::string metrics_address;
     // A batch in the model longer than this marks the server stalled:
     // NOT_SERVING on health and /readyz, gcvla_model_stalled 1, one log
-    // line, until the batch returns. 0: no watchdog.
+    // line, until the batch returns. 0: no watchdog. At least 0.
     int64_t stall_timeout_ms = 30000;
-    // host:port of the HTTP side port; port 0 picks a free one (see
-    // metrics_port()); empty serves no HTTP.
-    std::string metrics_address;
-    // One stderr line per answered request (errors are always logged).
-    bool access_log = false;
-    // Transport security and bearer tokens (docs/SECURITY.md), read at
-    // Start(): a bad file fails Start() naming the field and the path.
-    // PEM certificate chain and its key, both or neither; neither:
-    // plaintext. With tls_client_ca_file too, clients must present a
-    // certificate that CA signed (mTLS).
-    std::string tls_cert_file;
-    std::string tls_key_file;
-    std::string tls_client_ca_file;
-    // One `<token> <role>[,<role>...]` per line (server/auth_tokens.h); set,
-    // every gcvla.v1.PolicyService call needs a bearer token. Health, and
-    // reflection when on, need none.
-    std::string auth_token_file;
-    // One hex HMAC-SHA256 key per line (server/episode_state_keys.h): the
-    // first signs EpisodeStates, all verify. Empty: states carry a sha256
-    // checksum only, so a client may edit its own (docs/SECURITY.md).
-    std::string state_key_file;
-    // gRPC server reflection; unset: on without auth_token_file, off with
-    // it (reflection lists every method to anyone who can connect).
-    std::optional<bool> reflection;
-    // Stage 4 (server/rollout_log.h): set, one record per computed request
-    // and per ReportOutcome call goes to shards in this directory.
-    std::string rollout_log_dir;
-    // > 0 (needs rollout_log_dir): collection mode, every request samples
-    // its residual latent z = mu + rollout_sigma * eps instead of the
-    // value-guided selection (ActOptions::latent_sigma).
-    float rollout_sigma = 0.f;
-    // The model repository (server/model_repository.h) for Start() with a
-    // loader; unused by Start() with a fixed model.
-    std::string model_repository;
-    VersionPolicy version_policy;  // for models without a version_policy file
-    std::string default_model;     // empty: the only model
-    // How often the repository is scanned for new and removed versions;
-    // zero: only at start and on ReloadModels.
-    absl::Duration repository_poll_interval = absl::Seconds(5);
-    // A retired version is unloaded once it has had no request for
-    // retired_idle, or retired_retention after it retired, whichever comes
-    // first; a step of its episodes is FAILED_PRECONDITION after that.
-    absl::Duration retired_idle = absl::Seconds(60);
-    absl::Duration retired_retention = absl::Minutes(30);
-    bool reflection_enabled() const {
-      return reflection.value_or(auth_token_file.empty());
-    }
+  };
+
+  // One group per room, each passed whole to the part that uses it; a
+  // flag of gcvla_server sets one field of one group.
+  struct Options {
+    TransportOptions transport;  // the gRPC port (server/grpc_transport.h)
+    // TLS, tokens, state keys, reflection, read at Start(): a bad file
+    // fails Start() naming the field and the path.
+    SecurityOptions security;
+    // The model repository, for Start() with a loader; Start() with a
+    // fixed model uses only its retirement settings (none apply).
+    ModelManager::RepositoryOptions repository;
+    BatchScheduler<ActTask>::Options batching;  // every version's scheduler
+    RequestLimits limits;                       // every version's decoder
+    PolicyService::Options service;
+    // Stage 4 (server/rollout_log.h): with a directory, one record per
+    // computed request and per ReportOutcome call; fingerprint is set here.
+    RolloutLog::Options rollout;
+    HealthOptions health;
   };
 
   // Serves `model` alone, as version 1 of its config's name.
@@ -167,10 +127,14 @@ class PolicyServer {
       const Options& options, ModelManager::Loader loader,
       const std::string& rollout_fingerprint,
       const std::function<absl::Status(ModelManager&)>& add_models);
+  // INVALID_ARGUMENT naming the first field of a group out of range.
+  static absl::Status Validate(const Options& options);
+  // The stall watchdog and the HTTP side port, per options_.health.
+  absl::Status StartHealthReporting();
   // Sets health and serving() from warmed_, drained_ and stalled_.
   void UpdateHealth();
   void OnStallChange(bool stalled, absl::Duration running);
-  absl::Status StartGrpc();
+  absl::Status StartGrpc(const ServerSecurity& security);
 
   Options options_;
   metrics::Registry registry_;

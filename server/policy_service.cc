@@ -108,12 +108,21 @@ grpc::Status ToGrpcStatus(const absl::Status& status) {
                       std::string(status.message()));
 }
 
-PolicyService::PolicyService(ModelManager* models, ServerMetrics* metrics,
-                             int max_queue_size, const Options& options)
-    : models_(models),
-      metrics_(metrics),
-      options_(options),
-      admission_(options.max_concurrent_decodes, max_queue_size),
+absl::Status PolicyService::Options::Validate() const {
+  if (max_concurrent_decodes < 1) {
+    return absl::InvalidArgumentError(
+        absl::StrCat("max_concurrent_decodes must be at least 1, got ",
+                     max_concurrent_decodes));
+  }
+  return absl::OkStatus();
+}
+
+PolicyService::PolicyService(const Options& options, const Parts& parts)
+    : options_(options),
+      parts_(parts),
+      models_(parts.models),
+      metrics_(parts.metrics),
+      admission_(options.max_concurrent_decodes, parts.max_queue_size),
       error_log_limiter_({options.error_log_lines_per_second,
                           options.error_log_bytes_per_second}) {}
 
@@ -207,7 +216,7 @@ grpc::ServerUnaryReactor* PolicyService::ReloadModels(
 
 absl::Status PolicyService::RecordOutcome(
     const v1::ReportOutcomeRequest& request) const {
-  if (options_.rollout_log == nullptr) {
+  if (parts_.rollout_log == nullptr) {
     return absl::FailedPreconditionError(
         "ReportOutcome: this server writes no rollout log (start it with "
         "--rollout_log_dir)");
@@ -219,7 +228,7 @@ absl::Status PolicyService::RecordOutcome(
         absl::StrCat("episode_id: must be 1..", max_id_bytes, " bytes, got ",
                      request.episode_id().size()));
   }
-  const absl::Status written = options_.rollout_log->AppendOutcome(
+  const absl::Status written = parts_.rollout_log->AppendOutcome(
       request.episode_id(), request.success());
   if (written.ok()) {
     metrics_->rollout_outcome_records_total->Increment();
@@ -231,14 +240,14 @@ absl::Status PolicyService::RecordOutcome(
 
 absl::StatusOr<RoleSet> PolicyService::Authenticate(
     const grpc::CallbackServerContext& context, Role needed) const {
-  if (options_.auth_tokens == nullptr) return kAllRoles;
+  if (parts_.auth_tokens == nullptr) return kAllRoles;
   std::optional<absl::string_view> authorization;
   const auto& metadata = context.client_metadata();
   if (auto it = metadata.find("authorization"); it != metadata.end()) {
     authorization = absl::string_view(it->second.data(), it->second.size());
   }
   absl::StatusOr<RoleSet> roles =
-      options_.auth_tokens->Authenticate(authorization);
+      parts_.auth_tokens->Authenticate(authorization);
   if (!roles.ok()) return roles.status();
   if (needed == Role::kAdmin && !HasRole(*roles, Role::kAdmin)) {
     return absl::PermissionDeniedError(
@@ -312,7 +321,9 @@ void PolicyService::Submit(Rpc rpc, const v1::ActRequest& request,
     return;
   }
   tag.step = decoded->step;
-  decoded->input.options.latent_sigma = options_.rollout_sigma;
+  if (parts_.rollout_log != nullptr) {
+    decoded->input.options.latent_sigma = parts_.rollout_log->latent_sigma();
+  }
   const absl::Duration preprocess = absl::Now() - tag.start;
   metrics_->preprocess_seconds.Observe(absl::ToDoubleSeconds(preprocess));
   const Priority priority =

@@ -5,7 +5,7 @@
 // and return at once; the model worker that runs the
 // batch fills the response and Finish()es the reactor. Holds no per-episode
 // memory: everything an episode carries is in its EpisodeState. With
-// Options::auth_tokens, each call is authenticated before anything else
+// Parts::auth_tokens, each call is authenticated before anything else
 // (bearer token, roles: server/auth_tokens.h).
 // Every answer is counted in ServerMetrics before the client sees it; errors
 // other than cancellations are logged to stderr with episode id and step
@@ -40,6 +40,7 @@ namespace gcvla {
 
 class PolicyService final : public v1::PolicyService::CallbackService {
  public:
+  // What gcvla_server's service flags set.
   struct Options {
     // One stderr line per answered request, successful ones included. Off,
     // only errors are logged.
@@ -55,20 +56,28 @@ class PolicyService final : public v1::PolicyService::CallbackService {
     // a request is refused RESOURCE_EXHAUSTED before any decode (Admission).
     // At least 1.
     int max_concurrent_decodes = 4;
+
+    // INVALID_ARGUMENT naming the first field out of range.
+    absl::Status Validate() const;
+  };
+
+  // What the service works with; none owned, all must outlive it.
+  struct Parts {
+    ModelManager* models = nullptr;    // required
+    ServerMetrics* metrics = nullptr;  // required
     // Set: every call needs a bearer token with the client role, and
     // PRIORITY_HIGH requests the priority role too; refusals are counted
     // and logged like any answer. Null: no authentication.
     std::shared_ptr<const AuthTokens> auth_tokens;
-    // Stage 4: where ReportOutcome writes (not owned; null: ReportOutcome
-    // is FAILED_PRECONDITION), and the latent_sigma every request gets.
+    // Stage 4: where ReportOutcome writes, and whose latent_sigma every
+    // request gets. Null: ReportOutcome is FAILED_PRECONDITION.
     RolloutLog* rollout_log = nullptr;
-    float rollout_sigma = 0.f;
+    // What Admission lets each version's queue hold: the schedulers'
+    // max_queue_size.
+    int max_queue_size = 256;
   };
 
-  // None owned; both must outlive the service. `max_queue_size` bounds
-  // what Admission lets each version's queue hold.
-  PolicyService(ModelManager* models, ServerMetrics* metrics,
-                int max_queue_size, const Options& options);
+  PolicyService(const Options& options, const Parts& parts);
 
   // From now on new requests are answered UNAVAILABLE; in-flight ones finish.
   void BeginDrain() { draining_ = true; }
@@ -149,9 +158,10 @@ class PolicyService final : public v1::PolicyService::CallbackService {
   static grpc::Status CheckPriority(const v1::ActRequest& request,
                                     RoleSet roles);
 
+  const Options options_;
+  const Parts parts_;
   ModelManager* const models_;
   ServerMetrics* const metrics_;
-  const Options options_;
   Admission admission_;
   mutable LogRateLimiter error_log_limiter_;
   std::atomic<bool> draining_{false};

@@ -109,14 +109,28 @@ std::string RolloutOutcomeRecord(absl::string_view episode_id, bool success,
   return out;
 }
 
+absl::Status RolloutLog::Options::Validate() const {
+  if (!(latent_sigma >= 0) || !std::isfinite(latent_sigma)) {
+    return absl::InvalidArgumentError(absl::StrCat(
+        "--rollout_sigma must be finite and >= 0, got ", latent_sigma));
+  }
+  if (latent_sigma > 0 && directory.empty()) {
+    return absl::InvalidArgumentError(
+        "--rollout_sigma > 0 samples latents for Stage-4 collection and "
+        "needs --rollout_log_dir to record them");
+  }
+  if (records_per_shard < 1) {
+    return absl::InvalidArgumentError(absl::StrCat(
+        "records_per_shard must be >= 1, got ", records_per_shard));
+  }
+  return absl::OkStatus();
+}
+
 absl::StatusOr<std::unique_ptr<RolloutLog>> RolloutLog::Open(
     const Options& options) {
+  if (absl::Status valid = options.Validate(); !valid.ok()) return valid;
   if (options.directory.empty()) {
     return absl::InvalidArgumentError("--rollout_log_dir must not be empty");
-  }
-  if (options.records_per_shard < 1) {
-    return absl::InvalidArgumentError(absl::StrCat(
-        "records_per_shard must be >= 1, got ", options.records_per_shard));
   }
   if (mkdir(options.directory.c_str(), 0750) != 0 && errno != EEXIST) {
     return absl::FailedPreconditionError(

@@ -44,10 +44,19 @@ class RolloutLog {
     // Created (one level) if missing; the first shard is opened at once,
     // so a directory that cannot be written fails Open().
     std::string directory;
-    // The served package's fingerprint, in every step record.
+    // The served package's fingerprint, in every step record (set by the
+    // server, not a flag).
     std::string fingerprint;
     // At least 1.
     int64_t records_per_shard = 10000;
+    // > 0: collection mode, every request samples its residual latent
+    // z = mu + latent_sigma * eps instead of the value-guided selection
+    // (ActOptions::latent_sigma); needs `directory`. Finite, at least 0.
+    float latent_sigma = 0.f;
+
+    // INVALID_ARGUMENT naming the flag: a bad latent_sigma, or one > 0
+    // without a directory to record what it samples.
+    absl::Status Validate() const;
   };
 
   // INVALID_ARGUMENT / FAILED_PRECONDITION naming --rollout_log_dir and the
@@ -68,6 +77,8 @@ class RolloutLog {
   // The shard being written; empty after a failed write until the next
   // append opens one.
   std::string current_shard() const;
+  // The latent_sigma every request gets while this log records.
+  float latent_sigma() const { return options_.latent_sigma; }
 
  private:
   explicit RolloutLog(const Options& options);

@@ -87,13 +87,13 @@ class RepositoryTest : public ::testing::Test {
              absl::Duration retired_idle = absl::Seconds(60),
              const std::string& auth_token_file = "") {
     PolicyServer::Options options;
-    options.listen_address = "127.0.0.1:0";
+    options.transport.listen_address = "127.0.0.1:0";
     options.batching.max_batch_size = 8;
-    options.model_repository = root_.string();
-    options.default_model = default_model;
-    options.repository_poll_interval = poll;
-    options.retired_idle = retired_idle;
-    options.auth_token_file = auth_token_file;
+    options.repository.directory = root_.string();
+    options.repository.default_model = default_model;
+    options.repository.poll_interval = poll;
+    options.repository.retired_idle = retired_idle;
+    options.security.auth_token_file = auth_token_file;
     absl::StatusOr<std::unique_ptr<PolicyServer>> server =
         PolicyServer::Start(options, FakeLoader(&fakes_));
     ASSERT_TRUE(server.ok()) << server.status();
@@ -392,22 +392,22 @@ TEST_F(RepositoryTest, ReloadModelsNeedsTheAdminRole) {
 TEST_F(RepositoryTest, StartFailsWithoutALoadableDefaultModel) {
   AddVersion("arm", 1, 'a', /*broken=*/true);
   PolicyServer::Options options;
-  options.listen_address = "127.0.0.1:0";
-  options.model_repository = root_.string();
+  options.transport.listen_address = "127.0.0.1:0";
+  options.repository.directory = root_.string();
   absl::StatusOr<std::unique_ptr<PolicyServer>> server =
       PolicyServer::Start(options, FakeLoader(&fakes_));
   ASSERT_FALSE(server.ok());
   EXPECT_THAT(server.status().message(),
               HasSubstr("model arm has no version that loads"));
   EXPECT_THAT(server.status().message(), HasSubstr("checksum mismatch"));
-  options.model_repository = (root_ / "missing").string();
+  options.repository.directory = (root_ / "missing").string();
   server = PolicyServer::Start(options, FakeLoader(&fakes_));
   EXPECT_EQ(server.status().code(), absl::StatusCode::kNotFound);
 }
 
 TEST(FixedModelTest, ReloadModelsIsFailedPreconditionWithoutARepository) {
   PolicyServer::Options options;
-  options.listen_address = "127.0.0.1:0";
+  options.transport.listen_address = "127.0.0.1:0";
   std::unique_ptr<PolicyServer> server = testing_util::StartFakeServer(options);
   ASSERT_NE(server, nullptr);
   auto stub = v1::PolicyService::NewStub(

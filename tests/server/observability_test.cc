@@ -34,8 +34,8 @@ std::unique_ptr<PolicyServer> StartServer(
     int max_batch_size, int64_t max_queue_delay_us,
     testing_util::FakePolicyModel** model = nullptr) {
   PolicyServer::Options options;
-  options.listen_address = "127.0.0.1:0";
-  options.metrics_address = "127.0.0.1:0";
+  options.transport.listen_address = "127.0.0.1:0";
+  options.health.metrics_address = "127.0.0.1:0";
   options.batching.policy = BatchingPolicy::kFixedDelay;
   options.batching.max_batch_size = max_batch_size;
   options.batching.max_queue_delay_us = max_queue_delay_us;
@@ -382,11 +382,11 @@ TEST(ObservabilityTest, ReadinessFollowsWarmupAndDrainOnGrpcAndHttp) {
 // SERVING again with the stall counted.
 TEST(ObservabilityTest, StalledModelIsNotServingUntilItsBatchReturns) {
   PolicyServer::Options options;
-  options.listen_address = "127.0.0.1:0";
-  options.metrics_address = "127.0.0.1:0";
+  options.transport.listen_address = "127.0.0.1:0";
+  options.health.metrics_address = "127.0.0.1:0";
   options.batching.max_batch_size = 1;
   options.batching.max_queue_size = 4;
-  options.stall_timeout_ms = 200;
+  options.health.stall_timeout_ms = 200;
   testing_util::FakePolicyModel* model = nullptr;
   auto server = testing_util::StartFakeServer(options, &model);
   ASSERT_TRUE(server->Warmup().ok());
@@ -490,10 +490,10 @@ TEST(ObservabilityTest, SecondServerOnTakenPortsFailsToStart) {
   auto first = StartServer(/*max_batch_size=*/4, /*max_queue_delay_us=*/0);
   for (const bool same_grpc_port : {true, false}) {
     PolicyServer::Options options;
-    options.listen_address = same_grpc_port
-                                 ? "127.0.0.1:" + std::to_string(first->port())
-                                 : "127.0.0.1:0";
-    options.metrics_address =
+    options.transport.listen_address =
+        same_grpc_port ? "127.0.0.1:" + std::to_string(first->port())
+                       : "127.0.0.1:0";
+    options.health.metrics_address =
         same_grpc_port ? "127.0.0.1:0"
                        : "127.0.0.1:" + std::to_string(first->metrics_port());
     auto second = PolicyServer::Start(options, testing_util::MakeFakeModel());

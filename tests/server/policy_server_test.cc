@@ -39,7 +39,7 @@ std::unique_ptr<PolicyServer> StartServer(int max_batch_size,
                                           int max_queue_size = 256,
                                           FakePolicyModel** model = nullptr) {
   PolicyServer::Options options;
-  options.listen_address = "127.0.0.1:0";
+  options.transport.listen_address = "127.0.0.1:0";
   options.batching.policy = BatchingPolicy::kFixedDelay;
   options.batching.max_batch_size = max_batch_size;
   options.batching.max_queue_delay_us = max_queue_delay_us;
@@ -87,6 +87,39 @@ std::vector<grpc::Status> CallConcurrently(
   while_in_flight();
   for (auto& t : threads) t.join();
   return statuses;
+}
+
+TEST(PolicyServerOptionsTest, EachGroupIsValidatedBeforeStartNamingTheField) {
+  struct Case {
+    std::function<void(PolicyServer::Options&)> set;
+    std::string message;
+  };
+  const std::vector<Case> cases = {
+      {[](auto& o) { o.transport.max_message_bytes = 0; },
+       "max_message_bytes must be at least 1, got 0"},
+      {[](auto& o) { o.transport.max_connection_age_grace_ms = -5; },
+       "max_connection_age_grace_ms must be >= 0, got -5"},
+      {[](auto& o) { o.repository.retired_idle = absl::Seconds(-1); },
+       "retired_idle must be >= 0, got -1s"},
+      {[](auto& o) { o.service.max_concurrent_decodes = 0; },
+       "max_concurrent_decodes must be at least 1, got 0"},
+      {[](auto& o) { o.rollout.latent_sigma = 0.5f; },
+       "--rollout_sigma > 0 samples latents for Stage-4 collection and "
+       "needs --rollout_log_dir to record them"},
+      {[](auto& o) { o.health.stall_timeout_ms = -1; },
+       "stall_timeout_ms must be >= 0, got -1"},
+      {[](auto& o) { o.batching.max_batch_size = 0; },
+       "max_batch_size must be at least 1; got 0"},
+  };
+  for (const Case& c : cases) {
+    PolicyServer::Options options;
+    options.transport.listen_address = "127.0.0.1:0";
+    c.set(options);
+    const absl::Status status =
+        PolicyServer::Start(options, testing_util::MakeFakeModel()).status();
+    EXPECT_EQ(status.code(), absl::StatusCode::kInvalidArgument) << c.message;
+    EXPECT_THAT(status.message(), HasSubstr(c.message));
+  }
 }
 
 TEST(PolicyServerTest, SixteenConcurrentEpisodesShareABatchAndGetTheirOwnRow) {

@@ -194,9 +194,9 @@ class RolloutServingTest : public ::testing::Test {
  protected:
   std::unique_ptr<PolicyServer> Start(const std::string& dir, float sigma) {
     PolicyServer::Options options;
-    options.listen_address = "127.0.0.1:0";
-    options.rollout_log_dir = dir;
-    options.rollout_sigma = sigma;
+    options.transport.listen_address = "127.0.0.1:0";
+    options.rollout.directory = dir;
+    options.rollout.latent_sigma = sigma;
     std::unique_ptr<PolicyServer> server =
         testing_util::StartFakeServer(options, &model_);
     if (server != nullptr) {
@@ -287,16 +287,16 @@ TEST_F(RolloutServingTest, ReportOutcomeNamesWhatIsWrong) {
 
 TEST(RolloutOptionsTest, SigmaNeedsALogAndMustBeFiniteAndNonNegative) {
   PolicyServer::Options options;
-  options.listen_address = "127.0.0.1:0";
-  options.rollout_sigma = 0.1f;
+  options.transport.listen_address = "127.0.0.1:0";
+  options.rollout.latent_sigma = 0.1f;
   absl::StatusOr<std::unique_ptr<PolicyServer>> server =
       PolicyServer::Start(options, testing_util::MakeFakeModel());
   ASSERT_FALSE(server.ok());
   EXPECT_THAT(std::string(server.status().message()),
               HasSubstr("needs --rollout_log_dir"));
-  options.rollout_log_dir = FreshDirectory("sigma");
+  options.rollout.directory = FreshDirectory("sigma");
   for (float sigma : {-1.f, std::nanf("")}) {
-    options.rollout_sigma = sigma;
+    options.rollout.latent_sigma = sigma;
     server = PolicyServer::Start(options, testing_util::MakeFakeModel());
     ASSERT_FALSE(server.ok()) << sigma;
     EXPECT_THAT(std::string(server.status().message()),

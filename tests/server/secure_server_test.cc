@@ -61,7 +61,7 @@ class SecureServerTest : public ::testing::Test {
 
   // The fake model on a free port, warmed up (health SERVING).
   static std::unique_ptr<PolicyServer> Start(PolicyServer::Options options) {
-    options.listen_address = "127.0.0.1:0";
+    options.transport.listen_address = "127.0.0.1:0";
     std::unique_ptr<PolicyServer> server =
         testing_util::StartFakeServer(options);
     if (server != nullptr) {
@@ -72,22 +72,22 @@ class SecureServerTest : public ::testing::Test {
 
   static PolicyServer::Options Tls() {
     PolicyServer::Options options;
-    options.tls_cert_file = Pki("server.pem");
-    options.tls_key_file = Pki("server.key");
+    options.security.tls.tls_cert_file = Pki("server.pem");
+    options.security.tls.tls_key_file = Pki("server.key");
     return options;
   }
 
   static PolicyServer::Options Mtls() {
     PolicyServer::Options options = Tls();
-    options.tls_client_ca_file = Pki("ca.pem");
+    options.security.tls.tls_client_ca_file = Pki("ca.pem");
     return options;
   }
 
   static PolicyServer::Options TlsWithTokens() {
     PolicyServer::Options options = Tls();
-    options.auth_token_file = Pki("tokens.txt");
+    options.security.auth_token_file = Pki("tokens.txt");
     // So that ReportOutcome has somewhere to write (CallEveryRpc).
-    options.rollout_log_dir = ::testing::TempDir() + "secure_server_rollouts";
+    options.rollout.directory = ::testing::TempDir() + "secure_server_rollouts";
     return options;
   }
 
@@ -376,7 +376,7 @@ TEST_F(SecureServerTest, ReflectionIsOnByDefaultWithoutTokens) {
 
 TEST_F(SecureServerTest, ReflectionOnWithTokensNeedsNoToken) {
   PolicyServer::Options options = TlsWithTokens();
-  options.reflection = true;
+  options.security.reflection = true;
   auto server = Start(options);
   ASSERT_NE(server, nullptr);
   std::string reply;
@@ -387,7 +387,7 @@ TEST_F(SecureServerTest, ReflectionOnWithTokensNeedsNoToken) {
 
 TEST_F(SecureServerTest, ReflectionCanBeTurnedOffWithoutTokens) {
   PolicyServer::Options options = Tls();
-  options.reflection = false;
+  options.security.reflection = false;
   auto server = Start(options);
   ASSERT_NE(server, nullptr);
   std::string reply;
@@ -397,7 +397,7 @@ TEST_F(SecureServerTest, ReflectionCanBeTurnedOffWithoutTokens) {
 
 TEST_F(SecureServerTest, TokensOverPlaintextLoopbackUseLocalCredentials) {
   PolicyServer::Options options;
-  options.auth_token_file = Pki("tokens.txt");
+  options.security.auth_token_file = Pki("tokens.txt");
   auto server = Start(options);
   ASSERT_NE(server, nullptr);
   PolicyClient::Options client_options = ClientOptions(*server, "");
@@ -462,40 +462,40 @@ TEST_F(SecureServerTest, StartRefusesBadTlsFilesNamingTheOptionAndPath) {
   };
   std::vector<Case> cases;
   cases.push_back({Tls(), ""});
-  cases.back().options.tls_cert_file = Pki("missing.pem");
+  cases.back().options.security.tls.tls_cert_file = Pki("missing.pem");
   cases.back().message =
       absl::StrCat("tls_cert_file ", Pki("missing.pem"),
                    ": cannot read (No such file or directory)");
   cases.push_back({Tls(), ""});
-  cases.back().options.tls_key_file = Pki("client.key");
+  cases.back().options.security.tls.tls_key_file = Pki("client.key");
   cases.back().message =
       absl::StrCat("tls_key_file ", Pki("client.key"),
                    ": is not the key of the certificate in tls_cert_file ",
                    Pki("server.pem"));
   cases.push_back({Tls(), ""});
-  cases.back().options.tls_cert_file = Pki("tokens.txt");
+  cases.back().options.security.tls.tls_cert_file = Pki("tokens.txt");
   cases.back().message = absl::StrCat("tls_cert_file ", Pki("tokens.txt"),
                                       ": no PEM certificate in it");
   cases.push_back({Tls(), ""});
-  cases.back().options.tls_key_file = Pki("server.pem");
+  cases.back().options.security.tls.tls_key_file = Pki("server.pem");
   cases.back().message = absl::StrCat("tls_key_file ", Pki("server.pem"),
                                       ": no unencrypted PEM private key in it");
   cases.push_back({Mtls(), ""});
-  cases.back().options.tls_client_ca_file = Pki("server.key");
+  cases.back().options.security.tls.tls_client_ca_file = Pki("server.key");
   cases.back().message = absl::StrCat("tls_client_ca_file ", Pki("server.key"),
                                       ": no PEM certificate in it");
   cases.push_back({PolicyServer::Options(), ""});
-  cases.back().options.tls_client_ca_file = Pki("ca.pem");
+  cases.back().options.security.tls.tls_client_ca_file = Pki("ca.pem");
   cases.back().message =
       "tls_client_ca_file needs tls_cert_file and tls_key_file: client "
       "certificates are checked in the TLS handshake";
   cases.push_back({PolicyServer::Options(), ""});
-  cases.back().options.tls_key_file = Pki("server.key");
+  cases.back().options.security.tls.tls_key_file = Pki("server.key");
   cases.back().message =
       "tls_key_file is set but tls_cert_file is empty: TLS needs both the "
       "certificate chain and its private key";
   for (Case& c : cases) {
-    c.options.listen_address = "127.0.0.1:0";
+    c.options.transport.listen_address = "127.0.0.1:0";
     const absl::Status status =
         PolicyServer::Start(c.options, testing_util::MakeFakeModel()).status();
     EXPECT_FALSE(status.ok());
@@ -508,8 +508,8 @@ TEST_F(SecureServerTest, StartRefusesABadTokenFileNamingFileAndLine) {
       << kClientToken << " client\n"
       << kPriorityToken << " client,superuser\n";
   PolicyServer::Options options = Tls();
-  options.listen_address = "127.0.0.1:0";
-  options.auth_token_file = Pki("bad_tokens.txt");
+  options.transport.listen_address = "127.0.0.1:0";
+  options.security.auth_token_file = Pki("bad_tokens.txt");
   const absl::Status status =
       PolicyServer::Start(options, testing_util::MakeFakeModel()).status();
   EXPECT_EQ(status.code(), absl::StatusCode::kInvalidArgument);
