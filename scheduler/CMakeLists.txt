@@ -8,7 +8,8 @@ target_link_libraries(gcvla_scheduler PUBLIC
   absl::strings
   absl::synchronization absl::time Threads::Threads)
 
-# FakeClock and FakeBatchRunner, for tests of the scheduler and its users.
+# FakeClock, for tests of the scheduler and its users (the fake runner is
+# in tests/testing/).
 add_library(gcvla_scheduler_testing
   testing/fake_clock.cc
 )

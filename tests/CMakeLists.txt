@@ -19,6 +19,13 @@ function(gcvla_add_kernel_reruns name)
   endforeach()
 endfunction()
 
+# Labels: each folder below labels its tests with the folder's name
+# (ctest -L server, -L client, ...); the instrumented trees of
+# tests/sanitize/run.sh add `sanitize` to every test (docs/TESTING.md).
+if(GCVLA_SANITIZE)
+  set_property(DIRECTORY APPEND PROPERTY LABELS sanitize)
+endif()
+
 # A scriptable PolicyModel for the server tests (torch-free).
 add_library(gcvla_fake_model STATIC testing/fake_policy_model.cc)
 target_link_libraries(gcvla_fake_model PUBLIC

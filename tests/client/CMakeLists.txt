@@ -1,9 +1,11 @@
 # Tests for client/, against an in-process fake PolicyService.
+# ctest -L client runs this folder's tests (docs/TESTING.md).
+set_property(DIRECTORY APPEND PROPERTY LABELS client)
 add_executable(client_test
   balanced_client_test.cc
   channel_target_test.cc
   episode_test.cc
-  fake_policy_server.cc
+  ${CMAKE_SOURCE_DIR}/tests/testing/fake_policy_server.cc
   gc_overlay_test.cc
   json_text_test.cc
   observation_builder_test.cc
@@ -15,7 +17,7 @@ add_executable(client_test
 target_link_libraries(client_test PRIVATE
   gcvla_client_lib absl::synchronization absl::time
   GTest::gtest_main GTest::gmock)
-gtest_discover_tests(client_test PROPERTIES TIMEOUT 60 LABELS client)
+gtest_discover_tests(client_test PROPERTIES TIMEOUT 60)
 
 # Failover across real gcvla_server replicas (libtorch).
 if(GCVLA_WITH_TORCH)
@@ -26,6 +28,5 @@ if(GCVLA_WITH_TORCH)
     GCVLA_SERVER_BINARY="$<TARGET_FILE:gcvla_server>"
     GCVLA_SOURCE_DIR="${CMAKE_SOURCE_DIR}")
   add_dependencies(failover_process_test gcvla_server)
-  gtest_discover_tests(failover_process_test PROPERTIES TIMEOUT 300
-    LABELS client)
+  gtest_discover_tests(failover_process_test PROPERTIES TIMEOUT 300)
 endif()

@@ -10,7 +10,7 @@
 #include "client/episode.h"
 #include "client/policy_client.h"
 #include "gtest/gtest.h"
-#include "tests/client/fake_policy_server.h"
+#include "tests/testing/fake_policy_server.h"
 
 namespace gcvla::client {
 namespace {

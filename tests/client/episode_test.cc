@@ -5,7 +5,7 @@
 #include "absl/status/status.h"
 #include "gmock/gmock.h"
 #include "gtest/gtest.h"
-#include "tests/client/fake_policy_server.h"
+#include "tests/testing/fake_policy_server.h"
 
 namespace gcvla::client {
 namespace {

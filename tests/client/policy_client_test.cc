@@ -7,7 +7,7 @@
 #include "absl/time/time.h"
 #include "gmock/gmock.h"
 #include "gtest/gtest.h"
-#include "tests/client/fake_policy_server.h"
+#include "tests/testing/fake_policy_server.h"
 
 namespace gcvla::client {
 namespace {

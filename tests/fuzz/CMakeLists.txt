@@ -4,6 +4,8 @@
 # a broken FUZZ_CHECK, a leak, a timeout (-timeout s per input) or an
 # out-of-memory (-rss_limit_mb) fails it, and the input is kept in
 # <build>/fuzz/artifacts/. Inputs found on the way go to <build>/fuzz/corpus/.
+# ctest -L fuzz runs this folder's tests (docs/TESTING.md).
+set_property(DIRECTORY APPEND PROPERTY LABELS fuzz)
 set(GCVLA_FUZZ_SECONDS 60 CACHE STRING "Seconds each fuzz_<target> ctest fuzzes")
 
 set(_fuzz_work ${CMAKE_CURRENT_BINARY_DIR})
@@ -39,7 +41,7 @@ foreach(target ${_fuzz_targets})
       ${_fuzz_work}/corpus/${target} ${_fuzz_seeds}/${target})
   math(EXPR _fuzz_timeout "${GCVLA_FUZZ_SECONDS} + 120")
   set_tests_properties(fuzz_${target} PROPERTIES
-    LABELS fuzz TIMEOUT ${_fuzz_timeout})
+    TIMEOUT ${_fuzz_timeout})
 endforeach()
 
 # The seeds: `make_fuzz_seeds tests/fuzz/corpus` rewrites them; ctest
@@ -52,4 +54,4 @@ target_compile_definitions(make_fuzz_seeds PRIVATE
 add_test(NAME fuzz_seeds_current
   COMMAND ${CMAKE_CURRENT_SOURCE_DIR}/check_seeds.sh
     $<TARGET_FILE:make_fuzz_seeds> ${_fuzz_seeds} ${_fuzz_work}/fresh_seeds)
-set_tests_properties(fuzz_seeds_current PROPERTIES LABELS fuzz TIMEOUT 60)
+set_tests_properties(fuzz_seeds_current PROPERTIES TIMEOUT 60)

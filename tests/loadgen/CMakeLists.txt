@@ -1,9 +1,11 @@
 # Tests for client/loadgen/: statistics (no server) and a smoke test against
 # a gcvla_server child process.
+# ctest -L client runs this folder's tests (docs/TESTING.md).
+set_property(DIRECTORY APPEND PROPERTY LABELS client loadgen)
 add_executable(loadgen_stats_test stats_test.cc)
 target_link_libraries(loadgen_stats_test PRIVATE
   gcvla_loadgen_lib GTest::gtest_main)
-gtest_discover_tests(loadgen_stats_test PROPERTIES LABELS loadgen)
+gtest_discover_tests(loadgen_stats_test)
 
 if(NOT GCVLA_WITH_TORCH)
   return()
@@ -14,4 +16,4 @@ target_link_libraries(loadgen_smoke_test PRIVATE
 target_compile_definitions(loadgen_smoke_test PRIVATE
   GCVLA_SERVER_BINARY="$<TARGET_FILE:gcvla_server>")
 add_dependencies(loadgen_smoke_test gcvla_server)
-gtest_discover_tests(loadgen_smoke_test PROPERTIES TIMEOUT 120 LABELS loadgen)
+gtest_discover_tests(loadgen_smoke_test PROPERTIES TIMEOUT 120)

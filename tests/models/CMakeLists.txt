@@ -1,4 +1,6 @@
 # Tests for models/.
+# ctest -L models runs this folder's tests (docs/TESTING.md).
+set_property(DIRECTORY APPEND PROPERTY LABELS models)
 
 # Package layer: safetensors, manifest, config (torch-free).
 foreach(test_name package_test config_test)

@@ -1,4 +1,6 @@
 # Tests for scheduler/.
+# ctest -L scheduler runs this folder's tests (docs/TESTING.md).
+set_property(DIRECTORY APPEND PROPERTY LABELS scheduler)
 add_executable(scheduler_test
   batch_scheduler_test.cc
   batching_policy_test.cc

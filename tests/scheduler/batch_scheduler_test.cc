@@ -17,8 +17,8 @@
 #include "absl/time/time.h"
 #include "gmock/gmock.h"
 #include "gtest/gtest.h"
-#include "scheduler/testing/fake_batch_runner.h"
 #include "scheduler/testing/fake_clock.h"
+#include "tests/testing/fake_batch_runner.h"
 
 namespace gcvla {
 namespace {

@@ -1,4 +1,6 @@
 # Tests for server/.
+# ctest -L server runs this folder's tests (docs/TESTING.md).
+set_property(DIRECTORY APPEND PROPERTY LABELS server)
 
 # Torch-free request path (gcvla_server_core); they read the shipped tiny
 # config from the source tree.
@@ -92,5 +94,6 @@ foreach(mode promtool prometheus)
     COMMAND /usr/bin/python3 ${CMAKE_CURRENT_SOURCE_DIR}/prometheus_test.py
       ${mode} $<TARGET_FILE:gcvla_server> $<TARGET_FILE:gcvla_client>
       /usr/bin/${mode})
-  set_tests_properties(metrics_${mode}_test PROPERTIES TIMEOUT 180)
+  set_tests_properties(metrics_${mode}_test PROPERTIES TIMEOUT 180
+    LABELS metrics)
 endforeach()

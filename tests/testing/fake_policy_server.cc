@@ -1,4 +1,4 @@
-#include "tests/client/fake_policy_server.h"
+#include "tests/testing/fake_policy_server.h"
 
 #include <grpcpp/health_check_service_interface.h>
 #include <grpcpp/security/server_credentials.h>

@@ -1,5 +1,5 @@
-#ifndef GCVLA_SCHEDULER_TESTING_FAKE_BATCH_RUNNER_H_
-#define GCVLA_SCHEDULER_TESTING_FAKE_BATCH_RUNNER_H_
+#ifndef GCVLA_TESTS_TESTING_FAKE_BATCH_RUNNER_H_
+#define GCVLA_TESTS_TESTING_FAKE_BATCH_RUNNER_H_
 
 #include <memory>
 #include <vector>
@@ -108,4 +108,4 @@ class FakeBatchRunner : public BatchRunner<TaskType> {
 
 }  // namespace gcvla::test_util
 
-#endif  // GCVLA_SCHEDULER_TESTING_FAKE_BATCH_RUNNER_H_
+#endif  // GCVLA_TESTS_TESTING_FAKE_BATCH_RUNNER_H_

@@ -1,5 +1,5 @@
-#ifndef GCVLA_TESTS_CLIENT_FAKE_POLICY_SERVER_H_
-#define GCVLA_TESTS_CLIENT_FAKE_POLICY_SERVER_H_
+#ifndef GCVLA_TESTS_TESTING_FAKE_POLICY_SERVER_H_
+#define GCVLA_TESTS_TESTING_FAKE_POLICY_SERVER_H_
 
 #include <grpcpp/server.h>
 
@@ -70,4 +70,4 @@ class FakePolicyServer final : public v1::PolicyService::Service {
 
 }  // namespace gcvla::client::testing
 
-#endif  // GCVLA_TESTS_CLIENT_FAKE_POLICY_SERVER_H_
+#endif  // GCVLA_TESTS_TESTING_FAKE_POLICY_SERVER_H_
