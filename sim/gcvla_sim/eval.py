@@ -16,6 +16,7 @@ writes a results JSON with every episode.
 import argparse
 import datetime
 import json
+import os
 import queue
 import sys
 import threading
@@ -341,7 +342,9 @@ def parse_args(argv):
                    help="per task: the first N of its fixed cohort")
     p.add_argument("--seed", type=int, default=PROTOCOL_SEED,
                    help=f"initial-state cohort ({PROTOCOL_SEED}: the "
-                   f"protocol; {HELD_OUT_SEED}: held out, for tuning)")
+                   f"protocol; {HELD_OUT_SEED}: gcvla_sim.train's "
+                   "demonstrations; 3000: its tuning evaluation and the "
+                   "Stage-4 collection)")
     p.add_argument("--episodes_in_parallel", type=int, default=5,
                    help="episodes in flight (the paper's batch is 5)")
     p.add_argument("--max_steps", type=int, default=None,
@@ -438,6 +441,7 @@ def main(argv=None):
           f"episodes, {args.episodes_in_parallel} in parallel", flush=True)
     started = datetime.datetime.now(datetime.timezone.utc)
     progress = Progress(len(specs), enabled=not args.quiet)
+    load_before = os.getloadavg()
     start = time.monotonic()
     records, errors = run_episodes(policy, specs, args.episodes_in_parallel,
                                    progress)
@@ -455,6 +459,10 @@ def main(argv=None):
     comparisons = paired_comparisons(records, names)
     timings = timing_summary(records, wall_s)
     timings["started_at"] = started.isoformat(timespec="seconds")
+    # What else ran on the machine: 1-, 5- and 15-minute load averages.
+    timings["cpus"] = os.cpu_count()
+    timings["load_average_before"] = [round(x, 2) for x in load_before]
+    timings["load_average_after"] = [round(x, 2) for x in os.getloadavg()]
     print("success % [95 % Wilson interval]")
     print(format_table(table))
     if args.markdown:

@@ -17,6 +17,7 @@ every 100 ms. Writes <out>/<mode>.json and prints a markdown summary.
   tests/bench/stress.py soak --build build --out docs/reliability
 """
 import argparse
+import datetime
 import json
 import os
 import re
@@ -322,6 +323,8 @@ def main():
                         help="NAME=VALUE ... for the server's environment")
     args = parser.parse_args()
 
+    started_at = datetime.datetime.now(datetime.timezone.utc).isoformat(
+        timespec="seconds")
     server = Server(args)
     rss = RssSampler(server.process.pid)
     rss.start()
@@ -337,6 +340,7 @@ def main():
                            "timeout_ms": args.timeout_ms},
                   "machine": f"{os.cpu_count()} cores, "
                              f"{open('/proc/loadavg').read().split()[0]} load",
+                  "started_at": started_at,
                   "capacity": base}
         report.update(run(args, server, rss, base, answered))
     finally:
