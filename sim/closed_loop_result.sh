@@ -14,6 +14,11 @@
 # 3. The protocol (seed 1000) against the embedded random-weights tiny
 #    (GCRF off and router), the base (GCRF off) and the Stage-4 package
 #    (router and forced on), one server each, the same episode ids.
+# 4. OUT_DIR/summary.json: what docs/EVAL.md quotes that the results files
+#    of step 3 do not hold (the collection's successes and wall time, Stage
+#    4's held-out value accuracy and wall time, how often the Stage-4
+#    router fired); commit it with random.json, base.json and stage4.json
+#    (docs/eval/trained_*.json).
 set -euo pipefail
 ROOT="$(cd "$(dirname "$0")/.." && pwd)"
 B="${BUILD_DIR:-$ROOT/build}"
@@ -78,9 +83,11 @@ stop
 
 echo "== 2. Stage 4"
 rm -rf "$OUT/stage4"
+STAGE4_START=$SECONDS
 /usr/bin/python3 -m gcvla_ref.stage4 --package "$PKG" \
   --rollouts "$OUT/rollouts" --out "$OUT/stage4" --seed 0 --threads 2
 "$B/models/gcvla-model" verify "$OUT/stage4"
+STAGE4_S=$((SECONDS - STAGE4_START))
 
 echo "== 3. The protocol: seed 1000, $STATES states per task"
 serve random
@@ -100,10 +107,20 @@ serve stage4 --model_dir "$OUT/stage4" --rollout_log_dir "$OUT/stage4_eval_log"
 ev --initial_states "$STATES" --ablations router,forced_on --markdown \
   --out "$OUT/stage4.json"
 stop
-/usr/bin/python3 - "$OUT/stage4_eval_log" <<'EOF'
+echo "== 4. Summary: $OUT/summary.json"
+/usr/bin/python3 - "$OUT" "$STAGE4_S" <<'EOF'
 import collections, glob, json, os, sys
+out, stage4_s = sys.argv[1], int(sys.argv[2])
+
+
+def load(name):
+    with open(os.path.join(out, name), encoding="utf-8") as f:
+        return json.load(f)
+
+
 count = collections.defaultdict(collections.Counter)
-for shard in sorted(glob.glob(os.path.join(sys.argv[1], "*.jsonl"))):
+log_dir = os.path.join(out, "stage4_eval_log")
+for shard in sorted(glob.glob(os.path.join(log_dir, "*.jsonl"))):
     for line in open(shard, encoding="utf-8"):
         r = json.loads(line)
         if r["kind"] != "step":
@@ -119,4 +136,26 @@ for mode, c in sorted(count.items()):
           f"{c['router_fires'] / n:.1%}, GCRF applied on "
           f"{c['intervened'] / n:.1%}, selection takes mu on "
           f"{c['mu_selected'] / i:.1%} of those (else z = 0)")
+collect, report = load("collect.json"), load("stage4/stage4_report.json")
+summary = {
+    "collect": {
+        "seed": collect["protocol"]["initial_state_seed"],
+        "initial_states": collect["protocol"]["initial_states"],
+        "wall_s": collect["timings"]["wall_s"],
+        "episodes": collect["timings"]["episodes"],
+        "successes": sum(c["successes"] for t in collect["table"]["tasks"]
+                         for c in t["cells"].values()),
+        "per_task": {f"{t['suite']}/{t['task']}": [c["successes"],
+                                                   c["episodes"]]
+                     for t in collect["table"]["tasks"]
+                     for c in t["cells"].values()}},
+    "stage4": {"wall_s_with_verify": stage4_s,
+               "package": report["package"], "counts": report["counts"],
+               "heldout_before": report["heldout_before"],
+               "heldout_after": report["heldout_after"]},
+    "stage4_eval_log": {mode: dict(c) for mode, c in sorted(count.items())},
+}
+with open(os.path.join(out, "summary.json"), "w", encoding="utf-8") as f:
+    json.dump(summary, f, indent=1)
+    f.write("\n")
 EOF
