@@ -2,7 +2,7 @@
 # Resident memory of gcvla_server after warm-up and N streamed steps of one
 # gcvla_client episode (docs/DEPLOY.md sizes the pod's memory with it).
 # Extra arguments go to the server (default: the embedded tiny model).
-# Prints the machine and date, then VmRSS and VmHWM from /proc;
+# Prints the machine, date and load, then VmRSS and VmHWM from /proc;
 # docs/reliability/server_rss.txt is its output.
 #   tests/bench/server_rss.sh [SERVER_FLAGS...] > docs/reliability/server_rss.txt
 #     (BUILD_DIR, default build; STEPS, default 20)
@@ -19,7 +19,8 @@ COMMIT="$(git -C "$ROOT" rev-parse --short HEAD 2>/dev/null || echo unknown)"
 echo "# tests/bench/server_rss.sh $*: gcvla_server RSS after warm-up and" \
   "$STEPS streamed steps"
 echo "# machine: $(nproc) vCPU $CPU, $(date -u +%Y-%m-%dT%H:%M:%SZ)," \
-  "commit $COMMIT"
+  "load average $(cut -d' ' -f1-3 /proc/loadavg); checkout $COMMIT," \
+  "binaries from $B"
 "$B/client/gcvla_client" --address "127.0.0.1:$PORT" \
   --wait_for_serving_ms 120000 --steps "$STEPS" --stream >/dev/null
 
