@@ -36,7 +36,6 @@ import pytest
 from gcvla_sim import stats
 
 REPO = os.path.abspath(os.path.join(os.path.dirname(__file__), "..", ".."))
-FIGURES = os.path.join(REPO, "docs", "FIGURES.md")
 RESULTS_DIRS = ("docs/eval", "docs/reliability", "docs/measured")
 TOP_DIRS = ("docs/", "sim/", "tests/", "models/", "client/", "server/",
             "deploy/", "scheduler/", "metrics/", "proto/")
