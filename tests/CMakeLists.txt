@@ -41,6 +41,7 @@ add_subdirectory(metrics)
 add_subdirectory(client)
 add_subdirectory(loadgen)
 if(GCVLA_WITH_TORCH)
+  add_subdirectory(docs)  # needs no build; run once, in the main tree
   add_subdirectory(bench)
   add_subdirectory(python)
   add_subdirectory(deploy)
