@@ -19,6 +19,7 @@ packages=(
   python3-matplotlib
   python3-pil
   curl
+  stress-ng
 )
 
 missing=()

@@ -17,6 +17,16 @@ fuzz_seconds=${GCVLA_FUZZ_SECONDS:-60}
 export ASAN_SYMBOLIZER_PATH=/usr/bin/llvm-symbolizer-14
 export TSAN_SYMBOLIZER_PATH=/usr/bin/llvm-symbolizer-14
 
+# Prints how long each stage took ("sanitize: asan build 512 s"), for CI's
+# stage times (docs/TESTING.md).
+timed() {
+  local stage=$1
+  shift
+  local start=$SECONDS
+  "$@"
+  echo "sanitize: $stage $((SECONDS - start)) s"
+}
+
 configure_and_build() {
   local dir=$1
   shift
@@ -26,19 +36,20 @@ configure_and_build() {
 }
 
 run_asan() {
-  configure_and_build build-asan -DGCVLA_SANITIZE=address,undefined \
-    -DGCVLA_FUZZERS=ON -DGCVLA_FUZZ_SECONDS="$fuzz_seconds"
+  timed "asan build" configure_and_build build-asan \
+    -DGCVLA_SANITIZE=address,undefined -DGCVLA_FUZZERS=ON \
+    -DGCVLA_FUZZ_SECONDS="$fuzz_seconds"
   ASAN_OPTIONS=detect_leaks=1:detect_stack_use_after_return=1:strict_string_checks=1:check_initialization_order=1 \
   LSAN_OPTIONS="suppressions=$PWD/tests/sanitize/lsan.supp" \
   UBSAN_OPTIONS=print_stacktrace=1:halt_on_error=1 \
-    ctest --test-dir build-asan --output-on-failure -j"$jobs"
+    timed "asan tests" ctest --test-dir build-asan --output-on-failure -j"$jobs"
 }
 
 run_tsan() {
-  configure_and_build build-tsan -DGCVLA_SANITIZE=thread
+  timed "tsan build" configure_and_build build-tsan -DGCVLA_SANITIZE=thread
   LD_PRELOAD="$PWD/build-tsan/libgcvla_tsan_absl_sync.so" \
   TSAN_OPTIONS="halt_on_error=1:second_deadlock_stack=1:suppressions=$PWD/tests/sanitize/tsan.supp" \
-    ctest --test-dir build-tsan --output-on-failure -j"$jobs"
+    timed "tsan tests" ctest --test-dir build-tsan --output-on-failure -j"$jobs"
 }
 
 case "$mode" in
