@@ -20,7 +20,7 @@ import gcvla_client
 import gcvla_ref
 from gcvla_client import (ActionChunkBroker, ActionLayout, PolicyClient,
                           RetryPolicy, errors)
-from gcvla_client.client import parse_address
+from gcvla_client.channel import parse_address
 from conftest import record_note
 from gcvla_test_util import FakeRpcError, observation
 

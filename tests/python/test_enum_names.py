@@ -8,7 +8,7 @@ import subprocess
 
 from gcvla_client import types
 from gcvla_client._stubs import policy_pb2 as pb
-from gcvla_client.client import OPTION_NAMES
+from gcvla_client.request import OPTION_NAMES
 from gcvla_ref import inputs as ref_inputs
 
 

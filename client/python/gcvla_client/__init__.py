@@ -12,13 +12,15 @@
 __version__ = "0.1.0"
 
 from .broker import ActionChunkBroker  # noqa: F401
-from .client import Episode, PolicyClient, RetryPolicy  # noqa: F401
+from .client import PolicyClient  # noqa: F401
+from .episode import Episode  # noqa: F401
 from .errors import (Cancelled, DeadlineExceeded, FailedPrecondition,  # noqa
                      GcvlaError, Internal, InvalidArgument, NotFound,
                      PermissionDenied, ResourceExhausted, Unauthenticated,
                      Unavailable, Unimplemented)
 from .images import encode_image  # noqa: F401
 from .layout import ARM_DIMS, ActionLayout  # noqa: F401
+from .retry import RetryPolicy  # noqa: F401
 from .rollouts import Rollouts, load_rollouts  # noqa: F401
 from .types import (VIEW_NAMES, ActResult, GcDiagnostics,  # noqa: F401
                     GcrfDiagnostics, ModelInfo, ModelStatus,
