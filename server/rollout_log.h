@@ -2,9 +2,9 @@
 // record per computed request (the GCRF context c_t, mu_theta(c_t), the
 // latent z behind d_t, b_t, the router probability, Q(c, mu), Q(c, 0), the
 // episode id and step) and one outcome record per ReportOutcome call, as
-// JSON lines in shards of a directory; client/python/gcvla_client/
-// rollouts.py reads them and models/python/gcvla_ref/stage4.py trains the
-// GCRF from them (models/python/README.md has the format).
+// JSON lines in shards of a directory; models/python/gcvla_ref/rollouts.py
+// reads them and models/python/gcvla_ref/stage4.py trains the GCRF from
+// them (models/python/README.md has the format).
 //   DIR/rollouts-<UTC start, YYYYmmddTHHMMSSZ>-<pid>-<seq, 6 digits>.jsonl
 // (a name some other writer holds is skipped: several logs, or replicas,
 // may share one directory). Each append is written whole and flushed; a shard

@@ -1,7 +1,8 @@
 """Scripted-expert demonstrations -> a trained tiny GC-VLA package, on CPU.
 
     PYTHONPATH=client/python:sim:models/python /usr/bin/python3 \\
-        -m gcvla_sim.train --out /tmp/gcvla-tiny-reach --seed 0
+        -m gcvla_sim.train --config models/configs/tiny.json \\
+        --out /tmp/gcvla-tiny-reach --seed 0
 
 Stages 1-3 of the paper compressed into one recipe (issue #16 item 3):
 
@@ -50,29 +51,20 @@ import sys
 import time
 
 import numpy as np
+import torch
+import torch.nn.functional as F
 
-try:
-    import gcvla_ref  # noqa: F401
-except ImportError:  # run from the repository without models/python on path
-    sys.path.insert(0, os.path.join(os.path.dirname(__file__), "..", "..",
-                                    "models", "python"))
+from gcvla_ref.config import GC_SLOTS_PER_VIEW, TEXT_PAD, ModelConfig
+from gcvla_ref.export_package import export_package
+from gcvla_ref.inputs import Observation, build_batch, default_seed, tokenize
+from gcvla_ref.model import (TIME_EMBEDDING_MAX_PERIOD,
+                             TIME_EMBEDDING_MIN_PERIOD, GcvlaPolicy)
 
-import torch  # noqa: E402
-import torch.nn.functional as F  # noqa: E402
+from . import render
+from .expert import expert_action
+from .rollout import EpisodeSpec, state_vector
+from .tasks import HELD_OUT_SEED, PROTOCOL_SEED, all_tasks
 
-from gcvla_ref.config import GC_SLOTS_PER_VIEW, TEXT_PAD, ModelConfig  # noqa: E402
-from gcvla_ref.export_package import export_package  # noqa: E402
-from gcvla_ref.inputs import (Observation, build_batch,  # noqa: E402
-                              default_seed, tokenize)
-from gcvla_ref.model import (_MAX_PERIOD, _MIN_PERIOD,  # noqa: E402
-                             GcvlaPolicy)
-
-from . import render  # noqa: E402
-from .expert import expert_action  # noqa: E402
-from .rollout import EpisodeSpec, state_vector  # noqa: E402
-from .tasks import HELD_OUT_SEED, PROTOCOL_SEED, all_tasks  # noqa: E402
-
-REPO = os.path.abspath(os.path.join(os.path.dirname(__file__), "..", ".."))
 GC_GRID = 10
 GC_SUB = 4  # depth samples per cell side: 4x4 = codebook_dim 16
 GC_CLIP_M = 0.1
@@ -202,8 +194,9 @@ def time_embedding_rows(expert, tau):
     same formula, batched."""
     half = expert.hidden_dim // 2
     fraction = torch.arange(half, dtype=torch.float32) / float(max(half - 1, 1))
-    period = _MIN_PERIOD * torch.pow(
-        torch.tensor(_MAX_PERIOD / _MIN_PERIOD), fraction)
+    period = TIME_EMBEDDING_MIN_PERIOD * torch.pow(
+        torch.tensor(TIME_EMBEDDING_MAX_PERIOD / TIME_EMBEDDING_MIN_PERIOD),
+        fraction)
     angle = (2.0 * math.pi * tau).unsqueeze(1) / period.unsqueeze(0)
     emb = torch.cat([angle.sin(), angle.cos()], 1)
     if emb.size(1) < expert.hidden_dim:
@@ -578,8 +571,9 @@ def parser():
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--out", required=True, help="package directory to write")
     p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--config", default=os.path.join(
-        REPO, "models/configs/tiny.json"))
+    p.add_argument("--config", required=True,
+                   help="config.json to start from (the shipped package: "
+                   "models/configs/tiny.json)")
     p.add_argument("--patch_size", type=int, default=4,
                    help="image.patch_size of the trained package, replacing "
                    "the config's (tiny: 8); at 4 a 2-3 px cube in the head "

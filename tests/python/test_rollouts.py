@@ -1,6 +1,6 @@
 """The Stage-4 rollout loop through the real server (tiny model): a server
 with --rollout_log_dir and --rollout_sigma logs one record per computed
-request and one per ReportOutcome; gcvla_client.rollouts reads them back
+request and one per ReportOutcome; gcvla_ref.rollouts reads them back
 labeled, with the same router probabilities and Q values the responses
 carried and latents sampled around mu."""
 
@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from gcvla_client import PolicyClient, errors
-from gcvla_client.rollouts import load_rollouts
+from gcvla_ref.rollouts import load_rollouts
 from gcvla_test_util import observation
 
 SIGMA = 0.3

@@ -412,7 +412,7 @@ def test_eval_reports_outcomes_into_the_rollout_log(start_server, tmp_path,
                                                     capsys):
     """--report_outcomes labels every episode in a Stage-4 log: the loader
     joins each episode's steps to the success the eval recorded."""
-    from gcvla_client.rollouts import load_rollouts
+    from gcvla_ref.rollouts import load_rollouts
     log_dir = tmp_path / "rollouts"
     served = start_server("--intra_op_threads", "1", "--rollout_log_dir",
                           str(log_dir), "--rollout_sigma", "0.3")

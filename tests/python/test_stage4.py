@@ -1,5 +1,5 @@
 """Stage 4 (GCRF post-training) from rollout logs: the loader
-(gcvla_client.rollouts: joins, de-duplication, crashed writers' last
+(gcvla_ref.rollouts: joins, de-duplication, crashed writers' last
 lines, errors) and the trainer (gcvla_ref.stage4) on synthetic logs in the
 server's format, written from a tiny package's own GCRF with a planted
 rule:
@@ -26,9 +26,9 @@ import torch
 import gcvla_client
 import gcvla_ref
 from conftest import REPO
-from gcvla_client.rollouts import load_rollouts
 from gcvla_ref import stage4
 from gcvla_ref.export_package import export_package, random_state_dict
+from gcvla_ref.rollouts import load_rollouts
 from gcvla_test_util import observation
 
 C, L = 96, 320  # tiny: 3 * gcrf.context_part_dim, action horizon * dim
@@ -115,7 +115,7 @@ def test_loader_joins_dedups_and_skips_crashed_lines(tmp_path):
     assert np.array_equal(r.latent[3], np.float32(_vector(L, "z", "b", 1)))
     assert r.q_mu.tolist() == [0.5] * 4 and r.sigma.tolist() == [0.5] * 4
     assert r.time_unix_us[1] == T0 + 20  # the retry's record was kept
-    assert gcvla_client.load_rollouts is load_rollouts
+    assert stage4.load_rollouts is load_rollouts  # what the trainer reads with
 
 
 def test_loader_keeps_the_last_of_differing_duplicates(tmp_path):

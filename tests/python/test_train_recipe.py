@@ -180,7 +180,8 @@ def test_repeat_rows_repeats_every_tensor_of_a_prefix():
 
 def run_recipe(out, seed=0):
     return train.main([
-        "--out", out, "--seed", str(seed), "--states_per_task", "2",
+        "--config", TINY, "--out", out, "--seed", str(seed),
+        "--states_per_task", "2",
         "--keep_fraction", "0.5", "--steps", "3", "--batch", "2",
         "--flow_samples", "2", "--threads", "1", "--eval_states", "1"])
 
@@ -243,7 +244,7 @@ def test_recipe_is_reproducible_for_a_seed(recipe_packages):
 def test_recipe_refuses_bad_flags_naming_them(tmp_path, capsys, flags,
                                               named):
     with pytest.raises(SystemExit):
-        train.main(["--out", str(tmp_path / "p")] + flags)
+        train.main(["--config", TINY, "--out", str(tmp_path / "p")] + flags)
     assert named in capsys.readouterr().err
     assert not (tmp_path / "p").exists()
 
@@ -308,13 +309,15 @@ SHIPPED = os.path.join(REPO, "sim/packages/tiny-sim-reach")
 
 
 def test_shipped_package_is_the_recipes_default_run():
-    """sim/packages/tiny-sim-reach is what `python -m gcvla_sim.train --out
-    DIR --seed 0 --eval_states 50` wrote: its record's arguments are the
-    recipe's defaults today (so the one command still makes it), and its
-    fingerprint is the one the record and gcvla-model verify report."""
+    """sim/packages/tiny-sim-reach is what `python -m gcvla_sim.train
+    --config models/configs/tiny.json --out DIR --seed 0 --eval_states 50`
+    wrote: its record's arguments are the recipe's defaults today (so the
+    one command still makes it), and its fingerprint is the one the record
+    and gcvla-model verify report."""
     with open(SHIPPED + ".train_meta.json", encoding="utf-8") as f:
         meta = json.load(f)
-    defaults = vars(train.parser().parse_args(["--out", "x"]))
+    defaults = vars(train.parser().parse_args(["--config", TINY, "--out",
+                                                "x"]))
     recorded = dict(meta["args"])
     for name in ("out", "eval_states", "eval_gcrf_modes"):  # not training
         recorded.pop(name)

@@ -21,7 +21,6 @@ from .errors import (Cancelled, DeadlineExceeded, FailedPrecondition,  # noqa
 from .images import encode_image  # noqa: F401
 from .layout import ARM_DIMS, ActionLayout  # noqa: F401
 from .retry import RetryPolicy  # noqa: F401
-from .rollouts import Rollouts, load_rollouts  # noqa: F401
 from .types import (VIEW_NAMES, ActResult, GcDiagnostics,  # noqa: F401
                     GcrfDiagnostics, ModelInfo, ModelStatus,
                     ModelVersionStatus, ServerTiming)

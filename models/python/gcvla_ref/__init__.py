@@ -5,44 +5,41 @@ checkpoint becomes a servable package (export_package).
     from gcvla_ref import load_policy, Observation
     policy, package = load_policy("/tmp/tiny")
     out = policy.replan(Observation(images={"head": rgb}, state=q, seed=7))
+
+The modules that need numpy only (rollouts, the Stage-4 log reader; config;
+package) import without torch: the names below that need torch load it on
+their first use.
 """
 
+import importlib
+
 from .config import ModelConfig, ConfigError, VIEW_NAMES  # noqa: F401
-from .inputs import Observation, build_batch, default_seed, noise, \
-    tokenize  # noqa: F401
-from .model import GcvlaPolicy  # noqa: F401
 from .package import ModelPackage, PackageError, read_package, \
     write_package  # noqa: F401
 
+# The package's version: the C++ project's (CMakeLists.txt); pyproject.toml
+# reads it here.
+__version__ = "0.1.0"
+
+# name -> the module defining it; each imports torch, so each is imported
+# when the name is first read (PEP 562), not with the package.
+_TORCH_NAMES = {
+    "Observation": "inputs", "build_batch": "inputs",
+    "default_seed": "inputs", "noise": "inputs", "tokenize": "inputs",
+    "GcvlaPolicy": "model", "ReferencePolicy": "reference",
+    "load_policy": "reference",
+}
+
 __all__ = [
-    "ModelConfig", "ConfigError", "VIEW_NAMES", "Observation", "build_batch",
-    "default_seed", "noise", "tokenize", "GcvlaPolicy", "ModelPackage",
-    "PackageError", "read_package", "write_package", "ReferencePolicy",
-    "load_policy",
+    "ModelConfig", "ConfigError", "VIEW_NAMES", "ModelPackage",
+    "PackageError", "read_package", "write_package", *_TORCH_NAMES,
 ]
 
 
-class ReferencePolicy:
-    """A loaded GcvlaPolicy with a per-observation API. Not thread-safe."""
-
-    def __init__(self, policy):
-        self.model = policy.eval()
-        self.config = policy.config
-
-    def replan_batch(self, observations):
-        out = self.model.act(build_batch(self.config, observations))
-        return [{k: (None if v is None else v[r].numpy().copy())
-                 for k, v in out.items()} for r in range(len(observations))]
-
-    def replan(self, observation):
-        """One replan: dict of numpy arrays (see GcvlaPolicy.act)."""
-        return self.replan_batch([observation])[0]
-
-
-def load_policy(package_dir):
-    """Reads and verifies a package, builds the model and loads the weights.
-    Returns (ReferencePolicy, ModelPackage)."""
-    package = read_package(package_dir)
-    policy = GcvlaPolicy(package.config)
-    policy.load_package_tensors(package.tensors)
-    return ReferencePolicy(policy), package
+def __getattr__(name):
+    module = _TORCH_NAMES.get(name)
+    if module is None:
+        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+    value = getattr(importlib.import_module(f".{module}", __name__), name)
+    globals()[name] = value
+    return value

@@ -28,8 +28,10 @@ PLACEMENT_ALL_STEPS, PLACEMENT_TERMINAL_IMPULSE, \
 READER_FULL, READER_REMOVED, READER_HEAD_SLOTS_ONLY, \
     READER_WRIST_SLOTS_ONLY = 0, 1, 2, 3
 
-_MIN_PERIOD = 4e-3
-_MAX_PERIOD = 4.0
+# The flow-time embedding's periods, geometric from MIN to MAX over its
+# width (ActionExpert.time_embedding; gcvla_sim.train batches the same one).
+TIME_EMBEDDING_MIN_PERIOD = 4e-3
+TIME_EMBEDDING_MAX_PERIOD = 4.0
 
 
 def _layer_norm(dim):
@@ -261,7 +263,8 @@ class ActionExpert(nn.Module):
         half = self.hidden_dim // 2
         fraction = torch.arange(half, dtype=like.dtype) / float(
             max(half - 1, 1))
-        period = _MIN_PERIOD * torch.pow(_MAX_PERIOD / _MIN_PERIOD, fraction)
+        period = TIME_EMBEDDING_MIN_PERIOD * torch.pow(
+            TIME_EMBEDDING_MAX_PERIOD / TIME_EMBEDDING_MIN_PERIOD, fraction)
         # The C++ `double / Tensor` fills a tensor with the scalar and
         # divides; Python's `scalar / tensor` multiplies by a reciprocal
         # instead, which can differ in the last bit. Use the C++ form.

@@ -9,7 +9,7 @@ Everything but gcrf.router.*, gcrf.residual.* and gcrf.value.* is frozen
 and written back bit for bit (the VLM, GC head, reader, ActionExpert and
 the GCRF context projections: the logged contexts stay valid). The log
 must come from this package (its fingerprint) and is read with
-gcvla_client.rollouts.load_rollouts. Episodes are split by episode id:
+gcvla_ref.rollouts.load_rollouts. Episodes are split by episode id:
 `--holdout` (20 %) of them are held out and only used for the report.
 
 Per labeled step: context c, logged latent z, b = intervened, y = the
@@ -65,7 +65,6 @@ lists only the package's own files, so the server ignores the report).
 
 import argparse
 import dataclasses
-import importlib.util
 import json
 import math
 import os
@@ -78,32 +77,11 @@ import torch.nn.functional as F
 
 from . import load_policy
 from .export_package import export_package
+from .rollouts import load_rollouts
 
 TRAINED_MODULES = ("router", "residual", "value")
 TRAINED_PREFIXES = tuple(f"gcrf.{m}." for m in TRAINED_MODULES)
 REPORT_FILE = "stage4_report.json"
-
-
-def _rollouts_module():
-    """gcvla_client.rollouts; if the client package cannot be imported
-    (not on sys.path, or no grpc on a training host), the file itself
-    from this checkout (it needs numpy only)."""
-    try:
-        from gcvla_client import rollouts
-        return rollouts
-    except ImportError:
-        pass
-    path = os.path.join(os.path.dirname(os.path.abspath(__file__)), "..",
-                        "..", "..", "client", "python", "gcvla_client",
-                        "rollouts.py")
-    if not os.path.exists(path):
-        raise ImportError("gcvla_ref.stage4 needs gcvla_client.rollouts: "
-                          "put client/python on PYTHONPATH")
-    spec = importlib.util.spec_from_file_location("_gcvla_rollouts", path)
-    module = importlib.util.module_from_spec(spec)
-    sys.modules[spec.name] = module
-    spec.loader.exec_module(module)
-    return module
 
 
 @dataclasses.dataclass
@@ -294,7 +272,7 @@ def train_stage4(package_dir, rollouts_dir, out_dir, options=None,
     gcrf = model.gcrf
     margin = config.selection_margin if o.margin is None else o.margin
 
-    rollouts = _rollouts_module().load_rollouts(
+    rollouts = load_rollouts(
         rollouts_dir, context_dim=config.gcrf_context_dim,
         latent_dim=config.action_horizon * config.action_dim)
     if rollouts.fingerprints and rollouts.fingerprints != {

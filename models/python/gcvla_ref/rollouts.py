@@ -1,7 +1,8 @@
 """Reads the server's rollout log (`gcvla_server --rollout_log_dir DIR`)
-into numpy arrays for Stage 4 (GCRF) training. numpy only: no grpc, no torch.
+into numpy arrays for Stage 4 (GCRF) training. numpy only: no grpc, no
+torch (importing gcvla_ref.rollouts loads neither).
 
-    from gcvla_client.rollouts import load_rollouts
+    from gcvla_ref.rollouts import load_rollouts
     r = load_rollouts("/var/log/gcvla/rollouts")
     r.context.shape, r.latent.shape, r.success.mean(), r.unlabeled_steps
 
