@@ -1,33 +1,23 @@
-# deploy/docker and deploy/k8s against the binaries this build made
-# (test_manifests.py, test_manifests_live.py, test_image_stage.py), under
-# Debian's /usr/bin/python3 with PyYAML and grpcio; nothing here compiles.
-set(_deploy_binaries
-  --server $<TARGET_FILE:gcvla_server> --client $<TARGET_FILE:gcvla_client>)
-set(_deploy_env "PYTHONDONTWRITEBYTECODE=1")
+# deploy/docker and deploy/k8s against the binaries this build made: one
+# pytest file per ctest entry (gcvla_add_pytest, tests/testing/
+# gcvla_pytest.cmake), labelled `python` and `deploy`; Debian's
+# /usr/bin/python3 with PyYAML and grpcio; nothing here compiles.
+include(${CMAKE_SOURCE_DIR}/tests/testing/gcvla_pytest.cmake)
 
 # Every manifest parses; flags, ConfigMap keys, ports, probes, Secret
 # mounts, selectors, HPA/PDB/PodMonitor and the Dockerfile agree.
-add_test(NAME deploy_manifests
-  COMMAND /usr/bin/python3 ${CMAKE_CURRENT_SOURCE_DIR}/test_manifests.py
-          static ${_deploy_binaries})
+gcvla_add_pytest(deploy_manifests test_manifests.py TIMEOUT 60 LABELS deploy)
 # The real server started with each rendered Deployment's arguments (and
 # the Dockerfile's): probes, scrape, HEALTHCHECK, SIGTERM, placeholders.
-add_test(NAME deploy_manifests_live
-  COMMAND /usr/bin/python3 ${CMAKE_CURRENT_SOURCE_DIR}/test_manifests_live.py
-          ${_deploy_binaries} --model_tool $<TARGET_FILE:gcvla-model>)
+gcvla_add_pytest(deploy_manifests_live test_manifests_live.py
+  TIMEOUT 240 LABELS deploy)
 # The hand-resolved kustomizations equal kubectl kustomize / kustomize
-# build; skipped where neither is installed.
-add_test(NAME deploy_kustomize_matches
-  COMMAND /usr/bin/python3 ${CMAKE_CURRENT_SOURCE_DIR}/test_manifests.py kustomize)
+# build; reported skipped where neither is installed (its one test skips).
+gcvla_add_pytest(deploy_kustomize_matches test_kustomize_matches.py
+  TIMEOUT 60 LABELS deploy)
+set_tests_properties(deploy_kustomize_matches PROPERTIES
+  SKIP_REGULAR_EXPRESSION "1 skipped")
 # deploy/docker/build.sh --no-build on this build directory: what the
 # image's runtime stage receives.
-add_test(NAME deploy_image_stage
-  COMMAND /usr/bin/python3 ${CMAKE_CURRENT_SOURCE_DIR}/test_image_stage.py
-          --build_dir ${CMAKE_BINARY_DIR} ${_deploy_binaries}
-          --model_tool $<TARGET_FILE:gcvla-model>)
-
-set_tests_properties(deploy_manifests deploy_kustomize_matches PROPERTIES
-  TIMEOUT 60 LABELS deploy ENVIRONMENT "${_deploy_env}")
-set_tests_properties(deploy_kustomize_matches PROPERTIES SKIP_RETURN_CODE 77)
-set_tests_properties(deploy_manifests_live deploy_image_stage PROPERTIES
-  TIMEOUT 300 LABELS deploy ENVIRONMENT "${_deploy_env}")
+gcvla_add_pytest(deploy_image_stage test_image_stage.py
+  TIMEOUT 300 LABELS deploy)

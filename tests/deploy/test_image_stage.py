@@ -1,7 +1,6 @@
-#!/usr/bin/python3
-"""deploy/docker/build.sh on the host, from the existing build directory.
-
-  test_image_stage.py --build_dir DIR --server BIN --client BIN --model_tool BIN
+"""deploy/docker/build.sh on the host, from the existing build directory
+(GCVLA_BUILD_DIR and the binaries GCVLA_SERVER_BINARY, GCVLA_CLIENT_BINARY,
+GCVLA_MODEL_BINARY; ctest deploy_image_stage).
 
 Runs `build.sh --no-build --build-dir DIR --out TMP` (nothing is compiled)
 and checks what the image's runtime stage would receive: the three
@@ -13,7 +12,6 @@ the staged server as uid 10001 with the Dockerfile's ENTRYPOINT + CMD and an
 unwritable $TMPDIR, and waits for SERVING through the staged health check.
 The Dockerfile's COPY lines must take exactly what build.sh writes.
 """
-import argparse
 import filecmp
 import json
 import os
@@ -22,19 +20,19 @@ import shutil
 import socket
 import stat
 import subprocess
-import sys
 import tempfile
 import time
 
-REPO = os.path.abspath(os.path.join(os.path.dirname(__file__), "..", ".."))
+import pytest
+
+from gcvla_testing.fixtures import REPO
 BUILD_SH = os.path.join(REPO, "deploy", "docker", "build.sh")
 DOCKERFILE = os.path.join(REPO, "deploy", "docker", "Dockerfile")
 IMAGE_UID = 10001
 
 
 def fail(message):
-    print(f"test_image_stage: {message}")
-    sys.exit(1)
+    pytest.fail(f"test_image_stage: {message}", pytrace=False)
 
 
 def free_port():
@@ -80,11 +78,12 @@ def check_dockerfile_paths():
                  f"stage would not get what build.sh stages in {stage}")
 
 
-def check_files(out, args):
+def check_files(out, binaries):
     rootfs = os.path.join(out, "rootfs")
     bin_dir = os.path.join(rootfs, "usr", "local", "bin")
-    built = {"gcvla_server": args.server, "gcvla_client": args.client,
-             "gcvla-model": args.model_tool}
+    built = {"gcvla_server": binaries["server"],
+             "gcvla_client": binaries["client"],
+             "gcvla-model": binaries["model_tool"]}
     for name, source in built.items():
         staged = os.path.join(bin_dir, name)
         if not os.path.isfile(staged) or not filecmp.cmp(staged, source, shallow=False):
@@ -108,7 +107,7 @@ def check_files(out, args):
     names = sorted(os.listdir(package))
     if names != ["config.json", "manifest.json", "model.safetensors"]:
         fail(f"{package}: holds {names}")
-    inspect = subprocess.run([args.model_tool, "inspect", package], capture_output=True,
+    inspect = subprocess.run([binaries["model_tool"], "inspect", package], capture_output=True,
                              text=True, timeout=120).stdout
     m = re.search(r"fingerprint\s+(sha256:[0-9a-f]+)", inspect)
     return package, m.group(1) if m else None
@@ -183,41 +182,58 @@ def run_as_image_user(out, tmp):
           f"{' '.join(entrypoint_argv())} served and gcvla-healthcheck passed")
 
 
-def main():
-    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    for flag in ("--build_dir", "--server", "--client", "--model_tool"):
-        parser.add_argument(flag, required=True)
-    args = parser.parse_args()
+@pytest.fixture(scope="module")
+def binaries(server_binary, client_binary, model_binary):
+    return {"server": server_binary, "client": client_binary,
+            "model_tool": model_binary}
+
+
+@pytest.fixture(scope="module")
+def staged(build_dir):
+    """build.sh --no-build's output: (its --out directory, a scratch
+    directory uid 10001 can reach: under /tmp itself, not pytest's 0700
+    base)."""
     tmp = tempfile.mkdtemp(prefix="gcvla-stage-")
     os.chmod(tmp, 0o755)  # uid 10001 reaches the staged files below
+    out = os.path.join(tmp, "stage")
+    started = time.monotonic()
+    r = subprocess.run(["bash", BUILD_SH, "--no-build", "--build-dir",
+                        build_dir, "--out", out], capture_output=True,
+                       text=True, timeout=300)
     try:
-        out = os.path.join(tmp, "stage")
-        started = time.monotonic()
-        r = subprocess.run(["bash", BUILD_SH, "--no-build", "--build-dir", args.build_dir,
-                            "--out", out], capture_output=True, text=True, timeout=300)
         if r.returncode != 0:
-            fail(f"build.sh --no-build exited {r.returncode}:\n{r.stdout}{r.stderr}")
-        print(f"test_image_stage: {r.stdout.strip()} ({time.monotonic() - started:.1f} s)")
-        check_dockerfile_paths()
-        package, fingerprint = check_files(out, args)
-        embedded = embedded_fingerprint(args.server, tmp)
-        if fingerprint != embedded:
-            fail(f"{package}: fingerprint {fingerprint}, the embedded default's is "
-                 f"{embedded}: the image would serve another model than "
-                 f"`gcvla_server` with no --model_dir")
-        packages = check_packages(out)
-        print(f"test_image_stage: package fingerprint {fingerprint} = embedded default; "
-              f"{len(packages)} runtime packages: {' '.join(packages)}")
-        if os.geteuid() == 0 and shutil.which("setpriv"):
-            run_as_image_user(out, tmp)
-        else:
-            print("test_image_stage: not root (or no setpriv): the run as uid "
-                  f"{IMAGE_UID} is skipped")
+            fail(f"build.sh --no-build exited {r.returncode}:\n"
+                 f"{r.stdout}{r.stderr}")
+        print(f"test_image_stage: {r.stdout.strip()} "
+              f"({time.monotonic() - started:.1f} s)")
+        yield out, tmp
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
-    print("test_image_stage: OK")
-    return 0
 
 
-if __name__ == "__main__":
-    sys.exit(main())
+def test_the_dockerfile_copies_what_build_sh_stages():
+    check_dockerfile_paths()
+
+
+def test_the_image_gets_the_built_binaries_and_the_embedded_default(
+        staged, binaries):
+    out, tmp = staged
+    package, fingerprint = check_files(out, binaries)
+    embedded = embedded_fingerprint(binaries["server"], tmp)
+    if fingerprint != embedded:
+        fail(f"{package}: fingerprint {fingerprint}, the embedded default's is "
+             f"{embedded}: the image would serve another model than "
+             f"`gcvla_server` with no --model_dir")
+    print(f"test_image_stage: package fingerprint {fingerprint} = embedded default")
+
+
+def test_the_runtime_packages_are_known_to_apt(staged):
+    packages = check_packages(staged[0])
+    print(f"test_image_stage: {len(packages)} runtime packages: {' '.join(packages)}")
+
+
+def test_the_image_user_serves_with_an_unwritable_tmpdir(staged):
+    if os.geteuid() != 0 or not shutil.which("setpriv"):
+        pytest.skip(f"not root (or no setpriv): the run as uid {IMAGE_UID} "
+                    "needs both")
+    run_as_image_user(*staged)

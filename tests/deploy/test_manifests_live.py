@@ -1,9 +1,8 @@
-#!/usr/bin/python3
-"""gcvla_server started with exactly what deploy/k8s and deploy/docker give it.
+"""gcvla_server started with exactly what deploy/k8s and deploy/docker give it
+(GCVLA_SERVER_BINARY, GCVLA_CLIENT_BINARY, GCVLA_MODEL_BINARY; ctest
+deploy_manifests_live).
 
-  test_manifests_live.py --server BIN --client BIN --model_tool BIN
-
-For each rendered kustomization (k8s_resolve.py) and for the Dockerfile's
+For each rendered kustomization (gcvla_testing.k8s_resolve) and for the Dockerfile's
 ENTRYPOINT + CMD: the server's arguments as the manifests write them (the
 ConfigMap's values substituted, Secret files generated at the manifests'
 modes, the image's package generated with gcvla-model, free loopback ports
@@ -19,26 +18,25 @@ gRPC health goes through grpcio with raw bytes (Debian has no
 grpc_health.v1 module): the request is the empty message, SERVING is
 the bytes 08 01. Every failure names the manifest, object, field and value.
 """
-import argparse
+import collections
 import os
 import re
 import secrets
-import shutil
 import signal
 import socket
 import subprocess
-import sys
-import tempfile
 import time
 import urllib.error
 import urllib.request
 
-sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
-import k8s_resolve  # noqa: E402
-from test_manifests import (  # noqa: E402
+from gcvla_testing import k8s_resolve
+from gcvla_testing.deploy_manifests import (
     DOCKER_DIR, FILE_FLAGS, K8S_DIR, REPO, Findings, adapter_rule_names,
     by_kind, dockerfile_facts, helpfull_flags, parse_flag_args, render_all,
     secret_mount, server_invocation)
+
+# The binaries under test.
+Binaries = collections.namedtuple("Binaries", "server client model_tool")
 
 HEALTH_CHECK = "/grpc.health.v1.Health/Check"
 SERVING = b"\x08\x01"  # HealthCheckResponse{status: SERVING}
@@ -219,11 +217,11 @@ def secret_modes(spec, c, values):
     return modes
 
 
-def live_deployment(label, resources, args, live, findings):
-    server_flags = helpfull_flags(args.server)
+def live_deployment(label, resources, binaries, live, findings):
+    server_flags = helpfull_flags(binaries.server)
     invocation = server_invocation(resources, Findings(), server_flags, label)
     if invocation is None:
-        findings.add(label, "Deployment", "", "", "cannot be rendered (run `static`)")
+        findings.add(label, "Deployment", "", "", "cannot be rendered (see test_manifests.py)")
         return
     dep, c, values, env = invocation
     obj = f"Deployment/{dep.name}"
@@ -233,7 +231,7 @@ def live_deployment(label, resources, args, live, findings):
     port_map = {ports.get("grpc"): grpc_port, ports.get("metrics"): metrics_port,
                 "grpc": grpc_port, "metrics": metrics_port}
     modes = secret_modes(spec, c, values)
-    argv = [args.server] + local_argv(values, live, modes, grpc_port, metrics_port)
+    argv = [binaries.server] + local_argv(values, live, modes, grpc_port, metrics_port)
     server = Server(argv, os.path.join(live.tmp, f"{label.replace('/', '_')}.log"))
     try:
         startup = c["startupProbe"]
@@ -258,7 +256,7 @@ def live_deployment(label, resources, args, live, findings):
             if grpc_health(grpc_port, 2.0):
                 findings.add(dep.origin, obj, "args --tls_cert_file", values["tls_cert_file"],
                              "a plaintext health check succeeded: the port is not TLS")
-        rc, err = healthcheck(f"127.0.0.1:{grpc_port}", os.path.dirname(args.client), tls_env)
+        rc, err = healthcheck(f"127.0.0.1:{grpc_port}", os.path.dirname(binaries.client), tls_env)
         if rc != 0:
             findings.add("deploy/docker/healthcheck.sh", label, "exit", rc,
                          f"unhealthy against a SERVING server: {err}")
@@ -302,13 +300,13 @@ def check_drain(server, c, values, port_map, dep, findings):
                      f"SIGTERM with no calls in flight: exit {rc} after {elapsed:.1f} s")
 
 
-def live_dockerfile(args, live, facts, findings):
+def live_dockerfile(binaries, live, facts, findings):
     """ENTRYPOINT + CMD as the image runs them; then its HEALTHCHECK."""
-    server_flags = helpfull_flags(args.server)
+    server_flags = helpfull_flags(binaries.server)
     values = parse_flag_args(facts["argv"][1:], "deploy/docker/Dockerfile",
                              "ENTRYPOINT + CMD", "args", server_flags, findings)
     grpc_port, metrics_port = free_port(), free_port()
-    argv = [args.server] + local_argv(values, live, {}, grpc_port, metrics_port)
+    argv = [binaries.server] + local_argv(values, live, {}, grpc_port, metrics_port)
     server = Server(argv, os.path.join(live.tmp, "dockerfile.log"))
     address = f"127.0.0.1:{grpc_port}"
     try:
@@ -316,13 +314,13 @@ def live_dockerfile(args, live, facts, findings):
             findings.add("deploy/docker/Dockerfile", "ENTRYPOINT + CMD", "argv", facts["argv"],
                          f"the server never turned SERVING:\n{server.output()[-3000:]}")
             return
-        rc, err = healthcheck(address, os.path.dirname(args.client))
+        rc, err = healthcheck(address, os.path.dirname(binaries.client))
         if rc != 0:
             findings.add("deploy/docker/Dockerfile", "HEALTHCHECK", "exit", rc,
                          f"unhealthy against a SERVING server: {err}")
         server.process.send_signal(signal.SIGTERM)
         server.process.wait(timeout=30)
-        rc, _ = healthcheck(address, os.path.dirname(args.client))
+        rc, _ = healthcheck(address, os.path.dirname(binaries.client))
         if rc == 0:
             findings.add("deploy/docker/Dockerfile", "HEALTHCHECK", "exit", rc,
                          "healthy with the server stopped")
@@ -330,9 +328,9 @@ def live_dockerfile(args, live, facts, findings):
         server.stop()
 
 
-def live_placeholders(label, resources, args, live, findings):
+def live_placeholders(label, resources, binaries, live, findings):
     """The example Secrets' placeholder values must stop the server."""
-    server_flags = helpfull_flags(args.server)
+    server_flags = helpfull_flags(binaries.server)
     invocation = server_invocation(resources, Findings(), server_flags, label)
     if invocation is None:
         return
@@ -358,7 +356,7 @@ def live_placeholders(label, resources, args, live, findings):
                 groups.setdefault(secret["secretName"], (source, {}))[1][flag] = content
     for name, (source, placeholders) in sorted(groups.items()):
         grpc_port, metrics_port = free_port(), free_port()
-        argv = [args.server] + local_argv(values, live, secret_modes(spec, c, values),
+        argv = [binaries.server] + local_argv(values, live, secret_modes(spec, c, values),
                                           grpc_port, metrics_port, placeholders)
         server = Server(argv, os.path.join(live.tmp, f"placeholder-{name}.log"))
         try:
@@ -376,35 +374,23 @@ def live_placeholders(label, resources, args, live, findings):
                          f"{out[-800:]}")
 
 
-def run(args):
+def test_the_server_serves_as_the_manifests_start_it(
+        server_binary, client_binary, model_binary, tmp_path):
+    binaries = Binaries(server_binary, client_binary, model_binary)
     static = Findings()
-    server_flags = helpfull_flags(args.server)
-    facts = dockerfile_facts(static, server_flags, helpfull_flags(args.client))
+    server_flags = helpfull_flags(binaries.server)
+    facts = dockerfile_facts(static, server_flags, helpfull_flags(binaries.client))
     rendered = render_all(static)
-    if static.items:
-        return static.report("live checks (manifests do not parse; see `static`)")
+    static.check("test_manifests: live checks (manifests do not parse; see "
+                 "test_manifests.py)")
     findings = Findings()
-    tmp = tempfile.mkdtemp(prefix="gcvla-deploy-")
-    try:
-        live = LiveEnvironment(tmp, args.model_tool, facts["model_dir"])
-        live_dockerfile(args, live, facts, findings)
-        for label, resources in rendered.items():
-            findings.context = label
-            started = time.monotonic()
-            live_deployment(label, resources, args, live, findings)
-            live_placeholders(label, resources, args, live, findings)
-            print(f"test_manifests: live {label}: {time.monotonic() - started:.1f} s")
-    finally:
-        shutil.rmtree(tmp, ignore_errors=True)
-    return findings.report("live checks")
-
-
-def main():
-    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    for flag in ("--server", "--client", "--model_tool"):
-        parser.add_argument(flag, required=True)
-    return run(parser.parse_args())
-
-
-if __name__ == "__main__":
-    sys.exit(main())
+    live = LiveEnvironment(str(tmp_path), binaries.model_tool,
+                           facts["model_dir"])
+    live_dockerfile(binaries, live, facts, findings)
+    for label, resources in rendered.items():
+        findings.context = label
+        started = time.monotonic()
+        live_deployment(label, resources, binaries, live, findings)
+        live_placeholders(label, resources, binaries, live, findings)
+        print(f"test_manifests: live {label}: {time.monotonic() - started:.1f} s")
+    findings.check("test_manifests: live checks")

@@ -1,31 +1,51 @@
-# pytest suite for the Python client and the PyTorch reference (parity with
-# the server). Runs under Debian's /usr/bin/python3 (grpcio, torch, numpy),
-# the client from the source tree, the binaries from the default build.
-set(_pytest_env
-  "GCVLA_SERVER_BINARY=$<TARGET_FILE:gcvla_server>;GCVLA_MODEL_BINARY=$<TARGET_FILE:gcvla-model>;GCVLA_CLIENT_BINARY=$<TARGET_FILE:gcvla_client>;PYTHONPATH=${CMAKE_SOURCE_DIR}/client/python:${CMAKE_SOURCE_DIR}/models/python;PYTHONDONTWRITEBYTECODE=1")
-add_test(NAME python_client_and_parity
-  COMMAND /usr/bin/python3 -m pytest -q -p no:cacheprovider
-          --ignore=${CMAKE_CURRENT_SOURCE_DIR}/test_failover.py
-          ${CMAKE_CURRENT_SOURCE_DIR})
-set_tests_properties(python_client_and_parity PROPERTIES
-  TIMEOUT 600 ENVIRONMENT "${_pytest_env}")
+# The pytest suites, one ctest entry per file (gcvla_add_pytest,
+# tests/testing/gcvla_pytest.cmake), labelled `python` and the folder whose
+# code the file tests. TIMEOUT: 3x the time of a `ctest -L python -j2` run
+# on the 2-vCPU development host with another build beside it, or 2x that
+# of a run with twice the load, whichever is longer, and at least 60 s
+# (docs/TESTING.md has both runs).
+include(${CMAKE_SOURCE_DIR}/tests/testing/gcvla_pytest.cmake)
+
+# client/python: the Python client against the tiny gcvla_server.
+gcvla_add_pytest(python_client test_client.py TIMEOUT 90 LABELS client)
+gcvla_add_pytest(python_secure_client test_secure_client.py
+  TIMEOUT 60 LABELS client)
+# The CLI's enum names equal the Python client's and the reference's.
+gcvla_add_pytest(python_enum_names test_enum_names.py
+  TIMEOUT 60 LABELS client)
 # Episodes across replicas (shared --state_key_file) behind nginx
 # (deploy/nginx/gcvla-grpc.conf) and behind the client's round_robin, with
 # one replica SIGKILLed or drained by SIGTERM under load; needs nginx
 # (deploy/install-deps.sh installs nginx-light) and fails without it.
-# Measured ~50-60 s on the 2-vCPU development host.
-add_test(NAME python_failover
-  COMMAND /usr/bin/python3 -m pytest -q -p no:cacheprovider
-          ${CMAKE_CURRENT_SOURCE_DIR}/test_failover.py)
-set_tests_properties(python_failover PROPERTIES
-  TIMEOUT 180 ENVIRONMENT "${_pytest_env}")
+gcvla_add_pytest(python_failover test_failover.py TIMEOUT 330 LABELS client)
+
+# models/python: the PyTorch reference, its packages, the rollout reader and
+# the Stage-4 trainer.
+gcvla_add_pytest(python_parity test_parity.py TIMEOUT 90 LABELS models)
+gcvla_add_pytest(python_export test_export.py TIMEOUT 120 LABELS models)
+gcvla_add_pytest(python_config_conventions test_config_conventions.py
+  TIMEOUT 60 LABELS models)
+gcvla_add_pytest(python_stage4 test_stage4.py TIMEOUT 120 LABELS models)
+
+# server/ through the Python client: the Stage-4 rollout log a collecting
+# server writes, and the model repository (several models, hot reload).
+gcvla_add_pytest(python_rollouts test_rollouts.py TIMEOUT 60 LABELS server)
+gcvla_add_pytest(python_model_repository test_model_repository.py
+  TIMEOUT 120 LABELS server)
+
+# sim/: the simulator, the eval harness against the server, the training
+# recipe.
+gcvla_add_pytest(python_sim test_sim.py TIMEOUT 90 LABELS sim)
+gcvla_add_pytest(python_train_recipe test_train_recipe.py
+  TIMEOUT 300 LABELS sim)
+
 # The parity suites again under each forced OpenBLAS kernel: the server and
 # the reference both inherit it.
 gcvla_add_kernel_reruns(python_parity
-  COMMAND /usr/bin/python3 -m pytest -q -p no:cacheprovider
+  COMMAND ${GCVLA_PYTEST_COMMAND}
           ${CMAKE_CURRENT_SOURCE_DIR}/test_parity.py
           ${CMAKE_CURRENT_SOURCE_DIR}/test_export.py
-  TIMEOUT 300 ENVIRONMENT "${_pytest_env}")
+  TIMEOUT 300 ENVIRONMENT "${GCVLA_PYTEST_ENVIRONMENT}")
 
 # The checked-in stubs (client/python/gcvla_client/_proto/) are what
 # proto/gcvla/v1/policy.proto gives today; on failure it prints the diff and
@@ -35,14 +55,16 @@ add_test(NAME python_stubs_match_proto
           --check --protoc $<TARGET_FILE:protobuf::protoc>
           --grpc_python_plugin ${GCVLA_GRPC_PYTHON_PLUGIN})
 set_tests_properties(python_stubs_match_proto PROPERTIES
-  TIMEOUT 60 ENVIRONMENT "PYTHONDONTWRITEBYTECODE=1")
+  TIMEOUT 60 LABELS "python;client" ENVIRONMENT "PYTHONDONTWRITEBYTECODE=1")
 
-# pip installs client/python offline into a fresh venv and runs
-# examples/sim_loop.py from it against gcvla_server, outside the tree.
-add_test(NAME python_client_package_installs
+# pip installs client/python, models/python and sim offline into a fresh
+# venv and runs, outside the tree and from the installed packages only,
+# examples/sim_loop.py against gcvla_server, the gcvla-eval console script
+# and Python suites of each package.
+add_test(NAME python_packages_install
   COMMAND /usr/bin/python3
           ${CMAKE_CURRENT_SOURCE_DIR}/check_package_install.py
-          --server_binary $<TARGET_FILE:gcvla_server>
           --expected_version ${CMAKE_PROJECT_VERSION})
-set_tests_properties(python_client_package_installs PROPERTIES
-  TIMEOUT 300 ENVIRONMENT "PYTHONDONTWRITEBYTECODE=1")
+set_tests_properties(python_packages_install PROPERTIES
+  TIMEOUT 600 LABELS "python;client;models;sim"
+  ENVIRONMENT "${GCVLA_PYTEST_ENVIRONMENT}")

@@ -21,8 +21,9 @@ import gcvla_ref
 from gcvla_client import (ActionChunkBroker, ActionLayout, PolicyClient,
                           RetryPolicy, errors)
 from gcvla_client.channel import parse_address
-from conftest import record_note
-from gcvla_test_util import FakeRpcError, observation
+from gcvla_testing.fakes import FakeRpcError
+from gcvla_testing.fixtures import REPO, record_note
+from gcvla_testing.observations import observation
 
 TINY_NAMES = ["dx", "dy", "dz", "drx", "dry", "drz", "gripper"]
 
@@ -266,7 +267,6 @@ def test_layout_adapter_single_arm_and_bimanual(client, obs):
 def test_sim_loop_example_runs_parallel_episodes(server, capsys):
     import importlib.util
     import os
-    from conftest import REPO
     spec = importlib.util.spec_from_file_location(
         "sim_loop", os.path.join(REPO, "client/python/examples/sim_loop.py"))
     sim_loop = importlib.util.module_from_spec(spec)

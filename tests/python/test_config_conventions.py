@@ -9,7 +9,7 @@ import os
 
 import pytest
 
-from conftest import REPO
+from gcvla_testing.fixtures import REPO
 from gcvla_ref import ConfigError, ModelConfig, read_package
 from gcvla_ref.config import IMPLEMENTED_CONVENTIONS
 from gcvla_ref.package import (CONFIG_FILE, MANIFEST_FILE, WEIGHTS_FILE,

@@ -15,10 +15,10 @@ import torch
 
 import gcvla_client
 import gcvla_ref
-from conftest import REPO
 from gcvla_ref.export_package import export_package, random_state_dict
-from gcvla_test_util import observation
-from test_parity import run_parity_cases, run_parity_episode
+from gcvla_testing.fixtures import REPO
+from gcvla_testing.observations import observation
+from gcvla_testing.parity import run_parity_cases, run_parity_episode
 
 FILES = ("config.json", "model.safetensors", "manifest.json")
 

@@ -24,9 +24,9 @@ import numpy as np
 import pytest
 
 import gcvla_client
-from conftest import record_note
-from gcvla_test_util import FakeRpcError
 from gcvla_client import PolicyClient, RetryPolicy
+from gcvla_testing.fakes import FakeRpcError
+from gcvla_testing.fixtures import record_note
 
 EPISODES = 16
 STEPS = 30

@@ -18,9 +18,8 @@ import pytest
 
 from gcvla_client import FailedPrecondition, NotFound, PolicyClient
 from gcvla_ref.package import manifest_json
-from gcvla_test_util import observation
-
-REPO = os.path.abspath(os.path.join(os.path.dirname(__file__), "..", ".."))
+from gcvla_testing.fixtures import REPO
+from gcvla_testing.observations import observation
 TINY = os.path.join(REPO, "models/configs/tiny.json")
 # A new version must serve within this long of its rename into place: one
 # poll interval (POLL_S), plus verifying, loading and warming a tiny package

@@ -9,65 +9,13 @@ import pytest
 
 import gcvla_client
 import gcvla_ref
-from conftest import record_diff
-from gcvla_test_util import (compare, decode_episode_state, observation,
-                             parity_cases)
+from gcvla_testing.parity import run_parity_cases, run_parity_episode
 
 
 @pytest.fixture(scope="module")
 def client(server):
     with gcvla_client.PolicyClient(server.address, timeout=60) as c:
         yield c
-
-
-def _reference_obs(images, state, text, options, h_flow=None, seed=None):
-    return gcvla_ref.Observation(
-        images=images, state=state, instruction=text,
-        seed=options.get("seed", seed),
-        gcrf_mode=options.get("gcrf_mode", "router"),
-        placement=options.get("placement", "all_steps"),
-        reader_mode=options.get("reader_mode", "full"), h_flow=h_flow)
-
-
-def run_parity_cases(client, policy, fingerprint, cases=None):
-    """Runs every case on the server and the reference; returns the
-    reference outputs by case name."""
-    outputs = {}
-    for name, images, state, text, options in cases or parity_cases():
-        result = client.act(f"parity-{name}", images, state, text,
-                            diagnostics="full", **options)
-        assert result.model_fingerprint == fingerprint
-        assert result.seed == options["seed"]
-        ref = policy.replan(_reference_obs(images, state, text, options))
-        compare(result, ref, fingerprint, record_diff, name)
-        outputs[name] = ref
-    return outputs
-
-
-def run_parity_episode(client, policy, fingerprint, steps=5):
-    """One episode: the server carries h_flow in the EpisodeState, the
-    reference carries it by hand; default seeds (episode id, step)."""
-    episode = client.episode("parity-episode-0", instruction="stack the cups",
-                             diagnostics="full", gcrf_mode="forced_on")
-    h_flow = None
-    applied_any = False
-    for step in range(steps):
-        images, state = observation(1000 + step)
-        result = episode.act(images, state)
-        assert result.step == step
-        assert result.seed == gcvla_ref.default_seed("parity-episode-0", step)
-        ref = policy.replan(_reference_obs(images, state, "stack the cups",
-                                           {"gcrf_mode": "forced_on"},
-                                           h_flow, result.seed))
-        compare(result, ref, fingerprint, record_diff, f"episode step {step}")
-        _, blob_step, _ = decode_episode_state(result.next_state,
-                                               "parity-episode-0")
-        assert blob_step == step + 1
-        applied_any |= bool(ref["correction_inf_norm"] > 0)
-        h_flow = ref["next_h_flow"]
-    # h_flow really was carried: it is non-zero after step 0.
-    assert np.abs(h_flow).max() > 1e-4
-    return applied_any
 
 
 def test_embedded_default_is_the_tiny_package(client, reference):

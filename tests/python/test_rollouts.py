@@ -9,7 +9,7 @@ import pytest
 
 from gcvla_client import PolicyClient, errors
 from gcvla_ref.rollouts import load_rollouts
-from gcvla_test_util import observation
+from gcvla_testing.observations import observation
 
 SIGMA = 0.3
 EPISODES, STEPS = 4, 5

@@ -12,9 +12,8 @@ import pytest
 
 import gcvla_client
 from gcvla_client import PolicyClient, RetryPolicy
-from gcvla_test_util import observation
-
-REPO = os.path.abspath(os.path.join(os.path.dirname(__file__), "..", ".."))
+from gcvla_testing.fixtures import REPO
+from gcvla_testing.observations import observation
 CLIENT_TOKEN = "py-client-token-0123456789abcdef"
 PRIORITY_TOKEN = "py-priority-token-0123456789abcdef"
 NO_RETRY = RetryPolicy(max_attempts=1)

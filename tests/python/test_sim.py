@@ -10,24 +10,17 @@ import hashlib
 import json
 import math
 import os
-import shutil
-import subprocess
-import sys
 import tempfile
 
 import numpy as np
 import pytest
 
-SIM = os.path.abspath(os.path.join(os.path.dirname(__file__), "..", "..",
-                                   "sim"))
-if SIM not in sys.path:
-    sys.path.insert(0, SIM)
-
-from gcvla_sim import scene as S  # noqa: E402
-from gcvla_sim import (HELD_OUT_SEED, all_tasks, expert_action,  # noqa: E402
-                       get_task, mcnemar_exact_p, render_depth, render_rgb,
+from gcvla_sim import scene as S
+from gcvla_sim import (HELD_OUT_SEED, all_tasks, expert_action, get_task,
+                       mcnemar_exact_p, render_depth, render_rgb,
                        render_views, wilson_interval)
-from gcvla_sim import render  # noqa: E402
+from gcvla_sim import render
+from gcvla_testing.fixtures import REPO
 
 TASKS = all_tasks()
 
@@ -371,43 +364,6 @@ def test_expert_mode_needs_no_server(capsys):
     assert all(e["replans"] == 0 for e in results["episodes"])
 
 
-def test_package_installs_offline_with_its_console_script(tmp_path):
-    """pip installs client/python and sim offline into a fresh venv (Debian's
-    grpcio, protobuf and numpy through --system-site-packages), and the
-    gcvla-eval console script runs from it, outside the tree."""
-    repo = os.path.dirname(SIM)
-    env = {k: v for k, v in os.environ.items()
-           if not k.startswith(("PYTHON", "PIP_"))}
-    env.update(PIP_CONFIG_FILE=os.devnull, PYTHONDONTWRITEBYTECODE="1")
-    copies = []
-    for sub in ("client/python", "sim"):
-        dest = tmp_path / sub.replace("/", "-")
-        shutil.copytree(os.path.join(repo, sub), dest,
-                        ignore=shutil.ignore_patterns(
-                            "build", "*.egg-info", "__pycache__"))
-        copies.append(str(dest))
-    venv = tmp_path / "venv"
-    subprocess.run(["/usr/bin/python3", "-m", "venv",
-                    "--system-site-packages", str(venv)], check=True,
-                   env=env, timeout=120)
-    pip = subprocess.run(
-        [str(venv / "bin" / "python"), "-m", "pip", "install",
-         "--no-build-isolation", "--no-index", "--no-cache-dir",
-         "--disable-pip-version-check", "-q"] + copies,
-        env=env, capture_output=True, text=True, timeout=240)
-    assert pip.returncode == 0, pip.stdout + pip.stderr
-    out = tmp_path / "expert.json"
-    run = subprocess.run(
-        [str(venv / "bin" / "gcvla-eval"), "--expert", "--suites", "clutter",
-         "--initial_states", "2", "--quiet", "--out", str(out)],
-        env=env, cwd=str(tmp_path), capture_output=True, text=True,
-        timeout=120)
-    assert run.returncode == 0, run.stdout + run.stderr
-    results = json.loads(out.read_text())
-    assert results["table"]["mean_over_suites"]["cells"]["expert"][
-        "successes"] == 6
-
-
 def test_eval_reports_outcomes_into_the_rollout_log(start_server, tmp_path,
                                                     capsys):
     """--report_outcomes labels every episode in a Stage-4 log: the loader
@@ -431,8 +387,7 @@ def test_eval_reports_outcomes_into_the_rollout_log(start_server, tmp_path,
     assert (rollouts.sigma == np.float32(0.3)).all()
 
 
-SHIPPED_REACH = os.path.join(os.path.dirname(__file__), "..", "..", "sim",
-                             "packages", "tiny-sim-reach")
+SHIPPED_REACH = os.path.join(REPO, "sim", "packages", "tiny-sim-reach")
 
 
 def test_shipped_reach_policy_reaches_the_cube_when_served(start_server,

@@ -25,11 +25,11 @@ import torch
 
 import gcvla_client
 import gcvla_ref
-from conftest import REPO
 from gcvla_ref import stage4
 from gcvla_ref.export_package import export_package, random_state_dict
 from gcvla_ref.rollouts import load_rollouts
-from gcvla_test_util import observation
+from gcvla_testing.fixtures import REPO
+from gcvla_testing.observations import observation
 
 C, L = 96, 320  # tiny: 3 * gcrf.context_part_dim, action horizon * dim
 T0 = 1_750_000_000_000_000

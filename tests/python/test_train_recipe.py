@@ -8,23 +8,18 @@ again with the same seed."""
 import json
 import os
 import subprocess
-import sys
 
 import numpy as np
 import pytest
 import torch
 
-REPO = os.path.abspath(os.path.join(os.path.dirname(__file__), "..", ".."))
-for path in (os.path.join(REPO, "sim"), os.path.join(REPO, "models/python")):
-    if path not in sys.path:
-        sys.path.insert(0, path)
-
-import gcvla_ref  # noqa: E402
-import gcvla_sim.render  # noqa: E402
-import gcvla_sim.scene  # noqa: E402
-from gcvla_sim import HELD_OUT_SEED, expert_action, get_task  # noqa: E402
-from gcvla_sim import train  # noqa: E402
-from gcvla_ref.config import ModelConfig  # noqa: E402
+import gcvla_ref
+import gcvla_sim.render
+import gcvla_sim.scene
+from gcvla_ref.config import ModelConfig
+from gcvla_sim import HELD_OUT_SEED, expert_action, get_task
+from gcvla_sim import train
+from gcvla_testing.fixtures import REPO
 
 TINY = os.path.join(REPO, "models/configs/tiny.json")
 

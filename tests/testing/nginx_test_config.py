@@ -1,6 +1,6 @@
 """deploy/nginx/gcvla-grpc.conf made fit for a test: the replicas, a
 loopback port and a scratch directory substituted in. Used by
-tests/python/conftest.py, and as a script by the C++ failover test:
+gcvla_testing/processes.py, and as a script by the C++ failover test:
 
     /usr/bin/python3 tests/testing/nginx_test_config.py PORT DIR \\
         127.0.0.1:5001 127.0.0.1:5002 ... > DIR/nginx.conf

@@ -1,54 +1,17 @@
-"""Helpers shared by the Python tests: observations, a status as the
-client's retry rules read it, and the EpisodeState blob layout
-(server/episode_state_codec.h), read here only to compare the server's
-h_flow with the reference's."""
+"""Parity of the server with the PyTorch reference: the cases (every GCRF
+mode, placement and reader mode, missing views, truncated text, the extreme
+seed), the comparison of one answer, and the runners test_parity.py and
+test_export.py share."""
 
-import hashlib
 import os
-import struct
 
 import numpy as np
 
-VIEWS = ("head", "wrist_left", "wrist_right")
+import gcvla_ref
 
-
-def observation(seed, size=32, views=VIEWS, state_scale=2.0):
-    rng = np.random.default_rng(seed)
-    images = {v: rng.integers(0, 256, (size, size, 3), dtype=np.uint8)
-              for v in VIEWS}
-    state = (rng.normal(size=8) * state_scale).astype(np.float32)
-    return {v: images[v] for v in views}, state
-
-
-class FakeRpcError:
-    """What gcvla_client.errors' retry rules read of a grpc.RpcError."""
-
-    def __init__(self, code, details):
-        self._code, self._details = code, details
-
-    def code(self):
-        return self._code
-
-    def details(self):
-        return self._details
-
-
-def decode_episode_state(blob, episode_id=None):
-    """-> (fingerprint, step, h_flow np.float32); checks magic, version 2
-    and, given the episode id of an unsigned state, its sha256 tag."""
-    assert blob[:4] == b"GCES", blob[:4]
-    (version, auth, _key_id, n) = struct.unpack_from("<HHIH", blob, 4)
-    assert version == 2
-    if episode_id is not None and auth == 0:
-        bound = struct.pack("<I", len(episode_id)) + episode_id.encode()
-        assert hashlib.sha256(bound + blob[:-32]).digest() == blob[-32:]
-    fingerprint = blob[14:14 + n].decode()
-    step, count = struct.unpack_from("<qI", blob, 14 + n)
-    h_flow = np.frombuffer(blob, "<f4", count, 14 + n + 12)
-    return fingerprint, step, h_flow
-
-
-# ---- parity -----------------------------------------------------------
+from .episode_state import decode_episode_state
+from .fixtures import record_diff
+from .observations import VIEWS, observation
 
 # The contract is 1e-4. Here the server and the reference run the same
 # libtorch (Debian's 1.13, one request at a time, one thread each) on the
@@ -137,3 +100,55 @@ def compare(result, ref, fingerprint, record, label=""):
     fp, _, h_flow = decode_episode_state(result.next_state)
     assert fp == fingerprint
     close("next_h_flow", h_flow, ref["next_h_flow"])
+
+
+def reference_observation(images, state, text, options, h_flow=None,
+                          seed=None):
+    return gcvla_ref.Observation(
+        images=images, state=state, instruction=text,
+        seed=options.get("seed", seed),
+        gcrf_mode=options.get("gcrf_mode", "router"),
+        placement=options.get("placement", "all_steps"),
+        reader_mode=options.get("reader_mode", "full"), h_flow=h_flow)
+
+
+def run_parity_cases(client, policy, fingerprint, cases=None):
+    """Runs every case on the server and the reference; returns the
+    reference outputs by case name."""
+    outputs = {}
+    for name, images, state, text, options in cases or parity_cases():
+        result = client.act(f"parity-{name}", images, state, text,
+                            diagnostics="full", **options)
+        assert result.model_fingerprint == fingerprint
+        assert result.seed == options["seed"]
+        ref = policy.replan(
+            reference_observation(images, state, text, options))
+        compare(result, ref, fingerprint, record_diff, name)
+        outputs[name] = ref
+    return outputs
+
+
+def run_parity_episode(client, policy, fingerprint, steps=5):
+    """One episode: the server carries h_flow in the EpisodeState, the
+    reference carries it by hand; default seeds (episode id, step)."""
+    episode = client.episode("parity-episode-0", instruction="stack the cups",
+                             diagnostics="full", gcrf_mode="forced_on")
+    h_flow = None
+    applied_any = False
+    for step in range(steps):
+        images, state = observation(1000 + step)
+        result = episode.act(images, state)
+        assert result.step == step
+        assert result.seed == gcvla_ref.default_seed("parity-episode-0", step)
+        ref = policy.replan(reference_observation(
+            images, state, "stack the cups", {"gcrf_mode": "forced_on"},
+            h_flow, result.seed))
+        compare(result, ref, fingerprint, record_diff, f"episode step {step}")
+        _, blob_step, _ = decode_episode_state(result.next_state,
+                                               "parity-episode-0")
+        assert blob_step == step + 1
+        applied_any |= bool(ref["correction_inf_norm"] > 0)
+        h_flow = ref["next_h_flow"]
+    # h_flow really was carried: it is non-zero after step 0.
+    assert np.abs(h_flow).max() > 1e-4
+    return applied_any

@@ -14,7 +14,7 @@ can never pass unchecked:
                (without tag) matches
 
 kustomize applies them in this order too (patches, namespace, images).
-`test_manifests.py kustomize` compares the result with `kubectl kustomize`
+tests/deploy/test_kustomize_matches.py compares the result with `kubectl kustomize`
 or `kustomize build` wherever one is installed.
 """
 import copy
@@ -75,7 +75,7 @@ def build(kustomize_dir, root):
     if unsupported:
         raise ResolveError(
             f"{relative(kfile, root)}: fields {unsupported} are not applied by "
-            f"tests/deploy/k8s_resolve.py (supported: {sorted(SUPPORTED_FIELDS)}); "
+            f"tests/testing/gcvla_testing/k8s_resolve.py (supported: {sorted(SUPPORTED_FIELDS)}); "
             f"extend the resolver or use a JSON 6902 patch")
     resources = []
     for entry in k.get("resources") or []:

@@ -1,0 +1,24 @@
+# gcvla_add_pytest(NAME FILE TIMEOUT seconds LABELS folder...): one ctest
+# entry for one pytest file, labelled `python` and the folder whose code it
+# tests, run under Debian's /usr/bin/python3 (grpcio, torch, numpy, pytest)
+# with GCVLA_PYTEST_ENVIRONMENT: the packages from the source tree and the
+# test helpers (tests/testing/gcvla_testing) on PYTHONPATH, the binaries and
+# the build directory of this build. check_package_install.py runs suites
+# with the packages installed instead.
+set(GCVLA_PYTEST_ENVIRONMENT
+  "GCVLA_SERVER_BINARY=$<TARGET_FILE:gcvla_server>"
+  "GCVLA_MODEL_BINARY=$<TARGET_FILE:gcvla-model>"
+  "GCVLA_CLIENT_BINARY=$<TARGET_FILE:gcvla_client>"
+  "GCVLA_BUILD_DIR=${CMAKE_BINARY_DIR}"
+  "PYTHONPATH=${CMAKE_SOURCE_DIR}/client/python:${CMAKE_SOURCE_DIR}/models/python:${CMAKE_SOURCE_DIR}/sim:${CMAKE_SOURCE_DIR}/tests/testing"
+  "PYTHONDONTWRITEBYTECODE=1")
+set(GCVLA_PYTEST_COMMAND /usr/bin/python3 -m pytest -q -p no:cacheprovider)
+
+function(gcvla_add_pytest name file)
+  cmake_parse_arguments(ARG "" "TIMEOUT" "LABELS" ${ARGN})
+  add_test(NAME ${name}
+    COMMAND ${GCVLA_PYTEST_COMMAND} ${CMAKE_CURRENT_SOURCE_DIR}/${file})
+  set_tests_properties(${name} PROPERTIES
+    TIMEOUT ${ARG_TIMEOUT} LABELS "python;${ARG_LABELS}"
+    ENVIRONMENT "${GCVLA_PYTEST_ENVIRONMENT}")
+endfunction()

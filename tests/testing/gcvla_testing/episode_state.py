@@ -1,0 +1,21 @@
+"""The EpisodeState blob layout (server/episode_state_codec.h), read here
+only to compare the server's h_flow with the reference's."""
+
+import hashlib
+import struct
+
+import numpy as np
+
+def decode_episode_state(blob, episode_id=None):
+    """-> (fingerprint, step, h_flow np.float32); checks magic, version 2
+    and, given the episode id of an unsigned state, its sha256 tag."""
+    assert blob[:4] == b"GCES", blob[:4]
+    (version, auth, _key_id, n) = struct.unpack_from("<HHIH", blob, 4)
+    assert version == 2
+    if episode_id is not None and auth == 0:
+        bound = struct.pack("<I", len(episode_id)) + episode_id.encode()
+        assert hashlib.sha256(bound + blob[:-32]).digest() == blob[-32:]
+    fingerprint = blob[14:14 + n].decode()
+    step, count = struct.unpack_from("<qI", blob, 14 + n)
+    h_flow = np.frombuffer(blob, "<f4", count, 14 + n + 12)
+    return fingerprint, step, h_flow
