@@ -6,6 +6,7 @@
 #include <algorithm>
 #include <vector>
 
+#include "absl/algorithm/container.h"
 #include "absl/strings/ascii.h"
 #include "absl/strings/match.h"
 #include "absl/strings/numbers.h"
@@ -43,42 +44,63 @@ absl::Status EntryError(absl::string_view entry, absl::string_view why) {
       absl::StrCat("address entry \"", entry, "\": ", why));
 }
 
+// 4 or 6 for an IP literal inet_pton reads (no IPv6 zone), else 0.
+int IpVersion(absl::string_view host) {
+  const std::string text(host);
+  in_addr v4;
+  in6_addr v6;
+  if (inet_pton(AF_INET, text.c_str(), &v4) == 1) return 4;
+  if (inet_pton(AF_INET6, text.c_str(), &v6) == 1) return 6;
+  return 0;
+}
+
+bool IsPort(absl::string_view text, int* port) {
+  return !text.empty() && absl::c_all_of(text, absl::ascii_isdigit) &&
+         absl::SimpleAtoi(text, port) && *port >= 1 && *port <= 65535;
+}
+
 absl::StatusOr<Entry> ParseEntry(absl::string_view raw) {
   const absl::string_view entry = absl::StripAsciiWhitespace(raw);
   if (entry.empty()) {
     return absl::InvalidArgumentError(
         "address has an empty entry (a list is host:port,host:port,...)");
   }
+  absl::string_view scheme;
+  if (HasScheme(entry, &scheme)) {
+    return EntryError(entry, "a list entry is host:port, without a scheme");
+  }
   const size_t colon = entry.rfind(':');
-  if (colon == absl::string_view::npos || colon == 0) {
+  if (colon == absl::string_view::npos || colon == 0 ||
+      (absl::StartsWith(entry, "[") && entry[colon - 1] != ']')) {
     return EntryError(entry, "expected host:port");
   }
-  absl::string_view host = entry.substr(0, colon);
+  const absl::string_view host = entry.substr(0, colon);
   int port = 0;
-  if (!absl::SimpleAtoi(entry.substr(colon + 1), &port) || port < 1 ||
-      port > 65535) {
+  if (!IsPort(entry.substr(colon + 1), &port)) {
     return EntryError(entry, "the port must be 1..65535");
   }
   Entry out;
-  in6_addr v6;
-  in_addr v4;
-  if (absl::ConsumePrefix(&host, "[") && absl::ConsumeSuffix(&host, "]") &&
-      inet_pton(AF_INET6, std::string(host).c_str(), &v6) == 1) {
-    out.ipv6 = true;
-    out.host_port = absl::StrCat("[", host, "]:", port);
+  if (absl::StartsWith(host, "[") && absl::EndsWith(host, "]")) {
+    if (IpVersion(host.substr(1, host.size() - 2)) == 6) {
+      out.ipv6 = true;
+      out.host_port = absl::StrCat(host, ":", port);
+      return out;
+    }
+  } else if (absl::StrContains(host, ':')) {
+    return EntryError(entry, "an IPv6 literal needs brackets ([::1]:50051)");
   } else if (host == "localhost") {
     out.host_port = absl::StrCat("127.0.0.1:", port);
-  } else if (inet_pton(AF_INET, std::string(host).c_str(), &v4) == 1) {
+    return out;
+  } else if (IpVersion(host) == 4) {
     out.host_port = absl::StrCat(host, ":", port);
-  } else {
-    return EntryError(
-        entry, absl::StrCat("a list takes IP literals ([v6] bracketed) or "
-                            "localhost; for a host name use dns:///",
-                            entry,
-                            ", which balances over every address the name "
-                            "resolves to"));
+    return out;
   }
-  return out;
+  return EntryError(
+      entry, absl::StrCat("a list takes IP literals ([v6] bracketed) or "
+                          "localhost; for a host name use dns:///",
+                          entry,
+                          ", which balances over every address the name "
+                          "resolves to (a Kubernetes headless Service)"));
 }
 
 // The host of "host:port", "[v6]:port" or "[v6]"; a bare "::1" or a host
@@ -93,10 +115,20 @@ absl::string_view HostOf(absl::string_view entry) {
   return entry;
 }
 
+// localhost, an IPv4 literal in 127.0.0.0/8 or the IPv6 literal ::1 (a
+// name that merely starts with "127." is not).
 bool IsLoopbackHost(absl::string_view host) {
   absl::ConsumePrefix(&host, "[");
   absl::ConsumeSuffix(&host, "]");
-  return host == "localhost" || absl::StartsWith(host, "127.") || host == "::1";
+  if (host == "localhost") return true;
+  const std::string text(host);
+  in_addr v4;
+  in6_addr v6;
+  if (inet_pton(AF_INET, text.c_str(), &v4) == 1) {
+    return (ntohl(v4.s_addr) >> 24) == 127;
+  }
+  return inet_pton(AF_INET6, text.c_str(), &v6) == 1 &&
+         IN6_IS_ADDR_LOOPBACK(&v6);
 }
 
 }  // namespace

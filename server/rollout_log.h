@@ -4,7 +4,8 @@
 // episode id and step) and one outcome record per ReportOutcome call, as
 // JSON lines in shards of a directory; models/python/gcvla_ref/rollouts.py
 // reads them and models/python/gcvla_ref/stage4.py trains the GCRF from
-// them (models/python/README.md has the format).
+// them. tests/golden/rollout_log.json is the format, which this writer and
+// that reader are both tested against.
 //   DIR/rollouts-<UTC start, YYYYmmddTHHMMSSZ>-<pid>-<seq, 6 digits>.jsonl
 // (a name some other writer holds is skipped: several logs, or replicas,
 // may share one directory). Each append is written whole and flushed; a shard

@@ -15,6 +15,9 @@ add_executable(client_test
 target_link_libraries(client_test PRIVATE
   gcvla_client_lib absl::synchronization absl::time
   GTest::gtest_main GTest::gmock)
+# The golden rule files (tests/golden/) the Python client reads too.
+target_compile_definitions(client_test PRIVATE
+  GCVLA_SOURCE_DIR="${CMAKE_SOURCE_DIR}")
 gtest_discover_tests(client_test PROPERTIES TIMEOUT 60 LABELS client)
 
 # Failover across real gcvla_server replicas (libtorch).

@@ -1,11 +1,16 @@
 #include "client/retry_policy.h"
 
 #include <functional>
+#include <nlohmann/json.hpp>
+#include <string>
+#include <vector>
 
 #include "absl/status/status.h"
+#include "absl/strings/match.h"
 #include "absl/time/clock.h"
 #include "gmock/gmock.h"
 #include "gtest/gtest.h"
+#include "tests/testing/golden_file.h"
 
 namespace gcvla::client {
 namespace {
@@ -31,32 +36,91 @@ std::function<absl::StatusOr<int>()> FailingThen(
   };
 }
 
-TEST(RetryPolicyTest, BackoffGrowsToItsCapAndJitterOnlyShortensIt) {
-  RetryPolicy p;  // 50 ms, x2, at most 1 s, jitter 0.2
-  EXPECT_EQ(BackoffBefore(p, 2, 0.0), absl::Milliseconds(50));
-  EXPECT_EQ(BackoffBefore(p, 3, 0.0), absl::Milliseconds(100));
-  EXPECT_EQ(BackoffBefore(p, 4, 0.0), absl::Milliseconds(200));
-  EXPECT_EQ(BackoffBefore(p, 40, 0.0), absl::Seconds(1));
-  EXPECT_EQ(BackoffBefore(p, 2, 0.5), absl::Milliseconds(45));
+// ---- tests/golden/retry_classification.json (the Python client reads it
+// too: tests/python/test_golden_client_rules.py) ----------------------------
+
+const nlohmann::json& Golden() {
+  static const nlohmann::json* golden =
+      new nlohmann::json(testing_util::ReadGolden("retry_classification.json"));
+  return *golden;
 }
 
-TEST(RetryPolicyTest, ValidationNamesTheField) {
-  RetryPolicy p;
-  p.max_attempts = 0;
-  EXPECT_THAT(ValidateRetryPolicy(p).message(),
-              HasSubstr("retry.max_attempts"));
-  p = RetryPolicy();
-  p.multiplier = 0.5;
-  EXPECT_THAT(ValidateRetryPolicy(p).message(), HasSubstr("retry.multiplier"));
-  p = RetryPolicy();
-  p.jitter = 2;
-  EXPECT_THAT(ValidateRetryPolicy(p).message(), HasSubstr("retry.jitter"));
-  p = RetryPolicy();
-  p.initial_backoff = -absl::Seconds(1);
-  EXPECT_THAT(ValidateRetryPolicy(p).message(),
-              HasSubstr("retry.initial_backoff"));
-  EXPECT_TRUE(ValidateRetryPolicy(RetryPolicy()).ok());
+// The code named as gRPC and absl both spell it ("UNAVAILABLE").
+absl::StatusCode CodeNamed(const std::string& name) {
+  for (int code = 0; code <= 16; ++code) {
+    if (absl::StatusCodeToString(static_cast<absl::StatusCode>(code)) == name) {
+      return static_cast<absl::StatusCode>(code);
+    }
+  }
+  ADD_FAILURE() << "no status code named " << name;
+  return absl::StatusCode::kUnknown;
 }
+
+// The golden defaults with `fields` changed (seconds for the *_s fields).
+RetryPolicy PolicyWith(const nlohmann::json& fields) {
+  nlohmann::json merged = Golden().at("policy");
+  merged.update(fields);
+  RetryPolicy p;
+  p.max_attempts = merged.at("max_attempts").get<int>();
+  p.initial_backoff =
+      absl::Seconds(merged.at("initial_backoff_s").get<double>());
+  p.max_backoff = absl::Seconds(merged.at("max_backoff_s").get<double>());
+  p.multiplier = merged.at("multiplier").get<double>();
+  p.jitter = merged.at("jitter").get<double>();
+  return p;
+}
+
+TEST(RetryPolicyGoldenTest, EachStatusIsClassifiedAsTheGoldenFileSays) {
+  ASSERT_FALSE(Golden().at("statuses").empty());
+  for (const nlohmann::json& c : Golden().at("statuses")) {
+    const absl::Status status(CodeNamed(c.at("code").get<std::string>()),
+                              c.at("message").get<std::string>());
+    SCOPED_TRACE(status.ToString() + " (" + c.at("why").get<std::string>() +
+                 ")");
+    EXPECT_EQ(IsRetryable(status), c.at("retryable").get<bool>());
+    EXPECT_EQ(IsTransportReset(status), c.at("transport_reset").get<bool>());
+    EXPECT_EQ(IsDroppedAtShutdown(status),
+              c.at("dropped_at_shutdown").get<bool>());
+  }
+}
+
+TEST(RetryPolicyGoldenTest, TheDefaultPolicyIsTheGoldenOne) {
+  const RetryPolicy golden = PolicyWith(nlohmann::json::object());
+  const RetryPolicy defaults;
+  EXPECT_EQ(defaults.max_attempts, golden.max_attempts);
+  EXPECT_EQ(defaults.initial_backoff, golden.initial_backoff);
+  EXPECT_EQ(defaults.max_backoff, golden.max_backoff);
+  EXPECT_EQ(defaults.multiplier, golden.multiplier);
+  EXPECT_EQ(defaults.jitter, golden.jitter);
+}
+
+TEST(RetryPolicyGoldenTest, EachPauseIsTheGoldenOne) {
+  ASSERT_FALSE(Golden().at("backoff").empty());
+  for (const nlohmann::json& c : Golden().at("backoff")) {
+    SCOPED_TRACE(c.dump());
+    const absl::Duration pause =
+        BackoffBefore(PolicyWith(c.at("policy")), c.at("before_try").get<int>(),
+                      c.at("unit_random").get<double>());
+    EXPECT_NEAR(absl::ToDoubleSeconds(pause), c.at("pause_s").get<double>(),
+                1e-9);
+  }
+}
+
+TEST(RetryPolicyGoldenTest, ValidationTakesTheValidAndNamesTheField) {
+  for (const nlohmann::json& fields : Golden().at("valid_policies")) {
+    EXPECT_TRUE(ValidateRetryPolicy(PolicyWith(fields)).ok()) << fields;
+  }
+  ASSERT_FALSE(Golden().at("invalid_policies").empty());
+  for (const nlohmann::json& c : Golden().at("invalid_policies")) {
+    std::string field = c.at("field").get<std::string>();
+    if (absl::EndsWith(field, "_s")) field.resize(field.size() - 2);
+    const absl::Status status = ValidateRetryPolicy(PolicyWith(c.at("policy")));
+    EXPECT_EQ(status.code(), absl::StatusCode::kInvalidArgument) << c;
+    EXPECT_THAT(status.message(), HasSubstr("retry." + field)) << c;
+  }
+}
+
+// ---- the retry loop -----------------------------------------------------
 
 TEST(RetryPolicyTest, UnavailableAndResourceExhaustedAreRetriedUntilOk) {
   int tries = 0;
@@ -84,36 +148,6 @@ TEST(RetryPolicyTest, OtherStatusesAreTheAnswer) {
     EXPECT_EQ(result.status(), status);
     EXPECT_EQ(tries, 1) << status;
   }
-}
-
-TEST(RetryPolicyTest, ACallResetByAProxyIsRetriedButNotTheServersInternal) {
-  EXPECT_TRUE(IsRetryable(
-      absl::InternalError("Received RST_STREAM with error code 2")));
-  EXPECT_TRUE(IsTransportReset(
-      absl::InternalError("Received RST_STREAM with error code 1")));
-  EXPECT_FALSE(IsRetryable(absl::InternalError(
-      "model produced a non-finite action at row 3 (not sent)")));
-  EXPECT_FALSE(IsRetryable(
-      absl::CancelledError("Received RST_STREAM with error code 8")));
-}
-
-TEST(RetryPolicyTest, ACallDroppedByAShuttingDownServerIsRetried) {
-  EXPECT_TRUE(IsDroppedAtShutdown(absl::CancelledError("CANCELLED")));
-  EXPECT_TRUE(IsRetryable(absl::CancelledError("CANCELLED")));
-  // Cancelled by anything else (the caller, a handler's own answer).
-  EXPECT_FALSE(IsRetryable(absl::CancelledError("Cancelled")));
-  EXPECT_FALSE(IsRetryable(absl::CancelledError("")));
-  EXPECT_FALSE(IsRetryable(absl::CancelledError("CANCELLED by the robot")));
-  EXPECT_FALSE(IsRetryable(absl::InternalError("CANCELLED")));
-}
-
-TEST(RetryPolicyTest, AMessageOverTheSizeLimitIsNotRetried) {
-  EXPECT_TRUE(IsRetryable(absl::ResourceExhaustedError(
-      "queue full: 256 requests waiting; retry later")));
-  EXPECT_FALSE(IsRetryable(absl::ResourceExhaustedError(
-      "Received message larger than max (5242893 vs. 4194304)")));
-  EXPECT_FALSE(IsRetryable(absl::ResourceExhaustedError(
-      "Sent message larger than max (5242893 vs. 4194304)")));
 }
 
 TEST(RetryPolicyTest, StopsAtMaxAttemptsWithTheLastStatus) {

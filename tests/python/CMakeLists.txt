@@ -10,6 +10,10 @@ include(${CMAKE_SOURCE_DIR}/tests/testing/gcvla_pytest.cmake)
 gcvla_add_pytest(python_client test_client.py TIMEOUT 90 LABELS client)
 gcvla_add_pytest(python_secure_client test_secure_client.py
   TIMEOUT 60 LABELS client)
+# Retry classification and address parsing against tests/golden/, which
+# the C++ client_test reads too.
+gcvla_add_pytest(python_golden_client_rules test_golden_client_rules.py
+  TIMEOUT 60 LABELS client)
 # The CLI's enum names equal the Python client's and the reference's.
 gcvla_add_pytest(python_enum_names test_enum_names.py
   TIMEOUT 60 LABELS client)
@@ -24,6 +28,10 @@ gcvla_add_pytest(python_failover test_failover.py TIMEOUT 330 LABELS client)
 gcvla_add_pytest(python_parity test_parity.py TIMEOUT 90 LABELS models)
 gcvla_add_pytest(python_export test_export.py TIMEOUT 120 LABELS models)
 gcvla_add_pytest(python_config_conventions test_config_conventions.py
+  TIMEOUT 60 LABELS models)
+# The reader against tests/golden/rollout_log*, which the C++ writer's
+# rollout_log_test reads too.
+gcvla_add_pytest(python_golden_rollout_log test_golden_rollout_log.py
   TIMEOUT 60 LABELS models)
 gcvla_add_pytest(python_stage4 test_stage4.py TIMEOUT 120 LABELS models)
 

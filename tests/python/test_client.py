@@ -285,54 +285,31 @@ def test_sim_loop_example_runs_parallel_episodes(server, capsys):
 
 # ---- several replicas -------------------------------------------------
 
-ACCEPTED_ADDRESSES = [
-    # (address, target, balanced)
-    ("127.0.0.1:50051", "127.0.0.1:50051", False),
-    ("robot-policy:50051", "robot-policy:50051", False),
-    ("[::1]:50051", "[::1]:50051", False),
-    ("dns:///gcvla-serve-headless.gcvla.svc:50051",
-     "dns:///gcvla-serve-headless.gcvla.svc:50051", True),
-    ("ipv4:10.0.0.1:50051", "ipv4:10.0.0.1:50051", False),
-    ("ipv4:10.0.0.1:50051,10.0.0.2:50051",
-     "ipv4:10.0.0.1:50051,10.0.0.2:50051", True),
-    ("ipv6:[::1]:1,[::1]:2", "ipv6:[::1]:1,[::1]:2", True),
-    ("unix:/run/gcvla.sock", "unix:/run/gcvla.sock", False),
-    ("10.0.0.1:50051,10.0.0.2:50052", "ipv4:10.0.0.1:50051,10.0.0.2:50052",
-     True),
-    (" 10.0.0.1:1 , localhost:2", "ipv4:10.0.0.1:1,127.0.0.1:2", True),
-    (["localhost:1", "127.0.0.2:2"], "ipv4:127.0.0.1:1,127.0.0.2:2", True),
-    (("[::1]:1", "[fe80::1]:2"), "ipv6:[::1]:1,[fe80::1]:2", True),
-    ("unix-abstract:gcvla", "unix-abstract:gcvla", False),
-    (["10.0.0.1:50051"], "ipv4:10.0.0.1:50051", True),
+# The string forms and every entry rule: tests/golden/address_parsing.json
+# (test_golden_client_rules.py, shared with the C++ client). Here what only
+# the Python client takes: a list or tuple of host:port entries.
+ACCEPTED_LISTS = [
+    # (address, target)
+    (["localhost:1", "127.0.0.2:2"], "ipv4:127.0.0.1:1,127.0.0.2:2"),
+    (("[::1]:1", "[fe80::1]:2"), "ipv6:[::1]:1,[fe80::1]:2"),
+    ([" 10.0.0.1:1 ", "localhost:2"], "ipv4:10.0.0.1:1,127.0.0.1:2"),
+    (["10.0.0.1:50051"], "ipv4:10.0.0.1:50051"),
 ]
 
 
-@pytest.mark.parametrize("address,target,balanced", ACCEPTED_ADDRESSES)
-def test_address_forms(address, target, balanced):
-    assert parse_address(address) == (target, balanced)
+@pytest.mark.parametrize("address,target", ACCEPTED_LISTS)
+def test_a_list_of_replicas_is_one_balanced_target(address, target):
+    assert parse_address(address) == (target, True)
     with PolicyClient(address) as c:  # connects lazily: nothing listens
         assert c.address == address and c.target == target
 
 
-REFUSED_ADDRESSES = [
-    ("10.0.0.1:1,robot-policy:50051",
-     'address entry "robot-policy:50051": a list takes IP literals ([v6] '
-     "bracketed) or localhost; for a host name use "
-     "dns:///robot-policy:50051, which balances over every address the name "
-     "resolves to (a Kubernetes headless Service)"),
+REFUSED_LISTS = [
     (["10.0.0.1", "10.0.0.2:1"],
      'address entry "10.0.0.1": expected host:port'),
     (["[::1]", "[::1]:1"], 'address entry "[::1]": expected host:port'),
-    ("10.0.0.1:1,10.0.0.2:0",
-     'address entry "10.0.0.2:0": the port must be 1..65535'),
-    ("10.0.0.1:1,10.0.0.2:65536",
-     'address entry "10.0.0.2:65536": the port must be 1..65535'),
-    ("10.0.0.1:1,10.0.0.2:http",
-     'address entry "10.0.0.2:http": the port must be 1..65535'),
-    ("10.0.0.1:1,", "address has an empty entry (a list is "
-     "host:port,host:port,...)"),
     ([], "address must not be empty"),
-    (" ", "address must not be empty"),
+    (["10.0.0.1:1", ""], "address has an empty entry"),
     (["10.0.0.1:1", "[::1]:2"], 'address entry "[::1]:2": a list is all '
      "IPv4 or all IPv6; mixed families need a dns:/// name"),
     (["[::1]:1", "localhost:2"], 'address entry "localhost:2": a list is '
@@ -348,8 +325,8 @@ REFUSED_ADDRESSES = [
 ]
 
 
-@pytest.mark.parametrize("address,message", REFUSED_ADDRESSES)
-def test_address_errors_name_the_entry(address, message):
+@pytest.mark.parametrize("address,message", REFUSED_LISTS)
+def test_list_errors_name_the_entry(address, message):
     with pytest.raises(ValueError) as e:
         PolicyClient(address)
     assert message in str(e.value)
@@ -509,40 +486,12 @@ def test_a_draining_replica_gets_no_calls(start_replicas, obs):
                 "the machine is too loaded to hold a drain")
 
 
-def test_only_transport_resets_of_internal_are_retried():
-    """A proxy's RST_STREAM is retried; the server's INTERNAL answer (a
-    model failure) is not."""
-    internal = grpc.StatusCode.INTERNAL
-    reset = FakeRpcError(internal, "Received RST_STREAM with error code 2")
-    assert errors.is_transport_reset(reset) and errors.is_retryable(reset)
-    model = FakeRpcError(internal, "model failed: non-finite actions")
-    assert not errors.is_transport_reset(model)
-    assert not errors.is_retryable(model)
+def test_a_status_without_details_is_classified_by_its_code():
+    """grpcio may give None for details (the C++ client always has a
+    message; the golden file's cases give one): it counts as empty."""
+    assert errors.is_retryable(FakeRpcError(grpc.StatusCode.UNAVAILABLE,
+                                            None))
     assert errors.is_retryable(FakeRpcError(
-        grpc.StatusCode.UNAVAILABLE, "server is draining; retry on another "
-        "replica"))
-    assert not errors.is_retryable(FakeRpcError(
-        grpc.StatusCode.INVALID_ARGUMENT, "observation.state: ..."))
-
-
-def test_a_call_dropped_by_a_shutting_down_server_is_retried():
-    """gRPC's CANCELLED "CANCELLED" for a call no handler took before
-    Shutdown; any other CANCELLED (a local cancel) is not retried."""
-    cancelled = grpc.StatusCode.CANCELLED
-    dropped = FakeRpcError(cancelled, "CANCELLED")
-    assert errors.is_dropped_at_shutdown(dropped)
-    assert errors.is_retryable(dropped)
-    for details in ("Locally cancelled by application!", "Cancelled", "",
-                    None):
-        assert not errors.is_retryable(FakeRpcError(cancelled, details))
-    assert not errors.is_retryable(FakeRpcError(grpc.StatusCode.INTERNAL,
-                                                 "CANCELLED"))
-
-
-def test_a_message_over_the_size_limit_is_not_retried():
-    """Every replica refuses it the same way; a full queue is retried."""
-    exhausted = grpc.StatusCode.RESOURCE_EXHAUSTED
-    assert errors.is_retryable(FakeRpcError(exhausted, "queue full"))
-    for details in ("Received message larger than max (5242893 vs. 4194304)",
-                    "Sent message larger than max (5242893 vs. 4194304)"):
-        assert not errors.is_retryable(FakeRpcError(exhausted, details))
+        grpc.StatusCode.RESOURCE_EXHAUSTED, None))
+    for code in (grpc.StatusCode.CANCELLED, grpc.StatusCode.INTERNAL):
+        assert not errors.is_retryable(FakeRpcError(code, None))

@@ -1,5 +1,7 @@
-// The Stage-4 rollout log: its records (every field, floats that read back
-// to the same float, escaped ids), shards and their rotation, concurrent
+// The Stage-4 rollout log: its records as tests/golden/rollout_log.json
+// describes them (the format the Python reader is held to as well:
+// tests/python/test_golden_rollout_log.py), every field, floats that read
+// back to the same float, escaped ids; shards and their rotation, concurrent
 // appends, a directory that cannot be written; and through a served
 // PolicyServer on a FakePolicyModel: one step record per computed request,
 // ReportOutcome, collection mode's sigma reaching the model, and the flags'
@@ -15,19 +17,24 @@
 #include <fstream>
 #include <limits>
 #include <nlohmann/json.hpp>
+#include <regex>
 #include <string>
 #include <thread>
 #include <vector>
 
+#include "absl/strings/str_split.h"
+#include "absl/time/clock.h"
 #include "gmock/gmock.h"
 #include "gtest/gtest.h"
+#include "proto/enum_names.h"
+#include "server/proto_enums.h"
 #include "tests/server/serving_test_util.h"
+#include "tests/testing/golden_file.h"
 
 namespace gcvla {
 namespace {
 
 using ::testing::HasSubstr;
-using ::testing::MatchesRegex;
 using testing_util::FakePolicyModel;
 
 std::string FreshDirectory(const std::string& name) {
@@ -74,43 +81,156 @@ ActResult SomeResult() {
   return r;
 }
 
-TEST(RolloutRecordTest, StepRecordCarriesEveryFieldExactly) {
-  const ActResult result = SomeResult();
-  const std::string id = "ep \"7\"\\\n\x01";
-  const nlohmann::json j = nlohmann::json::parse(RolloutStepRecord(
-      {id, 12, GcrfMode::kForcedOn, 0.25f, &result}, "sha256:ab", 1234567));
-  EXPECT_EQ(j.at("kind"), "step");
-  EXPECT_EQ(j.at("episode_id"), id);
-  EXPECT_EQ(j.at("step"), 12);
-  EXPECT_EQ(j.at("fingerprint"), "sha256:ab");
-  EXPECT_EQ(j.at("gcrf_mode"), "forced_on");
-  EXPECT_EQ(j.at("sigma").get<float>(), 0.25f);
-  ASSERT_EQ(j.at("context").size(), result.gcrf_context.size());
-  for (size_t i = 0; i < result.gcrf_context.size(); ++i) {
-    // 9 significant digits read back to the same float.
-    EXPECT_EQ(static_cast<float>(j.at("context")[i].get<double>()),
-              result.gcrf_context[i])
-        << i;
-  }
-  EXPECT_EQ(j.at("mu")[1].get<float>(), -0.5f);
-  EXPECT_TRUE(j.at("latent")[0].is_null());  // NaN: JSON has none
-  EXPECT_EQ(j.at("latent")[1].get<float>(), 2.0f);
-  EXPECT_EQ(j.at("intervened"), true);
-  EXPECT_EQ(j.at("router_decision"), false);
-  EXPECT_EQ(j.at("router_probability").get<float>(), 0.4931f);
-  EXPECT_EQ(j.at("q_mu").get<float>(), -0.0123f);
-  EXPECT_EQ(j.at("q_zero").get<float>(), 0.5f);
-  EXPECT_EQ(j.at("mu_selected"), true);
-  EXPECT_EQ(j.at("time_unix_us"), 1234567);
-  EXPECT_EQ(j.size(), 16u);  // no field beyond the documented ones
+// ---- tests/golden/rollout_log.json -----------------------------------------
+
+const nlohmann::json& GoldenFormat() {
+  static const nlohmann::json* golden =
+      new nlohmann::json(testing_util::ReadGolden("rollout_log.json"));
+  return *golden;
 }
 
-TEST(RolloutRecordTest, OutcomeRecord) {
-  const nlohmann::json j =
-      nlohmann::json::parse(RolloutOutcomeRecord("ep-1", true, 99));
-  EXPECT_EQ(j, nlohmann::json::parse(
-                   R"({"kind":"outcome","episode_id":"ep-1","success":true,)"
-                   R"("time_unix_us":99})"));
+// A golden float: a number, or "NaN" / "Infinity" / "-Infinity".
+float GoldenFloat(const nlohmann::json& value) {
+  if (value.is_string()) {
+    const std::string text = value.get<std::string>();
+    if (text == "NaN") return std::numeric_limits<float>::quiet_NaN();
+    EXPECT_TRUE(text == "Infinity" || text == "-Infinity") << text;
+    return text == "Infinity" ? std::numeric_limits<float>::infinity()
+                              : -std::numeric_limits<float>::infinity();
+  }
+  return static_cast<float>(value.get<double>());
+}
+
+std::vector<float> GoldenFloats(const nlohmann::json& values) {
+  std::vector<float> out;
+  for (const nlohmann::json& v : values) out.push_back(GoldenFloat(v));
+  return out;
+}
+
+// The golden step record as the writer takes it: `result` holds what the
+// record's ActResult fields carry.
+RolloutStep GoldenStep(const nlohmann::json& record, ActResult* result) {
+  result->gcrf_context = GoldenFloats(record.at("context"));
+  result->mu = GoldenFloats(record.at("mu"));
+  result->latent = GoldenFloats(record.at("latent"));
+  result->intervened = record.at("intervened").get<bool>();
+  result->router_decision = record.at("router_decision").get<bool>();
+  result->router_probability = GoldenFloat(record.at("router_probability"));
+  result->q_mu = GoldenFloat(record.at("q_mu"));
+  result->q_zero = GoldenFloat(record.at("q_zero"));
+  result->mu_selected = record.at("mu_selected").get<bool>();
+  // The mode by the names every layer shares (proto/enum_names.h).
+  absl::StatusOr<v1::GcrfMode> wire = ParseWireName<v1::GcrfMode>(
+      record.at("gcrf_mode").get<std::string>(), "gcrf_mode");
+  EXPECT_TRUE(wire.ok()) << wire.status();
+  absl::StatusOr<GcrfMode> mode =
+      FromProto(kGcrfModeRows, wire.value_or(v1::GCRF_MODE_ROUTER), "mode");
+  EXPECT_TRUE(mode.ok()) << mode.status();
+  return {record.at("episode_id").get_ref<const std::string&>(),
+          record.at("step").get<int64_t>(), mode.value_or(GcrfMode::kRouter),
+          GoldenFloat(record.at("sigma")), result};
+}
+
+// The line RolloutLog writes for a golden record, at `time_unix_us`.
+std::string WrittenLine(const nlohmann::json& record, int64_t time_unix_us) {
+  if (record.at("kind") == "outcome") {
+    return RolloutOutcomeRecord(
+        record.at("episode_id").get_ref<const std::string&>(),
+        record.at("success").get<bool>(), time_unix_us);
+  }
+  ActResult result;
+  const RolloutStep step = GoldenStep(record, &result);
+  return RolloutStepRecord(
+      step, record.at("fingerprint").get_ref<const std::string&>(),
+      time_unix_us);
+}
+
+TEST(RolloutGoldenTest, EachRecordIsWrittenAsItsGoldenLine) {
+  const nlohmann::json& records = GoldenFormat().at("records");
+  const std::vector<std::string> lines =
+      testing_util::ReadGoldenLines("rollout_log_records.jsonl");
+  ASSERT_EQ(lines.size(), records.size());
+  for (size_t i = 0; i < records.size(); ++i) {
+    EXPECT_EQ(WrittenLine(records[i], records[i].at("time_unix_us")), lines[i])
+        << "record " << i;
+  }
+}
+
+TEST(RolloutGoldenTest, EachNonFiniteValueIsWrittenAsNull) {
+  const nlohmann::json& refused = GoldenFormat().at("refused");
+  const std::vector<std::string> lines =
+      testing_util::ReadGoldenLines("rollout_log_refused.jsonl");
+  ASSERT_EQ(lines.size(), refused.size());
+  for (size_t i = 0; i < refused.size(); ++i) {
+    const nlohmann::json& record = refused[i].at("record");
+    EXPECT_EQ(WrittenLine(record, record.at("time_unix_us")), lines[i])
+        << "refused record " << i;
+  }
+}
+
+TEST(RolloutGoldenTest, RecordsCarryTheGoldenFieldsInTheirOrder) {
+  // ordered_json keeps the order of the file and of the written line.
+  const nlohmann::ordered_json fields =
+      nlohmann::ordered_json::parse(
+          testing_util::ReadGoldenText("rollout_log.json"))
+          .at("fields");
+  for (const nlohmann::json& record : GoldenFormat().at("records")) {
+    const std::string kind = record.at("kind").get<std::string>();
+    std::vector<std::string> golden, written;
+    for (const auto& field : fields.at(kind).items()) {
+      golden.push_back(field.key());
+    }
+    const nlohmann::ordered_json line =
+        nlohmann::ordered_json::parse(WrittenLine(record, 1));
+    for (const auto& field : line.items()) written.push_back(field.key());
+    EXPECT_EQ(written, golden) << kind;
+  }
+}
+
+TEST(RolloutGoldenTest, ALogWritesTheGoldenLinesIntoAGoldenShard) {
+  const std::string dir = FreshDirectory("golden");
+  const nlohmann::json& records = GoldenFormat().at("records");
+  absl::StatusOr<std::unique_ptr<RolloutLog>> log =
+      RolloutLog::Open({dir, records[0].at("fingerprint").get<std::string>()});
+  ASSERT_TRUE(log.ok()) << log.status();
+  const int64_t before = absl::ToUnixMicros(absl::Now());
+  std::vector<ActResult> results(records.size());
+  for (size_t i = 0; i < records.size(); ++i) {
+    if (records[i].at("kind") == "outcome") {
+      ASSERT_TRUE(
+          (*log)
+              ->AppendOutcome(
+                  records[i].at("episode_id").get_ref<const std::string&>(),
+                  records[i].at("success").get<bool>())
+              .ok());
+    } else {
+      ASSERT_TRUE(
+          (*log)->AppendSteps({GoldenStep(records[i], &results[i])}).ok());
+    }
+  }
+  const int64_t after = absl::ToUnixMicros(absl::Now());
+  const std::vector<std::string> shards = Shards(dir);
+  ASSERT_EQ(shards.size(), 1u);
+  EXPECT_TRUE(std::regex_match(
+      shards[0],
+      std::regex(GoldenFormat().at("shard_name").get<std::string>())))
+      << shards[0];
+  std::ifstream in(dir + "/" + shards[0], std::ios::binary);
+  const std::string text((std::istreambuf_iterator<char>(in)),
+                         std::istreambuf_iterator<char>());
+  ASSERT_FALSE(text.empty());
+  EXPECT_EQ(text.back(), '\n');
+  std::vector<std::string> lines = absl::StrSplit(text, '\n');
+  lines.pop_back();  // after the last '\n'
+  ASSERT_EQ(lines.size(), records.size());
+  for (size_t i = 0; i < records.size(); ++i) {
+    // The line of record i at the time the log stamped it.
+    const int64_t stamped =
+        nlohmann::json::parse(lines[i]).at("time_unix_us").get<int64_t>();
+    EXPECT_GE(stamped, before);
+    EXPECT_LE(stamped, after);
+    EXPECT_EQ(lines[i], WrittenLine(records[i], stamped)) << "record " << i;
+  }
 }
 
 TEST(RolloutLogTest, ShardsRotateAfterRecordsPerShard) {
@@ -127,9 +247,10 @@ TEST(RolloutLogTest, ShardsRotateAfterRecordsPerShard) {
 
   const std::vector<std::string> shards = Shards(dir);
   ASSERT_EQ(shards.size(), 2u);
+  const std::regex shard_name(
+      GoldenFormat().at("shard_name").get<std::string>());
   for (const std::string& name : shards) {
-    EXPECT_THAT(name, MatchesRegex(R"(rollouts-[0-9]{8}T[0-9]{6}Z-[0-9]+-)"
-                                   R"([0-9]{6}\.jsonl)"));
+    EXPECT_TRUE(std::regex_match(name, shard_name)) << name;
   }
   EXPECT_THAT(shards[0], HasSubstr("-000000.jsonl"));
   EXPECT_THAT(shards[1], HasSubstr("-000001.jsonl"));

@@ -2,7 +2,8 @@
 (parse_address), whether a bearer token may go there (is_loopback_target),
 and the credentials.
 
-The address rules are the C++ client's (client/channel_target.h):
+The address rules are the C++ client's (client/channel_target.h); both are
+tested against tests/golden/address_parsing.json:
 
     PolicyClient("10.0.0.11:50051")                           # pick_first
     PolicyClient(["10.0.0.11:50051", "10.0.0.12:50051"])    # or one string
@@ -35,6 +36,14 @@ import grpc
 # before a colon is a host.
 _SCHEMES = ("dns:", "ipv4:", "ipv6:", "unix:", "unix-abstract:")
 
+# What is stripped around an address and its entries: ASCII whitespace, as
+# absl::StripAsciiWhitespace in the C++ client (str.strip() would also take
+# Unicode spaces).
+_WHITESPACE = " \t\n\v\f\r"
+
+# Balanced targets: calls spread per call over every address (round_robin),
+# and a replica whose grpc.health.v1 status is not SERVING (draining, or a
+# model batch stalled) gets none.
 BALANCED_SERVICE_CONFIG = json.dumps({
     "loadBalancingConfig": [{"round_robin": {}}],
     "healthCheckConfig": {"serviceName": ""}})
@@ -44,11 +53,15 @@ def _entry_error(entry, why):
     return ValueError(f'address entry "{entry}": {why}')
 
 
-def _is_ip(host, version):
+def _ip_version(host):
+    """4 or 6 for an IP literal as inet_pton reads it, else None (no IPv6
+    zone: "fe80::1%eth0" is not a literal here, as in the C++ client)."""
+    if "%" in host:
+        return None
     try:
-        return ipaddress.ip_address(host).version == version
+        return ipaddress.ip_address(host).version
     except ValueError:
-        return False
+        return None
 
 
 def _parse_entry(entry):
@@ -68,14 +81,14 @@ def _parse_entry(entry):
         raise _entry_error(entry, "the port must be 1..65535")
     port = int(port)
     if host.startswith("[") and host.endswith("]"):
-        if _is_ip(host[1:-1], 6):
+        if _ip_version(host[1:-1]) == 6:
             return True, f"{host}:{port}"
     elif ":" in host:
         raise _entry_error(entry, "an IPv6 literal needs brackets "
                            "([::1]:50051)")
     elif host == "localhost":
         return False, f"127.0.0.1:{port}"
-    elif _is_ip(host, 4):
+    elif _ip_version(host) == 4:
         return False, f"{host}:{port}"
     raise _entry_error(
         entry, "a list takes IP literals ([v6] bracketed) or localhost; for "
@@ -84,7 +97,7 @@ def _parse_entry(entry):
 
 
 def parse_address(address):
-    """What PolicyClient(address=...) gives gRPC -> (target, balanced).
+    """What PolicyClient(address=...) gives gRPC -> (target, balanced):
 
     - A target with a scheme ("dns:///name:port", "ipv4:...", "ipv6:...",
       "unix:...") goes to gRPC as is; "dns:" targets and multi-address
@@ -108,7 +121,7 @@ def parse_address(address):
                                 f"not {type(entry).__name__}")
         entries = list(address)
     elif isinstance(address, str):
-        if not address.strip():
+        if not address.strip(_WHITESPACE):
             raise ValueError("address must not be empty")
         if address.startswith(_SCHEMES):
             balanced = address.startswith("dns:") or (
@@ -122,46 +135,57 @@ def parse_address(address):
                         f"not {type(address).__name__}")
     host_ports, first_ipv6 = [], None
     for raw in entries:
-        ipv6, host_port = _parse_entry(raw.strip())
+        entry = raw.strip(_WHITESPACE)
+        ipv6, host_port = _parse_entry(entry)
         if first_ipv6 is None:
             first_ipv6 = ipv6
         elif ipv6 != first_ipv6:
-            raise _entry_error(raw.strip(), "a list is all IPv4 or all "
+            raise _entry_error(entry, "a list is all IPv4 or all "
                                "IPv6; mixed families need a dns:/// name")
         host_ports.append(host_port)
     scheme = "ipv6:" if first_ipv6 else "ipv4:"
     return scheme + ",".join(host_ports), True
 
 
-def _target_hosts(target):
-    """The hosts a gRPC target names (each address of a multi-address
-    target); None where it names none (unix:)."""
-    if target.startswith("unix:"):
-        return None
-    if target.startswith("dns:"):
-        target = target[len("dns:"):]
-        if target.startswith("//"):  # dns://authority/name:port
-            target = target[2:].partition("/")[2]
-        entries = [target]
-    elif target.startswith(("ipv4:", "ipv6:")):
-        entries = target[len("ipv4:"):].split(",")
-    else:
-        entries = [target]
-    hosts = []
-    for entry in entries:
-        if entry.startswith("["):
-            hosts.append(entry[1:].partition("]")[0])
-        else:
-            hosts.append(entry.rsplit(":", 1)[0] if ":" in entry else entry)
-    return hosts
+def _host_of(entry):
+    """The host of "host:port", "[v6]:port" or "[v6]"; a bare "::1" or a
+    host without a port is all host."""
+    if entry.startswith("["):
+        end = entry.find("]")
+        return entry[1:end] if end > 0 else ""
+    if entry.count(":") == 1:
+        return entry.partition(":")[0]
+    return entry
+
+
+def _is_loopback_host(host):
+    """localhost, an IPv4 literal in 127.0.0.0/8 or the IPv6 literal ::1
+    (a name that merely starts with "127." is not)."""
+    if host == "localhost":
+        return True
+    version = _ip_version(host)
+    if version == 4:
+        return ipaddress.IPv4Address(host).is_loopback
+    return version == 6 and ipaddress.IPv6Address(host) == \
+        ipaddress.IPv6Address("::1")
 
 
 def is_loopback_target(target):
-    """Every host of a gRPC target is a loopback address or localhost."""
-    hosts = _target_hosts(target)
-    return bool(hosts) and all(
-        host == "localhost" or host.startswith("127.") or host == "::1"
-        for host in hosts)
+    """Every address of a gRPC target (as parse_address gives it, or one
+    host:port) is a loopback address or localhost; a unix: target is not
+    (the token would go over local TCP credentials)."""
+    for scheme in _SCHEMES:
+        if target.startswith(scheme):
+            if scheme not in ("dns:", "ipv4:", "ipv6:"):
+                return False
+            target = target[len(scheme):]
+            # dns:[//authority/]host:port
+            target = target[target.rfind("/") + 1:]
+            break
+    if not target:
+        return False
+    return all(_is_loopback_host(_host_of(entry.strip(_WHITESPACE)))
+               for entry in target.split(","))
 
 
 def _read_file(option, path):

@@ -6,26 +6,20 @@ torch (importing gcvla_ref.rollouts loads neither).
     r = load_rollouts("/var/log/gcvla/rollouts")
     r.context.shape, r.latent.shape, r.success.mean(), r.unlabeled_steps
 
-The directory holds shards `rollouts-<UTC YYYYmmddTHHMMSSZ>-<pid>-<seq, 6
-digits>.jsonl` of JSON lines, one record per line, '\\n'-terminated:
+The format (shard names, the step and outcome records, their fields and
+how floats and strings are written) is tests/golden/rollout_log.json, which
+the server's writer (server/rollout_log.cc) and this reader are both tested
+against.
 
-- step: {"kind": "step", "episode_id", "step", "fingerprint", "gcrf_mode"
-  ("router" | "off" | "forced_on"), "sigma", "context" (C floats), "mu" (L
-  floats), "latent" (L floats: the z applied when b_t = 1), "intervened"
-  (b_t), "router_decision", "router_probability", "q_mu", "q_zero",
-  "mu_selected", "time_unix_us"}; L = action_horizon * action_dim.
-- outcome: {"kind": "outcome", "episode_id", "success", "time_unix_us"},
-  from the ReportOutcome RPC.
-
-Rules: shards are read in (timestamp, pid, seq) order. A file's last line
-without '\\n', or one that is not valid JSON (a writer that crashed), is
+How it is read: shards in (timestamp, pid, seq) order. A file's last line
+without '\n', or one that is not valid JSON (a writer that crashed), is
 skipped and counted; any other malformed line (bad JSON, a missing field,
-a wrong type or width, an unknown "kind") is an error naming the file,
-line and field. Steps are de-duplicated on (episode_id, step) and outcomes per
-episode, the last by (time_unix_us, then file order) winning. An episode's
-steps take its outcome's label; steps of episodes without an outcome are
-counted, not returned. All step records must come from one package
-fingerprint.
+a wrong type or width, a non-finite float, an unknown "kind") is an error
+naming the file, line and field. Steps are de-duplicated on (episode_id,
+step) and outcomes per episode, the last by (time_unix_us, then file order)
+winning. An episode's steps take its outcome's label; steps of episodes
+without an outcome are counted, not returned. All step records must come
+from one package fingerprint.
 """
 
 import dataclasses
