@@ -8,23 +8,18 @@ again with the same seed."""
 import json
 import os
 import subprocess
-import sys
 
 import numpy as np
 import pytest
 import torch
 
-REPO = os.path.abspath(os.path.join(os.path.dirname(__file__), "..", ".."))
-for path in (os.path.join(REPO, "sim"), os.path.join(REPO, "models/python")):
-    if path not in sys.path:
-        sys.path.insert(0, path)
-
-import gcvla_ref  # noqa: E402
-import gcvla_sim.render  # noqa: E402
-import gcvla_sim.scene  # noqa: E402
-from gcvla_sim import HELD_OUT_SEED, expert_action, get_task  # noqa: E402
-from gcvla_sim import train  # noqa: E402
-from gcvla_ref.config import ModelConfig  # noqa: E402
+import gcvla_ref
+import gcvla_sim.render
+import gcvla_sim.scene
+from gcvla_ref.config import ModelConfig
+from gcvla_sim import HELD_OUT_SEED, expert_action, get_task
+from gcvla_sim import train
+from gcvla_testing.fixtures import REPO
 
 TINY = os.path.join(REPO, "models/configs/tiny.json")
 
@@ -180,7 +175,8 @@ def test_repeat_rows_repeats_every_tensor_of_a_prefix():
 
 def run_recipe(out, seed=0):
     return train.main([
-        "--out", out, "--seed", str(seed), "--states_per_task", "2",
+        "--config", TINY, "--out", out, "--seed", str(seed),
+        "--states_per_task", "2",
         "--keep_fraction", "0.5", "--steps", "3", "--batch", "2",
         "--flow_samples", "2", "--threads", "1", "--eval_states", "1"])
 
@@ -243,7 +239,7 @@ def test_recipe_is_reproducible_for_a_seed(recipe_packages):
 def test_recipe_refuses_bad_flags_naming_them(tmp_path, capsys, flags,
                                               named):
     with pytest.raises(SystemExit):
-        train.main(["--out", str(tmp_path / "p")] + flags)
+        train.main(["--config", TINY, "--out", str(tmp_path / "p")] + flags)
     assert named in capsys.readouterr().err
     assert not (tmp_path / "p").exists()
 
@@ -308,13 +304,15 @@ SHIPPED = os.path.join(REPO, "sim/packages/tiny-sim-reach")
 
 
 def test_shipped_package_is_the_recipes_default_run():
-    """sim/packages/tiny-sim-reach is what `python -m gcvla_sim.train --out
-    DIR --seed 0 --eval_states 50` wrote: its record's arguments are the
-    recipe's defaults today (so the one command still makes it), and its
-    fingerprint is the one the record and gcvla-model verify report."""
+    """sim/packages/tiny-sim-reach is what `python -m gcvla_sim.train
+    --config models/configs/tiny.json --out DIR --seed 0 --eval_states 50`
+    wrote: its record's arguments are the recipe's defaults today (so the
+    one command still makes it), and its fingerprint is the one the record
+    and gcvla-model verify report."""
     with open(SHIPPED + ".train_meta.json", encoding="utf-8") as f:
         meta = json.load(f)
-    defaults = vars(train.parser().parse_args(["--out", "x"]))
+    defaults = vars(train.parser().parse_args(["--config", TINY, "--out",
+                                                "x"]))
     recorded = dict(meta["args"])
     for name in ("out", "eval_states", "eval_gcrf_modes"):  # not training
         recorded.pop(name)
