@@ -7,14 +7,17 @@ include(GoogleTest)
 # is reported as skipped (tests/testing/with_openblas_kernel.sh).
 set(GCVLA_OPENBLAS_KERNELS Haswell SkylakeX Zen CACHE STRING
     "OpenBLAS kernels the kernel-sensitive suites are re-run under")
+# LABELS: more labels beside openblas_kernel (the folder's labels come
+# from the directory the re-runs are added in).
 function(gcvla_add_kernel_reruns name)
-  cmake_parse_arguments(ARG "" "TIMEOUT" "COMMAND;ENVIRONMENT" ${ARGN})
+  cmake_parse_arguments(ARG "" "TIMEOUT" "COMMAND;ENVIRONMENT;LABELS" ${ARGN})
   foreach(kernel ${GCVLA_OPENBLAS_KERNELS})
     add_test(NAME ${name}@${kernel}
       COMMAND ${CMAKE_SOURCE_DIR}/tests/testing/with_openblas_kernel.sh
               ${kernel} ${ARG_COMMAND})
     set_tests_properties(${name}@${kernel} PROPERTIES
-      SKIP_RETURN_CODE 77 LABELS openblas_kernel TIMEOUT ${ARG_TIMEOUT}
+      SKIP_RETURN_CODE 77 LABELS "openblas_kernel;${ARG_LABELS}"
+      TIMEOUT ${ARG_TIMEOUT}
       ENVIRONMENT "${ARG_ENVIRONMENT}")
   endforeach()
 endfunction()

@@ -53,7 +53,7 @@ gcvla_add_kernel_reruns(python_parity
   COMMAND ${GCVLA_PYTEST_COMMAND}
           ${CMAKE_CURRENT_SOURCE_DIR}/test_parity.py
           ${CMAKE_CURRENT_SOURCE_DIR}/test_export.py
-  TIMEOUT 300 ENVIRONMENT "${GCVLA_PYTEST_ENVIRONMENT}")
+  TIMEOUT 300 ENVIRONMENT "${GCVLA_PYTEST_ENVIRONMENT}" LABELS python models)
 
 # The checked-in stubs (client/python/gcvla_client/_proto/) are what
 # proto/gcvla/v1/policy.proto gives today; on failure it prints the diff and
