@@ -12,6 +12,7 @@ stdout, which would keep ctest waiting) and is killed on the way out.
 """
 import json
 import os
+import re
 import socket
 import subprocess
 import sys
@@ -40,11 +41,15 @@ def http_get(url, timeout=2.0):
         return None, "", None
 
 
-def wait_for(predicate, timeout_s, what):
+def wait_for(predicate, timeout_s, what, process=None):
+    """Polls `predicate` until it holds; fails at once if `process` exits."""
     deadline = time.monotonic() + timeout_s
     while time.monotonic() < deadline:
         if predicate():
             return
+        if process is not None and process.poll() is not None:
+            raise AssertionError(
+                f"exited with {process.returncode} while waiting for {what}")
         time.sleep(0.2)
     raise AssertionError(f"timed out after {timeout_s} s waiting for {what}")
 
@@ -84,17 +89,52 @@ class Children:
                 print(f"---- {name} log ----\n{self.log(name)[-4000:]}")
 
 
+def logged_port(children, name, pattern):
+    """The port a child printed in a line matching `pattern`, else None."""
+    match = re.search(pattern, children.log(name))
+    return int(match.group(1)) if match else None
+
+
 def start_server(children, server_binary):
-    grpc_address = f"127.0.0.1:{free_port()}"
-    metrics_port = free_port()
-    children.start("gcvla_server", [
-        server_binary, "--listen", grpc_address,
-        f"--metrics_address=127.0.0.1:{metrics_port}",
-        "--max_queue_delay_us=0"])
-    base = f"http://127.0.0.1:{metrics_port}"
-    wait_for(lambda: http_get(base + "/readyz")[0] == 200, 60,
-             "gcvla_server /readyz 200")
-    return grpc_address, base
+    """gcvla_server on ports it picks itself (port 0, read back from its
+    log), so no other process can take them between choosing and binding."""
+    server = children.start("gcvla_server", [
+        server_binary, "--listen", "127.0.0.1:0",
+        "--metrics_address=127.0.0.1:0", "--max_queue_delay_us=0"])
+    ports = {}
+
+    def started():
+        ports["grpc"] = logged_port(children, "gcvla_server",
+                                    r"listening on \S+ \(port (\d+)\)")
+        ports["metrics"] = logged_port(children, "gcvla_server",
+                                       r"metrics on http://\S+ \(port (\d+)\)")
+        return ports["grpc"] and ports["metrics"] and http_get(
+            f"http://127.0.0.1:{ports['metrics']}/readyz")[0] == 200
+
+    wait_for(started, 60, "gcvla_server /readyz 200", server)
+    return f"127.0.0.1:{ports['grpc']}", f"http://127.0.0.1:{ports['metrics']}"
+
+
+def start_prometheus(children, prometheus, config, tmp):
+    """Prometheus on a free port; a port another process took between our
+    choosing it and Prometheus binding it is chosen again (three tries)."""
+    for attempt in range(3):
+        port = free_port()
+        name = f"prometheus{attempt}"
+        proc = children.start(name, [
+            prometheus, f"--config.file={config}",
+            f"--storage.tsdb.path={os.path.join(tmp, name)}",
+            f"--web.listen-address=127.0.0.1:{port}",
+            "--storage.tsdb.retention.time=1h"])
+        base = f"http://127.0.0.1:{port}"
+        try:
+            wait_for(lambda: http_get(base + "/-/ready")[0] == 200, 60,
+                     "prometheus /-/ready", proc)
+            return base
+        except AssertionError:
+            if "address already in use" not in children.log(name):
+                raise
+    raise AssertionError("prometheus: no free port in three tries")
 
 
 def send_traffic(children, client_binary, grpc_address):
@@ -135,7 +175,6 @@ def query(prometheus_base, expr):
 def check_prometheus(tmp, server_binary, client_binary, prometheus):
     with Children(tmp) as children:
         grpc_address, base = start_server(children, server_binary)
-        prom_port = free_port()
         config = os.path.join(tmp, "prometheus.yml")
         with open(config, "w") as f:
             f.write(f"""global:
@@ -146,14 +185,7 @@ scrape_configs:
     static_configs:
       - targets: ["{base[len('http://'):]}"]
 """)
-        children.start("prometheus", [
-            prometheus, f"--config.file={config}",
-            f"--storage.tsdb.path={os.path.join(tmp, 'tsdb')}",
-            f"--web.listen-address=127.0.0.1:{prom_port}",
-            "--storage.tsdb.retention.time=1h"])
-        prom = f"http://127.0.0.1:{prom_port}"
-        wait_for(lambda: http_get(prom + "/-/ready")[0] == 200, 60,
-                 "prometheus /-/ready")
+        prom = start_prometheus(children, prometheus, config, tmp)
         send_traffic(children, client_binary, grpc_address)
         expected = STEPS + 1  # the Acts and the client's GetModelInfo
         start = time.monotonic()
