@@ -92,6 +92,7 @@ class Section {
   absl::Status Int(const char* key, int lo, int hi, int* out) const;
   absl::Status Float(const char* key, float* out) const;
   absl::Status String(const char* key, std::string* out) const;
+  absl::Status Bool(const char* key, bool* out) const;
   absl::Status IntList(const char* key, std::vector<int>* out) const;
   absl::Status FloatList(const char* key, std::vector<float>* out) const;
   absl::Status StringList(const char* key, std::vector<std::string>* out) const;
@@ -158,6 +159,17 @@ absl::Status Section::String(const char* key, std::string* out) const {
         absl::StrCat(Path(key), " must be a string, got ", (*json)->dump()));
   }
   *out = (*json)->get<std::string>();
+  return absl::OkStatus();
+}
+
+absl::Status Section::Bool(const char* key, bool* out) const {
+  absl::StatusOr<const Json*> json = Get(key);
+  if (!json.ok()) return json.status();
+  if (!(*json)->is_boolean()) {
+    return Invalid(absl::StrCat(Path(key), " must be true or false, got ",
+                                (*json)->dump()));
+  }
+  *out = (*json)->get<bool>();
   return absl::OkStatus();
 }
 
@@ -374,6 +386,32 @@ absl::Status ReadGcrf(const Section& root, ModelConfig* c) {
                       /*lo_open=*/false, 1.f);
 }
 
+// Optional (RtcConfig): absent, c->rtc stays empty. Needs action.horizon.
+absl::Status ReadRtc(const Section& root, ModelConfig* c) {
+  if (!root.Get("rtc").ok()) return absl::OkStatus();
+  absl::StatusOr<Section> s = root.Child(
+      "rtc",
+      {"max_guidance_weight", "prefix_trained", "prefix_max_delay_steps"});
+  if (!s.ok()) return s.status();
+  RtcConfig rtc;
+  GCVLA_RETURN_IF_ERROR(
+      s->Float("max_guidance_weight", &rtc.max_guidance_weight));
+  GCVLA_RETURN_IF_ERROR(CheckFloatIn(*s, "max_guidance_weight",
+                                     rtc.max_guidance_weight, 0.f,
+                                     /*lo_open=*/true, 1000.f));
+  GCVLA_RETURN_IF_ERROR(s->Bool("prefix_trained", &rtc.prefix_trained));
+  GCVLA_RETURN_IF_ERROR(s->Int("prefix_max_delay_steps", 0, c->action_horizon,
+                               &rtc.prefix_max_delay_steps));
+  if (rtc.prefix_trained != (rtc.prefix_max_delay_steps > 0)) {
+    return Invalid(absl::StrCat(
+        s->Path("prefix_max_delay_steps"), "=", rtc.prefix_max_delay_steps,
+        rtc.prefix_trained ? " must be >= 1 when " : " must be 0 when ",
+        s->Path("prefix_trained"), "=", rtc.prefix_trained ? "true" : "false"));
+  }
+  c->rtc = rtc;
+  return absl::OkStatus();
+}
+
 // One normalization array: `size` finite values, all > 0 for a std.
 absl::Status ReadStats(const Section& s, const char* key, int size,
                        const char* size_name, bool is_std,
@@ -392,7 +430,7 @@ absl::Status ReadStats(const Section& s, const char* key, int size,
   return absl::OkStatus();
 }
 
-// Needs state_dim and action.dim, so it is read last.
+// Needs state_dim and action.dim, so it is read after them.
 absl::Status ReadNormalization(const Section& root, ModelConfig* c) {
   absl::StatusOr<Section> s =
       root.Child("normalization",
@@ -483,7 +521,7 @@ constexpr std::initializer_list<const char*> kTopLevelKeys = {
     "name",   "format_version", "conventions", "image",
     "text",   "state_dim",      "vlm",         "gc",
     "reader", "action_expert",  "action",      "flow",
-    "gcrf",   "normalization"};
+    "gcrf",   "normalization",  "rtc"};
 
 absl::Status ReadAll(const Json& json, ModelConfig* c) {
   if (!json.is_object()) return Invalid("must be a JSON object");
@@ -517,7 +555,8 @@ absl::Status ReadAll(const Json& json, ModelConfig* c) {
   if (!flow.ok()) return flow.status();
   GCVLA_RETURN_IF_ERROR(flow->Int("num_steps", 1, 1000, &c->flow_steps));
   GCVLA_RETURN_IF_ERROR(ReadGcrf(root, c));
-  return ReadNormalization(root, c);
+  GCVLA_RETURN_IF_ERROR(ReadNormalization(root, c));
+  return ReadRtc(root, c);
 }
 
 Json FloatsJson(const std::vector<float>& values) {
@@ -588,7 +627,20 @@ std::string ModelConfig::ToJson() const {
         {"state_std", FloatsJson(state_std)},
         {"action_mean", FloatsJson(action_mean)},
         {"action_std", FloatsJson(action_std)}}}};
+  if (rtc.has_value()) {
+    json["rtc"] = {
+        {"max_guidance_weight", ShortestDouble(rtc->max_guidance_weight)},
+        {"prefix_trained", rtc->prefix_trained},
+        {"prefix_max_delay_steps", rtc->prefix_max_delay_steps}};
+  }
   return json.dump(2) + "\n";
+}
+
+bool operator==(const RtcConfig& a, const RtcConfig& b) {
+  return std::tie(a.max_guidance_weight, a.prefix_trained,
+                  a.prefix_max_delay_steps) ==
+         std::tie(b.max_guidance_weight, b.prefix_trained,
+                  b.prefix_max_delay_steps);
 }
 
 namespace {
@@ -604,7 +656,7 @@ auto Tie(const ModelConfig& c) {
       c.conventions.v_base_bar, c.conventions.h_flow, c.gcrf_context_part_dim,
       c.gcrf_hidden_dim, c.residual_scale_epsilon, c.selection_margin,
       c.router_threshold, c.state_mean, c.state_std, c.action_mean,
-      c.action_std);
+      c.action_std, c.rtc);
 }
 }  // namespace
 

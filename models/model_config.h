@@ -7,6 +7,7 @@
 
 #include <array>
 #include <cstdint>
+#include <optional>
 #include <string>
 #include <vector>
 
@@ -56,6 +57,22 @@ struct ModelConventions {
       BaseVelocityConvention::kMeanMaskedK0Velocity;
   FlowHistoryConvention h_flow =
       FlowHistoryConvention::kProjectedMeanMaskedXNAndMeanBD;
+};
+
+// config.json "rtc" (optional): what the package says about real-time
+// chunking (docs/MODELS.md, "Real-time chunking"). Without the section the
+// defaults below apply and ToJson writes none, so the packages written
+// before it keep their bytes and fingerprints.
+struct RtcConfig {
+  // beta, the largest guidance weight of the GUIDED modes, for a request
+  // that leaves options.rtc.max_guidance_weight at 0. LeRobot's value for
+  // 10-step flows; (0, 1000].
+  float max_guidance_weight = 10.0f;
+  // Whether the weights were trained for training-time RTC (RTC_MODE_PREFIX:
+  // the first d action tokens clean at flow time 1), and the largest delay
+  // d sampled in that training, in [1, action.horizon]; 0 when not trained.
+  bool prefix_trained = false;
+  int prefix_max_delay_steps = 0;
 };
 
 struct ModelConfig {
@@ -116,6 +133,11 @@ struct ModelConfig {
   std::vector<float> state_mean, state_std;
   std::vector<float> action_mean, action_std;
 
+  // The "rtc" section as config.json gives it; absent: rtc_settings() are
+  // the defaults.
+  std::optional<RtcConfig> rtc;
+  RtcConfig rtc_settings() const { return rtc.value_or(RtcConfig()); }
+
   int num_patches_per_view() const {
     return (image_size / patch_size) * (image_size / patch_size);
   }
@@ -135,6 +157,7 @@ struct ModelConfig {
   std::string ToJson() const;
 };
 
+bool operator==(const RtcConfig& a, const RtcConfig& b);
 bool operator==(const ModelConfig& a, const ModelConfig& b);
 
 }  // namespace gcvla

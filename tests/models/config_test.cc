@@ -20,6 +20,7 @@ namespace {
 using ::testing::ElementsAre;
 using ::testing::ElementsAreArray;
 using ::testing::HasSubstr;
+using ::testing::Not;
 using ::testing::StartsWith;
 using Json = nlohmann::json;
 
@@ -222,6 +223,52 @@ TEST(ModelConfigTest, EqualityComparesEveryField) {
   EXPECT_FALSE(a == b);
   // Each convention enum has one value today, so no field can differ yet;
   // Tie() lists them so that a second value is compared when it is added.
+  b = a;
+  b.rtc = RtcConfig();  // the defaults, but stated
+  EXPECT_FALSE(a == b);
+  ModelConfig c = b;
+  c.rtc->prefix_max_delay_steps = 2;
+  EXPECT_FALSE(b == c);
+}
+
+// The section is optional: the shipped configs have none, so their bytes
+// and the fingerprints of the packages made from them stay what they were,
+// and an absent section means the documented defaults.
+TEST(ModelConfigTest, RtcSectionIsOptionalWithDocumentedDefaults) {
+  for (const std::string name : {"tiny", "small", "base"}) {
+    SCOPED_TRACE(name);
+    const ModelConfig c = ShippedConfig(name);
+    EXPECT_FALSE(c.rtc.has_value());
+    EXPECT_THAT(c.ToJson(), Not(HasSubstr("\"rtc\"")));
+    EXPECT_EQ(c.rtc_settings().max_guidance_weight, 10.0f);
+    EXPECT_FALSE(c.rtc_settings().prefix_trained);
+    EXPECT_EQ(c.rtc_settings().prefix_max_delay_steps, 0);
+  }
+}
+
+TEST(ModelConfigTest, RtcSectionRoundTripsInCanonicalForm) {
+  ModelConfig c = ShippedConfig("tiny");
+  c.rtc = RtcConfig{/*max_guidance_weight=*/5.5f, /*prefix_trained=*/true,
+                    /*prefix_max_delay_steps=*/4};
+  const std::string text = c.ToJson();
+  EXPECT_THAT(text, HasSubstr("  \"rtc\": {\n"
+                              "    \"max_guidance_weight\": 5.5,\n"
+                              "    \"prefix_max_delay_steps\": 4,\n"
+                              "    \"prefix_trained\": true\n"
+                              "  },\n"));
+  absl::StatusOr<ModelConfig> back = ModelConfig::FromJson(text);
+  ASSERT_TRUE(back.ok()) << back.status();
+  EXPECT_TRUE(*back == c);
+  EXPECT_EQ(back->ToJson(), text);
+  EXPECT_EQ(back->rtc_settings().max_guidance_weight, 5.5f);
+  EXPECT_TRUE(back->rtc_settings().prefix_trained);
+  EXPECT_EQ(back->rtc_settings().prefix_max_delay_steps, 4);
+}
+
+Json ValidRtc() {
+  return {{"max_guidance_weight", 10},
+          {"prefix_trained", true},
+          {"prefix_max_delay_steps", 3}};
 }
 
 struct BadConfigCase {
@@ -328,6 +375,57 @@ std::vector<BadConfigCase> BadConfigCases() {
        "unknown key conventions.tau_schedule"},
       {"conventions not object", [](Json& j) { j["conventions"] = "v1"; },
        "conventions must be an object, got \"v1\""},
+      {"unknown rtc key",
+       [](Json& j) {
+         j["rtc"] = ValidRtc();
+         j["rtc"]["beta"] = 5;
+       },
+       "unknown key rtc.beta"},
+      {"rtc key missing",
+       [](Json& j) {
+         j["rtc"] = ValidRtc();
+         j["rtc"].erase("prefix_trained");
+       },
+       "rtc.prefix_trained is missing"},
+      {"rtc not object", [](Json& j) { j["rtc"] = true; },
+       "rtc must be an object, got true"},
+      {"guidance weight zero",
+       [](Json& j) {
+         j["rtc"] = ValidRtc();
+         j["rtc"]["max_guidance_weight"] = 0;
+       },
+       "rtc.max_guidance_weight=0.0 must be in (0.0, 1000.0]"},
+      {"guidance weight huge",
+       [](Json& j) {
+         j["rtc"] = ValidRtc();
+         j["rtc"]["max_guidance_weight"] = 1e4;
+       },
+       "rtc.max_guidance_weight=10000.0 must be in (0.0, 1000.0]"},
+      {"prefix_trained not a bool",
+       [](Json& j) {
+         j["rtc"] = ValidRtc();
+         j["rtc"]["prefix_trained"] = 1;
+       },
+       "rtc.prefix_trained must be true or false, got 1"},
+      {"delay beyond the horizon",
+       [](Json& j) {
+         j["rtc"] = ValidRtc();
+         j["rtc"]["prefix_max_delay_steps"] = 11;
+       },
+       "rtc.prefix_max_delay_steps=11 must be in [0, 10]"},
+      {"trained without a delay",
+       [](Json& j) {
+         j["rtc"] = ValidRtc();
+         j["rtc"]["prefix_max_delay_steps"] = 0;
+       },
+       "rtc.prefix_max_delay_steps=0 must be >= 1 when "
+       "rtc.prefix_trained=true"},
+      {"a delay without training",
+       [](Json& j) {
+         j["rtc"] = ValidRtc();
+         j["rtc"]["prefix_trained"] = false;
+       },
+       "rtc.prefix_max_delay_steps=3 must be 0 when rtc.prefix_trained=false"},
   };
 }
 

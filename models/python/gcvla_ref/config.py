@@ -9,7 +9,7 @@ byte-identical to the C++ `ModelConfig::ToJson()`.
 
 import dataclasses
 import json
-from typing import List
+from typing import List, Optional
 
 import numpy as np
 
@@ -37,7 +37,22 @@ IMPLEMENTED_CONVENTIONS = {
 }
 
 
-# section -> allowed keys; None marks a top-level scalar.
+# config.json's optional "rtc" section (model_config.h RtcConfig): its keys
+# and the defaults an absent section means.
+RTC_DEFAULTS = {
+    # beta, the largest guidance weight of the GUIDED modes, for a request
+    # that leaves max_guidance_weight at 0; (0, 1000].
+    "max_guidance_weight": 10.0,
+    # Trained for training-time RTC (RTC_MODE_PREFIX), and the largest
+    # delay d sampled in that training: [1, action.horizon] when trained,
+    # else 0.
+    "prefix_trained": False,
+    "prefix_max_delay_steps": 0,
+}
+
+# section -> allowed keys; None marks a top-level scalar. Sections in
+# _OPTIONAL may be absent.
+_OPTIONAL = ("rtc",)
 _SCHEMA = {
     "name": None,
     "format_version": None,
@@ -55,6 +70,7 @@ _SCHEMA = {
     "gcrf": ("context_part_dim", "hidden_dim", "residual_scale_epsilon",
              "selection_margin", "router_threshold"),
     "normalization": ("state_mean", "state_std", "action_mean", "action_std"),
+    "rtc": tuple(RTC_DEFAULTS),
 }
 
 
@@ -133,6 +149,28 @@ def _conventions(d):
     return out
 
 
+def _rtc(d, horizon):
+    """The "rtc" section as a dict, or None when config.json has none (the
+    section's keys were checked by from_json_dict)."""
+    if "rtc" not in d:
+        return None
+    section = d["rtc"]
+    weight = _float(section, "rtc.", "max_guidance_weight")
+    if not 0 < weight <= 1000:
+        _fail(f"rtc.max_guidance_weight={weight} must be in (0.0, 1000.0]")
+    trained = section["prefix_trained"]
+    if not isinstance(trained, bool):
+        _fail("rtc.prefix_trained must be true or false, got "
+              f"{json.dumps(trained)}")
+    delay = _int(section, "rtc.", "prefix_max_delay_steps", 0, horizon)
+    if trained != (delay > 0):
+        _fail(f"rtc.prefix_max_delay_steps={delay} must be "
+              f"{'>= 1' if trained else '0'} when rtc.prefix_trained="
+              f"{json.dumps(trained)}")
+    return {"max_guidance_weight": weight, "prefix_trained": trained,
+            "prefix_max_delay_steps": delay}
+
+
 def _increasing(path, values, limit):
     for i, v in enumerate(values):
         if isinstance(v, bool) or not isinstance(v, int) or not 0 <= v < limit:
@@ -181,6 +219,13 @@ class ModelConfig:
     state_std: List[float]
     action_mean: List[float]
     action_std: List[float]
+    # The "rtc" section as given (keys of RTC_DEFAULTS), or None when
+    # config.json has none; rtc_settings holds the values either way.
+    rtc: Optional[dict] = None
+
+    @property
+    def rtc_settings(self):
+        return dict(RTC_DEFAULTS, **(self.rtc or {}))
 
     @property
     def num_patches_per_view(self):
@@ -214,6 +259,8 @@ class ModelConfig:
             if key == "conventions":
                 continue  # read by _conventions, in the C++ loader's order
             if key not in d:
+                if key in _OPTIONAL:
+                    continue
                 _fail(f"{key} is missing")
             if keys is None:
                 continue
@@ -300,13 +347,14 @@ class ModelConfig:
                                        "action.dim")
         c["action_std"] = _float_list(norm, n, "action_std", ad, "action.dim",
                                       True)
+        c["rtc"] = _rtc(d, c["action_horizon"])
         return cls(**c)
 
     # ---- writing -------------------------------------------------------
 
     def to_json_dict(self):
         f = shortest_float32
-        return {
+        out = {
             "name": self.name,
             "format_version": self.format_version,
             "conventions": {"flow_time": self.flow_time,
@@ -344,6 +392,13 @@ class ModelConfig:
                 "action_mean": [f(v) for v in self.action_mean],
                 "action_std": [f(v) for v in self.action_std]},
         }
+        if self.rtc is not None:
+            out["rtc"] = {
+                "max_guidance_weight": f(self.rtc["max_guidance_weight"]),
+                "prefix_trained": bool(self.rtc["prefix_trained"]),
+                "prefix_max_delay_steps": int(
+                    self.rtc["prefix_max_delay_steps"])}
+        return out
 
     def to_json(self):
         """Canonical config.json text (== C++ ModelConfig::ToJson())."""
