@@ -1,9 +1,11 @@
 # Torch-free package layer: safetensors, sha256, manifest, config, FLOPs per
-# request, the ActInput/ActResult row types and synthetic observations.
+# request, the ActInput/ActResult row types, the RTC weights and checks,
+# and synthetic observations.
 add_library(gcvla_package
   model_config.cc
   model_flops.cc
   act_types.cc
+  rtc.cc
   synthetic_observation.cc
   package/sha256.cc
   package/manifest.cc

@@ -16,13 +16,33 @@ namespace gcvla {
 enum class GcrfMode { kRouter, kOff, kForcedOn };
 enum class ResidualPlacement { kAllSteps, kTerminalImpulse, kFirstStepImpulse };
 enum class ReaderMode { kFull, kRemoved, kHeadSlotsOnly, kWristSlotsOnly };
+// Real-time chunking (docs/MODELS.md): off; inference-time guidance toward
+// the previous chunk with the paper's soft weights, or with a hard mask;
+// training-time RTC with the first delay_steps actions given clean.
+enum class RtcMode { kOff, kGuided, kGuidedHard, kPrefix };
 
-// What h_flow needs from one replan to the next: the previous replan's
-// flow-history feature (gcrf_context_part_dim floats) and its step index.
-// step == 0 means episode start (h_flow = 0).
+// What one replan hands to the next: the previous replan's flow-history
+// feature (gcrf_context_part_dim floats), the chunk it answered (for RTC)
+// and its step index. step == 0 means episode start (both empty).
 struct FlowHistory {
   int64_t step = 0;
   std::vector<float> h_flow;  // empty at step 0
+  // x_N of the previous replan in normalized model space, after any
+  // terminal impulse, on the physical dims only: H_A x physical_dims.size()
+  // row-major. Empty at step 0.
+  std::vector<float> previous_chunk;
+};
+
+// Per-request RTC. s = executed_steps, d = delay_steps, H = action_horizon:
+// d <= s <= H - d. The target of action i is the previous chunk's action
+// s + i, for i < H - s.
+struct RtcOptions {
+  RtcMode mode = RtcMode::kOff;
+  // 64-bit so that any wire (uint32) value is checked as it was sent.
+  int64_t executed_steps = 0;
+  int64_t delay_steps = 0;
+  // beta of the GUIDED modes; 0: the package's rtc.max_guidance_weight.
+  float max_guidance_weight = 0.f;
 };
 
 struct ActOptions {
@@ -35,6 +55,8 @@ struct ActOptions {
   // drawn from the row's seed on a stream of its own (x_0 is unchanged), so
   // the same request still gives the same answer. 0: selection as usual.
   float latent_sigma = 0.f;
+  // Applied only when history.previous_chunk is there (not at step 0).
+  RtcOptions rtc;
 };
 
 // One observation, already prepared: images decoded and resized to
@@ -72,6 +94,18 @@ struct ActResult {
   std::vector<float> mu;
   std::vector<float> latent;
   FlowHistory next_history;
+  // RTC diagnostics; all zero (applied false) when RTC was off or had no
+  // previous chunk.
+  struct Rtc {
+    bool applied = false;
+    int executed_steps = 0;  // s and d used
+    int delay_steps = 0;
+    // max over i < d and the physical dims of |answer_i - Y_i|, and the RMS
+    // over d <= i < H - s, in the response's (un-normalized) action units.
+    float prefix_max_abs_error = 0.f;
+    float overlap_rms_error = 0.f;
+    float guidance_weight_max = 0.f;  // largest w(tau) used; 0 for PREFIX
+  } rtc;
 };
 
 // Byte-level tokenization: BOS, UTF-8 bytes, EOS, then PAD to max_tokens.

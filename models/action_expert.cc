@@ -50,21 +50,21 @@ ActionExpertImpl::ActionExpertImpl(const ModelConfig& config)
 }
 
 torch::Tensor ActionExpertImpl::TimeEmbeddings(
+    const std::vector<double>& taus,
     const torch::TensorOptions& options) const {
   const int64_t half = hidden_dim_ / 2;
+  const int64_t rows = static_cast<int64_t>(taus.size());
   const torch::Tensor fraction =
       at::arange(half, options) / double(std::max<int64_t>(half - 1, 1));
   const torch::Tensor period =
       kMinPeriod * at::pow(kMaxPeriod / kMinPeriod, fraction);
   std::vector<float> two_pi_tau;
-  for (int k = 0; k < flow_steps_; ++k) {
-    two_pi_tau.push_back(float(2.0 * M_PI * (double(k) / flow_steps_)));
-  }
+  for (double tau : taus) two_pi_tau.push_back(float(2.0 * M_PI * tau));
   const torch::Tensor angle = torch::tensor(two_pi_tau, options).unsqueeze(1) /
-                              period.unsqueeze(0);  // (N, half)
+                              period.unsqueeze(0);  // (rows, half)
   torch::Tensor emb = at::cat({angle.sin(), angle.cos()}, 1);
   if (emb.size(1) < hidden_dim_) {  // odd width: pad one zero
-    emb = at::cat({emb, at::zeros({flow_steps_, 1}, options)}, 1);
+    emb = at::cat({emb, at::zeros({rows, 1}, options)}, 1);
   }
   return emb;
 }
@@ -72,7 +72,7 @@ torch::Tensor ActionExpertImpl::TimeEmbeddings(
 ActionPrefix ActionExpertImpl::Prepare(const torch::Tensor& vlm_hidden,
                                        const torch::Tensor& key_bias,
                                        const torch::Tensor& state,
-                                       ReaderPrefix reader) {
+                                       ReaderPrefix reader, bool clean_tokens) {
   ActionPrefix prefix;
   for (const auto& block : *blocks) {
     prefix.cross_kv.push_back(
@@ -80,25 +80,48 @@ ActionPrefix ActionExpertImpl::Prepare(const torch::Tensor& vlm_hidden,
   }
   prefix.key_bias = key_bias;
   prefix.token_condition = pos_embed + state_proj(state).unsqueeze(1);
-  prefix.time_condition = time_mlp(TimeEmbeddings(vlm_hidden.options()));
+  std::vector<double> taus;
+  for (int k = 0; k < flow_steps_; ++k) taus.push_back(double(k) / flow_steps_);
+  prefix.time_condition = time_mlp(TimeEmbeddings(taus, vlm_hidden.options()));
+  if (clean_tokens) {
+    // Its own (1, d) pass: batching it with the N step times would change
+    // the GEMM those run in, and so their last bits.
+    prefix.clean_time_condition =
+        time_mlp(TimeEmbeddings({1.0}, vlm_hidden.options()))[0];
+  }
   prefix.reader = std::move(reader);
   return prefix;
 }
 
 torch::Tensor ActionExpertImpl::Velocity(const torch::Tensor& x, int step,
                                          const ActionPrefix& prefix,
-                                         GeometryReaderImpl& reader) {
-  torch::Tensor h =
-      in_proj(x).add_(prefix.token_condition).add_(prefix.time_condition[step]);
+                                         GeometryReaderImpl& reader,
+                                         const torch::Tensor& clean_tokens) {
+  // Recorded for backward, h is saved by the layer norms that read it: add
+  // out of place then (the same sums).
+  const bool recorded = x.requires_grad();
+  const auto add = [recorded](torch::Tensor& h, const torch::Tensor& delta) {
+    h = recorded ? h + delta : h.add_(delta);
+  };
+  torch::Tensor time = prefix.time_condition[step];
+  if (clean_tokens.defined()) {
+    // (B, H_A, d_a); where no token is clean, the values of time_condition
+    // [step], so the sums below are today's bit for bit.
+    time =
+        at::where(clean_tokens.unsqueeze(2), prefix.clean_time_condition, time);
+  }
+  torch::Tensor h = in_proj(x);
+  add(h, prefix.token_condition);
+  add(h, time);
   for (size_t b = 0; b < blocks->size(); ++b) {
     auto* block = blocks[b]->as<ActionBlockImpl>();
-    h.add_(block->self_attn->SelfAttend(block->ln1(h), torch::Tensor()));
-    h.add_(block->cross_attn->Attend(block->ln2(h), prefix.cross_kv[b],
+    add(h, block->self_attn->SelfAttend(block->ln1(h), torch::Tensor()));
+    add(h, block->cross_attn->Attend(block->ln2(h), prefix.cross_kv[b],
                                      prefix.key_bias));
     if (reader_index_[b] >= 0) {
-      h.add_(reader.Update(reader_index_[b], h, prefix.reader));
+      add(h, reader.Update(reader_index_[b], h, prefix.reader));
     }
-    h.add_(block->mlp(block->ln3(h)));
+    add(h, block->mlp(block->ln3(h)));
   }
   return out_proj(final_norm(h));
 }

@@ -4,7 +4,10 @@
 // h_t (keys/values projected once per request into an ActionPrefix), an
 // optional GeometryReader update, and an MLP. Conditioning on flow time tau
 // (sinusoidal embedding) and state q_t is added to every action token;
-// both are computed once per replan.
+// both are computed once per replan. A token may instead be conditioned as
+// clean, at flow time 1 (training-time RTC's prefix). Under grad mode, with
+// x requiring grad, the forward runs out of place so that autograd can
+// record it; the values are the same.
 // Thread-safety: read-only forward.
 #ifndef GCVLA_MODELS_ACTION_EXPERT_H_
 #define GCVLA_MODELS_ACTION_EXPERT_H_
@@ -26,6 +29,9 @@ struct ActionPrefix {
   // step k, time_mlp(embed(k / N)), (N, d_a).
   torch::Tensor token_condition;
   torch::Tensor time_condition;
+  // time_mlp(embed(1)), (d_a): the condition of a clean token (training-time
+  // RTC's prefix); defined only when Prepare was asked for it.
+  torch::Tensor clean_time_condition;
   ReaderPrefix reader;
 };
 
@@ -44,14 +50,17 @@ class ActionExpertImpl : public torch::nn::Module {
 
   // The per-request part: project h_t into each block's cross-attention
   // keys/values, embed the (normalized) state, and embed the flow times
-  // tau_k = k / N of the N steps.
+  // tau_k = k / N of the N steps, and tau = 1 when `clean_tokens`.
   ActionPrefix Prepare(const torch::Tensor& vlm_hidden,
                        const torch::Tensor& key_bias,
-                       const torch::Tensor& state, ReaderPrefix reader);
-  // v_base(x, tau_k | o_t) at flow step k in [0, N): x (B, H_A, action_dim).
+                       const torch::Tensor& state, ReaderPrefix reader,
+                       bool clean_tokens = false);
+  // v_base(x, tau | o_t) at flow step k in [0, N): x (B, H_A, action_dim);
+  // every token at tau_k = k / N, except where `clean_tokens` (B, H_A) bool
+  // (undefined: none) is set: those at tau = 1 (Prepare's clean_tokens).
   torch::Tensor Velocity(const torch::Tensor& x, int step,
-                         const ActionPrefix& prefix,
-                         GeometryReaderImpl& reader);
+                         const ActionPrefix& prefix, GeometryReaderImpl& reader,
+                         const torch::Tensor& clean_tokens = torch::Tensor());
 
   torch::nn::Linear in_proj{nullptr};
   torch::Tensor pos_embed;  // (H_A, d_a)
@@ -62,8 +71,9 @@ class ActionExpertImpl : public torch::nn::Module {
   torch::nn::Linear out_proj{nullptr};
 
  private:
-  // Sinusoidal embeddings of tau_k = k / N, k = 0..N-1: (N, d_a).
-  torch::Tensor TimeEmbeddings(const torch::TensorOptions& options) const;
+  // Sinusoidal embeddings of the flow times `taus`: (taus.size(), d_a).
+  torch::Tensor TimeEmbeddings(const std::vector<double>& taus,
+                               const torch::TensorOptions& options) const;
   // reader_index_[b] = index into reader_blocks for ActionExpert block b,
   // or -1 when block b has no reader update.
   std::vector<int> reader_index_;

@@ -2,9 +2,10 @@
 // whose parameter names are the package's tensor names (vlm.*, gc_head.*,
 // reader.*, action_expert.*, gcrf.*), and the per-replan computation on
 // batched tensors: encode the prefix once, integrate the flow N steps with
-// the GCRF correction, report diagnostics. Thread-safety: Act() is
-// read-only on the weights and may run on several threads at once; the call
-// counters are atomic.
+// the GCRF correction and per-row real-time chunking, report diagnostics.
+// Parameters never require grad: only a batch with a GUIDED row records
+// autograd, for x alone. Thread-safety: Act() is read-only on the weights
+// and may run on several threads at once; the call counters are atomic.
 #ifndef GCVLA_MODELS_GCVLA_POLICY_H_
 #define GCVLA_MODELS_GCVLA_POLICY_H_
 
@@ -19,6 +20,20 @@
 #include "models/vlm.h"
 
 namespace gcvla {
+
+// Real-time chunking per row, as BuildPolicyBatch resolved it (H = H_A,
+// s and d the row's executed and delay steps).
+struct RtcBatch {
+  torch::Tensor mode;  // (B) RtcMode applied: kOff where RTC is off or the
+                       // row has no previous chunk (an episode's first step)
+  // Y, normalized: the previous chunk's action s + i at token i < H - s, on
+  // the physical dims; 0 elsewhere. (B, H_A, A)
+  torch::Tensor target;
+  torch::Tensor weight;   // (B, H_A) W_i on GUIDED(_HARD) rows, else 0
+  torch::Tensor prefix;   // (B, H_A) bool: i < d on applied rows
+  torch::Tensor overlap;  // (B, H_A) bool: d <= i < H - s on applied rows
+  torch::Tensor max_guidance_weight;  // (B) beta on GUIDED(_HARD) rows, else 0
+};
 
 // One batch on the policy's device. Per-row options are int64 tensors
 // holding the enum values of act_types.h.
@@ -36,6 +51,16 @@ struct PolicyBatch {
   // whether the row samples its latent (B) bool (act_types.h).
   torch::Tensor exploration;
   torch::Tensor explore;
+  RtcBatch rtc;
+};
+
+// RtcDiagnostics per row (zeros where RTC was not applied).
+struct RtcOutput {
+  torch::Tensor applied;  // (B) bool
+  // max over i < d, physical dims, of |action_chunk - Y| in action units
+  torch::Tensor prefix_max_abs_error;  // (B)
+  torch::Tensor overlap_rms_error;     // (B): the RMS over d <= i < H - s
+  torch::Tensor guidance_weight_max;   // (B): the largest w(tau) used
 };
 
 struct PolicyOutput {
@@ -47,9 +72,16 @@ struct PolicyOutput {
   GcrfDecision gcrf;
   torch::Tensor intervened;   // (B) bool: b_t after the row's GCRF mode
   torch::Tensor next_h_flow;  // (B, 32)
+  // (B, H_A, P): x_N on the physical dims, the next step's previous chunk
+  torch::Tensor next_previous_chunk;
+  RtcOutput rtc;
 };
 
-// Replaces v_base in tests (an analytic field); x is (B, H_A, A).
+// Replaces v_base in tests (an analytic field); x is (B, H_A, A). In a batch
+// with a GUIDED row, x requires grad and the guidance differentiates what
+// the override returns (built from torch ops on x, it has a Jacobian). It is
+// given the step's tau for every token, PREFIX rows' clean ones too (an
+// elementwise field cannot tell, and they are held at Y anyway).
 using VelocityOverride =
     std::function<torch::Tensor(const torch::Tensor& x, double tau)>;
 
@@ -64,12 +96,15 @@ class GcvlaPolicyImpl : public torch::nn::Module {
     ActionPrefix action;
   };
 
-  // EncodePrefix then Integrate, under InferenceMode. With
-  // `velocity_override` set, it stands in for the ActionExpert at every one
-  // of the N steps.
+  // EncodePrefix then Integrate. With `velocity_override` set, it stands in
+  // for the ActionExpert at every one of the N steps.
   PolicyOutput Act(const PolicyBatch& batch,
                    const VelocityOverride& velocity_override = nullptr);
-  // The two halves of Act, public so benchmarks can time them apart.
+  // The two halves of Act, public so benchmarks can time them apart. Each
+  // runs under InferenceMode, except in a batch with a GUIDED row:
+  // EncodePrefix then runs under NoGradGuard (an inference tensor cannot be
+  // saved for backward) and Integrate records each step's velocity for one
+  // vector-Jacobian product.
   Prefix EncodePrefix(const PolicyBatch& batch);
   PolicyOutput Integrate(const PolicyBatch& batch, const Prefix& prefix,
                          const VelocityOverride& velocity_override = nullptr);
@@ -85,8 +120,36 @@ class GcvlaPolicyImpl : public torch::nn::Module {
   Gcrf gcrf{nullptr};
 
  private:
+  // v_base at step k; `clean_tokens` (B, H_A) bool, or undefined: tokens
+  // at flow time 1 instead of k / N (PREFIX rows).
   torch::Tensor Velocity(const torch::Tensor& x, int step, const Prefix& prefix,
+                         const torch::Tensor& clean_tokens,
                          const VelocityOverride& velocity_override);
+  // The GCRF context and decision from the k = 0 velocity, into `out`;
+  // returns b_t d_t (B, H_A, A).
+  torch::Tensor DecideResidual(const PolicyBatch& batch, const Prefix& prefix,
+                               const torch::Tensor& velocity,
+                               PolicyOutput* out);
+  // delta_tau w(tau) g of step `step` for every row, x the recorded x and
+  // velocity + residual the step's full velocity; keeps *weight_max the
+  // largest w per row.
+  torch::Tensor GuidanceTerm(int step, const torch::Tensor& x,
+                             const torch::Tensor& velocity,
+                             const torch::Tensor& residual, const RtcBatch& rtc,
+                             torch::Tensor* weight_max) const;
+  // g = e^T dx_hat/dx for every row by one vector-Jacobian product, with
+  // x_hat = x + (1 - tau) v and e = W (Y - x_hat) on the physical dims;
+  // `velocity` is the full velocity of the step, recorded from `x`.
+  torch::Tensor GuidanceGradient(const torch::Tensor& x,
+                                 const torch::Tensor& velocity, double tau,
+                                 const RtcBatch& rtc) const;
+  // The outputs from x_N: chunk, h_flow, previous chunk, RTC diagnostics.
+  void Finish(const PolicyBatch& batch, const torch::Tensor& x,
+              const torch::Tensor& applied_correction,
+              const torch::Tensor& weight_max, PolicyOutput* out);
+  RtcOutput RtcDiagnostics(const PolicyBatch& batch,
+                           const torch::Tensor& action_chunk,
+                           const torch::Tensor& guidance_weight_max) const;
   torch::Tensor ReaderSlotMask(const torch::Tensor& gc_valid,
                                const torch::Tensor& reader_mode) const;
 

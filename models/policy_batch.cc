@@ -3,6 +3,7 @@
 #include <cmath>
 
 #include "absl/strings/str_cat.h"
+#include "models/rtc.h"
 
 namespace gcvla {
 namespace {
@@ -21,6 +22,66 @@ bool AllFinite(const std::vector<float>& values) {
     if (!std::isfinite(v)) return false;
   }
   return true;
+}
+
+absl::Status ValidateRtc(const ModelConfig& config, size_t row,
+                         const ActInput& in) {
+  if (absl::Status s = CheckRtcOptions(config, config.name, in.options.rtc);
+      !s.ok()) {
+    return RowError(row, s.message());
+  }
+  const auto& chunk = in.history.previous_chunk;
+  const size_t floats =
+      size_t(config.action_horizon) * config.physical_dims.size();
+  if (!chunk.empty() && (chunk.size() != floats || !AllFinite(chunk))) {
+    return RowError(
+        row, absl::StrCat("history.previous_chunk must be empty or ", floats,
+                          " finite floats, got ", chunk.size()));
+  }
+  return absl::OkStatus();
+}
+
+// The rows' RtcBatch, built on the host and copied in once.
+RtcBatch BuildRtcBatch(const ModelConfig& config,
+                       absl::Span<const ActInput> inputs) {
+  const int64_t batch = inputs.size(), horizon = config.action_horizon;
+  const int64_t dims = config.action_dim;
+  const size_t physical = config.physical_dims.size();
+  std::vector<int64_t> mode(batch, int64_t(RtcMode::kOff));
+  std::vector<float> target(batch * horizon * dims, 0.f);
+  std::vector<float> weight(batch * horizon, 0.f), beta(batch, 0.f);
+  std::vector<uint8_t> prefix(batch * horizon, 0), overlap(batch * horizon, 0);
+  for (int64_t r = 0; r < batch; ++r) {
+    const RtcOptions& o = inputs[r].options.rtc;
+    const std::vector<float>& previous = inputs[r].history.previous_chunk;
+    // A first step has no previous chunk: it runs without RTC.
+    if (o.mode == RtcMode::kOff || previous.empty()) continue;
+    mode[r] = int64_t(o.mode);
+    const int s = int(o.executed_steps), d = int(o.delay_steps);
+    for (int i = 0; i < horizon - s; ++i) {
+      for (size_t p = 0; p < physical; ++p) {
+        target[(r * horizon + i) * dims + config.physical_dims[p]] =
+            previous[(s + i) * physical + p];
+      }
+      overlap[r * horizon + i] = i >= d;
+    }
+    for (int i = 0; i < d; ++i) prefix[r * horizon + i] = 1;
+    const std::vector<double> w = RtcPrefixWeights(o.mode, horizon, s, d);
+    for (int i = 0; i < horizon; ++i) weight[r * horizon + i] = float(w[i]);
+    if (o.mode == RtcMode::kGuided || o.mode == RtcMode::kGuidedHard) {
+      beta[r] = o.max_guidance_weight > 0
+                    ? o.max_guidance_weight
+                    : config.rtc_settings().max_guidance_weight;
+    }
+  }
+  RtcBatch rtc;
+  rtc.mode = torch::tensor(mode, torch::kInt64);
+  rtc.target = torch::tensor(target).view({batch, horizon, dims});
+  rtc.weight = torch::tensor(weight).view({batch, horizon});
+  rtc.prefix = torch::tensor(prefix).view({batch, horizon}).to(torch::kBool);
+  rtc.overlap = torch::tensor(overlap).view({batch, horizon}).to(torch::kBool);
+  rtc.max_guidance_weight = torch::tensor(beta);
+  return rtc;
 }
 
 }  // namespace
@@ -66,7 +127,7 @@ absl::Status ValidateActInput(const ModelConfig& config, size_t row,
                                       "and >= 0, got ",
                                       in.options.latent_sigma));
   }
-  return absl::OkStatus();
+  return ValidateRtc(config, row, in);
 }
 
 // Builds the batch on the CPU; the caller moves it to the device.
@@ -120,6 +181,7 @@ PolicyBatch BuildPolicyBatch(const ModelConfig& config,
       b.explore[r] = true;
     }
   }
+  b.rtc = BuildRtcBatch(config, inputs);
   return b;
 }
 
@@ -136,6 +198,12 @@ PolicyBatch ToDevice(const PolicyBatch& b, const torch::Device& device) {
   out.reader_mode = b.reader_mode.to(device);
   out.exploration = b.exploration.to(device);
   out.explore = b.explore.to(device);
+  out.rtc.mode = b.rtc.mode.to(device);
+  out.rtc.target = b.rtc.target.to(device);
+  out.rtc.weight = b.rtc.weight.to(device);
+  out.rtc.prefix = b.rtc.prefix.to(device);
+  out.rtc.overlap = b.rtc.overlap.to(device);
+  out.rtc.max_guidance_weight = b.rtc.max_guidance_weight.to(device);
   return out;
 }
 
@@ -166,6 +234,10 @@ std::vector<ActResult> SplitPolicyOutput(const PolicyOutput& o,
   const torch::Tensor h_flow = cpu(o.next_h_flow);
   const torch::Tensor context = cpu(o.gcrf_context);
   const torch::Tensor mu = cpu(o.gcrf.mu), latent = cpu(o.gcrf.latent);
+  const torch::Tensor rtc_applied = cpu(o.rtc.applied);
+  const torch::Tensor rtc_prefix = cpu(o.rtc.prefix_max_abs_error);
+  const torch::Tensor rtc_overlap = cpu(o.rtc.overlap_rms_error);
+  const torch::Tensor rtc_weight = cpu(o.rtc.guidance_weight_max);
   std::vector<ActResult> results(inputs.size());
   for (size_t r = 0; r < inputs.size(); ++r) {
     ActResult& res = results[r];
@@ -187,6 +259,14 @@ std::vector<ActResult> SplitPolicyOutput(const PolicyOutput& o,
     res.latent = RowVector<float>(latent, r);
     res.next_history.step = inputs[r].history.step + 1;
     res.next_history.h_flow = RowVector<float>(h_flow, r);
+    if (rtc_applied[r].item<bool>()) {
+      res.rtc.applied = true;
+      res.rtc.executed_steps = int(inputs[r].options.rtc.executed_steps);
+      res.rtc.delay_steps = int(inputs[r].options.rtc.delay_steps);
+      res.rtc.prefix_max_abs_error = rtc_prefix[r].item<float>();
+      res.rtc.overlap_rms_error = rtc_overlap[r].item<float>();
+      res.rtc.guidance_weight_max = rtc_weight[r].item<float>();
+    }
   }
   return results;
 }

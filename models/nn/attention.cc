@@ -2,8 +2,10 @@
 
 #include <ATen/Parallel.h>
 
+#include <algorithm>
 #include <cmath>
 #include <limits>
+#include <vector>
 
 namespace gcvla {
 namespace {
@@ -83,8 +85,9 @@ KeyValue AttentionImpl::ProjectKeyValue(const torch::Tensor& context) {
 
 torch::Tensor AttentionImpl::Attend(const torch::Tensor& x, const KeyValue& kv,
                                     const torch::Tensor& key_bias) {
-  const torch::Tensor q = SplitHeads(q_proj(x).mul_(scale_), 1)[0];
-  return out_proj(AttendHeads(q, kv, key_bias));
+  torch::Tensor q = q_proj(x);
+  q = x.requires_grad() ? q.mul(scale_) : q.mul_(scale_);
+  return out_proj(AttendHeads(SplitHeads(q, 1)[0], kv, key_bias));
 }
 
 torch::Tensor AttentionImpl::SelfAttend(const torch::Tensor& x,
@@ -92,7 +95,8 @@ torch::Tensor AttentionImpl::SelfAttend(const torch::Tensor& x,
   TORCH_CHECK(self_fusable_, "SelfAttend needs query_dim == context_dim");
   std::vector<torch::Tensor> qkv =
       SplitHeads(at::linear(x, fused_weight_, fused_bias_), 3);
-  qkv[0].mul_(scale_);
+  // An output of unbind may not be modified in place under autograd.
+  qkv[0] = x.requires_grad() ? qkv[0].mul(scale_) : qkv[0].mul_(scale_);
   return out_proj(AttendHeads(qkv[0], {qkv[1], qkv[2]}, key_bias));
 }
 
@@ -111,10 +115,13 @@ torch::Tensor AttentionImpl::AttendHeads(const torch::Tensor& q,
     bias3 =
         key_bias.expand({batch, num_heads_, 1, keys}).reshape({pairs, 1, keys});
   }
-  torch::Tensor heads = at::empty({pairs, queries, head_dim_}, q.options());
   const int64_t pair_bytes =
       queries * keys * static_cast<int64_t>(sizeof(float));
   const int64_t chunk = std::max<int64_t>(1, kScoresChunkBytes / pair_bytes);
+  if (q.requires_grad()) {
+    return MergeHeads(RecordedScores(q3, k3, v3, bias3, chunk), batch, queries);
+  }
+  torch::Tensor heads = at::empty({pairs, queries, head_dim_}, q.options());
   at::parallel_for(0, pairs, chunk, [&](int64_t begin, int64_t end) {
     for (int64_t first = begin; first < end; first += chunk) {
       const int64_t n = std::min(chunk, end - first);
@@ -126,10 +133,34 @@ torch::Tensor AttentionImpl::AttendHeads(const torch::Tensor& q,
       at::bmm_out(out, scores, v3.narrow(0, first, n));
     }
   });
+  return MergeHeads(heads, batch, queries);
+}
+
+torch::Tensor AttentionImpl::MergeHeads(const torch::Tensor& heads,
+                                        int64_t batch, int64_t queries) const {
   // (B*H, T, Dh) -> (B, T, H*Dh)
   return heads.view({batch, num_heads_, queries, head_dim_})
       .transpose(1, 2)
       .reshape({batch, queries, num_heads_ * head_dim_});
+}
+
+torch::Tensor AttentionImpl::RecordedScores(const torch::Tensor& q3,
+                                            const torch::Tensor& k3,
+                                            const torch::Tensor& v3,
+                                            const torch::Tensor& bias3,
+                                            int64_t chunk) const {
+  // AttendHeads' chunks and kernels, out of place and on this thread (grad
+  // mode is thread-local), so autograd records them; the same values.
+  std::vector<torch::Tensor> parts;
+  for (int64_t first = 0; first < q3.size(0); first += chunk) {
+    const int64_t n = std::min(chunk, q3.size(0) - first);
+    torch::Tensor scores =
+        at::bmm(q3.narrow(0, first, n), k3.narrow(0, first, n).transpose(1, 2));
+    if (bias3.defined()) scores = scores + bias3.narrow(0, first, n);
+    parts.push_back(at::bmm(at::_softmax(scores, -1, /*half_to_float=*/false),
+                            v3.narrow(0, first, n)));
+  }
+  return parts.size() == 1 ? parts[0] : at::cat(parts, 0);
 }
 
 void FuseAttentionProjections(torch::nn::Module& module) {
@@ -147,7 +178,8 @@ MlpImpl::MlpImpl(int64_t dim, int64_t hidden_dim, int64_t out_dim) {
 
 torch::Tensor MlpImpl::forward(const torch::Tensor& x) {
   torch::Tensor hidden = fc1(x);
-  return fc2(at::gelu_(hidden));
+  // GELU's backward needs its input: out of place when recorded.
+  return fc2(x.requires_grad() ? at::gelu(hidden) : at::gelu_(hidden));
 }
 
 }  // namespace gcvla

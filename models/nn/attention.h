@@ -12,8 +12,12 @@
 // chunks of (row, head) pairs small enough to stay in cache, and the chunks
 // run on libtorch's intra-op threads.
 //
+// Under grad mode, with queries that require grad (the guided flow steps of
+// real-time chunking), the same kernels run out of place on the calling
+// thread so that autograd can record them; the values are the same.
+//
 // Thread-safety: forward calls are read-only on the weights; safe to call
-// from several threads at once under InferenceMode.
+// from several threads at once.
 #ifndef GCVLA_MODELS_NN_ATTENTION_H_
 #define GCVLA_MODELS_NN_ATTENTION_H_
 
@@ -66,6 +70,12 @@ class AttentionImpl : public torch::nn::Module {
                                         int64_t parts) const;
   torch::Tensor AttendHeads(const torch::Tensor& q, const KeyValue& kv,
                             const torch::Tensor& key_bias);
+  torch::Tensor MergeHeads(const torch::Tensor& heads, int64_t batch,
+                           int64_t queries) const;
+  // AttendHeads for queries that require grad: (B*H, T, Dh).
+  torch::Tensor RecordedScores(const torch::Tensor& q3, const torch::Tensor& k3,
+                               const torch::Tensor& v3,
+                               const torch::Tensor& bias3, int64_t chunk) const;
 
   int64_t num_heads_;
   int64_t head_dim_;

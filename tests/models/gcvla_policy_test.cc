@@ -1,15 +1,19 @@
 // The per-replan math of GcvlaPolicy on batched tensors: masks, the reader
 // no-op, the GCRF bound, router and selection rules, residual placements
-// against a hand-integrated analytic field, and call counts.
+// against a hand-integrated analytic field, call counts, and real-time
+// chunking (the paper's weights, the guided step in closed form, the exact
+// zeros, the clean prefix, row independence).
 #include "models/gcvla_policy.h"
 
 #include <gmock/gmock.h>
 #include <gtest/gtest.h>
 
+#include <algorithm>
 #include <cmath>
 
 #include "models/model_weights.h"
 #include "models/policy_batch.h"
+#include "models/rtc.h"
 #include "models/synthetic_observation.h"
 #include "tests/models/policy_test_util.h"
 
@@ -377,6 +381,504 @@ TEST(GcvlaPolicyTest, PrefixOncePerRequestAndVelocityOncePerStep) {
     return at::zeros_like(x);
   });
   EXPECT_EQ(override_calls, TinyConfig().flow_steps);
+}
+
+// ---------------------------------------------------------------------------
+// Real-time chunking. The expectations below are computed here, by formulas
+// written independently of models/rtc.cc and gcvla_policy.cc.
+
+// Eq. 5 of Black et al. 2025, as the paper states it.
+double PaperWeight(int horizon, int s, int d, int i) {
+  if (i < d) return 1.0;
+  if (i >= horizon - s) return 0.0;
+  const double c = double(horizon - s - i) / double(horizon - s - d + 1);
+  return c * (std::exp(c) - 1.0) / (std::exp(1.0) - 1.0);
+}
+
+// min(beta, (1 - tau) / (tau r^2)) with r^2 = (1 - tau)^2 / (tau^2 +
+// (1 - tau)^2), simplified: (tau^2 + (1 - tau)^2) / (tau (1 - tau)).
+double PaperGuidanceWeight(double tau, double beta) {
+  if (tau == 0.0) return beta;
+  return std::min(beta,
+                  (tau * tau + (1 - tau) * (1 - tau)) / (tau * (1 - tau)));
+}
+
+TEST(RtcWeightsTest, ReproduceThePapersWorkedExample) {
+  // H = 50, s = 25, d = 5: five 1s, then 0.88, 0.78, 0.68, ..., and zeros
+  // from index 25, as issue 26 quotes the paper. By eq. 5 the three are
+  // 0.8824, 0.7747 and 0.6767: the quote's 0.78 is 0.7747 rounded up, so
+  // the quoted values are checked to their two digits (0.01), and every
+  // weight to 1e-12 against PaperWeight.
+  const std::vector<double> w =
+      RtcPrefixWeights(RtcMode::kGuided, 50, /*executed_steps=*/25,
+                       /*delay_steps=*/5);
+  ASSERT_EQ(w.size(), 50u);
+  for (int i = 0; i < 5; ++i) EXPECT_EQ(w[i], 1.0) << i;
+  EXPECT_NEAR(w[5], 0.88, 0.01);
+  EXPECT_NEAR(w[6], 0.78, 0.01);
+  EXPECT_NEAR(w[7], 0.68, 0.01);
+  EXPECT_NEAR(w[6], 0.7747, 5e-5);
+  for (int i = 5; i < 25; ++i) {
+    EXPECT_NEAR(w[i], PaperWeight(50, 25, 5, i), 1e-12) << i;
+    EXPECT_LT(w[i], w[i - 1]) << i;  // strictly decaying over the overlap
+    EXPECT_GT(w[i], 0.0) << i;
+  }
+  for (int i = 25; i < 50; ++i) EXPECT_EQ(w[i], 0.0) << i;
+}
+
+TEST(RtcWeightsTest, MatchThePaperOnEveryValidDelayOfOurHorizon) {
+  for (int s = 0; s <= 10; ++s) {
+    for (int d = 0; d <= std::min(s, 10 - s); ++d) {
+      const std::vector<double> soft =
+          RtcPrefixWeights(RtcMode::kGuided, 10, s, d);
+      const std::vector<double> hard =
+          RtcPrefixWeights(RtcMode::kGuidedHard, 10, s, d);
+      for (int i = 0; i < 10; ++i) {
+        SCOPED_TRACE(::testing::Message()
+                     << "s " << s << " d " << d << " i " << i);
+        EXPECT_NEAR(soft[i], PaperWeight(10, s, d, i), 1e-12);
+        EXPECT_EQ(hard[i], i < d ? 1.0 : 0.0);
+      }
+    }
+  }
+  for (RtcMode mode : {RtcMode::kOff, RtcMode::kPrefix}) {
+    for (double w : RtcPrefixWeights(mode, 10, 4, 2)) EXPECT_EQ(w, 0.0);
+  }
+}
+
+TEST(RtcWeightsTest, GuidanceWeightIsThePapersClippedSchedule) {
+  EXPECT_EQ(RtcGuidanceWeight(0.0, 10.0), 10.0);
+  EXPECT_NEAR(RtcGuidanceWeight(0.5, 10.0), 2.0, 1e-12);
+  EXPECT_EQ(RtcGuidanceWeight(0.5, 1.5), 1.5);
+  for (int k = 0; k < 10; ++k) {
+    for (double beta : {0.5, 5.0, 10.0, 100.0}) {
+      EXPECT_NEAR(RtcGuidanceWeight(k / 10.0, beta),
+                  PaperGuidanceWeight(k / 10.0, beta), 1e-12)
+          << k << " " << beta;
+    }
+  }
+}
+
+ModelConfig PrefixTrainedConfig(int max_delay_steps = 3) {
+  ModelConfig config = NegativeMarginConfig();
+  config.rtc = RtcConfig{/*max_guidance_weight=*/10.f,
+                         /*prefix_trained=*/true, max_delay_steps};
+  return config;
+}
+
+// A previous chunk (normalized, H_A x P) that differs from row to row.
+std::vector<float> PreviousChunk(const ModelConfig& config, int row) {
+  const int physical = int(config.physical_dims.size());
+  std::vector<float> chunk;
+  for (int t = 0; t < config.action_horizon; ++t) {
+    for (int p = 0; p < physical; ++p) {
+      chunk.push_back(float(0.8 * std::sin(0.7 * t + 1.3 * p + row)));
+    }
+  }
+  return chunk;
+}
+
+void SetRtc(ActInput& in, RtcMode mode, int s, int d, float beta,
+            const std::vector<float>& previous_chunk) {
+  in.options.rtc = {mode, s, d, beta};
+  in.history.previous_chunk = previous_chunk;
+}
+
+// Y of element (i, j) of one row: the previous chunk's action s + i, i <
+// H - s, on physical dim j; else 0.
+double Target(const ModelConfig& config, const std::vector<float>& previous,
+              int s, int i, int j) {
+  const auto p =
+      std::find(config.physical_dims.begin(), config.physical_dims.end(), j);
+  if (i >= config.action_horizon - s || p == config.physical_dims.end()) {
+    return 0.0;
+  }
+  const int physical = int(config.physical_dims.size());
+  return previous[size_t(s + i) * physical +
+                  (p - config.physical_dims.begin())];
+}
+
+struct GuidedRow {
+  RtcMode mode;
+  int s, d;
+  double beta;  // as applied (the package default where 0 was asked)
+  GcrfMode gcrf_mode;
+  ResidualPlacement placement;
+  bool has_previous_chunk;
+};
+
+// The guided Euler integration of one element under v = a x + 0.3 + tau,
+// in double: x_hat = x + (1 - tau)(v + rate b d), e = W m (Y - x_hat),
+// g = e dx_hat/dx = e (1 + (1 - tau) a), x += dt v + (step's b d) + dt w g.
+double HandIntegrateGuided(double x0, double bd, double w_i, double y,
+                           bool physical, const GuidedRow& row, int steps) {
+  const double dt = 1.0 / steps;
+  double x = x0;
+  for (int k = 0; k < steps; ++k) {
+    const double tau = k * dt;
+    const double v = Field(x, tau);
+    double rate = 0.0, impulse = 0.0;
+    if (row.placement == ResidualPlacement::kAllSteps) rate = 1.0;
+    if (row.placement == ResidualPlacement::kFirstStepImpulse && k == 0) {
+      rate = steps;
+    }
+    impulse = rate * dt * bd;
+    const double x_hat = x + (1 - tau) * (v + rate * bd);
+    const double e = physical ? w_i * (y - x_hat) : 0.0;
+    const double g = e * (1 + (1 - tau) * kFieldA);
+    x += dt * v + impulse + dt * PaperGuidanceWeight(tau, row.beta) * g;
+  }
+  if (row.placement == ResidualPlacement::kTerminalImpulse) x += bd;
+  return x;
+}
+
+TEST(GcvlaPolicyRtcTest, GuidedStepsMatchTheirClosedFormOnAnalyticField) {
+  const ModelConfig config = NegativeMarginConfig();
+  GcvlaPolicy policy = MakePolicy(config);
+  ForceSelectionOfMu(policy, 10.0);
+  const std::vector<GuidedRow> rows = {
+      {RtcMode::kGuided, 3, 2, 5.0, GcrfMode::kOff,
+       ResidualPlacement::kAllSteps, true},
+      {RtcMode::kGuidedHard, 2, 2, 10.0, GcrfMode::kForcedOn,
+       ResidualPlacement::kAllSteps, true},
+      {RtcMode::kGuided, 4, 1, 3.0, GcrfMode::kForcedOn,
+       ResidualPlacement::kFirstStepImpulse, true},
+      {RtcMode::kGuided, 3, 3, 10.0, GcrfMode::kForcedOn,
+       ResidualPlacement::kTerminalImpulse, true},
+      {RtcMode::kGuided, 0, 0, 1.0, GcrfMode::kOff,
+       ResidualPlacement::kAllSteps, true},
+      {RtcMode::kOff, 0, 0, 0.0, GcrfMode::kForcedOn,
+       ResidualPlacement::kAllSteps, true},
+      {RtcMode::kGuided, 3, 2, 0.0, GcrfMode::kOff,
+       ResidualPlacement::kAllSteps, false},  // a first step: unguided
+  };
+  PolicyBatch batch = MakeBatch(config, rows.size(), [&](int r, ActInput& in) {
+    const GuidedRow& row = rows[r];
+    in.options.gcrf_mode = row.gcrf_mode;
+    in.options.placement = row.placement;
+    // beta 10 is asked as 0 (the package default) on row 1.
+    SetRtc(in, row.mode, row.s, row.d, r == 1 ? 0.f : float(row.beta),
+           row.has_previous_chunk ? PreviousChunk(config, r)
+                                  : std::vector<float>());
+  });
+  const PolicyOutput out =
+      policy->Act(batch, [](const torch::Tensor& x, double tau) {
+        return kFieldA * x + (0.3 + tau);
+      });
+  const torch::Tensor x0 = batch.noise.to(torch::kFloat64);
+  const torch::Tensor bd = (out.gcrf.correction *
+                            out.intervened.to(torch::kFloat32).view({-1, 1, 1}))
+                               .to(torch::kFloat64);
+  EXPECT_GT(MaxAbs(out.gcrf.correction), 0.05f);
+  for (size_t r = 0; r < rows.size(); ++r) {
+    SCOPED_TRACE(r);
+    GuidedRow row = rows[r];
+    const bool applied = row.mode != RtcMode::kOff && row.has_previous_chunk;
+    if (!applied) row.beta = 0.0;  // no guidance at all
+    const std::vector<float> previous = PreviousChunk(config, r);
+    double worst = 0.0, moved = 0.0;
+    for (int i = 0; i < config.action_horizon; ++i) {
+      const double w_i =
+          applied ? (row.mode == RtcMode::kGuidedHard
+                         ? (i < row.d ? 1.0 : 0.0)
+                         : PaperWeight(config.action_horizon, row.s, row.d, i))
+                  : 0.0;
+      for (int j = 0; j < config.action_dim; ++j) {
+        const bool physical = j < 7;  // tiny: dims 0..6
+        const double expected = HandIntegrateGuided(
+            x0[r][i][j].item<double>(), bd[r][i][j].item<double>(), w_i,
+            Target(config, previous, row.s, i, j), physical, row,
+            config.flow_steps);
+        const double unguided = HandIntegrate(
+            x0[r][i][j].item<double>(), bd[r][i][j].item<double>(),
+            row.placement, out.intervened[r].item<bool>(), config.flow_steps);
+        worst = std::max(
+            worst, std::abs(expected - out.final_x[r][i][j].item<double>()));
+        moved = std::max(moved, std::abs(expected - unguided));
+      }
+    }
+    EXPECT_LE(worst, 1e-5);
+    // The rows with guidance are far from their unguided integration.
+    if (applied) {
+      EXPECT_GT(moved, 0.1);
+    } else {
+      EXPECT_LE(moved, 1e-12);
+    }
+    EXPECT_EQ(out.rtc.applied[r].item<bool>(), applied);
+    EXPECT_FLOAT_EQ(out.rtc.guidance_weight_max[r].item<float>(),
+                    float(row.beta));
+  }
+}
+
+// W = 0 on every row, with the rows still GUIDED: the whole guided path runs
+// (autograd, the vector-Jacobian product, the out-of-place forward) and adds
+// exactly 0, so each row equals the same batch with RTC off bit for bit.
+TEST(GcvlaPolicyRtcTest, ZeroWeightsThroughTheGuidedPathAreBitwiseModeOff) {
+  const ModelConfig config = NegativeMarginConfig();
+  GcvlaPolicy policy = MakePolicy(config);
+  ForceSelectionOfMu(policy, 10.0);
+  const auto batch_with = [&](RtcMode mode) {
+    return MakeBatch(config, 4, [&](int r, ActInput& in) {
+      in.options.gcrf_mode = r == 0 ? GcrfMode::kRouter : GcrfMode::kForcedOn;
+      in.options.placement = ResidualPlacement(r % 3);
+      SetRtc(in, mode, 3, 2, 5.f, PreviousChunk(config, r));
+    });
+  };
+  PolicyBatch zero = batch_with(RtcMode::kGuided);
+  ASSERT_GT(MaxAbs(zero.rtc.weight), 0.5f);
+  zero.rtc.weight = at::zeros_like(zero.rtc.weight);
+  const PolicyBatch off = batch_with(RtcMode::kOff);
+  const PolicyOutput a = policy->Act(zero);
+  const PolicyOutput b = policy->Act(off);
+  EXPECT_FALSE(a.final_x.is_inference());  // it took the recorded path
+  EXPECT_TRUE(b.final_x.is_inference());
+  for (int r = 0; r < 4; ++r) {
+    ExpectRowBitwiseEqual(a.final_x, b.final_x, r, "W = 0 vs off, x_N");
+    ExpectRowBitwiseEqual(a.action_chunk, b.action_chunk, r, "chunk");
+    ExpectRowBitwiseEqual(a.next_h_flow, b.next_h_flow, r, "h_flow");
+    ExpectRowBitwiseEqual(a.gcrf.correction, b.gcrf.correction, r, "d_t");
+    EXPECT_EQ(a.rtc.guidance_weight_max[r].item<float>(), 5.f);
+  }
+  // With its weights, the same batch moves.
+  const PolicyOutput guided = policy->Act(batch_with(RtcMode::kGuided));
+  EXPECT_GT(MaxAbs(guided.final_x - b.final_x), 1e-2f);
+}
+
+// The prefix error of guided rows against the unguided answer, by beta:
+// a stronger guidance pulls the executed-while-in-flight actions closer to
+// the previous chunk.
+TEST(GcvlaPolicyRtcTest, LargerBetaPullsThePrefixCloserToTheTarget) {
+  const ModelConfig config = TinyConfig();
+  GcvlaPolicy policy = MakePolicy(config);
+  // The previous chunk is the model's own answer to the previous step.
+  const PolicyOutput first = policy->Act(MakeBatch(config, 1));
+  const std::vector<float> previous(
+      first.next_previous_chunk[0].contiguous().data_ptr<float>(),
+      first.next_previous_chunk[0].contiguous().data_ptr<float>() +
+          first.next_previous_chunk[0].numel());
+  const std::vector<float> betas = {0.f, 0.5f, 2.f, 10.f};
+  PolicyBatch batch = MakeBatch(config, betas.size(), [&](int r, ActInput& in) {
+    in = SyntheticActInput(config, 1);
+    in.options.seed = 8;
+    in.options.gcrf_mode = GcrfMode::kOff;
+    // beta 0 would mean the package default: that row runs RTC off.
+    SetRtc(in, r == 0 ? RtcMode::kOff : RtcMode::kGuided, 3, 2, betas[r],
+           previous);
+  });
+  const PolicyOutput out = policy->Act(batch);
+  const int s = 3, d = 2, physical = 7;
+  std::vector<double> prefix_error(betas.size(), 0.0);
+  for (size_t r = 0; r < betas.size(); ++r) {
+    for (int i = 0; i < d; ++i) {
+      for (int p = 0; p < physical; ++p) {
+        prefix_error[r] = std::max(
+            prefix_error[r], std::abs(out.final_x[r][i][p].item<double>() -
+                                      previous[size_t(s + i) * physical + p]) *
+                                 config.action_std[p]);
+      }
+    }
+    if (r > 0) {
+      EXPECT_NEAR(out.rtc.prefix_max_abs_error[r].item<float>(),
+                  prefix_error[r], 1e-6);
+    }
+  }
+  for (size_t r = 1; r < betas.size(); ++r) {
+    EXPECT_LT(prefix_error[r], prefix_error[r - 1]) << "beta " << betas[r];
+  }
+  EXPECT_LT(prefix_error.back(), 0.25 * prefix_error.front());
+}
+
+TEST(GcvlaPolicyRtcTest, PrefixRowsHoldTheirFirstActionsAtTheTargetExactly) {
+  const ModelConfig config = PrefixTrainedConfig();
+  GcvlaPolicy policy = MakePolicy(config);
+  ForceSelectionOfMu(policy, 10.0);
+  const std::vector<float> previous = PreviousChunk(config, 0);
+  const int s = 4, d = 3, physical = 7;
+  // Rows: PREFIX under each placement with GCRF forced on, then RTC off.
+  const auto batch_with = [&](RtcMode mode) {
+    return MakeBatch(config, 4, [&](int r, ActInput& in) {
+      in = SyntheticActInput(config, 2);
+      in.options.seed = 9;
+      in.options.gcrf_mode = GcrfMode::kForcedOn;
+      in.options.placement = ResidualPlacement(r % 3);
+      SetRtc(in, r < 3 ? mode : RtcMode::kOff, s, d, 0.f, previous);
+    });
+  };
+  const PolicyOutput out = policy->Act(batch_with(RtcMode::kPrefix));
+  const PolicyOutput off = policy->Act(batch_with(RtcMode::kOff));
+  EXPECT_TRUE(out.final_x.is_inference());  // no autograd for PREFIX
+  for (int r = 0; r < 3; ++r) {
+    SCOPED_TRACE(r);
+    for (int i = 0; i < d; ++i) {
+      for (int p = 0; p < physical; ++p) {
+        const float y = previous[size_t(s + i) * physical + p];
+        EXPECT_EQ(out.final_x[r][i][p].item<float>(), y);
+        EXPECT_EQ(out.action_chunk[r][i][p].item<float>(),
+                  y * config.action_std[p] + config.action_mean[p]);
+      }
+    }
+    EXPECT_EQ(out.rtc.prefix_max_abs_error[r].item<float>(), 0.f);
+    EXPECT_EQ(out.rtc.guidance_weight_max[r].item<float>(), 0.f);
+    EXPECT_GT(out.rtc.overlap_rms_error[r].item<float>(), 0.f);
+    // The clean prefix conditions the rest of the chunk through attention.
+    EXPECT_GT(MaxAbs(out.final_x[r].slice(0, d) - off.final_x[r].slice(0, d)),
+              1e-4f);
+  }
+  // The RTC-off row of the same batch is untouched.
+  ExpectRowBitwiseEqual(out.final_x, off.final_x, 3, "off row beside PREFIX");
+}
+
+// With every token at the step's flow time, the per-token path is today's:
+// PREFIX with d = 0 holds nothing clean and equals RTC off bit for bit.
+TEST(GcvlaPolicyRtcTest, PrefixWithZeroDelayIsBitwiseModeOff) {
+  const ModelConfig config = PrefixTrainedConfig();
+  GcvlaPolicy policy = MakePolicy(config);
+  const auto batch_with = [&](RtcMode mode) {
+    return MakeBatch(config, 3, [&](int r, ActInput& in) {
+      SetRtc(in, mode, r, 0, 0.f, PreviousChunk(config, r));
+    });
+  };
+  const PolicyOutput prefix = policy->Act(batch_with(RtcMode::kPrefix));
+  const PolicyOutput off = policy->Act(batch_with(RtcMode::kOff));
+  for (int r = 0; r < 3; ++r) {
+    EXPECT_TRUE(prefix.rtc.applied[r].item<bool>());
+    ExpectRowBitwiseEqual(prefix.final_x, off.final_x, r, "d = 0 vs off");
+  }
+}
+
+// A row's answer does not depend on its batch mates, RTC or not.
+TEST(GcvlaPolicyRtcTest, RowAloneAndInAMixedRtcBatchAgree) {
+  const ModelConfig config = PrefixTrainedConfig();
+  GcvlaPolicy policy = MakePolicy(config);
+  ForceSelectionOfMu(policy, 10.0);
+  const auto row = [&](int r, ActInput& in) {
+    in.options.gcrf_mode = GcrfMode(r % 3);
+    in.options.placement = ResidualPlacement((r / 3) % 3);
+    const RtcMode modes[] = {RtcMode::kGuided, RtcMode::kOff, RtcMode::kPrefix,
+                             RtcMode::kGuidedHard};
+    SetRtc(in, modes[r % 4], 4, 2, r % 2 ? 2.f : 0.f, PreviousChunk(config, r));
+  };
+  const int rows = 8;
+  const PolicyOutput mixed = policy->Act(MakeBatch(config, rows, row));
+  for (int r = 0; r < rows; ++r) {
+    SCOPED_TRACE(r);
+    const PolicyOutput alone =
+        policy->Act(MakeBatch(config, 1, [&](int, ActInput& in) {
+          in.options.seed = 7 + r;
+          in = SyntheticActInput(config, r);
+          in.options.seed = 7 + r;
+          row(r, in);
+        }));
+    EXPECT_LE(MaxAbs(alone.final_x[0] - mixed.final_x[r]), 1e-5f);
+    EXPECT_LE(MaxAbs(alone.next_h_flow[0] - mixed.next_h_flow[r]), 1e-5f);
+    EXPECT_LE(std::abs(alone.rtc.overlap_rms_error[0].item<float>() -
+                       mixed.rtc.overlap_rms_error[r].item<float>()),
+              1e-5f);
+  }
+}
+
+TEST(GcvlaPolicyRtcTest, NoPreviousChunkRunsUnguidedAndSaysSo) {
+  const ModelConfig config = PrefixTrainedConfig();
+  GcvlaPolicy policy = MakePolicy(config);
+  const auto batch_with = [&](RtcMode mode) {
+    return MakeBatch(config, 3, [&](int r, ActInput& in) {
+      SetRtc(in, r == 0 ? mode : RtcMode::kOff, 3, 2, 0.f, {});
+    });
+  };
+  for (RtcMode mode :
+       {RtcMode::kGuided, RtcMode::kGuidedHard, RtcMode::kPrefix}) {
+    const PolicyOutput out = policy->Act(batch_with(mode));
+    const PolicyOutput off = policy->Act(batch_with(RtcMode::kOff));
+    EXPECT_FALSE(out.rtc.applied[0].item<bool>());
+    EXPECT_EQ(out.rtc.prefix_max_abs_error[0].item<float>(), 0.f);
+    EXPECT_TRUE(out.final_x.is_inference());  // nothing recorded
+    ExpectRowBitwiseEqual(out.final_x, off.final_x, 0, "first step");
+  }
+}
+
+TEST(GcvlaPolicyRtcTest, WeightsNeverRequireGrad) {
+  GcvlaPolicy policy = MakePolicy(TinyConfig());
+  int parameters = 0;
+  for (const torch::Tensor& p : policy->parameters()) {
+    EXPECT_FALSE(p.requires_grad());
+    ++parameters;
+  }
+  EXPECT_GT(parameters, 50);
+}
+
+TEST(GcvlaPolicyRtcTest, NextPreviousChunkIsXNOnThePhysicalDims) {
+  const ModelConfig config = NegativeMarginConfig();
+  GcvlaPolicy policy = MakePolicy(config);
+  ForceSelectionOfMu(policy, 10.0);
+  const PolicyOutput out =
+      policy->Act(MakeBatch(config, 2, [](int, ActInput& in) {
+        in.options.gcrf_mode = GcrfMode::kForcedOn;
+        in.options.placement = ResidualPlacement::kTerminalImpulse;
+      }));
+  ASSERT_EQ(out.next_previous_chunk.size(2), 7);
+  // After the terminal impulse: x_N itself.
+  EXPECT_TRUE(at::equal(out.next_previous_chunk, out.final_x.slice(2, 0, 7)));
+}
+
+TEST(GcvlaPolicyRtcTest, BadRtcOptionsAreRefusedNamingTheFieldAndValue) {
+  const ModelConfig config = TinyConfig();
+  const ModelConfig trained = PrefixTrainedConfig(/*max_delay_steps=*/2);
+  struct Case {
+    const ModelConfig* config;
+    RtcOptions rtc;
+    size_t previous_floats;
+    const char* message;
+  };
+  const float nan = std::nanf("");
+  const std::vector<Case> cases = {
+      {&config,
+       {RtcMode::kGuided, 11, 0, 0.f},
+       70,
+       "options.rtc.executed_steps: 11 is outside [0, 10]"},
+      {&config,
+       {RtcMode::kGuided, 2, 3, 0.f},
+       70,
+       "options.rtc.delay_steps: 3 is more than executed_steps = 2"},
+      {&config,
+       {RtcMode::kGuided, 8, 3, 0.f},
+       70,
+       "options.rtc.delay_steps: 3 is more than H - executed_steps = 2"},
+      {&config,
+       {RtcMode::kGuided, 2, 1, -1.f},
+       70,
+       "options.rtc.max_guidance_weight: -1 must be finite and >= 0"},
+      {&config,
+       {RtcMode::kGuided, 2, 1, nan},
+       70,
+       "options.rtc.max_guidance_weight: nan must be finite and >= 0"},
+      {&config,
+       {RtcMode::kPrefix, 2, 1, 0.f},
+       70,
+       "options.rtc.mode: prefix (training-time RTC) needs a package trained "
+       "for it, and package tiny is not"},
+      {&trained,
+       {RtcMode::kPrefix, 4, 3, 0.f},
+       70,
+       "options.rtc.delay_steps: 3 is more than the 2 package tiny was "
+       "trained for"},
+      {&config,
+       {RtcMode::kGuided, 2, 1, 0.f},
+       69,
+       "history.previous_chunk must be empty or 70 finite floats, got 69"},
+  };
+  for (const Case& c : cases) {
+    SCOPED_TRACE(c.message);
+    ActInput in = SyntheticActInput(*c.config, 0);
+    in.options.rtc = c.rtc;
+    in.history.previous_chunk.assign(c.previous_floats, 0.25f);
+    const absl::Status status = ValidateActInput(*c.config, 5, in);
+    EXPECT_EQ(status.code(), absl::StatusCode::kInvalidArgument);
+    EXPECT_THAT(std::string(status.message()),
+                ::testing::HasSubstr(std::string("batch row 5: ") + c.message));
+  }
+  ActInput good = SyntheticActInput(trained, 0);
+  SetRtc(good, RtcMode::kPrefix, 4, 2, 0.f, PreviousChunk(trained, 0));
+  EXPECT_TRUE(ValidateActInput(trained, 0, good).ok());
 }
 
 }  // namespace

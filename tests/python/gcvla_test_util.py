@@ -4,6 +4,7 @@ client's retry rules read it, and the EpisodeState blob layout
 h_flow with the reference's."""
 
 import hashlib
+import json
 import os
 import struct
 
@@ -60,6 +61,17 @@ def decode_episode_state(blob, episode_id=None):
 # gives the two processes different accumulation orders. Set
 # GCVLA_PARITY_TOLERANCE=1e-4 against a server on another BLAS, CPU or device.
 FLOAT_TOLERANCE = float(os.environ.get("GCVLA_PARITY_TOLERANCE", "1e-6"))
+
+
+def rtc_package_config(repo, max_delay_steps=3, max_guidance_weight=10):
+    """models/configs/tiny.json with an "rtc" section that says the package
+    was trained for prefix mode up to `max_delay_steps`."""
+    with open(os.path.join(repo, "models/configs/tiny.json")) as f:
+        config = json.load(f)
+    config["rtc"] = {"max_guidance_weight": max_guidance_weight,
+                     "prefix_trained": True,
+                     "prefix_max_delay_steps": max_delay_steps}
+    return json.dumps(config, indent=2)
 
 
 def parity_cases():

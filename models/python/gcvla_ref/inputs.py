@@ -9,7 +9,13 @@ it (server/request_decoder.cc, models/act_types.cc, models/policy_batch.cc).
   row's seed (bit-identical to the C++ at::detail::createCPUGenerator(seed)
   + at::randn on the same libtorch);
 - the default seed: the first 8 bytes (little-endian) of
-  sha256(episode_id + b"\\0" + decimal step).
+  sha256(episode_id + b"\\0" + decimal step);
+- real-time chunking (models/policy_batch.cc BuildRtcBatch): applied only
+  with a previous chunk (the previous replan's next_previous_chunk, H_A x
+  physical dims, normalized); the target Y_i = previous[s + i] for
+  i < H - s on the physical dims, the prefix weights of model.
+  rtc_prefix_weights, beta = max_guidance_weight or the package default
+  (config.json rtc.max_guidance_weight) on GUIDED rows.
 """
 
 import dataclasses
@@ -30,6 +36,8 @@ PLACEMENTS = {"all_steps": m.PLACEMENT_ALL_STEPS,
 READER_MODES = {"full": m.READER_FULL, "removed": m.READER_REMOVED,
                 "head_slots_only": m.READER_HEAD_SLOTS_ONLY,
                 "wrist_slots_only": m.READER_WRIST_SLOTS_ONLY}
+RTC_MODES = {"off": m.RTC_OFF, "guided": m.RTC_GUIDED,
+             "guided_hard": m.RTC_GUIDED_HARD, "prefix": m.RTC_PREFIX}
 
 
 def tokenize(text, max_tokens):
@@ -69,6 +77,14 @@ class Observation:
     placement: str = "all_steps"
     reader_mode: str = "full"
     h_flow: Optional[Sequence[float]] = None  # None / empty at step 0
+    # Real-time chunking: the mode, s, d and beta (0: the package default),
+    # and the previous replan's next_previous_chunk (None at step 0: RTC is
+    # then not applied).
+    rtc_mode: str = "off"
+    executed_steps: int = 0
+    delay_steps: int = 0
+    max_guidance_weight: float = 0.0
+    previous_chunk: Optional[np.ndarray] = None
 
 
 def build_batch(config, observations):
@@ -99,4 +115,35 @@ def build_batch(config, observations):
         batch["gcrf_mode"][r] = GCRF_MODES[o.gcrf_mode]
         batch["placement"][r] = PLACEMENTS[o.placement]
         batch["reader_mode"][r] = READER_MODES[o.reader_mode]
+    batch["rtc"] = build_rtc(c, observations)
     return batch
+
+
+def build_rtc(config, observations):
+    """The rows' real-time chunking tensors (see GcvlaPolicy.act)."""
+    c = config
+    b, h = len(observations), c.action_horizon
+    rtc = {"mode": torch.full((b,), m.RTC_OFF, dtype=torch.int64),
+           "target": torch.zeros(b, h, c.action_dim),
+           "weight": torch.zeros(b, h),
+           "prefix": torch.zeros(b, h, dtype=torch.bool),
+           "overlap": torch.zeros(b, h, dtype=torch.bool),
+           "max_guidance_weight": torch.zeros(b)}
+    dims = list(c.physical_dims)
+    for r, o in enumerate(observations):
+        mode = RTC_MODES[o.rtc_mode]
+        if mode == m.RTC_OFF or o.previous_chunk is None:
+            continue
+        s, d = o.executed_steps, o.delay_steps
+        previous = torch.tensor(np.asarray(o.previous_chunk, np.float32)
+                                .reshape(h, len(dims)))
+        rtc["mode"][r] = mode
+        rtc["target"][r, :h - s, dims] = previous[s:]
+        rtc["prefix"][r, :d] = True
+        rtc["overlap"][r, d:h - s] = True
+        rtc["weight"][r] = torch.tensor(m.rtc_prefix_weights(mode, h, s, d))
+        if mode in (m.RTC_GUIDED, m.RTC_GUIDED_HARD):
+            rtc["max_guidance_weight"][r] = (
+                o.max_guidance_weight or
+                c.rtc_settings["max_guidance_weight"])
+    return rtc

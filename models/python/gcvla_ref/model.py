@@ -27,9 +27,38 @@ PLACEMENT_ALL_STEPS, PLACEMENT_TERMINAL_IMPULSE, \
     PLACEMENT_FIRST_STEP_IMPULSE = 0, 1, 2
 READER_FULL, READER_REMOVED, READER_HEAD_SLOTS_ONLY, \
     READER_WRIST_SLOTS_ONLY = 0, 1, 2, 3
+RTC_OFF, RTC_GUIDED, RTC_GUIDED_HARD, RTC_PREFIX = 0, 1, 2, 3
 
 _MIN_PERIOD = 4e-3
 _MAX_PERIOD = 4.0
+
+
+def rtc_prefix_weights(mode, horizon, executed_steps, delay_steps):
+    """W_i, i < H, of real-time chunking (Black et al. 2025, eq. 5), with
+    s = executed_steps, d = delay_steps: GUIDED 1 for i < d, then
+    c_i (e^c_i - 1) / (e - 1) with c_i = (H - s - i) / (H - s - d + 1) for
+    d <= i < H - s, then 0; GUIDED_HARD 1 for i < d, else 0; otherwise 0."""
+    weights = [0.0] * horizon
+    if mode not in (RTC_GUIDED, RTC_GUIDED_HARD):
+        return weights
+    end = horizon - executed_steps
+    for i in range(horizon):
+        if i < delay_steps:
+            weights[i] = 1.0
+        elif mode == RTC_GUIDED and i < end:
+            ci = (end - i) / (end - delay_steps + 1)
+            weights[i] = ci * math.expm1(ci) / math.expm1(1.0)
+    return weights
+
+
+def guidance_weight_cap(tau):
+    """(1 - tau) / (tau r^2), r^2 = (1 - tau)^2 / (tau^2 + (1 - tau)^2);
+    infinite at tau = 0. The guidance weight is min(beta, this)."""
+    if tau <= 0.0:
+        return math.inf
+    one_minus = 1.0 - tau
+    r_squared = one_minus * one_minus / (tau * tau + one_minus * one_minus)
+    return one_minus / (tau * r_squared)
 
 
 def _layer_norm(dim):
@@ -258,10 +287,21 @@ class ActionExpert(nn.Module):
             self.reader_index[block] = i
 
     def time_embedding(self, tau, like):
+        """Sinusoidal embedding of flow time tau (0: noise, 1: data): a
+        float -> (d,); a tensor of any shape -> (..., d)."""
         half = self.hidden_dim // 2
         fraction = torch.arange(half, dtype=like.dtype) / float(
             max(half - 1, 1))
         period = _MIN_PERIOD * torch.pow(_MAX_PERIOD / _MIN_PERIOD, fraction)
+        if isinstance(tau, torch.Tensor):
+            # 2 pi tau in double, then float, as the C++ writes its angles.
+            two_pi_tau = (2.0 * math.pi * tau.to(torch.float64)).to(like.dtype)
+            angle = two_pi_tau.unsqueeze(-1) / period
+            emb = torch.cat([angle.sin(), angle.cos()], -1)
+            if emb.size(-1) < self.hidden_dim:
+                emb = torch.cat([emb, emb.new_zeros(emb.shape[:-1] + (1,))],
+                                -1)
+            return emb
         # The C++ `double / Tensor` fills a tensor with the scalar and
         # divides; Python's `scalar / tensor` multiplies by a reciprocal
         # instead, which can differ in the last bit. Use the C++ form.
@@ -278,8 +318,25 @@ class ActionExpert(nn.Module):
             reader_prefix
 
     def velocity(self, x, tau, prefix, reader):
+        """v(x, tau | o_t) for x (B, H_A, A). tau is the flow time: a float
+        for every token (inference: tau_k = k / N), a (B,) tensor per row,
+        or a (B, H_A) tensor per action token. Per-token times are what
+        training-time RTC (arXiv 2512.05964) trains with: the clean prefix
+        tokens of an example carry their ground-truth actions at tau_i = 1
+        and are left out of the loss, the others are noised at the
+        example's tau. With every tau_i equal to tau it is the float form
+        (the same embedding; the time MLP then runs on one row, not a
+        vector, which may round its last bit differently)."""
         cross_kv, key_mask, state_condition, reader_prefix = prefix
-        time = self.time_mlp(self.time_embedding(tau, x))
+        if isinstance(tau, torch.Tensor):
+            if tau.dim() == 1:
+                tau = tau.unsqueeze(1).expand(x.size(0), x.size(1))
+            # The condition of each distinct time once, as the C++ computes
+            # one per flow step (and one for clean tokens).
+            times, index = torch.unique(tau, return_inverse=True)
+            time = self.time_mlp(self.time_embedding(times, x))[index]
+        else:
+            time = self.time_mlp(self.time_embedding(tau, x))
         h = self.in_proj(x) + self.pos_embed + time + state_condition
         for b, block in enumerate(self.blocks):
             normed = block.ln1(h)
@@ -424,17 +481,73 @@ class GcvlaPolicy(nn.Module):
                                                    reader_prefix)
         return gc_hidden, gc_valid, action_prefix
 
-    def _velocity(self, x, step, action_prefix):
+    def _velocity(self, x, step, action_prefix, clean=None):
+        """Step k's velocity; `clean` (B, H_A) bool: tokens at flow time 1
+        (training-time RTC's prefix) instead of k / N."""
         tau = float(step) / self.config.flow_steps
+        if clean is not None:
+            tau = torch.full(clean.shape, tau,
+                             dtype=torch.float64).masked_fill(clean, 1.0)
         return self.action_expert.velocity(x, tau, action_prefix, self.reader)
 
-    @torch.inference_mode()
     def act(self, batch):
         """Returns a dict of tensors: action_chunk, final_x, gc_tokens,
         gc_confidence, gc_magnitude, gc_valid, router_probability,
         router_decision (b_t from the router alone), intervened (b_t after
         the row's GCRF mode), q_mu, q_zero, mu_selected, correction,
-        correction_inf_norm, next_h_flow."""
+        correction_inf_norm, next_h_flow, next_previous_chunk (x_N on the
+        physical dims, the next step's previous chunk) and the RTC
+        diagnostics rtc_applied, rtc_prefix_max_abs_error,
+        rtc_overlap_rms_error, rtc_guidance_weight_max.
+
+        batch["rtc"] (inputs.build_batch) carries each row's real-time
+        chunking: mode (RTC_* as applied), target Y (B, H_A, A), weight W
+        (B, H_A), prefix (i < d) and overlap (d <= i < H - s) masks, beta.
+        GUIDED rows are steered at every Euler step by the gradient of the
+        weighted error of the one-step estimate x_hat = x + (1 - tau) v,
+        taken with torch.autograd.grad; PREFIX rows hold their first d
+        tokens at Y, clean (tau_i = 1). See docs/MODELS.md."""
+        rtc = batch.get("rtc")
+        guided = rtc is not None and bool(
+            (rtc["mode"].eq(RTC_GUIDED) | rtc["mode"].eq(RTC_GUIDED_HARD))
+            .any())
+        # Guidance records each step's velocity, and nothing else: the
+        # prefix, the GCRF decision and the update are constants of it.
+        with torch.no_grad() if guided else torch.inference_mode():
+            return self._act(batch, rtc, guided)
+
+    def _guidance_gradient(self, x, full_velocity, tau, rtc):
+        """g = e^T dx_hat/dx, e = W (Y - x_hat) on the physical dims (e held
+        constant): one vector-Jacobian product for the whole batch."""
+        with torch.enable_grad():
+            x_hat = x + (1.0 - tau) * full_velocity
+            error = (rtc["weight"].unsqueeze(2) * self.gcrf.physical_mask *
+                     (rtc["target"] - x_hat)).detach()
+            g, = torch.autograd.grad(x_hat, x, grad_outputs=error)
+        return g
+
+    def _rtc_diagnostics(self, rtc, action_chunk, weight_max, b):
+        out = {"rtc_applied": torch.zeros(b, dtype=torch.bool),
+               "rtc_prefix_max_abs_error": torch.zeros(b),
+               "rtc_overlap_rms_error": torch.zeros(b),
+               "rtc_guidance_weight_max": torch.zeros(b)}
+        if rtc is None:
+            return out
+        out["rtc_applied"] = rtc["mode"].ne(RTC_OFF)
+        if weight_max is not None:
+            out["rtc_guidance_weight_max"] = weight_max
+        target = (rtc["target"] * self.action_std + self.action_mean) * \
+            self.gcrf.physical_mask
+        error = (action_chunk - target).abs()
+        prefix = rtc["prefix"].to(error.dtype).unsqueeze(2)
+        out["rtc_prefix_max_abs_error"] = (error * prefix).flatten(1).amax(1)
+        overlap = rtc["overlap"].to(error.dtype)
+        squares = (error.square() * overlap.unsqueeze(2)).flatten(1).sum(1)
+        count = overlap.sum(1) * float(len(self.config.physical_dims))
+        out["rtc_overlap_rms_error"] = (squares / count.clamp_min(1.0)).sqrt()
+        return out
+
+    def _act(self, batch, rtc, guided):
         c = self.config
         gc_hidden, gc_valid, prefix = self.encode_prefix(batch)
         out = {}
@@ -442,10 +555,27 @@ class GcvlaPolicy(nn.Module):
             self.gc_head(gc_hidden)
         out["gc_valid"] = gc_valid
 
-        x = batch["noise"]
-        velocity = self._velocity(x, 0, prefix)
+        clean = None
+        if rtc is not None and bool(rtc["mode"].eq(RTC_PREFIX).any()):
+            clean = rtc["prefix"] & rtc["mode"].eq(RTC_PREFIX).unsqueeze(1)
+
+        def hold(x):  # PREFIX rows' first d tokens stay at Y
+            if clean is None:
+                return x
+            return torch.where(clean.unsqueeze(2), rtc["target"], x)
+
+        x = hold(batch["noise"].clone())
+
+        def velocity_at(k):  # -> (the x it is recorded from, v)
+            if not guided:
+                return x, self._velocity(x, k, prefix, clean)
+            with torch.enable_grad():
+                leaf = x.detach().requires_grad_(True)
+                return leaf, self._velocity(leaf, k, prefix, clean)
+
+        x_leaf, velocity = velocity_at(0)
         out.update(self.gcrf.decide(self.gcrf.context(
-            velocity, gc_hidden, gc_valid, batch["h_flow"])))
+            velocity.detach(), gc_hidden, gc_valid, batch["h_flow"])))
         mode = batch["gcrf_mode"]
         out["intervened"] = torch.where(mode.eq(GCRF_ROUTER),
                                         out["router_decision"],
@@ -460,18 +590,36 @@ class GcvlaPolicy(nn.Module):
         all_steps = per_row(PLACEMENT_ALL_STEPS)
         first_step = per_row(PLACEMENT_FIRST_STEP_IMPULSE)
         terminal = per_row(PLACEMENT_TERMINAL_IMPULSE)
+        weight_max = None
         for k in range(c.flow_steps):
             if k > 0:
-                velocity = self._velocity(x, k, prefix)
+                x_leaf, velocity = velocity_at(k)
             weight = (delta_tau * all_steps + first_step if k == 0
                       else delta_tau * all_steps)
-            x = x + delta_tau * velocity + weight * applied_correction
-        x = x + terminal * applied_correction
+            x_next = x + delta_tau * velocity + weight * applied_correction
+            if guided:
+                tau = float(k) / c.flow_steps
+                # The step's full velocity: base plus the GCRF residual.
+                rate = (all_steps + first_step * float(c.flow_steps)
+                        if k == 0 else all_steps)
+                with torch.enable_grad():
+                    full_velocity = velocity + rate * applied_correction
+                g = self._guidance_gradient(x_leaf, full_velocity, tau, rtc)
+                w = torch.clamp(rtc["max_guidance_weight"],
+                                max=guidance_weight_cap(tau))
+                weight_max = w if weight_max is None else torch.maximum(
+                    weight_max, w)
+                x_next = x_next + (w * delta_tau).view(-1, 1, 1) * g
+            x = hold(x_next)
+        x = hold(x + terminal * applied_correction)
 
         out["final_x"] = x
         out["action_chunk"] = (x * self.action_std + self.action_mean) * \
             self.gcrf.physical_mask
         out["next_h_flow"] = self.gcrf.next_flow_history(x,
                                                          applied_correction)
+        out["next_previous_chunk"] = x[:, :, list(c.physical_dims)]
         out["correction_inf_norm"] = out["correction"].abs().flatten(1).amax(1)
+        out.update(self._rtc_diagnostics(rtc, out["action_chunk"],
+                                         weight_max, x.size(0)))
         return out
