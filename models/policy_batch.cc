@@ -234,6 +234,7 @@ std::vector<ActResult> SplitPolicyOutput(const PolicyOutput& o,
   const torch::Tensor h_flow = cpu(o.next_h_flow);
   const torch::Tensor context = cpu(o.gcrf_context);
   const torch::Tensor mu = cpu(o.gcrf.mu), latent = cpu(o.gcrf.latent);
+  const torch::Tensor previous_chunk = cpu(o.next_previous_chunk);
   const torch::Tensor rtc_applied = cpu(o.rtc.applied);
   const torch::Tensor rtc_prefix = cpu(o.rtc.prefix_max_abs_error);
   const torch::Tensor rtc_overlap = cpu(o.rtc.overlap_rms_error);
@@ -259,6 +260,7 @@ std::vector<ActResult> SplitPolicyOutput(const PolicyOutput& o,
     res.latent = RowVector<float>(latent, r);
     res.next_history.step = inputs[r].history.step + 1;
     res.next_history.h_flow = RowVector<float>(h_flow, r);
+    res.next_history.previous_chunk = RowVector<float>(previous_chunk, r);
     if (rtc_applied[r].item<bool>()) {
       res.rtc.applied = true;
       res.rtc.executed_steps = int(inputs[r].options.rtc.executed_steps);

@@ -7,6 +7,7 @@
 #include <cmath>
 #include <cstring>
 #include <utility>
+#include <vector>
 
 #include "absl/status/status.h"
 #include "absl/strings/escaping.h"
@@ -23,8 +24,8 @@ constexpr uint16_t kAuthHmacSha256 = 1;
 constexpr size_t kTagBytes = 32;
 // magic + version + auth + key id + fingerprint length.
 constexpr size_t kHeaderBytes = 4 + 2 + 2 + 4 + 2;
-// header + step + count + tag.
-constexpr size_t kMinBlobBytes = kHeaderBytes + 8 + 4 + kTagBytes;
+// header + step + count + chunk count + tag.
+constexpr size_t kMinBlobBytes = kHeaderBytes + 8 + 4 + 4 + kTagBytes;
 
 // Raw 32-byte digest (Sha256Hex gives lowercase hex).
 std::string Sha256Raw(absl::string_view bytes) {
@@ -72,7 +73,9 @@ struct BlobLayout {
   uint32_t key_id = 0;
   size_t fingerprint_bytes = 0;
   size_t step_offset = 0;
-  uint64_t count = 0;
+  uint64_t count = 0;         // h_flow floats, after the step and count
+  uint64_t chunk_offset = 0;  // of the previous chunk's count
+  uint64_t chunk_count = 0;
   uint64_t total_bytes = 0;  // including the tag
 };
 
@@ -90,7 +93,13 @@ absl::Status CheckVersion(absl::string_view blob) {
   if (version == 1) {
     return CannotContinue(
         "episode state version 1 (unsigned, from an older gcvla-serve) is "
-        "no longer read, this server reads version 2");
+        "no longer read, this server reads version 3");
+  }
+  if (version == 2) {
+    return CannotContinue(
+        "episode state version 2 (from a gcvla-serve before real-time "
+        "chunking: it does not carry the previous action chunk) is no longer "
+        "read, this server reads version 3");
   }
   if (version != EpisodeStateCodec::kVersion) {
     return BlobError(absl::StrCat("unsupported episode state version ", version,
@@ -123,8 +132,15 @@ absl::Status ReadLayout(absl::string_view blob, BlobLayout* layout) {
                                   layout->step_offset + 12 + kTagBytes));
   }
   layout->count = GetLittleEndian(blob, layout->step_offset + 8, 4);
+  layout->chunk_offset = layout->step_offset + 12 + 4 * layout->count;
+  if (blob.size() < layout->chunk_offset + 4 + kTagBytes) {
+    return BlobError(absl::StrCat("truncated: ", blob.size(),
+                                  " bytes, its header describes at least ",
+                                  layout->chunk_offset + 4 + kTagBytes));
+  }
+  layout->chunk_count = GetLittleEndian(blob, layout->chunk_offset, 4);
   layout->total_bytes =
-      layout->step_offset + 12 + 4 * layout->count + kTagBytes;
+      layout->chunk_offset + 4 + 4 * layout->chunk_count + kTagBytes;
   if (blob.size() < layout->total_bytes) {
     return BlobError(absl::StrCat("truncated: ", blob.size(),
                                   " bytes, its header describes ",
@@ -137,11 +153,35 @@ absl::Status ReadLayout(absl::string_view blob, BlobLayout* layout) {
   return absl::OkStatus();
 }
 
-// Step and h_flow, range-checked whatever the tag said (a signing key may
-// leak; a model may misbehave).
+// `count` floats at `offset` into `out`, each finite and within
+// [-bound, bound]; `name` is the field in the message.
+absl::Status ReadFloats(absl::string_view blob, size_t offset, uint64_t count,
+                        absl::string_view name, float bound,
+                        std::vector<float>* out) {
+  out->reserve(count);
+  for (uint64_t i = 0; i < count; ++i) {
+    const float value = FloatFromBits(
+        static_cast<uint32_t>(GetLittleEndian(blob, offset + 4 * i, 4)));
+    if (!std::isfinite(value)) {
+      return BlobError(
+          absl::StrCat(name, "[", i, "] is not finite (", value, ")"));
+    }
+    if (std::fabs(value) > bound) {
+      return BlobError(absl::StrCat(name, "[", i, "] = ", value,
+                                    " is outside [-", bound, ", ", bound, "]"));
+    }
+    out->push_back(value);
+  }
+  return absl::OkStatus();
+}
+
+// Step, h_flow and the previous chunk, range-checked whatever the tag said
+// (a signing key may leak; a model may misbehave). Both float arrays are
+// empty at step 0 and have their widths after it.
 absl::StatusOr<FlowHistory> ReadHistory(absl::string_view blob,
                                         const BlobLayout& layout,
-                                        int h_flow_dim) {
+                                        int h_flow_dim,
+                                        int previous_chunk_floats) {
   FlowHistory history;
   history.step =
       static_cast<int64_t>(GetLittleEndian(blob, layout.step_offset, 8));
@@ -149,28 +189,30 @@ absl::StatusOr<FlowHistory> ReadHistory(absl::string_view blob,
     return BlobError(absl::StrCat("step ", history.step, " is outside [0, ",
                                   EpisodeStateCodec::kMaxStep, ")"));
   }
-  const bool empty_at_start = history.step == 0 && layout.count == 0;
-  if (layout.count != static_cast<uint64_t>(h_flow_dim) && !empty_at_start) {
+  const bool at_start = history.step == 0;
+  if (layout.count != static_cast<uint64_t>(h_flow_dim) &&
+      !(at_start && layout.count == 0)) {
     return BlobError(absl::StrCat("h_flow has ", layout.count,
                                   " floats at step ", history.step,
                                   ", expected ", h_flow_dim));
   }
-  history.h_flow.reserve(layout.count);
-  const size_t floats_offset = layout.step_offset + 12;
-  for (uint64_t i = 0; i < layout.count; ++i) {
-    const float value = FloatFromBits(
-        static_cast<uint32_t>(GetLittleEndian(blob, floats_offset + 4 * i, 4)));
-    if (!std::isfinite(value)) {
-      return BlobError(
-          absl::StrCat("h_flow[", i, "] is not finite (", value, ")"));
-    }
-    if (std::fabs(value) > EpisodeStateCodec::kMaxAbsHFlow) {
-      return BlobError(absl::StrCat("h_flow[", i, "] = ", value,
-                                    " is outside [-",
-                                    EpisodeStateCodec::kMaxAbsHFlow, ", ",
-                                    EpisodeStateCodec::kMaxAbsHFlow, "]"));
-    }
-    history.h_flow.push_back(value);
+  if (layout.chunk_count != static_cast<uint64_t>(previous_chunk_floats) &&
+      !(at_start && layout.chunk_count == 0)) {
+    return BlobError(absl::StrCat("previous_chunk has ", layout.chunk_count,
+                                  " floats at step ", history.step,
+                                  ", expected ", previous_chunk_floats));
+  }
+  if (absl::Status s =
+          ReadFloats(blob, layout.step_offset + 12, layout.count, "h_flow",
+                     EpisodeStateCodec::kMaxAbsHFlow, &history.h_flow);
+      !s.ok()) {
+    return s;
+  }
+  if (absl::Status s = ReadFloats(
+          blob, layout.chunk_offset + 4, layout.chunk_count, "previous_chunk",
+          EpisodeStateCodec::kMaxAbsPreviousChunk, &history.previous_chunk);
+      !s.ok()) {
+    return s;
   }
   return history;
 }
@@ -178,9 +220,11 @@ absl::StatusOr<FlowHistory> ReadHistory(absl::string_view blob,
 }  // namespace
 
 EpisodeStateCodec::EpisodeStateCodec(std::string model_fingerprint,
-                                     int h_flow_dim, EpisodeStateKeys keys)
+                                     int h_flow_dim, EpisodeStateKeys keys,
+                                     int previous_chunk_floats)
     : model_fingerprint_(std::move(model_fingerprint)),
       h_flow_dim_(h_flow_dim),
+      previous_chunk_floats_(previous_chunk_floats),
       keys_(std::move(keys)) {}
 
 std::string EpisodeStateCodec::Tag(const EpisodeStateKeys::Key* key,
@@ -210,9 +254,12 @@ std::string EpisodeStateCodec::Encode(const FlowHistory& history,
   PutLittleEndian(model_fingerprint_.size(), 2, &blob);
   blob.append(model_fingerprint_);
   PutLittleEndian(static_cast<uint64_t>(history.step), 8, &blob);
-  PutLittleEndian(history.h_flow.size(), 4, &blob);
-  for (float value : history.h_flow) {
-    PutLittleEndian(BitsFromFloat(value), 4, &blob);
+  for (const std::vector<float>* values :
+       {&history.h_flow, &history.previous_chunk}) {
+    PutLittleEndian(values->size(), 4, &blob);
+    for (float value : *values) {
+      PutLittleEndian(BitsFromFloat(value), 4, &blob);
+    }
   }
   blob.append(Tag(key, episode_id, blob));
   return blob;
@@ -284,7 +331,7 @@ absl::StatusOr<FlowHistory> EpisodeStateCodec::Decode(
         "episode state is from model ", ForLog(fingerprint, kMaxLoggedIdBytes),
         ", this server runs ", model_fingerprint_));
   }
-  return ReadHistory(blob, layout, h_flow_dim_);
+  return ReadHistory(blob, layout, h_flow_dim_, previous_chunk_floats_);
 }
 
 std::string EpisodeStateCodec::Description() const {

@@ -76,6 +76,15 @@ OutputCheck CheckModelOutput(const ActResult& result,
         absl::StrCat("a non-finite next h_flow (",
                      result.next_history.h_flow[i], " at index ", i, ")"));
   }
+  // The state's other part: the next step's RTC target.
+  if (const int64_t i = FirstNonFinite(result.next_history.previous_chunk);
+      i >= 0) {
+    return Refuse(OutputPart::kHFlow,
+                  absl::StrCat("a non-finite previous chunk for the next "
+                               "state (",
+                               result.next_history.previous_chunk[i],
+                               " at index ", i, ")"));
+  }
   for (const std::vector<float>* values :
        {&result.gc_confidence, &result.gc_magnitude}) {
     if (const int64_t i = FirstNonFinite(*values); i >= 0) {

@@ -138,7 +138,8 @@ RequestDecoder::RequestDecoder(ModelConfig config,
                                EpisodeStateKeys state_keys)
     : config_(std::move(config)),
       codec_(std::move(model_fingerprint), config_.gcrf_context_part_dim,
-             std::move(state_keys)),
+             std::move(state_keys),
+             config_.action_horizon * int(config_.physical_dims.size())),
       limits_(limits) {}
 
 absl::StatusOr<DecodedRequest> RequestDecoder::Decode(

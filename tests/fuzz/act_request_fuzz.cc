@@ -2,7 +2,8 @@
 // field's validation, the EpisodeState, the images). An accepted request is
 // one the model can run: each present view exactly image_size^2 x 3 bytes,
 // state_dim finite values, max_text_tokens tokens, h_flow empty or the
-// model's width, a step in range. A refusal is INVALID_ARGUMENT (or
+// model's width, the previous chunk empty or H_A x its physical dims, a
+// step in range. A refusal is INVALID_ARGUMENT (or
 // FAILED_PRECONDITION, for a state from elsewhere) naming a field of the
 // request.
 #include <cmath>
@@ -78,6 +79,11 @@ extern "C" int LLVMFuzzerTestOneInput(const uint8_t* data, size_t size) {
                  static_cast<int>(input.history.h_flow.size()) ==
                      config.gcrf_context_part_dim,
              "h_flow has %zu values", input.history.h_flow.size());
+  FUZZ_CHECK(input.history.previous_chunk.empty() ||
+                 static_cast<int>(input.history.previous_chunk.size()) ==
+                     gcvla::fuzz::PreviousChunkFloats(),
+             "previous_chunk has %zu values",
+             input.history.previous_chunk.size());
   FUZZ_CHECK(decoded->step == input.history.step && decoded->step >= 0,
              "step %lld", static_cast<long long>(decoded->step));
   FUZZ_CHECK(!decoded->episode_id.empty(), "empty episode_id");

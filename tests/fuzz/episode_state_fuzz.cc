@@ -59,11 +59,12 @@ extern "C" int LLVMFuzzerTestOneInput(const uint8_t* data, size_t size) {
   const bool sealed = data[0] & 1;
   const bool keyed = data[0] & 2;
   const gcvla::ModelConfig& config = gcvla::fuzz::TinyConfig();
-  static const EpisodeStateCodec plain("sha256:" + std::string(64, 'a'),
-                                       config.gcrf_context_part_dim);
-  static const EpisodeStateCodec signed_codec("sha256:" + std::string(64, 'a'),
-                                              config.gcrf_context_part_dim,
-                                              gcvla::Keys());
+  static const EpisodeStateCodec plain(
+      "sha256:" + std::string(64, 'a'), config.gcrf_context_part_dim,
+      gcvla::EpisodeStateKeys(), gcvla::fuzz::PreviousChunkFloats());
+  static const EpisodeStateCodec signed_codec(
+      "sha256:" + std::string(64, 'a'), config.gcrf_context_part_dim,
+      gcvla::Keys(), gcvla::fuzz::PreviousChunkFloats());
   const EpisodeStateCodec& codec = keyed ? signed_codec : plain;
   std::string blob(reinterpret_cast<const char*>(data) + 1, size - 1);
   if (sealed) blob += gcvla::Tag(keyed, blob);
@@ -76,7 +77,9 @@ extern "C" int LLVMFuzzerTestOneInput(const uint8_t* data, size_t size) {
     return 0;
   }
   if (blob.empty()) {
-    FUZZ_CHECK(history->step == 0 && history->h_flow.empty(), "empty blob");
+    FUZZ_CHECK(history->step == 0 && history->h_flow.empty() &&
+                   history->previous_chunk.empty(),
+               "empty blob");
     return 0;
   }
   FUZZ_CHECK(history->step >= 0 && history->step < EpisodeStateCodec::kMaxStep,
@@ -89,6 +92,15 @@ extern "C" int LLVMFuzzerTestOneInput(const uint8_t* data, size_t size) {
     FUZZ_CHECK(
         std::isfinite(v) && std::fabs(v) <= EpisodeStateCodec::kMaxAbsHFlow,
         "h_flow value %g", v);
+  }
+  FUZZ_CHECK(history->previous_chunk.empty() ||
+                 static_cast<int>(history->previous_chunk.size()) ==
+                     gcvla::fuzz::PreviousChunkFloats(),
+             "previous_chunk has %zu values", history->previous_chunk.size());
+  for (float v : history->previous_chunk) {
+    FUZZ_CHECK(std::isfinite(v) &&
+                   std::fabs(v) <= EpisodeStateCodec::kMaxAbsPreviousChunk,
+               "previous_chunk value %g", v);
   }
   FUZZ_CHECK(codec.Encode(*history, gcvla::kEpisodeId) == blob,
              "accepted a non-canonical blob");

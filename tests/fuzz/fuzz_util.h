@@ -45,6 +45,13 @@ inline const ModelConfig& TinyConfig() {
   return *config;
 }
 
+// The previous chunk an EpisodeState of the tiny model carries: H_A x the
+// physical dims.
+inline int PreviousChunkFloats() {
+  return TinyConfig().action_horizon *
+         static_cast<int>(TinyConfig().physical_dims.size());
+}
+
 // A refusal must be INVALID_ARGUMENT (or `also`, when given) and its message
 // must start with `field`: never INTERNAL, never a bare message.
 inline void CheckRefusal(const absl::Status& status, const char* field,

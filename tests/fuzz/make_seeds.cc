@@ -116,6 +116,9 @@ FlowHistory SampleHistory(int64_t step) {
   for (int i = 0; i < fuzz::TinyConfig().gcrf_context_part_dim; ++i) {
     history.h_flow.push_back(0.01f * i - 0.1f);
   }
+  for (int i = 0; i < fuzz::PreviousChunkFloats(); ++i) {
+    history.previous_chunk.push_back(0.02f * i - 0.5f);
+  }
   return history;
 }
 
@@ -123,9 +126,10 @@ FlowHistory SampleHistory(int64_t step) {
 // the codec with the HMAC key.
 void EpisodeStateSeeds() {
   const int dim = fuzz::TinyConfig().gcrf_context_part_dim;
-  const EpisodeStateCodec plain(kFingerprint, dim);
-  const EpisodeStateCodec keyed(kFingerprint, dim,
-                                *EpisodeStateKeys::Parse(kKeyFile, "seeds"));
+  const int chunk = fuzz::PreviousChunkFloats();
+  const EpisodeStateCodec plain(kFingerprint, dim, EpisodeStateKeys(), chunk);
+  const EpisodeStateCodec keyed(
+      kFingerprint, dim, *EpisodeStateKeys::Parse(kKeyFile, "seeds"), chunk);
   for (const auto& [codec, mode_bits, label] :
        {std::make_tuple(&plain, 0, "sha256"),
         std::make_tuple(&keyed, 2, "hmac")}) {
@@ -208,8 +212,9 @@ v1::ActRequest SyntheticRequest(v1::ImageEncoding encoding) {
 }
 
 void ActRequestSeeds() {
-  const EpisodeStateCodec codec(kFingerprint,
-                                fuzz::TinyConfig().gcrf_context_part_dim);
+  const EpisodeStateCodec codec(
+      kFingerprint, fuzz::TinyConfig().gcrf_context_part_dim,
+      EpisodeStateKeys(), fuzz::PreviousChunkFloats());
   v1::ActRequest start = SyntheticRequest(v1::IMAGE_ENCODING_RGB8);
   Write("act_request", "rgb8_start", start.SerializeAsString());
   v1::ActRequest later = start;

@@ -1,7 +1,7 @@
 """Helpers shared by the Python tests: observations, a status as the
 client's retry rules read it, and the EpisodeState blob layout
 (server/episode_state_codec.h), read here only to compare the server's
-h_flow with the reference's."""
+h_flow and previous chunk with the reference's."""
 
 import hashlib
 import json
@@ -34,19 +34,35 @@ class FakeRpcError:
         return self._details
 
 
-def decode_episode_state(blob, episode_id=None):
-    """-> (fingerprint, step, h_flow np.float32); checks magic, version 2
-    and, given the episode id of an unsigned state, its sha256 tag."""
+def _episode_state_fields(blob, episode_id=None):
+    """-> (fingerprint, step, h_flow, previous_chunk), np.float32 arrays;
+    checks magic, version 3 and, given the episode id of an unsigned
+    state, its sha256 tag."""
     assert blob[:4] == b"GCES", blob[:4]
     (version, auth, _key_id, n) = struct.unpack_from("<HHIH", blob, 4)
-    assert version == 2
+    assert version == 3
     if episode_id is not None and auth == 0:
         bound = struct.pack("<I", len(episode_id)) + episode_id.encode()
         assert hashlib.sha256(bound + blob[:-32]).digest() == blob[-32:]
     fingerprint = blob[14:14 + n].decode()
     step, count = struct.unpack_from("<qI", blob, 14 + n)
     h_flow = np.frombuffer(blob, "<f4", count, 14 + n + 12)
-    return fingerprint, step, h_flow
+    at = 14 + n + 12 + 4 * count
+    (chunk_count,) = struct.unpack_from("<I", blob, at)
+    previous_chunk = np.frombuffer(blob, "<f4", chunk_count, at + 4)
+    assert at + 4 + 4 * chunk_count + 32 == len(blob)
+    return fingerprint, step, h_flow, previous_chunk
+
+
+def decode_episode_state(blob, episode_id=None):
+    """-> (fingerprint, step, h_flow np.float32)."""
+    return _episode_state_fields(blob, episode_id)[:3]
+
+
+def episode_state_previous_chunk(blob):
+    """The chunk the state's response answered: normalized, H_A x physical
+    dims, flattened (np.float32)."""
+    return _episode_state_fields(blob)[3]
 
 
 # ---- parity -----------------------------------------------------------
@@ -113,9 +129,12 @@ def parity_cases():
     return cases
 
 
-def compare(result, ref, fingerprint, record, label=""):
+def compare(result, ref, fingerprint, record, label="",
+            tolerance=FLOAT_TOLERANCE, action_std=None):
     """Asserts the server's ActResult (diagnostics=full) equals the
-    reference's replan output; records the largest float differences."""
+    reference's replan output; records the largest float differences. The
+    previous chunk the next state carries is normalized: with the package's
+    `action_std` it is compared in action units, as the chunk is."""
     def close(name, server_value, ref_value):
         server_value = np.asarray(server_value, np.float64)
         ref_value = np.asarray(ref_value, np.float64)
@@ -123,7 +142,7 @@ def compare(result, ref, fingerprint, record, label=""):
         diff = float(np.abs(server_value - ref_value).max()) \
             if server_value.size else 0.0
         record(name, diff)
-        assert diff <= FLOAT_TOLERANCE, f"{label}: {name} differs by {diff}"
+        assert diff <= tolerance, f"{label}: {name} differs by {diff}"
 
     close("action_chunk", result.raw_actions, ref["action_chunk"])
     assert np.array_equal(result.gc.tokens, ref["gc_tokens"]), label
@@ -146,6 +165,11 @@ def compare(result, ref, fingerprint, record, label=""):
     assert g.router_decision == bool(ref["router_decision"]), label
     assert g.intervened == bool(ref["intervened"]), label
     assert g.mu_selected == bool(ref["mu_selected"]), label
-    fp, _, h_flow = decode_episode_state(result.next_state)
+    fp, _, h_flow, chunk = _episode_state_fields(result.next_state)
     assert fp == fingerprint
     close("next_h_flow", h_flow, ref["next_h_flow"])
+    ref_chunk = np.asarray(ref["next_previous_chunk"])
+    scale = 1.0 if action_std is None else \
+        np.asarray(action_std)[result.physical_dims]
+    close("next_previous_chunk", chunk.reshape(ref_chunk.shape) * scale,
+          ref_chunk * scale)

@@ -1,8 +1,8 @@
 """The server's replans equal the PyTorch reference's (gcvla_ref) on the
 tiny package: action chunks, GC tokens and confidences, router decision,
-selection, correction and the next step's h_flow, for every option and over
-a 5-step episode. Images go as RGB8 at the model size, so the server's
-preprocessing is the identity."""
+selection, correction and the next step's h_flow and previous chunk, for
+every option and over a 5-step episode. Images go as RGB8 at the model
+size, so the server's preprocessing is the identity."""
 
 import numpy as np
 import pytest
@@ -39,7 +39,8 @@ def run_parity_cases(client, policy, fingerprint, cases=None):
         assert result.model_fingerprint == fingerprint
         assert result.seed == options["seed"]
         ref = policy.replan(_reference_obs(images, state, text, options))
-        compare(result, ref, fingerprint, record_diff, name)
+        compare(result, ref, fingerprint, record_diff, name,
+                action_std=policy.config.action_std)
         outputs[name] = ref
     return outputs
 
@@ -59,7 +60,8 @@ def run_parity_episode(client, policy, fingerprint, steps=5):
         ref = policy.replan(_reference_obs(images, state, "stack the cups",
                                            {"gcrf_mode": "forced_on"},
                                            h_flow, result.seed))
-        compare(result, ref, fingerprint, record_diff, f"episode step {step}")
+        compare(result, ref, fingerprint, record_diff, f"episode step {step}",
+                action_std=policy.config.action_std)
         _, blob_step, _ = decode_episode_state(result.next_state,
                                                "parity-episode-0")
         assert blob_step == step + 1

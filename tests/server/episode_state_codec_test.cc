@@ -26,6 +26,7 @@ const std::string kFingerprint = "sha256:" + std::string(64, 'a');
 const std::string kOtherFingerprint = "sha256:" + std::string(64, 'b');
 const std::string kEpisode = "episode-7";
 constexpr int kPartDim = 32;
+constexpr int kChunkFloats = 70;  // tiny: H_A 10 x 7 physical dims
 constexpr int64_t kInt64Max = std::numeric_limits<int64_t>::max();
 
 void PutLe(uint64_t value, int bytes, std::string* out) {
@@ -33,11 +34,31 @@ void PutLe(uint64_t value, int bytes, std::string* out) {
     out->push_back(char((value >> (8 * i)) & 0xff));
 }
 
+void PutFloats(const std::vector<float>& values, std::string* out) {
+  PutLe(values.size(), 4, out);
+  for (float v : values) {
+    uint32_t bits;
+    std::memcpy(&bits, &v, 4);
+    PutLe(bits, 4, out);
+  }
+}
+
+std::vector<float> Ramp(int n, float start = -3.0f) {
+  std::vector<float> values;
+  for (int i = 0; i < n; ++i) values.push_back(0.25f * i + start);
+  return values;
+}
+
+// A previous chunk of the expected width.
+std::vector<float> Chunk() { return Ramp(kChunkFloats, -8.0f); }
+
 // A blob without its tag, written field by field independently of the
-// codec, so a test can build any content the codec must refuse.
+// codec, so a test can build any content the codec must refuse. Versions
+// before 3 carry no previous chunk.
 std::string Body(uint16_t version, uint16_t auth, uint32_t key_id,
                  const std::string& fingerprint, int64_t step,
-                 const std::vector<float>& h_flow) {
+                 const std::vector<float>& h_flow,
+                 const std::vector<float>& chunk = Chunk()) {
   std::string blob = "GCES";
   PutLe(version, 2, &blob);
   PutLe(auth, 2, &blob);
@@ -45,12 +66,8 @@ std::string Body(uint16_t version, uint16_t auth, uint32_t key_id,
   PutLe(fingerprint.size(), 2, &blob);
   blob += fingerprint;
   PutLe(uint64_t(step), 8, &blob);
-  PutLe(h_flow.size(), 4, &blob);
-  for (float v : h_flow) {
-    uint32_t bits;
-    std::memcpy(&bits, &v, 4);
-    PutLe(bits, 4, &blob);
-  }
+  PutFloats(h_flow, &blob);
+  if (version >= 3) PutFloats(chunk, &blob);
   return blob;
 }
 
@@ -65,10 +82,15 @@ std::string Bound(const std::string& episode_id, const std::string& body) {
 std::string ChecksummedBlob(int64_t step, const std::vector<float>& h_flow,
                             const std::string& episode_id = kEpisode,
                             const std::string& fingerprint = kFingerprint,
-                            uint16_t version = 2) {
-  const std::string body = Body(version, 0, 0, fingerprint, step, h_flow);
+                            uint16_t version = 3,
+                            const std::vector<float>& chunk = Chunk()) {
+  const std::string body =
+      Body(version, 0, 0, fingerprint, step, h_flow, chunk);
   return body + absl::HexStringToBytes(Sha256Hex(Bound(episode_id, body)));
 }
+
+// What the model hands on after step - 1: h_flow and the chunk it answered.
+FlowHistory History(int64_t step) { return {step, Ramp(kPartDim), Chunk()}; }
 
 std::string Hmac(const std::string& key, const std::string& bytes) {
   unsigned char mac[EVP_MAX_MD_SIZE];
@@ -77,12 +99,6 @@ std::string Hmac(const std::string& key, const std::string& bytes) {
        reinterpret_cast<const unsigned char*>(bytes.data()), bytes.size(), mac,
        &mac_bytes);
   return std::string(reinterpret_cast<char*>(mac), mac_bytes);
-}
-
-std::vector<float> Ramp(int n) {
-  std::vector<float> values;
-  for (int i = 0; i < n; ++i) values.push_back(0.25f * i - 3.0f);
-  return values;
 }
 
 EpisodeStateKeys Keys(const std::string& text) {
@@ -105,7 +121,8 @@ void ExpectRefused(const EpisodeStateCodec& codec, const std::string& blob,
 
 class EpisodeStateCodecTest : public ::testing::Test {
  protected:
-  EpisodeStateCodec codec_{kFingerprint, kPartDim};
+  EpisodeStateCodec codec_{kFingerprint, kPartDim, EpisodeStateKeys(),
+                           kChunkFloats};
 
   void ExpectRefused(const std::string& blob, absl::StatusCode code,
                      const std::string& message) {
@@ -121,6 +138,10 @@ TEST_F(EpisodeStateCodecTest, RoundTripIsBitExact) {
   history.h_flow[1] = std::numeric_limits<float>::denorm_min();
   history.h_flow[2] = EpisodeStateCodec::kMaxAbsHFlow;
   history.h_flow[3] = 0.1f;
+  history.previous_chunk = Chunk();
+  history.previous_chunk[0] = -0.0f;
+  history.previous_chunk[69] = -EpisodeStateCodec::kMaxAbsPreviousChunk;
+  history.previous_chunk[5] = 1.0f / 3.0f;
   absl::StatusOr<FlowHistory> decoded =
       codec_.Decode(codec_.Encode(history, kEpisode), kEpisode);
   ASSERT_TRUE(decoded.ok()) << decoded.status();
@@ -130,17 +151,21 @@ TEST_F(EpisodeStateCodecTest, RoundTripIsBitExact) {
                         32 * sizeof(float)),
             0);
   EXPECT_TRUE(std::signbit(decoded->h_flow[0]));
+  ASSERT_EQ(decoded->previous_chunk.size(), 70u);
+  EXPECT_EQ(std::memcmp(decoded->previous_chunk.data(),
+                        history.previous_chunk.data(), 70 * sizeof(float)),
+            0);
+  EXPECT_TRUE(std::signbit(decoded->previous_chunk[0]));
 }
 
 TEST_F(EpisodeStateCodecTest, EncodeWritesTheDocumentedLayout) {
-  FlowHistory history{3, Ramp(kPartDim)};
-  const std::string blob = codec_.Encode(history, kEpisode);
+  const std::string blob = codec_.Encode(History(3), kEpisode);
   // 4 magic + 2 version + 2 auth + 4 key id + 2 length + 71 fingerprint +
-  // 8 step + 4 count + 128 floats + 32 tag.
-  ASSERT_EQ(blob.size(), 257u);
+  // 8 step + 4 count + 128 floats + 4 count + 280 floats + 32 tag.
+  ASSERT_EQ(blob.size(), 541u);
   EXPECT_EQ(blob, ChecksummedBlob(3, Ramp(kPartDim)));
   EXPECT_EQ(blob.substr(0, 14),
-            std::string("GCES\x02\x00\x00\x00\x00\x00\x00\x00\x47\x00", 14));
+            std::string("GCES\x03\x00\x00\x00\x00\x00\x00\x00\x47\x00", 14));
 }
 
 TEST_F(EpisodeStateCodecTest, EmptyBlobIsEpisodeStart) {
@@ -159,25 +184,36 @@ TEST_F(EpisodeStateCodecTest, StepZeroWithoutHistoryRoundTrips) {
 }
 
 TEST_F(EpisodeStateCodecTest, RefusesTooShortBlob) {
-  ExpectRefused("GCES\x02", absl::StatusCode::kInvalidArgument,
+  ExpectRefused("GCES\x03", absl::StatusCode::kInvalidArgument,
                 "state.blob: too short: 5 bytes, an episode state has at "
-                "least 58");
+                "least 62");
   ExpectRefused("garbage", absl::StatusCode::kInvalidArgument,
                 "state.blob: too short: 7 bytes");
 }
 
 TEST_F(EpisodeStateCodecTest, RefusesBadMagic) {
-  std::string blob = codec_.Encode({2, Ramp(kPartDim)}, kEpisode);
+  std::string blob = codec_.Encode(History(2), kEpisode);
   blob[0] = 'X';
   ExpectRefused(blob, absl::StatusCode::kInvalidArgument,
                 "state.blob: bad magic");
 }
 
 TEST_F(EpisodeStateCodecTest, RefusesUnsupportedVersionNamingIt) {
-  ExpectRefused(ChecksummedBlob(2, Ramp(kPartDim), kEpisode, kFingerprint, 3),
+  ExpectRefused(ChecksummedBlob(2, Ramp(kPartDim), kEpisode, kFingerprint, 4),
                 absl::StatusCode::kInvalidArgument,
-                "state.blob: unsupported episode state version 3 (this "
-                "server reads version 2)");
+                "state.blob: unsupported episode state version 4 (this "
+                "server reads version 3)");
+}
+
+// A genuine state of the version before real-time chunking (no previous
+// chunk): refused as a state this server cannot continue, saying why.
+TEST_F(EpisodeStateCodecTest, VersionTwoStateIsRefusedNamingTheCause) {
+  ExpectRefused(ChecksummedBlob(4, Ramp(kPartDim), kEpisode, kFingerprint, 2),
+                absl::StatusCode::kFailedPrecondition,
+                "state.blob: episode state version 2 (from a gcvla-serve "
+                "before real-time chunking: it does not carry the previous "
+                "action chunk) is no longer read, this server reads version "
+                "3; start a new episode");
 }
 
 // The trigger: a version-1 state (sha256 over the blob, no episode
@@ -196,12 +232,12 @@ TEST_F(EpisodeStateCodecTest, ForgedVersionOneStateIsNoLongerRead) {
   v1 += absl::HexStringToBytes(Sha256Hex(v1));
   ExpectRefused(v1, absl::StatusCode::kFailedPrecondition,
                 "state.blob: episode state version 1 (unsigned, from an older "
-                "gcvla-serve) is no longer read, this server reads version 2; "
+                "gcvla-serve) is no longer read, this server reads version 3; "
                 "start a new episode");
 }
 
 TEST_F(EpisodeStateCodecTest, RefusesUnknownAuthKind) {
-  std::string body = Body(2, 7, 0, kFingerprint, 2, Ramp(kPartDim));
+  std::string body = Body(3, 7, 0, kFingerprint, 2, Ramp(kPartDim));
   ExpectRefused(body + std::string(32, '\0'),
                 absl::StatusCode::kInvalidArgument,
                 "state.blob: unknown auth kind 7 (0: sha256 checksum, 1: "
@@ -209,36 +245,86 @@ TEST_F(EpisodeStateCodecTest, RefusesUnknownAuthKind) {
 }
 
 TEST_F(EpisodeStateCodecTest, RefusesTruncatedBlob) {
-  std::string blob = codec_.Encode({2, Ramp(kPartDim)}, kEpisode);
+  std::string blob = codec_.Encode(History(2), kEpisode);
   blob.pop_back();
   ExpectRefused(blob, absl::StatusCode::kInvalidArgument,
-                "state.blob: truncated: 256 bytes, its header describes 257");
+                "state.blob: truncated: 540 bytes, its header describes 541");
 }
 
 TEST_F(EpisodeStateCodecTest, RefusesFingerprintLengthPastTheEnd) {
-  std::string blob = codec_.Encode({2, Ramp(kPartDim)}, kEpisode);
-  blob[12] = '\xff';  // fingerprint length 0x00ff + 14 header bytes.
+  std::string blob = codec_.Encode(History(2), kEpisode);
+  blob[12] = '\xff';  // fingerprint length 0xffff + 14 header bytes.
+  blob[13] = '\xff';
   ExpectRefused(blob, absl::StatusCode::kInvalidArgument,
-                "state.blob: truncated: 257 bytes, the fingerprint length "
-                "alone needs 313");
+                "state.blob: truncated: 541 bytes, the fingerprint length "
+                "alone needs 65593");
+}
+
+TEST_F(EpisodeStateCodecTest, RefusesHistoryCountPastTheEnd) {
+  // h_flow's count (after 14 + 71 + 8 bytes) claims 100 floats: the
+  // previous chunk's count would lie beyond the blob.
+  std::vector<float> h_flow = Ramp(kPartDim);
+  std::string body = Body(3, 0, 0, kFingerprint, 2, h_flow, {});
+  body[93] = 100;
+  ExpectRefused(body + std::string(32, '\0'),
+                absl::StatusCode::kInvalidArgument,
+                "state.blob: truncated: 261 bytes, its header describes at "
+                "least 533");
 }
 
 TEST_F(EpisodeStateCodecTest, RefusesTrailingBytes) {
-  ExpectRefused(codec_.Encode({2, Ramp(kPartDim)}, kEpisode) + "xyz",
+  ExpectRefused(codec_.Encode(History(2), kEpisode) + "xyz",
                 absl::StatusCode::kInvalidArgument,
                 "state.blob: 3 trailing bytes after the tag");
 }
 
 TEST_F(EpisodeStateCodecTest, RefusesChecksumMismatch) {
-  std::string blob = codec_.Encode({2, Ramp(kPartDim)}, kEpisode);
+  std::string blob = codec_.Encode(History(2), kEpisode);
   blob[100] ^= 0x01;  // a bit inside h_flow
   ExpectRefused(blob, absl::StatusCode::kInvalidArgument,
                 "state.blob: checksum mismatch: the episode state was edited, "
                 "forged, corrupted or issued for another episode_id");
 }
 
+// The previous chunk is what real-time chunking steers toward: a client
+// that edits it without recomputing the tag is refused.
+TEST_F(EpisodeStateCodecTest, EditedPreviousChunkFailsTheChecksum) {
+  std::string blob = codec_.Encode(History(2), kEpisode);
+  blob[300] ^= 0x40;  // a bit inside previous_chunk (it starts at 229)
+  ExpectRefused(blob, absl::StatusCode::kInvalidArgument,
+                "state.blob: checksum mismatch");
+}
+
+TEST_F(EpisodeStateCodecTest, RefusesWrongPreviousChunkLength) {
+  ExpectRefused(
+      ChecksummedBlob(2, Ramp(kPartDim), kEpisode, kFingerprint, 3, Ramp(69)),
+      absl::StatusCode::kInvalidArgument,
+      "state.blob: previous_chunk has 69 floats at step 2, "
+      "expected 70");
+  ExpectRefused(
+      ChecksummedBlob(2, Ramp(kPartDim), kEpisode, kFingerprint, 3, {}),
+      absl::StatusCode::kInvalidArgument,
+      "state.blob: previous_chunk has 0 floats at step 2, "
+      "expected 70");
+}
+
+TEST_F(EpisodeStateCodecTest, PreviousChunkIsRangeChecked) {
+  std::vector<float> chunk = Chunk();
+  chunk[12] = std::numeric_limits<float>::infinity();
+  ExpectRefused(
+      ChecksummedBlob(2, Ramp(kPartDim), kEpisode, kFingerprint, 3, chunk),
+      absl::StatusCode::kInvalidArgument,
+      "state.blob: previous_chunk[12] is not finite (inf)");
+  chunk[12] = -2e4f;
+  ExpectRefused(
+      ChecksummedBlob(2, Ramp(kPartDim), kEpisode, kFingerprint, 3, chunk),
+      absl::StatusCode::kInvalidArgument,
+      "state.blob: previous_chunk[12] = -20000 is outside [-10000, "
+      "10000]");
+}
+
 TEST_F(EpisodeStateCodecTest, StateOfAnotherEpisodeFailsTheChecksum) {
-  const std::string blob = codec_.Encode({2, Ramp(kPartDim)}, kEpisode);
+  const std::string blob = codec_.Encode(History(2), kEpisode);
   gcvla::ExpectRefused(codec_, blob, "episode-8",
                        absl::StatusCode::kInvalidArgument,
                        "state.blob: checksum mismatch");
@@ -298,11 +384,10 @@ TEST_F(EpisodeStateCodecTest, RefusesEmptyHistoryAfterEpisodeStart) {
 
 TEST_F(EpisodeStateCodecTest, ForeignFingerprintIsFailedPrecondition) {
   EpisodeStateCodec other(kOtherFingerprint, kPartDim);
-  ExpectRefused(other.Encode({2, Ramp(kPartDim)}, kEpisode),
-                absl::StatusCode::kFailedPrecondition,
-                "state.blob: episode state is from model " + kOtherFingerprint +
-                    ", this server runs " + kFingerprint +
-                    "; start a new episode");
+  ExpectRefused(
+      other.Encode(History(2), kEpisode), absl::StatusCode::kFailedPrecondition,
+      "state.blob: episode state is from model " + kOtherFingerprint +
+          ", this server runs " + kFingerprint + "; start a new episode");
 }
 
 TEST_F(EpisodeStateCodecTest, ForeignFingerprintIsCutAndEscapedInTheMessage) {
@@ -317,10 +402,10 @@ TEST_F(EpisodeStateCodecTest, ForeignFingerprintIsCutAndEscapedInTheMessage) {
 
 TEST_F(EpisodeStateCodecTest, SignedStateIsRefusedWithoutKeys) {
   EpisodeStateCodec signing(kFingerprint, kPartDim, Keys(kOldKeyHex));
-  ExpectRefused(signing.Encode({2, Ramp(kPartDim)}, kEpisode),
+  ExpectRefused(signing.Encode(History(2), kEpisode),
                 absl::StatusCode::kFailedPrecondition,
                 "state.blob: episode state is signed (key id ");
-  ExpectRefused(signing.Encode({2, Ramp(kPartDim)}, kEpisode),
+  ExpectRefused(signing.Encode(History(2), kEpisode),
                 absl::StatusCode::kFailedPrecondition,
                 ") and this server has no --state_key_file to verify it; "
                 "start a new episode");
@@ -340,28 +425,30 @@ class SignedEpisodeStateTest : public ::testing::Test {
  protected:
   EpisodeStateKeys old_keys_ = Keys(kOldKeyHex);
   EpisodeStateKeys rotated_keys_ = Keys(kNewKeyHex + "\n" + kOldKeyHex);
-  EpisodeStateCodec old_{kFingerprint, kPartDim, old_keys_};
-  EpisodeStateCodec rotated_{kFingerprint, kPartDim, rotated_keys_};
+  EpisodeStateCodec old_{kFingerprint, kPartDim, old_keys_, kChunkFloats};
+  EpisodeStateCodec rotated_{kFingerprint, kPartDim, rotated_keys_,
+                             kChunkFloats};
 
   // A blob signed with the old key, whatever it holds: what a holder of
   // the key (or a server with a bug) could write.
   std::string SignedWithOldKey(int64_t step, const std::vector<float>& h_flow,
-                               const std::string& fingerprint = kFingerprint) {
-    const std::string body =
-        Body(2, 1, old_keys_.signing_key().id, fingerprint, step, h_flow);
+                               const std::vector<float>& chunk = Chunk()) {
+    const std::string body = Body(3, 1, old_keys_.signing_key().id,
+                                  kFingerprint, step, h_flow, chunk);
     return body + Hmac(old_keys_.signing_key().secret, Bound(kEpisode, body));
   }
 };
 
 TEST_F(SignedEpisodeStateTest, RoundTripIsBitExactAndTagIsHmacSha256) {
-  const FlowHistory history{41, Ramp(kPartDim)};
+  const FlowHistory history = History(41);
   const std::string blob = old_.Encode(history, kEpisode);
   EXPECT_EQ(blob, SignedWithOldKey(41, Ramp(kPartDim)));
-  EXPECT_EQ(blob.substr(4, 4), std::string("\x02\x00\x01\x00", 4));
+  EXPECT_EQ(blob.substr(4, 4), std::string("\x03\x00\x01\x00", 4));
   absl::StatusOr<FlowHistory> decoded = old_.Decode(blob, kEpisode);
   ASSERT_TRUE(decoded.ok()) << decoded.status();
   EXPECT_EQ(decoded->step, 41);
   EXPECT_EQ(decoded->h_flow, history.h_flow);
+  EXPECT_EQ(decoded->previous_chunk, history.previous_chunk);
 }
 
 TEST_F(SignedEpisodeStateTest, KeyIdIsTheSha256PrefixOfTheKey) {
@@ -372,13 +459,12 @@ TEST_F(SignedEpisodeStateTest, KeyIdIsTheSha256PrefixOfTheKey) {
 }
 
 TEST_F(SignedEpisodeStateTest, OldKeysStateVerifiesAfterRotation) {
-  const std::string from_old = old_.Encode({5, Ramp(kPartDim)}, kEpisode);
+  const std::string from_old = old_.Encode(History(5), kEpisode);
   absl::StatusOr<FlowHistory> decoded = rotated_.Decode(from_old, kEpisode);
   ASSERT_TRUE(decoded.ok()) << decoded.status();
   EXPECT_EQ(decoded->step, 5);
   // The rotated server signs with the new key, which the old one lacks.
-  const std::string from_rotated =
-      rotated_.Encode({6, Ramp(kPartDim)}, kEpisode);
+  const std::string from_rotated = rotated_.Encode(History(6), kEpisode);
   EXPECT_NE(from_rotated.substr(8, 4), from_old.substr(8, 4));
   ExpectRefused(old_, from_rotated, kEpisode,
                 absl::StatusCode::kFailedPrecondition,
@@ -388,7 +474,7 @@ TEST_F(SignedEpisodeStateTest, OldKeysStateVerifiesAfterRotation) {
 }
 
 TEST_F(SignedEpisodeStateTest, EditedByteIsRefused) {
-  std::string blob = old_.Encode({2, Ramp(kPartDim)}, kEpisode);
+  std::string blob = old_.Encode(History(2), kEpisode);
   blob[110] ^= 0x01;  // a bit inside h_flow
   ExpectRefused(old_, blob, kEpisode, absl::StatusCode::kInvalidArgument,
                 "state.blob: signature does not verify: the episode state was "
@@ -402,7 +488,7 @@ TEST_F(SignedEpisodeStateTest, ForgedStateWithRecomputedChecksumIsRefused) {
   std::vector<float> h_flow = Ramp(kPartDim);
   h_flow[0] = 3e38f;
   const std::string body =
-      Body(2, 1, old_keys_.signing_key().id, kFingerprint, kInt64Max, h_flow);
+      Body(3, 1, old_keys_.signing_key().id, kFingerprint, kInt64Max, h_flow);
   const std::string forged =
       body + absl::HexStringToBytes(Sha256Hex(Bound(kEpisode, body)));
   ExpectRefused(old_, forged, kEpisode, absl::StatusCode::kInvalidArgument,
@@ -416,7 +502,7 @@ TEST_F(SignedEpisodeStateTest, ForgedStateWithRecomputedChecksumIsRefused) {
 }
 
 TEST_F(SignedEpisodeStateTest, ReplayIntoAnotherEpisodeIsRefused) {
-  const std::string blob = old_.Encode({2, Ramp(kPartDim)}, kEpisode);
+  const std::string blob = old_.Encode(History(2), kEpisode);
   ExpectRefused(old_, blob, "episode-8", absl::StatusCode::kInvalidArgument,
                 "state.blob: signature does not verify");
   // A prefix of the id does not verify either (the length is bound).
@@ -426,15 +512,15 @@ TEST_F(SignedEpisodeStateTest, ReplayIntoAnotherEpisodeIsRefused) {
 
 TEST_F(SignedEpisodeStateTest, OtherModelsStateIsFailedPrecondition) {
   EpisodeStateCodec other_model(kOtherFingerprint, kPartDim, old_keys_);
-  ExpectRefused(old_, other_model.Encode({2, Ramp(kPartDim)}, kEpisode),
-                kEpisode, absl::StatusCode::kFailedPrecondition,
+  ExpectRefused(old_, other_model.Encode(History(2), kEpisode), kEpisode,
+                absl::StatusCode::kFailedPrecondition,
                 "state.blob: episode state is from model " + kOtherFingerprint +
                     ", this server runs " + kFingerprint +
                     "; start a new episode");
 }
 
 TEST_F(SignedEpisodeStateTest, UnknownKeyIdIsFailedPrecondition) {
-  std::string blob = old_.Encode({2, Ramp(kPartDim)}, kEpisode);
+  std::string blob = old_.Encode(History(2), kEpisode);
   blob.replace(8, 4, "\xde\xad\xbe\xef", 4);
   ExpectRefused(old_, blob, kEpisode, absl::StatusCode::kFailedPrecondition,
                 "state.blob: episode state is signed with key id deadbeef, "
@@ -453,6 +539,28 @@ TEST_F(SignedEpisodeStateTest, SignedStateIsStillRangeChecked) {
   ExpectRefused(old_, SignedWithOldKey(2, h_flow), kEpisode,
                 absl::StatusCode::kInvalidArgument,
                 "state.blob: h_flow[31] = 3e+38 is outside [-10000, 10000]");
+  std::vector<float> chunk = Chunk();
+  chunk[3] = std::nanf("");
+  ExpectRefused(old_, SignedWithOldKey(2, Ramp(kPartDim), chunk), kEpisode,
+                absl::StatusCode::kInvalidArgument,
+                "state.blob: previous_chunk[3] is not finite (nan)");
+}
+
+// A chunk the client would like the server to steer toward, in a state it
+// forged with a recomputed sha256 tag or edited under the signature.
+TEST_F(SignedEpisodeStateTest, ForgedOrEditedPreviousChunkIsRefused) {
+  std::vector<float> injected = Chunk();
+  injected[0] = 5.0f;
+  const std::string body = Body(3, 1, old_keys_.signing_key().id, kFingerprint,
+                                2, Ramp(kPartDim), injected);
+  ExpectRefused(old_,
+                body + absl::HexStringToBytes(Sha256Hex(Bound(kEpisode, body))),
+                kEpisode, absl::StatusCode::kInvalidArgument,
+                "state.blob: signature does not verify");
+  std::string genuine = old_.Encode(History(2), kEpisode);
+  genuine[232] ^= 0x01;  // previous_chunk[0]
+  ExpectRefused(old_, genuine, kEpisode, absl::StatusCode::kInvalidArgument,
+                "state.blob: signature does not verify");
 }
 
 TEST_F(SignedEpisodeStateTest, DescriptionNamesSigningAndVerifyingKeyIds) {

@@ -30,6 +30,14 @@ using ::testing::HasSubstr;
 const std::vector<float> kState = {0.5f,  -1.f,  2.f,  0.f,
                                    3.25f, 1e-3f, -7.f, 9.f};
 
+// What the model hands on after step - 1 (tiny: h_flow 32 floats, the
+// previous chunk 10 x 7).
+FlowHistory History(int64_t step, float h_flow = 0.f) {
+  std::vector<float> chunk;
+  for (int i = 0; i < 70; ++i) chunk.push_back(0.01f * i);
+  return {step, std::vector<float>(32, h_flow), chunk};
+}
+
 // Head as raw RGB8 at the model size, wrist_right as a 64x32 PNG; no
 // wrist_left, no episode state, default options.
 v1::ActRequest GoodRequest() {
@@ -115,7 +123,7 @@ TEST_F(RequestDecoderTest, ExplicitOptionsAndPriorityAreMapped) {
 }
 
 TEST_F(RequestDecoderTest, EpisodeStateSetsStepHistoryAndDefaultSeed) {
-  FlowHistory previous{3, std::vector<float>(32, 0.125f)};
+  const FlowHistory previous = History(3, 0.125f);
   v1::ActRequest request = GoodRequest();
   request.mutable_state()->set_blob(decoder_.codec().Encode(previous, "ep-1"));
   absl::StatusOr<DecodedRequest> decoded = decoder_.Decode(request);
@@ -123,6 +131,7 @@ TEST_F(RequestDecoderTest, EpisodeStateSetsStepHistoryAndDefaultSeed) {
   EXPECT_EQ(decoded->step, 3);
   EXPECT_EQ(decoded->input.history.step, 3);
   EXPECT_EQ(decoded->input.history.h_flow, previous.h_flow);
+  EXPECT_EQ(decoded->input.history.previous_chunk, previous.previous_chunk);
   EXPECT_EQ(decoded->seed, DefaultSeed("ep-1", 3));
   EXPECT_NE(decoded->seed, DefaultSeed("ep-1", 0));
 }
@@ -308,8 +317,7 @@ TEST_F(RequestDecoderTest, RefusesMalformedEpisodeState) {
 }
 
 TEST_F(RequestDecoderTest, RefusesEpisodeStateIssuedForAnotherEpisodeId) {
-  const std::string blob =
-      decoder_.codec().Encode({1, std::vector<float>(32, 0.f)}, "ep-2");
+  const std::string blob = decoder_.codec().Encode(History(1), "ep-2");
   ExpectRefused([&](v1::ActRequest* r) { r->mutable_state()->set_blob(blob); },
                 absl::StatusCode::kInvalidArgument,
                 "state.blob: checksum mismatch");
@@ -324,7 +332,7 @@ TEST(SignedRequestDecoderTest, SignedStateOfTheRequestsEpisodeIsAccepted) {
   EXPECT_TRUE(decoder.codec().authenticated());
   v1::ActRequest request = GoodRequest();
   request.mutable_state()->set_blob(
-      decoder.codec().Encode({2, std::vector<float>(32, 0.5f)}, "ep-1"));
+      decoder.codec().Encode(History(2, 0.5f), "ep-1"));
   absl::StatusOr<DecodedRequest> decoded = decoder.Decode(request);
   ASSERT_TRUE(decoded.ok()) << decoded.status();
   EXPECT_EQ(decoded->step, 2);
@@ -337,8 +345,7 @@ TEST_F(RequestDecoderTest, RefusesForeignEpisodeStateAsFailedPrecondition) {
   const EpisodeStateCodec other(kOtherFingerprint, 32);
   ExpectRefused(
       [&](v1::ActRequest* r) {
-        r->mutable_state()->set_blob(
-            other.Encode({1, std::vector<float>(32, 0.f)}, "ep-1"));
+        r->mutable_state()->set_blob(other.Encode(History(1), "ep-1"));
       },
       absl::StatusCode::kFailedPrecondition,
       "state.blob: episode state is from model " + kOtherFingerprint +

@@ -36,7 +36,8 @@ ActResult MakeResult() {
   result.q_zero = -0.5f;
   result.mu_selected = true;
   result.correction_inf_norm = 0.125f;
-  result.next_history = {5, std::vector<float>(32, 0.25f)};
+  result.next_history = {5, std::vector<float>(32, 0.25f),
+                         std::vector<float>(70, -0.5f)};
   return result;
 }
 
@@ -63,7 +64,7 @@ class ResponseEncoderTest : public ::testing::Test {
   }
 
   ModelConfig config_ = TinyConfig();
-  EpisodeStateCodec codec_{kFingerprint, 32};
+  EpisodeStateCodec codec_{kFingerprint, 32, EpisodeStateKeys(), 70};
 };
 
 TEST_F(ResponseEncoderTest, NoneLevelHasActionsStateAndSeedOnly) {
@@ -89,6 +90,7 @@ TEST_F(ResponseEncoderTest, NoneLevelHasActionsStateAndSeedOnly) {
   ASSERT_TRUE(next.ok()) << next.status();
   EXPECT_EQ(next->step, 5);
   EXPECT_EQ(next->h_flow, std::vector<float>(32, 0.25f));
+  EXPECT_EQ(next->previous_chunk, std::vector<float>(70, -0.5f));
 }
 
 TEST_F(ResponseEncoderTest, SummaryLevelAddsGcrfAndGcValidity) {

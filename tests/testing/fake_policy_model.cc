@@ -49,6 +49,15 @@ ActResult FakePolicyModel::Answer(const ActInput& input) const {
   r.next_history.step = input.history.step + 1;
   r.next_history.h_flow.assign(config_.gcrf_context_part_dim,
                                0.01f * float(input.history.step + 1));
+  // The chunk, normalized, on the physical dims: what the real model keeps.
+  for (int t = 0; t < config_.action_horizon; ++t) {
+    for (int d : config_.physical_dims) {
+      r.next_history.previous_chunk.push_back(
+          (r.action_chunk[size_t(t) * config_.action_dim + d] -
+           config_.action_mean[d]) /
+          config_.action_std[d]);
+    }
+  }
   return r;
 }
 
