@@ -48,6 +48,14 @@ inline constexpr EnumRow<v1::ReaderMode, ReaderMode> kReaderModeRows[] = {
     {v1::READER_MODE_WRIST_SLOTS_ONLY, ReaderMode::kWristSlotsOnly},
 };
 
+inline constexpr EnumRow<v1::RtcMode, RtcMode> kRtcModeRows[] = {
+    {v1::RTC_MODE_UNSPECIFIED, RtcMode::kOff},
+    {v1::RTC_MODE_OFF, RtcMode::kOff},
+    {v1::RTC_MODE_GUIDED, RtcMode::kGuided},
+    {v1::RTC_MODE_GUIDED_HARD, RtcMode::kGuidedHard},
+    {v1::RTC_MODE_PREFIX, RtcMode::kPrefix},
+};
+
 // The level the encoder fills in; an unset one is SUMMARY.
 inline constexpr EnumRow<v1::DiagnosticsLevel, v1::DiagnosticsLevel>
     kDiagnosticsLevelRows[] = {

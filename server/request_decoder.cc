@@ -8,6 +8,7 @@
 
 #include "absl/status/status.h"
 #include "absl/strings/str_cat.h"
+#include "models/rtc.h"
 #include "server/proto_enums.h"
 
 namespace gcvla {
@@ -187,6 +188,9 @@ absl::Status RequestDecoder::DecodeOptions(const v1::ActRequest& request,
            Assign(FromProto(kReaderModeRows, options.reader_mode(),
                             "options.reader_mode"),
                   &act.reader_mode),
+           Assign(FromProto(kRtcModeRows, options.rtc().mode(),
+                            "options.rtc.mode"),
+                  &act.rtc.mode),
            Assign(FromProto(kDiagnosticsLevelRows, options.diagnostics(),
                             "options.diagnostics"),
                   &out->diagnostics),
@@ -195,7 +199,13 @@ absl::Status RequestDecoder::DecodeOptions(const v1::ActRequest& request,
        }) {
     if (!status.ok()) return status;
   }
-  return absl::OkStatus();
+  act.rtc.executed_steps = options.rtc().executed_steps();
+  act.rtc.delay_steps = options.rtc().delay_steps();
+  act.rtc.max_guidance_weight = options.rtc().max_guidance_weight();
+  return CheckRtcOptions(
+      config_,
+      absl::StrCat("\"", config_.name, "\" (", codec_.model_fingerprint(), ")"),
+      act.rtc);
 }
 
 absl::Status RequestDecoder::DecodeObservationText(

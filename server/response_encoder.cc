@@ -58,6 +58,15 @@ void EncodeGcrf(const ActResult& result, const ActOptions& options,
   out->set_mode(ToProto(kGcrfModeRows, options.gcrf_mode));
 }
 
+void EncodeRtc(const ActResult::Rtc& rtc, v1::RtcDiagnostics* out) {
+  out->set_applied(rtc.applied);
+  out->set_executed_steps(static_cast<uint32_t>(rtc.executed_steps));
+  out->set_delay_steps(static_cast<uint32_t>(rtc.delay_steps));
+  out->set_prefix_max_abs_error(rtc.prefix_max_abs_error);
+  out->set_overlap_rms_error(rtc.overlap_rms_error);
+  out->set_guidance_weight_max(rtc.guidance_weight_max);
+}
+
 }  // namespace
 
 void EncodeActResponse(const ActResult& result, const DecodedRequest& request,
@@ -76,6 +85,7 @@ void EncodeActResponse(const ActResult& result, const DecodedRequest& request,
   if (request.diagnostics != v1::DIAGNOSTICS_LEVEL_NONE) {
     EncodeGcSummary(result, out->mutable_gc());
     EncodeGcrf(result, request.input.options, out->mutable_gcrf());
+    EncodeRtc(result.rtc, out->mutable_rtc());
   }
   if (request.diagnostics == v1::DIAGNOSTICS_LEVEL_FULL) {
     EncodeGcFull(result, request.input, out->mutable_gc());

@@ -2,8 +2,8 @@
 // field's validation, the EpisodeState, the images). An accepted request is
 // one the model can run: each present view exactly image_size^2 x 3 bytes,
 // state_dim finite values, max_text_tokens tokens, h_flow empty or the
-// model's width, the previous chunk empty or H_A x its physical dims, a
-// step in range. A refusal is INVALID_ARGUMENT (or
+// model's width, the previous chunk empty or H_A x its physical dims, RTC
+// options the model takes, a step in range. A refusal is INVALID_ARGUMENT (or
 // FAILED_PRECONDITION, for a state from elsewhere) naming a field of the
 // request.
 #include <cmath>
@@ -12,6 +12,7 @@
 
 #include "absl/strings/match.h"
 #include "google/protobuf/stubs/logging.h"
+#include "models/rtc.h"
 #include "server/request_decoder.h"
 #include "tests/fuzz/fuzz_util.h"
 
@@ -84,6 +85,10 @@ extern "C" int LLVMFuzzerTestOneInput(const uint8_t* data, size_t size) {
                      gcvla::fuzz::PreviousChunkFloats(),
              "previous_chunk has %zu values",
              input.history.previous_chunk.size());
+  const absl::Status rtc =
+      gcvla::CheckRtcOptions(config, config.name, input.options.rtc);
+  FUZZ_CHECK(rtc.ok(), "accepted RTC options the model refuses: %s",
+             rtc.ToString().c_str());
   FUZZ_CHECK(decoded->step == input.history.step && decoded->step >= 0,
              "step %lld", static_cast<long long>(decoded->step));
   FUZZ_CHECK(!decoded->episode_id.empty(), "empty episode_id");

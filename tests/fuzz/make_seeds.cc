@@ -224,6 +224,14 @@ void ActRequestSeeds() {
   later.mutable_options()->set_diagnostics(v1::DIAGNOSTICS_LEVEL_FULL);
   later.set_priority(v1::PRIORITY_HIGH);
   Write("act_request", "rgb8_step5_options", later.SerializeAsString());
+  v1::ActRequest rtc = later;
+  rtc.mutable_options()->mutable_rtc()->set_mode(v1::RTC_MODE_GUIDED);
+  rtc.mutable_options()->mutable_rtc()->set_executed_steps(4);
+  rtc.mutable_options()->mutable_rtc()->set_delay_steps(2);
+  rtc.mutable_options()->mutable_rtc()->set_max_guidance_weight(5.f);
+  Write("act_request", "rgb8_step5_rtc_guided", rtc.SerializeAsString());
+  rtc.mutable_options()->mutable_rtc()->set_delay_steps(7);
+  Write("act_request", "near_rtc_delay", rtc.SerializeAsString());
   v1::ActRequest head_only = start;
   head_only.mutable_observation()->mutable_images()->DeleteSubrange(1, 2);
   Write("act_request", "rgb8_head_only", head_only.SerializeAsString());

@@ -45,6 +45,7 @@ TEST(ProtoEnumsTest, EveryProtoValueHasExactlyOneRow) {
   ExpectOneRowPerProtoValue(kGcrfModeRows, true);
   ExpectOneRowPerProtoValue(kPlacementRows, true);
   ExpectOneRowPerProtoValue(kReaderModeRows, true);
+  ExpectOneRowPerProtoValue(kRtcModeRows, true);
   ExpectOneRowPerProtoValue(kDiagnosticsLevelRows, true);
   ExpectOneRowPerProtoValue(kPriorityRows, true);
   ExpectOneRowPerProtoValue(kCameraSlotRows, false);
@@ -54,6 +55,7 @@ TEST(ProtoEnumsTest, NamedValuesRoundTrip) {
   ExpectRoundTrip(kGcrfModeRows);
   ExpectRoundTrip(kPlacementRows);
   ExpectRoundTrip(kReaderModeRows);
+  ExpectRoundTrip(kRtcModeRows);
   ExpectRoundTrip(kDiagnosticsLevelRows);
   ExpectRoundTrip(kPriorityRows);
   ExpectRoundTrip(kCameraSlotRows);
@@ -66,6 +68,8 @@ TEST(ProtoEnumsTest, UnspecifiedMeansTheDefaultTheProtoDocuments) {
             ResidualPlacement::kAllSteps);
   EXPECT_EQ(*FromProto(kReaderModeRows, v1::READER_MODE_UNSPECIFIED, "f"),
             ReaderMode::kFull);
+  EXPECT_EQ(*FromProto(kRtcModeRows, v1::RTC_MODE_UNSPECIFIED, "f"),
+            RtcMode::kOff);
   EXPECT_EQ(
       *FromProto(kDiagnosticsLevelRows, v1::DIAGNOSTICS_LEVEL_UNSPECIFIED, "f"),
       v1::DIAGNOSTICS_LEVEL_SUMMARY);

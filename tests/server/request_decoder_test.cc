@@ -377,6 +377,84 @@ TEST_F(RequestDecoderTest, RefusesUnknownReaderMode) {
       "options.reader_mode: unknown enum value 5");
 }
 
+TEST_F(RequestDecoderTest, RtcOptionsAreMappedAndUnsetMeansOff) {
+  absl::StatusOr<DecodedRequest> plain = decoder_.Decode(GoodRequest());
+  ASSERT_TRUE(plain.ok()) << plain.status();
+  EXPECT_EQ(plain->input.options.rtc.mode, RtcMode::kOff);
+  v1::ActRequest request = GoodRequest();
+  v1::RtcOptions* rtc = request.mutable_options()->mutable_rtc();
+  rtc->set_mode(v1::RTC_MODE_GUIDED_HARD);
+  rtc->set_executed_steps(5);
+  rtc->set_delay_steps(3);
+  rtc->set_max_guidance_weight(2.5f);
+  absl::StatusOr<DecodedRequest> decoded = decoder_.Decode(request);
+  ASSERT_TRUE(decoded.ok()) << decoded.status();
+  EXPECT_EQ(decoded->input.options.rtc.mode, RtcMode::kGuidedHard);
+  EXPECT_EQ(decoded->input.options.rtc.executed_steps, 5);
+  EXPECT_EQ(decoded->input.options.rtc.delay_steps, 3);
+  EXPECT_EQ(decoded->input.options.rtc.max_guidance_weight, 2.5f);
+}
+
+// Each bad RTC input, with the field and the value in the message.
+TEST_F(RequestDecoderTest, RefusesBadRtcOptionsNamingFieldAndValue) {
+  const auto rtc = [](v1::RtcMode mode, uint32_t s, uint32_t d, float beta) {
+    return [=](v1::ActRequest* r) {
+      v1::RtcOptions* o = r->mutable_options()->mutable_rtc();
+      o->set_mode(mode);
+      o->set_executed_steps(s);
+      o->set_delay_steps(d);
+      o->set_max_guidance_weight(beta);
+    };
+  };
+  ExpectInvalid(rtc(v1::RTC_MODE_GUIDED, 11, 0, 0.f),
+                "options.rtc.executed_steps: 11 is outside [0, 10] (the "
+                "action horizon H = 10)");
+  ExpectInvalid(rtc(v1::RTC_MODE_GUIDED, 4294967295u, 0, 0.f),
+                "options.rtc.executed_steps: 4294967295 is outside [0, 10]");
+  ExpectInvalid(rtc(v1::RTC_MODE_GUIDED, 2, 3, 0.f),
+                "options.rtc.delay_steps: 3 is more than executed_steps = 2 "
+                "(the delay d must satisfy d <= s)");
+  ExpectInvalid(rtc(v1::RTC_MODE_GUIDED, 7, 4, 0.f),
+                "options.rtc.delay_steps: 4 is more than H - executed_steps = "
+                "3 (H = 10; d <= H - s)");
+  ExpectInvalid(rtc(v1::RTC_MODE_GUIDED, 4, 2, -0.5f),
+                "options.rtc.max_guidance_weight: -0.5 must be finite and >= "
+                "0 (0: the package default 10)");
+  ExpectInvalid(rtc(v1::RTC_MODE_GUIDED, 4, 2, INFINITY),
+                "options.rtc.max_guidance_weight: inf must be finite");
+  ExpectInvalid(rtc(v1::RTC_MODE_GUIDED, 4, 2, std::nanf("")),
+                "options.rtc.max_guidance_weight: nan must be finite");
+  ExpectInvalid(rtc(static_cast<v1::RtcMode>(9), 0, 0, 0.f),
+                "options.rtc.mode: unknown enum value 9");
+}
+
+TEST_F(RequestDecoderTest, PrefixModeNeedsAPackageTrainedForIt) {
+  v1::ActRequest request = GoodRequest();
+  v1::RtcOptions* rtc = request.mutable_options()->mutable_rtc();
+  rtc->set_mode(v1::RTC_MODE_PREFIX);
+  rtc->set_executed_steps(4);
+  rtc->set_delay_steps(2);
+  absl::StatusOr<DecodedRequest> decoded = decoder_.Decode(request);
+  EXPECT_EQ(decoded.status().code(), absl::StatusCode::kFailedPrecondition);
+  EXPECT_THAT(decoded.status().message(),
+              HasSubstr("options.rtc.mode: prefix (training-time RTC) needs a "
+                        "package trained for it, and package \"tiny\" (" +
+                        kFingerprint + ") is not"));
+  ModelConfig trained = TinyConfig();
+  trained.rtc = RtcConfig{10.f, /*prefix_trained=*/true,
+                          /*prefix_max_delay_steps=*/2};
+  const RequestDecoder decoder =
+      *RequestDecoder::Create(trained, kFingerprint, RequestLimits());
+  EXPECT_TRUE(decoder.Decode(request).ok());
+  rtc->set_delay_steps(3);
+  decoded = decoder.Decode(request);
+  EXPECT_EQ(decoded.status().code(), absl::StatusCode::kInvalidArgument);
+  EXPECT_THAT(decoded.status().message(),
+              HasSubstr("options.rtc.delay_steps: 3 is more than the 2 package "
+                        "\"tiny\" (" +
+                        kFingerprint + ") was trained for"));
+}
+
 TEST_F(RequestDecoderTest, RefusesUnknownDiagnosticsLevel) {
   ExpectInvalid(
       [](v1::ActRequest* r) {

@@ -38,6 +38,12 @@ ActResult MakeResult() {
   result.correction_inf_norm = 0.125f;
   result.next_history = {5, std::vector<float>(32, 0.25f),
                          std::vector<float>(70, -0.5f)};
+  result.rtc.applied = true;
+  result.rtc.executed_steps = 4;
+  result.rtc.delay_steps = 2;
+  result.rtc.prefix_max_abs_error = 0.0625f;
+  result.rtc.overlap_rms_error = 0.375f;
+  result.rtc.guidance_weight_max = 7.5f;
   return result;
 }
 
@@ -84,6 +90,7 @@ TEST_F(ResponseEncoderTest, NoneLevelHasActionsStateAndSeedOnly) {
               ElementsAre("dx", "dy", "dz", "drx", "dry", "drz", "gripper"));
   EXPECT_FALSE(response.has_gc());
   EXPECT_FALSE(response.has_gcrf());
+  EXPECT_FALSE(response.has_rtc());
   EXPECT_FALSE(response.has_timing());
   absl::StatusOr<FlowHistory> next =
       codec_.Decode(response.next_state().blob(), "ep-9");
@@ -117,6 +124,13 @@ TEST_F(ResponseEncoderTest, SummaryLevelAddsGcrfAndGcValidity) {
   EXPECT_FLOAT_EQ(gcrf.correction_inf_norm(), 0.125f);
   EXPECT_EQ(gcrf.placement(), v1::RESIDUAL_PLACEMENT_FIRST_STEP_IMPULSE);
   EXPECT_EQ(gcrf.mode(), v1::GCRF_MODE_FORCED_ON);
+  const v1::RtcDiagnostics& rtc = response.rtc();
+  EXPECT_TRUE(rtc.applied());
+  EXPECT_EQ(rtc.executed_steps(), 4u);
+  EXPECT_EQ(rtc.delay_steps(), 2u);
+  EXPECT_EQ(rtc.prefix_max_abs_error(), 0.0625f);
+  EXPECT_EQ(rtc.overlap_rms_error(), 0.375f);
+  EXPECT_EQ(rtc.guidance_weight_max(), 7.5f);
 }
 
 TEST_F(ResponseEncoderTest, FullLevelAddsTokensAndMapsForPresentViews) {
