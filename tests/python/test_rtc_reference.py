@@ -144,13 +144,13 @@ def test_per_token_flow_time_at_the_step_time_is_the_step_velocity(policy):
             per_token = torch.full(x.shape[:2], tau, dtype=torch.float64)
             per_row = torch.full(x.shape[:1], tau, dtype=torch.float64)
             for t in (per_token, per_row):
-                assert (expert.velocity(x, t, prefix, model.reader) - v).abs() \
-                    .max() <= 1e-6
+                diff = expert.velocity(x, t, prefix, model.reader) - v
+                assert diff.abs().max() <= 1e-6
             # A clean token (tau_i = 1) changes the chunk's velocity.
             clean = per_token.clone()
             clean[:, 0] = 1.0
-            assert (expert.velocity(x, clean, prefix, model.reader) - v).abs() \
-                .max() > 1e-4
+            diff = expert.velocity(x, clean, prefix, model.reader) - v
+            assert diff.abs().max() > 1e-4
 
 
 def test_guided_machinery_with_zero_weights_is_mode_off(policy):
