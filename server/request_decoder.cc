@@ -8,6 +8,7 @@
 
 #include "absl/status/status.h"
 #include "absl/strings/str_cat.h"
+#include "models/rtc.h"
 #include "server/proto_enums.h"
 
 namespace gcvla {
@@ -138,7 +139,8 @@ RequestDecoder::RequestDecoder(ModelConfig config,
                                EpisodeStateKeys state_keys)
     : config_(std::move(config)),
       codec_(std::move(model_fingerprint), config_.gcrf_context_part_dim,
-             std::move(state_keys)),
+             std::move(state_keys),
+             config_.action_horizon * int(config_.physical_dims.size())),
       limits_(limits) {}
 
 absl::StatusOr<DecodedRequest> RequestDecoder::Decode(
@@ -186,6 +188,9 @@ absl::Status RequestDecoder::DecodeOptions(const v1::ActRequest& request,
            Assign(FromProto(kReaderModeRows, options.reader_mode(),
                             "options.reader_mode"),
                   &act.reader_mode),
+           Assign(FromProto(kRtcModeRows, options.rtc().mode(),
+                            "options.rtc.mode"),
+                  &act.rtc.mode),
            Assign(FromProto(kDiagnosticsLevelRows, options.diagnostics(),
                             "options.diagnostics"),
                   &out->diagnostics),
@@ -194,7 +199,13 @@ absl::Status RequestDecoder::DecodeOptions(const v1::ActRequest& request,
        }) {
     if (!status.ok()) return status;
   }
-  return absl::OkStatus();
+  act.rtc.executed_steps = options.rtc().executed_steps();
+  act.rtc.delay_steps = options.rtc().delay_steps();
+  act.rtc.max_guidance_weight = options.rtc().max_guidance_weight();
+  return CheckRtcOptions(
+      config_,
+      absl::StrCat("\"", config_.name, "\" (", codec_.model_fingerprint(), ")"),
+      act.rtc);
 }
 
 absl::Status RequestDecoder::DecodeObservationText(

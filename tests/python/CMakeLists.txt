@@ -34,12 +34,19 @@ gcvla_add_pytest(python_config_conventions test_config_conventions.py
 gcvla_add_pytest(python_golden_rollout_log test_golden_rollout_log.py
   TIMEOUT 60 LABELS models)
 gcvla_add_pytest(python_stage4 test_stage4.py TIMEOUT 120 LABELS models)
+# Real-time chunking in the reference alone: its config section, weights,
+# per-token flow time, the three modes.
+gcvla_add_pytest(python_rtc_reference test_rtc_reference.py
+  TIMEOUT 120 LABELS models)
 
 # server/ through the Python client: the Stage-4 rollout log a collecting
 # server writes, and the model repository (several models, hot reload).
 gcvla_add_pytest(python_rollouts test_rollouts.py TIMEOUT 60 LABELS server)
 gcvla_add_pytest(python_model_repository test_model_repository.py
   TIMEOUT 120 LABELS server)
+# Real-time chunking through the real binary: every bad input, prefix mode
+# on trained and untrained packages, states carrying the previous chunk.
+gcvla_add_pytest(python_rtc test_rtc.py TIMEOUT 120 LABELS server)
 
 # sim/: the simulator, the eval harness against the server, the training
 # recipe.

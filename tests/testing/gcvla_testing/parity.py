@@ -3,13 +3,14 @@ mode, placement and reader mode, missing views, truncated text, the extreme
 seed), the comparison of one answer, and the runners test_parity.py and
 test_export.py share."""
 
+import json
 import os
 
 import numpy as np
 
 import gcvla_ref
 
-from .episode_state import decode_episode_state
+from .episode_state import decode_episode_state, episode_state_fields
 from .fixtures import record_diff
 from .observations import VIEWS, observation
 
@@ -23,6 +24,17 @@ from .observations import VIEWS, observation
 # gives the two processes different accumulation orders. Set
 # GCVLA_PARITY_TOLERANCE=1e-4 against a server on another BLAS, CPU or device.
 FLOAT_TOLERANCE = float(os.environ.get("GCVLA_PARITY_TOLERANCE", "1e-6"))
+
+
+def rtc_package_config(repo, max_delay_steps=3, max_guidance_weight=10):
+    """models/configs/tiny.json with an "rtc" section that says the package
+    was trained for prefix mode up to `max_delay_steps`."""
+    with open(os.path.join(repo, "models/configs/tiny.json")) as f:
+        config = json.load(f)
+    config["rtc"] = {"max_guidance_weight": max_guidance_weight,
+                     "prefix_trained": True,
+                     "prefix_max_delay_steps": max_delay_steps}
+    return json.dumps(config, indent=2)
 
 
 def parity_cases():
@@ -64,9 +76,12 @@ def parity_cases():
     return cases
 
 
-def compare(result, ref, fingerprint, record, label=""):
+def compare(result, ref, fingerprint, record, label="",
+            tolerance=FLOAT_TOLERANCE, action_std=None):
     """Asserts the server's ActResult (diagnostics=full) equals the
-    reference's replan output; records the largest float differences."""
+    reference's replan output; records the largest float differences. The
+    previous chunk the next state carries is normalized: with the package's
+    `action_std` it is compared in action units, as the chunk is."""
     def close(name, server_value, ref_value):
         server_value = np.asarray(server_value, np.float64)
         ref_value = np.asarray(ref_value, np.float64)
@@ -74,7 +89,7 @@ def compare(result, ref, fingerprint, record, label=""):
         diff = float(np.abs(server_value - ref_value).max()) \
             if server_value.size else 0.0
         record(name, diff)
-        assert diff <= FLOAT_TOLERANCE, f"{label}: {name} differs by {diff}"
+        assert diff <= tolerance, f"{label}: {name} differs by {diff}"
 
     close("action_chunk", result.raw_actions, ref["action_chunk"])
     assert np.array_equal(result.gc.tokens, ref["gc_tokens"]), label
@@ -97,9 +112,14 @@ def compare(result, ref, fingerprint, record, label=""):
     assert g.router_decision == bool(ref["router_decision"]), label
     assert g.intervened == bool(ref["intervened"]), label
     assert g.mu_selected == bool(ref["mu_selected"]), label
-    fp, _, h_flow = decode_episode_state(result.next_state)
+    fp, _, h_flow, chunk = episode_state_fields(result.next_state)
     assert fp == fingerprint
     close("next_h_flow", h_flow, ref["next_h_flow"])
+    ref_chunk = np.asarray(ref["next_previous_chunk"])
+    scale = 1.0 if action_std is None else \
+        np.asarray(action_std)[result.physical_dims]
+    close("next_previous_chunk", chunk.reshape(ref_chunk.shape) * scale,
+          ref_chunk * scale)
 
 
 def reference_observation(images, state, text, options, h_flow=None,
@@ -123,7 +143,8 @@ def run_parity_cases(client, policy, fingerprint, cases=None):
         assert result.seed == options["seed"]
         ref = policy.replan(
             reference_observation(images, state, text, options))
-        compare(result, ref, fingerprint, record_diff, name)
+        compare(result, ref, fingerprint, record_diff, name,
+                action_std=policy.config.action_std)
         outputs[name] = ref
     return outputs
 
@@ -143,7 +164,8 @@ def run_parity_episode(client, policy, fingerprint, steps=5):
         ref = policy.replan(reference_observation(
             images, state, "stack the cups", {"gcrf_mode": "forced_on"},
             h_flow, result.seed))
-        compare(result, ref, fingerprint, record_diff, f"episode step {step}")
+        compare(result, ref, fingerprint, record_diff, f"episode step {step}",
+                action_std=policy.config.action_std)
         _, blob_step, _ = decode_episode_state(result.next_state,
                                                "parity-episode-0")
         assert blob_step == step + 1
