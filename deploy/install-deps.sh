@@ -10,7 +10,7 @@ packages=(
   libopencv-dev libeigen3-dev libabsl-dev libssl-dev
   openssl
   libgtest-dev libgmock-dev libbenchmark-dev
-  nlohmann-json3-dev libcpp-httplib-dev
+  nlohmann-json3-dev libmicrohttpd-dev
   prometheus
   nginx-light
   clang-14 libclang-rt-14-dev llvm-14

@@ -1,9 +1,9 @@
 # The generic metrics library (gcvla::metrics): counters, gauges, histograms,
 # their families and registry, the Prometheus text exposition and the HTTP
-# side port. Knows nothing of gRPC, torch or the server, so its tests build in
-# seconds.
+# side port (on GNU libmicrohttpd). Knows nothing of gRPC, torch or the
+# server, so its tests build in seconds.
 find_package(PkgConfig REQUIRED)
-pkg_check_modules(CPPHTTPLIB REQUIRED IMPORTED_TARGET cpp-httplib)
+pkg_check_modules(MICROHTTPD REQUIRED IMPORTED_TARGET libmicrohttpd)
 
 add_library(gcvla_metrics
   counter.cc
@@ -14,4 +14,5 @@ add_library(gcvla_metrics
 )
 target_link_libraries(gcvla_metrics PUBLIC
   absl::status absl::statusor absl::strings absl::synchronization absl::time
-  PkgConfig::CPPHTTPLIB Threads::Threads)
+  Threads::Threads
+  PRIVATE PkgConfig::MICROHTTPD)

@@ -1,33 +1,35 @@
 // MetricsHttpServer: a process's HTTP side port (beside its RPC port). Serves
 // GET and HEAD of /metrics (text exposition 0.0.4), /healthz (200 while the
-// process lives) and /readyz (200 while `ready()` says so, else 503) on its
-// own thread pool. Owns the listening socket and those threads.
-// It is reachable by whoever reaches the port, so every request is bounded:
-// any other method is refused 405 (with Allow), any request body 413
-// before a byte of it is read, each connection carries one request and is
-// closed after its answer, and reads and writes time out. A slow client
-// holds one pool thread at most until its timeout; Options::num_threads
-// of them are needed to delay a probe.
-// Thread-safe: the handlers are called on the pool threads concurrently;
-// the destructor stops and joins them.
+// process lives) and /readyz (200 while `ready()` says so, else 503) on GNU
+// libmicrohttpd's event loop. Owns the listening socket, the daemon's
+// threads and the thread that cuts connections past their deadline.
+// It is reachable by whoever reaches the port, so every connection is
+// bounded: its request (line plus headers) must fit in max_request_bytes
+// (else 414/431 and closed) and arrive within read_timeout_ms of the
+// connection's start, whatever it trickles; one request per connection,
+// any other method 405 (with Allow), any request body 413 before a byte of
+// it is read; at most max_connections_per_client connections per client
+// address. A slow client holds no thread: probes are answered beside it.
+// Thread-safe: the handlers are called on the daemon's threads
+// concurrently; the destructor stops and joins every thread.
 #ifndef GCVLA_METRICS_METRICS_HTTP_SERVER_H_
 #define GCVLA_METRICS_METRICS_HTTP_SERVER_H_
 
-#include <atomic>
 #include <cstdint>
 #include <functional>
 #include <memory>
 #include <string>
-#include <thread>
 
 #include "absl/status/statusor.h"
 
-namespace httplib {
-class Server;
-}
+struct MHD_Daemon;
 
 namespace gcvla {
 namespace metrics {
+
+// The handlers, options and connection deadlines the daemon's callbacks
+// share (metrics_http_server.cc).
+class HttpServerState;
 
 class MetricsHttpServer {
  public:
@@ -39,14 +41,25 @@ class MetricsHttpServer {
   };
 
   struct Options {
-    // Pool threads, one per connection being served; 1..256.
-    int num_threads = 8;
-    // Longest wait for a connection's request to begin, for each further
-    // read of it, and for each write of the answer; at least 1.
-    // idle_timeout_ms is rounded up to whole seconds (cpp-httplib).
+    // Event-loop threads (each serves many connections; a slow client holds
+    // none); 1..256. Two let a scrape run beside a probe.
+    int num_threads = 2;
+    // A connection silent (no byte either way) for this long is closed;
+    // libmicrohttpd counts whole seconds, so it is rounded up; >= 1.
     int64_t idle_timeout_ms = 5000;
+    // The whole request (line plus headers) must have arrived this long
+    // after the connection was accepted, however it is paced; >= 1.
     int64_t read_timeout_ms = 5000;
+    // The answer must be written this long after its request arrived; >= 1.
     int64_t write_timeout_ms = 5000;
+    // Most bytes of request line plus headers (libmicrohttpd's
+    // per-connection memory pool); 4096..1 MiB.
+    int64_t max_request_bytes = 16 << 10;
+    // Connections at once, in all and from one client address; beyond
+    // either a new connection is closed at once. 1..65536, the per-client
+    // one at most max_connections.
+    int max_connections = 256;
+    int max_connections_per_client = 8;
   };
 
   // Listens on `address` ("host:port"; port 0 picks a free one).
@@ -62,12 +75,9 @@ class MetricsHttpServer {
 
  private:
   MetricsHttpServer();
-  void InstallHandlers();
 
-  Handlers handlers_;
-  std::unique_ptr<httplib::Server> server_;
-  std::thread listener_;
-  std::atomic<bool> listener_stopped_{false};
+  std::unique_ptr<HttpServerState> state_;
+  MHD_Daemon* daemon_ = nullptr;
   int port_ = 0;
 };
 

@@ -6,7 +6,6 @@
 // still answers every step once, in order, and its actions equal a run of
 // the same episodes against a single replica. (The Python client gets the
 // same checks in tests/python/test_failover.py.)
-#include <httplib.h>
 #include <sys/stat.h>
 #include <sys/wait.h>
 
@@ -29,6 +28,7 @@
 #include "client/policy_client.h"
 #include "gtest/gtest.h"
 #include "tests/testing/nginx_process.h"
+#include "tests/testing/raw_http.h"
 #include "tests/testing/server_process.h"
 
 namespace gcvla::client {
@@ -111,14 +111,13 @@ std::vector<EpisodeRecord> RunEpisodes(PolicyClient* client,
 double StreamMessagesAnswered(const ServerProcess& replica) {
   const std::string& address = replica.metrics_address();
   const size_t colon = address.rfind(':');
-  httplib::Client http(address.substr(0, colon),
-                       std::stoi(address.substr(colon + 1)));
-  const httplib::Result metrics = http.Get("/metrics");
-  EXPECT_TRUE(metrics && metrics->status == 200) << address;
-  if (!metrics) return 0;
+  const testing_util::HttpAnswer metrics = testing_util::HttpRequest(
+      std::stoi(address.substr(colon + 1)), "GET", "/metrics");
+  EXPECT_EQ(metrics.status, 200) << address;
+  if (metrics.status != 200) return 0;
   const std::string series =
       R"(gcvla_requests_total{rpc="StreamActions",code="OK"} )";
-  std::istringstream text(metrics->body);
+  std::istringstream text(metrics.body);
   for (std::string line; std::getline(text, line);) {
     if (line.rfind(series, 0) == 0)
       return std::stod(line.substr(series.size()));

@@ -1,83 +1,36 @@
 // The HTTP side port on loopback: /metrics with the 0.0.4 content type,
 // /healthz always 200, /readyz following its callback, 404 elsewhere; and
 // the bounds a hostile client meets: only GET/HEAD, no request body (not
-// even read), timeouts, and probes answered beside idle connections.
+// even read), a request's size and its time from the connection's start,
+// connections per client, and probes answered beside stalled connections.
 #include "metrics/metrics_http_server.h"
 
-#include <arpa/inet.h>
 #include <gtest/gtest.h>
-#include <httplib.h>
-#include <netinet/in.h>
 #include <sys/socket.h>
 #include <unistd.h>
 
 #include <atomic>
-#include <cerrno>
 #include <chrono>
-#include <fstream>
 #include <string>
 #include <thread>
 #include <vector>
+
+#include "tests/testing/raw_http.h"
 
 namespace gcvla {
 namespace metrics {
 namespace {
 
+using testing_util::ConnectRaw;
+using testing_util::Exchange;
+using testing_util::HttpAnswer;
+using testing_util::HttpRequest;
+using testing_util::ReadUntilClosed;
+using testing_util::ResidentKib;
+using testing_util::SendAll;
+
 MetricsHttpServer::Handlers ReadyHandlers() {
   return {[] { return std::string("x_total 1\n"); }, [] { return true; }};
-}
-
-// A raw loopback TCP connection, for requests httplib::Client would not
-// send; recv gives up after `recv_timeout_s`.
-int ConnectRaw(int port, int recv_timeout_s = 10) {
-  const int fd = socket(AF_INET, SOCK_STREAM, 0);
-  sockaddr_in addr = {};
-  addr.sin_family = AF_INET;
-  addr.sin_port = htons(port);
-  addr.sin_addr.s_addr = htonl(INADDR_LOOPBACK);
-  if (connect(fd, reinterpret_cast<sockaddr*>(&addr), sizeof(addr)) != 0) {
-    close(fd);
-    return -1;
-  }
-  timeval timeout = {recv_timeout_s, 0};
-  setsockopt(fd, SOL_SOCKET, SO_RCVTIMEO, &timeout, sizeof(timeout));
-  return fd;
-}
-
-bool SendAll(int fd, const std::string& bytes) {
-  size_t sent = 0;
-  while (sent < bytes.size()) {
-    const ssize_t n =
-        send(fd, bytes.data() + sent, bytes.size() - sent, MSG_NOSIGNAL);
-    if (n <= 0) return false;
-    sent += n;
-  }
-  return true;
-}
-
-// Everything until the peer closes (or resets, or the recv timeout).
-// `closed` says whether it was the peer that ended it.
-std::string ReadUntilClosed(int fd, bool* closed) {
-  std::string bytes;
-  char buffer[4096];
-  for (;;) {
-    const ssize_t n = recv(fd, buffer, sizeof(buffer), 0);
-    if (n > 0) {
-      bytes.append(buffer, n);
-      continue;
-    }
-    *closed = n == 0 || errno == ECONNRESET;
-    return bytes;
-  }
-}
-
-int64_t ResidentKib() {
-  std::ifstream status("/proc/self/status");
-  std::string line;
-  while (std::getline(status, line)) {
-    if (line.rfind("VmRSS:", 0) == 0) return std::stoll(line.substr(6));
-  }
-  return -1;
 }
 
 size_t Count(const std::string& text, const std::string& needle) {
@@ -89,27 +42,33 @@ size_t Count(const std::string& text, const std::string& needle) {
   return count;
 }
 
+double SecondsSince(std::chrono::steady_clock::time_point start) {
+  return std::chrono::duration<double>(std::chrono::steady_clock::now() - start)
+      .count();
+}
+
 TEST(MetricsHttpServerTest, ServesMetricsHealthAndReadiness) {
   std::atomic<bool> ready{false};
   auto server = MetricsHttpServer::Start(
       "127.0.0.1:0", {[] { return std::string("x_total 1\n"); },
                       [&ready] { return ready.load(); }});
   ASSERT_TRUE(server.ok()) << server.status();
-  ASSERT_GT((*server)->port(), 0);
-  httplib::Client client("127.0.0.1", (*server)->port());
+  const int port = (*server)->port();
+  ASSERT_GT(port, 0);
 
-  auto metrics = client.Get("/metrics");
-  ASSERT_TRUE(metrics);
-  EXPECT_EQ(metrics->status, 200);
-  EXPECT_EQ(metrics->body, "x_total 1\n");
-  EXPECT_EQ(metrics->get_header_value("Content-Type"),
+  const HttpAnswer metrics = HttpRequest(port, "GET", "/metrics");
+  EXPECT_EQ(metrics.status, 200);
+  EXPECT_EQ(metrics.body, "x_total 1\n");
+  EXPECT_EQ(metrics.Header("Content-Type"),
             "text/plain; version=0.0.4; charset=utf-8");
+  EXPECT_EQ(metrics.Header("Connection"), "close");
+  EXPECT_TRUE(metrics.closed);
 
-  EXPECT_EQ(client.Get("/healthz")->status, 200);
-  EXPECT_EQ(client.Get("/readyz")->status, 503);
+  EXPECT_EQ(HttpRequest(port, "GET", "/healthz").status, 200);
+  EXPECT_EQ(HttpRequest(port, "GET", "/readyz").status, 503);
   ready = true;
-  EXPECT_EQ(client.Get("/readyz")->status, 200);
-  EXPECT_EQ(client.Get("/nothing")->status, 404);
+  EXPECT_EQ(HttpRequest(port, "GET", "/readyz").status, 200);
+  EXPECT_EQ(HttpRequest(port, "GET", "/nothing").status, 404);
 }
 
 TEST(MetricsHttpServerTest, MalformedAddressIsInvalidArgument) {
@@ -127,45 +86,37 @@ TEST(MetricsHttpServerTest, BusyPortIsUnavailable) {
   EXPECT_EQ(second.status().code(), absl::StatusCode::kUnavailable);
 }
 
-TEST(MetricsHttpServerTest, StopsRightAfterStart) {
+TEST(MetricsHttpServerTest, StopsRightAfterStartAndFreesItsPort) {
+  int port = 0;
   for (int i = 0; i < 20; ++i) {
     auto server = MetricsHttpServer::Start(
-        "127.0.0.1:0", {[] { return std::string(); }, [] { return true; }});
-    ASSERT_TRUE(server.ok());
-  }  // each destructor returns: nothing left listening
+        "127.0.0.1:" + std::to_string(port),
+        {[] { return std::string(); }, [] { return true; }});
+    ASSERT_TRUE(server.ok()) << "start " << i << ": " << server.status();
+    port = (*server)->port();  // the next one binds the same port again
+  }
 }
 
 TEST(MetricsHttpServerTest, HeadIsServedLikeGetWithoutBody) {
   auto server = MetricsHttpServer::Start("127.0.0.1:0", ReadyHandlers());
   ASSERT_TRUE(server.ok()) << server.status();
-  httplib::Client client("127.0.0.1", (*server)->port());
-  auto head = client.Head("/readyz");
-  ASSERT_TRUE(head);
-  EXPECT_EQ(head->status, 200);
-  EXPECT_EQ(head->body, "");
+  const HttpAnswer head = HttpRequest((*server)->port(), "HEAD", "/readyz");
+  EXPECT_EQ(head.status, 200);
+  EXPECT_EQ(head.body, "");
 }
 
 TEST(MetricsHttpServerTest, OtherMethodsAreRefused405WithAllow) {
   auto server = MetricsHttpServer::Start("127.0.0.1:0", ReadyHandlers());
   ASSERT_TRUE(server.ok()) << server.status();
-  httplib::Client client("127.0.0.1", (*server)->port());
-  std::vector<httplib::Result> results;
-  results.push_back(client.Post("/metrics"));
-  results.push_back(client.Delete("/metrics"));
-  results.push_back(client.Put("/readyz"));
-  results.push_back(client.Options("/healthz"));
-  for (const httplib::Result& result : results) {
-    ASSERT_TRUE(result);
-    EXPECT_EQ(result->status, 405);
-    EXPECT_EQ(result->get_header_value("Allow"), "GET, HEAD");
-    EXPECT_NE(result->body.find("not allowed: the metrics port serves only "
-                                "GET and HEAD"),
-              std::string::npos)
-        << result->body;
+  for (const char* method : {"POST", "DELETE", "PUT", "OPTIONS"}) {
+    const HttpAnswer answer =
+        HttpRequest((*server)->port(), method, "/metrics");
+    EXPECT_EQ(answer.status, 405) << method;
+    EXPECT_EQ(answer.Header("Allow"), "GET, HEAD") << method;
+    EXPECT_EQ(answer.body, std::string("method ") + method +
+                               " not allowed: the metrics port serves only "
+                               "GET and HEAD\n");
   }
-  EXPECT_EQ(client.Post("/metrics")->body,
-            "method POST not allowed: the metrics port serves only GET and "
-            "HEAD\n");
 }
 
 TEST(MetricsHttpServerTest, RequestWithBodyIsRefused413AndConnectionClosed) {
@@ -195,27 +146,22 @@ TEST(MetricsHttpServerTest, TwoHundredMegabytePostIsRefusedUnread) {
   ASSERT_TRUE(server.ok()) << server.status();
   const int64_t rss_before_kib = ResidentKib();
   constexpr int64_t kBodyBytes = 200 << 20;  // 209715200
+  const std::string headers =
+      "POST /metrics HTTP/1.1\r\nHost: x\r\n"
+      "Content-Length: 209715200\r\n\r\n";
   // The answer to the headers and a little data.
-  int fd = ConnectRaw((*server)->port());
-  ASSERT_GE(fd, 0);
-  ASSERT_TRUE(SendAll(fd,
-                      "POST /metrics HTTP/1.1\r\nHost: x\r\n"
-                      "Content-Length: 209715200\r\n\r\n" +
-                          std::string(64 << 10, 'x')));
-  bool closed = false;
-  const std::string answer = ReadUntilClosed(fd, &closed);
-  close(fd);
-  EXPECT_TRUE(closed);
-  EXPECT_EQ(answer.rfind("HTTP/1.1 413 ", 0), 0u) << answer;
-  EXPECT_NE(answer.find("(Content-Length 209715200 given)"), std::string::npos)
-      << answer;
+  const HttpAnswer answer =
+      Exchange((*server)->port(), headers + std::string(64 << 10, 'x'));
+  EXPECT_TRUE(answer.closed);
+  EXPECT_EQ(answer.status, 413) << answer.headers;
+  EXPECT_NE(answer.body.find("(Content-Length 209715200 given)"),
+            std::string::npos)
+      << answer.body;
   // The whole body: the server closes after its answer, so the sender is cut
   // off once the socket buffers (a few MiB on loopback) are full.
-  fd = ConnectRaw((*server)->port());
+  const int fd = ConnectRaw((*server)->port());
   ASSERT_GE(fd, 0);
-  ASSERT_TRUE(SendAll(fd,
-                      "POST /metrics HTTP/1.1\r\nHost: x\r\n"
-                      "Content-Length: 209715200\r\n\r\n"));
+  ASSERT_TRUE(SendAll(fd, headers));
   const std::string chunk(1 << 20, 'x');
   int64_t sent_bytes = 0;
   while (sent_bytes < kBodyBytes && SendAll(fd, chunk)) {
@@ -227,30 +173,50 @@ TEST(MetricsHttpServerTest, TwoHundredMegabytePostIsRefusedUnread) {
       << "resident KiB before " << rss_before_kib;
 }
 
+TEST(MetricsHttpServerTest, RequestOverMaxRequestBytesIsRefusedAndCut) {
+  auto server = MetricsHttpServer::Start("127.0.0.1:0", ReadyHandlers());
+  ASSERT_TRUE(server.ok()) << server.status();
+  const int port = (*server)->port();
+  // A request line one byte longer than the 16 KiB the whole request may
+  // take, then nothing: refused from what has arrived, and closed.
+  const std::string line = "GET /metrics?";
+  const HttpAnswer long_line =
+      Exchange(port, line + std::string((16 << 10) + 1 - line.size(), 'a'));
+  EXPECT_EQ(long_line.status, 414) << long_line.headers;
+  EXPECT_TRUE(long_line.closed);
+  EXPECT_LT(long_line.seconds, 1.0);
+  // Headers past 16 KiB in all, each of them short.
+  std::string many = "GET /healthz HTTP/1.1\r\nHost: x\r\n";
+  for (int i = 0; many.size() <= (16 << 10); ++i) {
+    many +=
+        "X-Filler-" + std::to_string(i) + ": " + std::string(100, 'b') + "\r\n";
+  }
+  const HttpAnswer long_headers = Exchange(port, many + "\r\n");
+  EXPECT_EQ(long_headers.status, 431) << long_headers.headers;
+  EXPECT_TRUE(long_headers.closed);
+  // Well within the bound, 8 KiB of headers are served.
+  std::string within = "GET /healthz HTTP/1.1\r\nHost: x\r\n";
+  within += "X-Filler: " + std::string(8 << 10, 'c') + "\r\n\r\n";
+  EXPECT_EQ(Exchange(port, within).status, 200);
+}
+
 TEST(MetricsHttpServerTest, TwoIdleConnectionsDoNotDelayReadyz) {
   auto server = MetricsHttpServer::Start("127.0.0.1:0", ReadyHandlers());
   ASSERT_TRUE(server.ok()) << server.status();
-  // Connected, sending nothing: each holds a pool thread until it times out.
+  // Connected, sending nothing.
   const int idle_a = ConnectRaw((*server)->port());
   const int idle_b = ConnectRaw((*server)->port());
   ASSERT_GE(idle_a, 0);
   ASSERT_GE(idle_b, 0);
-  std::this_thread::sleep_for(std::chrono::milliseconds(100));
-  httplib::Client client("127.0.0.1", (*server)->port());
-  client.set_read_timeout(3, 0);
-  const auto start = std::chrono::steady_clock::now();
-  auto ready = client.Get("/readyz");
-  const double seconds =
-      std::chrono::duration<double>(std::chrono::steady_clock::now() - start)
-          .count();
+  const HttpAnswer ready = HttpRequest((*server)->port(), "GET", "/readyz",
+                                       /*recv_timeout_ms=*/3000);
   close(idle_a);
   close(idle_b);
-  ASSERT_TRUE(ready);
-  EXPECT_EQ(ready->status, 200);
-  EXPECT_LT(seconds, 1.0);
+  EXPECT_EQ(ready.status, 200);
+  EXPECT_LT(ready.seconds, 1.0);
 }
 
-TEST(MetricsHttpServerTest, SlowRequestIsDroppedAfterReadTimeout) {
+TEST(MetricsHttpServerTest, TricklingRequestIsCutAtReadTimeoutFromItsStart) {
   MetricsHttpServer::Options options;
   options.idle_timeout_ms = 1000;
   options.read_timeout_ms = 300;
@@ -260,16 +226,53 @@ TEST(MetricsHttpServerTest, SlowRequestIsDroppedAfterReadTimeout) {
   const int fd = ConnectRaw((*server)->port());
   ASSERT_GE(fd, 0);
   const auto start = std::chrono::steady_clock::now();
-  ASSERT_TRUE(SendAll(fd, "GET /readyz HTTP/1.1\r\nHost: x\r\n"));
+  // One byte every 50 ms: never idle for long, never complete. Pacing the
+  // bytes is the trigger; the send fails once the server has cut it.
+  const std::string request = "GET /readyz HTTP/1.1\r\nHost: x\r\n";
+  size_t sent = 0;
+  while (sent < request.size() && SendAll(fd, request.substr(sent, 1))) {
+    ++sent;
+    std::this_thread::sleep_for(std::chrono::milliseconds(50));
+    char probe;
+    const ssize_t n = recv(fd, &probe, 1, MSG_DONTWAIT | MSG_PEEK);
+    if (n == 0 || (n < 0 && errno != EAGAIN)) break;  // closed by the server
+  }
+  const double seconds = SecondsSince(start);
   bool closed = false;
-  const std::string answer = ReadUntilClosed(fd, &closed);  // waits up to 10 s
-  const double seconds =
-      std::chrono::duration<double>(std::chrono::steady_clock::now() - start)
-          .count();
+  const std::string answer = ReadUntilClosed(fd, &closed);
   close(fd);
   EXPECT_TRUE(closed);
   EXPECT_EQ(answer.find("200 OK"), std::string::npos) << answer;
-  EXPECT_LT(seconds, 3.0);
+  EXPECT_LT(sent, request.size());  // the request never completed
+  EXPECT_GE(seconds, 0.25);
+  EXPECT_LT(seconds, 1.0);  // 300 ms, not the 1 s idle timeout
+}
+
+TEST(MetricsHttpServerTest, ConnectionsBeyondThePerClientLimitAreClosedAtOnce) {
+  MetricsHttpServer::Options options;
+  options.max_connections_per_client = 3;
+  auto server =
+      MetricsHttpServer::Start("127.0.0.1:0", ReadyHandlers(), options);
+  ASSERT_TRUE(server.ok()) << server.status();
+  const int port = (*server)->port();
+  // 127.0.0.2 holds its 3 connections open; its 4th and 5th are closed.
+  std::vector<int> held;
+  for (int i = 0; i < 5; ++i) {
+    held.push_back(ConnectRaw(port, /*recv_timeout_ms=*/500, "127.0.0.2"));
+    ASSERT_GE(held.back(), 0);
+  }
+  int closed_at_once = 0;
+  for (int fd : held) {
+    char byte;
+    const ssize_t n = recv(fd, &byte, 1, 0);  // 0: closed; -1: held (timeout)
+    closed_at_once += n == 0 || (n < 0 && errno == ECONNRESET);
+  }
+  EXPECT_EQ(closed_at_once, 2);
+  // Another client is served beside them.
+  const HttpAnswer probe = HttpRequest(port, "GET", "/healthz", 3000);
+  EXPECT_EQ(probe.status, 200);
+  EXPECT_LT(probe.seconds, 1.0);
+  for (int fd : held) close(fd);
 }
 
 TEST(MetricsHttpServerTest, OptionsOutOfRangeAreInvalidArgumentNamingThem) {
@@ -285,6 +288,18 @@ TEST(MetricsHttpServerTest, OptionsOutOfRangeAreInvalidArgumentNamingThem) {
   server = MetricsHttpServer::Start("127.0.0.1:0", ReadyHandlers(), options);
   EXPECT_EQ(server.status().message(),
             "MetricsHttpServer::Options.read_timeout_ms=0 must be >= 1");
+  options = MetricsHttpServer::Options();
+  options.max_request_bytes = 100;
+  server = MetricsHttpServer::Start("127.0.0.1:0", ReadyHandlers(), options);
+  EXPECT_EQ(server.status().message(),
+            "MetricsHttpServer::Options.max_request_bytes=100 must be in "
+            "[4096, 1048576]");
+  options = MetricsHttpServer::Options();
+  options.max_connections_per_client = 300;
+  server = MetricsHttpServer::Start("127.0.0.1:0", ReadyHandlers(), options);
+  EXPECT_EQ(server.status().message(),
+            "MetricsHttpServer::Options.max_connections_per_client=300 must "
+            "be in [1, max_connections=256]");
 }
 
 }  // namespace

@@ -87,6 +87,16 @@ add_dependencies(hostile_input_test gcvla_server)
 gtest_discover_tests(hostile_input_test PROPERTIES TIMEOUT 120)
 
 
+# Issue 28 item 1: the side port under an unterminated 64 MiB request line
+# and 16 trickling sockets.
+add_executable(metrics_port_process_test metrics_port_process_test.cc)
+target_link_libraries(metrics_port_process_test PRIVATE
+  gcvla_proto gRPC::grpc++ GTest::gtest_main GTest::gmock)
+target_compile_definitions(metrics_port_process_test PRIVATE
+  GCVLA_SERVER_BINARY="$<TARGET_FILE:gcvla_server>")
+add_dependencies(metrics_port_process_test gcvla_server)
+gtest_discover_tests(metrics_port_process_test PROPERTIES TIMEOUT 120)
+
 # /metrics against the real Prometheus tools (Debian's `prometheus` package,
 # installed by deploy/install-deps.sh); a missing tool fails the test.
 foreach(mode promtool prometheus)

@@ -9,7 +9,6 @@
 #include <grpcpp/impl/codegen/client_context.h>
 #include <grpcpp/support/sync_stream.h>
 #include <gtest/gtest.h>
-#include <httplib.h>
 
 #include <map>
 #include <regex>
@@ -21,6 +20,7 @@
 #include "models/synthetic_observation.h"
 #include "server/policy_server.h"
 #include "tests/server/serving_test_util.h"
+#include "tests/testing/raw_http.h"
 
 namespace gcvla {
 namespace {
@@ -70,20 +70,17 @@ std::map<std::string, double> ParseSamples(const std::string& text) {
 }
 
 std::string Scrape(const PolicyServer& server, int* status = nullptr) {
-  httplib::Client client("127.0.0.1", server.metrics_port());
-  auto response = client.Get("/metrics");
-  EXPECT_TRUE(response);
-  if (!response) return "";
-  if (status != nullptr) *status = response->status;
-  EXPECT_EQ(response->get_header_value("Content-Type"),
+  const testing_util::HttpAnswer answer =
+      testing_util::HttpRequest(server.metrics_port(), "GET", "/metrics");
+  EXPECT_EQ(answer.status, 200);
+  if (status != nullptr) *status = answer.status;
+  EXPECT_EQ(answer.Header("Content-Type"),
             "text/plain; version=0.0.4; charset=utf-8");
-  return response->body;
+  return answer.body;
 }
 
 int HttpStatus(const PolicyServer& server, const std::string& path) {
-  httplib::Client client("127.0.0.1", server.metrics_port());
-  auto response = client.Get(path.c_str());
-  return response ? response->status : -1;
+  return testing_util::HttpRequest(server.metrics_port(), "GET", path).status;
 }
 
 // Sum of every sample of `name` whose labels contain `label_filter`.
