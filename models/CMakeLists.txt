@@ -5,6 +5,8 @@ add_library(gcvla_package
   model_flops.cc
   act_types.cc
   synthetic_observation.cc
+  package/contained_file.cc
+  package/json_depth.cc
   package/sha256.cc
   package/manifest.cc
   package/safetensors.cc

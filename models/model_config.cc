@@ -12,6 +12,7 @@
 
 #include "absl/status/status.h"
 #include "absl/strings/str_cat.h"
+#include "models/package/json_depth.h"
 #include "nlohmann/json.hpp"
 
 namespace gcvla {
@@ -530,6 +531,11 @@ Json FloatsJson(const std::vector<float>& values) {
 
 absl::StatusOr<ModelConfig> ModelConfig::FromJson(
     const std::string& json_text) {
+  if (absl::Status s =
+          CheckJsonDepth(json_text, kMaxPackageJsonDepth, "config.json");
+      !s.ok()) {
+    return s;
+  }
   const Json json = Json::parse(json_text, nullptr, /*allow_exceptions=*/false);
   if (json.is_discarded()) return Invalid("not valid JSON");
   ModelConfig config;
@@ -541,6 +547,78 @@ absl::StatusOr<ModelConfig> ModelConfig::FromJson(
     return Invalid(e.what());
   }
   return config;
+}
+
+namespace {
+
+// The parameter counts of the building blocks (models/nn/, torch's own).
+uint64_t LinearParams(uint64_t in, uint64_t out) { return in * out + out; }
+uint64_t LayerNormParams(uint64_t dim) { return 2 * dim; }
+uint64_t AttentionParams(uint64_t query_dim, uint64_t context_dim) {
+  return 2 * LinearParams(query_dim, query_dim) +
+         2 * LinearParams(context_dim, query_dim);
+}
+uint64_t MlpParams(uint64_t dim, uint64_t hidden, uint64_t out) {
+  return LinearParams(dim, hidden) + LinearParams(hidden, out);
+}
+uint64_t BlockParams(uint64_t dim, uint64_t mlp_dim) {
+  return 2 * LayerNormParams(dim) + AttentionParams(dim, dim) +
+         MlpParams(dim, mlp_dim, dim);
+}
+
+// models/vlm.cc
+uint64_t VlmParams(const ModelConfig& c) {
+  const uint64_t d = c.vlm_hidden_dim;
+  const uint64_t p = c.patch_size;
+  return kTextVocab * d + uint64_t(c.max_text_tokens) * d +
+         LinearParams(c.state_dim, d) + (3 * p * p * d + d) +
+         uint64_t(c.num_patches_per_view()) * d + kNumViews * d + kGcSlots * d +
+         uint64_t(c.backbone_layers + c.gc_layers) *
+             BlockParams(d, c.vlm_mlp_dim) +
+         LayerNormParams(d);
+}
+
+// models/gc_head.cc and models/geometry_reader.cc
+uint64_t GcHeadAndReaderParams(const ModelConfig& c) {
+  const uint64_t d = c.vlm_hidden_dim;
+  const uint64_t da = c.action_hidden_dim;
+  return LinearParams(d, c.gc_codebook_size) +
+         uint64_t(c.gc_codebook_size) * uint64_t(c.gc_codebook_dim) +
+         uint64_t(c.reader_num_queries) * d + AttentionParams(d, d) +
+         c.reader_blocks.size() *
+             (LayerNormParams(da) + AttentionParams(da, d));
+}
+
+// models/action_expert.cc
+uint64_t ActionExpertParams(const ModelConfig& c) {
+  const uint64_t da = c.action_hidden_dim;
+  const uint64_t block = 3 * LayerNormParams(da) + AttentionParams(da, da) +
+                         AttentionParams(da, c.vlm_hidden_dim) +
+                         MlpParams(da, c.action_mlp_dim, da);
+  return LinearParams(c.action_dim, da) + uint64_t(c.action_horizon) * da +
+         MlpParams(da, da, da) + LinearParams(c.state_dim, da) +
+         uint64_t(c.action_layers) * block + LayerNormParams(da) +
+         LinearParams(da, c.action_dim);
+}
+
+// models/gcrf.cc
+uint64_t GcrfParams(const ModelConfig& c) {
+  const uint64_t part = c.gcrf_context_part_dim;
+  const uint64_t context = c.gcrf_context_dim();
+  const uint64_t hidden = c.gcrf_hidden_dim;
+  const uint64_t latent = uint64_t(c.action_horizon) * c.action_dim;
+  return LinearParams(c.action_dim, part) +
+         LinearParams(c.vlm_hidden_dim, part) +
+         LinearParams(2 * uint64_t(c.action_dim), part) +
+         MlpParams(context, hidden, 1) + MlpParams(context, hidden, latent) +
+         MlpParams(context + latent, hidden, 1);
+}
+
+}  // namespace
+
+uint64_t ModelConfig::ParameterCount() const {
+  return VlmParams(*this) + GcHeadAndReaderParams(*this) +
+         ActionExpertParams(*this) + GcrfParams(*this);
 }
 
 std::string ModelConfig::ToJson() const {

@@ -126,6 +126,12 @@ struct ModelConfig {
     return max_text_tokens + 1 + kNumViews * num_patches_per_view() + kGcSlots;
   }
 
+  // The F32 parameters of the module tree this config builds (GcvlaPolicy
+  // and its submodules), counted from the sizes alone, before anything is
+  // allocated: what its model.safetensors must hold. Below 10^13 for any
+  // config FromJson accepts, so it never overflows.
+  uint64_t ParameterCount() const;
+
   // Parses and validates config.json text. The error names the first bad
   // field and quotes its value, e.g. "config.json: image.patch_size=5 must
   // divide image.size=32".

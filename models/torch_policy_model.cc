@@ -24,8 +24,14 @@ TorchPolicyModel::~TorchPolicyModel() = default;
 
 absl::StatusOr<std::unique_ptr<TorchPolicyModel>> TorchPolicyModel::Load(
     const std::string& package_dir, const Options& options) {
-  absl::StatusOr<ModelPackage> package = ReadModelPackage(package_dir);
+  absl::StatusOr<ModelPackage> package =
+      ReadModelPackage(package_dir, options.package);
   if (!package.ok()) return package.status();
+  // Before the modules of this config are built (allocated).
+  if (absl::Status s = CheckWeightsHoldConfig(*package); !s.ok()) {
+    return absl::InvalidArgumentError(
+        absl::StrCat(package_dir, "/", s.message()));
+  }
   std::unique_ptr<TorchPolicyModel> model(new TorchPolicyModel());
   Impl& impl = *model->impl_;
   try {

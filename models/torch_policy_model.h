@@ -11,6 +11,7 @@
 
 #include "absl/status/statusor.h"
 #include "absl/types/span.h"
+#include "models/package/model_package.h"
 #include "models/policy_model.h"
 
 namespace gcvla {
@@ -26,6 +27,10 @@ class TorchPolicyModel final : public PolicyModel {
     // Load() through SetComputeThreads (models/compute_threads.h), which
     // also keeps OpenBLAS to one thread.
     int intra_op_threads = 1;
+    // Where the package's files must lie and how much they may make the
+    // load allocate (models/package/model_package.h), checked before any
+    // weight is read or tensor built.
+    PackageReadOptions package;
   };
 
   // Loads and verifies a package directory (config.json, model.safetensors,

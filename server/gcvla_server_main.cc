@@ -43,6 +43,11 @@ ABSL_FLAG(double, retired_idle_s, 60,
           "long without a request for its episodes...");
 ABSL_FLAG(double, retired_retention_s, 1800,
           "... or this long after it retired, whichever comes first");
+ABSL_FLAG(int64_t, max_model_bytes, int64_t{2} << 30,
+          "most bytes of F32 weights a package (--model_dir, each repository "
+          "version) may need, 4 x the parameters its config.json implies, "
+          "checked before its weights are read; loading holds about twice "
+          "this at its peak");
 ABSL_FLAG(std::string, listen, "127.0.0.1:50051", "gRPC listen address");
 ABSL_FLAG(int, max_batch_size, 16, "most requests in one model batch");
 ABSL_FLAG(gcvla::BatchingPolicy, batching, gcvla::BatchingPolicy::kEager,
@@ -132,6 +137,11 @@ TorchPolicyModel::Options TorchOptions() {
   TorchPolicyModel::Options options;
   options.device = absl::GetFlag(FLAGS_device);
   options.intra_op_threads = absl::GetFlag(FLAGS_intra_op_threads);
+  // A repository version's files must lie in the repository; a
+  // --model_dir's in its directory (the default).
+  options.package.root = absl::GetFlag(FLAGS_model_repository);
+  options.package.max_model_bytes = static_cast<uint64_t>(
+      std::max<int64_t>(0, absl::GetFlag(FLAGS_max_model_bytes)));
   return options;
 }
 // The one place that picks the PolicyModel implementation the server gets:

@@ -136,13 +136,14 @@ void ModelManager::LoadVersion(const std::string& name, int64_t version,
   if (!failure.ok()) {
     served.reset();  // on this thread, outside the lock
     series->load_failures_total->Increment();
+    const std::string reason = BoundedReason(failure.ToString());
     std::fprintf(stderr,
                  "gcvla_server: model %s version %lld (%s) failed: %s; the "
                  "versions serving stay\n",
                  name.c_str(), static_cast<long long>(version),
-                 files.path.c_str(), failure.ToString().c_str());
+                 files.path.c_str(), reason.c_str());
     absl::MutexLock lock(&mu_);
-    SetState(name, version, v1::MODEL_VERSION_STATE_FAILED, failure.ToString());
+    SetState(name, version, v1::MODEL_VERSION_STATE_FAILED, reason);
     return;
   }
   options_.metrics->AddModelVersion(name, version, served->fingerprint(),

@@ -2,8 +2,6 @@
 
 #include <algorithm>
 #include <filesystem>
-#include <fstream>
-#include <sstream>
 #include <system_error>
 
 #include "absl/strings/ascii.h"
@@ -11,6 +9,7 @@
 #include "absl/strings/str_cat.h"
 #include "absl/strings/str_join.h"
 #include "absl/strings/str_split.h"
+#include "models/package/contained_file.h"
 
 namespace gcvla {
 namespace {
@@ -52,16 +51,14 @@ std::string SignatureOf(const fs::path& dir) {
   return absl::StrJoin(parts, ";");
 }
 
-absl::StatusOr<VersionPolicy> ReadPolicyFile(const fs::path& path) {
-  std::ifstream in(path);
-  std::stringstream text;
-  text << in.rdbuf();
-  if (!in && !in.eof()) {
-    return absl::InvalidArgumentError(
-        absl::StrCat(path.string(), ": cannot be read"));
-  }
-  return VersionPolicy::Parse(absl::StripAsciiWhitespace(text.str()),
-                              path.string());
+// Opened inside the repository, a regular file, bounded: a FIFO or a
+// symlink to /dev/zero fails this scan instead of blocking or filling it.
+absl::StatusOr<VersionPolicy> ReadPolicyFile(const fs::path& path,
+                                             const std::string& root) {
+  absl::StatusOr<std::string> text = ReadContainedFile(
+      path.string(), root, kMaxVersionPolicyBytes, path.string());
+  if (!text.ok()) return text.status();
+  return VersionPolicy::Parse(absl::StripAsciiWhitespace(*text), path.string());
 }
 
 }  // namespace
@@ -137,6 +134,24 @@ std::vector<int64_t> VersionPolicy::Select(
   return {};
 }
 
+std::string BoundedReason(absl::string_view reason) {
+  size_t keep = std::min(reason.size(), kMaxReasonBytes);
+  // Back off to the start of a UTF-8 sequence, so the cut splits none.
+  while (keep < reason.size() && keep > 0 &&
+         (static_cast<unsigned char>(reason[keep]) & 0xC0) == 0x80) {
+    --keep;
+  }
+  std::string out(reason.substr(0, keep));
+  for (char& c : out) {
+    const unsigned char u = static_cast<unsigned char>(c);
+    if (u < 0x20 || u == 0x7f) c = '?';
+  }
+  if (keep < reason.size()) {
+    absl::StrAppend(&out, "...[+", reason.size() - keep, " bytes]");
+  }
+  return out;
+}
+
 bool IsValidModelName(absl::string_view name) {
   if (name.empty() || name.size() > kMaxModelNameBytes || name[0] == '.') {
     return false;
@@ -163,8 +178,8 @@ absl::StatusOr<std::vector<RepositoryModel>> ScanRepository(
     model.name = name;
     model.policy = default_policy;
     const fs::path policy_file = model_dir.path() / kVersionPolicyFile;
-    if (fs::exists(policy_file, dir_ec)) {
-      absl::StatusOr<VersionPolicy> policy = ReadPolicyFile(policy_file);
+    if (fs::exists(fs::symlink_status(policy_file, dir_ec))) {
+      absl::StatusOr<VersionPolicy> policy = ReadPolicyFile(policy_file, dir);
       if (!policy.ok()) return policy.status();
       model.policy = *std::move(policy);
     }

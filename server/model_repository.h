@@ -51,12 +51,23 @@ struct RepositoryModel {
   std::map<int64_t, RepositoryVersion> versions;  // every version present
 };
 
+// The most bytes of a version's FAILED reason kept (ListModels, the log):
+// a message may quote file contents.
+inline constexpr size_t kMaxReasonBytes = 512;
+// `reason` with control bytes shown as '?', cut to kMaxReasonBytes (at a
+// UTF-8 boundary) with "...[+N bytes]" saying how much was left out.
+std::string BoundedReason(absl::string_view reason);
+
+// The most bytes of a version_policy file.
+inline constexpr uint64_t kMaxVersionPolicyBytes = 4096;
+
 // True for a name ScanRepository accepts as a model name.
 bool IsValidModelName(absl::string_view name);
 
 // Every model in `dir`, by name; `default_policy` for those without a
 // version_policy file. NOT_FOUND when `dir` is not a readable directory;
-// INVALID_ARGUMENT naming the file for an unreadable or bad version_policy.
+// an error naming the file for a version_policy that cannot be read (not
+// a regular file inside `dir`, over kMaxVersionPolicyBytes) or is bad.
 absl::StatusOr<std::vector<RepositoryModel>> ScanRepository(
     const std::string& dir, const VersionPolicy& default_policy);
 

@@ -4,6 +4,7 @@
 
 #include "absl/status/status.h"
 #include "absl/strings/str_cat.h"
+#include "models/package/json_depth.h"
 #include "models/package/sha256.h"
 #include "nlohmann/json.hpp"
 
@@ -50,6 +51,11 @@ absl::StatusOr<ManifestEntry> ParseManifestEntry(const std::string& file,
 }  // namespace
 
 absl::StatusOr<Manifest> ParseManifest(const std::string& text) {
+  if (absl::Status s =
+          CheckJsonDepth(text, kMaxPackageJsonDepth, kManifestFile);
+      !s.ok()) {
+    return s;
+  }
   const Json json = Json::parse(text, nullptr, /*allow_exceptions=*/false);
   if (json.is_discarded()) return BadManifest("not valid JSON");
   if (!json.is_object()) return BadManifest("not a JSON object");

@@ -12,6 +12,7 @@
 #include "absl/status/status.h"
 #include "absl/strings/match.h"
 #include "absl/strings/str_cat.h"
+#include "models/package/contained_file.h"
 #include "models/package/manifest.h"
 #include "models/package/sha256.h"
 
@@ -20,21 +21,6 @@ namespace {
 
 std::string JoinPath(const std::string& dir, absl::string_view file) {
   return (std::filesystem::path(dir) / std::string(file)).string();
-}
-
-absl::StatusOr<std::string> ReadFileBytes(const std::string& path,
-                                          absl::string_view label) {
-  std::ifstream in(path, std::ios::binary);
-  if (!in) {
-    return absl::NotFoundError(absl::StrCat(label, ": cannot read ", path, ": ",
-                                            std::strerror(errno)));
-  }
-  std::ostringstream contents;
-  contents << in.rdbuf();
-  if (in.bad()) {
-    return absl::DataLossError(absl::StrCat(label, ": read error on ", path));
-  }
-  return std::move(contents).str();
 }
 
 // Writes to a temporary name, then renames: a reader never sees half a file.
@@ -59,22 +45,27 @@ absl::Status WriteFileAtomically(const std::string& path,
   return absl::OkStatus();
 }
 
-// Reads one listed file and checks it against its manifest entry.
+// Reads one listed file: its size is compared with its manifest entry
+// before a byte is read, then its sha256.
 absl::StatusOr<std::string> ReadVerifiedFile(const std::string& dir,
+                                             const std::string& root,
                                              const std::string& file,
                                              const ManifestEntry& entry) {
-  absl::StatusOr<std::string> bytes = ReadFileBytes(JoinPath(dir, file), file);
-  if (!bytes.ok()) return bytes.status();
-  if (bytes->size() < entry.bytes) {
+  absl::StatusOr<ContainedFile> opened =
+      ContainedFile::Open(JoinPath(dir, file), root, file);
+  if (!opened.ok()) return opened.status();
+  if (opened->size_bytes() < entry.bytes) {
     return absl::DataLossError(
-        absl::StrCat(file, " is truncated: ", bytes->size(),
+        absl::StrCat(file, " is truncated: ", opened->size_bytes(),
                      " bytes, manifest records ", entry.bytes));
   }
-  if (bytes->size() > entry.bytes) {
-    return absl::DataLossError(absl::StrCat(file, " has ", bytes->size(),
+  if (opened->size_bytes() > entry.bytes) {
+    return absl::DataLossError(absl::StrCat(file, " has ", opened->size_bytes(),
                                             " bytes, manifest records ",
                                             entry.bytes));
   }
+  absl::StatusOr<std::string> bytes = opened->Read(entry.bytes);
+  if (!bytes.ok()) return bytes.status();
   const std::string sha256 = Sha256Hex(*bytes);
   if (sha256 != entry.sha256) {
     return absl::DataLossError(absl::StrCat("checksum mismatch for ", file,
@@ -82,6 +73,30 @@ absl::StatusOr<std::string> ReadVerifiedFile(const std::string& dir,
                                             ", file sha256 ", sha256));
   }
   return bytes;
+}
+
+// Before any weight is read or tensor allocated: the parameters the config
+// implies fit the budget, and the weights file is no larger than they and
+// a safetensors header can be.
+absl::Status CheckWeightsBudget(const ModelConfig& config,
+                                const ManifestEntry& weights,
+                                uint64_t max_model_bytes) {
+  const uint64_t parameters = config.ParameterCount();
+  const uint64_t tensor_bytes = parameters * sizeof(float);
+  if (tensor_bytes > max_model_bytes) {
+    return absl::ResourceExhaustedError(absl::StrCat(
+        kConfigFile, ": its sizes imply ", parameters, " parameters (",
+        tensor_bytes,
+        " bytes of F32 weights), more than max_model_bytes=", max_model_bytes));
+  }
+  const uint64_t most_bytes = max_model_bytes + 8 + kMaxSafetensorsHeaderBytes;
+  if (weights.bytes > most_bytes) {
+    return absl::ResourceExhaustedError(absl::StrCat(
+        kManifestFile, ": records ", weights.bytes, " bytes for ", kWeightsFile,
+        ", more than max_model_bytes=", max_model_bytes,
+        " and a header can take (", most_bytes, ")"));
+  }
+  return absl::OkStatus();
 }
 
 absl::Status CheckTensorsToWrite(const std::vector<TensorToWrite>& tensors) {
@@ -116,22 +131,39 @@ absl::Status CheckTensorsToWrite(const std::vector<TensorToWrite>& tensors) {
 }  // namespace
 
 absl::StatusOr<ModelPackage> ReadModelPackage(const std::string& dir) {
+  return ReadModelPackage(dir, PackageReadOptions());
+}
+
+absl::StatusOr<ModelPackage> ReadModelPackage(
+    const std::string& dir, const PackageReadOptions& options) {
+  const std::string root = options.root.empty() ? dir : options.root;
   absl::StatusOr<std::string> manifest_bytes =
-      ReadFileBytes(JoinPath(dir, kManifestFile), kManifestFile);
+      ReadContainedFile(JoinPath(dir, kManifestFile), root,
+                        options.max_manifest_bytes, kManifestFile);
   if (!manifest_bytes.ok()) return manifest_bytes.status();
   absl::StatusOr<Manifest> manifest = ParseManifest(*manifest_bytes);
   if (!manifest.ok()) return manifest.status();
 
+  const ManifestEntry& config_entry = manifest->at(kConfigFile);
+  if (config_entry.bytes > options.max_config_bytes) {
+    return absl::InvalidArgumentError(absl::StrCat(
+        kManifestFile, ": records ", config_entry.bytes, " bytes for ",
+        kConfigFile, ", more than the ", options.max_config_bytes, " allowed"));
+  }
   absl::StatusOr<std::string> config_bytes =
-      ReadVerifiedFile(dir, kConfigFile, manifest->at(kConfigFile));
+      ReadVerifiedFile(dir, root, kConfigFile, config_entry);
   if (!config_bytes.ok()) return config_bytes.status();
-  absl::StatusOr<std::string> weights_bytes =
-      ReadVerifiedFile(dir, kWeightsFile, manifest->at(kWeightsFile));
-  if (!weights_bytes.ok()) return weights_bytes.status();
-
   // FromJson's messages already start with "config.json: ".
   absl::StatusOr<ModelConfig> config = ModelConfig::FromJson(*config_bytes);
   if (!config.ok()) return config.status();
+  if (absl::Status s = CheckWeightsBudget(*config, manifest->at(kWeightsFile),
+                                          options.max_model_bytes);
+      !s.ok()) {
+    return s;
+  }
+  absl::StatusOr<std::string> weights_bytes =
+      ReadVerifiedFile(dir, root, kWeightsFile, manifest->at(kWeightsFile));
+  if (!weights_bytes.ok()) return weights_bytes.status();
   absl::StatusOr<SafetensorsFile> weights =
       ParseSafetensors(*std::move(weights_bytes), kWeightsFile);
   if (!weights.ok()) return weights.status();
@@ -142,6 +174,21 @@ absl::StatusOr<ModelPackage> ReadModelPackage(const std::string& dir) {
   package.weights = *std::move(weights);
   package.fingerprint = "sha256:" + Sha256Hex(*manifest_bytes);
   return package;
+}
+
+absl::Status CheckWeightsHoldConfig(const ModelPackage& package) {
+  const uint64_t parameters = package.config.ParameterCount();
+  uint64_t tensor_bytes = 0;
+  for (const TensorEntry& entry : package.weights.entries()) {
+    tensor_bytes += entry.end - entry.begin;  // inside the file: no overflow
+  }
+  if (tensor_bytes != parameters * sizeof(float)) {
+    return absl::InvalidArgumentError(absl::StrCat(
+        kWeightsFile, ": holds ", tensor_bytes, " bytes of tensors, but ",
+        kConfigFile, " implies ", parameters, " F32 parameters (",
+        parameters * sizeof(float), " bytes)"));
+  }
+  return absl::OkStatus();
 }
 
 absl::Status ValidateTensors(const SafetensorsFile& weights,

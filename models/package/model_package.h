@@ -33,14 +33,40 @@ struct ModelPackage {
   std::string fingerprint;  // "sha256:" + hex sha256 of manifest.json
 };
 
-// Reads dir/manifest.json, then checks each listed file's presence
-// (NOT_FOUND), size and sha256 (DATA_LOSS: "model.safetensors is truncated:
-// N bytes, manifest records M", "checksum mismatch for ..."), then parses
-// config.json (messages start "config.json: ") and model.safetensors
-// (messages start "model.safetensors: "). A manifest that is missing, not
-// the expected schema, or lists other files is refused naming manifest.json.
-// The tensors are not compared with the model here: see ValidateTensors.
+// What a package may make its reader open and hold.
+struct PackageReadOptions {
+  // Every file must resolve (symlinks followed) inside this directory;
+  // empty: the package directory itself. A repository passes its root.
+  std::string root;
+  // Most bytes of F32 weights (4 x config.ParameterCount()) a package may
+  // need; its load holds about twice this at its peak (the file's bytes
+  // and the tensors built from them).
+  uint64_t max_model_bytes = uint64_t{2} << 30;
+  // Most bytes of manifest.json and of config.json.
+  uint64_t max_manifest_bytes = 64 << 10;
+  uint64_t max_config_bytes = 1 << 20;
+};
+
+// Reads dir/manifest.json, then config.json and model.safetensors, each
+// opened as a ContainedFile (models/package/contained_file.h: inside
+// options.root, a regular file, bounded) and its size compared with the
+// manifest before it is read (DATA_LOSS: "model.safetensors is truncated:
+// N bytes, manifest records M"), then its sha256 ("checksum mismatch for
+// ..."). config.json is parsed (messages start "config.json: "), the
+// parameters it implies are checked against options.max_model_bytes, and
+// the weights' recorded size is checked against options.max_model_bytes
+// before model.safetensors is read (messages start "model.safetensors: "). A
+// manifest that is missing, not the expected schema, or lists other files is
+// refused naming manifest.json. The tensors are not compared with the model
+// here: see ValidateTensors.
+absl::StatusOr<ModelPackage> ReadModelPackage(
+    const std::string& dir, const PackageReadOptions& options);
 absl::StatusOr<ModelPackage> ReadModelPackage(const std::string& dir);
+
+// INVALID_ARGUMENT unless the weights' tensors take exactly the bytes of the
+// F32 parameters the config implies (config.ParameterCount()): the check a
+// loader makes before it builds (allocates) the modules of that config.
+absl::Status CheckWeightsHoldConfig(const ModelPackage& package);
 
 // Reports (INVALID_ARGUMENT) the first problem, checking in this order over
 // the whole list: a missing tensor, an unexpected tensor, a dtype other than

@@ -8,6 +8,7 @@
 #include "absl/status/status.h"
 #include "absl/strings/str_cat.h"
 #include "absl/strings/str_join.h"
+#include "models/package/json_depth.h"
 #include "nlohmann/json.hpp"
 
 namespace gcvla {
@@ -24,9 +25,9 @@ namespace {
 
 using Json = nlohmann::json;
 
-// The reference implementation refuses headers above 100 MB; a length
-// beyond that is a corrupt prefix, not a real header.
-constexpr uint64_t kMaxHeaderBytes = 100'000'000;
+// A length beyond kMaxSafetensorsHeaderBytes is a corrupt prefix, not a
+// real header.
+constexpr uint64_t kMaxHeaderBytes = kMaxSafetensorsHeaderBytes;
 
 // Bytes per element of every dtype the format defines.
 int DtypeSize(absl::string_view dtype) {
@@ -180,6 +181,11 @@ absl::Status ParseMetadata(const Json& json, absl::string_view label,
 absl::Status ParseHeader(absl::string_view header_text, absl::string_view label,
                          std::vector<TensorEntry>* entries,
                          std::map<std::string, std::string>* metadata) {
+  if (absl::Status s = CheckJsonDepth(header_text, kMaxPackageJsonDepth,
+                                      absl::StrCat(label, ": bad header"));
+      !s.ok()) {
+    return s;
+  }
   Json header = Json::parse(header_text, nullptr, /*allow_exceptions=*/false);
   if (header.is_discarded()) return Refuse(label, "bad header: not valid JSON");
   if (!header.is_object()) {

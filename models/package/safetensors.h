@@ -18,6 +18,10 @@
 
 namespace gcvla {
 
+// The longest header ParseSafetensors accepts (the reference
+// implementation's bound: 100 MB).
+inline constexpr uint64_t kMaxSafetensorsHeaderBytes = 100'000'000;
+
 // One tensor as the header describes it. begin/end are byte offsets relative
 // to the start of the data section (after the header), end exclusive.
 struct TensorEntry {

@@ -3,7 +3,7 @@
 set_property(DIRECTORY APPEND PROPERTY LABELS models)
 
 # Package layer: safetensors, manifest, config (torch-free).
-foreach(test_name package_test config_test)
+foreach(test_name package_test config_test package_files_test)
   add_executable(${test_name} ${test_name}.cc)
   target_link_libraries(${test_name} PRIVATE
     gcvla_package GTest::gtest_main GTest::gmock)
@@ -46,3 +46,11 @@ target_link_libraries(model_flops_test PRIVATE gcvla_model GTest::gtest_main)
 target_compile_definitions(model_flops_test PRIVATE
   GCVLA_SOURCE_DIR="${CMAKE_SOURCE_DIR}")
 gtest_discover_tests(model_flops_test DISCOVERY_TIMEOUT 60)
+
+# ModelConfig::ParameterCount (the loader's check before it builds modules)
+# against the real module tree.
+add_executable(parameter_count_test parameter_count_test.cc)
+target_link_libraries(parameter_count_test PRIVATE gcvla_model GTest::gtest_main)
+target_compile_definitions(parameter_count_test PRIVATE
+  GCVLA_SOURCE_DIR="${CMAKE_SOURCE_DIR}")
+gtest_discover_tests(parameter_count_test DISCOVERY_TIMEOUT 60)

@@ -97,6 +97,16 @@ target_compile_definitions(metrics_port_process_test PRIVATE
 add_dependencies(metrics_port_process_test gcvla_server)
 gtest_discover_tests(metrics_port_process_test PROPERTIES TIMEOUT 120)
 
+# Issue 28 item 4: hostile files published into a model repository.
+add_executable(repository_files_process_test repository_files_process_test.cc)
+target_link_libraries(repository_files_process_test PRIVATE
+  gcvla_proto gcvla_package gRPC::grpc++ GTest::gtest_main GTest::gmock)
+target_compile_definitions(repository_files_process_test PRIVATE
+  GCVLA_SERVER_BINARY="$<TARGET_FILE:gcvla_server>"
+  GCVLA_SOURCE_DIR="${CMAKE_SOURCE_DIR}")
+add_dependencies(repository_files_process_test gcvla_server)
+gtest_discover_tests(repository_files_process_test PROPERTIES TIMEOUT 180)
+
 # /metrics against the real Prometheus tools (Debian's `prometheus` package,
 # installed by deploy/install-deps.sh); a missing tool fails the test.
 foreach(mode promtool prometheus)
