@@ -13,6 +13,7 @@ packages=(
   nlohmann-json3-dev libmicrohttpd-dev
   prometheus
   nginx-light
+  systemd
   clang-14 libclang-rt-14-dev llvm-14
   python3-grpcio python3-protobuf python3-numpy python3-torch python3-pytest
   python3-venv python3-pip python3-setuptools python3-wheel

@@ -117,7 +117,7 @@ absl::StatusOr<AuthTokens> AuthTokens::Parse(absl::string_view text,
 }
 
 absl::StatusOr<AuthTokens> AuthTokens::ReadFile(const std::string& path) {
-  absl::StatusOr<std::string> text = ReadFileToString(path);
+  absl::StatusOr<std::string> text = ReadSecretFile(path, "bearer tokens");
   if (!text.ok()) return text.status();
   return Parse(*text, path);
 }

@@ -89,14 +89,8 @@ absl::StatusOr<EpisodeStateKeys> EpisodeStateKeys::Parse(
 
 absl::StatusOr<EpisodeStateKeys> EpisodeStateKeys::ReadFile(
     const std::string& path) {
-  struct stat info;
-  if (stat(path.c_str(), &info) == 0 && (info.st_mode & S_IROTH) != 0) {
-    return absl::PermissionDeniedError(absl::StrFormat(
-        "%s: every user may read it (mode %04o), and its keys sign episode "
-        "states; chmod o-r it (e.g. 0600 or 0640)",
-        path, info.st_mode & 07777));
-  }
-  absl::StatusOr<std::string> text = ReadFileToString(path);
+  absl::StatusOr<std::string> text =
+      ReadSecretFile(path, "keys that sign episode states");
   if (!text.ok()) return text.status();
   return Parse(*text, path);
 }

@@ -25,10 +25,15 @@ Bio MemoryBio(const std::string& pem) {
 // Refuses to prompt on the terminal for an encrypted key's passphrase.
 int NoPassphrase(char*, int, int, void*) { return 0; }
 
-// The contents of option `option`'s file; its errors name the option.
+// The contents of option `option`'s file; its errors name the option. A
+// `secret` (the private key) must be readable by its owner and the
+// server's own group only (server/read_file.h).
 absl::StatusOr<std::string> ReadOptionFile(const char* option,
-                                           const std::string& path) {
-  absl::StatusOr<std::string> pem = ReadFileToString(path);
+                                           const std::string& path,
+                                           bool secret = false) {
+  absl::StatusOr<std::string> pem =
+      secret ? ReadSecretFile(path, "the TLS private key")
+             : ReadFileToString(path);
   if (!pem.ok()) {
     return absl::Status(pem.status().code(),
                         absl::StrCat(option, " ", pem.status().message()));
@@ -103,7 +108,7 @@ absl::StatusOr<std::shared_ptr<grpc::ServerCredentials>> MakeServerCredentials(
       ReadOptionFile("tls_cert_file", files.tls_cert_file);
   if (!cert.ok()) return cert.status();
   absl::StatusOr<std::string> key =
-      ReadOptionFile("tls_key_file", files.tls_key_file);
+      ReadOptionFile("tls_key_file", files.tls_key_file, /*secret=*/true);
   if (!key.ok()) return key.status();
   if (absl::Status pair = CheckKeyPair(files, *cert, *key); !pair.ok()) {
     return pair;

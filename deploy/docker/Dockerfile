@@ -9,6 +9,16 @@
 # tests/deploy/): this file installs the Debian packages and sequences it.
 # docs/DEPLOY.md has the rest (TLS, tokens, state keys, Kubernetes).
 
+# Base images are named by tag, not pinned by digest: no registry is
+# reachable where this project is built and tested, so no digest could be
+# read or checked here (and a made-up one would be worse than none). Where
+# a registry is reachable, pin both FROM lines to what you pulled:
+#   docker pull debian:bookworm && docker pull debian:bookworm-slim
+#   docker inspect --format '{{index .RepoDigests 0}}' debian:bookworm-slim
+# and write FROM debian:bookworm-slim@sha256:<that digest>. The image this
+# builds is pinned by digest where it is deployed
+# (deploy/k8s/overlays/example).
+
 # ---- builder: the project's own dependency script, then build.sh ----------
 FROM debian:bookworm AS builder
 ARG DEBIAN_FRONTEND=noninteractive

@@ -28,6 +28,8 @@ def pki(work_dir):
     with open(os.path.join(directory, "tokens.txt"), "w") as f:
         f.write(f"# test tokens\n{CLIENT_TOKEN} client\n"
                 f"{PRIORITY_TOKEN} client,priority\n")
+    # The server refuses a token file others may read (docs/SECURITY.md).
+    os.chmod(os.path.join(directory, "tokens.txt"), 0o600)
     with open(os.path.join(directory, "client.token"), "w") as f:
         f.write(CLIENT_TOKEN + "\n")
     return lambda name: os.path.join(directory, name)

@@ -5,7 +5,9 @@
 
 #include <gmock/gmock.h>
 #include <gtest/gtest.h>
+#include <sys/stat.h>
 
+#include <cstdio>
 #include <fstream>
 #include <string>
 
@@ -148,13 +150,28 @@ TEST(AuthTokensTest, ReadFileNamesAMissingFile) {
 TEST(AuthTokensTest, ReadFileUsesThePathAsTheSource) {
   const std::string path = ::testing::TempDir() + "/auth_tokens_test.txt";
   std::ofstream(path) << kClientToken << " client\nbad-line\n";
+  ASSERT_EQ(chmod(path.c_str(), 0600), 0);  // others may not read tokens
   const absl::Status status = AuthTokens::ReadFile(path).status();
   EXPECT_EQ(status.message(),
             path + ":2: expected `<token> <role>[,<role>...]`, got 1 fields");
   std::ofstream(path) << kClientToken << " client\n";
   absl::StatusOr<AuthTokens> tokens = AuthTokens::ReadFile(path);
+  std::remove(path.c_str());
   ASSERT_TRUE(tokens.ok()) << tokens.status();
   EXPECT_EQ(tokens->RolesOf(kClientToken), Roles(Role::kClient));
+}
+
+TEST(AuthTokensTest, ReadFileRefusesATokenFileOthersMayRead) {
+  const std::string path = ::testing::TempDir() + "/auth_tokens_open.txt";
+  std::ofstream(path) << kClientToken << " client\n";
+  ASSERT_EQ(chmod(path.c_str(), 0644), 0);
+  const absl::Status status = AuthTokens::ReadFile(path).status();
+  std::remove(path.c_str());
+  EXPECT_EQ(status.code(), absl::StatusCode::kPermissionDenied);
+  EXPECT_EQ(status.message(),
+            path +
+                ": every user may read it (mode 0644), and it holds bearer "
+                "tokens; chmod 600 it (or 640 with the server's own group)");
 }
 
 }  // namespace

@@ -112,8 +112,9 @@ TEST_F(EpisodeStateKeyFileTest, WorldReadableFileIsRefused) {
   EXPECT_EQ(keys.status().code(), absl::StatusCode::kPermissionDenied);
   EXPECT_EQ(keys.status().message(),
             path_ +
-                ": every user may read it (mode 0644), and its keys sign "
-                "episode states; chmod o-r it (e.g. 0600 or 0640)");
+                ": every user may read it (mode 0644), and it holds keys that "
+                "sign episode states; chmod 600 it (or 640 with the server's "
+                "own group)");
 }
 
 TEST_F(EpisodeStateKeyFileTest, MissingFileIsNotFound) {

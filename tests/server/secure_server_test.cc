@@ -8,6 +8,7 @@
 #include <grpcpp/generic/generic_stub.h>
 #include <grpcpp/grpcpp.h>
 #include <gtest/gtest.h>
+#include <sys/stat.h>
 #include <unistd.h>
 
 #include <cstdlib>
@@ -22,6 +23,7 @@
 #include "client/policy_client.h"
 #include "server/policy_server.h"
 #include "server/read_file.h"
+#include "server/server_security.h"
 #include "tests/server/serving_test_util.h"
 
 namespace gcvla {
@@ -57,6 +59,7 @@ class SecureServerTest : public ::testing::Test {
                                      << kClientToken << " client\n"
                                      << kPriorityToken << " client,priority\n"
                                      << kAdminToken << " admin\n";
+    ASSERT_EQ(chmod(Pki("tokens.txt").c_str(), 0600), 0);
   }
 
   // The fake model on a free port, warmed up (health SERVING).
@@ -476,9 +479,13 @@ TEST_F(SecureServerTest, StartRefusesBadTlsFilesNamingTheOptionAndPath) {
   cases.back().options.security.tls.tls_cert_file = Pki("tokens.txt");
   cases.back().message = absl::StrCat("tls_cert_file ", Pki("tokens.txt"),
                                       ": no PEM certificate in it");
+  // A certificate given as the key (private to the server, as a key must
+  // be, so that its contents are what is refused).
+  std::ofstream(Pki("cert_as_key.pem")) << ReadAll(Pki("server.pem"));
+  ASSERT_EQ(chmod(Pki("cert_as_key.pem").c_str(), 0600), 0);
   cases.push_back({Tls(), ""});
-  cases.back().options.security.tls.tls_key_file = Pki("server.pem");
-  cases.back().message = absl::StrCat("tls_key_file ", Pki("server.pem"),
+  cases.back().options.security.tls.tls_key_file = Pki("cert_as_key.pem");
+  cases.back().message = absl::StrCat("tls_key_file ", Pki("cert_as_key.pem"),
                                       ": no unencrypted PEM private key in it");
   cases.push_back({Mtls(), ""});
   cases.back().options.security.tls.tls_client_ca_file = Pki("server.key");
@@ -507,6 +514,7 @@ TEST_F(SecureServerTest, StartRefusesABadTokenFileNamingFileAndLine) {
   std::ofstream(Pki("bad_tokens.txt"))
       << kClientToken << " client\n"
       << kPriorityToken << " client,superuser\n";
+  ASSERT_EQ(chmod(Pki("bad_tokens.txt").c_str(), 0600), 0);
   PolicyServer::Options options = Tls();
   options.transport.listen_address = "127.0.0.1:0";
   options.security.auth_token_file = Pki("bad_tokens.txt");
@@ -517,6 +525,63 @@ TEST_F(SecureServerTest, StartRefusesABadTokenFileNamingFileAndLine) {
             absl::StrCat("auth_token_file ", Pki("bad_tokens.txt"),
                          ":2: unknown role \"superuser\"; roles are client, "
                          "priority, admin"));
+}
+
+// Issue 28 item 7: every file that holds a secret (bearer tokens, state
+// keys, the TLS private key) stops the start when every user, or a group
+// other than the server's own, may read it; each message names the flag,
+// the path and the mode. The same files at 0600 start.
+TEST_F(SecureServerTest, SecretFilesReadableByOthersStopTheStart) {
+  const std::string keys = Pki("state_keys.txt");
+  std::ofstream(keys) << std::string(64, 'a') << "\n";
+  ASSERT_EQ(chmod(keys.c_str(), 0600), 0);
+  struct Secret {
+    const char* flag;
+    std::string path;
+    const char* holds;
+  };
+  const Secret secrets[] = {
+      {"auth_token_file", Pki("tokens.txt"), "bearer tokens"},
+      {"state_key_file", keys, "keys that sign episode states"},
+      {"tls_key_file", Pki("server.key"), "the TLS private key"}};
+  for (const Secret& secret : secrets) {
+    for (const mode_t mode : {0644, 0604}) {
+      ASSERT_EQ(chmod(secret.path.c_str(), mode), 0);
+      SecurityOptions security = TlsWithTokens().security;
+      security.state_key_file = keys;
+      const absl::Status status = ServerSecurity::Load(security).status();
+      ASSERT_EQ(chmod(secret.path.c_str(), 0600), 0);
+      EXPECT_EQ(status.code(), absl::StatusCode::kPermissionDenied);
+      EXPECT_EQ(status.message(),
+                absl::StrCat(secret.flag, " ", secret.path,
+                             ": every user may read it (mode 0", mode / 64,
+                             (mode / 8) % 8, mode % 8, "), and it holds ",
+                             secret.holds,
+                             "; chmod 600 it (or 640 with the server's own "
+                             "group)"));
+    }
+    // Group-readable, by a group that is not the server's.
+    const gid_t other = getegid() + 4242;
+    ASSERT_EQ(chown(secret.path.c_str(), -1, other), 0);
+    ASSERT_EQ(chmod(secret.path.c_str(), 0640), 0);
+    SecurityOptions security = TlsWithTokens().security;
+    security.state_key_file = keys;
+    const absl::Status status = ServerSecurity::Load(security).status();
+    ASSERT_EQ(chown(secret.path.c_str(), -1, getegid()), 0);
+    EXPECT_EQ(status.code(), absl::StatusCode::kPermissionDenied);
+    EXPECT_THAT(status.message(), HasSubstr(absl::StrCat(
+                                      secret.flag, " ", secret.path, ": group ",
+                                      other, " may read it (mode 0640)")));
+    // The server's own group may (a Kubernetes Secret with fsGroup).
+    security = TlsWithTokens().security;
+    security.state_key_file = keys;
+    const absl::Status own_group = ServerSecurity::Load(security).status();
+    EXPECT_TRUE(own_group.ok()) << secret.flag << ": " << own_group;
+    ASSERT_EQ(chmod(secret.path.c_str(), 0600), 0);
+  }
+  SecurityOptions security = TlsWithTokens().security;
+  security.state_key_file = keys;
+  EXPECT_TRUE(ServerSecurity::Load(security).ok());
 }
 
 }  // namespace

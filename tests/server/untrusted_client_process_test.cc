@@ -237,6 +237,27 @@ TEST(EpisodeStateProcessTest, WorldReadableKeyFileStopsStartup) {
   std::remove(stderr_path.c_str());
 }
 
+// Issue 28 item 7: a world-readable token file stops the start too (only
+// the state-key file was checked), naming the flag and the file.
+TEST(EpisodeStateProcessTest, WorldReadableTokenFileStopsStartup) {
+  const std::string token_file = TempPath("tokens");
+  std::ofstream(token_file) << std::string(64, 'c') << " client\n";
+  chmod(token_file.c_str(), 0644);
+  const std::string stderr_path = TempPath("stderr");
+  testing_util::ServerProcess server(
+      GCVLA_SERVER_BINARY, {"--auth_token_file=" + token_file}, stderr_path);
+  const int wait_status = server.SignalAndWait(0);
+  ASSERT_NE(wait_status, -1);
+  ASSERT_TRUE(WIFEXITED(wait_status));
+  EXPECT_EQ(WEXITSTATUS(wait_status), 1);
+  EXPECT_THAT(ReadFile(stderr_path),
+              HasSubstr("auth_token_file " + token_file +
+                        ": every user may read it (mode 0644), and it holds "
+                        "bearer tokens"));
+  std::remove(token_file.c_str());
+  std::remove(stderr_path.c_str());
+}
+
 TEST(LogProcessTest, MebibyteEpisodeIdLogsOneBoundedLine) {
   Replica server({});
   ASSERT_NO_FATAL_FAILURE(server.WaitServing());

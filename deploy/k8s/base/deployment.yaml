@@ -1,3 +1,5 @@
+# WARNING: plaintext gRPC without bearer tokens, for a closed network only
+# (kustomization.yaml says why; overlays/example adds TLS and tokens).
 # gcvla_server replicas. Stateless: each response carries the EpisodeState
 # the client sends back, so any replica serves any step, provided every
 # replica holds the same state keys (the gcvla-state-keys Secret).
@@ -13,6 +15,8 @@ metadata:
   labels:
     app.kubernetes.io/name: gcvla-serve
     app.kubernetes.io/component: policy-server
+  annotations:
+    gcvla.dev/transport-security: "none: plaintext, no tokens; closed network only"
 spec:
   # No `replicas`: hpa.yaml owns the count (a value here would reset it on
   # every apply).
@@ -116,8 +120,9 @@ spec:
             periodSeconds: 5
             timeoutSeconds: 2
             failureThreshold: 2
-          # 200 while the process lives; the side port has its own 8 threads,
-          # so a busy model does not fail it.
+          # 200 while the process lives; the side port has its own event
+          # loop (libmicrohttpd), so neither a busy model nor slow clients
+          # fail it.
           livenessProbe:
             httpGet:
               path: /healthz

@@ -1,3 +1,10 @@
+# ============================================================================
+# FOR A CLOSED NETWORK ONLY. This base serves gRPC in PLAINTEXT WITHOUT
+# BEARER TOKENS: anyone whose packets reach a pod can read and send every
+# call. networkpolicy.yaml admits only the proxy and Prometheus, and only
+# where the cluster's CNI enforces NetworkPolicy. Anywhere else use an
+# overlay with TLS and tokens (deploy/k8s/overlays/example, docs/SECURITY.md).
+# ============================================================================
 # gcvla-serve on Kubernetes: the base. `kubectl apply -k deploy/k8s/base`
 # (after creating the state-key Secret, docs/DEPLOY.md), or build an overlay
 # on it (deploy/k8s/overlays/example). podmonitor.yaml needs the Prometheus
@@ -13,3 +20,4 @@ resources:
   - hpa.yaml
   - pdb.yaml
   - podmonitor.yaml
+  - networkpolicy.yaml

@@ -11,10 +11,14 @@ kind: Kustomization
 namespace: gcvla
 resources:
   - ../../base
+# Pinned by digest, so every node runs the same bytes whatever the tag
+# points to later: put the digest `docker push` printed for the image you
+# built (`docker inspect --format '{{index .RepoDigests 0}}' IMAGE`). The
+# all-zero placeholder never pulls, so an unedited overlay fails loudly.
 images:
   - name: gcvla-serve
     newName: registry.example.com/robotics/gcvla-serve
-    newTag: "0.1.0"
+    digest: sha256:0000000000000000000000000000000000000000000000000000000000000000
 patches:
   - path: deployment-tls-tokens.yaml
     target:
