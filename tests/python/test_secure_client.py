@@ -186,6 +186,7 @@ def test_server_refuses_a_bad_token_file_naming_file_and_line(start_server,
     bad = os.path.join(work_dir, "bad_tokens.txt")
     with open(bad, "w") as f:
         f.write(f"{CLIENT_TOKEN} client\n{PRIORITY_TOKEN} client,root\n")
+    os.chmod(bad, 0o600)  # so that its contents, not its mode, are refused
     with pytest.raises(RuntimeError) as e:
         start_server("--auth_token_file", bad)
     assert (f"auth_token_file {bad}:2: unknown role \"root\"; roles are "
