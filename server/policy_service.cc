@@ -10,6 +10,7 @@
 #include "absl/strings/str_format.h"
 #include "server/log_text.h"
 #include "server/model_info.h"
+#include "server/reactor_handoff.h"
 #include "server/response_encoder.h"
 
 namespace gcvla {
@@ -46,6 +47,7 @@ class PolicyService::StreamReactor
   }
 
   void OnReadDone(bool ok) override {
+    const HandOffOnReturn reaction(this);  // before OnDone (reactor_handoff.h)
     if (!ok) {  // the client closed its side: the episode is over
       Finish(grpc::Status::OK);
       return;
@@ -83,6 +85,7 @@ class PolicyService::StreamReactor
   }
 
   void OnWriteDone(bool ok) override {
+    const HandOffOnReturn reaction(this);
     if (!ok) {
       Finish(grpc::Status(grpc::StatusCode::CANCELLED, "stream write failed"));
       return;
@@ -90,8 +93,14 @@ class PolicyService::StreamReactor
     StartRead(&request_);
   }
 
-  void OnCancel() override { cancelled_ = true; }
-  void OnDone() override { delete this; }
+  void OnCancel() override {
+    const HandOffOnReturn reaction(this);
+    cancelled_ = true;
+  }
+  void OnDone() override {
+    TakeOver(this);
+    delete this;
+  }
 
  private:
   PolicyService* const service_;
