@@ -16,6 +16,7 @@ packages=(
   systemd
   clang-14 libclang-rt-14-dev llvm-14
   python3-grpcio python3-protobuf python3-numpy python3-torch python3-pytest
+  python3-yaml
   python3-venv python3-pip python3-setuptools python3-wheel
   python3-matplotlib
   python3-pil
