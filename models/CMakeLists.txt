@@ -7,6 +7,8 @@ add_library(gcvla_package
   act_types.cc
   rtc.cc
   synthetic_observation.cc
+  package/contained_file.cc
+  package/json_depth.cc
   package/sha256.cc
   package/manifest.cc
   package/safetensors.cc

@@ -22,6 +22,14 @@ function(gcvla_add_kernel_reruns name)
   endforeach()
 endfunction()
 
+# gtest_discover_tests runs each test binary at build time to list its
+# tests, with a 5 s limit by default; on a loaded 2-core machine a binary
+# that loads libtorch took longer and failed the build. Every call below
+# gets 120 s (a DISCOVERY_TIMEOUT given at the call still wins).
+function(gtest_discover_tests target)
+  _gtest_discover_tests(${target} DISCOVERY_TIMEOUT 120 ${ARGN})
+endfunction()
+
 # Labels: each folder below labels its tests with the folder's name
 # (ctest -L server, -L client, ...); the instrumented trees of
 # tests/sanitize/run.sh add `sanitize` to every test (docs/TESTING.md).

@@ -21,3 +21,7 @@ set_tests_properties(deploy_kustomize_matches PROPERTIES
 # image's runtime stage receives.
 gcvla_add_pytest(deploy_image_stage test_image_stage.py
   TIMEOUT 300 LABELS deploy)
+# The hardening (#28 item 7): the systemd unit's sandbox scored by
+# systemd-analyze security, the NetworkPolicy, the digest pins, nginx's
+# limits against the server's defaults (needs nginx and systemd-analyze).
+gcvla_add_pytest(deploy_hardening test_hardening.py TIMEOUT 120 LABELS deploy)

@@ -27,6 +27,8 @@ def pki(work_dir):
     with open(os.path.join(directory, "tokens.txt"), "w") as f:
         f.write(f"# test tokens\n{CLIENT_TOKEN} client\n"
                 f"{PRIORITY_TOKEN} client,priority\n")
+    # The server refuses a token file others may read (docs/SECURITY.md).
+    os.chmod(os.path.join(directory, "tokens.txt"), 0o600)
     with open(os.path.join(directory, "client.token"), "w") as f:
         f.write(CLIENT_TOKEN + "\n")
     return lambda name: os.path.join(directory, name)
@@ -183,6 +185,7 @@ def test_server_refuses_a_bad_token_file_naming_file_and_line(start_server,
     bad = os.path.join(work_dir, "bad_tokens.txt")
     with open(bad, "w") as f:
         f.write(f"{CLIENT_TOKEN} client\n{PRIORITY_TOKEN} client,root\n")
+    os.chmod(bad, 0o600)  # so that its contents, not its mode, are refused
     with pytest.raises(RuntimeError) as e:
         start_server("--auth_token_file", bad)
     assert (f"auth_token_file {bad}:2: unknown role \"root\"; roles are "
