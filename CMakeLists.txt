@@ -43,6 +43,18 @@ add_subdirectory(models)
 add_subdirectory(client)
 add_subdirectory(scheduler)
 add_subdirectory(server)
+# The MuJoCo world of gcvla_sim (sim/mujoco): built when libmujoco-dev is
+# installed (deploy/install-deps.sh installs it), else left out.
+# (Found by header and library: Debian's mujocoConfig.cmake names an
+# include directory that only libqhull-dev creates.)
+find_path(GCVLA_MUJOCO_INCLUDE_DIR mujoco/mujoco.h)
+find_library(GCVLA_MUJOCO_LIBRARY mujoco)
+if(GCVLA_MUJOCO_INCLUDE_DIR AND GCVLA_MUJOCO_LIBRARY)
+  add_subdirectory(sim/mujoco)
+else()
+  message(STATUS "libmujoco not found: sim/mujoco (the MuJoCo world) is not "
+                 "built; deploy/install-deps.sh installs libmujoco-dev")
+endif()
 if(GCVLA_BUILD_TESTS)
   enable_testing()
   add_subdirectory(tests)
