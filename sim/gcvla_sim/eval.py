@@ -28,17 +28,20 @@ from .rollout import (ABLATIONS, EpisodeSpec, ExpertPolicy, ServerPolicy,
                       parse_ablation)
 from .tasks import (HELD_OUT_SEED, MAX_STEPS, PROTOCOL_SEED, SUITES,
                     all_tasks, cohort_digest)
+from .worlds import WORLDS
 
 RESULTS_FORMAT = "gcvla-sim-eval/1"
 
 
 # ---- protocol ----------------------------------------------------------------
 
-def build_specs(tasks, initial_states, ablations, max_steps, seed):
+def build_specs(tasks, initial_states, ablations, max_steps, seed,
+                id_tag=""):
     """Episode order: task, initial state, ablation (so a partial run is
     balanced across ablations)."""
     return [EpisodeSpec(task=t, initial_state=i, ablation=name,
-                        options=dict(options), max_steps=max_steps, seed=seed)
+                        options=dict(options), max_steps=max_steps, seed=seed,
+                        id_tag=id_tag)
             for t in tasks for i in range(initial_states)
             for name, options in ablations]
 
@@ -48,6 +51,7 @@ def protocol_description(args, tasks, ablations):
     for t in tasks:
         suites.setdefault(t.suite, []).append(t.name)
     return {
+        "world": args.world,
         "suites": suites,
         "instructions": {t.task_id: t.instruction for t in tasks},
         "initial_states": args.initial_states,
@@ -65,6 +69,7 @@ def protocol_description(args, tasks, ablations):
         "x0_seed": "server default: sha256(episode_id, step); episode_id = "
                    "gcvla-sim/<seed>/<suite>/<task>/<initial state>, shared "
                    "by every ablation",
+        "episode_id_tag": args.episode_id_tag,
     }
 
 
@@ -362,6 +367,13 @@ def parse_args(argv):
                    help="ReportOutcome(episode id, success) after each "
                    "episode: Stage-4 collection against a server with "
                    "--rollout_log_dir")
+    p.add_argument("--world", choices=WORLDS, default="kinematic",
+                   help="kinematic (numpy rules, the default) or mujoco "
+                   "(contact physics; needs gcvla_mujoco, sim/mujoco)")
+    p.add_argument("--episode_id_tag", default="",
+                   help="appended to every episode id (/TAG): keeps a "
+                   "Stage-4 collection's base-policy and intervention "
+                   "rollouts of one state apart in the rollout log")
     p.add_argument("--expert", action="store_true",
                    help="run the scripted expert instead of the server")
     p.add_argument("--out", default="", help="results JSON path")
@@ -397,12 +409,13 @@ def _select_tasks(args, parser):
 
 def _make_policy(args):
     if args.expert:
-        return ExpertPolicy(), None
+        return ExpertPolicy(args.world), None
     from gcvla_client import PolicyClient
     client = PolicyClient(args.address, timeout=args.timeout_s)
     return ServerPolicy(client, args.actions_per_chunk, args.image_encoding,
                         args.stream,
-                        report_outcomes=args.report_outcomes), client
+                        report_outcomes=args.report_outcomes,
+                        world=args.world), client
 
 
 def main(argv=None):
@@ -427,7 +440,7 @@ def main(argv=None):
               file=sys.stderr)
         return 2
     specs = build_specs(tasks, args.initial_states, ablations,
-                        args.max_steps, args.seed)
+                        args.max_steps, args.seed, args.episode_id_tag)
     protocol = protocol_description(args, tasks, ablations)
     who = ("scripted expert" if args.expert else
            f"model {model['config_name']} {model['fingerprint'][:19]}... at "

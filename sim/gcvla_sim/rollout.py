@@ -1,10 +1,11 @@
 """Episodes: one task, one initial state, one policy, until success or the
 step limit.
 
-Per control tick the policy sees the scene (the server policy renders the
-head and wrist views at the model's image size and the robot state), its
-action goes through Scene.step, and the task's success predicate ends the
-episode early. Two policies:
+Per control tick the policy sees the world (the server policy renders the
+world's views at the model's image size and the robot state), its action
+steps the world, and the task's success predicate ends the episode early.
+The world is `kinematic` (scene.Scene, the default) or `mujoco` (contact
+physics, worlds.py). Two policies:
 
 - ServerPolicy: gcvla_server through gcvla_client. One Episode per
   episode, named by EpisodeSpec.episode_id, wrapped in an
@@ -20,8 +21,6 @@ controller belongs to the thread running it.
 
 import collections.abc
 import dataclasses
-import hashlib
-import json
 import time
 from typing import Dict, List, Optional
 
@@ -29,9 +28,8 @@ import numpy as np
 
 from gcvla_client import ActionChunkBroker, ActionLayout
 
-from . import render
-from .expert import expert_action
 from .tasks import PROTOCOL_SEED, Task
+from .worlds import start_episode, world_views
 
 # Ablation presets: name -> per-request options (gcvla_client option names).
 # Reader interventions run with GCRF off, as in the paper's mechanism table.
@@ -94,6 +92,10 @@ class EpisodeSpec:
     options: Dict[str, str] = dataclasses.field(default_factory=dict)
     max_steps: Optional[int] = None  # None: the task family's limit
     seed: int = PROTOCOL_SEED  # the initial-state cohort
+    # Appended to the id ("/<tag>"): a Stage-4 collection's base-policy and
+    # intervention rollouts of one initial state are separate episodes of
+    # the rollout log.
+    id_tag: str = ""
 
     @property
     def episode_id(self):
@@ -102,7 +104,8 @@ class EpisodeSpec:
         episode sees the same x_0 at the same replan (common random
         numbers), which makes per-episode comparisons paired."""
         return (f"gcvla-sim/{self.seed}/{self.task.task_id}/"
-                f"{self.initial_state:03d}")
+                f"{self.initial_state:03d}" +
+                (f"/{self.id_tag}" if self.id_tag else ""))
 
     @property
     def step_limit(self):
@@ -137,8 +140,8 @@ class EpisodeRecord:
 
 
 def state_vector(scene, state_dim):
-    """Scene.robot_state() (8 entries, LIBERO's order) truncated or
-    zero-padded to the model's state_dim."""
+    """scene.robot_state() (8 entries, LIBERO's order; a Scene or a world's
+    episode) truncated or zero-padded to the model's state_dim."""
     q = np.zeros(state_dim, np.float32)
     raw = scene.robot_state()[:state_dim]
     q[:raw.size] = raw
@@ -149,8 +152,8 @@ class _LazyViews(collections.abc.Mapping):
     """The camera views of one tick, rendered on first access: the broker
     only reads them when it replans."""
 
-    def __init__(self, scene, size, views):
-        self._scene, self._size, self._views = scene, size, tuple(views)
+    def __init__(self, episode, size, views):
+        self._episode, self._size, self._views = episode, size, tuple(views)
         self._cache = {}
         self.rendered = False
 
@@ -158,8 +161,7 @@ class _LazyViews(collections.abc.Mapping):
         if view not in self._views:
             raise KeyError(view)
         if view not in self._cache:
-            self._cache[view] = render.render_rgb(self._scene, view,
-                                                  self._size)
+            self._cache[view] = self._episode.render_rgb(view, self._size)
             self.rendered = True
         return self._cache[view]
 
@@ -174,8 +176,10 @@ class ServerPolicy:
     """gcvla_server through one shared PolicyClient."""
 
     def __init__(self, client, actions_per_chunk=5, image_encoding="rgb8",
-                 stream=False, timeout_s=None, report_outcomes=False):
+                 stream=False, timeout_s=None, report_outcomes=False,
+                 world="kinematic"):
         self.client = client
+        self.world = world
         self.report_outcomes = report_outcomes
         self.info = client.model_info()
         self.actions_per_chunk = actions_per_chunk
@@ -191,10 +195,11 @@ class ServerPolicy:
             raise ValueError(f"model {self.info.config_name} names action "
                              f"dims {self.info.dim_names}: neither single-arm "
                              "nor bimanual")
-        self.views = [v for v in render.VIEWS if v in self.info.camera_slots]
+        self.views = [v for v in world_views(world)
+                      if v in self.info.camera_slots]
         if not self.views:
             raise ValueError(f"model camera slots {self.info.camera_slots} "
-                             f"include none of {render.VIEWS}")
+                             f"include none of {world_views(world)}")
 
     def describe(self):
         i = self.info
@@ -207,7 +212,8 @@ class ServerPolicy:
                 "views_sent": list(self.views), "arm": self.arm or "single"}
 
     def run(self, spec):
-        scene = spec.task.initial_state(spec.initial_state, spec.seed)
+        sim = start_episode(self.world, spec.task, spec.initial_state,
+                              spec.seed)
         options = dict(spec.options)
         if self.timeout_s is not None:
             options["timeout"] = self.timeout_s
@@ -222,15 +228,15 @@ class ServerPolicy:
         start = time.monotonic()
         try:
             for _ in range(spec.step_limit):
-                views = _LazyViews(scene, self.info.image_size, self.views)
+                views = _LazyViews(sim, self.info.image_size, self.views)
                 before = broker.replans
-                action = broker.act(views, state_vector(scene,
+                action = broker.act(views, state_vector(sim,
                                                         self.info.state_dim))
                 if broker.replans != before:
                     _count_replan(record, broker.last_result)
-                scene.step(action)
+                sim.step(action)
                 record.steps += 1
-                if spec.task.success(scene):
+                if sim.success():
                     record.success = True
                     break
             if self.report_outcomes:  # Stage 4: label the rollout log
@@ -238,26 +244,31 @@ class ServerPolicy:
         finally:
             episode.close()
         record.replans = broker.replans
-        return _finish(record, scene, start)
+        return _finish(record, sim, start)
 
 
 class ExpertPolicy:
-    """The scripted expert (tasks' true state; no server, no rendering)."""
+    """The scripted expert (the world's true state; no server, no
+    rendering)."""
+
+    def __init__(self, world="kinematic"):
+        self.world = world
 
     def describe(self):
-        return {"policy": "expert"}
+        return {"policy": "expert"}  # the world is in the protocol
 
     def run(self, spec):
-        scene = spec.task.initial_state(spec.initial_state, spec.seed)
+        sim = start_episode(self.world, spec.task, spec.initial_state,
+                              spec.seed)
         record = _new_record(spec)
         start = time.monotonic()
         for _ in range(spec.step_limit):
-            scene.step(expert_action(spec.task, scene))
+            sim.step(sim.expert_action())
             record.steps += 1
-            if spec.task.success(scene):
+            if sim.success():
                 record.success = True
                 break
-        return _finish(record, scene, start)
+        return _finish(record, sim, start)
 
 
 def _new_record(spec):
@@ -269,10 +280,9 @@ def _new_record(spec):
                          router_interventions=0, mu_selected=0, wall_s=0.0)
 
 
-def _finish(record, scene, start):
+def _finish(record, episode, start):
     record.wall_s = time.monotonic() - start
-    text = json.dumps(scene.to_dict(), sort_keys=True).encode()
-    record.final_state = hashlib.sha256(text).hexdigest()[:16]
+    record.final_state = episode.final_state()
     return record
 
 
