@@ -355,8 +355,16 @@ absl::Status CheckFloatIn(const Section& s, const char* key, float value,
 absl::Status ReadGcrf(const Section& root, ModelConfig* c) {
   absl::StatusOr<Section> s = root.Child(
       "gcrf", {"context_part_dim", "hidden_dim", "residual_scale_epsilon",
-               "selection_margin", "router_threshold"});
+               "selection_margin", "router_threshold", "trained"});
   if (!s.ok()) return s.status();
+  if (auto trained = s->Get("trained"); trained.ok()) {
+    if (!(*trained)->is_boolean()) {
+      return Invalid(absl::StrCat(s->Path("trained"),
+                                  " must be true or false, got ",
+                                  (*trained)->dump()));
+    }
+    c->gcrf_trained = (*trained)->get<bool>();
+  }
   GCVLA_RETURN_IF_ERROR(
       s->Int("context_part_dim", 1, 4096, &c->gcrf_context_part_dim));
   GCVLA_RETURN_IF_ERROR(s->Int("hidden_dim", 8, 8192, &c->gcrf_hidden_dim));
@@ -588,6 +596,9 @@ std::string ModelConfig::ToJson() const {
         {"state_std", FloatsJson(state_std)},
         {"action_mean", FloatsJson(action_mean)},
         {"action_std", FloatsJson(action_std)}}}};
+  // Written only when false: the configs of trained packages (and every
+  // package made before the field) read back byte for byte.
+  if (!gcrf_trained) json["gcrf"]["trained"] = false;
   return json.dump(2) + "\n";
 }
 
@@ -603,7 +614,8 @@ auto Tie(const ModelConfig& c) {
       c.dim_names, c.flow_steps, c.conventions.flow_time,
       c.conventions.v_base_bar, c.conventions.h_flow, c.gcrf_context_part_dim,
       c.gcrf_hidden_dim, c.residual_scale_epsilon, c.selection_margin,
-      c.router_threshold, c.state_mean, c.state_std, c.action_mean,
+      c.router_threshold, c.gcrf_trained, c.state_mean, c.state_std,
+      c.action_mean,
       c.action_std);
 }
 }  // namespace

@@ -111,6 +111,11 @@ struct ModelConfig {
   float residual_scale_epsilon = 0.2f;
   float selection_margin = 0.0f;  // m: keep mu iff Q(c,mu) > Q(c,0) + m
   float router_threshold = 0.5f;  // b_t = 1 iff sigmoid(logit) >= this
+  // Whether Stage 4 trained the router, residual and value head
+  // (config.json gcrf.trained, optional, default true). A package whose
+  // GCRF keeps its initialization says false, and a request that leaves
+  // its GCRF mode unset is then served with GCRF off (not the router).
+  bool gcrf_trained = true;
 
   // Normalization stats: state (state_dim) and action (action_dim).
   std::vector<float> state_mean, state_std;

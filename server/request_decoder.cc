@@ -194,6 +194,12 @@ absl::Status RequestDecoder::DecodeOptions(const v1::ActRequest& request,
        }) {
     if (!status.ok()) return status;
   }
+  // A package whose GCRF was never trained (config gcrf.trained = false)
+  // applies its router only when asked for by name.
+  if (options.gcrf_mode() == v1::GCRF_MODE_UNSPECIFIED &&
+      !config_.gcrf_trained) {
+    act.gcrf_mode = GcrfMode::kOff;
+  }
   return absl::OkStatus();
 }
 

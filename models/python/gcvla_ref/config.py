@@ -37,7 +37,9 @@ IMPLEMENTED_CONVENTIONS = {
 }
 
 
-# section -> allowed keys; None marks a top-level scalar.
+# section -> allowed keys; None marks a top-level scalar. Every key is
+# required except those in _OPTIONAL.
+_OPTIONAL = {("gcrf", "trained")}
 _SCHEMA = {
     "name": None,
     "format_version": None,
@@ -53,7 +55,7 @@ _SCHEMA = {
     "action": ("horizon", "dim", "physical_dims", "dim_names"),
     "flow": ("num_steps",),
     "gcrf": ("context_part_dim", "hidden_dim", "residual_scale_epsilon",
-             "selection_margin", "router_threshold"),
+             "selection_margin", "router_threshold", "trained"),
     "normalization": ("state_mean", "state_std", "action_mean", "action_std"),
 }
 
@@ -181,6 +183,10 @@ class ModelConfig:
     state_std: List[float]
     action_mean: List[float]
     action_std: List[float]
+    # gcrf.trained (optional, default true): false for a package whose
+    # GCRF keeps its initialization; the server then serves a request that
+    # leaves its GCRF mode unset with GCRF off (models/model_config.h).
+    gcrf_trained: bool = True
 
     @property
     def num_patches_per_view(self):
@@ -223,7 +229,7 @@ class ModelConfig:
                 if sub not in keys:
                     _fail(f"unknown key {key}.{sub}")
             for sub in keys:
-                if sub not in d[key]:
+                if sub not in d[key] and (key, sub) not in _OPTIONAL:
                     _fail(f"{key}.{sub} is missing")
         if not isinstance(d["name"], str) or not d["name"]:
             _fail("name must be a non-empty string")
@@ -300,13 +306,18 @@ class ModelConfig:
                                        "action.dim")
         c["action_std"] = _float_list(norm, n, "action_std", ad, "action.dim",
                                       True)
+        trained = gcrf.get("trained", True)
+        if not isinstance(trained, bool):
+            _fail(f"gcrf.trained must be true or false, got "
+                  f"{json.dumps(trained)}")
+        c["gcrf_trained"] = trained
         return cls(**c)
 
     # ---- writing -------------------------------------------------------
 
     def to_json_dict(self):
         f = shortest_float32
-        return {
+        out = {
             "name": self.name,
             "format_version": self.format_version,
             "conventions": {"flow_time": self.flow_time,
@@ -344,6 +355,9 @@ class ModelConfig:
                 "action_mean": [f(v) for v in self.action_mean],
                 "action_std": [f(v) for v in self.action_std]},
         }
+        if not self.gcrf_trained:  # written only when false, as in C++
+            out["gcrf"]["trained"] = False
+        return out
 
     def to_json(self):
         """Canonical config.json text (== C++ ModelConfig::ToJson())."""

@@ -236,6 +236,9 @@ def evaluate(gcrf, d, margin, hinge_weight):
         "value_accuracy": float(q.gt(0).float().eq(d.success).float().mean()),
         "majority_accuracy": max(rate, 1.0 - rate),
         "router_loss": float(router_loss(gcrf, d)),
+        "router_fires_fraction": float(
+            gcrf.router(d.context).squeeze(1).sigmoid()
+            .ge(gcrf.c.router_threshold).float().mean()),
         "mu_selected_fraction": float(gap.gt(gcrf.c.selection_margin)
                                       .float().mean()),
     }
@@ -389,7 +392,9 @@ def train_stage4(package_dir, rollouts_dir, out_dir, options=None,
             state[name] = trained[name].detach().clone()
         else:  # frozen: the package's bytes, not a round trip
             state[name] = torch.from_numpy(array.copy())
-    fingerprint = export_package(state, config, out_dir)
+    # The GCRF is trained now (a base package says gcrf.trained = false).
+    fingerprint = export_package(
+        state, dataclasses.replace(config, gcrf_trained=True), out_dir)
 
     report = {
         "package": {"in": package.fingerprint, "out": fingerprint,
