@@ -327,7 +327,7 @@ def init_model(config, seed, position_scale=0.0):
     return model
 
 
-def make_config(cfg, base, families, data):
+def make_config(cfg, base, families, data, world="kinematic"):
     """config.json dict with the demonstrations' normalization stats."""
     phys = list(base.physical_dims)
     adim, sd = base.action_dim, base.state_dim
@@ -346,7 +346,11 @@ def make_config(cfg, base, families, data):
     for j in range(min(sd, st.shape[1])):
         state_mean[j], state_std[j] = float(s_mean[j]), float(s_std[j])
     cfg = dict(cfg)
-    cfg["name"] = f"{base.name}-sim-{'-'.join(families)}"
+    # Stage 4 trains the GCRF; until then the package says it is not, and
+    # the server serves an unset GCRF mode as off.
+    cfg["gcrf"] = dict(cfg["gcrf"], trained=False)
+    sim = "sim" if world == "kinematic" else world
+    cfg["name"] = f"{base.name}-{sim}-{'-'.join(families)}"
     cfg["normalization"] = {"state_mean": state_mean, "state_std": state_std,
                             "action_mean": action_mean,
                             "action_std": action_std}
@@ -361,12 +365,13 @@ def make_tensors(data, tasks, config, tokens):
     horizon, adim = config.action_horizon, config.action_dim
     phys = list(config.physical_dims)
     t = {}
+    views = data["images"].shape[1]  # the world's, in slot order
     images = torch.zeros(n, 3, 3, s, s)
-    images[:, :len(TRAIN_VIEWS)] = torch.from_numpy(
+    images[:, :views] = torch.from_numpy(
         data["images"]).permute(0, 1, 4, 2, 3).float() / 127.5 - 1.0
     t["images"] = images
     vp = torch.zeros(n, 3, dtype=torch.bool)
-    vp[:, :len(TRAIN_VIEWS)] = True
+    vp[:, :views] = True
     t["view_present"] = vp
     text_by_task = torch.tensor([tokenize(tk.instruction,
                                           config.max_text_tokens)
@@ -383,7 +388,7 @@ def make_tensors(data, tasks, config, tokens):
         ((data["chunk"] - a_mean) / a_std).astype(np.float32))
     t["x1"] = x1
     gc_target = torch.full((n, 3, GC_SLOTS_PER_VIEW), -100, dtype=torch.int64)
-    gc_target[:, :len(TRAIN_VIEWS)] = torch.from_numpy(tokens)
+    gc_target[:, :views] = torch.from_numpy(tokens)
     t["gc_target"] = gc_target.reshape(n, 3 * GC_SLOTS_PER_VIEW)
     t["ground"] = torch.from_numpy(grounding_targets(
         data["target_mask"], config.patch_size))
@@ -584,6 +589,11 @@ def parser():
                    help="image.patch_size of the trained package, replacing "
                    "the config's (tiny: 8); at 4 a 2-3 px cube in the head "
                    "view fills much of a patch; 0 keeps the config's")
+    p.add_argument("--world", choices=("kinematic", "mujoco"),
+                   default="kinematic",
+                   help="where the demonstrations run (mujoco: three views, "
+                   "gcvla_sim.mujoco_demos; evaluate with gcvla-eval "
+                   "--world mujoco, not --eval_states)")
     p.add_argument("--families", default="reach",
                    help="task families to train on (comma-separated)")
     p.add_argument("--states_per_task", type=int, default=400)
@@ -639,6 +649,9 @@ def main(argv=None):
             p.error(f"--{name} must be >= 1")
     if not 0.0 < args.keep_fraction <= 1.0:
         p.error("--keep_fraction must be in (0, 1]")
+    if args.world == "mujoco" and args.eval_states:
+        p.error("--eval_states runs the kinematic world; evaluate a mujoco "
+                "package with gcvla-eval --world mujoco")
     t0 = time.monotonic()
 
     def log_fn(msg):
@@ -654,12 +667,19 @@ def main(argv=None):
     families = args.families.split(",")
     tasks = [t for t in all_tasks() if t.family in families]
 
-    data = collect(tasks, args.states_per_task, args.demo_seed,
-                   base.image_size, base.action_horizon, args.gc_horizon,
-                   args.noise_m, rng, t0, args.keep_fraction)
+    if args.world == "mujoco":
+        from .mujoco_demos import collect as collect_demos
+        data = collect_demos(tasks, args.states_per_task, args.demo_seed,
+                             base.image_size, base.action_horizon,
+                             args.gc_horizon, args.noise_m, rng, t0,
+                             args.keep_fraction, log=log_fn)
+    else:
+        data = collect(tasks, args.states_per_task, args.demo_seed,
+                       base.image_size, base.action_horizon, args.gc_horizon,
+                       args.noise_m, rng, t0, args.keep_fraction)
     n = len(data["task"])
     log_fn(f"dataset: {data['episodes']} episodes, {n} ticks")
-    config = make_config(cfg, base, families, data)
+    config = make_config(cfg, base, families, data, args.world)
 
     # GC codebook and tokens
     k, kd = config.gc_codebook_size, config.gc_codebook_dim
@@ -667,7 +687,7 @@ def main(argv=None):
     sub = feats[rng.choice(len(feats), min(len(feats), 100000),
                            replace=False)]
     centers = kmeans(sub, k, 15, rng)
-    tokens = assign_tokens(feats, centers).reshape(n, len(TRAIN_VIEWS),
+    tokens = assign_tokens(feats, centers).reshape(n, data["gc"].shape[1],
                                                    GC_SLOTS_PER_VIEW)
     counts = np.bincount(tokens.ravel(), minlength=k)
     log_fn(f"codebook: k={k}, most common token "
@@ -691,6 +711,7 @@ def main(argv=None):
         "recipe": "gcvla_sim.train", "argv": sys.argv[1:] if argv is None
         else list(argv), "args": vars(args),
         "tasks": [t.task_id for t in tasks], "demo_seed": args.demo_seed,
+        "world": args.world,
         "dataset_ticks": n, "fingerprint": fingerprint,
         "final_flow_loss": float(tail[0]), "final_gc_ce": float(tail[1]),
         "final_ground_ce": float(tail[2]), "final_rel_mse": float(tail[3]),
