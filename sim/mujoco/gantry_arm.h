@@ -17,15 +17,17 @@ namespace gcvla::sim {
 // clipped deltas, commands the fingers shut (gripper > 0) or open, and runs
 // `substeps_per_tick` physics steps. The targets lead the measured joints by
 // at most `max_lead_m` (`max_lead_rad`), so an arm blocked by the table or a
-// cube presses with a bounded force instead of winding up. Holds a pointer
-// to the world, which must outlive it; one thread at a time, as the world.
+// cube presses with a bounded force instead of winding up. The servo
+// targets live in the world's controls (so a MujocoWorld::Snapshot holds
+// them too); the arm keeps only a pointer to the world, which must outlive
+// it. One thread at a time, as the world.
 class GantryArm {
  public:
   struct Options {
     int substeps_per_tick = 25;   // 25 x 2 ms = 50 ms, LIBERO's 20 Hz
     double max_step_m = 0.04;     // per axis per tick
     double max_yaw_rad = 0.3;     // per tick
-    double max_lead_m = 0.03;     // servo target ahead of the measured joint
+    double max_lead_m = 0.05;     // servo target ahead of the measured joint
     double max_lead_rad = 0.5;
     double workspace_half_m = 0.28;  // x, y limits of the grasp point
     double workspace_top_m = 0.35;   // z limit
@@ -51,18 +53,17 @@ class GantryArm {
   // LIBERO's 8 entries: grasp point (3), axis-angle [0, 0, yaw] (3; yaw
   // wrapped to [-pi, pi)), finger offsets from the axis (+w, -w), metres.
   absl::StatusOr<std::array<double, 8>> RobotState() const;
-  // Whether the last tick commanded the fingers shut.
-  bool closing() const { return closing_; }
+  // Whether the fingers are commanded shut.
+  absl::StatusOr<bool> closing() const;
 
  private:
   GantryArm(MujocoWorld* world, const Options& options)
       : world_(world), options_(options) {}
-  absl::Status ApplyTargets();
+  absl::Status SetTargets(const std::array<double, 4>& target,
+                          bool closing);
 
   MujocoWorld* world_;
   Options options_;
-  std::array<double, 4> target_{};  // x, y, z, yaw servo targets
-  bool closing_ = false;
 };
 
 }  // namespace gcvla::sim

@@ -16,7 +16,7 @@
   <visual>
     <global offwidth="448" offheight="448"/>
     <quality shadowsize="0" offsamples="0"/>
-    <map znear="0.01" zfar="40"/>
+    <map znear="0.002" zfar="40"/>
     <headlight ambient="0.45 0.45 0.45" diffuse="0.35 0.35 0.35"
                specular="0 0 0"/>
   </visual>
@@ -38,7 +38,7 @@
   <worldbody>
     <light name="sun" directional="true" pos="0 0 2" dir="-0.3 0.5 -1"
            diffuse="0.5 0.5 0.5" specular="0 0 0" castshadow="false"/>
-    <geom name="floor" type="plane" pos="0 0 -0.75" size="3 3 0.1"
+    <geom name="floor" type="plane" pos="0 0 -0.75" size="0 0 0.05"
           rgba="0.24 0.24 0.27 1"/>
     <geom name="table" type="box" pos="0 0 -0.025" size="0.3 0.3 0.025"
           friction="0.5 0.005 0.0001" rgba="0.65 0.49 0.33 1"/>
@@ -81,9 +81,9 @@
                   size="0.05 0.015 0.01" mass="0.2"
                   rgba="0.43 0.43 0.47 1"/>
             <camera name="wrist_left" pos="-0.045 -0.04 0.025" fovy="75"
-                    xyaxes="0.7740 -0.0000 0.6332 -0.3644 0.8178 0.4454"/>
+                    xyaxes="0.8838 -0.0000 0.4679 -0.1983 0.9058 0.3745"/>
             <camera name="wrist_right" pos="0.045 -0.04 0.025" fovy="75"
-                    xyaxes="0.7740 0.0000 -0.6332 0.3644 0.8178 0.4454"/>
+                    xyaxes="0.8838 0.0000 -0.4679 0.1983 0.9058 0.3745"/>
             <site name="grasp" pos="0 0 0" size="0.002" group="3"/>
             <!-- Each finger slides inward from 4 cm off the axis; the
                  joint position is how far (0 open, 0.034 shut). -->
