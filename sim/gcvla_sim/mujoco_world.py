@@ -160,6 +160,16 @@ class MujocoWorld:
             self._resting[name] = self._resting[name] + 1 \
                 if self._rests_on_tray(name) else 0
 
+    def save(self):
+        """A snapshot restore() continues from bitwise (the whole mjData,
+        servo targets included, and the rest counters)."""
+        return self.sim.save(), self.tick, dict(self._resting)
+
+    def restore(self, snapshot):
+        sim, self.tick, resting = snapshot
+        self.sim.restore(sim)
+        self._resting = dict(resting)
+
     # ---- reading the state -------------------------------------------------
 
     def robot_state(self):

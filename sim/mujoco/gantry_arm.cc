@@ -34,10 +34,11 @@ absl::StatusOr<GantryArm> GantryArm::Create(MujocoWorld* world,
 }
 
 absl::Status GantryArm::Reset(const Pose& pose) {
-  target_ = {pose.position_m[0], pose.position_m[1], pose.position_m[2],
-             pose.yaw_rad};
+  const std::array<double, 4> target = {
+      pose.position_m[0], pose.position_m[1], pose.position_m[2],
+      pose.yaw_rad};
   for (int i = 0; i < 4; ++i) {
-    if (auto s = world_->SetJointPosition(kAxes[i], {target_[i]}); !s.ok()) {
+    if (auto s = world_->SetJointPosition(kAxes[i], {target[i]}); !s.ok()) {
       return s;
     }
   }
@@ -45,19 +46,25 @@ absl::Status GantryArm::Reset(const Pose& pose) {
   for (const char* f : {"finger_left", "finger_right"}) {
     if (auto s = world_->SetJointPosition(f, {finger}); !s.ok()) return s;
   }
-  closing_ = !pose.open;
-  return ApplyTargets();
+  return SetTargets(target, !pose.open);
 }
 
-absl::Status GantryArm::ApplyTargets() {
+absl::Status GantryArm::SetTargets(const std::array<double, 4>& target,
+                                   bool closing) {
   for (int i = 0; i < 4; ++i) {
-    if (auto s = world_->SetControl(kAxes[i], target_[i]); !s.ok()) return s;
+    if (auto s = world_->SetControl(kAxes[i], target[i]); !s.ok()) return s;
   }
-  const double finger = closing_ ? options_.finger_shut_m : 0.0;
+  const double finger = closing ? options_.finger_shut_m : 0.0;
   for (const char* f : {"finger_left", "finger_right"}) {
     if (auto s = world_->SetControl(f, finger); !s.ok()) return s;
   }
   return absl::OkStatus();
+}
+
+absl::StatusOr<bool> GantryArm::closing() const {
+  auto finger = world_->Control("finger_left");
+  if (!finger.ok()) return finger.status();
+  return *finger > 0.0;
 }
 
 absl::Status GantryArm::Act(absl::Span<const double> action) {
@@ -80,15 +87,17 @@ absl::Status GantryArm::Act(absl::Span<const double> action) {
       std::clamp(action[1], -options_.max_step_m, options_.max_step_m),
       std::clamp(action[2], -options_.max_step_m, options_.max_step_m),
       std::clamp(action[5], -options_.max_yaw_rad, options_.max_yaw_rad)};
+  std::array<double, 4> target;
   for (int i = 0; i < 4; ++i) {
     auto q = world_->JointPosition(kAxes[i]);
     if (!q.ok()) return q.status();
+    auto previous = world_->Control(kAxes[i]);
+    if (!previous.ok()) return previous.status();
     const double lead = i < 3 ? options_.max_lead_m : options_.max_lead_rad;
-    const double t = std::clamp(target_[i] + delta[i], low[i], high[i]);
-    target_[i] = std::clamp(t, (*q)[0] - lead, (*q)[0] + lead);
+    const double t = std::clamp(*previous + delta[i], low[i], high[i]);
+    target[i] = std::clamp(t, (*q)[0] - lead, (*q)[0] + lead);
   }
-  closing_ = action[6] > 0.0;
-  if (auto s = ApplyTargets(); !s.ok()) return s;
+  if (auto s = SetTargets(target, action[6] > 0.0); !s.ok()) return s;
   return world_->Step(options_.substeps_per_tick);
 }
 

@@ -133,6 +133,13 @@ absl::Status MujocoWorld::SetControl(absl::string_view actuator,
   return absl::OkStatus();
 }
 
+absl::StatusOr<double> MujocoWorld::Control(
+    absl::string_view actuator) const {
+  auto id = Id(mjOBJ_ACTUATOR, actuator, "actuator");
+  if (!id.ok()) return id.status();
+  return data_->ctrl[*id];
+}
+
 absl::Status MujocoWorld::Step(int substeps) {
   if (substeps < 1) {
     return absl::InvalidArgumentError(

@@ -89,6 +89,7 @@ class MujocoWorld {
   void Forward();
 
   absl::Status SetControl(absl::string_view actuator, double value);
+  absl::StatusOr<double> Control(absl::string_view actuator) const;
   // `substeps` calls of mj_step (>= 1) with the controls held.
   absl::Status Step(int substeps);
 

@@ -200,5 +200,6 @@ PYBIND11_MODULE(gcvla_mujoco, m) {
              auto q = Value(arm.RobotState());
              return ToArray(q.data(), 8);
            })
-      .def_property_readonly("closing", &GantryArm::closing);
+      .def_property_readonly(
+          "closing", [](const GantryArm& arm) { return Value(arm.closing()); });
 }
