@@ -19,6 +19,11 @@ packages=(
   python3-matplotlib
   python3-pil
   curl
+  # The MuJoCo world of gcvla_sim (sim/mujoco): libmujoco 2.2.2, EGL with
+  # Mesa's software rasterizer for headless rendering, pybind11 for the
+  # Python module.
+  libmujoco-dev libegl-dev libegl-mesa0 libgl1-mesa-dri
+  python3-pybind11 pybind11-dev python3-dev
 )
 
 missing=()
