@@ -1,14 +1,20 @@
 #!/usr/bin/env bash
-# Issue #16 item 5, the measured result: random weights vs a trained base
-# vs the base with a Stage-4 GCRF, on the protocol (docs/EVAL.md, "Trained
-# policies").
+# Issue #16 item 5 and #30, the measured result: random weights vs a
+# trained base vs the base with a Stage-4 GCRF, on the protocol
+# (docs/EVAL.md, "Trained policies"), in either world.
 #   sim/closed_loop_result.sh BASE_PACKAGE OUT_DIR
-#     (BUILD_DIR, COLLECT_SEED=3000, COLLECT_STATES=100, COLLECT_TASKS=all,
-#      SIGMA=0.3, STATES=50, TASKS=all)
+#     (BUILD_DIR, WORLD=kinematic|mujoco, COLLECT_SEED=3000,
+#      COLLECT_STATES=100, COLLECT_TASKS=all, SIGMA=0.3, STATES=50,
+#      TASKS=all, BASELINES=1: 0 skips the random and base protocol runs)
 # 1. Stage-4 collection on a cohort of its own (seed 3000: neither the
-#    protocol's 1000 nor the demonstrations' 2000): the base served with
-#    --rollout_log_dir and --rollout_sigma, GCRF forced on, every
-#    episode's outcome reported.
+#    protocol's 1000 nor the demonstrations' 2000), as the paper has it:
+#    the base served with --rollout_log_dir and --rollout_sigma runs every
+#    collection state twice, once as a base-policy rollout (GCRF off,
+#    b = 0: its outcome trains Q(c, 0) and the router's "no intervention"
+#    side) and once as an intervention rollout (GCRF forced on, the
+#    residual latent sampled as mu + sigma eps), each episode's outcome
+#    reported; the two rollouts of a state carry the episode-id tags
+#    /base and /intervention.
 # 2. gcvla_ref.stage4 trains the router, residual and value head from that
 #    log and writes OUT_DIR/stage4 (verified by gcvla-model).
 # 3. The protocol (seed 1000) against the embedded random-weights tiny
@@ -19,11 +25,12 @@ ROOT="$(cd "$(dirname "$0")/.." && pwd)"
 B="${BUILD_DIR:-$ROOT/build}"
 PKG="${1:?usage: closed_loop_result.sh BASE_PACKAGE OUT_DIR}"
 OUT="${2:?usage: closed_loop_result.sh BASE_PACKAGE OUT_DIR}"
+WORLD=${WORLD:-kinematic}
 COLLECT_SEED=${COLLECT_SEED:-3000}; COLLECT_STATES=${COLLECT_STATES:-100}
 COLLECT_TASKS=${COLLECT_TASKS:-}
 SIGMA=${SIGMA:-0.3}
-STATES=${STATES:-50}; TASKS=${TASKS:-}
-export PYTHONPATH="$ROOT/client/python:$ROOT/sim:$ROOT/models/python"
+STATES=${STATES:-50}; TASKS=${TASKS:-}; BASELINES=${BASELINES:-1}
+export PYTHONPATH="$ROOT/client/python:$ROOT/sim:$ROOT/models/python:$B/sim/mujoco"
 mkdir -p "$OUT"
 PID=""
 trap '[ -n "$PID" ] && kill "$PID" 2>/dev/null; true' EXIT
@@ -64,16 +71,20 @@ ev() {
     shift 2
   fi
   /usr/bin/python3 -m gcvla_sim.eval --address "127.0.0.1:$PORT" --quiet \
-    "${tasks[@]}" "$@"
+    --world "$WORLD" "${tasks[@]}" "$@"
 }
 
-echo "== 1. Stage-4 collection: seed $COLLECT_SEED, $COLLECT_STATES states per task (${COLLECT_TASKS:-${TASKS:-all tasks}}), sigma $SIGMA"
+echo "== 1. Stage-4 collection ($WORLD world): seed $COLLECT_SEED, $COLLECT_STATES states per task (${COLLECT_TASKS:-${TASKS:-all tasks}}), base-policy and intervention rollouts, sigma $SIGMA"
 rm -rf "$OUT/rollouts"
 serve collect --model_dir "$PKG" --rollout_log_dir "$OUT/rollouts" \
   --rollout_sigma "$SIGMA"
 ev --tasks "${COLLECT_TASKS:-$TASKS}" --seed "$COLLECT_SEED" \
-  --initial_states "$COLLECT_STATES" --ablations forced_on --report_outcomes \
-  --out "$OUT/collect.json"
+  --initial_states "$COLLECT_STATES" --ablations off --episode_id_tag base \
+  --report_outcomes --out "$OUT/collect_base.json"
+ev --tasks "${COLLECT_TASKS:-$TASKS}" --seed "$COLLECT_SEED" \
+  --initial_states "$COLLECT_STATES" --ablations forced_on \
+  --episode_id_tag intervention --report_outcomes \
+  --out "$OUT/collect_intervention.json"
 stop
 
 echo "== 2. Stage 4"
@@ -83,16 +94,20 @@ rm -rf "$OUT/stage4"
 "$B/models/gcvla-model" verify "$OUT/stage4"
 
 echo "== 3. The protocol: seed 1000, $STATES states per task"
-serve random
-ev --initial_states "$STATES" --ablations off,router --markdown \
-  --out "$OUT/random.json"
-stop
-# The base alone is GCRF off. The Stage-4 package has the base's weights
-# outside the GCRF, so its `off` column would repeat this one.
-serve base --model_dir "$PKG"
-ev --initial_states "$STATES" --ablations off --markdown \
-  --out "$OUT/base.json"
-stop
+if [ "$BASELINES" = 1 ]; then
+  serve random
+  # The embedded tiny's random weights (its config has no gcrf.trained: the
+  # router column is the random GCRF's).
+  ev --initial_states "$STATES" --ablations off,router --markdown \
+    --out "$OUT/random.json"
+  stop
+  # The base alone is GCRF off. The Stage-4 package has the base's weights
+  # outside the GCRF, so its `off` column would repeat this one.
+  serve base --model_dir "$PKG"
+  ev --initial_states "$STATES" --ablations off --markdown \
+    --out "$OUT/base.json"
+  stop
+fi
 # Its log (sigma 0: nothing sampled, answers unchanged) says per replan
 # whether the GCRF acted and which latent selection chose.
 rm -rf "$OUT/stage4_eval_log"
@@ -100,7 +115,7 @@ serve stage4 --model_dir "$OUT/stage4" --rollout_log_dir "$OUT/stage4_eval_log"
 ev --initial_states "$STATES" --ablations router,forced_on --markdown \
   --out "$OUT/stage4.json"
 stop
-/usr/bin/python3 - "$OUT/stage4_eval_log" <<'EOF'
+/usr/bin/python3 - "$OUT/stage4_eval_log" "$OUT/gcrf_rates.json" <<'EOF'
 import collections, glob, json, os, sys
 count = collections.defaultdict(collections.Counter)
 for shard in sorted(glob.glob(os.path.join(sys.argv[1], "*.jsonl"))):
@@ -113,10 +128,25 @@ for shard in sorted(glob.glob(os.path.join(sys.argv[1], "*.jsonl"))):
         c["router_fires"] += r["router_decision"]
         c["intervened"] += r["intervened"]
         c["mu_selected"] += r["intervened"] and r["mu_selected"]
+rates = {}
 for mode, c in sorted(count.items()):
     n, i = c["replans"], max(c["intervened"], 1)
+    rates[mode] = {"replans": n, "router_fires": c["router_fires"],
+                   "intervened": c["intervened"],
+                   "mu_selected_when_intervened": c["mu_selected"],
+                   "router_firing_rate": c["router_fires"] / n,
+                   "mu_selection_rate": c["mu_selected"] / i}
     print(f"stage4 {mode}: {n} replans, router fires on "
           f"{c['router_fires'] / n:.1%}, GCRF applied on "
           f"{c['intervened'] / n:.1%}, selection takes mu on "
           f"{c['mu_selected'] / i:.1%} of those (else z = 0)")
+with open(sys.argv[2], "w") as f:
+    json.dump(rates, f, indent=1)
 EOF
+# Paired, by initial state: Stage 4 (router, forced on) against the base.
+if [ -f "$OUT/base.json" ]; then
+  for col in router forced_on; do
+    /usr/bin/python3 -m gcvla_sim.compare "$OUT/base.json:off" \
+      "$OUT/stage4.json:$col" --out "$OUT/paired_$col.json"
+  done
+fi
