@@ -44,12 +44,16 @@ add_subdirectory(client)
 add_subdirectory(scheduler)
 add_subdirectory(server)
 # The MuJoCo world of gcvla_sim (sim/mujoco): built when libmujoco-dev is
-# installed (deploy/install-deps.sh installs it), else left out.
+# installed (deploy/install-deps.sh installs it), else left out; never in
+# the sanitizer trees (libmujoco and Mesa are not instrumented).
 # (Found by header and library: Debian's mujocoConfig.cmake names an
 # include directory that only libqhull-dev creates.)
 find_path(GCVLA_MUJOCO_INCLUDE_DIR mujoco/mujoco.h)
 find_library(GCVLA_MUJOCO_LIBRARY mujoco)
-if(GCVLA_MUJOCO_INCLUDE_DIR AND GCVLA_MUJOCO_LIBRARY)
+if(GCVLA_SANITIZE)
+  message(STATUS "sim/mujoco (the MuJoCo world) is not built with "
+                 "GCVLA_SANITIZE")
+elseif(GCVLA_MUJOCO_INCLUDE_DIR AND GCVLA_MUJOCO_LIBRARY)
   add_subdirectory(sim/mujoco)
 else()
   message(STATUS "libmujoco not found: sim/mujoco (the MuJoCo world) is not "
