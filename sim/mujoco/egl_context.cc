@@ -57,24 +57,37 @@ absl::StatusOr<std::unique_ptr<EglContext>> EglContext::Create() {
         "EGL: no display could be initialized (needs libegl1 and Mesa's "
         "libegl-mesa0 + libgl1-mesa-dri; deploy/install-deps.sh)");
   }
-  const EGLint config_attributes[] = {
-      EGL_SURFACE_TYPE, EGL_PBUFFER_BIT, EGL_RENDERABLE_TYPE, EGL_OPENGL_BIT,
-      EGL_RED_SIZE, 8, EGL_GREEN_SIZE, 8, EGL_BLUE_SIZE, 8, EGL_ALPHA_SIZE, 8,
-      EGL_DEPTH_SIZE, 24, EGL_STENCIL_SIZE, 8, EGL_NONE};
+  const EGLint config_attributes[] = {EGL_SURFACE_TYPE,
+                                      EGL_PBUFFER_BIT,
+                                      EGL_RENDERABLE_TYPE,
+                                      EGL_OPENGL_BIT,
+                                      EGL_RED_SIZE,
+                                      8,
+                                      EGL_GREEN_SIZE,
+                                      8,
+                                      EGL_BLUE_SIZE,
+                                      8,
+                                      EGL_ALPHA_SIZE,
+                                      8,
+                                      EGL_DEPTH_SIZE,
+                                      24,
+                                      EGL_STENCIL_SIZE,
+                                      8,
+                                      EGL_NONE};
   EGLConfig config;
   EGLint configs = 0;
   if (!eglChooseConfig(display, config_attributes, &config, 1, &configs) ||
       configs < 1) {
     return absl::UnavailableError(absl::StrFormat(
         "EGL: no RGBA8/depth24 pbuffer config for desktop OpenGL (error "
-        "0x%x)", eglGetError()));
+        "0x%x)",
+        eglGetError()));
   }
   if (!eglBindAPI(EGL_OPENGL_API)) {
     return absl::UnavailableError(absl::StrFormat(
         "EGL: eglBindAPI(EGL_OPENGL_API) failed (error 0x%x)", eglGetError()));
   }
-  const EGLint surface_attributes[] = {EGL_WIDTH, 16, EGL_HEIGHT, 16,
-                                       EGL_NONE};
+  const EGLint surface_attributes[] = {EGL_WIDTH, 16, EGL_HEIGHT, 16, EGL_NONE};
   EGLSurface surface =
       eglCreatePbufferSurface(display, config, surface_attributes);
   if (surface == EGL_NO_SURFACE) {
@@ -88,8 +101,7 @@ absl::StatusOr<std::unique_ptr<EglContext>> EglContext::Create() {
     return absl::UnavailableError(absl::StrFormat(
         "EGL: eglCreateContext failed (error 0x%x)", eglGetError()));
   }
-  return std::unique_ptr<EglContext>(
-      new EglContext(display, surface, context));
+  return std::unique_ptr<EglContext>(new EglContext(display, surface, context));
 }
 
 EglContext::~EglContext() {

@@ -24,19 +24,19 @@ absl::StatusOr<GantryArm> GantryArm::Create(MujocoWorld* world,
       !(options.max_lead_rad > 0)) {
     return absl::InvalidArgumentError(absl::StrFormat(
         "GantryArm options: substeps_per_tick %d must be >= 1 and the step "
-        "and lead limits > 0", options.substeps_per_tick));
+        "and lead limits > 0",
+        options.substeps_per_tick));
   }
-  for (const char* name : {"x", "y", "z", "yaw", "finger_left",
-                           "finger_right"}) {
+  for (const char* name :
+       {"x", "y", "z", "yaw", "finger_left", "finger_right"}) {
     if (auto q = world->JointPosition(name); !q.ok()) return q.status();
   }
   return GantryArm(world, options);
 }
 
 absl::Status GantryArm::Reset(const Pose& pose) {
-  const std::array<double, 4> target = {
-      pose.position_m[0], pose.position_m[1], pose.position_m[2],
-      pose.yaw_rad};
+  const std::array<double, 4> target = {pose.position_m[0], pose.position_m[1],
+                                        pose.position_m[2], pose.yaw_rad};
   for (int i = 0; i < 4; ++i) {
     if (auto s = world_->SetJointPosition(kAxes[i], {target[i]}); !s.ok()) {
       return s;

@@ -24,10 +24,10 @@ namespace gcvla::sim {
 class GantryArm {
  public:
   struct Options {
-    int substeps_per_tick = 25;   // 25 x 2 ms = 50 ms, LIBERO's 20 Hz
-    double max_step_m = 0.04;     // per axis per tick
-    double max_yaw_rad = 0.3;     // per tick
-    double max_lead_m = 0.05;     // servo target ahead of the measured joint
+    int substeps_per_tick = 25;  // 25 x 2 ms = 50 ms, LIBERO's 20 Hz
+    double max_step_m = 0.04;    // per axis per tick
+    double max_yaw_rad = 0.3;    // per tick
+    double max_lead_m = 0.05;    // servo target ahead of the measured joint
     double max_lead_rad = 0.5;
     double workspace_half_m = 0.28;  // x, y limits of the grasp point
     double workspace_top_m = 0.35;   // z limit
@@ -59,8 +59,7 @@ class GantryArm {
  private:
   GantryArm(MujocoWorld* world, const Options& options)
       : world_(world), options_(options) {}
-  absl::Status SetTargets(const std::array<double, 4>& target,
-                          bool closing);
+  absl::Status SetTargets(const std::array<double, 4>& target, bool closing);
 
   MujocoWorld* world_;
   Options options_;

@@ -13,17 +13,23 @@ namespace {
 // qpos entries of a joint by type (mjtJoint order: free, ball, slide, hinge).
 int QposWidth(int joint_type) {
   switch (joint_type) {
-    case mjJNT_FREE: return 7;
-    case mjJNT_BALL: return 4;
-    default: return 1;
+    case mjJNT_FREE:
+      return 7;
+    case mjJNT_BALL:
+      return 4;
+    default:
+      return 1;
   }
 }
 
 int DofWidth(int joint_type) {
   switch (joint_type) {
-    case mjJNT_FREE: return 6;
-    case mjJNT_BALL: return 3;
-    default: return 1;
+    case mjJNT_FREE:
+      return 6;
+    case mjJNT_BALL:
+      return 3;
+    default:
+      return 1;
   }
 }
 
@@ -37,8 +43,8 @@ absl::StatusOr<std::unique_ptr<MujocoWorld>> MujocoWorld::Create(
   mjModel* model =
       mj_loadXML(options.model_path.c_str(), nullptr, error, sizeof(error));
   if (model == nullptr) {
-    return absl::InvalidArgumentError(absl::StrFormat(
-        "model_path %s: %s", options.model_path, error));
+    return absl::InvalidArgumentError(
+        absl::StrFormat("model_path %s: %s", options.model_path, error));
   }
   mjData* data = mj_makeData(model);
   if (data == nullptr) {
@@ -86,9 +92,9 @@ absl::Status MujocoWorld::SetJointPosition(absl::string_view joint,
   if (!id.ok()) return id.status();
   const int type = model_->jnt_type[*id];
   if (static_cast<int>(qpos.size()) != QposWidth(type)) {
-    return absl::InvalidArgumentError(absl::StrFormat(
-        "joint %s: %d position entries, expected %d", std::string(joint),
-        qpos.size(), QposWidth(type)));
+    return absl::InvalidArgumentError(
+        absl::StrFormat("joint %s: %d position entries, expected %d",
+                        std::string(joint), qpos.size(), QposWidth(type)));
   }
   for (double v : qpos) {
     if (!std::isfinite(v)) {
@@ -96,8 +102,7 @@ absl::Status MujocoWorld::SetJointPosition(absl::string_view joint,
           "joint %s: position %g is not finite", std::string(joint), v));
     }
   }
-  std::copy(qpos.begin(), qpos.end(),
-            data_->qpos + model_->jnt_qposadr[*id]);
+  std::copy(qpos.begin(), qpos.end(), data_->qpos + model_->jnt_qposadr[*id]);
   std::fill_n(data_->qvel + model_->jnt_dofadr[*id], DofWidth(type), 0.0);
   return absl::OkStatus();
 }
@@ -120,21 +125,18 @@ absl::Status MujocoWorld::SetMocapPose(absl::string_view body,
 
 void MujocoWorld::Forward() { mj_forward(model_, data_); }
 
-absl::Status MujocoWorld::SetControl(absl::string_view actuator,
-                                     double value) {
+absl::Status MujocoWorld::SetControl(absl::string_view actuator, double value) {
   auto id = Id(mjOBJ_ACTUATOR, actuator, "actuator");
   if (!id.ok()) return id.status();
   if (!std::isfinite(value)) {
     return absl::InvalidArgumentError(absl::StrFormat(
-        "actuator %s: control %g is not finite", std::string(actuator),
-        value));
+        "actuator %s: control %g is not finite", std::string(actuator), value));
   }
   data_->ctrl[*id] = value;
   return absl::OkStatus();
 }
 
-absl::StatusOr<double> MujocoWorld::Control(
-    absl::string_view actuator) const {
+absl::StatusOr<double> MujocoWorld::Control(absl::string_view actuator) const {
   auto id = Id(mjOBJ_ACTUATOR, actuator, "actuator");
   if (!id.ok()) return id.status();
   return data_->ctrl[*id];
@@ -148,9 +150,9 @@ absl::Status MujocoWorld::Step(int substeps) {
   for (int i = 0; i < substeps; ++i) mj_step(model_, data_);
   for (int i = 0; i < model_->nq; ++i) {
     if (!std::isfinite(data_->qpos[i])) {
-      return absl::InternalError(absl::StrFormat(
-          "simulation diverged at t = %g s (qpos[%d] = %g)", data_->time, i,
-          data_->qpos[i]));
+      return absl::InternalError(
+          absl::StrFormat("simulation diverged at t = %g s (qpos[%d] = %g)",
+                          data_->time, i, data_->qpos[i]));
     }
   }
   return absl::OkStatus();
@@ -260,8 +262,7 @@ absl::Status MujocoWorld::EnsureRenderer() {
   return absl::OkStatus();
 }
 
-absl::Status MujocoWorld::Draw(int camera_id, int size_px,
-                               bool segmentation) {
+absl::Status MujocoWorld::Draw(int camera_id, int size_px, bool segmentation) {
   camera_.type = mjCAMERA_FIXED;
   camera_.fixedcamid = camera_id;
   mjv_updateScene(model_, data_, &option_, nullptr, &camera_, mjCAT_ALL,
@@ -280,8 +281,7 @@ template <typename T>
 void FlipRows(std::vector<T>* pixels, int size_px, int channels) {
   const int row = size_px * channels;
   for (int y = 0; y < size_px / 2; ++y) {
-    std::swap_ranges(pixels->begin() + y * row,
-                     pixels->begin() + (y + 1) * row,
+    std::swap_ranges(pixels->begin() + y * row, pixels->begin() + (y + 1) * row,
                      pixels->begin() + (size_px - 1 - y) * row);
   }
 }
@@ -314,8 +314,8 @@ absl::StatusOr<MujocoWorld::Image> MujocoWorld::Render(
   auto camera = Id(mjOBJ_CAMERA, request.camera, "camera");
   if (!camera.ok()) return camera.status();
   const int k = request.supersample;
-  const int limit = std::min(model_->vis.global.offwidth,
-                             model_->vis.global.offheight);
+  const int limit =
+      std::min(model_->vis.global.offwidth, model_->vis.global.offheight);
   if (request.size_px < 1 || k < 1 || request.size_px * k > limit) {
     return absl::InvalidArgumentError(absl::StrFormat(
         "camera %s: size_px %d x supersample %d must be in [1, %d] (the "
@@ -329,8 +329,7 @@ absl::StatusOr<MujocoWorld::Image> MujocoWorld::Render(
   image.size_px = n;
   std::vector<uint8_t> rgb(n * k * n * k * 3);
   Draw(*camera, n * k, false).IgnoreError();
-  mjr_readPixels(rgb.data(), nullptr, mjrRect{0, 0, n * k, n * k},
-                 &context_);
+  mjr_readPixels(rgb.data(), nullptr, mjrRect{0, 0, n * k, n * k}, &context_);
   FlipRows(&rgb, n * k, 3);
   image.rgb = k == 1 ? std::move(rgb) : BoxFilter(rgb, n, k);
   if (request.depth) {
@@ -360,8 +359,8 @@ absl::StatusOr<MujocoWorld::Image> MujocoWorld::Render(
     }
     image.geom_id.resize(n * n);
     for (int p = 0; p < n * n; ++p) {
-      const int segment = ids[3 * p] + (ids[3 * p + 1] << 8) +
-                          (ids[3 * p + 2] << 16) - 1;
+      const int segment =
+          ids[3 * p] + (ids[3 * p + 1] << 8) + (ids[3 * p + 2] << 16) - 1;
       auto it = geom_of_segment.find(segment);
       image.geom_id[p] = it == geom_of_segment.end() ? -1 : it->second;
     }

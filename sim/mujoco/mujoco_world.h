@@ -43,18 +43,18 @@ class MujocoWorld {
 
   struct RenderRequest {
     std::string camera;
-    int size_px = 32;       // square image; size_px * supersample must fit
-                            // the MJCF's visual/global offwidth/offheight
-    int supersample = 1;    // RGB drawn at k x size and box-filtered down
-    bool depth = false;     // also metres along the optical axis
+    int size_px = 32;           // square image; size_px * supersample must fit
+                                // the MJCF's visual/global offwidth/offheight
+    int supersample = 1;        // RGB drawn at k x size and box-filtered down
+    bool depth = false;         // also metres along the optical axis
     bool segmentation = false;  // also the geom id of each pixel, -1 none
   };
 
   struct Image {
     int size_px = 0;
-    std::vector<uint8_t> rgb;       // size^2 * 3, row 0 at the top
-    std::vector<float> depth_m;     // size^2 when requested
-    std::vector<int32_t> geom_id;   // size^2 when requested
+    std::vector<uint8_t> rgb;      // size^2 * 3, row 0 at the top
+    std::vector<float> depth_m;    // size^2 when requested
+    std::vector<int32_t> geom_id;  // size^2 when requested
   };
 
   // Snapshot of the whole mjData (mj_copyData): Restore() continues from it

@@ -42,7 +42,8 @@ T Value(absl::StatusOr<T> value) {
 template <typename T>
 py::array_t<T> ToArray(std::vector<T> values, std::vector<py::ssize_t> shape) {
   auto* owned = new std::vector<T>(std::move(values));
-  py::capsule free(owned, [](void* p) { delete static_cast<std::vector<T>*>(p); });
+  py::capsule free(owned,
+                   [](void* p) { delete static_cast<std::vector<T>*>(p); });
   return py::array_t<T>(shape, owned->data(), free);
 }
 
@@ -68,8 +69,9 @@ using Snapshot = MujocoWorld::Snapshot;
 }  // namespace
 
 PYBIND11_MODULE(gcvla_mujoco, m) {
-  m.doc() = "MuJoCo world for gcvla_sim: reset, step, render, poses "
-            "(sim/mujoco/mujoco_world.h)";
+  m.doc() =
+      "MuJoCo world for gcvla_sim: reset, step, render, poses "
+      "(sim/mujoco/mujoco_world.h)";
   py::class_<Snapshot, std::shared_ptr<Snapshot>>(m, "Snapshot");
   py::class_<PyWorld>(m, "World")
       .def(py::init<const std::string&>(), py::arg("model_path"))
@@ -90,16 +92,17 @@ PYBIND11_MODULE(gcvla_mujoco, m) {
            [](PyWorld& w, const std::string& actuator, double value) {
              Check(w.world().SetControl(actuator, value));
            })
-      .def("step",
-           [](PyWorld& w, int substeps) {
-             absl::Status status;
-             {
-               py::gil_scoped_release release;
-               status = w.world().Step(substeps);
-             }
-             Check(status);
-           },
-           py::arg("substeps"))
+      .def(
+          "step",
+          [](PyWorld& w, int substeps) {
+            absl::Status status;
+            {
+              py::gil_scoped_release release;
+              status = w.world().Step(substeps);
+            }
+            Check(status);
+          },
+          py::arg("substeps"))
       .def("joint_position",
            [](PyWorld& w, const std::string& joint) {
              auto q = Value(w.world().JointPosition(joint));
@@ -110,24 +113,26 @@ PYBIND11_MODULE(gcvla_mujoco, m) {
              auto v = Value(w.world().JointVelocity(joint));
              return ToArray(v.data(), static_cast<int>(v.size()));
            })
-      .def("body_pose",
-           [](PyWorld& w, const std::string& body) {
-             auto pose = Value(w.world().BodyPose(body));
-             return py::make_tuple(ToArray(pose.position.data(), 3),
-                                   ToArray(pose.quaternion.data(), 4));
-           },
-           "-> (position (3,), quaternion w x y z (4,)), world frame")
+      .def(
+          "body_pose",
+          [](PyWorld& w, const std::string& body) {
+            auto pose = Value(w.world().BodyPose(body));
+            return py::make_tuple(ToArray(pose.position.data(), 3),
+                                  ToArray(pose.quaternion.data(), 4));
+          },
+          "-> (position (3,), quaternion w x y z (4,)), world frame")
       .def("body_linear_velocity",
            [](PyWorld& w, const std::string& body) {
              auto v = Value(w.world().BodyLinearVelocity(body));
              return ToArray(v.data(), 3);
            })
-      .def("contact_between",
-           [](PyWorld& w, const std::string& a, const std::string& b) {
-             auto c = Value(w.world().ContactBetween(a, b));
-             return py::make_tuple(c.count, c.normal_force);
-           },
-           "-> (active contacts, summed normal force N) between two bodies")
+      .def(
+          "contact_between",
+          [](PyWorld& w, const std::string& a, const std::string& b) {
+            auto c = Value(w.world().ContactBetween(a, b));
+            return py::make_tuple(c.count, c.normal_force);
+          },
+          "-> (active contacts, summed normal force N) between two bodies")
       .def("geom_id",
            [](PyWorld& w, const std::string& geom) {
              return Value(w.world().GeomId(geom));
@@ -138,8 +143,8 @@ PYBIND11_MODULE(gcvla_mujoco, m) {
            })
       .def_property_readonly("time_s",
                              [](PyWorld& w) { return w.world().time_s(); })
-      .def_property_readonly(
-          "timestep_s", [](PyWorld& w) { return w.world().timestep_s(); })
+      .def_property_readonly("timestep_s",
+                             [](PyWorld& w) { return w.world().timestep_s(); })
       .def("save",
            [](PyWorld& w) {
              return std::shared_ptr<Snapshot>(w.world().Save());
@@ -164,8 +169,7 @@ PYBIND11_MODULE(gcvla_mujoco, m) {
             py::object d = py::none(), s = py::none();
             if (depth) d = ToArray(std::move(out.depth_m), {n, n});
             if (segmentation) s = ToArray(std::move(out.geom_id), {n, n});
-            return py::make_tuple(ToArray(std::move(out.rgb), {n, n, 3}), d,
-                                  s);
+            return py::make_tuple(ToArray(std::move(out.rgb), {n, n, 3}), d, s);
           },
           py::arg("camera"), py::arg("size_px"), py::arg("supersample") = 1,
           py::arg("depth") = false, py::arg("segmentation") = false,
@@ -179,22 +183,24 @@ PYBIND11_MODULE(gcvla_mujoco, m) {
            }),
            py::arg("world"), py::arg("substeps_per_tick") = 25,
            py::keep_alive<1, 2>())
-      .def("reset",
-           [](GantryArm& arm, const std::array<double, 3>& position_m,
-              double yaw_rad, bool open) {
-             Check(arm.Reset({position_m, yaw_rad, open}));
-           },
-           py::arg("position_m"), py::arg("yaw_rad"), py::arg("open") = true)
-      .def("act",
-           [](GantryArm& arm, const std::vector<double>& action) {
-             absl::Status status;
-             {
-               py::gil_scoped_release release;
-               status = arm.Act(action);
-             }
-             Check(status);
-           },
-           "one control tick: [dx dy dz drx dry drz gripper]")
+      .def(
+          "reset",
+          [](GantryArm& arm, const std::array<double, 3>& position_m,
+             double yaw_rad, bool open) {
+            Check(arm.Reset({position_m, yaw_rad, open}));
+          },
+          py::arg("position_m"), py::arg("yaw_rad"), py::arg("open") = true)
+      .def(
+          "act",
+          [](GantryArm& arm, const std::vector<double>& action) {
+            absl::Status status;
+            {
+              py::gil_scoped_release release;
+              status = arm.Act(action);
+            }
+            Check(status);
+          },
+          "one control tick: [dx dy dz drx dry drz gripper]")
       .def("robot_state",
            [](const GantryArm& arm) {
              auto q = Value(arm.RobotState());

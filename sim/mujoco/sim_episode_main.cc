@@ -10,11 +10,10 @@
 // reach predicate of gcvla_sim: within 3 cm horizontally, at most 1 cm above
 // the cube's top). Exit 0 when the episode ran, reached or not.
 
-#include <opencv2/core/mat.hpp>
-
 #include <array>
 #include <cmath>
 #include <iostream>
+#include <opencv2/core/mat.hpp>
 #include <string>
 #include <vector>
 
@@ -49,10 +48,10 @@ namespace v1 = gcvla::v1;
 
 constexpr std::array<const char*, 7> kDims = {"dx",  "dy",  "dz",     "drx",
                                               "dry", "drz", "gripper"};
-constexpr std::array<std::pair<const char*, v1::CameraSlot>, 3> kViews = {{
-    {"head", v1::CAMERA_SLOT_HEAD},
-    {"wrist_left", v1::CAMERA_SLOT_WRIST_LEFT},
-    {"wrist_right", v1::CAMERA_SLOT_WRIST_RIGHT}}};
+constexpr std::array<std::pair<const char*, v1::CameraSlot>, 3> kViews = {
+    {{"head", v1::CAMERA_SLOT_HEAD},
+     {"wrist_left", v1::CAMERA_SLOT_WRIST_LEFT},
+     {"wrist_right", v1::CAMERA_SLOT_WRIST_RIGHT}}};
 
 // One observation: the three views at the model's size and the 8-entry
 // state, truncated or zero-padded to state_dim.
@@ -62,12 +61,12 @@ absl::StatusOr<v1::Observation> Observe(MujocoWorld& world,
   v1::Observation obs;
   obs.set_instruction(absl::GetFlag(FLAGS_instruction));
   for (const auto& [camera, slot] : kViews) {
-    auto image = world.Render({camera, static_cast<int>(info.image_size()),
-                               2, false, false});
+    auto image = world.Render(
+        {camera, static_cast<int>(info.image_size()), 2, false, false});
     if (!image.ok()) return image.status();
     cv::Mat rgb(image->size_px, image->size_px, CV_8UC3, image->rgb.data());
-    auto encoded = gcvla::client::MakeCameraImage(rgb, slot,
-                                                  v1::IMAGE_ENCODING_RGB8);
+    auto encoded =
+        gcvla::client::MakeCameraImage(rgb, slot, v1::IMAGE_ENCODING_RGB8);
     if (!encoded.ok()) return encoded.status();
     *obs.add_images() = *std::move(encoded);
   }
@@ -109,8 +108,8 @@ absl::Status Run() {
   if (!arm.ok()) return arm.status();
   auto cube_xy = ParseVector(absl::GetFlag(FLAGS_cube_xy), 2, "cube_xy");
   if (!cube_xy.ok()) return cube_xy.status();
-  auto start = ParseVector(absl::GetFlag(FLAGS_effector_xyz), 3,
-                           "effector_xyz");
+  auto start =
+      ParseVector(absl::GetFlag(FLAGS_effector_xyz), 3, "effector_xyz");
   if (!start.ok()) return start.status();
   const std::string cube = "cube_" + absl::GetFlag(FLAGS_cube);
   if (auto s = (*world)->SetJointPosition(
@@ -150,15 +149,15 @@ absl::Status Run() {
       if (!grasp.ok() || !target.ok()) return grasp.status();
       const double dxy = std::hypot(grasp->position[0] - target->position[0],
                                     grasp->position[1] - target->position[1]);
-      const double above = (grasp->position[2] - 0.02) -
-                           (target->position[2] + 0.02);
+      const double above =
+          (grasp->position[2] - 0.02) - (target->position[2] + 0.02);
       reached = dxy <= 0.03 && above <= 0.01;
       if (r == 0) {
         std::cout << absl::StrFormat(
             "step %d tick %d: %.1f ms, grasp point %.3f m from the cube "
             "(fingertips %.3f m above its top)\n",
-            episode.step() - 1, tick, response->timing().total_us() / 1e3,
-            dxy, above);
+            episode.step() - 1, tick, response->timing().total_us() / 1e3, dxy,
+            above);
       }
       if (reached) break;
     }

@@ -3,6 +3,8 @@
 // replay bitwise (the same computation in one process), and the renderer
 // gives the three cameras' images with depth and segmentation.
 
+#include "sim/mujoco/mujoco_world.h"
+
 #include <gmock/gmock.h>
 #include <gtest/gtest.h>
 
@@ -11,7 +13,6 @@
 #include <vector>
 
 #include "sim/mujoco/gantry_arm.h"
-#include "sim/mujoco/mujoco_world.h"
 
 namespace gcvla::sim {
 namespace {
@@ -28,10 +29,11 @@ std::unique_ptr<MujocoWorld> Tabletop() {
 GantryArm Place(MujocoWorld& world, double x, double y) {
   auto arm = GantryArm::Create(&world, {});
   EXPECT_TRUE(arm.ok()) << arm.status();
-  EXPECT_TRUE(world.SetJointPosition("cube_red",
-                                     {x, y, 0.0199, 1, 0, 0, 0}).ok());
-  EXPECT_TRUE(world.SetJointPosition("cube_blue",
-                                     {-0.2, -0.2, 0.0199, 1, 0, 0, 0}).ok());
+  EXPECT_TRUE(
+      world.SetJointPosition("cube_red", {x, y, 0.0199, 1, 0, 0, 0}).ok());
+  EXPECT_TRUE(
+      world.SetJointPosition("cube_blue", {-0.2, -0.2, 0.0199, 1, 0, 0, 0})
+          .ok());
   EXPECT_TRUE(arm->Reset({{x, y, 0.15}, 0.0, true}).ok());
   world.Forward();
   return *std::move(arm);
@@ -49,8 +51,7 @@ TEST(MujocoWorldTest, UnknownNamesAndBadArgumentsAreRefused) {
   ASSERT_NE(world, nullptr);
   EXPECT_EQ(world->BodyPose("cube_green").status().message(),
             "body cube_green: not in the model");
-  EXPECT_EQ(world->SetControl("elbow", 0).code(),
-            absl::StatusCode::kNotFound);
+  EXPECT_EQ(world->SetControl("elbow", 0).code(), absl::StatusCode::kNotFound);
   EXPECT_EQ(world->SetJointPosition("cube_red", {0, 0, 0}).message(),
             "joint cube_red: 3 position entries, expected 7");
   EXPECT_EQ(world->Step(0).code(), absl::StatusCode::kInvalidArgument);
@@ -70,7 +71,8 @@ TEST(GantryArmTest, HoldsItsPoseAgainstGravityAndTracksDeltas) {
   auto world = Tabletop();
   ASSERT_NE(world, nullptr);
   GantryArm arm = Place(*world, 0.1, 0.1);
-  for (int i = 0; i < 20; ++i) ASSERT_TRUE(arm.Act({0, 0, 0, 0, 0, 0, -1}).ok());
+  for (int i = 0; i < 20; ++i)
+    ASSERT_TRUE(arm.Act({0, 0, 0, 0, 0, 0, -1}).ok());
   auto q = arm.RobotState();
   ASSERT_TRUE(q.ok());
   EXPECT_NEAR((*q)[2], 0.15, 1e-4);  // 1 s: the z servo's bias carries it
@@ -140,12 +142,15 @@ TEST(MujocoWorldTest, ARerunAndARestoredSnapshotAreBitwiseIdentical) {
 
   world->Reset();
   GantryArm third = Place(*world, 0.05, 0.0);
-  for (int i = 0; i < 5; ++i) ASSERT_TRUE(third.Act({0, 0, -0.02, 0, 0, 0, -1}).ok());
+  for (int i = 0; i < 5; ++i)
+    ASSERT_TRUE(third.Act({0, 0, -0.02, 0, 0, 0, -1}).ok());
   auto snapshot = world->Save();
-  for (int i = 0; i < 20; ++i) ASSERT_TRUE(third.Act({0, 0, -0.01, 0, 0, 0, 1}).ok());
+  for (int i = 0; i < 20; ++i)
+    ASSERT_TRUE(third.Act({0, 0, -0.01, 0, 0, 0, 1}).ok());
   const auto after = world->BodyPose("cube_red")->position;
   world->Restore(*snapshot);
-  for (int i = 0; i < 20; ++i) ASSERT_TRUE(third.Act({0, 0, -0.01, 0, 0, 0, 1}).ok());
+  for (int i = 0; i < 20; ++i)
+    ASSERT_TRUE(third.Act({0, 0, -0.01, 0, 0, 0, 1}).ok());
   EXPECT_EQ(world->BodyPose("cube_red")->position, after);
 }
 
