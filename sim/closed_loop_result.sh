@@ -5,7 +5,9 @@
 #   sim/closed_loop_result.sh BASE_PACKAGE OUT_DIR
 #     (BUILD_DIR, WORLD=kinematic|mujoco, COLLECT_SEED=3000,
 #      COLLECT_STATES=100, COLLECT_TASKS=all, SIGMA=0.3, STATES=50,
-#      TASKS=all, BASELINES=1: 0 skips the random and base protocol runs)
+#      TASKS=all, BASELINES="random base": the protocol runs besides the
+#      Stage-4 package's, any of the two or none; STAGE4_ABLATIONS=
+#      router,forced_on: the Stage-4 package's columns)
 # 1. Stage-4 collection on a cohort of its own (seed 3000: neither the
 #    protocol's 1000 nor the demonstrations' 2000), as the paper has it:
 #    the base served with --rollout_log_dir and --rollout_sigma runs every
@@ -29,7 +31,8 @@ WORLD=${WORLD:-kinematic}
 COLLECT_SEED=${COLLECT_SEED:-3000}; COLLECT_STATES=${COLLECT_STATES:-100}
 COLLECT_TASKS=${COLLECT_TASKS:-}
 SIGMA=${SIGMA:-0.3}
-STATES=${STATES:-50}; TASKS=${TASKS:-}; BASELINES=${BASELINES:-1}
+STATES=${STATES:-50}; TASKS=${TASKS:-}; BASELINES=${BASELINES-random base}
+STAGE4_ABLATIONS=${STAGE4_ABLATIONS:-router,forced_on}
 export PYTHONPATH="$ROOT/client/python:$ROOT/sim:$ROOT/models/python:$B/sim/mujoco"
 mkdir -p "$OUT"
 PID=""
@@ -94,13 +97,15 @@ rm -rf "$OUT/stage4"
 "$B/models/gcvla-model" verify "$OUT/stage4"
 
 echo "== 3. The protocol: seed 1000, $STATES states per task"
-if [ "$BASELINES" = 1 ]; then
+if [[ " $BASELINES " == *" random "* ]]; then
   serve random
   # The embedded tiny's random weights (its config has no gcrf.trained: the
   # router column is the random GCRF's).
   ev --initial_states "$STATES" --ablations off,router --markdown \
     --out "$OUT/random.json"
   stop
+fi
+if [[ " $BASELINES " == *" base "* ]]; then
   # The base alone is GCRF off. The Stage-4 package has the base's weights
   # outside the GCRF, so its `off` column would repeat this one.
   serve base --model_dir "$PKG"
@@ -112,7 +117,7 @@ fi
 # whether the GCRF acted and which latent selection chose.
 rm -rf "$OUT/stage4_eval_log"
 serve stage4 --model_dir "$OUT/stage4" --rollout_log_dir "$OUT/stage4_eval_log"
-ev --initial_states "$STATES" --ablations router,forced_on --markdown \
+ev --initial_states "$STATES" --ablations "$STAGE4_ABLATIONS" --markdown \
   --out "$OUT/stage4.json"
 stop
 /usr/bin/python3 - "$OUT/stage4_eval_log" "$OUT/gcrf_rates.json" <<'EOF'
@@ -145,7 +150,7 @@ with open(sys.argv[2], "w") as f:
 EOF
 # Paired, by initial state: Stage 4 (router, forced on) against the base.
 if [ -f "$OUT/base.json" ]; then
-  for col in router forced_on; do
+  for col in ${STAGE4_ABLATIONS//,/ }; do
     /usr/bin/python3 -m gcvla_sim.compare "$OUT/base.json:off" \
       "$OUT/stage4.json:$col" --out "$OUT/paired_$col.json"
   done
