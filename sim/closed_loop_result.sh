@@ -120,34 +120,8 @@ serve stage4 --model_dir "$OUT/stage4" --rollout_log_dir "$OUT/stage4_eval_log"
 ev --initial_states "$STATES" --ablations "$STAGE4_ABLATIONS" --markdown \
   --out "$OUT/stage4.json"
 stop
-/usr/bin/python3 - "$OUT/stage4_eval_log" "$OUT/gcrf_rates.json" <<'EOF'
-import collections, glob, json, os, sys
-count = collections.defaultdict(collections.Counter)
-for shard in sorted(glob.glob(os.path.join(sys.argv[1], "*.jsonl"))):
-    for line in open(shard, encoding="utf-8"):
-        r = json.loads(line)
-        if r["kind"] != "step":
-            continue
-        c = count[r["gcrf_mode"]]
-        c["replans"] += 1
-        c["router_fires"] += r["router_decision"]
-        c["intervened"] += r["intervened"]
-        c["mu_selected"] += r["intervened"] and r["mu_selected"]
-rates = {}
-for mode, c in sorted(count.items()):
-    n, i = c["replans"], max(c["intervened"], 1)
-    rates[mode] = {"replans": n, "router_fires": c["router_fires"],
-                   "intervened": c["intervened"],
-                   "mu_selected_when_intervened": c["mu_selected"],
-                   "router_firing_rate": c["router_fires"] / n,
-                   "mu_selection_rate": c["mu_selected"] / i}
-    print(f"stage4 {mode}: {n} replans, router fires on "
-          f"{c['router_fires'] / n:.1%}, GCRF applied on "
-          f"{c['intervened'] / n:.1%}, selection takes mu on "
-          f"{c['mu_selected'] / i:.1%} of those (else z = 0)")
-with open(sys.argv[2], "w") as f:
-    json.dump(rates, f, indent=1)
-EOF
+/usr/bin/python3 -m gcvla_sim.gcrf_rates "$OUT/stage4_eval_log" \
+  --out "$OUT/gcrf_rates.json"
 # Paired, by initial state: Stage 4 (router, forced on) against the base.
 if [ -f "$OUT/base.json" ]; then
   for col in ${STAGE4_ABLATIONS//,/ }; do
