@@ -43,6 +43,24 @@ add_subdirectory(models)
 add_subdirectory(client)
 add_subdirectory(scheduler)
 add_subdirectory(server)
+# The MuJoCo world of gcvla_sim (sim/mujoco), with the main tree: libmujoco
+# 2.2.2, EGL and pybind11 (deploy/install-deps.sh installs them); a build
+# without them says so and stops, unless GCVLA_WITH_MUJOCO=OFF. Never in the
+# sanitizer trees (libmujoco and Mesa are not instrumented). Found by header
+# and library: Debian's mujocoConfig.cmake names an include directory that
+# only libqhull-dev creates.
+option(GCVLA_WITH_MUJOCO "Build the MuJoCo world (sim/mujoco)" ON)
+if(GCVLA_WITH_MUJOCO AND GCVLA_WITH_TORCH AND NOT GCVLA_SANITIZE)
+  find_path(GCVLA_MUJOCO_INCLUDE_DIR mujoco/mujoco.h)
+  find_library(GCVLA_MUJOCO_LIBRARY mujoco)
+  if(NOT GCVLA_MUJOCO_INCLUDE_DIR OR NOT GCVLA_MUJOCO_LIBRARY)
+    message(FATAL_ERROR "libmujoco not found: run deploy/install-deps.sh "
+                        "(libmujoco-dev), or configure with "
+                        "-DGCVLA_WITH_MUJOCO=OFF to build without the MuJoCo "
+                        "world")
+  endif()
+  add_subdirectory(sim/mujoco)
+endif()
 if(GCVLA_BUILD_TESTS)
   enable_testing()
   add_subdirectory(tests)

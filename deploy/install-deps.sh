@@ -22,6 +22,11 @@ packages=(
   python3-pil
   curl
   stress-ng
+  # The MuJoCo world of gcvla_sim (sim/mujoco): libmujoco 2.2.2, EGL with
+  # Mesa's software rasterizer for headless rendering, pybind11 for the
+  # Python module.
+  libmujoco-dev libegl-dev libegl-mesa0 libgl1-mesa-dri
+  python3-pybind11 pybind11-dev python3-dev
 )
 
 missing=()

@@ -199,6 +199,12 @@ absl::Status RequestDecoder::DecodeOptions(const v1::ActRequest& request,
        }) {
     if (!status.ok()) return status;
   }
+  // A package whose GCRF was never trained (config gcrf.trained = false)
+  // applies its router only when asked for by name.
+  if (options.gcrf_mode() == v1::GCRF_MODE_UNSPECIFIED &&
+      !config_.gcrf_trained) {
+    act.gcrf_mode = GcrfMode::kOff;
+  }
   act.rtc.executed_steps = options.rtc().executed_steps();
   act.rtc.delay_steps = options.rtc().delay_steps();
   act.rtc.max_guidance_weight = options.rtc().max_guidance_weight();

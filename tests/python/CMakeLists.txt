@@ -34,6 +34,10 @@ gcvla_add_pytest(python_config_conventions test_config_conventions.py
 gcvla_add_pytest(python_golden_rollout_log test_golden_rollout_log.py
   TIMEOUT 60 LABELS models)
 gcvla_add_pytest(python_stage4 test_stage4.py TIMEOUT 120 LABELS models)
+# config.json's gcrf.trained: both loaders, and an untrained GCRF served off
+# unless a request names its mode.
+gcvla_add_pytest(python_gcrf_trained test_gcrf_trained.py
+  TIMEOUT 120 LABELS models)
 # Real-time chunking in the reference alone: its config section, weights,
 # per-token flow time, the three modes.
 gcvla_add_pytest(python_rtc_reference test_rtc_reference.py
@@ -53,6 +57,12 @@ gcvla_add_pytest(python_rtc test_rtc.py TIMEOUT 120 LABELS server)
 gcvla_add_pytest(python_sim test_sim.py TIMEOUT 90 LABELS sim)
 gcvla_add_pytest(python_train_recipe test_train_recipe.py
   TIMEOUT 300 LABELS sim)
+# The MuJoCo world through its compiled module (sim/mujoco): physics,
+# cameras, determinism, the expert's rate, the eval in it.
+if(TARGET gcvla_mujoco)
+  gcvla_add_pytest(python_mujoco_world test_mujoco_world.py
+    TIMEOUT 300 LABELS sim PYTHONPATH $<TARGET_FILE_DIR:gcvla_mujoco>)
+endif()
 
 # The parity suites again under each forced OpenBLAS kernel: the server and
 # the reference both inherit it.

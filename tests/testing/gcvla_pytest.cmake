@@ -14,11 +14,18 @@ set(GCVLA_PYTEST_ENVIRONMENT
   "PYTHONDONTWRITEBYTECODE=1")
 set(GCVLA_PYTEST_COMMAND /usr/bin/python3 -m pytest -q -p no:cacheprovider)
 
+# PYTHONPATH dir...: more directories ahead of the packages' (a compiled
+# module's build directory).
 function(gcvla_add_pytest name file)
-  cmake_parse_arguments(ARG "" "TIMEOUT" "LABELS" ${ARGN})
+  cmake_parse_arguments(ARG "" "TIMEOUT" "LABELS;PYTHONPATH" ${ARGN})
   add_test(NAME ${name}
     COMMAND ${GCVLA_PYTEST_COMMAND} ${CMAKE_CURRENT_SOURCE_DIR}/${file})
+  set(environment "${GCVLA_PYTEST_ENVIRONMENT}")
+  if(ARG_PYTHONPATH)
+    string(JOIN ":" extra ${ARG_PYTHONPATH})
+    list(TRANSFORM environment REPLACE "^PYTHONPATH=" "PYTHONPATH=${extra}:")
+  endif()
   set_tests_properties(${name} PROPERTIES
     TIMEOUT ${ARG_TIMEOUT} LABELS "python;${ARG_LABELS}"
-    ENVIRONMENT "${GCVLA_PYTEST_ENVIRONMENT}")
+    ENVIRONMENT "${environment}")
 endfunction()

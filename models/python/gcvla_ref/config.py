@@ -50,9 +50,11 @@ RTC_DEFAULTS = {
     "prefix_max_delay_steps": 0,
 }
 
-# section -> allowed keys; None marks a top-level scalar. Sections in
-# _OPTIONAL may be absent.
-_OPTIONAL = ("rtc",)
+# section -> allowed keys; None marks a top-level scalar. Every section and
+# key is required except the sections in _OPTIONAL_SECTIONS and the
+# (section, key) pairs in _OPTIONAL_KEYS.
+_OPTIONAL_SECTIONS = ("rtc",)
+_OPTIONAL_KEYS = {("gcrf", "trained")}
 _SCHEMA = {
     "name": None,
     "format_version": None,
@@ -68,7 +70,7 @@ _SCHEMA = {
     "action": ("horizon", "dim", "physical_dims", "dim_names"),
     "flow": ("num_steps",),
     "gcrf": ("context_part_dim", "hidden_dim", "residual_scale_epsilon",
-             "selection_margin", "router_threshold"),
+             "selection_margin", "router_threshold", "trained"),
     "normalization": ("state_mean", "state_std", "action_mean", "action_std"),
     "rtc": tuple(RTC_DEFAULTS),
 }
@@ -222,6 +224,10 @@ class ModelConfig:
     # The "rtc" section as given (keys of RTC_DEFAULTS), or None when
     # config.json has none; rtc_settings holds the values either way.
     rtc: Optional[dict] = None
+    # gcrf.trained (optional, default true): false for a package whose
+    # GCRF keeps its initialization; the server then serves a request that
+    # leaves its GCRF mode unset with GCRF off (models/model_config.h).
+    gcrf_trained: bool = True
 
     @property
     def rtc_settings(self):
@@ -259,7 +265,7 @@ class ModelConfig:
             if key == "conventions":
                 continue  # read by _conventions, in the C++ loader's order
             if key not in d:
-                if key in _OPTIONAL:
+                if key in _OPTIONAL_SECTIONS:
                     continue
                 _fail(f"{key} is missing")
             if keys is None:
@@ -270,7 +276,7 @@ class ModelConfig:
                 if sub not in keys:
                     _fail(f"unknown key {key}.{sub}")
             for sub in keys:
-                if sub not in d[key]:
+                if sub not in d[key] and (key, sub) not in _OPTIONAL_KEYS:
                     _fail(f"{key}.{sub} is missing")
         if not isinstance(d["name"], str) or not d["name"]:
             _fail("name must be a non-empty string")
@@ -348,6 +354,11 @@ class ModelConfig:
         c["action_std"] = _float_list(norm, n, "action_std", ad, "action.dim",
                                       True)
         c["rtc"] = _rtc(d, c["action_horizon"])
+        trained = gcrf.get("trained", True)
+        if not isinstance(trained, bool):
+            _fail(f"gcrf.trained must be true or false, got "
+                  f"{json.dumps(trained)}")
+        c["gcrf_trained"] = trained
         return cls(**c)
 
     # ---- writing -------------------------------------------------------
@@ -398,6 +409,8 @@ class ModelConfig:
                 "prefix_trained": bool(self.rtc["prefix_trained"]),
                 "prefix_max_delay_steps": int(
                     self.rtc["prefix_max_delay_steps"])}
+        if not self.gcrf_trained:  # written only when false, as in C++
+            out["gcrf"]["trained"] = False
         return out
 
     def to_json(self):
