@@ -13,7 +13,9 @@ word says how it is checked:
                                     ends match)
   file `PATH` `TEXT` ...            (PATH not JSON) PATH contains each TEXT
   column `PATH` `ABLATION`          the figure is a column heading of one
-                                    table in the doc; every cell under it
+    [under `HEADING`]               table in the doc (in the text right
+                                    under HEADING, if given, up to the next
+                                    heading); every cell under it
                                     ("k/n · r [lo, hi]" or "r [lo, hi]")
                                     equals PATH's table for that ablation
   code `PATH` `NAME` ...            PATH exists and contains each NAME
@@ -147,6 +149,20 @@ def check_file(source):
             assert k in text, f"{path} does not say {k!r}"
 
 
+def section(text, heading):
+    """The lines right under a Markdown heading, up to the next heading."""
+    lines = text.splitlines()
+    starts = [i for i, line in enumerate(lines) if line.startswith("#") and
+              normalized(line.lstrip("#")) == normalized(heading)]
+    assert len(starts) == 1, f"{len(starts)} headings {heading!r}"
+    body = []
+    for line in lines[starts[0] + 1:]:
+        if line.startswith("#"):
+            break
+        body.append(line)
+    return "\n".join(body)
+
+
 def tables(text):
     """Markdown tables of a doc as lists of rows of cells."""
     out, current = [], []
@@ -185,13 +201,16 @@ def expected_cell(table, ablation, suite, task):
 
 
 def check_column(doc, figure, source):
-    path, ablation = quoted(source)
+    path, ablation, *under = quoted(source)
+    assert source.count(" under ") == len(under) <= 1, source
     table = json.loads(read(path))["table"]
     heading = normalized(figure)
-    matches = [t for t in tables(read(doc))
+    text = section(read(doc), under[0]) if under else read(doc)
+    where = f"{doc} under {under[0]!r}" if under else doc
+    matches = [t for t in tables(text)
                if heading in [normalized(c) for c in t[0]]]
     assert len(matches) == 1, \
-        f"{len(matches)} tables in {doc} have a column {heading!r}"
+        f"{len(matches)} tables in {where} have a column {heading!r}"
     rows = matches[0]
     col = [normalized(c) for c in rows[0]].index(heading)
     assert rows[0][:2] == ["suite", "task"], rows[0]

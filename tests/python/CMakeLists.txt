@@ -90,6 +90,13 @@ add_test(NAME python_packages_install
   COMMAND /usr/bin/python3
           ${CMAKE_CURRENT_SOURCE_DIR}/check_package_install.py
           --expected_version ${CMAKE_PROJECT_VERSION})
+set(package_install_environment "${GCVLA_PYTEST_ENVIRONMENT}")
+if(TARGET gcvla_mujoco)
+  # The MuJoCo world is a compiled module, not part of a pip package: its
+  # suite finds it where the build put it, as python_mujoco_world does.
+  list(APPEND package_install_environment
+       "GCVLA_MUJOCO_MODULE_DIR=$<TARGET_FILE_DIR:gcvla_mujoco>")
+endif()
 set_tests_properties(python_packages_install PROPERTIES
   TIMEOUT 600 LABELS "python;client;models;sim"
-  ENVIRONMENT "${GCVLA_PYTEST_ENVIRONMENT}")
+  ENVIRONMENT "${package_install_environment}")

@@ -159,10 +159,19 @@ def check_console_script(venv, outside, env):
 
 def check_suites(python, outside, env):
     """The suites with the venv's python; pytest puts tests/python itself
-    (the files' folder, no package there) on sys.path."""
+    (the files' folder, no package there) on sys.path. The MuJoCo world's
+    suite also needs its compiled module (GCVLA_MUJOCO_MODULE_DIR, which
+    ctest sets where the build has it); without one it is left out, as
+    ctest leaves out python_mujoco_world."""
+    skip = NOT_FROM_THE_VENV
+    module_dir = os.environ.get("GCVLA_MUJOCO_MODULE_DIR")
+    if module_dir:
+        env = dict(env, PYTHONPATH=module_dir + os.pathsep + env["PYTHONPATH"])
+    else:
+        skip += ("test_mujoco_world.py",)
     suites = sorted(name for name in os.listdir(HERE)
                     if re.fullmatch(r"test_.*\.py", name)
-                    and name not in NOT_FROM_THE_VENV)
+                    and name not in skip)
     run([python, "-m", "pytest", "-q", "-p", "no:cacheprovider"] +
         [os.path.join(HERE, suite) for suite in suites],
         f"pytest {' '.join(suites)} from the venv", 480, cwd=outside,
