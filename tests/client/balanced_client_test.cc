@@ -63,15 +63,25 @@ class BalancedClientTest : public ::testing::Test {
 };
 
 TEST_F(BalancedClientTest, CallsSpreadOverEveryReplica) {
+  // WaitForServing returns once one replica is READY; the other may still
+  // be connecting (slowly under a sanitizer). Round robin reaches it once
+  // it is READY: call until both have answered.
+  const absl::Time give_up = absl::Now() + absl::Seconds(60);
+  while ((Answered(0) == 0 || Answered(1) == 0) && absl::Now() < give_up) {
+    absl::StatusOr<v1::ActResponse> response = client_->Act(Request());
+    ASSERT_TRUE(response.ok()) << response.status();
+  }
+  ASSERT_GT(Answered(0), 0u);
+  ASSERT_GT(Answered(1), 0u);
+  // Both READY: the next 20 calls spread round robin.
+  const size_t before[2] = {Answered(0), Answered(1)};
   for (int i = 0; i < 20; ++i) {
     absl::StatusOr<v1::ActResponse> response = client_->Act(Request());
     ASSERT_TRUE(response.ok()) << response.status();
   }
-  // Round robin over READY replicas; both were READY after WaitForServing
-  // and a few calls.
-  EXPECT_GE(Answered(0), 5u);
-  EXPECT_GE(Answered(1), 5u);
-  EXPECT_EQ(Answered(0) + Answered(1), 20u);
+  EXPECT_GE(Answered(0) - before[0], 5u);
+  EXPECT_GE(Answered(1) - before[1], 5u);
+  EXPECT_EQ(Answered(0) - before[0] + Answered(1) - before[1], 20u);
 }
 
 TEST_F(BalancedClientTest, ReplicaThatIsNotServingIsSkippedUntilItIsBack) {

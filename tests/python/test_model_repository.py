@@ -21,11 +21,16 @@ from gcvla_ref.package import manifest_json
 from gcvla_testing.fixtures import REPO
 from gcvla_testing.observations import observation
 TINY = os.path.join(REPO, "models/configs/tiny.json")
-# A new version must serve within this long of its rename into place: one
-# poll interval (POLL_S), plus verifying, loading and warming a tiny package
-# (well under a second here), with room for a loaded CI machine.
 POLL_S = 0.2
-SWITCH_BOUND_S = 10.0
+# How long a wait may take before the test calls it a hang: every wait is
+# on a condition the test polls, so a loaded machine only makes it slower.
+# The switch time itself (one poll interval plus verifying, loading and
+# warming a tiny package, well under a second here) is printed, not
+# asserted: docs/reliability/model_repository.txt has the measurement.
+HANG_S = 120.0
+# Closed-loop steps each version must have answered before the test moves
+# on: the swap happens under load, and both versions really served.
+STEPS_PER_VERSION = 6
 
 
 @pytest.fixture(scope="module")
@@ -134,17 +139,22 @@ def test_swap_under_closed_loop_load(packages, start_server, tmp_path):
 
     workers = [threading.Thread(target=closed_loop, args=(w,))
                for w in range(3)]
+    def answered(version):
+        with lock:
+            return steps_by_version[version] >= STEPS_PER_VERSION
+
     for w in workers:
         w.start()
-    time.sleep(1.0)
+    wait_for(lambda: answered(1) or failures, HANG_S, "steps on version 1")
     with PolicyClient(server.address) as admin:
         published = time.monotonic()
         publish(packages[2], repo, "arm", 2)
         wait_for(lambda: getattr(versions(admin, "arm").get(2), "state",
                                  None) == "serving",
-                 SWITCH_BOUND_S, "version 2 serving")
+                 HANG_S, "version 2 serving")
         switch_s = time.monotonic() - published
-        time.sleep(1.0)
+        wait_for(lambda: answered(2) or failures, HANG_S,
+                 "steps on version 2")
         stop.set()
         for w in workers:
             w.join(timeout=60)
@@ -153,7 +163,7 @@ def test_swap_under_closed_loop_load(packages, start_server, tmp_path):
           f"{steps_by_version}")
     assert failures == []
     assert wrong == []
-    assert steps_by_version[1] > 0 and steps_by_version[2] > 0
+    assert min(steps_by_version.values()) >= STEPS_PER_VERSION
     assert states == {1: "retired", 2: "serving"}
 
 
@@ -168,7 +178,8 @@ def test_corrupt_versions_keep_the_old_one_serving(packages, start_server,
     with PolicyClient(server.address) as client:
         for version, make, expected in (
                 (2, corrupt_checksum, "checksum"),
-                (3, wrong_shapes, "shape")):
+                # Caught by the parameter count before any weight loads.
+                (3, wrong_shapes, "config.json implies")):
             bad = make(packages[2], str(tmp_path / f"bad{version}"))
             publish(bad, repo, "arm", version)
             client.reload_models()
@@ -233,7 +244,7 @@ def test_episode_on_v1_finishes_on_v1_then_is_told(packages, start_server,
             assert (result.model_version, result.step) == (1, step)
         # Idle past --retired_idle_s: unloaded, and the episode is told
         # which version serves now.
-        wait_for(lambda: 1 not in versions(client, "arm"), 15,
+        wait_for(lambda: 1 not in versions(client, "arm"), HANG_S,
                  "version 1 unloaded")
         with pytest.raises(FailedPrecondition,
                            match="started on version 1 of model arm.*"
@@ -277,11 +288,11 @@ def test_unloading_a_version_returns_its_memory(model_binary, start_server,
         publish(packages[1], repo, "arm", 2)
         client.reload_models()
         two = rss_kib(server.pid)
-        wait_for(lambda: 1 not in versions(client, "arm"), 30,
+        wait_for(lambda: 1 not in versions(client, "arm"), HANG_S,
                  "version 1 unloaded")
         # The listing drops a version before its weights are freed and
         # trimmed; the server logs the unload once both are done.
-        wait_for(lambda: "model arm version 1 unloaded" in server.log(), 30,
+        wait_for(lambda: "model arm version 1 unloaded" in server.log(), HANG_S,
                  "version 1 freed")
         after = rss_kib(server.pid)
     print(f"\nRSS: one version {one} KiB, two {two} KiB, after unloading "

@@ -144,6 +144,10 @@ class RepositoryTest : public ::testing::Test {
 constexpr auto kServing = v1::MODEL_VERSION_STATE_SERVING;
 constexpr auto kRetired = v1::MODEL_VERSION_STATE_RETIRED;
 constexpr auto kFailed = v1::MODEL_VERSION_STATE_FAILED;
+// How long a test waits on a condition before it calls it a hang.
+constexpr absl::Duration kHangGuard = absl::Seconds(120);
+// Closed-loop steps each version answers before a swap test moves on.
+constexpr int kSteps = 8;
 
 TEST_F(RepositoryTest, TwoModelsAnswerByNameAndEachBatchHasOneModel) {
   AddVersion("arm", 1, 'a');
@@ -279,7 +283,7 @@ TEST_F(RepositoryTest, PollingSwapsUnderClosedLoopLoadWithoutAFailure) {
   AddVersion("arm", 1, 'a');
   Start("", /*poll=*/absl::Milliseconds(100));
   std::atomic<bool> stop{false};
-  std::atomic<int> failures{0}, wrong_fingerprint{0}, on_v2{0};
+  std::atomic<int> failures{0}, wrong_fingerprint{0}, on_v1{0}, on_v2{0};
   std::vector<std::thread> clients;
   for (int c = 0; c < 4; ++c) {
     clients.emplace_back([&, c] {
@@ -301,50 +305,56 @@ TEST_F(RepositoryTest, PollingSwapsUnderClosedLoopLoadWithoutAFailure) {
           }
           if (version == -1) version = r.model().version();
           if (r.model().version() != version) ++wrong_fingerprint;
-          if (version == 2) ++on_v2;
+          ++(version == 2 ? on_v2 : on_v1);
           state = r.next_state().blob();
         }
       }
     });
   }
-  absl::SleepFor(absl::Milliseconds(300));
-  const absl::Time published = absl::Now();
-  AddVersion("arm", 2, 'b');
-  absl::Time switched = absl::InfiniteFuture();
-  while (absl::Now() - published < absl::Seconds(20)) {
-    if (States("arm").back() == std::pair{int64_t{2}, kServing}) {
-      switched = absl::Now();
-      break;
+  // Each wait polls a condition; kHangGuard only turns a hang into a
+  // failure (a loaded machine makes the steps slower, not the test red).
+  const auto wait_until = [&](auto condition) {
+    const absl::Time give_up = absl::Now() + kHangGuard;
+    while (!condition() && failures == 0 && absl::Now() < give_up) {
+      absl::SleepFor(absl::Milliseconds(10));
     }
-    absl::SleepFor(absl::Milliseconds(10));
-  }
-  absl::SleepFor(absl::Milliseconds(300));
+    return condition();
+  };
+  const bool v1_answered = wait_until([&] { return on_v1 >= kSteps; });
+  AddVersion("arm", 2, 'b');
+  const bool switched = wait_until([&] {
+    return States("arm").back() == std::pair{int64_t{2}, kServing};
+  });
+  const bool v2_answered = wait_until([&] { return on_v2 >= kSteps; });
   stop = true;
   for (auto& t : clients) t.join();
-  EXPECT_LT(switched - published, absl::Seconds(5))
-      << "poll every 100 ms, then a fake load";
+  EXPECT_TRUE(v1_answered) << on_v1 << " steps on version 1";
+  EXPECT_TRUE(switched) << "version 2 never served (poll every 100 ms)";
+  EXPECT_TRUE(v2_answered) << on_v2 << " steps on version 2";
   EXPECT_EQ(failures, 0);
   EXPECT_EQ(wrong_fingerprint, 0);
-  EXPECT_GT(on_v2, 0);
 }
 
 TEST_F(RepositoryTest, RetiredVersionIsUnloadedWhenIdleAndItsEpisodesAreTold) {
   AddVersion("arm", 1, 'a');
-  Start("", absl::ZeroDuration(), /*retired_idle=*/absl::Milliseconds(200));
+  const absl::Duration retired_idle = absl::Seconds(1);
+  Start("", absl::ZeroDuration(), retired_idle);
   v1::ActResponse step0;
   ASSERT_TRUE(Act("old", "", "", &step0).ok());
   AddVersion("arm", 2, 'b');
   ASSERT_TRUE(server_->Reload().ok());
-  // Its episode keeps it loaded while it steps...
+  // Its episode keeps it loaded while it steps, back to back, for longer
+  // than the idle time (a tiny step takes milliseconds, well inside it)...
   std::string state = step0.next_state().blob();
-  for (int i = 0; i < 5; ++i) {
+  const absl::Time reloaded = absl::Now();
+  for (int i = 0; absl::Now() - reloaded < 2 * retired_idle; ++i) {
     v1::ActResponse r;
     ASSERT_TRUE(Act("old", "", state, &r).ok()) << i;
     state = r.next_state().blob();
-    absl::SleepFor(absl::Milliseconds(100));
   }
   // ... and it goes once idle.
-  for (int i = 0; i < 200 && States("arm").size() > 1; ++i) {
+  const absl::Time give_up = absl::Now() + kHangGuard;
+  while (States("arm").size() > 1 && absl::Now() < give_up) {
     absl::SleepFor(absl::Milliseconds(20));
   }
   EXPECT_THAT(States("arm"), ElementsAre(std::pair{int64_t{2}, kServing}));

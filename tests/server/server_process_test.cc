@@ -16,6 +16,7 @@
 #include "gcvla/v1/policy.grpc.pb.h"
 #include "server/read_file.h"
 #include "tests/testing/clients_until_refused.h"
+#include "tests/testing/raw_http.h"
 #include "tests/testing/real_server_calls.h"
 
 namespace gcvla {
@@ -33,6 +34,36 @@ bool AwaitLogLine(const std::string& path, const std::string& text) {
     std::this_thread::sleep_for(std::chrono::milliseconds(5));
   }
   return false;
+}
+
+// How long a test waits on a condition before it calls it a hang.
+constexpr auto kHangGuard = std::chrono::seconds(60);
+
+// Polls `condition` until it holds or kHangGuard passes; its last value.
+template <typename Condition>
+bool AwaitCondition(Condition condition) {
+  const auto give_up = std::chrono::steady_clock::now() + kHangGuard;
+  while (!condition() && std::chrono::steady_clock::now() < give_up) {
+    std::this_thread::sleep_for(std::chrono::milliseconds(5));
+  }
+  return condition();
+}
+
+// The server's /metrics text, empty when it does not answer.
+std::string MetricsText(const testing_util::ServerProcess& server) {
+  const std::string& address = server.metrics_address();
+  const int port = std::stoi(address.substr(address.rfind(':') + 1));
+  return testing_util::HttpRequest(port, "GET", "/metrics").body;
+}
+
+// What a client whose call the server never accepted sees once it shuts
+// down: UNAVAILABLE, or the bare CANCELLED of a call it dropped before
+// running it (grpc/grpc#41785; the client retries both, see
+// tests/golden/retry_classification.json).
+bool RefusedAtShutdown(const grpc::Status& status) {
+  return status.error_code() == grpc::StatusCode::UNAVAILABLE ||
+         (status.error_code() == grpc::StatusCode::CANCELLED &&
+          status.error_message() == "CANCELLED");
 }
 
 std::string StderrPath(const std::string& test) {
@@ -63,10 +94,15 @@ TEST(ServerProcessTest, SigtermAnswersInFlightRequestAndExitsZero) {
                          std::chrono::seconds(20));
     act_status = stub->Act(&context, request, &response);
   });
-  // The request waits up to 1 s for its batch; signal while it waits.
-  std::this_thread::sleep_for(std::chrono::milliseconds(300));
+  // The request waits up to 1 s for its batch; signal while it waits,
+  // once the server counts it in flight.
+  const bool accepted = AwaitCondition([&] {
+    return MetricsText(server).find("\ngcvla_in_flight_requests 1\n") !=
+           std::string::npos;
+  });
   const int wait_status = server.SignalAndWait(SIGTERM);
   in_flight.join();
+  EXPECT_TRUE(accepted) << "the request was never in flight";
   EXPECT_TRUE(act_status.ok()) << act_status.error_message();
   EXPECT_EQ(response.actions().values_size(), 10 * 32);
   ASSERT_NE(wait_status, -1);
@@ -117,16 +153,20 @@ TEST(ServerProcessTest, SigtermUnderLoadLosesNoAcceptedRequest) {
     v1::ActResponse response;
     return stub->Act(&context, requests[c], &response);
   });
-  std::this_thread::sleep_for(std::chrono::seconds(2));
+  // Under load: the clients have had answers before the signal.
+  const bool loaded =
+      AwaitCondition([&] { return clients.answered() >= 4 * kClients; });
   const int wait_status = server.SignalAndWait(SIGTERM);
   clients.Join();
+  EXPECT_TRUE(loaded) << clients.answered() << " answered before SIGTERM";
   ASSERT_NE(wait_status, -1);
   ASSERT_TRUE(WIFEXITED(wait_status)) << ReadText(log);
   EXPECT_EQ(WEXITSTATUS(wait_status), 0);
 
   for (int c = 0; c < clients.size(); ++c) {
-    EXPECT_EQ(clients.last(c).error_code(), grpc::StatusCode::UNAVAILABLE)
-        << c << ": " << clients.last(c).error_message();
+    EXPECT_TRUE(RefusedAtShutdown(clients.last(c)))
+        << c << ": " << clients.last(c).error_code() << " "
+        << clients.last(c).error_message();
   }
   const int answered = clients.answered();
   const std::string text = ReadText(log);

@@ -267,8 +267,17 @@ TEST(LogProcessTest, MebibyteEpisodeIdLogsOneBoundedLine) {
   const grpc::Status status = server.Act(episode_id, "", &response);
   EXPECT_EQ(status.error_message(),
             "episode_id: must be 1..128 bytes, got 1048576");
-  std::this_thread::sleep_for(std::chrono::milliseconds(200));
-  const std::string log = server.Stderr().substr(log_bytes_before);
+  // The error line is written as the call fails; wait for its end.
+  const std::string line_end = "...[+1048448 bytes]\"";
+  std::string log;
+  for (int i = 0; i < 12000; ++i) {
+    log = server.Stderr().substr(log_bytes_before);
+    if (log.find(line_end) != std::string::npos &&
+        log.find('\n', log.find(line_end)) != std::string::npos) {
+      break;
+    }
+    std::this_thread::sleep_for(std::chrono::milliseconds(5));
+  }
   EXPECT_LT(log.size(), 4096u);
   EXPECT_EQ(std::count(log.begin(), log.end(), '\n'), 1) << log;
   EXPECT_THAT(log, HasSubstr("gcvla_server: error Act episode=\"" +

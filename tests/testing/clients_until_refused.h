@@ -6,6 +6,7 @@
 
 #include <grpcpp/grpcpp.h>
 
+#include <atomic>
 #include <functional>
 #include <thread>
 #include <vector>
@@ -20,7 +21,8 @@ class ClientsUntilRefused {
   using Call = std::function<grpc::Status(int client, int step)>;
 
   ClientsUntilRefused(int clients, Call call)
-      : call_(std::move(call)), ok_(clients, 0), last_(clients) {
+      : call_(std::move(call)), ok_(clients), last_(clients) {
+    for (std::atomic<int>& n : ok_) n = 0;
     for (int c = 0; c < clients; ++c) {
       threads_.emplace_back([this, c] {
         while ((last_[c] = call_(c, ok_[c])).ok()) ++ok_[c];
@@ -39,19 +41,19 @@ class ClientsUntilRefused {
     }
   }
 
-  // After Join(): how many clients, the status that ended client c, and the
-  // calls answered OK over all clients.
+  // How many clients, and (after Join()) the status that ended client c.
   int size() const { return static_cast<int>(last_.size()); }
   const grpc::Status& last(int c) const { return last_[c]; }
+  // The calls answered OK over all clients; while they run, so far.
   int answered() const {
     int total = 0;
-    for (int n : ok_) total += n;
+    for (const std::atomic<int>& n : ok_) total += n;
     return total;
   }
 
  private:
   const Call call_;
-  std::vector<int> ok_;
+  std::vector<std::atomic<int>> ok_;
   std::vector<grpc::Status> last_;
   std::vector<std::thread> threads_;
 };
