@@ -45,7 +45,7 @@ def embedded_fingerprint(server, tmp):
     """The fingerprint gcvla_server logs for its embedded default model."""
     log_path = os.path.join(tmp, "embedded.log")
     with open(log_path, "wb") as log:
-        p = subprocess.Popen([server, f"--listen=127.0.0.1:{free_port()}",
+        p = subprocess.Popen([server, "--listen=127.0.0.1:0",
                               "--metrics_address="], stdout=log,
                              stderr=subprocess.STDOUT, start_new_session=True)
         try:

@@ -27,7 +27,7 @@ foreach(test_name policy_model_test gcvla_policy_test)
   add_executable(${test_name} ${test_name}.cc)
   target_link_libraries(${test_name} PRIVATE
     gcvla_model_test_util GTest::gtest_main GTest::gmock)
-  gtest_discover_tests(${test_name} DISCOVERY_TIMEOUT 60)
+  gtest_discover_tests(${test_name})
   gcvla_add_kernel_reruns(${test_name}
     COMMAND $<TARGET_FILE:${test_name}> TIMEOUT 300)
 endforeach()
@@ -45,7 +45,7 @@ add_executable(model_flops_test model_flops_test.cc)
 target_link_libraries(model_flops_test PRIVATE gcvla_model GTest::gtest_main)
 target_compile_definitions(model_flops_test PRIVATE
   GCVLA_SOURCE_DIR="${CMAKE_SOURCE_DIR}")
-gtest_discover_tests(model_flops_test DISCOVERY_TIMEOUT 60)
+gtest_discover_tests(model_flops_test)
 
 # ModelConfig::ParameterCount (the loader's check before it builds modules)
 # against the real module tree.
@@ -53,4 +53,4 @@ add_executable(parameter_count_test parameter_count_test.cc)
 target_link_libraries(parameter_count_test PRIVATE gcvla_model GTest::gtest_main)
 target_compile_definitions(parameter_count_test PRIVATE
   GCVLA_SOURCE_DIR="${CMAKE_SOURCE_DIR}")
-gtest_discover_tests(parameter_count_test DISCOVERY_TIMEOUT 60)
+gtest_discover_tests(parameter_count_test)

@@ -1,9 +1,8 @@
 # The pytest suites, one ctest entry per file (gcvla_add_pytest,
 # tests/testing/gcvla_pytest.cmake), labelled `python` and the folder whose
-# code the file tests. TIMEOUT: 3x the time of a `ctest -L python -j2` run
-# on the 2-vCPU development host with another build beside it, or 2x that
-# of a run with twice the load, whichever is longer, and at least 60 s
-# (docs/TESTING.md has both runs).
+# code the file tests. TIMEOUT is a hang guard: gcvla_add_pytest raises it
+# to at least 300 s; an entry names more where its runs are long
+# (docs/TESTING.md has the times measured).
 include(${CMAKE_SOURCE_DIR}/tests/testing/gcvla_pytest.cmake)
 
 # client/python: the Python client against the tiny gcvla_server.

@@ -14,10 +14,17 @@ set(GCVLA_PYTEST_ENVIRONMENT
   "PYTHONDONTWRITEBYTECODE=1")
 set(GCVLA_PYTEST_COMMAND /usr/bin/python3 -m pytest -q -p no:cacheprovider)
 
+# TIMEOUT is a hang guard, not a time budget: at least
+# GCVLA_PYTEST_MIN_TIMEOUT, since a file that takes 7 s here took 90 s at a
+# load average of 14 (docs/TESTING.md, "Tests wait on events, not on time").
 # PYTHONPATH dir...: more directories ahead of the packages' (a compiled
 # module's build directory).
+set(GCVLA_PYTEST_MIN_TIMEOUT 300)
 function(gcvla_add_pytest name file)
   cmake_parse_arguments(ARG "" "TIMEOUT" "LABELS;PYTHONPATH" ${ARGN})
+  if(NOT ARG_TIMEOUT OR ARG_TIMEOUT LESS GCVLA_PYTEST_MIN_TIMEOUT)
+    set(ARG_TIMEOUT ${GCVLA_PYTEST_MIN_TIMEOUT})
+  endif()
   add_test(NAME ${name}
     COMMAND ${GCVLA_PYTEST_COMMAND} ${CMAKE_CURRENT_SOURCE_DIR}/${file})
   set(environment "${GCVLA_PYTEST_ENVIRONMENT}")
