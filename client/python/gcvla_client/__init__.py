@@ -13,6 +13,8 @@ __version__ = "0.1.0"
 
 from .broker import ActionChunkBroker  # noqa: F401
 from .client import PolicyClient  # noqa: F401
+from .realtime import (DelayTracker, MonotonicClock,  # noqa: F401
+                       RealTimeChunkExecutor)
 from .episode import Episode  # noqa: F401
 from .errors import (Cancelled, DeadlineExceeded, FailedPrecondition,  # noqa
                      GcvlaError, Internal, InvalidArgument, NotFound,
@@ -23,15 +25,17 @@ from .layout import ARM_DIMS, ActionLayout  # noqa: F401
 from .retry import RetryPolicy  # noqa: F401
 from .types import (VIEW_NAMES, ActResult, GcDiagnostics,  # noqa: F401
                     GcrfDiagnostics, ModelInfo, ModelStatus,
-                    ModelVersionStatus, ServerTiming)
+                    ModelVersionStatus, RtcDiagnostics, RtcOptions,
+                    ServerTiming)
 
 __all__ = [
-    "ActionChunkBroker", "Episode", "PolicyClient", "RetryPolicy",
+    "ActionChunkBroker", "DelayTracker", "MonotonicClock",
+    "RealTimeChunkExecutor", "Episode", "PolicyClient", "RetryPolicy",
     "Cancelled", "DeadlineExceeded", "FailedPrecondition", "GcvlaError",
     "Internal", "InvalidArgument", "NotFound", "PermissionDenied",
     "ResourceExhausted", "Unauthenticated", "Unavailable", "Unimplemented",
     "encode_image", "ARM_DIMS", "ActionLayout", "VIEW_NAMES", "ActResult",
     "GcDiagnostics",
     "GcrfDiagnostics", "ModelInfo", "ModelStatus", "ModelVersionStatus",
-    "ServerTiming",
+    "ServerTiming", "RtcOptions", "RtcDiagnostics",
 ]

@@ -6,13 +6,13 @@ import numpy as np
 
 from ._stubs import policy_pb2 as pb
 from .images import ENCODINGS, encode_image
-from .types import OPTION_ENUMS, PRIORITIES
+from .types import OPTION_ENUMS, PRIORITIES, RtcOptions
 
 # The enum options by name, each with its {name: number} table: every enum
 # field of ActOptions, and the request's priority.
 _OPTION_TABLES = {**OPTION_ENUMS, "priority": PRIORITIES}
 OPTION_NAMES = ("seed", *_OPTION_TABLES, "image_encoding", "jpeg_quality",
-                "timeout")
+                "rtc", "timeout")
 
 
 def check_options(options):
@@ -32,6 +32,7 @@ def check_options(options):
     seed = options.get("seed")
     if seed is not None and not 0 <= int(seed) < 2 ** 64:
         raise ValueError(f"seed={seed} must be in [0, 2^64)")
+    RtcOptions.coerce(options.get("rtc"))  # raises naming rtc.<field>
 
 
 def parse_model(model):
@@ -80,6 +81,9 @@ def build_request(model_spec, episode_id, images, state, instruction="",
     for key, table in OPTION_ENUMS.items():
         if options.get(key) is not None:
             setattr(o, key, table[options[key]])
+    rtc = RtcOptions.coerce(options.get("rtc"))
+    if rtc is not None:
+        o.rtc.CopyFrom(rtc.to_proto())
     if options.get("priority") is not None:
         request.priority = PRIORITIES[options["priority"]]
     return request

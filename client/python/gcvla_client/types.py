@@ -4,6 +4,8 @@ from the proto descriptors."""
 
 import dataclasses
 import json
+import math
+import numbers
 from typing import Dict, List, Optional
 
 import numpy as np
@@ -42,7 +44,100 @@ OPTION_ENUMS = {f.name: enum_names(f.enum_type)
                 for f in pb.ActOptions.DESCRIPTOR.fields
                 if f.enum_type is not None}
 PRIORITIES = enum_names(pb.Priority.DESCRIPTOR)
+# Real-time chunking modes (off, guided, guided_hard, prefix): the `mode` of
+# the `rtc` option, which is a message (RtcOptions), not an enum field.
+RTC_MODES = enum_names(pb.RtcMode.DESCRIPTOR)
 MODEL_VERSION_STATES = enum_names(pb.ModelVersionState.DESCRIPTOR)
+
+
+def _count(field, value):
+    """A non-negative integer (bool refused: True is not a step count)."""
+    if isinstance(value, bool) or not isinstance(value, numbers.Integral):
+        raise TypeError(f"rtc.{field}={value!r} must be an integer")
+    if value < 0 or value >= 2 ** 32:
+        raise ValueError(f"rtc.{field}={value} must be in [0, 2^32)")
+    return int(value)
+
+
+@dataclasses.dataclass(frozen=True)
+class RtcOptions:
+    """Real-time chunking for one step (the `rtc` option of act()):
+
+        ep.act(images, q, rtc=RtcOptions("guided", executed_steps=5,
+                                          delay_steps=2))
+
+    mode: a name of RTC_MODES (off, guided, guided_hard, prefix);
+    executed_steps (s): actions of the previous chunk executed when this
+    observation was taken; delay_steps (d): actions the robot will execute
+    while the request is in flight, d <= s; max_guidance_weight (beta): 0
+    is the package's default. Checked here: the names, the types, d <= s
+    and a finite beta >= 0 (errors name the field and quote the value);
+    s <= H and d <= H - s need the model's H and are the server's
+    (INVALID_ARGUMENT naming options.rtc.<field>)."""
+    mode: str = "off"
+    executed_steps: int = 0
+    delay_steps: int = 0
+    max_guidance_weight: float = 0.0
+
+    def __post_init__(self):
+        if self.mode not in RTC_MODES:
+            raise ValueError(f"rtc.mode={self.mode!r}; use one of "
+                             f"{sorted(RTC_MODES)}")
+        s = _count("executed_steps", self.executed_steps)
+        d = _count("delay_steps", self.delay_steps)
+        if d > s:
+            raise ValueError(f"rtc.delay_steps={d} is more than "
+                             f"rtc.executed_steps={s} (the delay d must "
+                             "satisfy d <= s)")
+        beta = self.max_guidance_weight
+        if isinstance(beta, bool) or not isinstance(beta, numbers.Real):
+            raise TypeError(f"rtc.max_guidance_weight={beta!r} must be a "
+                            "number")
+        if not (math.isfinite(beta) and beta >= 0):
+            raise ValueError(f"rtc.max_guidance_weight={beta} must be "
+                             "finite and >= 0 (0: the package default)")
+
+    @classmethod
+    def coerce(cls, value):
+        """An RtcOptions, a dict of its fields, or None (-> None)."""
+        if value is None or isinstance(value, cls):
+            return value
+        if isinstance(value, dict):
+            unknown = set(value) - {f.name for f in dataclasses.fields(cls)}
+            if unknown:
+                raise TypeError(f"rtc: unknown field(s) {sorted(unknown)}; "
+                                "fields are mode, executed_steps, "
+                                "delay_steps, max_guidance_weight")
+            return cls(**value)
+        raise TypeError(f"rtc={value!r}: give an RtcOptions or a dict of "
+                        "its fields")
+
+    def to_proto(self):
+        return pb.RtcOptions(mode=RTC_MODES[self.mode],
+                             executed_steps=int(self.executed_steps),
+                             delay_steps=int(self.delay_steps),
+                             max_guidance_weight=float(
+                                 self.max_guidance_weight))
+
+
+@dataclasses.dataclass
+class RtcDiagnostics:
+    """What real-time chunking did on one step; all zero (applied False)
+    when it was off or on the episode's first step."""
+    applied: bool = False
+    executed_steps: int = 0  # s and d the server used
+    delay_steps: int = 0
+    # max over i < d, physical dims, of |answer_i - previous_{s+i}|, in
+    # the units of ActResult.actions
+    prefix_max_abs_error: float = 0.0
+    overlap_rms_error: float = 0.0  # RMS of the same over d <= i < H - s
+    guidance_weight_max: float = 0.0  # the largest w(tau) used (<= beta)
+
+    @classmethod
+    def from_proto(cls, r):
+        return cls(r.applied, r.executed_steps, r.delay_steps,
+                   r.prefix_max_abs_error, r.overlap_rms_error,
+                   r.guidance_weight_max)
 
 
 @dataclasses.dataclass
@@ -193,6 +288,7 @@ class ActResult:
     attempts: int = 1  # tries it took (> 1 after UNAVAILABLE/overload)
     model_name: str = ""  # the model and version that answered
     model_version: int = 0
+    rtc: RtcDiagnostics = dataclasses.field(default_factory=RtcDiagnostics)
 
     @classmethod
     def from_proto(cls, r, latency_s=0.0, attempts=1):
@@ -210,4 +306,5 @@ class ActResult:
             model_fingerprint=r.model_fingerprint, seed=r.seed,
             next_state=r.next_state.blob, latency_s=latency_s,
             attempts=attempts, model_name=r.model.name,
-            model_version=r.model.version)
+            model_version=r.model.version,
+            rtc=RtcDiagnostics.from_proto(r.rtc))
