@@ -10,6 +10,14 @@ include(${CMAKE_SOURCE_DIR}/tests/testing/gcvla_pytest.cmake)
 gcvla_add_pytest(python_client test_client.py TIMEOUT 90 LABELS client)
 gcvla_add_pytest(python_secure_client test_secure_client.py
   TIMEOUT 60 LABELS client)
+# RealTimeChunkExecutor on fakes (injected clock, gated answers): request
+# starts, snapshots, the switch index, the delay tracker, stalls, blending.
+gcvla_add_pytest(python_realtime_executor test_realtime_executor.py
+  TIMEOUT 60 LABELS client)
+# The rtc option and RtcDiagnostics through the real gcvla_server, and the
+# executor over unary and stream calls, deterministic and in real time.
+gcvla_add_pytest(python_rtc_client test_rtc_client.py
+  TIMEOUT 120 LABELS client)
 # Retry classification and address parsing against tests/golden/, which
 # the C++ client_test reads too.
 gcvla_add_pytest(python_golden_client_rules test_golden_client_rules.py
@@ -55,6 +63,8 @@ gcvla_add_pytest(python_rtc test_rtc.py TIMEOUT 120 LABELS server)
 # sim/: the simulator, the eval harness against the server, the training
 # recipe.
 gcvla_add_pytest(python_sim test_sim.py TIMEOUT 90 LABELS sim)
+# The real-time chunking evaluation's modes and statistics, on fakes.
+gcvla_add_pytest(python_rtc_eval test_rtc_eval.py TIMEOUT 60 LABELS sim)
 gcvla_add_pytest(python_train_recipe test_train_recipe.py
   TIMEOUT 300 LABELS sim)
 # The MuJoCo world through its compiled module (sim/mujoco): physics,

@@ -41,12 +41,20 @@ class FakeClock:
 
 
 class FakeResult:
-    """What an executor reads of an ActResult: `actions` (H x dims)."""
+    """What an executor reads of an ActResult: `actions` (H x dims), the
+    transport rows and their layout (the single-arm names for 7 dims), and
+    RtcDiagnostics as the server gives them when RTC was off."""
 
     def __init__(self, step, actions):
+        from gcvla_client import ARM_DIMS, RtcDiagnostics
         self.step = step
         self.actions = actions
         self.raw_actions = actions
+        dims = actions.shape[1]
+        self.physical_dims = list(range(dims))
+        self.dim_names = (list(ARM_DIMS) if dims == len(ARM_DIMS) else
+                          [f"a{i}" for i in range(dims)])
+        self.rtc = RtcDiagnostics()
 
 
 class FakeEpisode:
@@ -86,3 +94,6 @@ class FakeEpisode:
     def reset(self, episode_id=None):
         self.resets += 1
         self.calls = []
+
+    def close(self):
+        pass
