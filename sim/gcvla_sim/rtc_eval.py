@@ -28,14 +28,16 @@ sees the same x_0 at the same replan.
 
     python3 -m gcvla_sim.rtc_eval --package sim/packages/tiny-sim-reach \\
         --server_binary build/server/gcvla_server --initial_states 25 \\
-        --out docs/eval/rtc_reach.json --markdown
+        --out docs/eval/rtc_reach.json        # prints the Markdown tables
     python3 -m gcvla_sim.rtc_eval --address 127.0.0.1:50051 ...   # a server
+    python3 -m gcvla_sim.rtc_eval --tables docs/eval/rtc_reach.json
 """
 
 import argparse
 import contextlib
 import dataclasses
 import datetime
+import json
 import os
 import socket
 import subprocess
@@ -126,6 +128,8 @@ class RtcRecord:
     switch_jump: Optional[float]  # largest step change at switch ticks
     other_jump: Optional[float]  # ... at the other ticks
     mean_jerk: float
+    switch_step_mean: Optional[float] = None  # mean step change at switches
+    other_step_mean: Optional[float] = None  # ... at the other ticks
     rtc_applied: int = 0  # replans with RtcDiagnostics.applied
     prefix_max_abs_error: float = 0.0  # the largest over the episode
     switch_ticks: List[int] = dataclasses.field(default_factory=list)
@@ -133,6 +137,7 @@ class RtcRecord:
     def to_json(self):
         d = dataclasses.asdict(self)
         for key in ("switch_jump", "other_jump", "mean_jerk",
+                    "switch_step_mean", "other_step_mean",
                     "prefix_max_abs_error"):
             if d[key] is not None:
                 d[key] = round(d[key], 6)
@@ -210,13 +215,17 @@ class RtcPolicy:
             executor.close()
             episode.close()
         switch_jump, other_jump = smoothness.discontinuity(actions, switches)
+        switch_mean, other_mean = smoothness.discontinuity(
+            actions, switches, reduce=np.mean)
         return RtcRecord(
             task=e.task.task_id, initial_state=e.initial_state,
             mode=mode.name, delay_steps=0 if mode.paused else
             spec.delay_steps, episode_id=e.episode_id, success=success,
             steps=len(actions), replans=executor.replans,
             switch_jump=switch_jump, other_jump=other_jump,
-            mean_jerk=smoothness.mean_jerk(actions), rtc_applied=applied,
+            mean_jerk=smoothness.mean_jerk(actions),
+            switch_step_mean=switch_mean, other_step_mean=other_mean,
+            rtc_applied=applied,
             prefix_max_abs_error=prefix_error, switch_ticks=switches)
 
 
@@ -269,6 +278,10 @@ def summarize_cell(records):
         "other_jump_max": _max([r.other_jump for r in records]),
         "switch_to_other_ratio": (switch / other if switch is not None and
                                   other else None),
+        # The mean step change at switch ticks (resp. the others) per
+        # episode, averaged over the cell's episodes.
+        "switch_step_mean": _mean([r.switch_step_mean for r in records]),
+        "other_step_mean": _mean([r.other_step_mean for r in records]),
         "mean_jerk": _mean([r.mean_jerk for r in records]),
         "replans": sum(r.replans for r in records),
         "rtc_applied": sum(r.rtc_applied for r in records),
@@ -277,19 +290,38 @@ def summarize_cell(records):
     }
 
 
+def paired_against(records, reference):
+    """Success against the reference cell's, paired by (task, initial
+    state): the discordant counts and the exact McNemar p-value."""
+    ref = {(r.task, r.initial_state): r.success for r in reference}
+    pairs = [(ref[(r.task, r.initial_state)], r.success) for r in records
+             if (r.task, r.initial_state) in ref]
+    only_ref = sum(1 for a, b in pairs if a and not b)
+    only_this = sum(1 for a, b in pairs if b and not a)
+    return {"pairs": len(pairs), "reference_only": only_ref,
+            "cell_only": only_this,
+            "mcnemar_exact_p": stats.mcnemar_exact_p(only_ref, only_this)}
+
+
 def aggregate(records, modes, delays):
-    """-> [{"mode", "delay_steps", "cell", measures...}] in mode order."""
+    """-> [{"mode", "delay_steps", "paused", measures..., "vs_sync"}] in
+    mode order; vs_sync: success paired against the first paused mode's
+    cell (when one ran)."""
     by_cell = {}
     for r in records:
         by_cell.setdefault((r.mode, r.delay_steps), []).append(r)
+    paused = [m for m in modes if m.paused]
+    reference = by_cell.get((paused[0].name, 0)) if paused else None
     cells = []
     for mode in modes:
         for d in ([0] if mode.paused else delays):
             rs = by_cell.get((mode.name, d))
             if rs:
-                cells.append({"mode": mode.name, "delay_steps": d,
-                              "paused": mode.paused,
-                              **summarize_cell(rs)})
+                cell = {"mode": mode.name, "delay_steps": d,
+                        "paused": mode.paused, **summarize_cell(rs)}
+                if reference and not mode.paused:
+                    cell["vs_sync"] = paired_against(rs, reference)
+                cells.append(cell)
     return cells
 
 
@@ -298,9 +330,9 @@ def _fmt(x, digits=4):
 
 
 def format_markdown(cells, delays):
-    """Three tables (rows: modes; columns: d): success k/n [Wilson 95 %] and
+    """Four tables (rows: modes; columns: d): success k/n [Wilson 95 %] and
     mean ticks to success; the switch jump / other-tick jump (means of the
-    per-episode maxima); mean jerk."""
+    per-episode maxima); the same with per-episode means; mean jerk."""
     modes = list(dict.fromkeys(c["mode"] for c in cells))
     at = {(c["mode"], c["delay_steps"]): c for c in cells}
 
@@ -325,6 +357,11 @@ def format_markdown(cells, delays):
             rule]
     out += [row(m, lambda c: f"{_fmt(c['switch_jump_mean'])} / "
                 f"{_fmt(c['other_jump_mean'])}") for m in modes]
+    out += ["", "Mean |a_t − a_{t−1}| at chunk switches / at other ticks "
+            "(m per tick, dx dy dz; per episode, then over episodes)", "",
+            head, rule]
+    out += [row(m, lambda c: f"{_fmt(c['switch_step_mean'])} / "
+                f"{_fmt(c['other_step_mean'])}") for m in modes]
     out += ["", "Mean jerk |a_t − 2a_{t−1} + a_{t−2}|", "", head, rule]
     out += [row(m, lambda c: _fmt(c["mean_jerk"])) for m in modes]
     return "\n".join(out)
@@ -406,8 +443,10 @@ def parse_args(argv):
     p.add_argument("--world", choices=WORLDS, default="kinematic")
     p.add_argument("--timeout_s", type=float, default=120.0)
     p.add_argument("--out", default="", help="results JSON path")
-    p.add_argument("--markdown", action="store_true")
     p.add_argument("--quiet", action="store_true")
+    p.add_argument("--tables", default="", metavar="RESULTS_JSON",
+                   help="only print the Markdown tables of a results file "
+                   "(docs/EVAL.md holds them verbatim)")
     args = p.parse_args(argv)
     try:
         args.mode_list = [parse_mode(m) for m in args.modes.split(",") if m]
@@ -419,8 +458,8 @@ def parse_args(argv):
         p.error(f"--modes: repeated mode in {names}")
     if any(d < 0 for d in args.delay_list):
         p.error(f"--delays: {args.delay_list} must be >= 0")
-    if not args.address and not args.package:
-        p.error("give --address or --package")
+    if not args.address and not args.package and not args.tables:
+        p.error("give --address or --package (or --tables)")
     return args, p
 
 
@@ -524,8 +563,17 @@ def evaluate(args, parser, address):
     }
 
 
+def markdown_from_results(results):
+    """format_markdown of a results file's cells."""
+    return format_markdown(results["cells"], results["protocol"]["delays"])
+
+
 def main(argv=None):
     args, parser = parse_args(argv)
+    if args.tables:
+        with open(args.tables) as f:
+            print(markdown_from_results(json.load(f)))
+        return 0
     if args.address:
         results = evaluate(args, parser, args.address)
     else:
@@ -537,8 +585,7 @@ def main(argv=None):
     if results is None:
         print("gcvla-rtc-eval: stopped; no results written", file=sys.stderr)
         return 1
-    table = format_markdown(results["cells"], args.delay_list)
-    print(table)
+    print(markdown_from_results(results))
     if args.out:
         with open(args.out, "w") as f:
             f.write(results_json(results))

@@ -11,7 +11,9 @@ gripper is a command whose changes are meant to be steps.
 
 - step change at tick t (t >= 1): max over dx, dy, dz |a_t - a_{t-1}|.
 - discontinuity: the largest step change at switch ticks (where a_t comes
-  from another chunk than a_{t-1}) against the largest at the other ticks.
+  from another chunk than a_{t-1}) against the largest at the other ticks;
+  and the mean step change at each (the maxima are over unequal numbers of
+  ticks: an episode has about four other ticks per switch).
 - mean jerk: the mean over t >= 2 of the Euclidean norm of
   a_t - 2 a_{t-1} + a_{t-2}.
 """
@@ -37,18 +39,23 @@ def step_changes(actions):
     return np.abs(np.diff(a, axis=0)).max(axis=1)
 
 
-def discontinuity(actions, switch_ticks):
-    """-> (largest step change at switch ticks, largest at the others);
-    None for a side with no tick (tick 0 has no predecessor and counts as
-    neither)."""
+def _split(actions, switch_ticks):
+    """-> (step changes at switch ticks, at the other ticks >= 1)."""
     changes = step_changes(actions)
     at_switch = np.zeros(len(changes), bool)
     for t in switch_ticks:
         if 1 <= t <= len(changes):
             at_switch[t - 1] = True
-    switch = float(changes[at_switch].max()) if at_switch.any() else None
-    other = float(changes[~at_switch].max()) if (~at_switch).any() else None
-    return switch, other
+    return changes[at_switch], changes[~at_switch]
+
+
+def discontinuity(actions, switch_ticks, reduce=np.max):
+    """-> (largest step change at switch ticks, largest at the others), or
+    with reduce=np.mean the means; None for a side with no tick (tick 0 has
+    no predecessor and counts as neither)."""
+    switch, other = _split(actions, switch_ticks)
+    return (float(reduce(switch)) if len(switch) else None,
+            float(reduce(other)) if len(other) else None)
 
 
 def mean_jerk(actions):

@@ -92,6 +92,9 @@ def test_discontinuity_and_jerk_on_a_hand_made_trajectory():
     assert smoothness.discontinuity(a, [3]) == pytest.approx((0.4, 0.1))
     assert smoothness.discontinuity(a, [4]) == pytest.approx((0.1, 0.4))
     assert smoothness.discontinuity(a, []) == (None, pytest.approx(0.4))
+    # Means: 0.4 at the one switch; (0.1 * 4) / 4 elsewhere.
+    assert smoothness.discontinuity(a, [3], reduce=np.mean) == \
+        pytest.approx((0.4, 0.1))
     # Second differences: 0, 0.3, -0.3, 0 -> mean |.| = 0.15.
     assert smoothness.mean_jerk(a) == pytest.approx(0.15)
     ramp = np.outer(np.arange(5), np.ones(7))  # constant acceleration
@@ -120,6 +123,21 @@ def test_cells_run_sync_once_and_summaries_count_what_they_say():
     assert cell["other_jump_mean"] == pytest.approx(0.1)
     assert cell["switch_to_other_ratio"] == pytest.approx(4.0)
     assert cell["ci95"] == pytest.approx([0.2077, 0.9385], abs=1e-4)
+
+
+def test_cells_are_paired_against_sync_by_initial_state():
+    def rec(mode, d, i, ok):
+        return rtc_eval.RtcRecord("t", i, mode, d, "e", ok, 10, 2, 0.1, 0.1,
+                                  0.0)
+    sync = [rec("sync", 0, i, True) for i in range(8)]
+    naive = [rec("naive", 2, i, i < 2) for i in range(8)]
+    modes = [rtc_eval.parse_mode("sync"), rtc_eval.parse_mode("naive")]
+    cells = rtc_eval.aggregate(sync + naive, modes, [2])
+    assert "vs_sync" not in cells[0]
+    assert cells[1]["vs_sync"] == {"pairs": 8, "reference_only": 6,
+                                   "cell_only": 0,
+                                   "mcnemar_exact_p": pytest.approx(
+                                       2 / 2 ** 6)}
 
 
 def test_prefix_mode_needs_a_package_trained_for_it():
