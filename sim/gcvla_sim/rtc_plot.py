@@ -51,7 +51,9 @@ def plot(results_list, path):
         ax.set_xlabel("inference delay d (control steps)")
         ax.set_ylabel(label)
         ax.set_xticks(results["protocol"]["delays"])
-        ax.set_title(results["model"]["config_name"])
+        name = results["model"]["config_name"]
+        ax.set_title(f"{name} (random weights)"
+                     if results.get("package") == "default" else name)
         ax.grid(alpha=0.3)
     axes[0].legend(fontsize=7)
     fig.tight_layout()

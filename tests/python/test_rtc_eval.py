@@ -176,3 +176,15 @@ def test_markdown_table_has_a_row_per_mode_and_a_column_per_delay():
         "· 12.0 |" in text
     assert "| naive | 0/1 [0, 79] · – | 0/1 [0, 79] · – |" in text
     assert "| naive | 0.3000 / 0.0500 | 0.3000 / 0.0500 |" in text
+
+
+@pytest.mark.parametrize("name", ["rtc_reach.json", "rtc_random.json"])
+def test_docs_tables_are_the_committed_results(name):
+    """docs/EVAL.md holds `rtc_eval --tables docs/eval/NAME` verbatim."""
+    import json
+    import os
+    repo = os.path.join(os.path.dirname(__file__), "..", "..")
+    with open(os.path.join(repo, "docs", "eval", name)) as f:
+        tables = rtc_eval.markdown_from_results(json.load(f))
+    with open(os.path.join(repo, "docs", "EVAL.md")) as f:
+        assert tables in f.read(), f"docs/EVAL.md lacks the tables of {name}"
