@@ -353,8 +353,8 @@ def format_markdown(cells, delays):
         f"[{100 * c['ci95'][0]:.0f}, {100 * c['ci95'][1]:.0f}] · "
         f"{_fmt(c['ticks_to_success_mean'], 1)}")) for m in modes]
     out += ["", "Largest |a_t − a_{t−1}| at chunk switches / at other ticks "
-            "(m per tick, dx dy dz; mean over episodes of each one's max)", "", head,
-            rule]
+            "(m per tick, dx dy dz; mean over episodes of each one's max)",
+            "", head, rule]
     out += [row(m, lambda c: f"{_fmt(c['switch_jump_mean'])} / "
                 f"{_fmt(c['other_jump_mean'])}") for m in modes]
     out += ["", "Mean |a_t − a_{t−1}| at chunk switches / at other ticks "
