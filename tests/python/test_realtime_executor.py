@@ -213,3 +213,30 @@ def test_rtc_in_the_options_and_a_horizon_too_short_are_refused():
         short.act(IMAGES, [0.0])
     with pytest.raises(ValueError, match="run\\(\\) needs period_s"):
         ex.run(lambda: (IMAGES, [0.0]), lambda a: False, 3)
+
+
+class _FailingOnce(FakeEpisode):
+    """Its second call fails as a server error would."""
+
+    def act(self, images, state, instruction=None, rtc=None, **options):
+        result = super().act(images, state, instruction, rtc, **options)
+        if len(self.calls) == 2:
+            raise RuntimeError("Unavailable: replica gone")
+        return result
+
+
+def test_a_failed_request_raises_on_arrival_and_the_next_tick_retries():
+    episode = _FailingOnce()
+    ex = RealTimeChunkExecutor(episode, 5, rtc_mode="guided",
+                               clock=FakeClock())
+    _ticks(ex, 6)  # the request of tick 5 is out (and fails)
+    failing = ex.in_flight
+    assert failing is not None
+    failing.exception(timeout=30)
+    with pytest.raises(RuntimeError, match="replica gone"):
+        ex.act(IMAGES, [6.0])  # this tick hands out nothing
+    # The old chunk goes on; tick 7 starts a new request from its row 6.
+    assert int(ex.act(IMAGES, [7.0])[0]) == 106
+    ex.in_flight.result(timeout=30)
+    assert episode.calls[2]["rtc"] == RtcOptions("guided", 6, 0)
+    assert int(ex.act(IMAGES, [8.0])[0]) == 301  # 1 ran meanwhile

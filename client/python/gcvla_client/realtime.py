@@ -36,7 +36,12 @@ Two ways to run it:
 
 Requests go through the Episode, so stream or unary calls, retries and
 failover are today's. A failed request raises its GcvlaError from the
-tick at which it would have arrived.
+tick that finds it arrived (deterministic: the tick that sends it); the
+episode state does not advance, so the next tick starts a new request.
+
+d is only as good as the tracker's estimate: before its first counted
+measurement it is `initial_steps` (default 0), so give DelayTracker
+(initial_steps=...) your expected delay where the first chunks matter.
 
 Threading: act(), run() and reset() belong to one control thread; the
 Episode is used by the worker thread while a request is in flight and by
