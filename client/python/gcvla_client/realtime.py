@@ -220,8 +220,10 @@ class RealTimeChunkExecutor:
             if self._pending is None and \
                     self._next >= self.min_executed_steps:
                 self._start_request(images, state, instruction, options)
-                # Deterministic d = 0: the answer is due at this tick.
-                switched = self._take_arrival() or switched
+                if self.deterministic:  # d = 0: the answer is due now
+                    switched = self._take_arrival() or switched
+                # (In real time an answer is first looked for at the next
+                # tick, so where it takes over does not race the worker.)
             if self._next >= len(self._chunk):
                 switched, stalled = self._wait_for_answer(), True
         action = self._chunk[self._next]
