@@ -494,6 +494,31 @@ def prefix_skips(info, modes, delays):
     return skip
 
 
+def _protocol(args, tasks, skip):
+    """What a results file says about how it was made."""
+    return {
+        "world": args.world, "tasks": [t.task_id for t in tasks],
+        "initial_states": args.initial_states,
+        "initial_state_seed": args.seed,
+        "execution_horizon": args.execution_horizon,
+        "delays": args.delay_list,
+        "modes": [dataclasses.asdict(m) for m in args.mode_list],
+        "skipped_cells": sorted([list(c) for c in skip]),
+        "gcrf_mode": args.gcrf_mode, "stream": args.stream,
+        "execution": "deterministic: the world paused while the server "
+                     "computes, the answer taking over d ticks later "
+                     "(gcvla_client.RealTimeChunkExecutor, delay_steps=d)",
+        "blend_new_weight": BLEND_NEW_WEIGHT,
+        "discontinuity": "max over dx, dy, dz (m per tick, as commanded) "
+                         "|a_t - a_{t-1}|; per episode the largest at "
+                         "switch ticks and at other ticks; cells report "
+                         "their mean and max",
+        "jerk": "mean over t >= 2 of |a_t - 2 a_{t-1} + a_{t-2}|_2 over dx, "
+                "dy, dz",
+        "interval": "Wilson score, 95 %",
+    }
+
+
 def evaluate(args, parser, address):
     tasks = _select_tasks(args, parser)
     client = PolicyClient(address, timeout=args.timeout_s)
@@ -534,28 +559,7 @@ def evaluate(args, parser, address):
     return {
         "format": RESULTS_FORMAT, "gcvla_sim_version": __version__,
         "model": model, "package": args.package or None,
-        "protocol": {
-            "world": args.world, "tasks": [t.task_id for t in tasks],
-            "initial_states": args.initial_states,
-            "initial_state_seed": args.seed,
-            "execution_horizon": args.execution_horizon,
-            "delays": args.delay_list,
-            "modes": [dataclasses.asdict(m) for m in args.mode_list],
-            "skipped_cells": sorted([list(c) for c in skip]),
-            "gcrf_mode": args.gcrf_mode, "stream": args.stream,
-            "execution": "deterministic: the world paused while the server "
-                         "computes, the answer taking over d ticks later "
-                         "(gcvla_client.RealTimeChunkExecutor, "
-                         "delay_steps=d)",
-            "blend_new_weight": BLEND_NEW_WEIGHT,
-            "discontinuity": "max over dx, dy, dz (m per tick, as "
-                             "commanded) |a_t - a_{t-1}|; per "
-                             "episode the largest at switch ticks and at "
-                             "other ticks; cells report their mean and max",
-            "jerk": "mean over t >= 2 of |a_t - 2 a_{t-1} + a_{t-2}|_2 "
-                    "over dx, dy, dz",
-            "interval": "Wilson score, 95 %",
-        },
+        "protocol": _protocol(args, tasks, skip),
         "timings": {"started_at": started.isoformat(timespec="seconds"),
                     "wall_s": round(wall_s, 2), "cpus": os.cpu_count()},
         "cells": cells,
