@@ -40,8 +40,10 @@ import numpy as np
 from . import scene as S
 from .tasks import REACH_TOL_XY_M, REACH_TOL_Z_M
 
-SCENE_DIR = os.path.abspath(os.path.join(os.path.dirname(__file__), "..",
-                                         "mujoco", "scenes"))
+# The MJCF scenes are package data (pip installs them with gcvla_sim); the
+# C++ library's tests and example read the same files.
+SCENE_DIR = os.path.join(os.path.dirname(os.path.abspath(__file__)),
+                         "mujoco_scenes")
 SUITE_SCENES = {"tabletop": "tabletop.xml", "clutter": "clutter.xml"}
 VIEWS = ("head", "wrist_left", "wrist_right")
 SUBSTEPS_PER_TICK = 25  # x 2 ms: a 50 ms control tick (20 Hz)

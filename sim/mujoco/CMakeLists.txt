@@ -16,7 +16,7 @@ target_link_libraries(gcvla_mujoco_world PUBLIC
   absl::str_format absl::span)
 # Where the scenes are, for the example and the tests.
 target_compile_definitions(gcvla_mujoco_world PUBLIC
-  GCVLA_MUJOCO_SCENE_DIR="${CMAKE_CURRENT_SOURCE_DIR}/scenes")
+  GCVLA_MUJOCO_SCENE_DIR="${CMAKE_SOURCE_DIR}/sim/gcvla_sim/mujoco_scenes")
 
 # The Python module: build/sim/mujoco/gcvla_mujoco.<abi>.so; put this
 # directory on PYTHONPATH (gcvla_sim.mujoco_world imports it).

@@ -10,7 +10,7 @@
 
 namespace gcvla::sim {
 
-// The 4-DoF gantry and parallel gripper of scenes/gantry_table.xml driven by
+// The 4-DoF gantry and parallel gripper of sim/gcvla_sim/mujoco_scenes/gantry_table.xml driven by
 // the simulator's action rows: [dx, dy, dz, drx, dry, drz, gripper] per
 // control tick (sim/README.md, "Action"), the same convention as the
 // kinematic world. A tick moves the servo targets of x, y, z and yaw by the

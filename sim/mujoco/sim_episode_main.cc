@@ -31,7 +31,7 @@
 
 ABSL_FLAG(std::string, address, "127.0.0.1:50051", "gcvla_server host:port");
 ABSL_FLAG(std::string, scene, GCVLA_MUJOCO_SCENE_DIR "/tabletop.xml",
-          "MJCF scene (sim/mujoco/scenes)");
+          "MJCF scene (sim/gcvla_sim/mujoco_scenes)");
 ABSL_FLAG(std::string, cube, "red", "the cube to reach (body cube_<name>)");
 ABSL_FLAG(std::string, instruction, "reach the red cube", "instruction");
 ABSL_FLAG(std::string, cube_xy, "0.05,0.06", "the cube's x,y on the table");

@@ -156,18 +156,21 @@ def test_real_time_executor_keeps_acting_while_requests_are_out(client):
     ex = RealTimeChunkExecutor(episode, 5, rtc_mode="guided", period_s=0.02)
     executed = []
     ex.run(lambda: _world(len(executed)), executed.append, ticks=40)
+    # A request may still be out when the loop ends: close() waits for its
+    # answer (recorded) but nothing executes it.
+    outstanding = int(ex.in_flight is not None)
     ex.close()
     episode.close()
     assert len(executed) == 40
     results = episode.results
-    assert len(results) >= 3 and ex.replans == len(results)
+    assert len(results) >= 3 and ex.replans == len(results) - outstanding
     for r, d in zip(results[1:], ex.delays_used):
         s = r.rtc.executed_steps
         assert r.rtc.applied and s >= 5
         assert r.rtc.delay_steps == d <= min(s, H - s)
     # Every answer after the first was measured on arrival, warm-up
     # included; d from the third request on is the recent maximum.
-    assert len(ex.delays_measured) == len(results) - 1
+    assert len(ex.delays_measured) == ex.replans - 1
     if len(results) >= 4:
         s = results[3].rtc.executed_steps
         assert ex.delays_used[2] == min(s, H - s, ex.delays_measured[1])
