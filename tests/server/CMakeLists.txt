@@ -23,10 +23,10 @@ foreach(test_name
 endforeach()
 
 # ---- Service and integration tests (below) ---------------------------------
-# The error-log limiter of PolicyService (header-only).
+# The error-log limiters of PolicyService (header-only).
 add_executable(log_rate_limiter_test log_rate_limiter_test.cc)
 target_link_libraries(log_rate_limiter_test PRIVATE
-  absl::time GTest::gtest_main)
+  absl::time absl::synchronization absl::flat_hash_map GTest::gtest_main)
 gtest_discover_tests(log_rate_limiter_test)
 
 # The service on a FakePolicyModel: these link no libtorch.
