@@ -39,7 +39,7 @@ add_library(gcvla_serving
 )
 target_link_libraries(gcvla_serving PUBLIC
   gcvla_server_core gcvla_scheduler gcvla_metrics
-  gRPC::grpc++ gRPC::grpc++_reflection)
+  absl::flat_hash_map gRPC::grpc++ gRPC::grpc++_reflection)
 target_compile_definitions(gcvla_serving PRIVATE
   GCVLA_VERSION="${PROJECT_VERSION}")
 

@@ -12,6 +12,7 @@
 #include "absl/strings/str_join.h"
 #include "proto/enum_names.h"
 #include "server/episode_state_codec.h"
+#include "server/log_text.h"
 
 namespace gcvla {
 namespace {
@@ -74,8 +75,7 @@ absl::Status ModelManager::AddFixed(std::unique_ptr<PolicyModel> model) {
   options_.metrics->AddModelVersion(name, 1, (*served)->fingerprint(),
                                     (*served)->model().config().name);
   absl::MutexLock lock(&mu_);
-  ModelEntry& entry = models_[name];
-  entry.series = series;
+  ModelEntry& entry = EntryLocked(name);
   entry.policy = VersionPolicy{};
   VersionEntry& v = entry.versions[1];
   v.served = *std::move(served);
@@ -85,10 +85,16 @@ absl::Status ModelManager::AddFixed(std::unique_ptr<PolicyModel> model) {
   return absl::OkStatus();
 }
 
+ModelManager::ModelEntry& ModelManager::EntryLocked(const std::string& name) {
+  ModelEntry& entry = models_[name];
+  if (entry.series == nullptr) entry.series = options_.metrics->ForModel(name);
+  return entry;
+}
+
 void ModelManager::SetState(const std::string& name, int64_t version,
                             v1::ModelVersionState state,
                             const std::string& reason) {
-  VersionEntry& v = models_[name].versions[version];
+  VersionEntry& v = EntryLocked(name).versions[version];
   v.state = state;
   v.reason = reason;
   v.since = absl::Now();
@@ -100,8 +106,9 @@ void ModelManager::LoadVersion(const std::string& name, int64_t version,
   {
     absl::MutexLock lock(&mu_);
     SetState(name, version, v1::MODEL_VERSION_STATE_LOADING, "");
-    models_[name].versions[version].signature = files.signature;
-    series = models_[name].series;
+    ModelEntry& model = EntryLocked(name);
+    model.versions[version].signature = files.signature;
+    series = model.series;
   }
   const absl::Time start = absl::Now();
   absl::Status failure;
@@ -157,13 +164,14 @@ void ModelManager::LoadVersion(const std::string& name, int64_t version,
                served->fingerprint().c_str());
   absl::MutexLock lock(&mu_);
   SetState(name, version, v1::MODEL_VERSION_STATE_WARMING, "");
-  models_[name].versions[version].served = std::move(served);
-  models_[name].versions[version].warmed = warm;
+  VersionEntry& v = EntryLocked(name).versions[version];
+  v.served = std::move(served);
+  v.warmed = warm;
 }
 
 void ModelManager::Publish(const std::string& name,
                            const std::vector<int64_t>& selected) {
-  ModelEntry& model = models_[name];
+  ModelEntry& model = EntryLocked(name);
   const absl::Time now = absl::Now();
   for (auto& [version, v] : model.versions) {
     if (v.served == nullptr) continue;
@@ -196,6 +204,7 @@ void ModelManager::Publish(const std::string& name,
 }
 
 void ModelManager::RetireModel(ModelEntry& model, absl::Time now) {
+  model.listed = false;
   for (auto it = model.versions.begin(); it != model.versions.end();) {
     VersionEntry& v = it->second;
     if (v.served == nullptr) {
@@ -225,12 +234,12 @@ absl::Status ModelManager::Reload(bool warm, bool retry_failed) {
   for (const RepositoryModel& repo_model : *listing) {
     present.insert(repo_model.name);
     {
+      // Created (or found) and marked listed in one step: from here on
+      // UnloadRetired leaves it, so every later lookup finds it whole.
       absl::MutexLock lock(&mu_);
-      ModelEntry& model = models_[repo_model.name];
+      ModelEntry& model = EntryLocked(repo_model.name);
+      model.listed = true;
       model.policy = repo_model.policy;
-      if (model.series == nullptr) {
-        model.series = options_.metrics->ForModel(repo_model.name);
-      }
       // Versions whose directory is gone and that hold nothing.
       for (auto it = model.versions.begin(); it != model.versions.end();) {
         if (it->second.served == nullptr &&
@@ -248,7 +257,7 @@ absl::Status ModelManager::Reload(bool warm, bool retry_failed) {
       std::vector<int64_t> to_load;
       {
         absl::MutexLock lock(&mu_);
-        const ModelEntry& model = models_[repo_model.name];
+        const ModelEntry& model = EntryLocked(repo_model.name);
         for (const auto& [version, files] : repo_model.versions) {
           auto it = model.versions.find(version);
           const bool failed =
@@ -330,8 +339,10 @@ absl::Status ModelManager::Warmup() {
                        " warm-up: ", warmed.message()));
     }
     absl::MutexLock lock(&mu_);
-    auto it = models_[name].versions.find(served->version());
-    if (it != models_[name].versions.end()) it->second.warmed = true;
+    auto model = models_.find(name);
+    if (model == models_.end()) continue;
+    auto it = model->second.versions.find(served->version());
+    if (it != model->second.versions.end()) it->second.warmed = true;
   }
   return absl::OkStatus();
 }
@@ -417,10 +428,9 @@ absl::StatusOr<std::shared_ptr<ServedVersion>> ModelManager::ForNewEpisode(
   return it->second.served;
 }
 
-absl::StatusOr<std::shared_ptr<ServedVersion>> ModelManager::ForEpisodeState(
+absl::StatusOr<ModelManager::Routing> ModelManager::ForEpisodeState(
     const std::string& name, const ModelEntry& model, const v1::ModelSpec& spec,
-    const std::string& fingerprint, const std::string& state_blob,
-    const std::string& episode_id) const {
+    const std::string& fingerprint) const {
   std::shared_ptr<ServedVersion> routed;
   for (const auto& [version, v] : model.versions) {
     if (v.served != nullptr && v.served->fingerprint() == fingerprint) {
@@ -435,25 +445,18 @@ absl::StatusOr<std::shared_ptr<ServedVersion>> ModelManager::ForEpisodeState(
                        routed->version(), " of model ", name,
                        "; an episode stays on the version it started on"));
     }
-    return routed;
+    return Routing{std::move(routed), absl::OkStatus()};
   }
-  const VersionEntry* serving = NewestServing(model);
-  if (serving != nullptr) {
-    // An edited or forged state is refused as such, not as gone.
-    if (absl::Status verified =
-            serving->served->decoder().codec().Verify(state_blob, episode_id);
-        !verified.ok()) {
-      return verified;
-    }
-  }
-  std::string was = absl::StrCat("model fingerprint ", fingerprint);
+  std::string was = absl::StrCat("model fingerprint ",
+                                 ForLog(fingerprint, kMaxLoggedIdBytes));
   for (const GoneVersion& gone : gone_) {
     if (gone.fingerprint == fingerprint) {
       was = absl::StrCat("version ", gone.version, " of model ", gone.model,
                          " (", gone.fingerprint, "), since unloaded");
     }
   }
-  return absl::FailedPreconditionError(absl::StrCat(
+  const VersionEntry* serving = NewestServing(model);
+  absl::Status gone = absl::FailedPreconditionError(absl::StrCat(
       "state.blob: this episode started on ", was,
       ", which this server no longer serves; model ", name,
       serving == nullptr
@@ -461,30 +464,40 @@ absl::StatusOr<std::shared_ptr<ServedVersion>> ModelManager::ForEpisodeState(
           : absl::StrCat(" serves version ", serving->served->version(), " (",
                          serving->served->fingerprint(), ")"),
       " now: start a new episode (empty state)"));
+  // No version to verify the state with: nothing to tell forged from gone.
+  if (serving == nullptr) return gone;
+  // An edited or forged state is refused as such, not as gone: the
+  // serving version verifies it after admission.
+  return Routing{serving->served, std::move(gone)};
 }
 
-absl::StatusOr<std::shared_ptr<ServedVersion>> ModelManager::Route(
+absl::StatusOr<ModelManager::Routing> ModelManager::Route(
     const v1::ModelSpec& spec, const std::string& state_blob,
     const std::string& episode_id) const {
-  absl::StatusOr<std::shared_ptr<ServedVersion>> routed;
-  {
-    absl::ReaderMutexLock lock(&mu_);
-    std::string name;
-    absl::StatusOr<const ModelEntry*> model = FindModelLocked(spec, &name);
-    if (!model.ok()) return model.status();
-    // A malformed state goes where an episode start would: the version
-    // that would start it decodes (and refuses) it.
-    absl::StatusOr<std::string> fingerprint;
-    if (!state_blob.empty()) {
-      fingerprint = EpisodeStateCodec::Fingerprint(state_blob);
-    }
-    routed = !state_blob.empty() && fingerprint.ok()
-                 ? ForEpisodeState(name, **model, spec, *fingerprint,
-                                   state_blob, episode_id)
-                 : ForNewEpisode(name, **model, spec.version());
+  // First, before any lookup or HMAC: the id is what every tag covers.
+  const int max_id_bytes = options_.version.limits.max_episode_id_bytes;
+  if (episode_id.empty() || episode_id.size() > size_t(max_id_bytes)) {
+    return absl::InvalidArgumentError(absl::StrCat("episode_id: must be 1..",
+                                                   max_id_bytes, " bytes, got ",
+                                                   episode_id.size()));
   }
-  if (routed.ok()) (*routed)->Touch(absl::Now());
-  return routed;
+  absl::ReaderMutexLock lock(&mu_);
+  std::string name;
+  absl::StatusOr<const ModelEntry*> model = FindModelLocked(spec, &name);
+  if (!model.ok()) return model.status();
+  // A malformed state goes where an episode start would: the version
+  // that would start it decodes (and refuses) it.
+  absl::StatusOr<std::string> fingerprint;
+  if (!state_blob.empty()) {
+    fingerprint = EpisodeStateCodec::Fingerprint(state_blob);
+  }
+  if (!state_blob.empty() && fingerprint.ok()) {
+    return ForEpisodeState(name, **model, spec, *fingerprint);
+  }
+  absl::StatusOr<std::shared_ptr<ServedVersion>> served =
+      ForNewEpisode(name, **model, spec.version());
+  if (!served.ok()) return served.status();
+  return Routing{*std::move(served), absl::OkStatus()};
 }
 
 absl::StatusOr<v1::ModelInfo> ModelManager::Info(
@@ -533,34 +546,79 @@ v1::ListModelsResponse ModelManager::List() const {
 
 void ModelManager::StartMaintenance() {
   const absl::Duration poll_interval = options_.repository.poll_interval;
+  {
+    absl::MutexLock lock(&mu_);
+    if (stopped_ || maintenance_started_) return;
+    maintenance_started_ = true;
+  }
   maintenance_ = std::thread([this, poll_interval] {
     absl::Time next_poll = absl::Now() + poll_interval;
     while (true) {
+      std::vector<ReloadDone> waiters;
       {
         absl::MutexLock lock(&mu_);
-        if (mu_.AwaitWithTimeout(absl::Condition(&stopped_),
-                                 kMaintenanceTick)) {
-          return;
-        }
+        mu_.AwaitWithTimeout(
+            absl::Condition(this, &ModelManager::MaintenanceDueLocked),
+            kMaintenanceTick);
+        if (stopped_) return;
+        waiters.swap(reload_waiters_);
       }
-      const absl::Time now = absl::Now();
-      if (poll_interval > absl::ZeroDuration() && now >= next_poll) {
-        if (absl::Status s = Reload(/*warm=*/true, /*retry_failed=*/false);
-            !s.ok()) {
-          std::fprintf(stderr,
-                       "gcvla_server: model repository poll failed: %s; "
-                       "serving what is loaded\n",
-                       s.ToString().c_str());
-        }
-        next_poll = absl::Now() + poll_interval;
-      }
-      UnloadRetired(absl::Now());
+      const bool poll_due =
+          poll_interval > absl::ZeroDuration() && absl::Now() >= next_poll;
+      MaintenanceStep(std::move(waiters), poll_due);
+      if (poll_due) next_poll = absl::Now() + poll_interval;
     }
   });
 }
 
+void ModelManager::MaintenanceStep(std::vector<ReloadDone> waiters,
+                                   bool poll_due) {
+  if (!waiters.empty() || poll_due) {
+    // One reload answers every request that arrived before it began; a
+    // requested one retries FAILED versions, as ReloadModels promises.
+    const absl::Status s =
+        Reload(/*warm=*/true, /*retry_failed=*/!waiters.empty());
+    if (!s.ok() && waiters.empty()) {
+      std::fprintf(stderr,
+                   "gcvla_server: model repository poll failed: %s; serving "
+                   "what is loaded\n",
+                   s.ToString().c_str());
+    }
+    for (ReloadDone& done : waiters) done(s);
+  }
+  UnloadRetired(absl::Now());
+}
+
+void ModelManager::RequestReload(ReloadDone done) {
+  if (!has_repository()) {
+    done(absl::FailedPreconditionError(
+        "ReloadModels: this server serves one fixed model; start it with "
+        "--model_repository to reload models"));
+    return;
+  }
+  {
+    absl::MutexLock lock(&mu_);
+    if (maintenance_started_ && !stopped_) {
+      reload_waiters_.push_back(std::move(done));
+      return;
+    }
+  }
+  done(absl::UnavailableError(
+      "ReloadModels: the model lifecycle is not running (the server is "
+      "warming up or stopping); retry"));
+}
+
+size_t ModelManager::pending_reloads() const {
+  absl::ReaderMutexLock lock(&mu_);
+  return reload_waiters_.size();
+}
+
 void ModelManager::UnloadRetired(absl::Time now) {
+  // Reload creates entries under this lock too: a model erased here is not
+  // being worked on, and its series go before a reload can ask for them.
+  absl::MutexLock lifecycle(&reload_mu_);
   std::vector<std::pair<std::string, std::shared_ptr<ServedVersion>>> unload;
+  std::vector<std::string> erased;
   {
     absl::MutexLock lock(&mu_);
     for (auto model_it = models_.begin(); model_it != models_.end();) {
@@ -591,8 +649,11 @@ void ModelManager::UnloadRetired(absl::Time now) {
           ++it;
         }
       }
-      if (model.versions.empty() &&
+      // Only a model that left the repository goes: a listed one may be in
+      // the middle of its first load.
+      if (model.versions.empty() && !model.listed &&
           model_it->first != options_.repository.default_model) {
+        erased.push_back(model_it->first);
         model_it = models_.erase(model_it);
       } else {
         ++model_it;
@@ -600,6 +661,14 @@ void ModelManager::UnloadRetired(absl::Time now) {
     }
   }
   for (auto& [name, served] : unload) Unload(name, std::move(served));
+  // After its versions' runners, which record into them, are gone.
+  for (const std::string& name : erased) {
+    options_.metrics->RemoveModel(name);
+    std::fprintf(stderr,
+                 "gcvla_server: model %s left the repository; its series "
+                 "are removed from /metrics\n",
+                 name.c_str());
+  }
 }
 
 void ModelManager::Unload(const std::string& name,
@@ -624,6 +693,14 @@ void ModelManager::Stop() {
     stopped_ = true;
   }
   if (maintenance_.joinable()) maintenance_.join();
+  std::vector<ReloadDone> waiters;
+  {
+    absl::MutexLock lock(&mu_);
+    waiters.swap(reload_waiters_);
+  }
+  for (ReloadDone& done : waiters) {
+    done(absl::UnavailableError("ReloadModels: the server is stopping"));
+  }
   std::vector<std::shared_ptr<ServedVersion>> loaded;
   {
     absl::ReaderMutexLock lock(&mu_);

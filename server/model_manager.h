@@ -15,9 +15,19 @@
 // weights are freed after that, outside the lock. A version that fails
 // is FAILED and the policy is applied again without it, so the version
 // that served before keeps serving. The maintenance thread (StartMaintenance)
-// polls the repository and unloads retired versions.
-// Thread-safety: Route, Info, List, PublishMetrics and the aggregates may be
-// called from any thread at any time; Reload is serialized internally;
+// owns the lifecycle after start-up: it polls the repository, runs the
+// reloads ReloadModels asks for (RequestReload: requests made while one
+// runs share the next one) and unloads retired versions. A model entry is
+// created, with its metric series, in one locked step of a reload; it is
+// erased, and its series removed from /metrics, only once the model has
+// left the repository and its last version is unloaded.
+// A version counts as used (Touch) only by a request whose episode state
+// verified (the caller Touch()es after the decoder accepted it), never by
+// what an unverified blob names, so forged states cannot keep a retired
+// version loaded.
+// Thread-safety: Route, Info, List, PublishMetrics, RequestReload and the
+// aggregates may be called from any thread at any time; Reload and
+// UnloadRetired are serialized with each other (the lifecycle lock);
 // AddFixed, Warmup before serving; Stop once, from any thread.
 #ifndef GCVLA_SERVER_MODEL_MANAGER_H_
 #define GCVLA_SERVER_MODEL_MANAGER_H_
@@ -95,20 +105,41 @@ class ModelManager {
   absl::Status Reload(bool warm, bool retry_failed);
   // Runs the warm-up of every loaded version not warmed yet (start-up).
   absl::Status Warmup();
+  // What ReloadModels calls. Asks the maintenance thread for a Reload(warm,
+  // retry_failed); `done` runs on that thread with its status once a
+  // reload that began after this call has finished (requests made while
+  // one runs share the next one: retries coalesce). At once, on this
+  // thread: FAILED_PRECONDITION without a repository, UNAVAILABLE before
+  // StartMaintenance or after Stop. `done` must not block.
+  using ReloadDone = std::function<void(const absl::Status&)>;
+  void RequestReload(ReloadDone done);
+  // Reload requests waiting for the next reload to begin.
+  size_t pending_reloads() const;
 
+  // Where Route() sends a request.
+  struct Routing {
+    std::shared_ptr<ServedVersion> version;
+    // Not OK when the request's state names no loaded version: the answer
+    // (FAILED_PRECONDITION, naming the version serving now) once the state
+    // verifies under `version`'s codec; a state that does not verify is
+    // refused as edited or forged instead.
+    absl::Status state_gone;
+  };
   // The version a request runs on: the version its EpisodeState names
-  // (`state_blob` non-empty), else the one `spec` names, else the model's
-  // newest serving version. A state naming no loaded version must verify
-  // (EpisodeStateCodec::Verify) before it is called gone. NOT_FOUND
-  // "model.name: ..." / "model.version:
-  // ..." for a model or version not served; FAILED_PRECONDITION for a
-  // state whose version is gone (naming the version now serving) or a
-  // version that takes no new episodes; INVALID_ARGUMENT for a bad spec or
-  // a spec that contradicts the state; UNAVAILABLE when the model has no
-  // serving version. Marks the version used now.
-  absl::StatusOr<std::shared_ptr<ServedVersion>> Route(
-      const v1::ModelSpec& spec, const std::string& state_blob,
-      const std::string& episode_id) const;
+  // (`state_blob` non-empty; the fingerprint it names, NOT verified: the
+  // routed version's decoder verifies it), else the one `spec` names, else
+  // the model's newest serving version. INVALID_ARGUMENT "episode_id: ..."
+  // for an id that is empty or over max_episode_id_bytes, checked first.
+  // NOT_FOUND "model.name: ..." / "model.version: ..." for a model or
+  // version not served; FAILED_PRECONDITION for a state naming no loaded
+  // version while the model has no serving version, or for a version that
+  // takes no new episodes; INVALID_ARGUMENT for a bad spec or a spec that
+  // contradicts the state; UNAVAILABLE when the model has no serving
+  // version. Runs no HMAC and marks nothing used: the caller does both
+  // after admission (PolicyService::Submit).
+  absl::StatusOr<Routing> Route(const v1::ModelSpec& spec,
+                                const std::string& state_blob,
+                                const std::string& episode_id) const;
   absl::StatusOr<v1::ModelInfo> Info(const v1::ModelSpec& spec) const;
   v1::ListModelsResponse List() const;
 
@@ -119,8 +150,15 @@ class ModelManager {
   // unloads retired versions; on its own thread until Stop().
   void StartMaintenance();
   // Unloads the retired versions that are idle or past retention and hold
-  // no request; what the maintenance thread does every tick.
-  void UnloadRetired(absl::Time now);
+  // no request, and erases (with their series) the models gone from the
+  // repository that have no version left; what the maintenance thread
+  // does every tick.
+  void UnloadRetired(absl::Time now) ABSL_LOCKS_EXCLUDED(reload_mu_);
+  // The maintenance thread's id (default-constructed before
+  // StartMaintenance), so tests can tell which thread ran a reload.
+  std::thread::id maintenance_thread_id() const {
+    return maintenance_.get_id();
+  }
   // Stops the maintenance thread, then every scheduler (queued requests
   // run). Idempotent.
   void Stop();
@@ -142,9 +180,13 @@ class ModelManager {
     std::shared_ptr<ServedVersion> served;  // WARMING, SERVING, RETIRED
     bool warmed = false;                    // its warm-up batches have run
   };
+  // Created with its series (never null) in one locked step (EntryLocked).
   struct ModelEntry {
     VersionPolicy policy;
     ModelSeries* series = nullptr;
+    // In the repository's last scan (a fixed model always): such an entry
+    // is never erased, so a reload working on it finds it whole.
+    bool listed = true;
     std::map<int64_t, VersionEntry> versions;
   };
   // What a gone version was, for the error its episodes get.
@@ -173,6 +215,16 @@ class ModelManager {
   // its stats kept), hands the heap back and logs "unloaded".
   void Unload(const std::string& name, std::shared_ptr<ServedVersion> served)
       ABSL_LOCKS_EXCLUDED(mu_);
+  // The entry of model `name`, created with its series when missing.
+  ModelEntry& EntryLocked(const std::string& name)
+      ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_);
+  // The maintenance thread's wake-up condition.
+  bool MaintenanceDueLocked() const ABSL_SHARED_LOCKS_REQUIRED(mu_) {
+    return stopped_ || !reload_waiters_.empty();
+  }
+  // One pass of the maintenance thread: the reload asked for or due, then
+  // UnloadRetired.
+  void MaintenanceStep(std::vector<ReloadDone> waiters, bool poll_due);
   std::string DefaultModelLocked() const ABSL_SHARED_LOCKS_REQUIRED(mu_);
   absl::StatusOr<const ModelEntry*> FindModelLocked(const v1::ModelSpec& spec,
                                                     std::string* name) const
@@ -183,12 +235,12 @@ class ModelManager {
   absl::StatusOr<std::shared_ptr<ServedVersion>> ForNewEpisode(
       const std::string& name, const ModelEntry& model, int64_t version) const
       ABSL_SHARED_LOCKS_REQUIRED(mu_);
-  // The loaded version whose fingerprint the episode state names, else why
-  // it cannot continue (a state naming no loaded version must verify first).
-  absl::StatusOr<std::shared_ptr<ServedVersion>> ForEpisodeState(
-      const std::string& name, const ModelEntry& model,
-      const v1::ModelSpec& spec, const std::string& fingerprint,
-      const std::string& state_blob, const std::string& episode_id) const
+  // The loaded version whose fingerprint the episode state names, else the
+  // serving version that verifies it and why it cannot continue.
+  absl::StatusOr<Routing> ForEpisodeState(const std::string& name,
+                                          const ModelEntry& model,
+                                          const v1::ModelSpec& spec,
+                                          const std::string& fingerprint) const
       ABSL_SHARED_LOCKS_REQUIRED(mu_);
   // A ServedVersion recording into `series`, from options_.version.
   absl::StatusOr<std::unique_ptr<ServedVersion>> CreateVersion(
@@ -197,12 +249,15 @@ class ModelManager {
 
   const Options options_;
   const Loader loader_;
-  absl::Mutex reload_mu_;  // one Reload at a time
+  // The lifecycle lock: one Reload or UnloadRetired at a time (before mu_).
+  absl::Mutex reload_mu_;
   mutable absl::Mutex mu_;
   std::map<std::string, ModelEntry> models_ ABSL_GUARDED_BY(mu_);
   std::deque<GoneVersion> gone_ ABSL_GUARDED_BY(mu_);  // the last few
   BatchScheduler<ActTask>::Stats unloaded_stats_ ABSL_GUARDED_BY(mu_);
   bool stopped_ ABSL_GUARDED_BY(mu_) = false;
+  bool maintenance_started_ ABSL_GUARDED_BY(mu_) = false;
+  std::vector<ReloadDone> reload_waiters_ ABSL_GUARDED_BY(mu_);
   std::thread maintenance_;
 };
 

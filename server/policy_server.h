@@ -97,8 +97,10 @@ class PolicyServer {
 
   int port() const { return port_; }
   const ModelManager& models() const { return *models_; }
-  // Scans the repository now (ReloadModels); FAILED_PRECONDITION for a
-  // fixed model.
+  // For tests that drive the lifecycle (UnloadRetired at a chosen time).
+  ModelManager& models() { return *models_; }
+  // Scans the repository now, on this thread, as ReloadModels does on the
+  // maintenance thread; FAILED_PRECONDITION for a fixed model.
   absl::Status Reload() { return models_->Reload(true, true); }
   // One sentence for the start-up log: how episode states are protected.
   const std::string& episode_state_description() const {

@@ -5,6 +5,7 @@
 #include <optional>
 #include <utility>
 
+#include "absl/hash/hash.h"
 #include "absl/strings/escaping.h"
 #include "absl/strings/str_cat.h"
 #include "absl/strings/str_format.h"
@@ -35,10 +36,11 @@ class PolicyService::StreamReactor
   StreamReactor(PolicyService* service, grpc::CallbackServerContext* context)
       : service_(service), deadline_(DeadlineOf(context)) {
     absl::StatusOr<RoleSet> roles = service_->Authenticate(*context);
+    log_key_ = service_->LogKey(*context, roles.ok());
     if (!roles.ok()) {
       const grpc::Status refused = ToGrpcStatus(roles.status());
-      service_->RecordAnswer({Rpc::kStreamActions, "", -1, absl::Now()},
-                             refused);
+      service_->RecordAnswer(
+          {Rpc::kStreamActions, "", -1, absl::Now(), log_key_}, refused);
       Finish(refused);
       return;
     }
@@ -59,22 +61,22 @@ class PolicyService::StreamReactor
           absl::StrCat("episode_id: a stream carries one episode (\"",
                        ForLog(episode_id_, kMaxLoggedIdBytes), "\"), got \"",
                        ForLog(request_.episode_id(), kMaxLoggedIdBytes), "\""));
-      service_->RecordAnswer(
-          {Rpc::kStreamActions, request_.episode_id(), -1, absl::Now()},
-          status);
+      service_->RecordAnswer({Rpc::kStreamActions, request_.episode_id(), -1,
+                              absl::Now(), log_key_},
+                             status);
       Finish(status);
       return;
     }
     if (grpc::Status refused = CheckPriority(request_, roles_); !refused.ok()) {
-      service_->RecordAnswer(
-          {Rpc::kStreamActions, request_.episode_id(), -1, absl::Now()},
-          refused);
+      service_->RecordAnswer({Rpc::kStreamActions, request_.episode_id(), -1,
+                              absl::Now(), log_key_},
+                             refused);
       Finish(refused);
       return;
     }
     service_->Submit(
         Rpc::kStreamActions, request_, &response_, deadline_,
-        [this] { return cancelled_.load(); },
+        [this] { return cancelled_.load(); }, log_key_,
         [this](const grpc::Status& status) {
           if (status.ok()) {
             StartWrite(&response_);
@@ -106,10 +108,94 @@ class PolicyService::StreamReactor
   PolicyService* const service_;
   const absl::Time deadline_;
   RoleSet roles_ = kNoRoles;  // the caller's, checked once at stream start
+  std::string log_key_;
   std::string episode_id_;
   v1::ActRequest request_;
   v1::ActResponse response_;
   std::atomic<bool> cancelled_{false};
+};
+
+// One ReloadModels call. The reload runs on the model lifecycle's thread
+// (ModelManager::RequestReload); this reactor only waits for its answer,
+// holding no gRPC thread. Whichever comes first answers the call: the
+// reload's end (on the maintenance thread) or the call's cancellation or
+// deadline (OnCancel); the other then finds the call answered.
+class PolicyService::ReloadReactor : public grpc::ServerUnaryReactor {
+ public:
+  ReloadReactor(PolicyService* service, grpc::CallbackServerContext* context,
+                v1::ListModelsResponse* response)
+      : service_(service), deadline_(DeadlineOf(context)) {
+    absl::Status answer =
+        service_->Authenticate(*context, Role::kAdmin).status();
+    call_ = std::make_shared<Call>(
+        this, response,
+        service_->LogKey(*context,
+                         answer.code() != absl::StatusCode::kUnauthenticated));
+    if (answer.ok() && service_->draining_) {
+      answer = absl::UnavailableError("server is draining");
+    }
+    if (!answer.ok()) {
+      Answer(*call_, service_, answer);
+      return;
+    }
+    service_->models_->RequestReload(
+        [call = call_, service = service_](const absl::Status& reloaded) {
+          Answer(*call, service, reloaded);
+        });
+  }
+
+  void OnCancel() override {
+    const HandOffOnReturn reaction(this);
+    Answer(*call_, service_,
+           absl::Now() >= deadline_
+               ? absl::DeadlineExceededError(
+                     "ReloadModels: the deadline passed before the reload "
+                     "finished; it goes on on the maintenance thread "
+                     "(ListModels shows its result)")
+               : absl::CancelledError(
+                     "ReloadModels: cancelled; the reload goes on on the "
+                     "maintenance thread"));
+  }
+  void OnDone() override {
+    TakeOver(this);
+    delete this;
+  }
+
+ private:
+  // What the reload's completion holds: it may outlive the reactor.
+  struct Call {
+    Call(ReloadReactor* r, v1::ListModelsResponse* out, std::string key)
+        : reactor(r),
+          response(out),
+          start(absl::Now()),
+          log_key(std::move(key)) {}
+    absl::Mutex mu;
+    ReloadReactor* reactor ABSL_GUARDED_BY(mu);  // null once answered
+    v1::ListModelsResponse* const response;      // gRPC's, live until OnDone
+    const absl::Time start;
+    const std::string log_key;
+  };
+
+  // The first answer wins; Finish() outside the lock, after which the
+  // reactor may be gone.
+  static void Answer(Call& call, PolicyService* service,
+                     const absl::Status& answer) {
+    ReloadReactor* reactor;
+    {
+      absl::MutexLock lock(&call.mu);
+      reactor = std::exchange(call.reactor, nullptr);
+    }
+    if (reactor == nullptr) return;
+    if (answer.ok()) *call.response = service->models_->List();
+    const grpc::Status status = ToGrpcStatus(answer);
+    service->RecordAnswer(
+        {Rpc::kReloadModels, "", -1, call.start, call.log_key}, status);
+    reactor->Finish(status);
+  }
+
+  PolicyService* const service_;
+  const absl::Time deadline_;
+  std::shared_ptr<Call> call_;  // set in the constructor, then read only
 };
 
 grpc::Status ToGrpcStatus(const absl::Status& status) {
@@ -132,8 +218,10 @@ PolicyService::PolicyService(const Options& options, const Parts& parts)
       models_(parts.models),
       metrics_(parts.metrics),
       admission_(options.max_concurrent_decodes, parts.max_queue_size),
-      error_log_limiter_({options.error_log_lines_per_second,
-                          options.error_log_bytes_per_second}) {}
+      error_log_limiter_({{options.error_log_lines_per_second,
+                           options.error_log_bytes_per_second},
+                          options.error_log_lines_per_second_per_peer,
+                          options.error_log_bytes_per_second_per_peer}) {}
 
 grpc::ServerUnaryReactor* PolicyService::Act(
     grpc::CallbackServerContext* context, const v1::ActRequest* request,
@@ -143,13 +231,15 @@ grpc::ServerUnaryReactor* PolicyService::Act(
   const grpc::Status refused = roles.ok() ? CheckPriority(*request, *roles)
                                           : ToGrpcStatus(roles.status());
   if (!refused.ok()) {
-    RecordAnswer({Rpc::kAct, request->episode_id(), -1, absl::Now()}, refused);
+    RecordAnswer({Rpc::kAct, request->episode_id(), -1, absl::Now(),
+                  LogKey(*context, roles.ok())},
+                 refused);
     reactor->Finish(refused);
     return reactor;
   }
   Submit(
       Rpc::kAct, *request, response, DeadlineOf(context),
-      [context] { return context->IsCancelled(); },
+      [context] { return context->IsCancelled(); }, LogKey(*context, true),
       [reactor](const grpc::Status& status) { reactor->Finish(status); });
   return reactor;
 }
@@ -174,7 +264,10 @@ grpc::ServerUnaryReactor* PolicyService::GetModelInfo(
   }
   const grpc::Status status = ToGrpcStatus(answer);
   grpc::ServerUnaryReactor* reactor = context->DefaultReactor();
-  RecordAnswer({Rpc::kGetModelInfo, "", -1, start}, status);
+  RecordAnswer({Rpc::kGetModelInfo, "", -1, start,
+                LogKey(*context, status.error_code() !=
+                                     grpc::StatusCode::UNAUTHENTICATED)},
+               status);
   reactor->Finish(status);
   return reactor;
 }
@@ -186,7 +279,10 @@ grpc::ServerUnaryReactor* PolicyService::ReportOutcome(
   absl::Status status = Authenticate(*context).status();
   if (status.ok()) status = RecordOutcome(*request);
   const grpc::Status answer = ToGrpcStatus(status);
-  RecordAnswer({Rpc::kReportOutcome, request->episode_id(), -1, start}, answer);
+  RecordAnswer({Rpc::kReportOutcome, request->episode_id(), -1, start,
+                LogKey(*context, answer.error_code() !=
+                                     grpc::StatusCode::UNAUTHENTICATED)},
+               answer);
   grpc::ServerUnaryReactor* reactor = context->DefaultReactor();
   reactor->Finish(answer);
   return reactor;
@@ -198,7 +294,10 @@ grpc::ServerUnaryReactor* PolicyService::ListModels(
   const absl::Time start = absl::Now();
   const grpc::Status status = ToGrpcStatus(Authenticate(*context).status());
   if (status.ok()) *response = models_->List();
-  RecordAnswer({Rpc::kListModels, "", -1, start}, status);
+  RecordAnswer({Rpc::kListModels, "", -1, start,
+                LogKey(*context, status.error_code() !=
+                                     grpc::StatusCode::UNAUTHENTICATED)},
+               status);
   grpc::ServerUnaryReactor* reactor = context->DefaultReactor();
   reactor->Finish(status);
   return reactor;
@@ -207,20 +306,7 @@ grpc::ServerUnaryReactor* PolicyService::ListModels(
 grpc::ServerUnaryReactor* PolicyService::ReloadModels(
     grpc::CallbackServerContext* context, const v1::ReloadModelsRequest*,
     v1::ListModelsResponse* response) {
-  const absl::Time start = absl::Now();
-  absl::Status answer = Authenticate(*context, Role::kAdmin).status();
-  if (answer.ok() && draining_) {
-    answer = absl::UnavailableError("server is draining");
-  }
-  if (answer.ok()) {
-    answer = models_->Reload(/*warm=*/true, /*retry_failed=*/true);
-  }
-  if (answer.ok()) *response = models_->List();
-  const grpc::Status status = ToGrpcStatus(answer);
-  RecordAnswer({Rpc::kReloadModels, "", -1, start}, status);
-  grpc::ServerUnaryReactor* reactor = context->DefaultReactor();
-  reactor->Finish(status);
-  return reactor;
+  return new ReloadReactor(this, context, response);
 }
 
 absl::Status PolicyService::RecordOutcome(
@@ -271,6 +357,26 @@ absl::StatusOr<RoleSet> PolicyService::Authenticate(
   return roles;
 }
 
+std::string PolicyService::LogKey(const grpc::CallbackServerContext& context,
+                                  bool authenticated) const {
+  if (authenticated && parts_.auth_tokens != nullptr) {
+    const auto& metadata = context.client_metadata();
+    if (auto it = metadata.find("authorization"); it != metadata.end()) {
+      // Only a known token gets its own budget: junk tokens, each new,
+      // would otherwise buy a fresh budget per request.
+      return absl::StrCat("token:",
+                          absl::Hex(absl::HashOf(absl::string_view(
+                              it->second.data(), it->second.size()))));
+    }
+  }
+  // "ipv4:127.0.0.1:5000", "ipv6:[::1]:5000": the address without its port.
+  const std::string peer = context.peer();
+  const size_t port = peer.rfind(':');
+  const size_t scheme = peer.find(':');
+  if (port == std::string::npos || port == scheme) return "ip:" + peer;
+  return absl::StrCat("ip:", peer.substr(scheme + 1, port - scheme - 1));
+}
+
 grpc::Status PolicyService::CheckPriority(const v1::ActRequest& request,
                                           RoleSet roles) {
   if (request.priority() != v1::PRIORITY_HIGH ||
@@ -294,8 +400,9 @@ absl::StatusOr<Admission::Slot> PolicyService::AdmitForDecode(
 void PolicyService::Submit(Rpc rpc, const v1::ActRequest& request,
                            v1::ActResponse* response, absl::Time deadline,
                            std::function<bool()> is_cancelled,
-                           Completion done) {
-  RequestTag tag{rpc, request.episode_id(), -1, absl::Now()};
+                           std::string log_key, Completion done) {
+  RequestTag tag{rpc, request.episode_id(), -1, absl::Now(),
+                 std::move(log_key)};
   last_arrival_us_ = absl::ToUnixMicros(tag.start);
   metrics_->in_flight_requests.Increment();
   if (draining_) {
@@ -310,13 +417,15 @@ void PolicyService::Submit(Rpc rpc, const v1::ActRequest& request,
   // scheduled: held past Schedule(), an idle worker could already be running
   // the task while it still counted as being decoded, and a request that
   // fits would be refused (the scheduler enforces the queue's bound itself).
-  absl::StatusOr<std::shared_ptr<ServedVersion>> routed = models_->Route(
+  // Routing reads the fingerprint the state names, unverified, and checks
+  // the episode id's length first; every HMAC runs under a decode slot.
+  absl::StatusOr<ModelManager::Routing> routed = models_->Route(
       request.model(), request.state().blob(), request.episode_id());
   if (!routed.ok()) {
     Finish(tag, ToGrpcStatus(routed.status()), done);
     return;
   }
-  std::shared_ptr<ServedVersion> version = *std::move(routed);
+  std::shared_ptr<ServedVersion> version = std::move(routed->version);
   absl::StatusOr<Admission::Slot> admitted =
       AdmitForDecode(version->scheduler());
   if (!admitted.ok()) {
@@ -324,11 +433,21 @@ void PolicyService::Submit(Rpc rpc, const v1::ActRequest& request,
     return;
   }
   std::optional<Admission::Slot> slot(*std::move(admitted));
+  if (!routed->state_gone.ok()) {  // refused either way: as forged or as gone
+    const absl::Status verified = version->decoder().codec().Verify(
+        request.state().blob(), request.episode_id());
+    Finish(tag, ToGrpcStatus(verified.ok() ? routed->state_gone : verified),
+           done);
+    return;
+  }
   absl::StatusOr<DecodedRequest> decoded = version->decoder().Decode(request);
   if (!decoded.ok()) {
     Finish(tag, ToGrpcStatus(decoded.status()), done);
     return;
   }
+  // Only now, its state verified, does the request count as the version's
+  // use: a forged state naming a retired version does not keep it loaded.
+  version->Touch(absl::Now());
   tag.step = decoded->step;
   if (parts_.rollout_log != nullptr) {
     decoded->input.options.latent_sigma = parts_.rollout_log->latent_sigma();
@@ -419,10 +538,15 @@ void PolicyService::RecordAnswer(const RequestTag& tag,
                     ForLog(status.error_message(), kMaxLoggedMessageBytes));
   }
   if (error) {
-    const LogRateLimiter::Verdict verdict =
-        error_log_limiter_.Allow(absl::Now(), line.size() + 1);
-    if (verdict == LogRateLimiter::Verdict::kSuppress) return;
-    if (verdict == LogRateLimiter::Verdict::kLogLastThisSecond) {
+    const PeerLogRateLimiter::Verdict verdict =
+        error_log_limiter_.Allow(tag.log_key, absl::Now(), line.size() + 1);
+    if (verdict == PeerLogRateLimiter::Verdict::kSuppress) return;
+    if (verdict == PeerLogRateLimiter::Verdict::kLogLastForPeer) {
+      absl::StrAppend(&line,
+                      " (further errors of this client this second not "
+                      "logged; gcvla_requests_total counts them)");
+    }
+    if (verdict == PeerLogRateLimiter::Verdict::kLogLastForAll) {
       absl::StrAppend(&line,
                       " (further errors this second not logged; "
                       "gcvla_requests_total counts them)");

@@ -11,7 +11,10 @@
 // other than cancellations are logged to stderr with episode id and step
 // (both escaped, the id and the message cut to a bound: server/log_text.h),
 // at most Options::error_log_lines_per_second of them and
-// error_log_bytes_per_second of their bytes. Its reactors are private
+// error_log_bytes_per_second of their bytes, and of those at most
+// error_log_lines_per_second_per_peer from any one peer (a token's holder,
+// else a client address: PeerLogRateLimiter), so one client's junk cannot
+// silence the log for the others. Its reactors are private
 // nested classes. Thread-safety: all methods may be called concurrently by
 // gRPC threads; BeginDrain() from any thread.
 #ifndef GCVLA_SERVER_POLICY_SERVICE_H_
@@ -30,8 +33,8 @@
 #include "server/act_task.h"
 #include "server/admission.h"
 #include "server/auth_tokens.h"
-#include "server/log_rate_limiter.h"
 #include "server/model_manager.h"
+#include "server/peer_log_rate_limiter.h"
 #include "server/request_decoder.h"
 #include "server/rollout_log.h"
 #include "server/server_metrics.h"
@@ -52,6 +55,11 @@ class PolicyService final : public v1::PolicyService::CallbackService {
     // ... and at most about this many bytes of them per second (a line
     // is under 2 KiB: ids and messages are cut). 0 or less logs no errors.
     int64_t error_log_bytes_per_second = 8 << 10;
+    // ... of which one peer (the holder of one token; without a known
+    // token, one client IP address) gets at most this many lines and bytes
+    // per second. 0 or less logs no errors.
+    int error_log_lines_per_second_per_peer = 5;
+    int64_t error_log_bytes_per_second_per_peer = 2 << 10;
     // Most requests decoded (images decoded and resized) at once; beyond it
     // a request is refused RESOURCE_EXHAUSTED before any decode (Admission).
     // At least 1.
@@ -102,7 +110,9 @@ class PolicyService final : public v1::PolicyService::CallbackService {
       grpc::CallbackServerContext* context,
       const v1::ListModelsRequest* request,
       v1::ListModelsResponse* response) override;
-  // Runs on the gRPC thread: a reload loads and warms on it.
+  // Hands the reload to the maintenance thread and returns; the call is
+  // answered when that reload ends, or at its deadline or cancellation
+  // (the reload goes on), whichever comes first.
   grpc::ServerUnaryReactor* ReloadModels(
       grpc::CallbackServerContext* context,
       const v1::ReloadModelsRequest* request,
@@ -111,6 +121,8 @@ class PolicyService final : public v1::PolicyService::CallbackService {
  private:
   // One StreamActions call: one episode, its messages answered in order.
   class StreamReactor;
+  // One ReloadModels call, answered from the maintenance thread.
+  class ReloadReactor;
 
   // Called with the response filled (on OK) and the call's final status.
   using Completion = std::function<void(const grpc::Status&)>;
@@ -121,14 +133,17 @@ class PolicyService final : public v1::PolicyService::CallbackService {
     std::string episode_id;
     int64_t step = -1;  // -1: not known (the request did not decode)
     absl::Time start;
+    // Whose error-log budget an error line spends (LogKey).
+    std::string log_key;
   };
 
   // Decodes `request` and schedules it; `done` runs exactly once, on this
   // thread if the request never reaches the queue, else on a model worker.
   // `rpc` is Act or StreamActions (one call per stream message).
+  // `log_key` is the caller's LogKey.
   void Submit(Rpc rpc, const v1::ActRequest& request, v1::ActResponse* response,
               absl::Time deadline, std::function<bool()> is_cancelled,
-              Completion done);
+              std::string log_key, Completion done);
   // A decode slot (Admission), after dropping dead queued requests from
   // `scheduler` if its queue looked full.
   absl::StatusOr<Admission::Slot> AdmitForDecode(
@@ -153,6 +168,11 @@ class PolicyService final : public v1::PolicyService::CallbackService {
   // one, INVALID_ARGUMENT for a bad episode id, DATA_LOSS if the write
   // failed.
   absl::Status RecordOutcome(const v1::ReportOutcomeRequest& request) const;
+  // Who an error line of this call is charged to: "token:<hash>" when the
+  // call carries a token the server knows (`authenticated`), else
+  // "ip:<address>" (the port dropped: one client, many connections).
+  std::string LogKey(const grpc::CallbackServerContext& context,
+                     bool authenticated) const;
   // PERMISSION_DENIED when `request` asks for PRIORITY_HIGH and `roles`
   // lack the priority role.
   static grpc::Status CheckPriority(const v1::ActRequest& request,
@@ -163,7 +183,7 @@ class PolicyService final : public v1::PolicyService::CallbackService {
   ModelManager* const models_;
   ServerMetrics* const metrics_;
   Admission admission_;
-  mutable LogRateLimiter error_log_limiter_;
+  mutable PeerLogRateLimiter error_log_limiter_;
   std::atomic<bool> draining_{false};
   std::atomic<int64_t> last_arrival_us_{
       absl::ToUnixMicros(absl::InfinitePast())};

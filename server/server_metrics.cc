@@ -289,8 +289,37 @@ void ServerMetrics::RemoveModelVersion(const std::string& name, int64_t version,
                               {"config_name", config_name}});
 }
 
+void ServerMetrics::RemoveModel(const std::string& name) {
+  absl::MutexLock lock(&models_mu_);
+  const metrics::Labels model = {{"model", name}};
+  for (auto* family : {queue_wait_family_, compute_family_, batch_size_family_,
+                       correction_family_, valid_slots_family_}) {
+    family->Remove(model);
+  }
+  for (auto* family :
+       {router_decisions_family_, interventions_family_, selections_family_,
+        loads_family_, load_failures_family_}) {
+    family->Remove(model);
+  }
+  queue_depth_family_->Remove(model);
+  for (int i = 0; i < kNumOutputParts; ++i) {
+    invalid_outputs_family_->Remove(
+        {{"model", name},
+         {"part", OutputPartName(static_cast<OutputPart>(i))}});
+  }
+  for (const std::string& state : version_states_[name]) {
+    model_versions_family_->Remove({{"model", name}, {"state", state}});
+  }
+  version_states_.erase(name);
+  models_.erase(name);
+}
+
 void ServerMetrics::SetModelVersionCount(const std::string& name,
                                          const std::string& state, int count) {
+  {
+    absl::MutexLock lock(&models_mu_);
+    version_states_[name].insert(state);
+  }
   model_versions_family_->Add({{"model", name}, {"state", state}})
       .Set(static_cast<double>(count));
 }

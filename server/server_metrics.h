@@ -3,7 +3,8 @@
 // touches lock-free counters. What a model's batches record is in that
 // model's ModelSeries (label model="<name>": one per model name the server
 // has served, a bounded set); what one loaded version is, in
-// gcvla_model_info{model, version, ...}, removed when it is unloaded. Built by
+// gcvla_model_info{model, version, ...}, removed when it is unloaded; a
+// model's series go when it leaves the repository (RemoveModel). Built by
 // PolicyServer::Start(); PolicyService, ModelRunner and the HTTP side port read
 // it. gRPC codes are plain ints (grpc::StatusCode values), so that ModelRunner
 // needs no gRPC header. Thread-safe: every member may be updated from any
@@ -15,6 +16,7 @@
 #include <cstdint>
 #include <map>
 #include <memory>
+#include <set>
 #include <string>
 #include <vector>
 
@@ -80,8 +82,14 @@ struct ServerMetrics {
   // the first scrape. `version` is the build's, for gcvla_build_info.
   ServerMetrics(metrics::Registry* registry, const std::string& version);
 
-  // The series of model `name`, created on first use and kept.
+  // The series of model `name`, created on first use and kept until
+  // RemoveModel.
   ModelSeries* ForModel(const std::string& name);
+  // Removes every series labelled model="<name>" (its ModelSeries, its
+  // gcvla_model_versions; gcvla_model_info goes per version): the model
+  // left the repository. The caller guarantees that nothing records into
+  // the ModelSeries any more (its versions are unloaded).
+  void RemoveModel(const std::string& name);
   // gcvla_model_info{model, version, fingerprint, config_name} = 1 while
   // that version is loaded.
   void AddModelVersion(const std::string& name, int64_t version,
@@ -137,6 +145,9 @@ struct ServerMetrics {
   metrics::Family<metrics::Gauge>* model_versions_family_ = nullptr;
   absl::Mutex models_mu_;
   std::map<std::string, std::unique_ptr<ModelSeries>> models_
+      ABSL_GUARDED_BY(models_mu_);
+  // The state labels of gcvla_model_versions set per model.
+  std::map<std::string, std::set<std::string>> version_states_
       ABSL_GUARDED_BY(models_mu_);
 };
 

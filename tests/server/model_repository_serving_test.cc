@@ -15,7 +15,10 @@
 #include <map>
 #include <thread>
 
+#include "absl/strings/match.h"
+#include "absl/strings/str_cat.h"
 #include "absl/synchronization/mutex.h"
+#include "absl/synchronization/notification.h"
 #include "gcvla/v1/policy.grpc.pb.h"
 #include "server/model_repository.h"
 #include "server/policy_server.h"
@@ -32,16 +35,46 @@ using testing_util::FakePolicyModel;
 
 std::string Fingerprint(char c) { return "sha256:" + std::string(64, c); }
 
-// The fakes the loader made, by directory (owned by the server).
+// The fakes the loader made, by directory (owned by the server), which
+// thread loaded each, and a gate: a load of a directory holding a file
+// `gated` waits until `released`.
 struct LoadedFakes {
   absl::Mutex mu;
   std::map<std::string, FakePolicyModel*> by_dir;
+  std::map<std::string, int> tries_by_dir;  // every call, failures too
+  std::map<std::string, std::thread::id> thread_by_dir;
   int loads = 0;
+  bool gate_entered = false;
+  bool released = false;
+
+  void Release() {
+    absl::MutexLock lock(&mu);
+    released = true;
+  }
+  // Until a gated load is waiting (false after ~30 s: a hang guard).
+  bool AwaitGateEntered() {
+    absl::MutexLock lock(&mu);
+    return mu.AwaitWithTimeout(absl::Condition(&gate_entered),
+                               absl::Seconds(30));
+  }
+  int Tries(const fs::path& dir) {
+    absl::MutexLock lock(&mu);
+    return tries_by_dir[dir.string()];
+  }
 };
 
 ModelManager::Loader FakeLoader(LoadedFakes* fakes) {
   return [fakes](const std::string& dir)
              -> absl::StatusOr<std::unique_ptr<PolicyModel>> {
+    {
+      absl::MutexLock lock(&fakes->mu);
+      ++fakes->tries_by_dir[dir];
+      fakes->thread_by_dir[dir] = std::this_thread::get_id();
+      if (fs::exists(fs::path(dir) / "gated")) {
+        fakes->gate_entered = true;
+        fakes->mu.Await(absl::Condition(&fakes->released));
+      }
+    }
     if (fs::exists(fs::path(dir) / "broken")) {
       return absl::DataLossError("checksum mismatch for model.safetensors");
     }
@@ -74,11 +107,12 @@ class RepositoryTest : public ::testing::Test {
   // Publishes version `version` of `model` as a rename, as a deployment
   // would.
   void AddVersion(const std::string& model, int version, char fingerprint,
-                  bool broken = false) {
+                  bool broken = false, bool gated = false) {
     const fs::path staging = root_ / model / ".staging";
     fs::create_directories(staging);
     std::ofstream(staging / "fingerprint") << Fingerprint(fingerprint) << "\n";
     if (broken) std::ofstream(staging / "broken") << "x";
+    if (gated) std::ofstream(staging / "gated") << "x";
     fs::rename(staging, root_ / model / std::to_string(version));
   }
 
@@ -112,6 +146,25 @@ class RepositoryTest : public ::testing::Test {
     request.mutable_model()->set_version(version);
     request.mutable_state()->set_blob(state);
     return testing_util::CallAct(*stub_, request, response, 20000);
+  }
+
+  // ReloadModels over gRPC; `deadline` zero: none.
+  grpc::Status ReloadModels(v1::ListModelsResponse* list,
+                            absl::Duration deadline = absl::ZeroDuration()) {
+    grpc::ClientContext context;
+    if (deadline > absl::ZeroDuration()) {
+      context.set_deadline(absl::ToChronoTime(absl::Now() + deadline));
+    }
+    return stub_->ReloadModels(&context, {}, list);
+  }
+
+  // The value of one series in /metrics ("" when absent).
+  std::string MetricValue(const std::string& series) {
+    const std::string text = server_->MetricsText();
+    const size_t at = text.find("\n" + series + " ");
+    if (at == std::string::npos) return "";
+    const size_t start = at + series.size() + 2;
+    return text.substr(start, text.find('\n', start) - start);
   }
 
   v1::ListModelsResponse List() {
@@ -482,6 +535,254 @@ TEST(ScanRepositoryTest, ListsModelsAndVersionsAndSkipsTheRest) {
   ASSERT_FALSE(models.ok());
   EXPECT_THAT(models.status().message(), HasSubstr("gripper/version_policy"));
   fs::remove_all(root);
+}
+
+// ---- Issue 28: retirement, reloads and model entries ----------------------
+
+// Item 5. Times are chosen, not waited for: UnloadRetired(t) at t just short
+// of retired_idle after a use, so only a use that counted keeps the version.
+TEST_F(RepositoryTest, ForgedStatesDoNotKeepARetiredVersionButGenuineOnesDo) {
+  const absl::Duration idle = absl::Minutes(10);
+  AddVersion("arm", 1, 'a');
+  Start("", absl::ZeroDuration(), idle);
+  v1::ActResponse step0;
+  ASSERT_TRUE(Act("old", "", "", &step0).ok());
+  AddVersion("arm", 2, 'b');
+  ASSERT_TRUE(server_->Reload().ok());
+  ASSERT_THAT(States("arm"), ElementsAre(std::pair{int64_t{1}, kRetired},
+                                         std::pair{int64_t{2}, kServing}));
+  const absl::Time before_genuine = absl::Now();  // after the retirement
+  v1::ActResponse step1;
+  ASSERT_TRUE(Act("old", "", step0.next_state().blob(), &step1).ok());
+  server_->models().UnloadRetired(before_genuine + idle -
+                                  absl::Microseconds(1));
+  ASSERT_THAT(States("arm"), ElementsAre(std::pair{int64_t{1}, kRetired},
+                                         std::pair{int64_t{2}, kServing}))
+      << "a genuine state is use: the version stays for retired_idle after it";
+
+  const absl::Time before_forged = absl::Now();  // after the genuine use
+  std::string forged = step1.next_state().blob();
+  forged[forged.size() - 1] ^= 1;  // names version 1, does not verify
+  for (int i = 0; i < 3; ++i) {
+    v1::ActResponse r;
+    const grpc::Status s = Act("old", "", forged, &r);
+    EXPECT_EQ(s.error_code(), grpc::StatusCode::INVALID_ARGUMENT);
+    EXPECT_THAT(s.error_message(), HasSubstr("state.blob: checksum mismatch"));
+  }
+  // Only the forged states came after before_forged: it is idle at this
+  // time. (Polled: a refused request may still hold the version a moment.)
+  for (int i = 0; i < 500 && States("arm").size() > 1; ++i) {
+    server_->models().UnloadRetired(before_forged + idle -
+                                    absl::Microseconds(1));
+  }
+  EXPECT_THAT(States("arm"), ElementsAre(std::pair{int64_t{2}, kServing}));
+  v1::ActResponse r;
+  const grpc::Status s = Act("old", "", step1.next_state().blob(), &r);
+  EXPECT_EQ(s.error_code(), grpc::StatusCode::FAILED_PRECONDITION);
+  EXPECT_THAT(s.error_message(), HasSubstr("version 1 of model arm"));
+  EXPECT_THAT(s.error_message(), HasSubstr("since unloaded"));
+}
+
+// Item 8 (d), in process: the id's length is checked before anything reads
+// the state, so a forged state with an over-long id is refused for the id.
+TEST_F(RepositoryTest, OverLongEpisodeIdIsRefusedBeforeItsStateIsRead) {
+  AddVersion("arm", 1, 'a');
+  Start();
+  v1::ActResponse step0;
+  ASSERT_TRUE(Act("ep", "", "", &step0).ok());
+  std::string forged = step0.next_state().blob();
+  forged[20] ^= 1;  // inside the fingerprint: names no loaded version
+  v1::ActResponse r;
+  grpc::Status s = Act("ep", "", forged, &r);
+  EXPECT_EQ(s.error_code(), grpc::StatusCode::INVALID_ARGUMENT);
+  EXPECT_THAT(s.error_message(), HasSubstr("state.blob: checksum mismatch"));
+  s = Act(std::string(129, 'e'), "", forged, &r);
+  EXPECT_EQ(s.error_code(), grpc::StatusCode::INVALID_ARGUMENT);
+  EXPECT_EQ(s.error_message(), "episode_id: must be 1..128 bytes, got 129");
+}
+
+TEST_F(RepositoryTest, ReloadModelsRunsOnTheMaintenanceThread) {
+  AddVersion("arm", 1, 'a');
+  Start();
+  AddVersion("arm", 2, 'b');
+  v1::ListModelsResponse list;
+  const grpc::Status s = ReloadModels(&list);
+  ASSERT_TRUE(s.ok()) << s.error_message();
+  ASSERT_EQ(list.models(0).versions_size(), 2);
+  EXPECT_EQ(list.models(0).versions(1).state(), kServing);
+  absl::MutexLock lock(&fakes_.mu);
+  const std::thread::id loader =
+      fakes_.thread_by_dir[(root_ / "arm/2").string()];
+  EXPECT_EQ(loader, server_->models().maintenance_thread_id());
+  EXPECT_NE(loader, std::thread::id());
+}
+
+TEST_F(RepositoryTest, ReloadModelsPastItsDeadlineOrCancelledIsAnsweredAtOnce) {
+  AddVersion("arm", 1, 'a');
+  Start();
+  AddVersion("arm", 2, 'b', /*broken=*/false, /*gated=*/true);
+  v1::ListModelsResponse list;
+  EXPECT_EQ(ReloadModels(&list, absl::Milliseconds(300)).error_code(),
+            grpc::StatusCode::DEADLINE_EXCEEDED);
+  ASSERT_TRUE(fakes_.AwaitGateEntered());
+  // The server answered it while the load still waits: no gRPC thread
+  // waits with it.
+  auto answered = [&](const char* code) {
+    const std::string value = MetricValue(absl::StrCat(
+        R"(gcvla_requests_total{rpc="ReloadModels",code=")", code, "\"}"));
+    return value.empty() ? 0 : std::stoi(value);
+  };
+  auto ended = [&] {
+    return answered("DEADLINE_EXCEEDED") + answered("CANCELLED");
+  };
+  for (int i = 0; i < 3000 && ended() == 0; ++i) {
+    absl::SleepFor(absl::Milliseconds(10));
+  }
+  EXPECT_EQ(ended(), 1) << server_->MetricsText();
+  // A call the client cancels is answered too, while the load still waits.
+  grpc::ClientContext context;
+  v1::ListModelsResponse cancelled_list;
+  grpc::Status cancelled_status;
+  absl::Notification done;
+  const v1::ReloadModelsRequest request;
+  stub_->async()->ReloadModels(&context, &request, &cancelled_list,
+                               [&](grpc::Status status) {
+                                 cancelled_status = std::move(status);
+                                 done.Notify();
+                               });
+  for (int i = 0; i < 3000 && server_->models().pending_reloads() == 0; ++i) {
+    absl::SleepFor(absl::Milliseconds(10));
+  }
+  ASSERT_EQ(server_->models().pending_reloads(), 1u);
+  context.TryCancel();
+  ASSERT_TRUE(done.WaitForNotificationWithTimeout(absl::Seconds(30)));
+  EXPECT_EQ(cancelled_status.error_code(), grpc::StatusCode::CANCELLED);
+  for (int i = 0; i < 3000 && ended() < 2; ++i) {
+    absl::SleepFor(absl::Milliseconds(10));
+  }
+  EXPECT_EQ(ended(), 2) << server_->MetricsText();
+  // Other calls are answered meanwhile: version 2 is still LOADING.
+  ASSERT_THAT(
+      States("arm"),
+      ElementsAre(std::pair{int64_t{1}, kServing},
+                  std::pair{int64_t{2}, v1::MODEL_VERSION_STATE_LOADING}));
+  fakes_.Release();
+  for (int i = 0; i < 3000 && States("arm").back().second != kServing; ++i) {
+    absl::SleepFor(absl::Milliseconds(10));
+  }
+  EXPECT_THAT(States("arm"), ElementsAre(std::pair{int64_t{1}, kRetired},
+                                         std::pair{int64_t{2}, kServing}));
+}
+
+TEST_F(RepositoryTest, ConcurrentReloadModelsShareTheNextReload) {
+  AddVersion("arm", 1, 'a');
+  Start();
+  // Each reload tries the broken version 3 again (ReloadModels retries
+  // FAILED versions), then loads 2, whose first load waits at the gate.
+  AddVersion("arm", 2, 'b', /*broken=*/false, /*gated=*/true);
+  AddVersion("arm", 3, 'c', /*broken=*/true);
+  std::vector<grpc::Status> answers(9);
+  std::vector<std::thread> callers;
+  callers.emplace_back([&] {
+    v1::ListModelsResponse list;
+    answers[0] = ReloadModels(&list);
+  });
+  ASSERT_TRUE(fakes_.AwaitGateEntered());
+  ASSERT_EQ(fakes_.Tries(root_ / "arm/3"), 1);
+  for (int i = 1; i < 9; ++i) {
+    callers.emplace_back([&, i] {
+      v1::ListModelsResponse list;
+      answers[i] = ReloadModels(&list);
+    });
+  }
+  for (int i = 0; i < 3000 && server_->models().pending_reloads() < 8; ++i) {
+    absl::SleepFor(absl::Milliseconds(10));
+  }
+  EXPECT_EQ(server_->models().pending_reloads(), 8u);
+  fakes_.Release();
+  for (std::thread& caller : callers) caller.join();
+  for (const grpc::Status& answer : answers) {
+    EXPECT_TRUE(answer.ok()) << answer.error_message();
+  }
+  // The eight waiting calls shared one reload: version 3 was tried twice.
+  EXPECT_EQ(fakes_.Tries(root_ / "arm/3"), 2);
+  EXPECT_EQ(fakes_.Tries(root_ / "arm/2"), 1);
+  EXPECT_THAT(States("arm"), ElementsAre(std::pair{int64_t{1}, kRetired},
+                                         std::pair{int64_t{2}, kServing},
+                                         std::pair{int64_t{3}, kFailed}));
+}
+
+// Item 8 (a).
+TEST_F(RepositoryTest, ModelLeavingTheRepositoryTakesItsSeriesOffMetrics) {
+  AddVersion("arm", 1, 'a');
+  AddVersion("leg", 1, 'l');
+  Start("arm", absl::ZeroDuration(), /*retired_idle=*/absl::ZeroDuration());
+  v1::ActResponse r;
+  ASSERT_TRUE(Act("walk", "leg", "", &r).ok());
+  ASSERT_THAT(server_->MetricsText(), HasSubstr(R"(model="leg")"));
+  fs::remove_all(root_ / "leg");
+  ASSERT_TRUE(server_->Reload().ok());
+  // The maintenance thread unloads it (idle at once) and then the model.
+  for (int i = 0;
+       i < 3000 && absl::StrContains(server_->MetricsText(), R"(model="leg")");
+       ++i) {
+    absl::SleepFor(absl::Milliseconds(10));
+  }
+  const std::string metrics = server_->MetricsText();
+  EXPECT_THAT(metrics, ::testing::Not(HasSubstr(R"(model="leg")")));
+  EXPECT_THAT(
+      metrics,
+      HasSubstr(R"(gcvla_model_versions{model="arm",state="serving"} 1)"));
+  EXPECT_THAT(metrics,
+              HasSubstr(R"(gcvla_compute_seconds_count{model="arm"})"));
+  ASSERT_EQ(List().models_size(), 1);
+  EXPECT_EQ(List().models(0).name(), "arm");
+  // It can come back, with fresh series.
+  AddVersion("leg", 2, 'm');
+  ASSERT_TRUE(server_->Reload().ok());
+  ASSERT_TRUE(Act("walk-again", "leg", "", &r).ok());
+  EXPECT_THAT(server_->MetricsText(),
+              HasSubstr(R"(gcvla_batch_size_count{model="leg"} 1)"));
+}
+
+// Item 8 (b): a model in the repository with no version yet is what a
+// reload has just created; UnloadRetired must leave it, series and all.
+TEST_F(RepositoryTest, ListedModelWithoutVersionsSurvivesUnloadRetired) {
+  AddVersion("arm", 1, 'a');
+  fs::create_directories(root_ / "leg");
+  Start("arm");
+  ASSERT_EQ(List().models_size(), 2);
+  server_->models().UnloadRetired(absl::Now() + absl::Hours(24));
+  ASSERT_EQ(List().models_size(), 2);
+  EXPECT_EQ(List().models(1).name(), "leg");
+  EXPECT_THAT(
+      server_->MetricsText(),
+      HasSubstr(R"(gcvla_model_versions{model="leg",state="serving"} 0)"));
+  // Reloads racing the lifecycle's sweeps and scrapes: every scrape finds
+  // every entry with its series (a null one would crash here).
+  std::atomic<bool> stop{false};
+  std::thread sweeper([&] {
+    while (!stop) {
+      server_->models().UnloadRetired(absl::Now());
+      server_->MetricsText();
+    }
+  });
+  for (int i = 0; i < 100; ++i) {
+    if (i % 2 == 0) {
+      fs::create_directories(root_ / "hand");
+    } else {
+      fs::remove_all(root_ / "hand");
+    }
+    ASSERT_TRUE(server_->Reload().ok());
+  }
+  stop = true;
+  sweeper.join();
+  fs::remove_all(root_ / "hand");
+  ASSERT_TRUE(server_->Reload().ok());
+  server_->models().UnloadRetired(absl::Now());
+  EXPECT_EQ(List().models_size(), 2);
+  EXPECT_THAT(server_->MetricsText(),
+              ::testing::Not(HasSubstr(R"(model="hand")")));
 }
 
 }  // namespace

@@ -276,6 +276,111 @@ TEST(LogProcessTest, MebibyteEpisodeIdLogsOneBoundedLine) {
   EXPECT_THAT(log, HasSubstr("code=INVALID_ARGUMENT"));
 }
 
+// Issue 28 item 8 (c), the trigger through the binary: one tenant's stream
+// of bad requests, well past the whole server's 20 error lines a second,
+// each round followed by the first bad request of another tenant. Each
+// tenant has its own budget (5 lines a second) inside the total, so every
+// other tenant's first line is logged.
+TEST(LogProcessTest, OneTenantsFloodDoesNotSilenceAnothersFirstErrorLine) {
+  constexpr int kRounds = 5;
+  constexpr int kFloodPerRound = 60;
+  const std::string flood_token(40, 'f');
+  auto quiet_token = [](int round) {
+    return std::string(39, 'q') + std::to_string(round);
+  };
+  const std::string token_file = TempPath("tokens");
+  {
+    std::ofstream tokens(token_file);
+    tokens << flood_token << " client\n";
+    for (int round = 0; round < kRounds; ++round) {
+      tokens << quiet_token(round) << " client\n";
+    }
+  }
+  chmod(token_file.c_str(), 0600);
+  const std::string stderr_path = TempPath("stderr");
+  testing_util::ServerProcess server(
+      GCVLA_SERVER_BINARY, {"--auth_token_file=" + token_file}, stderr_path);
+  ASSERT_TRUE(server.started());
+  auto stub = v1::PolicyService::NewStub(grpc::CreateChannel(
+      server.address(), grpc::InsecureChannelCredentials()));
+  auto bad_act = [&](const std::string& token, const std::string& episode) {
+    grpc::ClientContext context;
+    context.AddMetadata("authorization", "Bearer " + token);
+    context.set_deadline(std::chrono::system_clock::now() +
+                         std::chrono::seconds(30));
+    v1::ActRequest request;  // no observation: INVALID_ARGUMENT
+    request.set_episode_id(episode);
+    v1::ActResponse response;
+    return stub->Act(&context, request, &response);
+  };
+  grpc::Status status;
+  for (int i = 0; i < 300; ++i) {  // until it serves (~30 s hang guard)
+    status = bad_act(flood_token, "warm-up");
+    if (status.error_code() == grpc::StatusCode::INVALID_ARGUMENT) break;
+    std::this_thread::sleep_for(std::chrono::milliseconds(100));
+  }
+  ASSERT_EQ(status.error_code(), grpc::StatusCode::INVALID_ARGUMENT)
+      << status.error_message();
+  for (int round = 0; round < kRounds; ++round) {
+    for (int i = 0; i < kFloodPerRound; ++i) {
+      ASSERT_EQ(bad_act(flood_token, "flood").error_code(),
+                grpc::StatusCode::INVALID_ARGUMENT);
+    }
+    ASSERT_EQ(bad_act(quiet_token(round), "quiet-" + std::to_string(round))
+                  .error_code(),
+              grpc::StatusCode::INVALID_ARGUMENT);
+  }
+  // Each line is written before its answer is sent.
+  const std::string log = ReadFile(stderr_path);
+  for (int round = 0; round < kRounds; ++round) {
+    EXPECT_THAT(log, HasSubstr("episode=\"quiet-" + std::to_string(round) +
+                               "\" step=-1 code=INVALID_ARGUMENT"))
+        << "round " << round;
+  }
+  EXPECT_THAT(log, HasSubstr("(further errors of this client this second not "
+                             "logged; gcvla_requests_total counts them)"));
+  size_t flood_lines = 0;
+  for (size_t at = log.find("episode=\"flood\""); at != std::string::npos;
+       at = log.find("episode=\"flood\"", at + 1)) {
+    ++flood_lines;
+  }
+  EXPECT_LT(flood_lines, size_t{kRounds * kFloodPerRound});
+  std::remove(token_file.c_str());
+  std::remove(stderr_path.c_str());
+}
+
+// Issue 28 item 8 (d): an over-long episode id is refused for the id before
+// its state is verified (a state naming no loaded version would otherwise
+// be checked against the serving version first and refused as forged);
+// with a valid id the same state is verified and refused as forged, and a
+// well-formed state of a model this server does not run is told so.
+TEST(EpisodeStateProcessTest, OverLongEpisodeIdIsRefusedBeforeItsStateIsRead) {
+  Replica server({});
+  ASSERT_NO_FATAL_FAILURE(server.WaitServing());
+  v1::ActResponse first;
+  ASSERT_TRUE(server.Act("ep", "", &first).ok());
+  std::string other_model = first.next_state().blob();
+  other_model[14 + 7] ^= 1;  // a hex digit of the fingerprint ("sha256:...")
+  v1::ActResponse response;
+  ExpectRefused(server.Act("ep", other_model, &response),
+                grpc::StatusCode::INVALID_ARGUMENT,
+                "state.blob: checksum mismatch");
+  const std::string long_id(129, 'e');
+  const grpc::Status status = server.Act(long_id, other_model, &response);
+  EXPECT_EQ(status.error_code(), grpc::StatusCode::INVALID_ARGUMENT);
+  EXPECT_EQ(status.error_message(),
+            "episode_id: must be 1..128 bytes, got 129");
+  // Re-tagged for "ep" (the sha256 anyone can compute): genuine in form,
+  // from a model this server does not serve.
+  std::string retagged = other_model.substr(0, other_model.size() - 32);
+  std::string bound;
+  PutLe(2, 4, &bound);
+  retagged += Sha256(bound + "ep" + retagged);
+  ExpectRefused(server.Act("ep", retagged, &response),
+                grpc::StatusCode::FAILED_PRECONDITION,
+                "which this server no longer serves");
+}
+
 int ConnectRaw(int port) {
   const int fd = socket(AF_INET, SOCK_STREAM, 0);
   sockaddr_in addr = {};
