@@ -87,8 +87,14 @@ class PolicyServiceServicer(object):
     def ReloadModels(self, request, context):
         """Scans the model repository now, loads what its version policies select
         (failed versions are tried again), retires what they no longer select,
-        and answers the states after it. Needs the admin role when the server
-        checks tokens; FAILED_PRECONDITION when it serves no repository.
+        and answers the states after it. The reload runs on the server's model
+        lifecycle thread, never on the call's: the call waits for a reload
+        that began after it arrived (calls arriving while one runs share the
+        next one) and answers when it ends. Past the call's deadline it is
+        DEADLINE_EXCEEDED (CANCELLED when the client cancels) at once, and the
+        reload goes on: ListModels shows its result. Needs the admin role when
+        the server checks tokens; FAILED_PRECONDITION when it serves no
+        repository; UNAVAILABLE while the server warms up or drains.
         """
         context.set_code(grpc.StatusCode.UNIMPLEMENTED)
         context.set_details('Method not implemented!')
