@@ -55,7 +55,9 @@ class ServedVersion {
   // GetModelInfo's answer for this version.
   const v1::ModelInfo& info() const { return info_; }
 
-  // When a request was last routed here (InfinitePast: never).
+  // When a request whose episode state verified last decoded here
+  // (InfinitePast: never): what keeps a retired version loaded. A request
+  // merely routed here by the fingerprint its state names does not count.
   void Touch(absl::Time now) { last_request_us_ = absl::ToUnixMicros(now); }
   absl::Time last_request() const {
     return absl::FromUnixMicros(last_request_us_.load());
