@@ -10,6 +10,7 @@ add_library(gcvla_client_lib
   policy_client.cc
   response_json.cc
   retry_policy.cc
+  rtc_flags.cc
   step_summary.cc
 )
 target_link_libraries(gcvla_client_lib PUBLIC

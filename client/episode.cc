@@ -35,6 +35,15 @@ absl::StatusOr<v1::ActResponse> Episode::Step(
   return response;
 }
 
+absl::StatusOr<v1::ActResponse> Episode::StepWithRtcTiming(
+    v1::Observation observation, uint32_t executed_steps,
+    uint32_t delay_steps) {
+  v1::ActOptions options = default_options_;
+  options.mutable_rtc()->set_executed_steps(executed_steps);
+  options.mutable_rtc()->set_delay_steps(delay_steps);
+  return Step(std::move(observation), &options);
+}
+
 absl::StatusOr<v1::ActResponse> Episode::Send(const v1::ActRequest& request) {
   if (transport_ == Transport::kUnary) return client_->Act(request);
   // A failed step has ended its stream; a retry opens a new one (on a

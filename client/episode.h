@@ -40,6 +40,17 @@ class Episode {
       v1::Observation observation,
       const v1::ActOptions* options_override = nullptr);
 
+  // One replan with the default options but these real-time chunking
+  // timings, for a loop where they change from step to step: s = actions of
+  // the previous chunk executed when `observation` was taken, d = actions
+  // that will run while this request is in flight. The mode and beta stay
+  // the default options' (set the mode there). The server checks d <= s <=
+  // H - d; on the episode's first step it answers unguided, rtc.applied
+  // false.
+  absl::StatusOr<v1::ActResponse> StepWithRtcTiming(v1::Observation observation,
+                                                    uint32_t executed_steps,
+                                                    uint32_t delay_steps);
+
   // Number of steps answered since construction or Reset().
   int64_t step() const { return step_; }
 

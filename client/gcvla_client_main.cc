@@ -6,6 +6,8 @@
 //   gcvla_client --images=head=a.png,wrist_left=b.jpg --instruction="stack"
 //   gcvla_client --steps=20 --stream --overlay_dir=/tmp/gc
 //   gcvla_client --steps=5 --json
+//   gcvla_client --steps=3 --rtc_mode=guided --rtc_executed_steps=5
+//       --rtc_delay_steps=2
 
 #include <cstdint>
 #include <filesystem>
@@ -31,6 +33,7 @@
 #include "client/observation_builder.h"
 #include "client/policy_client.h"
 #include "client/response_json.h"
+#include "client/rtc_flags.h"
 #include "client/step_summary.h"
 #include "gcvla/v1/policy.pb.h"
 #include "proto/enum_names.h"
@@ -83,6 +86,18 @@ ABSL_FLAG(std::string, placement, "all_steps",
 ABSL_FLAG(std::string, reader_mode, "full",
           "full | removed | head_slots_only | wrist_slots_only");
 ABSL_FLAG(std::string, diagnostics, "summary", "none | summary | full");
+// Real-time chunking (docs/MODELS.md#real-time-chunking): the same s and d
+// at every step of the episode; its first step runs unguided.
+ABSL_FLAG(std::string, rtc_mode, "off", "off | guided | guided_hard | prefix");
+ABSL_FLAG(int64_t, rtc_executed_steps, 0,
+          "s: actions of the previous chunk executed when the observation "
+          "was taken; 0..H");
+ABSL_FLAG(int64_t, rtc_delay_steps, 0,
+          "d: actions executed while the request is in flight; d <= s and "
+          "d <= H - s");
+ABSL_FLAG(double, rtc_max_guidance_weight, 0,
+          "beta of the guided modes, finite and >= 0; 0: the package "
+          "default");
 ABSL_FLAG(std::string, overlay_dir, "",
           "write <dir>/<slot>_step<N>.png magnitude overlays (forces full)");
 ABSL_FLAG(bool, info, false, "print ModelInfo as JSON and exit");
@@ -106,8 +121,15 @@ absl::StatusOr<v1::ActOptions> OptionsFromFlags() {
       absl::GetFlag(FLAGS_reader_mode), "--reader_mode");
   auto diagnostics = ParseWireName<v1::DiagnosticsLevel>(
       absl::GetFlag(FLAGS_diagnostics), "--diagnostics");
-  for (const absl::Status& s : {gcrf_mode.status(), placement.status(),
-                                reader_mode.status(), diagnostics.status()}) {
+  RtcFlagValues rtc_flags;
+  rtc_flags.mode = absl::GetFlag(FLAGS_rtc_mode);
+  rtc_flags.executed_steps = absl::GetFlag(FLAGS_rtc_executed_steps);
+  rtc_flags.delay_steps = absl::GetFlag(FLAGS_rtc_delay_steps);
+  rtc_flags.max_guidance_weight = absl::GetFlag(FLAGS_rtc_max_guidance_weight);
+  absl::StatusOr<v1::RtcOptions> rtc = RtcOptionsFromFlags(rtc_flags);
+  for (const absl::Status& s :
+       {gcrf_mode.status(), placement.status(), reader_mode.status(),
+        diagnostics.status(), rtc.status()}) {
     if (!s.ok()) return s;
   }
   v1::ActOptions options;
@@ -119,6 +141,12 @@ absl::StatusOr<v1::ActOptions> OptionsFromFlags() {
                               : v1::DIAGNOSTICS_LEVEL_FULL);
   if (const std::optional<uint64_t> seed = absl::GetFlag(FLAGS_seed)) {
     options.set_seed(*seed);
+  }
+  // Left unset when every RTC flag is at its default, so a request without
+  // RTC is the bytes it was before the flags existed.
+  if (rtc->mode() != v1::RTC_MODE_OFF || rtc->executed_steps() != 0 ||
+      rtc->delay_steps() != 0 || rtc->max_guidance_weight() != 0.f) {
+    *options.mutable_rtc() = *std::move(rtc);
   }
   return options;
 }
@@ -214,8 +242,9 @@ absl::Status WriteOverlays(const v1::ModelInfo& info,
   return absl::OkStatus();
 }
 
-std::string ResponseText(const v1::ActResponse& response) {
-  if (!absl::GetFlag(FLAGS_json)) return StepSummary(response);
+std::string ResponseText(const v1::ActResponse& response,
+                         const v1::ActOptions& asked) {
+  if (!absl::GetFlag(FLAGS_json)) return StepSummary(response, asked);
   ActResponseJsonOptions options;
   options.transport_rows = absl::GetFlag(FLAGS_transport_rows);
   return JsonText(ActResponseToJson(response, options));
@@ -232,7 +261,7 @@ absl::Status RunEpisode(PolicyClient& client, const v1::ModelInfo& info,
   for (int i = 0; i < absl::GetFlag(FLAGS_steps); ++i) {
     absl::StatusOr<v1::ActResponse> response = episode.Step(observation);
     if (!response.ok()) return response.status();
-    std::cout << ResponseText(*response) << std::endl;
+    std::cout << ResponseText(*response, options) << std::endl;
     if (overlays) {
       absl::Status written = WriteOverlays(info, observation, *response);
       if (!written.ok()) return written;
@@ -302,8 +331,9 @@ absl::Status RunClient() {
 int main(int argc, char** argv) {
   absl::SetProgramUsageMessage(
       "Sends observations to a gcvla-serve server; prints per step a "
-      "summary (step, batch, queue/compute ms, router p, intervened, first "
-      "action row by dim name), or with --json one JSON response per line.");
+      "summary (step, batch, queue/compute ms, router p, intervened, what "
+      "real-time chunking did when --rtc_mode asks for it, first action row "
+      "by dim name), or with --json one JSON response per line.");
   absl::ParseCommandLine(argc, argv);
   const absl::Status status = gcvla::client::RunClient();
   if (!status.ok()) {

@@ -83,6 +83,17 @@ json GcrfJson(const v1::GcrfDiagnostics& gcrf) {
   };
 }
 
+json RtcJson(const v1::RtcDiagnostics& rtc) {
+  return {
+      {"applied", rtc.applied()},
+      {"executed_steps", rtc.executed_steps()},
+      {"delay_steps", rtc.delay_steps()},
+      {"prefix_max_abs_error", FloatJson(rtc.prefix_max_abs_error())},
+      {"overlap_rms_error", FloatJson(rtc.overlap_rms_error())},
+      {"guidance_weight_max", FloatJson(rtc.guidance_weight_max())},
+  };
+}
+
 json GcJson(const v1::GcDiagnostics& gc) {
   // Confidences of masked slots are computed but meaningless.
   const bool masked = gc.slot_valid_size() == gc.confidence_size();
@@ -128,6 +139,7 @@ json ActResponseToJson(const v1::ActResponse& response,
                    {"batch_size", timing.batch_size()}};
   if (response.has_gcrf()) out["gcrf"] = GcrfJson(response.gcrf());
   if (response.has_gc()) out["gc"] = GcJson(response.gc());
+  if (response.has_rtc()) out["rtc"] = RtcJson(response.rtc());
   return out;
 }
 

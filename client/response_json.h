@@ -25,7 +25,9 @@ struct ActResponseJsonOptions {
 // a physical dim outside the row is left out with its name); timing {queue_us,
 // preprocess_us, compute_us, total_us, batch_size}; gcrf (when present); gc
 // {valid_slots, mean_confidence over valid slots (null when none), and tokens /
-// magnitude_maps {slot name: 100 values} when present} (when present).
+// magnitude_maps {slot name: 100 values} when present} (when present); rtc
+// {applied, executed_steps, delay_steps, prefix_max_abs_error,
+// overlap_rms_error, guidance_weight_max} (when present).
 nlohmann::json ActResponseToJson(const v1::ActResponse& response,
                                  const ActResponseJsonOptions& options = {});
 

@@ -7,6 +7,7 @@
 #include "absl/strings/str_cat.h"
 #include "absl/strings/str_format.h"
 #include "client/action_columns.h"
+#include "proto/enum_names.h"
 
 namespace gcvla::client {
 namespace {
@@ -31,9 +32,24 @@ std::string FirstActionRow(const v1::ActionChunk& chunk) {
   return line;
 }
 
+bool AsksForRtc(const v1::ActOptions& asked) {
+  const v1::RtcMode mode = asked.rtc().mode();
+  return mode != v1::RTC_MODE_UNSPECIFIED && mode != v1::RTC_MODE_OFF;
+}
+
+std::string RtcLine(v1::RtcMode mode, const v1::RtcDiagnostics& rtc) {
+  return absl::StrFormat(
+      "  rtc %s applied=%s s=%d d=%d prefix_max_err=%.4f overlap_rms=%.4f "
+      "w_max=%.2f",
+      WireName(mode), YesNo(rtc.applied()), rtc.executed_steps(),
+      rtc.delay_steps(), rtc.prefix_max_abs_error(), rtc.overlap_rms_error(),
+      rtc.guidance_weight_max());
+}
+
 }  // namespace
 
-std::string StepSummary(const v1::ActResponse& response) {
+std::string StepSummary(const v1::ActResponse& response,
+                        const v1::ActOptions& asked) {
   const v1::ServerTiming& timing = response.timing();
   std::string line = absl::StrFormat(
       "step %d  batch %d  queue %.2f ms  compute %.2f ms  total %.2f ms",
@@ -45,6 +61,9 @@ std::string StepSummary(const v1::ActResponse& response) {
         &line, "  router p=%.3f intervened=%s mu_selected=%s |d|inf=%.4f",
         gcrf.router_probability(), YesNo(gcrf.intervened()),
         YesNo(gcrf.mu_selected()), gcrf.correction_inf_norm());
+  }
+  if (AsksForRtc(asked) && response.has_rtc()) {
+    absl::StrAppend(&line, "\n", RtcLine(asked.rtc().mode(), response.rtc()));
   }
   return absl::StrCat(line, "\n", FirstActionRow(response.actions()));
 }

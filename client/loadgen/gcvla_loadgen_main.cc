@@ -18,6 +18,7 @@
 #include "absl/time/clock.h"
 #include "client/loadgen/load_generator.h"
 #include "client/loadgen/result_json.h"
+#include "client/rtc_flags.h"
 #include "proto/enum_names.h"
 
 ABSL_FLAG(std::string, target, "127.0.0.1:50051",
@@ -43,6 +44,13 @@ ABSL_FLAG(int64_t, episode_steps, 200, "steps before an episode restarts");
 ABSL_FLAG(std::string, sweep, "",
           "comma-separated concurrencies: a closed-loop sweep, JSON array");
 ABSL_FLAG(std::string, json, "", "write the results as JSON to this file");
+// Real-time chunking asked of every request (docs/MODELS.md); each episode
+// carries its state, so every step after its first is guided.
+ABSL_FLAG(std::string, rtc_mode, "off", "off | guided | guided_hard | prefix");
+ABSL_FLAG(int64_t, rtc_executed_steps, 0, "s: 0..H");
+ABSL_FLAG(int64_t, rtc_delay_steps, 0, "d: d <= s and d <= H - s");
+ABSL_FLAG(double, rtc_max_guidance_weight, 0,
+          "beta of the guided modes; 0: the package default");
 ABSL_FLAG(double, wait_for_server_s, 30, "how long to wait for SERVING");
 ABSL_FLAG(bool, quiet, false, "no progress lines");
 // Security (docs/SECURITY.md); the token is read from a file so that it
@@ -97,6 +105,14 @@ absl::StatusOr<LoadGenerator::Options> GeneratorOptions() {
                                           "--diagnostics");
   if (!diagnostics.ok()) return diagnostics.status();
   options.diagnostics = *diagnostics;
+  client::RtcFlagValues rtc;
+  rtc.mode = absl::GetFlag(FLAGS_rtc_mode);
+  rtc.executed_steps = absl::GetFlag(FLAGS_rtc_executed_steps);
+  rtc.delay_steps = absl::GetFlag(FLAGS_rtc_delay_steps);
+  rtc.max_guidance_weight = absl::GetFlag(FLAGS_rtc_max_guidance_weight);
+  absl::StatusOr<v1::RtcOptions> rtc_options = client::RtcOptionsFromFlags(rtc);
+  if (!rtc_options.ok()) return rtc_options.status();
+  options.rtc = *std::move(rtc_options);
   options.episode_steps = absl::GetFlag(FLAGS_episode_steps);
   options.progress_stream = absl::GetFlag(FLAGS_quiet) ? nullptr : stderr;
   return options;
@@ -122,6 +138,14 @@ void PrintSummary(const RunResult& r) {
   for (const auto& [code, count] : r.errors_by_code) {
     std::printf("  errors %s: %lld\n", code.c_str(),
                 static_cast<long long>(count));
+  }
+  if (r.rtc_mode != "off") {
+    std::printf("  rtc %s s=%lld d=%lld: applied to %lld of %lld ok\n",
+                r.rtc_mode.c_str(),
+                static_cast<long long>(r.rtc_executed_steps),
+                static_cast<long long>(r.rtc_delay_steps),
+                static_cast<long long>(r.rtc_applied),
+                static_cast<long long>(r.requests_ok));
   }
   if (r.retries > 0) {
     std::printf("  retries: %lld\n", static_cast<long long>(r.retries));
@@ -214,7 +238,8 @@ int Run() {
 int main(int argc, char** argv) {
   absl::SetProgramUsageMessage(
       "gcvla_loadgen [--target HOST:PORT] [--concurrency C | --sweep 1,2,4 | "
-      "--rate_rps R] [--stream] [--duration_s S] [--json FILE]");
+      "--rate_rps R] [--stream] [--duration_s S] [--json FILE] [--rtc_mode "
+      "guided --rtc_executed_steps S --rtc_delay_steps D]");
   absl::ParseCommandLine(argc, argv);
   return gcvla::loadgen::Run();
 }

@@ -154,6 +154,13 @@ absl::StatusOr<RunResult> LoadGenerator::Run(const Load& load) {
   result.measured_s =
       std::max<double>(0, (run.last_done_us.load() * 1e-6) - load.warmup_s);
   result.has_schedule = load.rate_rps > 0;
+  const v1::ActOptions asked = EpisodeOptions();
+  const v1::RtcOptions& rtc = asked.rtc();
+  result.rtc_mode = WireName(
+      rtc.mode() == v1::RTC_MODE_UNSPECIFIED ? v1::RTC_MODE_OFF : rtc.mode());
+  result.rtc_executed_steps = rtc.executed_steps();
+  result.rtc_delay_steps = rtc.delay_steps();
+  result.rtc_max_guidance_weight = rtc.max_guidance_weight();
   run.stats.Finalize(&result);
   result.retries = client_->retries() - retries_before;
   return result;
@@ -175,13 +182,22 @@ bool LoadGenerator::StepAndRecord(client::Episode* episode,
   if (!measured) return true;
   run->NoteDone(done);
   if (response.ok()) {
-    run->stats.RecordOk(absl::ToInt64Microseconds(done - sent),
-                        response->timing());
+    run->stats.RecordOk(absl::ToInt64Microseconds(done - sent), *response);
   } else {
     run->stats.RecordError(response.status(),
                            absl::ToInt64Microseconds(done - sent));
   }
   return true;
+}
+
+v1::ActOptions LoadGenerator::EpisodeOptions() const {
+  v1::ActOptions options;
+  options.set_diagnostics(options_.diagnostics);
+  const v1::RtcMode mode = options_.rtc.mode();
+  if (mode != v1::RTC_MODE_UNSPECIFIED && mode != v1::RTC_MODE_OFF) {
+    *options.mutable_rtc() = options_.rtc;
+  }
+  return options;
 }
 
 void LoadGenerator::RunClosedLoop(const Load& load, RunState* run) {
@@ -195,12 +211,10 @@ void LoadGenerator::RunClosedLoop(const Load& load, RunState* run) {
 
 void LoadGenerator::ClosedLoopEpisode(int index, const Load& load,
                                       RunState* run) {
-  v1::ActOptions act_options;
-  act_options.set_diagnostics(options_.diagnostics);
   client::Episode episode(client_.get(), absl::StrCat("loadgen-", index),
                           load.stream ? client::Episode::Transport::kStream
                                       : client::Episode::Transport::kUnary,
-                          act_options);
+                          EpisodeOptions());
   while (!run->stop.load()) StepAndRecord(&episode, index, nullptr, run);
   episode.Finish().IgnoreError();
 }
@@ -237,12 +251,10 @@ void LoadGenerator::RunOpenLoop(const Load& load, RunState* run) {
 }
 
 void LoadGenerator::OpenLoopSender(int index, const Load& load, RunState* run) {
-  v1::ActOptions act_options;
-  act_options.set_diagnostics(options_.diagnostics);
   client::Episode episode(client_.get(), absl::StrCat("loadgen-open-", index),
                           load.stream ? client::Episode::Transport::kStream
                                       : client::Episode::Transport::kUnary,
-                          act_options);
+                          EpisodeOptions());
   while (true) {
     absl::Time due;
     {

@@ -36,6 +36,10 @@ class LoadGenerator {
     // ModelInfo.state_dim so every request is valid.
     SyntheticFrames::Options frames;
     v1::DiagnosticsLevel diagnostics = v1::DIAGNOSTICS_LEVEL_SUMMARY;
+    // Real-time chunking asked of every request (client/rtc_flags.h makes
+    // it from the flags); mode off or unspecified: not sent. Episodes carry
+    // their state, so every step after an episode's first is guided.
+    v1::RtcOptions rtc;
     // Steps before an episode starts over (step 0, empty state); >= 1.
     int64_t episode_steps = 200;
     // Where the one-line progress report goes every second; null: quiet.
@@ -78,6 +82,8 @@ class LoadGenerator {
                 v1::ModelInfo model_info,
                 std::unique_ptr<SyntheticFrames> frames);
 
+  // What every episode sends: diagnostics and RTC as options_ say.
+  v1::ActOptions EpisodeOptions() const;
   void RunClosedLoop(const Load& load, RunState* run);
   void ClosedLoopEpisode(int index, const Load& load, RunState* run);
   void RunOpenLoop(const Load& load, RunState* run);

@@ -60,6 +60,12 @@ nlohmann::json RunResultToJson(const RunResult& result) {
           {"error_latency_us", error_latency},
           {"retries", result.retries},
           {"server", ServerSplitToJson(result.server)},
+          {"rtc",
+           {{"mode", result.rtc_mode},
+            {"executed_steps", result.rtc_executed_steps},
+            {"delay_steps", result.rtc_delay_steps},
+            {"max_guidance_weight", result.rtc_max_guidance_weight},
+            {"applied", result.rtc_applied}}},
           {"schedule", schedule}};
 }
 

@@ -17,6 +17,10 @@
 //               "mean_total_us": number, "mean_batch_size": number,
 //               "mean_batch_size_per_batch": number,
 //               "batch_size_histogram": {"<batch size>": int, ...}},
+//    "rtc": {"mode": "off"|"guided"|"guided_hard"|"prefix",
+//            "executed_steps": int, "delay_steps": int,
+//            "max_guidance_weight": number,  // 0: the package default
+//            "applied": int},   // ok responses with rtc.applied
 //    "schedule": null | {"lag_us": <latency_us object>,
 //                        "late_requests": int, "unsent": int}}
 //

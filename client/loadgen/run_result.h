@@ -59,6 +59,14 @@ struct RunResult {
   // warm-up included: a retried request counts once above, as its last try.
   int64_t retries = 0;
   ServerSplit server;
+  // Real-time chunking as every request asked for it (mode "off": none;
+  // proto/enum_names.h names), and how many successful measured responses
+  // said it was applied (never an episode's first step).
+  std::string rtc_mode = "off";
+  int64_t rtc_executed_steps = 0;
+  int64_t rtc_delay_steps = 0;
+  double rtc_max_guidance_weight = 0;  // 0: the package default
+  int64_t rtc_applied = 0;
   bool has_schedule = false;  // true in open-loop mode
   ScheduleLag schedule;
 };

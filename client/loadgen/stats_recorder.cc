@@ -24,6 +24,14 @@ void StatsRecorder::RecordOk(int64_t latency_us,
   progress_batch_sum_ += batch;
 }
 
+void StatsRecorder::RecordOk(int64_t latency_us,
+                             const v1::ActResponse& response) {
+  RecordOk(latency_us, response.timing());
+  if (!response.rtc().applied()) return;
+  absl::MutexLock lock(&mu_);
+  ++rtc_applied_;
+}
+
 void StatsRecorder::RecordError(const absl::Status& status,
                                 int64_t latency_us) {
   absl::MutexLock lock(&mu_);
@@ -77,6 +85,7 @@ void StatsRecorder::Finalize(RunResult* result) const {
     result->error_latency_by_code[code] = SummarizeLatencies(samples);
   }
 
+  result->rtc_applied = rtc_applied_;
   ServerSplit& server = result->server;
   server = ServerSplit();
   server.samples = ok;

@@ -32,6 +32,9 @@ class StatsRecorder {
 
   // A successful request: client latency and the server's timing.
   void RecordOk(int64_t latency_us, const v1::ServerTiming& timing);
+  // The same from the whole response; also counts it in rtc_applied when
+  // its RtcDiagnostics say real-time chunking was applied.
+  void RecordOk(int64_t latency_us, const v1::ActResponse& response);
   // A failed request and its client latency, counted under its status
   // code's name.
   void RecordError(const absl::Status& status, int64_t latency_us);
@@ -44,7 +47,7 @@ class StatsRecorder {
 
   // Fills the counters, latency, errors, server split and (when
   // `result->has_schedule`) the schedule of `result`; computes
-  // throughput_rps from `result->measured_s`.
+  // throughput_rps from `result->measured_s`; sets result->rtc_applied.
   void Finalize(RunResult* result) const;
 
  private:
@@ -56,6 +59,7 @@ class StatsRecorder {
       ABSL_GUARDED_BY(mu_);
   int64_t failed_ ABSL_GUARDED_BY(mu_) = 0;
   int64_t unsent_ ABSL_GUARDED_BY(mu_) = 0;
+  int64_t rtc_applied_ ABSL_GUARDED_BY(mu_) = 0;
   int64_t sum_queue_us_ ABSL_GUARDED_BY(mu_) = 0;
   int64_t sum_preprocess_us_ ABSL_GUARDED_BY(mu_) = 0;
   int64_t sum_compute_us_ ABSL_GUARDED_BY(mu_) = 0;

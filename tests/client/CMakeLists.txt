@@ -12,6 +12,7 @@ add_executable(client_test
   policy_client_test.cc
   response_json_test.cc
   retry_policy_test.cc
+  rtc_flags_test.cc
   step_summary_test.cc
 )
 target_link_libraries(client_test PRIVATE
@@ -32,4 +33,16 @@ if(GCVLA_WITH_TORCH)
     GCVLA_SOURCE_DIR="${CMAKE_SOURCE_DIR}")
   add_dependencies(failover_process_test gcvla_server)
   gtest_discover_tests(failover_process_test PROPERTIES TIMEOUT 300)
+endif()
+
+# Real-time chunking through the gcvla_client binary against gcvla_server.
+if(GCVLA_WITH_TORCH)
+  add_executable(rtc_process_test rtc_process_test.cc)
+  target_link_libraries(rtc_process_test PRIVATE
+    gcvla_client_lib GTest::gtest_main GTest::gmock)
+  target_compile_definitions(rtc_process_test PRIVATE
+    GCVLA_SERVER_BINARY="$<TARGET_FILE:gcvla_server>"
+    GCVLA_CLIENT_BINARY="$<TARGET_FILE:gcvla_client>")
+  add_dependencies(rtc_process_test gcvla_server gcvla_client)
+  gtest_discover_tests(rtc_process_test PROPERTIES TIMEOUT 180)
 endif()

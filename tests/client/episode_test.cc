@@ -101,6 +101,35 @@ TEST_P(EpisodeTest, OverrideReplacesDefaultOptionsForOneStep) {
   EXPECT_EQ(defaulted.options().gcrf_mode(), v1::GCRF_MODE_OFF);
 }
 
+TEST_P(EpisodeTest, RtcOptionsTravelAndRtcTimingReplacesOnlySAndD) {
+  v1::ActOptions defaults;
+  defaults.set_seed(7);
+  v1::RtcOptions* rtc = defaults.mutable_rtc();
+  rtc->set_mode(v1::RTC_MODE_GUIDED_HARD);
+  rtc->set_executed_steps(5);
+  rtc->set_delay_steps(2);
+  rtc->set_max_guidance_weight(2.5f);
+  Episode episode(client_.get(), "ep-rtc", GetParam(), defaults);
+
+  ASSERT_TRUE(episode.Step(GoodObservation()).ok());
+  const v1::RtcOptions first = server_.last_request().options().rtc();
+  ASSERT_TRUE(episode.StepWithRtcTiming(GoodObservation(), 4, 1).ok());
+  const v1::ActRequest timed = server_.last_request();
+
+  EXPECT_EQ(first.mode(), v1::RTC_MODE_GUIDED_HARD);
+  EXPECT_EQ(first.executed_steps(), 5u);
+  EXPECT_EQ(first.delay_steps(), 2u);
+  EXPECT_EQ(first.max_guidance_weight(), 2.5f);
+  EXPECT_EQ(timed.options().rtc().mode(), v1::RTC_MODE_GUIDED_HARD);
+  EXPECT_EQ(timed.options().rtc().executed_steps(), 4u);
+  EXPECT_EQ(timed.options().rtc().delay_steps(), 1u);
+  EXPECT_EQ(timed.options().rtc().max_guidance_weight(), 2.5f);
+  EXPECT_EQ(timed.options().seed(), 7u);
+  // It is a step like any other: the state goes on.
+  EXPECT_EQ(timed.state().blob(), "s");
+  EXPECT_EQ(episode.step(), 2);
+}
+
 TEST_P(EpisodeTest, UnavailableStepIsRetriedWithTheSameState) {
   Episode episode(client_.get(), "ep-retry", GetParam());
   ASSERT_TRUE(episode.Step(GoodObservation()).ok());

@@ -74,6 +74,27 @@ TEST(ActResponseToJsonTest, SummaryResponseHasExactKeysAndValues) {
   EXPECT_EQ(got["actions"][0][0].dump(), "0.1");
 }
 
+TEST(ActResponseToJsonTest, RtcDiagnosticsUnderTheirProtoNames) {
+  v1::ActResponse response = HandBuiltResponse();
+  v1::RtcDiagnostics* rtc = response.mutable_rtc();
+  rtc->set_applied(true);
+  rtc->set_executed_steps(5);
+  rtc->set_delay_steps(2);
+  rtc->set_prefix_max_abs_error(0.1f);
+  rtc->set_overlap_rms_error(0.25f);
+  rtc->set_guidance_weight_max(10.f);
+
+  const json got = ActResponseToJson(response);
+
+  EXPECT_EQ(got.at("rtc"), json::parse(R"({
+    "applied": true, "executed_steps": 5, "delay_steps": 2,
+    "prefix_max_abs_error": 0.1, "overlap_rms_error": 0.25,
+    "guidance_weight_max": 10})"))
+      << got.dump(2);
+  EXPECT_EQ(got["rtc"]["prefix_max_abs_error"].dump(), "0.1");
+  EXPECT_FALSE(ActResponseToJson(HandBuiltResponse()).contains("rtc"));
+}
+
 TEST(ActResponseToJsonTest, TransportRowsReplaceActionsInsteadOfDuplicating) {
   ActResponseJsonOptions options;
   options.transport_rows = true;

@@ -47,6 +47,44 @@ TEST(StepSummaryTest, WithoutDiagnosticsLeavesOutTheRouter) {
             "  action 0 of 2: left_dx=+0.0059 left_gripper=-0.0123");
 }
 
+v1::ActOptions GuidedOptions() {
+  v1::ActOptions options;
+  options.mutable_rtc()->set_mode(v1::RTC_MODE_GUIDED);
+  return options;
+}
+
+TEST(StepSummaryTest, RtcLineWhenTheRequestAskedForIt) {
+  v1::ActResponse response = HandBuiltResponse();
+  v1::RtcDiagnostics* rtc = response.mutable_rtc();
+  rtc->set_applied(true);
+  rtc->set_executed_steps(5);
+  rtc->set_delay_steps(2);
+  rtc->set_prefix_max_abs_error(0.00123f);
+  rtc->set_overlap_rms_error(0.0345f);
+  rtc->set_guidance_weight_max(10.f);
+
+  EXPECT_EQ(StepSummary(response, GuidedOptions()),
+            "step 3  batch 4  queue 0.21 ms  compute 5.87 ms  total 6.40 ms\n"
+            "  rtc guided applied=yes s=5 d=2 prefix_max_err=0.0012 "
+            "overlap_rms=0.0345 w_max=10.00\n"
+            "  action 0 of 2: left_dx=+0.0059 left_gripper=-0.0123");
+}
+
+TEST(StepSummaryTest, FirstRtcStepSaysNotAppliedAndNoRtcAskedHasNoLine) {
+  v1::ActResponse response = HandBuiltResponse();
+  response.mutable_rtc();  // all zero: not applied
+
+  EXPECT_EQ(StepSummary(response, GuidedOptions()),
+            "step 3  batch 4  queue 0.21 ms  compute 5.87 ms  total 6.40 ms\n"
+            "  rtc guided applied=no s=0 d=0 prefix_max_err=0.0000 "
+            "overlap_rms=0.0000 w_max=0.00\n"
+            "  action 0 of 2: left_dx=+0.0059 left_gripper=-0.0123");
+  v1::ActOptions off;
+  off.mutable_rtc()->set_mode(v1::RTC_MODE_OFF);
+  EXPECT_EQ(StepSummary(response, off), StepSummary(HandBuiltResponse()));
+  EXPECT_EQ(StepSummary(response), StepSummary(HandBuiltResponse()));
+}
+
 TEST(StepSummaryTest, ShortOrEmptyChunkSaysNoActions) {
   v1::ActResponse response = HandBuiltResponse();
   response.mutable_actions()->mutable_values()->Truncate(3);

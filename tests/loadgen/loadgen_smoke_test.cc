@@ -107,5 +107,40 @@ TEST(LoadgenSmokeTest, StreamTransportRunsRequestCountWithoutErrors) {
   EXPECT_EQ(result->requests_failed, 0);
 }
 
+// Episodes carry their state, so RTC is applied at every step but each
+// episode's first: C=1 and 3-step episodes give steps 0 1 2 0 1 2.
+TEST(LoadgenSmokeTest, RtcRequestsAreAppliedAfterEachEpisodesFirstStep) {
+  SmokeServer server;
+  ASSERT_TRUE(server.started());
+  LoadGenerator::Options options;
+  options.client.address = server.address();
+  options.client.timeout_ms = 10000;
+  options.wait_for_server_s = 60;
+  options.frames.image_size = 96;
+  options.frames.num_frames = 4;
+  options.episode_steps = 3;
+  options.rtc.set_mode(v1::RTC_MODE_GUIDED);
+  options.rtc.set_executed_steps(5);
+  options.rtc.set_delay_steps(2);
+  absl::StatusOr<std::unique_ptr<LoadGenerator>> generator =
+      LoadGenerator::Create(options);
+  ASSERT_TRUE(generator.ok()) << generator.status();
+  LoadGenerator::Load load;
+  load.concurrency = 1;
+  load.duration_s = 0;
+  load.max_requests = 6;
+  load.warmup_s = 0;
+
+  absl::StatusOr<RunResult> result = (*generator)->Run(load);
+
+  ASSERT_TRUE(result.ok()) << result.status();
+  EXPECT_EQ(result->requests_ok, 6);
+  EXPECT_EQ(result->requests_failed, 0);
+  EXPECT_EQ(result->rtc_applied, 4);
+  EXPECT_EQ(result->rtc_mode, "guided");
+  EXPECT_EQ(result->rtc_executed_steps, 5);
+  EXPECT_EQ(result->rtc_delay_steps, 2);
+}
+
 }  // namespace
 }  // namespace gcvla::loadgen

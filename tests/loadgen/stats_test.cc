@@ -98,6 +98,27 @@ TEST(StatsRecorderTest, ServerSplitAndBothBatchMeans) {
   EXPECT_FALSE(result.has_schedule);
 }
 
+TEST(StatsRecorderTest, CountsResponsesThatSayRtcWasApplied) {
+  StatsRecorder stats;
+  v1::ActResponse first_step;  // RTC asked, no previous chunk yet
+  first_step.mutable_timing()->set_batch_size(2);
+  first_step.mutable_rtc()->set_applied(false);
+  v1::ActResponse later_step = first_step;
+  later_step.mutable_rtc()->set_applied(true);
+  stats.RecordOk(100, first_step);
+  stats.RecordOk(200, later_step);
+  stats.RecordOk(300, later_step);
+  stats.RecordOk(400, v1::ServerTiming());
+
+  RunResult result;
+  result.measured_s = 1;
+  stats.Finalize(&result);
+
+  EXPECT_EQ(result.rtc_applied, 2);
+  EXPECT_EQ(result.requests_ok, 4);
+  EXPECT_EQ(result.server.batch_size_histogram.at(2), 3);
+}
+
 TEST(StatsRecorderTest, ErrorsAreCountedByCodeNameAndNotInLatency) {
   StatsRecorder stats;
   stats.RecordOk(50, Timing(0, 0, 0, 1));
@@ -204,6 +225,11 @@ RunResult HandMadeResult() {
   r.schedule.lag_us = SummarizeLatencies({5});
   r.schedule.late_requests = 0;
   r.schedule.unsent = 1;
+  r.rtc_mode = "guided";
+  r.rtc_executed_steps = 5;
+  r.rtc_delay_steps = 2;
+  r.rtc_max_guidance_weight = 2.5;
+  r.rtc_applied = 1;
   return r;
 }
 
@@ -241,7 +267,13 @@ TEST(ResultJsonTest, KeysAndTypesFollowTheSchema) {
   EXPECT_EQ(server.at("batch_size_histogram").at("4"), 2);
   EXPECT_EQ(j.at("schedule").at("lag_us").at("p99"), 5);
   EXPECT_EQ(j.at("schedule").at("unsent"), 1);
-  EXPECT_EQ(j.size(), 16u);  // no key beyond the documented ones
+  const nlohmann::json& rtc = j.at("rtc");
+  EXPECT_EQ(rtc.at("mode"), "guided");
+  EXPECT_EQ(rtc.at("executed_steps"), 5);
+  EXPECT_EQ(rtc.at("delay_steps"), 2);
+  EXPECT_DOUBLE_EQ(rtc.at("max_guidance_weight").get<double>(), 2.5);
+  EXPECT_EQ(rtc.at("applied"), 1);
+  EXPECT_EQ(j.size(), 17u);  // no key beyond the documented ones
 }
 
 TEST(ResultJsonTest, ClosedLoopHasNullScheduleAndSweepIsAnArray) {
