@@ -206,6 +206,56 @@ def targets(args, res, base):
     return lines
 
 
+RTC_TARGET = 1.5  # issue 26: <= +50 % per request at batch 16
+
+
+def rtc_section(results_dir, configs):
+    """The real-time chunking rows (inprocess_bench --rtc_modes, written by
+    run_bench.sh to inprocess_rtc_<config>.json), or [] when there are none."""
+    runs = {}
+    for c in configs:
+        path = f"{results_dir}/inprocess_rtc_{c}.json"
+        if os.path.exists(path):
+            runs[c] = load(path)
+    if not runs:
+        return []
+    first = next(iter(runs.values()))["rtc"]
+    lines = ["## Real-time chunking: cost per request (in-process)", "",
+             "Every row of a batch in one RTC mode at the second step of its "
+             "episode (so RTC is applied), s = "
+             f"{first['executed_steps']}, d = {first['delay_steps']}, β = the "
+             "package default; the modes alternate over "
+             f"{first['rounds']} rounds and each keeps its median. Command: "
+             "`build-load/tests/bench/inprocess_bench --config CONFIG "
+             "--batch_sizes= --rtc_modes off,guided,guided_hard,prefix "
+             "--rtc_batch_sizes 1,16 --min_time_s 1 --min_iterations 3` (the "
+             "package made from the shipped config is marked trained for "
+             "prefix mode so that the mode runs; its weights are not, and the "
+             "cost does not depend on them). × off: against mode off in the "
+             "same run, by wall time and by the process's CPU time (steadier "
+             "when other jobs share the cores).", "",
+             "| config | batch | mode | µs/request | CPU µs/request | × off | "
+             "× off (CPU) |", "|---|---|---|---|---|---|---|"]
+    verdicts = []
+    for c, run in runs.items():
+        for r in run["rtc"]["results"]:
+            lines.append(f"| {c} | {r['batch_size']} | {r['mode']} | "
+                         f"{r['us_per_request']:.0f} | "
+                         f"{r['cpu_us_per_request']:.0f} | "
+                         f"{r['ratio_to_off']:.2f} | "
+                         f"{r['cpu_ratio_to_off']:.2f} |")
+            if r["batch_size"] == 16 and r["mode"] in ("guided",
+                                                       "guided_hard"):
+                ok = r["cpu_ratio_to_off"] <= RTC_TARGET
+                verdicts.append(f"{c} {r['mode']} {r['cpu_ratio_to_off']:.2f}"
+                                f"× ({verdict(ok)})")
+    if verdicts:
+        lines += ["", "Target (issue 26): a guided request at batch 16 costs "
+                  f"≤ {RTC_TARGET:.1f}× one with RTC off, by CPU time: "
+                  + "; ".join(verdicts) + "."]
+    return lines + [""]
+
+
 def model_bench_table(path):
     if not os.path.exists(path):
         return ["(model_bench was not run)"]
@@ -376,6 +426,7 @@ def main():
     if cost_plot(args.cost_plot, inprocs):
         out += ["![cost per request and FLOP efficiency against batch size]"
                 "(bench_batch_cost.png)", ""]
+    out += rtc_section(args.results, args.configs.split())
     out += ["## Served: closed-loop concurrency sweep", "",
             f"Server: `{srv}` (and `--max_batch_size 1`). "
             f"Loadgen: `{lg} --sweep {args.sweep} --json FILE`.", "",

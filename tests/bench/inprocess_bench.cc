@@ -12,18 +12,35 @@
 //    "results": [{"batch_size": int, "iterations": int,
 //                 "mean_batch_ms": num, "p50_batch_ms": num,
 //                 "p99_batch_ms": num, "requests_per_s": num,
-//                 "us_per_request": num, "gflops": num,
-//                 "fraction_of_probe": num}, ...]}
+//                 "us_per_request": num, "cpu_us_per_request": num,
+//                 "gflops": num,
+//                 "fraction_of_probe": num}, ...],
+//    "rtc": {"executed_steps": int, "delay_steps": int,
+//            "max_guidance_weight": num, "rounds": int,
+//            "rows_per_batch": int (0: all),
+//            "prefix_trained_for_bench": bool,
+//            "results": [{<the keys of a results row>, "mode": str,
+//                         "rounds_us_per_request": [num, ...],
+//                         "ratio_to_off": num, "cpu_ratio_to_off": num},
+//                        ...]}}   (with --rtc_modes)
 // flops_per_request: matmul FLOPs of one request (models/model_flops.h;
 // gc_head is included in prefix). gflops = requests_per_s x total / 1e9.
+// cpu_us_per_request: the process's CPU time over the same calls (steadier
+// than wall time when other jobs share the cores).
 // sgemm_probe_gflops: the best 1024^3 float32 matmul, over runs before and
 // after the batches (tests/bench/sgemm_probe.h); fraction_of_probe = gflops
 // / sgemm_probe_gflops.
-// Run: build/tests/bench/inprocess_bench --config tiny (or --model_dir DIR).
+// rtc: tests/bench/rtc_rows.h, measured after the plain rows, which are the
+// same with or without it. prefix_trained_for_bench: the package made from
+// --config was marked trained for RTC_MODE_PREFIX (its weights are not; the
+// cost is what these rows measure, not the answers).
+// Run: build/tests/bench/inprocess_bench --config tiny (or --model_dir DIR);
+// RTC rows: --batch_sizes= --rtc_modes off,guided,guided_hard,prefix.
 #include <algorithm>
 #include <chrono>
 #include <cmath>
 #include <cstdio>
+#include <ctime>
 #include <fstream>
 #include <nlohmann/json.hpp>
 #include <sstream>
@@ -38,6 +55,7 @@
 #include "models/model_flops.h"
 #include "models/synthetic_observation.h"
 #include "models/torch_policy_model.h"
+#include "tests/bench/rtc_rows.h"
 #include "tests/bench/sgemm_probe.h"
 
 ABSL_FLAG(bool, keep_freed_memory, true,
@@ -46,7 +64,20 @@ ABSL_FLAG(bool, keep_freed_memory, true,
 ABSL_FLAG(std::string, model_dir, "", "package directory (overrides config)");
 ABSL_FLAG(std::string, config, "tiny",
           "shipped config name; its package is written to /tmp once");
-ABSL_FLAG(std::string, batch_sizes, "1,2,4,8,16,32,64", "comma-separated");
+ABSL_FLAG(std::string, batch_sizes, "1,2,4,8,16,32,64",
+          "comma-separated; empty: no plain rows");
+ABSL_FLAG(std::string, rtc_modes, "",
+          "comma-separated RTC modes (off, guided, guided_hard, prefix) for "
+          "the rtc rows, off included as their reference; empty: none");
+ABSL_FLAG(std::string, rtc_batch_sizes, "1,16", "batch sizes of the rtc rows");
+ABSL_FLAG(int, rtc_executed_steps, 5, "s of the rtc rows");
+ABSL_FLAG(int, rtc_delay_steps, 2, "d of the rtc rows");
+ABSL_FLAG(double, rtc_max_guidance_weight, 0,
+          "beta of the rtc rows; 0: the package default");
+ABSL_FLAG(int, rtc_rows_per_batch, 0,
+          "rows of each rtc batch in the mode, the rest off; 0: all");
+ABSL_FLAG(int, rtc_rounds, 3,
+          "alternating rounds over the modes; each mode's median is kept");
 ABSL_FLAG(double, min_time_s, 1.0, "measured seconds per batch size");
 ABSL_FLAG(int, min_iterations, 5,
           "measured Act calls per batch size, at least");
@@ -56,6 +87,19 @@ ABSL_FLAG(int, intra_op_threads, 1,
 namespace gcvla {
 namespace {
 
+std::vector<std::string> RtcModeNames() {
+  const std::string modes = absl::GetFlag(FLAGS_rtc_modes);
+  if (modes.empty()) return {};
+  return absl::StrSplit(modes, ',');
+}
+
+bool WantsPrefixRows() {
+  const std::vector<std::string> modes = RtcModeNames();
+  return std::find(modes.begin(), modes.end(), "prefix") != modes.end();
+}
+
+// With prefix rows, the package made from --config says it was trained for
+// RTC_MODE_PREFIX (up to d = H / 2), so that the mode runs at all.
 absl::StatusOr<std::string> PackageDir() {
   const std::string dir = absl::GetFlag(FLAGS_model_dir);
   if (!dir.empty()) return dir;
@@ -66,7 +110,14 @@ absl::StatusOr<std::string> PackageDir() {
   text << in.rdbuf();
   absl::StatusOr<ModelConfig> config = ModelConfig::FromJson(text.str());
   if (!config.ok()) return config.status();
-  const std::string out = "/tmp/gcvla_inprocess_bench_" + name;
+  std::string out = "/tmp/gcvla_inprocess_bench_" + name;
+  if (WantsPrefixRows()) {
+    RtcConfig rtc = config->rtc_settings();
+    rtc.prefix_trained = true;
+    rtc.prefix_max_delay_steps = config->action_horizon / 2;
+    config->rtc = rtc;
+    out += "_rtc_prefix";
+  }
   if (absl::Status s = InitPackage(*config, /*seed=*/0, out); !s.ok()) {
     return s;
   }
@@ -96,12 +147,23 @@ void ActAll(PolicyModel& model, const std::vector<ActInput>& inputs) {
   for (const absl::StatusOr<ActResult>& row : model.Act(inputs)) row.value();
 }
 
-nlohmann::json MeasureBatch(PolicyModel& model, int batch,
-                            double flops_per_request) {
-  const std::vector<ActInput> inputs = Inputs(model.config(), batch);
+// CPU time of the whole process: on a VM shared with other jobs it moves
+// less than wall time (one libtorch and one OpenBLAS thread do the work).
+double ProcessCpuSeconds() {
+  timespec now = {};
+  clock_gettime(CLOCK_PROCESS_CPUTIME_ID, &now);
+  return static_cast<double>(now.tv_sec) +
+         1e-9 * static_cast<double>(now.tv_nsec);
+}
+
+nlohmann::json MeasureInputs(PolicyModel& model,
+                             const std::vector<ActInput>& inputs,
+                             double flops_per_request) {
+  const int batch = static_cast<int>(inputs.size());
   for (int i = 0; i < 2; ++i) ActAll(model, inputs);  // warm-up
   std::vector<double> batch_ms;
   double total_s = 0;
+  const double cpu_start_s = ProcessCpuSeconds();
   const double min_time_s = absl::GetFlag(FLAGS_min_time_s);
   const int min_iterations = absl::GetFlag(FLAGS_min_iterations);
   while (total_s < min_time_s ||
@@ -113,6 +175,7 @@ nlohmann::json MeasureBatch(PolicyModel& model, int batch,
     total_s += took.count();
     batch_ms.push_back(took.count() * 1e3);
   }
+  const double cpu_s = ProcessCpuSeconds() - cpu_start_s;
   const double n = static_cast<double>(batch_ms.size());
   const double requests_per_s = n * batch / total_s;
   return {{"batch_size", batch},
@@ -122,7 +185,58 @@ nlohmann::json MeasureBatch(PolicyModel& model, int batch,
           {"p99_batch_ms", Percentile(batch_ms, 99)},
           {"requests_per_s", requests_per_s},
           {"us_per_request", total_s * 1e6 / (n * batch)},
+          {"cpu_us_per_request", cpu_s * 1e6 / (n * batch)},
           {"gflops", requests_per_s * flops_per_request * 1e-9}};
+}
+
+nlohmann::json MeasureBatch(PolicyModel& model, int batch,
+                            double flops_per_request) {
+  return MeasureInputs(model, Inputs(model.config(), batch), flops_per_request);
+}
+
+absl::StatusOr<std::vector<int>> BatchSizes(const std::string& text,
+                                            const char* flag) {
+  std::vector<int> batches;
+  if (text.empty()) return batches;
+  for (absl::string_view part : absl::StrSplit(text, ',')) {
+    int b = 0;
+    if (!absl::SimpleAtoi(part, &b) || b < 1) {
+      return absl::InvalidArgumentError(
+          absl::StrCat(flag, ": bad batch size \"", part, "\""));
+    }
+    batches.push_back(b);
+  }
+  return batches;
+}
+
+// The rtc rows (tests/bench/rtc_rows.h); their gflops would count the
+// plain request's FLOPs only, so they have none.
+nlohmann::json RtcJson(PolicyModel& model, const std::vector<int>& batches,
+                       double flops_per_request) {
+  RtcBenchOptions options;
+  options.modes = RtcModeNames();
+  options.batch_sizes = batches;
+  options.executed_steps = absl::GetFlag(FLAGS_rtc_executed_steps);
+  options.delay_steps = absl::GetFlag(FLAGS_rtc_delay_steps);
+  options.max_guidance_weight =
+      static_cast<float>(absl::GetFlag(FLAGS_rtc_max_guidance_weight));
+  options.rounds = std::max(1, absl::GetFlag(FLAGS_rtc_rounds));
+  options.rows_per_batch = absl::GetFlag(FLAGS_rtc_rows_per_batch);
+  nlohmann::json rows = MeasureRtcRows(
+      model, options, [&](int batch) { return Inputs(model.config(), batch); },
+      [&](const std::vector<ActInput>& inputs) {
+        nlohmann::json row = MeasureInputs(model, inputs, flops_per_request);
+        row.erase("gflops");
+        return row;
+      });
+  return {{"executed_steps", options.executed_steps},
+          {"delay_steps", options.delay_steps},
+          {"max_guidance_weight", options.max_guidance_weight},
+          {"rounds", options.rounds},
+          {"rows_per_batch", options.rows_per_batch},
+          {"prefix_trained_for_bench",
+           WantsPrefixRows() && absl::GetFlag(FLAGS_model_dir).empty()},
+          {"results", std::move(rows)}};
 }
 
 nlohmann::json FlopsJson(const RequestFlops& flops) {
@@ -137,16 +251,17 @@ nlohmann::json ProbeJson(const SgemmProbeResult& probe) {
 }
 
 int Run() {
-  std::vector<int> batches;
-  for (absl::string_view part :
-       absl::StrSplit(absl::GetFlag(FLAGS_batch_sizes), ',')) {
-    int b = 0;
-    if (!absl::SimpleAtoi(part, &b) || b < 1) {
-      std::fprintf(stderr, "inprocess_bench: bad batch size \"%s\"\n",
-                   std::string(part).c_str());
-      return 2;
-    }
-    batches.push_back(b);
+  absl::StatusOr<std::vector<int>> batches =
+      BatchSizes(absl::GetFlag(FLAGS_batch_sizes), "--batch_sizes");
+  absl::StatusOr<std::vector<int>> rtc_batches =
+      BatchSizes(absl::GetFlag(FLAGS_rtc_batch_sizes), "--rtc_batch_sizes");
+  absl::Status flags = !batches.ok() ? batches.status() : rtc_batches.status();
+  for (const std::string& mode : RtcModeNames()) {
+    if (flags.ok()) flags = RtcModeFromName(mode).status();
+  }
+  if (!flags.ok()) {
+    std::fprintf(stderr, "inprocess_bench: %s\n", flags.ToString().c_str());
+    return 2;
   }
   absl::StatusOr<std::string> dir = PackageDir();
   TorchPolicyModel::Options options;
@@ -166,26 +281,31 @@ int Run() {
   const SgemmProbeOptions probe_options;
   const SgemmProbeResult before = MeasureSgemm(probe_options);
   nlohmann::json results = nlohmann::json::array();
-  for (int b : batches) {
+  for (int b : *batches) {
     results.push_back(MeasureBatch(**model, b, flops.total()));
     std::fprintf(stderr, "inprocess_bench: %s\n",
                  results.back().dump().c_str());
+  }
+  nlohmann::json rtc = nullptr;
+  if (!RtcModeNames().empty()) {
+    rtc = RtcJson(**model, *rtc_batches, flops.total());
   }
   const SgemmProbeResult after = MeasureSgemm(probe_options);
   const double probe_gflops = std::max(before.best_gflops, after.best_gflops);
   for (nlohmann::json& r : results) {
     r["fraction_of_probe"] = r["gflops"].get<double>() / probe_gflops;
   }
-  const nlohmann::json out = {{"config", (*model)->config().name},
-                              {"fingerprint", (*model)->fingerprint()},
-                              {"intra_op_threads", options.intra_op_threads},
-                              {"flops_per_request", FlopsJson(flops)},
-                              {"sgemm_probe_gflops", probe_gflops},
-                              {"sgemm_probe",
-                               {{"size", probe_options.size},
-                                {"before", ProbeJson(before)},
-                                {"after", ProbeJson(after)}}},
-                              {"results", results}};
+  nlohmann::json out = {{"config", (*model)->config().name},
+                        {"fingerprint", (*model)->fingerprint()},
+                        {"intra_op_threads", options.intra_op_threads},
+                        {"flops_per_request", FlopsJson(flops)},
+                        {"sgemm_probe_gflops", probe_gflops},
+                        {"sgemm_probe",
+                         {{"size", probe_options.size},
+                          {"before", ProbeJson(before)},
+                          {"after", ProbeJson(after)}}},
+                        {"results", results}};
+  if (!rtc.is_null()) out["rtc"] = std::move(rtc);
   std::printf("%s\n", out.dump(2).c_str());
   return 0;
 }

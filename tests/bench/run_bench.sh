@@ -2,7 +2,9 @@
 # Serving benchmarks: builds Release, makes the tiny and small packages, and
 # for each runs the in-process baseline (PolicyModel::Act alone), a
 # closed-loop concurrency sweep against gcvla_server with eager batching,
-# with the fixed-delay rule and with --max_batch_size=1, a C=1 point with raw
+# with the fixed-delay rule and with --max_batch_size=1, the real-time
+# chunking rows in-process (cost per request by RTC mode at batch 1 and 16),
+# a C=1 point with raw
 # input for each, and Act vs StreamActions at C=16; base runs in-process
 # only. Then writes docs/BENCHMARKS.md, docs/bench_concurrency.png and
 # docs/bench_batch_cost.png (tests/bench/bench_report.py).
@@ -94,6 +96,10 @@ for config in $CONFIGS; do
   log "$config: in-process baseline"
   "$BUILD/tests/bench/inprocess_bench" --model_dir "$pkg" --min_time_s 1 \
     --min_iterations 3 >"$OUT/inprocess_$config.json"
+  log "$config: in-process real-time chunking rows"
+  "$BUILD/tests/bench/inprocess_bench" --config "$config" --batch_sizes= \
+    --rtc_modes off,guided,guided_hard,prefix --rtc_batch_sizes 1,16 \
+    --min_time_s 1 --min_iterations 3 >"$OUT/inprocess_rtc_$config.json"
 
   # Three servers: eager batching (the default), the fixed-delay rule, and
   # no batching. Each gets the JPEG sweep and a C=1 point with raw RGB8 at
