@@ -93,6 +93,29 @@ ActionPrefix ActionExpertImpl::Prepare(const torch::Tensor& vlm_hidden,
   return prefix;
 }
 
+ActionPrefix SelectPrefixRows(const ActionPrefix& prefix,
+                              const torch::Tensor& rows) {
+  const auto select = [&rows](const torch::Tensor& t) {
+    return t.defined() ? t.index_select(0, rows) : t;
+  };
+  const auto select_kv = [&](const std::vector<KeyValue>& kv) {
+    std::vector<KeyValue> out;
+    for (const KeyValue& one : kv) {
+      out.push_back({select(one.key), select(one.value)});
+    }
+    return out;
+  };
+  ActionPrefix out;
+  out.cross_kv = select_kv(prefix.cross_kv);
+  out.key_bias = select(prefix.key_bias);
+  out.token_condition = select(prefix.token_condition);
+  out.time_condition = prefix.time_condition;  // per step, not per row
+  out.clean_time_condition = prefix.clean_time_condition;
+  out.reader.block_kv = select_kv(prefix.reader.block_kv);
+  out.reader.gate = select(prefix.reader.gate);
+  return out;
+}
+
 torch::Tensor ActionExpertImpl::Velocity(const torch::Tensor& x, int step,
                                          const ActionPrefix& prefix,
                                          GeometryReaderImpl& reader,

@@ -35,6 +35,11 @@ struct ActionPrefix {
   ReaderPrefix reader;
 };
 
+// The prefix of the batch rows `rows` (int64 indices), in their order: what
+// Velocity needs to integrate those rows as a batch of their own.
+ActionPrefix SelectPrefixRows(const ActionPrefix& prefix,
+                              const torch::Tensor& rows);
+
 class ActionBlockImpl : public torch::nn::Module {
  public:
   explicit ActionBlockImpl(const ModelConfig& config);

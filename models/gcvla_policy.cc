@@ -40,6 +40,34 @@ torch::Tensor CleanTokens(const PolicyBatch& batch) {
       RowsEqual(batch.rtc.mode, int(RtcMode::kPrefix)).unsqueeze(1));
 }
 
+// The guided rows (int64 indices) when they are at most half of a batch
+// and no velocity override stands in: those rows are then recorded as a
+// batch of their own, and the others run the unrecorded path, so that a
+// few guided rows do not make their batch mates pay for the backward (one
+// extra unrecorded pass of the guided rows instead). Undefined: every row
+// is recorded together, or none.
+torch::Tensor RowsRecordedApart(const PolicyBatch& batch, bool overridden) {
+  if (overridden) return torch::Tensor();
+  const torch::Tensor& mode = batch.rtc.mode;
+  const torch::Tensor rows =
+      RowsEqual(mode, int(RtcMode::kGuided))
+          .logical_or(RowsEqual(mode, int(RtcMode::kGuidedHard)))
+          .nonzero()
+          .view({-1});
+  return rows.size(0) * 2 <= mode.size(0) ? rows : torch::Tensor();
+}
+
+RtcBatch SelectRtcRows(const RtcBatch& rtc, const torch::Tensor& rows) {
+  RtcBatch out;
+  out.mode = rtc.mode.index_select(0, rows);
+  out.target = rtc.target.index_select(0, rows);
+  out.weight = rtc.weight.index_select(0, rows);
+  out.prefix = rtc.prefix.index_select(0, rows);
+  out.overlap = rtc.overlap.index_select(0, rows);
+  out.max_guidance_weight = rtc.max_guidance_weight.index_select(0, rows);
+  return out;
+}
+
 // (B, 1, 1): 1 on the rows whose residual placement is `placement`.
 torch::Tensor PlacementRows(const PolicyBatch& batch,
                             ResidualPlacement placement,
@@ -236,14 +264,35 @@ PolicyOutput GcvlaPolicyImpl::Integrate(
 
   const torch::Tensor clean = CleanTokens(batch);
   const torch::Tensor& target = batch.rtc.target;
+  // Recorded apart (RowsRecordedApart): those rows' prefix and RTC inputs.
+  const torch::Tensor apart =
+      guided ? RowsRecordedApart(batch, bool(velocity_override))
+             : torch::Tensor();
+  RecordedRows recorded;
+  if (apart.defined()) {
+    recorded.action = SelectPrefixRows(prefix.action, apart);
+    recorded.rtc = SelectRtcRows(batch.rtc, apart);
+    if (clean.defined()) recorded.clean = clean.index_select(0, apart);
+  }
   // Guided, x must be an ordinary tensor to become a leaf of the graph.
   torch::Tensor x =
       HoldClean(guided ? batch.noise.clone() : batch.noise, clean, target);
-  torch::Tensor x_leaf;  // x as recorded, on guided batches
+  torch::Tensor x_leaf;             // x (or its rows apart) as recorded
+  torch::Tensor recorded_velocity;  // their velocity, rows apart only
   const auto velocity_at = [&](int k) {
     if (!guided) return Velocity(x, k, prefix, clean, velocity_override);
+    if (apart.defined()) {
+      torch::Tensor v = Velocity(x, k, prefix, clean, velocity_override);
+      torch::AutoGradMode grad_mode(true);
+      x_leaf = x.index_select(0, apart).detach().requires_grad_(true);
+      recorded_rows_ += x_leaf.size(0);
+      recorded_velocity = action_expert->Velocity(x_leaf, k, recorded.action,
+                                                  *reader, recorded.clean);
+      return v;
+    }
     torch::AutoGradMode grad_mode(true);
     x_leaf = x.detach().requires_grad_(true);
+    recorded_rows_ += x_leaf.size(0);
     return Velocity(x_leaf, k, prefix, clean, velocity_override);
   };
   // k = 0: the base velocity feeds both the GCRF context and the first step.
@@ -272,8 +321,13 @@ PolicyOutput GcvlaPolicyImpl::Integrate(
       const torch::Tensor rate =
           k == 0 ? all_steps + first_step * double(config_.flow_steps)
                  : all_steps;
-      guidance = GuidanceTerm(k, x_leaf, velocity, rate * applied_correction,
-                              batch.rtc, &weight_max);
+      guidance =
+          apart.defined()
+              ? RecordedApartGuidance(k, x_leaf, recorded_velocity,
+                                      rate * applied_correction, apart,
+                                      recorded.rtc, x, &weight_max)
+              : GuidanceTerm(k, x_leaf, velocity, rate * applied_correction,
+                             batch.rtc, &weight_max);
     }
     x = x + delta_tau * velocity + weight * applied_correction;
     if (guided) x = x + guidance;
@@ -283,6 +337,22 @@ PolicyOutput GcvlaPolicyImpl::Integrate(
 
   Finish(batch, x, applied_correction, weight_max, &out);
   return out;
+}
+
+torch::Tensor GcvlaPolicyImpl::RecordedApartGuidance(
+    int step, const torch::Tensor& x_leaf, const torch::Tensor& velocity,
+    const torch::Tensor& residual, const torch::Tensor& rows,
+    const RtcBatch& rtc, const torch::Tensor& x,
+    torch::Tensor* weight_max) const {
+  torch::Tensor rows_weight_max;  // over the rows apart
+  const torch::Tensor g =
+      GuidanceTerm(step, x_leaf, velocity, residual.index_select(0, rows), rtc,
+                   &rows_weight_max);
+  // The other rows have beta = 0, so w = 0 there, as GuidanceTerm gives.
+  const torch::Tensor w = at::zeros({x.size(0)}, rows_weight_max.options())
+                              .index_copy_(0, rows, rows_weight_max);
+  *weight_max = weight_max->defined() ? at::maximum(*weight_max, w) : w;
+  return at::zeros_like(x).index_copy_(0, rows, g);
 }
 
 }  // namespace gcvla

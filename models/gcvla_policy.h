@@ -112,6 +112,10 @@ class GcvlaPolicyImpl : public torch::nn::Module {
   const ModelConfig& config() const { return config_; }
   int64_t prefix_encodes() const { return prefix_encodes_; }
   int64_t velocity_evaluations() const { return velocity_evaluations_; }
+  // Rows whose velocity was recorded for a guidance backward, summed over
+  // the flow steps (B per step when recorded together, the guided rows
+  // only when they are recorded apart).
+  int64_t recorded_rows() const { return recorded_rows_; }
 
   Vlm vlm{nullptr};
   GcHead gc_head{nullptr};
@@ -133,6 +137,22 @@ class GcvlaPolicyImpl : public torch::nn::Module {
   // delta_tau w(tau) g of step `step` for every row, x the recorded x and
   // velocity + residual the step's full velocity; keeps *weight_max the
   // largest w per row.
+  // What Integrate records apart when few rows are guided.
+  struct RecordedRows {
+    ActionPrefix action;
+    RtcBatch rtc;
+    torch::Tensor clean;  // their clean tokens; undefined: none
+  };
+  // GuidanceTerm on the rows `rows` recorded apart (x_leaf, velocity and
+  // rtc of those rows; residual of the whole batch), scattered into the
+  // whole batch's shape (zero on the other rows); weight_max as there.
+  torch::Tensor RecordedApartGuidance(int step, const torch::Tensor& x_leaf,
+                                      const torch::Tensor& velocity,
+                                      const torch::Tensor& residual,
+                                      const torch::Tensor& rows,
+                                      const RtcBatch& rtc,
+                                      const torch::Tensor& x,
+                                      torch::Tensor* weight_max) const;
   torch::Tensor GuidanceTerm(int step, const torch::Tensor& x,
                              const torch::Tensor& velocity,
                              const torch::Tensor& residual, const RtcBatch& rtc,
@@ -157,6 +177,7 @@ class GcvlaPolicyImpl : public torch::nn::Module {
   torch::Tensor state_mean_, state_std_, action_mean_, action_std_;
   std::atomic<int64_t> prefix_encodes_{0};
   std::atomic<int64_t> velocity_evaluations_{0};
+  std::atomic<int64_t> recorded_rows_{0};
 };
 TORCH_MODULE(GcvlaPolicy);
 

@@ -777,6 +777,48 @@ TEST(GcvlaPolicyRtcTest, RowAloneAndInAMixedRtcBatchAgree) {
   }
 }
 
+// One guided row among four is recorded apart (three of four are recorded
+// together): its batch mates run the unrecorded path and come out bit for
+// bit as in the same batch with the guided row off
+// (RowAloneAndInAMixedRtcBatchAgree checks guided rows, half of their
+// batch, against themselves alone).
+TEST(GcvlaPolicyRtcTest, FewGuidedRowsLeaveTheirBatchMatesUnrecorded) {
+  const ModelConfig config = NegativeMarginConfig();
+  GcvlaPolicy policy = MakePolicy(config);
+  ForceSelectionOfMu(policy, 10.0);
+  const auto batch_with = [&](RtcMode first_row) {
+    return MakeBatch(config, 4, [&](int r, ActInput& in) {
+      in.options.gcrf_mode = GcrfMode(r % 3);
+      in.options.placement = ResidualPlacement(r % 3);
+      SetRtc(in, r == 0 ? first_row : RtcMode::kOff, 4, 2, 0.f,
+             PreviousChunk(config, r));
+    });
+  };
+  const int64_t recorded_before = policy->recorded_rows();
+  const PolicyOutput a = policy->Act(batch_with(RtcMode::kGuided));
+  const int64_t recorded_a = policy->recorded_rows() - recorded_before;
+  const PolicyOutput b = policy->Act(batch_with(RtcMode::kOff));
+  // Three guided rows of four are more than half: recorded together.
+  const int64_t recorded_before_many = policy->recorded_rows();
+  policy->Act(MakeBatch(config, 4, [&](int r, ActInput& in) {
+    SetRtc(in, r < 3 ? RtcMode::kGuided : RtcMode::kOff, 4, 2, 0.f,
+           PreviousChunk(config, r));
+  }));
+  const int64_t recorded_many = policy->recorded_rows() - recorded_before_many;
+
+  EXPECT_EQ(recorded_a, config.flow_steps);  // one row at each step
+  EXPECT_EQ(recorded_many, 4 * config.flow_steps);
+  EXPECT_FALSE(a.final_x.is_inference());  // a guided batch
+  for (int r = 1; r < 4; ++r) {
+    ExpectRowBitwiseEqual(a.final_x, b.final_x, r, "batch mate, x_N");
+    ExpectRowBitwiseEqual(a.next_h_flow, b.next_h_flow, r, "h_flow");
+    EXPECT_EQ(a.rtc.guidance_weight_max[r].item<float>(), 0.f);
+  }
+  EXPECT_GT(MaxAbs(a.final_x[0] - b.final_x[0]), 1e-3f);  // it was guided
+  EXPECT_EQ(a.rtc.guidance_weight_max[0].item<float>(),
+            config.rtc_settings().max_guidance_weight);
+}
+
 TEST(GcvlaPolicyRtcTest, NoPreviousChunkRunsUnguidedAndSaysSo) {
   const ModelConfig config = PrefixTrainedConfig();
   GcvlaPolicy policy = MakePolicy(config);
