@@ -34,6 +34,12 @@ Stages 1-3 of the paper compressed into one recipe (issue #16 item 3):
    rollouts).
    The normalization stats in config.json come from the demonstrations;
    the image patch size is --patch_size (4; tiny's is 8).
+   --rtc_max_delay_steps D > 0 adds training-time RTC (arXiv 2512.05964):
+   each flow draw gets a delay d uniform in 0..D, its first d chunk rows
+   are the ground truth, clean at flow time 1 (ActionExpert.velocity's
+   per-token tau), and are left out of the flow loss; the package's config
+   says rtc.prefix_trained with prefix_max_delay_steps D, so the server
+   serves RTC_MODE_PREFIX for it. D = 0 is the recipe without it, exactly.
 4. export with gcvla_ref.export_package; the trained config and a
    train_meta.json (recipe, seed, dataset size, losses, timing) are written
    next to the package.
@@ -205,10 +211,17 @@ def time_embedding_rows(expert, tau):
 
 
 def velocity_rows(model, x, tau, prefix):
-    """ActionExpert.velocity with a per-row flow time."""
+    """ActionExpert.velocity with a per-row flow time tau (B,), or a
+    per-token one (B, H_A) (training-time RTC's clean prefix at tau_i = 1).
+    The per-row form is the recipe's path without RTC, kept as it was so
+    that --rtc_max_delay_steps 0 trains exactly as before."""
     ae = model.action_expert
     cross_kv, key_mask, state_condition, reader_prefix = prefix
-    time_c = ae.time_mlp(time_embedding_rows(ae, tau)).unsqueeze(1)
+    if tau.dim() == 2:
+        time_c = ae.time_mlp(time_embedding_rows(
+            ae, tau.reshape(-1))).view(tau.size(0), tau.size(1), -1)
+    else:
+        time_c = ae.time_mlp(time_embedding_rows(ae, tau)).unsqueeze(1)
     h = ae.in_proj(x) + ae.pos_embed + time_c + state_condition
     for b, block in enumerate(ae.blocks):
         normed = block.ln1(h)
@@ -218,6 +231,43 @@ def velocity_rows(model, x, tau, prefix):
             h = h + model.reader.update(ae.reader_index[b], h, reader_prefix)
         h = h + block.mlp(block.ln3(h))
     return ae.out_proj(ae.final_norm(h))
+
+
+def prefix_delays(rows, max_delay_steps, g):
+    """Training-time RTC's delay per flow-draw row: d uniform in
+    0..max_delay_steps (rows,) int64, and the (rows, H_A)-shaped test of
+    which tokens are the clean prefix is `token < d`."""
+    return torch.randint(0, max_delay_steps + 1, (rows,), generator=g)
+
+
+def rtc_prefix_inputs(xt, tau, target, delays):
+    """Training-time RTC (arXiv 2512.05964): each row's first d tokens are
+    its ground-truth actions, clean at flow time 1; the rest stay noised at
+    the row's tau. -> (x (B, H_A, A), per-token tau (B, H_A), the loss
+    mask (B, H_A): 0 on the clean prefix, 1 elsewhere)."""
+    horizon = xt.size(1)
+    clean = torch.arange(horizon).unsqueeze(0) < delays.unsqueeze(1)
+    x = torch.where(clean.unsqueeze(2), target, xt)
+    tau_tokens = tau.unsqueeze(1).expand(-1, horizon).masked_fill(clean, 1.0)
+    return x, tau_tokens, clean.logical_not().to(xt.dtype)
+
+
+def flow_loss(model, prefix, target, x0, tau, row_w, phys, delays=None):
+    """The flow-matching loss of one draw batch: x_tau = (1 - tau) x0 +
+    tau x1, target velocity x1 - x0, squared error on the physical dims,
+    chunk row r weighted row_w[r]. delays (B,) (training-time RTC): row b's
+    first delays[b] tokens are rtc_prefix_inputs' clean prefix and weigh 0;
+    the denominator stays row_w's sum, so a noised token weighs what it
+    weighs without RTC. None is the recipe without RTC (its computation
+    as before, bit for bit). -> (loss, the (B, H_A) token weights)."""
+    xt = (1 - tau).view(-1, 1, 1) * x0 + tau.view(-1, 1, 1) * target
+    token_w = row_w.expand(target.size(0), -1)
+    if delays is not None:
+        xt, tau, keep = rtc_prefix_inputs(xt, tau, target, delays)
+        token_w = row_w * keep
+    v = velocity_rows(model, xt, tau, prefix)
+    err = ((v - (target - x0)) ** 2)[:, :, phys].mean(2)
+    return (err * token_w).sum(1).mean() / row_w.sum(), token_w
 
 
 def repeat_rows(tree, m):
@@ -320,8 +370,11 @@ def init_model(config, seed, position_scale=0.0):
     return model
 
 
-def make_config(cfg, base, families, data, world="kinematic"):
-    """config.json dict with the demonstrations' normalization stats."""
+def make_config(cfg, base, families, data, world="kinematic",
+                rtc_max_delay_steps=0):
+    """config.json dict with the demonstrations' normalization stats; with
+    rtc_max_delay_steps > 0 its "rtc" section says the package was trained
+    for training-time RTC up to that delay, and its name ends in -rtc."""
     phys = list(base.physical_dims)
     adim, sd = base.action_dim, base.state_dim
     st = data["state"].astype(np.float64)
@@ -344,6 +397,10 @@ def make_config(cfg, base, families, data, world="kinematic"):
     cfg["gcrf"] = dict(cfg["gcrf"], trained=False)
     sim = "sim" if world == "kinematic" else world
     cfg["name"] = f"{base.name}-{sim}-{'-'.join(families)}"
+    if rtc_max_delay_steps > 0:
+        cfg["name"] += "-rtc"
+        cfg["rtc"] = dict(base.rtc_settings, prefix_trained=True,
+                          prefix_max_delay_steps=rtc_max_delay_steps)
     cfg["normalization"] = {"state_mean": state_mean, "state_std": state_std,
                             "action_mean": action_mean,
                             "action_std": action_std}
@@ -452,6 +509,10 @@ def train_model(model, t, config, args, log_fn):
         return args.lr * (0.05 + 0.95 * 0.5 * (1 + math.cos(math.pi * prog)))
 
     g = torch.Generator().manual_seed(args.seed + 2)
+    # The delays draw from their own generator, so that x0, tau and the
+    # batches are the same draws with and without training-time RTC.
+    max_delay = getattr(args, "rtc_max_delay_steps", 0)
+    g_delay = torch.Generator().manual_seed(args.seed + 3)
     m = args.flow_samples
     # The rows the broker executes before replanning weigh 1, the rest
     # (never executed, only there for the chunk's shape) less.
@@ -498,10 +559,10 @@ def train_model(model, t, config, args, log_fn):
         tau_grid = torch.randint(0, config.flow_steps, (b * m,),
                                  generator=g).float() / config.flow_steps
         tau = torch.where(torch.arange(b * m) % 2 == 0, tau_u, tau_grid)
-        xt = (1 - tau).view(-1, 1, 1) * x0 + tau.view(-1, 1, 1) * target
-        v = velocity_rows(model, xt, tau, prefix)
-        err = ((v - (target - x0)) ** 2)[:, :, phys].mean(2)
-        loss_fm = (err * row_w).sum(1).mean() / row_w.sum()
+        delays = (prefix_delays(b * m, max_delay, g_delay) if max_delay > 0
+                  else None)
+        loss_fm, _ = flow_loss(model, prefix, target, x0, tau, row_w, phys,
+                               delays)
         loss = (loss_fm + args.gc_weight * loss_gc +
                 args.ground_weight * loss_patch + args.rel_weight * loss_rel)
         for group in opt.param_groups:
@@ -623,6 +684,13 @@ def parser():
                    "--actions_per_chunk): flow loss weight 1")
     p.add_argument("--late_row_weight", type=float, default=0.25,
                    help="flow loss weight of the later chunk rows")
+    p.add_argument("--rtc_max_delay_steps", type=int, default=0,
+                   help="training-time RTC (arXiv 2512.05964): per flow "
+                   "draw a delay d uniform in 0..this; the first d chunk "
+                   "rows go in clean (their ground truth at flow time 1) "
+                   "and out of the flow loss; the package's config says "
+                   "rtc.prefix_trained with this as prefix_max_delay_steps "
+                   "(0: off, today's training exactly; at most H_A - 1)")
     p.add_argument("--threads", type=int, default=2)
     p.add_argument("--eval_states", type=int, default=0,
                    help="after training, evaluate in PyTorch on this many "
@@ -643,6 +711,9 @@ def main(argv=None):
             p.error(f"--{name} must be >= 1")
     if not 0.0 < args.keep_fraction <= 1.0:
         p.error("--keep_fraction must be in (0, 1]")
+    if args.rtc_max_delay_steps < 0:
+        p.error(f"--rtc_max_delay_steps must be >= 0, got "
+                f"{args.rtc_max_delay_steps}")
     if args.world == "mujoco" and args.eval_states:
         p.error("--eval_states runs the kinematic world; evaluate a mujoco "
                 "package with gcvla-eval --world mujoco")
@@ -658,6 +729,10 @@ def main(argv=None):
     if args.patch_size:
         cfg["image"]["patch_size"] = args.patch_size
     base = ModelConfig.from_json_dict(cfg)
+    if args.rtc_max_delay_steps > base.action_horizon - 1:
+        p.error(f"--rtc_max_delay_steps {args.rtc_max_delay_steps} leaves "
+                f"no chunk row to learn: at most H_A - 1 = "
+                f"{base.action_horizon - 1}")
     families = args.families.split(",")
     tasks = [t for t in all_tasks() if t.family in families]
 
@@ -673,7 +748,8 @@ def main(argv=None):
                        args.noise_m, rng, t0, args.keep_fraction)
     n = len(data["task"])
     log_fn(f"dataset: {data['episodes']} episodes, {n} ticks")
-    config = make_config(cfg, base, families, data, args.world)
+    config = make_config(cfg, base, families, data, args.world,
+                         args.rtc_max_delay_steps)
 
     # GC codebook and tokens
     k, kd = config.gc_codebook_size, config.gc_codebook_dim

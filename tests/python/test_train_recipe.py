@@ -173,12 +173,13 @@ def test_repeat_rows_repeats_every_tensor_of_a_prefix():
     torch.testing.assert_close(out[2][1][0][5], a[1])
 
 
-def run_recipe(out, seed=0):
+def run_recipe(out, seed=0, extra=()):
     return train.main([
         "--config", TINY, "--out", out, "--seed", str(seed),
         "--states_per_task", "2",
         "--keep_fraction", "0.5", "--steps", "3", "--batch", "2",
-        "--flow_samples", "2", "--threads", "1", "--eval_states", "1"])
+        "--flow_samples", "2", "--threads", "1", "--eval_states", "1"] +
+        list(extra))
 
 
 def assert_model_tool_verifies(package_dir, fingerprint):
@@ -235,6 +236,10 @@ def test_recipe_is_reproducible_for_a_seed(recipe_packages):
     (["--flow_samples", "0"], "--flow_samples"),
     (["--keep_fraction", "0"], "--keep_fraction"),
     (["--keep_fraction", "1.5"], "--keep_fraction"),
+    (["--rtc_max_delay_steps", "-1"], "--rtc_max_delay_steps must be >= 0, "
+     "got -1"),
+    (["--rtc_max_delay_steps", "10"], "--rtc_max_delay_steps 10 leaves no "
+     "chunk row to learn: at most H_A - 1 = 9"),
 ])
 def test_recipe_refuses_bad_flags_naming_them(tmp_path, capsys, flags,
                                               named):
@@ -317,6 +322,9 @@ def test_shipped_package_is_the_recipes_default_run():
     for name in ("out", "eval_states", "eval_gcrf_modes"):  # not training
         recorded.pop(name)
         defaults.pop(name)
+    # trained before the flag existed; its default 0 is that training
+    recorded.setdefault("rtc_max_delay_steps", 0)
+    assert defaults["rtc_max_delay_steps"] == 0
     # the config by its place in the checkout it was trained in
     tail = os.path.join("models", "configs", "tiny.json")
     assert recorded.pop("config").endswith(tail)
@@ -325,3 +333,190 @@ def test_shipped_package_is_the_recipes_default_run():
     _, package = gcvla_ref.load_policy(SHIPPED)
     assert package.config.name == "tiny-sim-reach"
     assert_model_tool_verifies(SHIPPED, meta["fingerprint"])
+
+
+# ---- training-time RTC (--rtc_max_delay_steps; issue #26) -----------------
+
+def flow_batch(seed=4, rows=6):
+    """A trained-shape draw batch: the model, its prefix for `rows`
+    observations, normalized targets, x0, per-row tau and the recipe's row
+    weights (5 executed rows at 1, the rest at 0.25)."""
+    config = tiny_config()
+    model = train.init_model(config, 0)
+    g = torch.Generator().manual_seed(seed)
+    images, present, text, state = vlm_inputs(["reach the red cube"] * rows,
+                                              g)
+    with torch.no_grad():
+        out = train.vlm_pruned(model.vlm, images, present, text, state)
+        gc_valid = torch.ones(out.gc_hidden.shape[:2], dtype=torch.bool)
+        reader_prefix = model.reader.prepare(
+            out.gc_hidden, gc_valid, torch.ones(rows, dtype=torch.bool))
+        prefix = model.action_expert.prepare(out.hidden, out.key_mask, state,
+                                             reader_prefix)
+    shape = (rows, config.action_horizon, config.action_dim)
+    phys = list(config.physical_dims)
+    target = torch.zeros(shape)
+    target[:, :, phys] = torch.randn(rows, shape[1], len(phys), generator=g)
+    x0 = torch.randn(shape, generator=g)
+    tau = torch.rand(rows, generator=g)
+    row_w = torch.full((config.action_horizon,), 0.25)
+    row_w[:5] = 1.0
+    return model, prefix, target, x0, tau, row_w, phys
+
+
+def test_flow_loss_without_rtc_is_the_recipes_loss_before_it_bit_for_bit():
+    """--rtc_max_delay_steps 0 (delays None) computes the flow loss the
+    recipe computed before training-time RTC existed, written out here as
+    it was: the same number, bit for bit, for a fixed-seed batch."""
+    model, prefix, target, x0, tau, row_w, phys = flow_batch()
+    with torch.no_grad():
+        loss, token_w = train.flow_loss(model, prefix, target, x0, tau,
+                                        row_w, phys)
+        xt = (1 - tau).view(-1, 1, 1) * x0 + tau.view(-1, 1, 1) * target
+        ae = model.action_expert
+        cross_kv, key_mask, state_condition, reader_prefix = prefix
+        time_c = ae.time_mlp(train.time_embedding_rows(ae, tau)).unsqueeze(1)
+        h = ae.in_proj(xt) + ae.pos_embed + time_c + state_condition
+        for b, block in enumerate(ae.blocks):
+            normed = block.ln1(h)
+            h = h + block.self_attn(normed, normed, None)
+            h = h + block.cross_attn.attend(block.ln2(h), cross_kv[b],
+                                            key_mask)
+            if ae.reader_index[b] >= 0:
+                h = h + model.reader.update(ae.reader_index[b], h,
+                                            reader_prefix)
+            h = h + block.mlp(block.ln3(h))
+        v = ae.out_proj(ae.final_norm(h))
+        err = ((v - (target - x0)) ** 2)[:, :, phys].mean(2)
+        before = (err * row_w).sum(1).mean() / row_w.sum()
+    assert torch.equal(loss, before)
+    assert torch.equal(token_w, row_w.expand(6, -1))
+
+
+def test_rtc_prefix_inputs_are_the_ground_truth_clean_at_tau_one():
+    """Row b's first d_b tokens are its target at flow time 1; the others
+    keep their noised x_tau at the row's tau."""
+    _, _, target, x0, tau, _, _ = flow_batch()
+    xt = (1 - tau).view(-1, 1, 1) * x0 + tau.view(-1, 1, 1) * target
+    delays = torch.tensor([0, 1, 2, 3, 4, 9])
+    x, tau_tokens, keep = train.rtc_prefix_inputs(xt, tau, target, delays)
+    assert tau_tokens.shape == keep.shape == (6, 10)
+    for b, d in enumerate(delays.tolist()):
+        assert torch.equal(x[b, :d], target[b, :d])
+        assert torch.equal(x[b, d:], xt[b, d:])
+        assert (tau_tokens[b, :d] == 1.0).all()
+        assert (tau_tokens[b, d:] == tau[b]).all()
+        assert keep[b].tolist() == [0.0] * d + [1.0] * (10 - d)
+
+
+def test_rtc_flow_loss_leaves_out_exactly_the_first_d_tokens():
+    """The clean prefix is given, not learned: the first d tokens weigh 0
+    (x0 there does not enter the loss at all), token d onwards weighs what
+    it weighs without RTC; and the prefix's ground truth is an input (the
+    loss depends on it through the clean tokens)."""
+    model, prefix, target, x0, tau, row_w, phys = flow_batch()
+    delays = torch.tensor([0, 1, 2, 3, 4, 4])
+    with torch.no_grad():
+        loss, token_w = train.flow_loss(model, prefix, target, x0, tau,
+                                        row_w, phys, delays)
+        for b, d in enumerate(delays.tolist()):
+            assert (token_w[b, :d] == 0).all()
+            assert torch.equal(token_w[b, d:], row_w[d:])
+        prefix_noise = x0.clone()
+        for b, d in enumerate(delays.tolist()):
+            prefix_noise[b, :d] += 5.0
+        same, _ = train.flow_loss(model, prefix, target, prefix_noise, tau,
+                                  row_w, phys, delays)
+        assert torch.equal(same, loss)
+        at_d = x0.clone()
+        at_d[4, 4] += 5.0  # row 4's first learned token
+        assert not torch.equal(train.flow_loss(
+            model, prefix, target, at_d, tau, row_w, phys, delays)[0], loss)
+        moved = target.clone()
+        moved[4, 0, phys] += 1.0  # inside row 4's clean prefix
+        assert not torch.equal(train.flow_loss(
+            model, prefix, moved, x0, tau, row_w, phys, delays)[0], loss)
+
+
+def test_per_token_velocity_equals_the_served_velocity_with_a_clean_prefix():
+    """The loss's per-token velocity is ActionExpert.velocity with the
+    per-token tau the server's prefix mode uses (clean tokens at 1)."""
+    model, prefix, target, x0, tau, _, _ = flow_batch()
+    delays = torch.tensor([0, 1, 2, 3, 4, 4])
+    xt = (1 - tau).view(-1, 1, 1) * x0 + tau.view(-1, 1, 1) * target
+    x, tau_tokens, _ = train.rtc_prefix_inputs(xt, tau, target, delays)
+    with torch.no_grad():
+        rows = train.velocity_rows(model, x, tau_tokens, prefix)
+        served = model.action_expert.velocity(x, tau_tokens, prefix,
+                                              model.reader)
+    # Not bitwise, nor 1e-5 at these uniform draws of tau: the recipe forms
+    # 2 pi tau in float32 (as it always has; D = 0 must stay bit for bit),
+    # the reference in double then float, as the C++. A last-bit difference
+    # in 2 pi tau is ~1e-4 rad at the shortest period (4e-3).
+    torch.testing.assert_close(rows, served, atol=1e-4, rtol=0)
+    # The clean tokens' time is exactly 1 on both sides: there they agree
+    # as the per-row forms do.
+    ones = torch.ones(6, 10)
+    with torch.no_grad():
+        torch.testing.assert_close(
+            train.velocity_rows(model, x, ones, prefix),
+            model.action_expert.velocity(x, 1.0, prefix, model.reader),
+            atol=1e-5, rtol=0)
+
+
+def test_prefix_delays_are_uniform_over_zero_to_the_maximum():
+    g = torch.Generator().manual_seed(0)
+    delays = train.prefix_delays(5000, 4, g)
+    counts = torch.bincount(delays, minlength=5)
+    assert counts.numel() == 5  # nothing above 4
+    assert (counts > 900).all() and (counts < 1100).all()
+
+
+def test_recipe_with_rtc_exports_a_prefix_trained_package(tmp_path):
+    """--rtc_max_delay_steps 2: config.json says rtc.prefix_trained with
+    prefix_max_delay_steps 2 (beta the default), the name ends in -rtc, the
+    config round-trips through ModelConfig, the reference and the model
+    tool load it."""
+    out = str(tmp_path / "rtc")
+    assert run_recipe(out, extra=["--rtc_max_delay_steps", "2"]) == 0
+    with open(os.path.join(out, "config.json"), encoding="utf-8") as f:
+        raw = json.load(f)
+    assert raw["rtc"] == {"max_guidance_weight": 10.0,
+                          "prefix_trained": True,
+                          "prefix_max_delay_steps": 2}
+    assert raw["name"] == "tiny-sim-reach-rtc"
+    config = ModelConfig.from_json_dict(raw)
+    assert ModelConfig.from_json_dict(config.to_json_dict()) == config
+    assert config.rtc_settings["prefix_trained"] is True
+    with open(out + ".train_meta.json", encoding="utf-8") as f:
+        meta = json.load(f)
+    assert meta["args"]["rtc_max_delay_steps"] == 2
+    _, package = gcvla_ref.load_policy(out)
+    assert package.config.rtc["prefix_max_delay_steps"] == 2
+    assert_model_tool_verifies(out, meta["fingerprint"])
+
+
+SHIPPED_RTC = os.path.join(REPO, "sim/packages/tiny-sim-reach-rtc")
+
+
+def test_shipped_rtc_package_is_the_shipped_run_with_rtc_delay_four():
+    """sim/packages/tiny-sim-reach-rtc is tiny-sim-reach's command with
+    --rtc_max_delay_steps 4 and nothing else changed (same seed, data and
+    schedule), and its config says so."""
+    with open(SHIPPED_RTC + ".train_meta.json", encoding="utf-8") as f:
+        meta = json.load(f)
+    with open(SHIPPED + ".train_meta.json", encoding="utf-8") as f:
+        plain = json.load(f)
+    recorded, before = dict(meta["args"]), dict(plain["args"])
+    for args in (recorded, before):
+        args.pop("out")
+        args.pop("config")
+    assert recorded.pop("rtc_max_delay_steps") == 4
+    assert recorded == before
+    assert meta["dataset_ticks"] == plain["dataset_ticks"]
+    _, package = gcvla_ref.load_policy(SHIPPED_RTC)
+    assert package.config.name == "tiny-sim-reach-rtc"
+    assert package.config.rtc == {"max_guidance_weight": 10.0,
+                                  "prefix_trained": True,
+                                  "prefix_max_delay_steps": 4}
+    assert_model_tool_verifies(SHIPPED_RTC, meta["fingerprint"])
