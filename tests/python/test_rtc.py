@@ -3,7 +3,8 @@ every bad RTC input refused with the field and the value in the message,
 prefix mode only on a package trained for it and within its delay, a first
 step answered unguided, every answer's chunk kept in the EpisodeState (so
 RTC may be turned on at any step), a version-2 state refused naming the
-cause, and a state carrying another previous chunk refused by its tag.
+cause, a state carrying another previous chunk refused by its tag, and the
+shipped reach packages: prefix mode only on the one trained for it.
 Parity with the reference is in test_parity.py."""
 
 import hashlib
@@ -239,3 +240,68 @@ def test_a_state_carrying_another_chunk_is_refused_by_its_tag(
         assert stub.act(_request(signed_client, "rtc-forge", blob, "guided",
                                  s=3, d=2)).rtc.applied
     stub.channel.close()
+
+
+SHIPPED = os.path.join(REPO, "sim", "packages")
+
+
+@pytest.fixture(scope="module")
+def reach_servers(start_server):
+    """The two shipped reach packages, trained alike but for
+    --rtc_max_delay_steps: tiny-sim-reach (without) and tiny-sim-reach-rtc
+    (with 4)."""
+    return {name: start_server("--model_dir", os.path.join(SHIPPED, name),
+                               "--intra_op_threads", "1")
+            for name in ("tiny-sim-reach", "tiny-sim-reach-rtc")}
+
+
+def test_shipped_reach_package_without_rtc_training_refuses_prefix(
+        reach_servers):
+    server = reach_servers["tiny-sim-reach"]
+    stub = Raw(server.address)
+    with PolicyClient(server.address, timeout=60) as client:
+        first = stub.act(_request(client, "reach-prefix"))
+        fingerprint = client.model_info().fingerprint
+        code, details = stub.refusal(_request(
+            client, "reach-prefix", first.next_state.blob, "prefix", s=5,
+            d=2))
+    stub.channel.close()
+    assert code == grpc.StatusCode.FAILED_PRECONDITION
+    assert details.startswith(
+        'options.rtc.mode: prefix (training-time RTC) needs a package '
+        f'trained for it, and package "tiny-sim-reach" ({fingerprint}) is '
+        'not')
+
+
+def test_shipped_rtc_reach_package_holds_the_prefix_up_to_its_delay(
+        reach_servers):
+    """tiny-sim-reach-rtc serves prefix mode for every d up to the 4 it was
+    trained for at s = 5 (the evaluation's sweep): applied, its first d
+    actions the previous answer's s .. s + d - 1 (set, not learned), and
+    d = 5 refused naming the 4."""
+    server = reach_servers["tiny-sim-reach-rtc"]
+    stub = Raw(server.address)
+    with PolicyClient(server.address, timeout=60) as client:
+        fingerprint = client.model_info().fingerprint
+        first = stub.act(_request(client, "reach-rtc"))
+        a0 = types.ActResult.from_proto(first).actions
+        for d in range(1, 5):
+            answer = stub.act(_request(client, "reach-rtc",
+                                       first.next_state.blob, "prefix", s=5,
+                                       d=d, obs=8))
+            assert answer.rtc.applied
+            assert (answer.rtc.executed_steps, answer.rtc.delay_steps) == (
+                5, d)
+            a1 = types.ActResult.from_proto(answer).actions
+            assert np.abs(a1[:d] - a0[5:5 + d]).max() <= 1e-6
+            assert answer.rtc.prefix_max_abs_error <= 1e-6
+            # the rest is the policy's own: not a copy of the old tail
+            assert np.abs(a1[d:5] - a0[5 + d:]).max() > 1e-4
+        code, details = stub.refusal(_request(
+            client, "reach-rtc", first.next_state.blob, "prefix", s=5, d=5))
+    stub.channel.close()
+    assert code == grpc.StatusCode.INVALID_ARGUMENT
+    assert details == (
+        f'options.rtc.delay_steps: 5 is more than the 4 package '
+        f'"tiny-sim-reach-rtc" ({fingerprint}) was trained for '
+        '(rtc.prefix_max_delay_steps) in prefix mode')
