@@ -12,7 +12,8 @@ a folder outside the checkout, with PYTHONPATH holding only the test helpers
 - each package's version (the C++ project's) and location (the venv);
 - client/python/examples/sim_loop.py against a gcvla_server on a free port;
 - the gcvla-eval console script (the expert, no server);
-- the Python suites (all but NOT_FROM_THE_VENV), run by the venv's python.
+- FROM_THE_VENV, Python suites that cover each package's modules, run by
+  the venv's python.
 
     GCVLA_SERVER_BINARY=build/server/gcvla_server \\
     GCVLA_MODEL_BINARY=build/models/gcvla-model \\
@@ -39,11 +40,17 @@ PACKAGES = ("client/python", "models/python", "sim")
 # The installed modules whose version and location are checked.
 MODULES = ("gcvla_client", "gcvla_client._proto.policy_pb2", "gcvla_ref",
            "gcvla_ref.rollouts", "gcvla_sim", "gcvla_sim.train")
-# The suites run from the venv: every tests/python/test_*.py but the two
-# multi-replica ones, which test the server's behaviour across replicas
-# more than the packages (test_client.py covers the installed client
-# against a server).
-NOT_FROM_THE_VENV = ("test_failover.py", "test_model_repository.py")
+# The suites run from the venv: for each package, those that import its
+# modules most broadly (the client and its executor against a server; the
+# reference's export, Stage 4 and the rollout-log reader; the simulator,
+# its MuJoCo world and the RTC evaluation; the golden rules of both). Not
+# every suite: all of them again from the venv took over 480 s at a load
+# average of 12, and the others test the server more than the packages;
+# every suite runs from the tree as its own ctest entry.
+FROM_THE_VENV = ("test_client.py", "test_realtime_executor.py",
+                 "test_golden_client_rules.py", "test_export.py",
+                 "test_stage4.py", "test_golden_rollout_log.py",
+                 "test_sim.py", "test_mujoco_world.py", "test_rtc_eval.py")
 EPISODES = 2
 MAX_STEPS = 6
 
@@ -163,15 +170,12 @@ def check_suites(python, outside, env):
     suite also needs its compiled module (GCVLA_MUJOCO_MODULE_DIR, which
     ctest sets where the build has it); without one it is left out, as
     ctest leaves out python_mujoco_world."""
-    skip = NOT_FROM_THE_VENV
+    suites = list(FROM_THE_VENV)
     module_dir = os.environ.get("GCVLA_MUJOCO_MODULE_DIR")
     if module_dir:
         env = dict(env, PYTHONPATH=module_dir + os.pathsep + env["PYTHONPATH"])
     else:
-        skip += ("test_mujoco_world.py",)
-    suites = sorted(name for name in os.listdir(HERE)
-                    if re.fullmatch(r"test_.*\.py", name)
-                    and name not in skip)
+        suites.remove("test_mujoco_world.py")
     run([python, "-m", "pytest", "-q", "-p", "no:cacheprovider"] +
         [os.path.join(HERE, suite) for suite in suites],
         f"pytest {' '.join(suites)} from the venv", 480, cwd=outside,
