@@ -8,7 +8,7 @@ smaller values replan more often (closed loop) at more server calls.
 
 import numpy as np
 
-from .layout import ActionLayout
+from .layout import ChunkRows
 
 
 class ActionChunkBroker:
@@ -21,30 +21,13 @@ class ActionChunkBroker:
         if actions_per_chunk < 1:
             raise ValueError(f"actions_per_chunk={actions_per_chunk} must be "
                              ">= 1")
-        if layout not in ("physical", "raw", "single_arm", "bimanual"):
-            raise ValueError(f"layout={layout!r}")
         self.episode = episode
         self.actions_per_chunk = actions_per_chunk
-        self.layout = layout
-        self.arm = arm
-        self._adapter = None
+        self._rows = ChunkRows(layout, arm)
         self._chunk = None
         self._next = 0
         self.replans = 0
         self.last_result = None
-
-    def _rows(self, result):
-        if self.layout == "physical":
-            return result.actions
-        if self.layout == "raw":
-            return result.raw_actions
-        if self._adapter is None:
-            self._adapter = ActionLayout(result.physical_dims,
-                                         result.dim_names,
-                                         result.raw_actions.shape[1])
-        if self.layout == "single_arm":
-            return self._adapter.single_arm(result.raw_actions, self.arm)
-        return self._adapter.bimanual(result.raw_actions)
 
     def act(self, images, state, instruction=None, **options):
         """The next action; replans (one server call) when the current

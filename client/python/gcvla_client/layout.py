@@ -70,3 +70,32 @@ class ActionLayout:
         out = np.zeros(actions.shape[:-1] + (self.action_dim,), np.float32)
         out[..., self._columns(names)] = actions
         return out
+
+
+CHUNK_LAYOUTS = ("physical", "raw", "single_arm", "bimanual")
+
+
+class ChunkRows:
+    """The rows a chunk's actions are executed as, in one of CHUNK_LAYOUTS:
+    "physical" (result.actions' columns), "raw" (the 32-wide row),
+    "single_arm" (7) or "bimanual" (14), mapped by dim names (an
+    ActionLayout built from the first result)."""
+
+    def __init__(self, layout, arm=None):
+        if layout not in CHUNK_LAYOUTS:
+            raise ValueError(f"layout={layout!r}")
+        self.layout, self.arm = layout, arm
+        self._adapter = None
+
+    def __call__(self, result):
+        if self.layout == "physical":
+            return result.actions
+        if self.layout == "raw":
+            return result.raw_actions
+        if self._adapter is None:
+            self._adapter = ActionLayout(result.physical_dims,
+                                         result.dim_names,
+                                         result.raw_actions.shape[1])
+        if self.layout == "single_arm":
+            return self._adapter.single_arm(result.raw_actions, self.arm)
+        return self._adapter.bimanual(result.raw_actions)

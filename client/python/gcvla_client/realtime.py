@@ -56,7 +56,7 @@ import time
 
 import numpy as np
 
-from .layout import ActionLayout
+from .layout import ChunkRows
 from .types import RTC_MODES, RtcOptions
 
 MERGES = ("switch", "blend")
@@ -158,8 +158,7 @@ class RealTimeChunkExecutor:
                              "in [0, 1]")
         if period_s is not None and not period_s > 0:
             raise ValueError(f"period_s={period_s} must be > 0")
-        if layout not in ("physical", "raw", "single_arm", "bimanual"):
-            raise ValueError(f"layout={layout!r}")
+        self._rows = ChunkRows(layout, arm)
         self.episode = episode
         self.min_executed_steps = min_executed_steps
         self.rtc_mode = rtc_mode
@@ -169,9 +168,7 @@ class RealTimeChunkExecutor:
         self.period_s = period_s
         self.merge = merge
         self.blend_new_weight = blend_new_weight
-        self.layout, self.arm = layout, arm
         self.clock = clock or MonotonicClock()
-        self._adapter = None
         self._worker = None
         self._reset_counters()
 
@@ -304,19 +301,6 @@ class RealTimeChunkExecutor:
         self.replans += 1
         self._chunk_id = self.replans
         self.last_result = result
-
-    def _rows(self, result):
-        if self.layout == "physical":
-            return result.actions
-        if self.layout == "raw":
-            return result.raw_actions
-        if self._adapter is None:
-            self._adapter = ActionLayout(result.physical_dims,
-                                         result.dim_names,
-                                         result.raw_actions.shape[1])
-        if self.layout == "single_arm":
-            return self._adapter.single_arm(result.raw_actions, self.arm)
-        return self._adapter.bimanual(result.raw_actions)
 
     # ---- the control loop ----------------------------------------------
 
