@@ -178,7 +178,8 @@ def test_markdown_table_has_a_row_per_mode_and_a_column_per_delay():
     assert "| naive | 0.3000 / 0.0500 | 0.3000 / 0.0500 |" in text
 
 
-@pytest.mark.parametrize("name", ["rtc_reach.json", "rtc_random.json"])
+@pytest.mark.parametrize("name", ["rtc_reach.json", "rtc_random.json",
+                                  "rtc_reach_prefix.json"])
 def test_docs_tables_are_the_committed_results(name):
     """docs/EVAL.md holds `rtc_eval --tables docs/eval/NAME` verbatim."""
     import json
