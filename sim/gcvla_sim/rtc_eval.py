@@ -39,7 +39,7 @@ import dataclasses
 import datetime
 import json
 import os
-import socket
+import re
 import subprocess
 import sys
 import tempfile
@@ -369,38 +369,41 @@ def format_markdown(cells, delays):
 
 # ---- the server --------------------------------------------------------------
 
-def _free_port():
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
 @contextlib.contextmanager
 def serve(binary, package, log_path):
-    """gcvla_server on a free loopback port (package "default": the
-    embedded tiny weights), until the block ends -> its address."""
-    port = _free_port()
-    argv = [binary, "--listen", f"127.0.0.1:{port}", "--metrics_address=",
+    """gcvla_server on a loopback port the kernel picks (package "default":
+    the embedded tiny weights), until the block ends -> its address, read
+    from its "listening on" line once it answers."""
+    argv = [binary, "--listen", "127.0.0.1:0", "--metrics_address=",
             "--intra_op_threads", "1", "--grace_period_s", "1"]
     if package != "default":
         argv += ["--model_dir", package]
     with open(log_path, "w") as log:
         process = subprocess.Popen(argv, stdout=log, stderr=log)
-    address = f"127.0.0.1:{port}"
     try:
         deadline = time.monotonic() + 120
+        address = None
         while True:
             if process.poll() is not None:
                 raise RuntimeError(f"gcvla_server exited with "
                                    f"{process.returncode}; see {log_path}")
+            if address is None:
+                with open(log_path) as log:
+                    found = re.search(r"listening on \S+ \(port (\d+)\)",
+                                      log.read())
+                if found:
+                    address = f"127.0.0.1:{found.group(1)}"
             try:
-                with PolicyClient(address, timeout=5) as c:
-                    c.model_info()
-                break
+                if address is not None:
+                    with PolicyClient(address, timeout=5) as c:
+                        c.model_info()
+                    break
             except Exception:
-                if time.monotonic() > deadline:
-                    raise
-                time.sleep(0.5)  # polling a starting process
+                pass
+            if time.monotonic() > deadline:
+                raise RuntimeError(f"gcvla_server did not answer in 120 s; "
+                                   f"see {log_path}")
+            time.sleep(0.5)  # polling a starting process
         yield address
     finally:
         process.terminate()
