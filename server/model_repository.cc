@@ -91,6 +91,11 @@ absl::StatusOr<VersionPolicy> VersionPolicy::Parse(absl::string_view text,
       }
       policy.versions.push_back(version);
     }
+    // "specific" alone splits into no version at all (its argument is a
+    // null view): a policy that serves nothing is a typo, not a choice.
+    if (policy.versions.empty()) {
+      return BadPolicy(field, text, "lists no version");
+    }
     std::sort(policy.versions.begin(), policy.versions.end());
     policy.versions.erase(
         std::unique(policy.versions.begin(), policy.versions.end()),

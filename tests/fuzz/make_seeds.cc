@@ -12,6 +12,7 @@
 #include <map>
 #include <string>
 #include <tuple>
+#include <utility>
 #include <vector>
 
 #include "gcvla/v1/policy.pb.h"
@@ -253,6 +254,40 @@ void ActRequestSeeds() {
   Write("act_request", "near_foreign_state", foreign.SerializeAsString());
 }
 
+// The first byte picks the parser (settings_files_fuzz.cc): 0 the token
+// file, 1 the key file, 2 a version_policy.
+void SettingsFilesSeeds() {
+  const std::string tokens = std::string(1, '\0') +
+                             "# tokens\n"
+                             "0123456789abcdef0123456789abcdef client\n"
+                             "fedcba9876543210fedcba9876543210 client,priority\n"
+                             "admin-token-0123456789 admin\n";
+  Write("settings_files", "tokens_valid", tokens);
+  Write("settings_files", "tokens_near_short",
+        std::string(1, '\0') + "short client\n");
+  Write("settings_files", "tokens_near_role",
+        std::string(1, '\0') + "0123456789abcdef0123456789abcdef root\n");
+  Write("settings_files", "tokens_near_repeated",
+        std::string(1, '\0') + "0123456789abcdef0123456789abcdef client\n" +
+            "0123456789abcdef0123456789abcdef admin\n");
+  const std::string key(kKeyFile);
+  Write("settings_files", "keys_valid",
+        std::string(1, '\1') + "# keys\n" + key + std::string(64, 'f') + "\n");
+  Write("settings_files", "keys_near_odd",
+        std::string(1, '\1') + key.substr(0, 63) + "\n");
+  Write("settings_files", "keys_near_not_hex",
+        std::string(1, '\1') + Replace(key, "00", "0g"));
+  for (const auto& [name, text] :
+       std::vector<std::pair<std::string, std::string>>{
+           {"policy_latest", "latest:2"},
+           {"policy_all", "all"},
+           {"policy_specific", "specific:7,1,3"},
+           {"policy_near_zero", "specific:0"},
+           {"policy_near_count", "latest:"}}) {
+    Write("settings_files", name, std::string(1, '\2') + text);
+  }
+}
+
 }  // namespace
 }  // namespace gcvla
 
@@ -268,5 +303,6 @@ int main(int argc, char** argv) {
   gcvla::EpisodeStateSeeds();
   gcvla::ImageSeeds();
   gcvla::ActRequestSeeds();
+  gcvla::SettingsFilesSeeds();
   return 0;
 }

@@ -504,8 +504,11 @@ TEST(VersionPolicyTest, ParsesSelectsAndRefusesWithTheField) {
               ElementsAre(1, 5));
   EXPECT_EQ(VersionPolicy::Parse("specific:5,1,5", "f")->ToString(),
             "specific:1,5");
-  for (const char* bad : {"", "latest", "latest:0", "latest:x", "specific:",
-                          "specific:0", "specific:01", "newest:1", "all:2"}) {
+  // "specific" with no list served nothing, silently (found by
+  // settings_files_fuzz: it printed back as "specific:", which is refused).
+  for (const char* bad : {"", "latest", "latest:0", "latest:x", "specific",
+                          "specific:", "specific:0", "specific:01", "newest:1",
+                          "all:2"}) {
     absl::StatusOr<VersionPolicy> policy = VersionPolicy::Parse(bad, "--f");
     ASSERT_FALSE(policy.ok()) << bad;
     EXPECT_THAT(policy.status().message(),

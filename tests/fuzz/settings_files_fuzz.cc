@@ -1,0 +1,152 @@
+// The operator's files the server parses at start and on every poll: the
+// bearer-token file (AuthTokens::Parse), the episode-state key file
+// (EpisodeStateKeys::Parse) and a model's version_policy
+// (VersionPolicy::Parse). The first byte picks the parser, the rest is the
+// file. Accepted or refused, never a crash; a refusal is INVALID_ARGUMENT
+// naming the file and never quotes a token or a key; what is accepted is
+// what the file says (each token grants its roles, each key is found by its
+// id, a policy prints back to itself).
+#include <algorithm>
+#include <cstddef>
+#include <cstdint>
+#include <string>
+#include <vector>
+
+#include "absl/strings/ascii.h"
+#include "absl/strings/str_split.h"
+#include "server/auth_tokens.h"
+#include "server/episode_state_keys.h"
+#include "server/model_repository.h"
+#include "tests/fuzz/fuzz_util.h"
+
+namespace gcvla {
+namespace {
+
+// The lines a token or key file holds entries on: stripped, neither blank
+// nor a comment (both parsers' rule).
+std::vector<std::string> EntryLines(const std::string& text) {
+  std::vector<std::string> lines;
+  for (absl::string_view line : absl::StrSplit(text, '\n')) {
+    line = absl::StripAsciiWhitespace(line);
+    if (!line.empty() && line.front() != '#') lines.emplace_back(line);
+  }
+  return lines;
+}
+
+std::vector<std::string> Fields(const std::string& line) {
+  return absl::StrSplit(line, absl::ByAnyChar(" \t"), absl::SkipEmpty());
+}
+
+// RFC 6750 b64token characters, as a token is written.
+bool IsTokenText(const std::string& word) {
+  for (const char c : word) {
+    if (!absl::ascii_isalnum(static_cast<unsigned char>(c)) &&
+        std::string("-._~+/=").find(c) == std::string::npos) {
+      return false;
+    }
+  }
+  return true;
+}
+
+void Tokens(const std::string& text) {
+  const absl::StatusOr<AuthTokens> tokens =
+      AuthTokens::Parse(text, "tokens.txt");
+  const std::vector<std::string> lines = EntryLines(text);
+  if (!tokens.ok()) {
+    fuzz::CheckRefusal(tokens.status(), "tokens.txt");
+    for (const std::string& line : lines) {
+      const std::vector<std::string> fields = Fields(line);
+      // Only what could be a token: long enough and of b64token
+      // characters (the parser's fixed texts hold no such run).
+      if (fields.empty() || fields[0].size() < AuthTokens::kMinTokenChars ||
+          !IsTokenText(fields[0])) {
+        continue;
+      }
+      // Text the file holds elsewhere too (a bad role is quoted) is not
+      // only this line's token.
+      if (text.find(fields[0], text.find(fields[0]) + 1) !=
+          std::string::npos) {
+        continue;
+      }
+      FUZZ_CHECK(tokens.status().message().find(fields[0]) ==
+                     absl::string_view::npos,
+                 "the refusal quotes a token: %s",
+                 tokens.status().ToString().c_str());
+    }
+    return;
+  }
+  FUZZ_CHECK(!lines.empty(), "no entry line, yet accepted");
+  for (const std::string& line : lines) {
+    const std::string token = Fields(line).at(0);
+    FUZZ_CHECK(tokens->RolesOf(token) != kNoRoles, "line '%s' grants nothing",
+               line.c_str());
+    FUZZ_CHECK(tokens->Authenticate("Bearer " + token).ok(),
+               "line '%s' does not authenticate", line.c_str());
+  }
+}
+
+void Keys(const std::string& text) {
+  const absl::StatusOr<EpisodeStateKeys> keys =
+      EpisodeStateKeys::Parse(text, "keys.txt");
+  const std::vector<std::string> lines = EntryLines(text);
+  if (!keys.ok()) {
+    fuzz::CheckRefusal(keys.status(), "keys.txt");
+    for (const std::string& line : lines) {
+      if (line.size() < 2 * EpisodeStateKeys::kMinKeyBytes) continue;
+      FUZZ_CHECK(keys.status().message().find(line) == absl::string_view::npos,
+                 "the refusal quotes a key: %s",
+                 keys.status().ToString().c_str());
+    }
+    return;
+  }
+  FUZZ_CHECK(!keys->empty() && keys->keys().size() == lines.size(),
+             "%zu keys from %zu lines", keys->keys().size(), lines.size());
+  for (const EpisodeStateKeys::Key& key : keys->keys()) {
+    FUZZ_CHECK(key.secret.size() >= EpisodeStateKeys::kMinKeyBytes,
+               "a %zu-byte key", key.secret.size());
+    FUZZ_CHECK(keys->Find(key.id) == &key, "key %s not found by its id",
+               KeyIdHex(key.id).c_str());
+  }
+}
+
+void Policy(const std::string& text) {
+  const absl::StatusOr<VersionPolicy> policy =
+      VersionPolicy::Parse(text, "version_policy");
+  if (!policy.ok()) {
+    fuzz::CheckRefusal(policy.status(), "version_policy");
+    return;
+  }
+  const std::string printed = policy->ToString();
+  const absl::StatusOr<VersionPolicy> again =
+      VersionPolicy::Parse(printed, "version_policy");
+  FUZZ_CHECK(again.ok() && again->ToString() == printed,
+             "'%s' does not parse back", printed.c_str());
+  const std::vector<int64_t> available = {3, 1, 10, 2, 7};
+  const std::vector<int64_t> served = policy->Select(available);
+  for (size_t i = 0; i < served.size(); ++i) {
+    FUZZ_CHECK(i == 0 || served[i - 1] < served[i], "not ascending");
+    FUZZ_CHECK(std::find(available.begin(), available.end(), served[i]) !=
+                   available.end(),
+               "serves %lld, which is not available",
+               static_cast<long long>(served[i]));
+  }
+}
+
+}  // namespace
+}  // namespace gcvla
+
+extern "C" int LLVMFuzzerTestOneInput(const uint8_t* data, size_t size) {
+  if (size == 0) return 0;
+  const std::string text(reinterpret_cast<const char*>(data) + 1, size - 1);
+  switch (data[0] % 3) {
+    case 0:
+      gcvla::Tokens(text);
+      break;
+    case 1:
+      gcvla::Keys(text);
+      break;
+    default:
+      gcvla::Policy(text);
+  }
+  return 0;
+}
