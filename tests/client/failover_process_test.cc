@@ -22,6 +22,7 @@
 #include "absl/status/status.h"
 #include "absl/strings/str_cat.h"
 #include "absl/strings/str_join.h"
+#include "absl/time/clock.h"
 #include "absl/time/time.h"
 #include "client/episode.h"
 #include "client/observation_builder.h"
@@ -107,8 +108,8 @@ std::vector<EpisodeRecord> RunEpisodes(PolicyClient* client,
   return records;
 }
 
-// StreamActions messages `replica` answered OK, from its /metrics.
-double StreamMessagesAnswered(const ServerProcess& replica) {
+// Calls of `rpc` `replica` answered OK, from its /metrics.
+double Answered(const ServerProcess& replica, const std::string& rpc) {
   const std::string& address = replica.metrics_address();
   const size_t colon = address.rfind(':');
   const testing_util::HttpAnswer metrics = testing_util::HttpRequest(
@@ -116,7 +117,7 @@ double StreamMessagesAnswered(const ServerProcess& replica) {
   EXPECT_EQ(metrics.status, 200) << address;
   if (metrics.status != 200) return 0;
   const std::string series =
-      R"(gcvla_requests_total{rpc="StreamActions",code="OK"} )";
+      "gcvla_requests_total{rpc=\"" + rpc + "\",code=\"OK\"} ";
   std::istringstream text(metrics.body);
   for (std::string line; std::getline(text, line);) {
     if (line.rfind(series, 0) == 0)
@@ -183,6 +184,22 @@ class FailoverProcessTest : public ::testing::Test {
     client_ = ClientOf(absl::StrJoin(addresses, ","));
     ASSERT_NE(client_, nullptr);
     ASSERT_TRUE(client_->target().balanced);
+    // Round robin picks among the replicas its channel has connected: ask
+    // until every one has answered, so that the episodes' streams spread
+    // over all three (else the killed one may hold none, and no call fails
+    // over: retries() stayed 0 once under a CPU hog).
+    std::vector<double> before;
+    for (const auto& replica : replicas_) {
+      before.push_back(Answered(*replica, "GetModelInfo"));
+    }
+    const absl::Time give_up = absl::Now() + absl::Seconds(60);
+    for (bool all = false; !all && absl::Now() < give_up;) {
+      ASSERT_TRUE(client_->GetModelInfo().ok());
+      all = true;
+      for (int i = 0; i < kReplicas; ++i) {
+        all = all && Answered(*replicas_[i], "GetModelInfo") > before[i];
+      }
+    }
   }
 
   // Every episode answered steps 0..kSteps-1 once each, in order, with the
@@ -277,7 +294,7 @@ TEST_F(FailoverProcessTest, IdleStreamOutlivesItsReplicasRollingUpdate) {
   }
   int holder = -1;
   for (int r = 0; r < kReplicas && holder < 0; ++r) {
-    if (StreamMessagesAnswered(*replicas_[r]) > 0) holder = r;
+    if (Answered(*replicas_[r], "StreamActions") > 0) holder = r;
   }
   ASSERT_GE(holder, 0) << "no replica answered a stream message";
   const int wait_status = replicas_[holder]->SignalAndWait(SIGTERM);
