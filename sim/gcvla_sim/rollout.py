@@ -172,6 +172,19 @@ class _LazyViews(collections.abc.Mapping):
         return len(self._views)
 
 
+def simulator_arm(info):
+    """The arm of a model's action layout the simulator drives: None for a
+    single-arm package, "left" for a bimanual one (the simulator has one
+    arm); ValueError for a layout that is neither."""
+    layout = ActionLayout.from_model_info(info)
+    if layout.is_single_arm:
+        return None
+    if layout.is_bimanual:
+        return "left"
+    raise ValueError(f"model {info.config_name} names action dims "
+                     f"{info.dim_names}: neither single-arm nor bimanual")
+
+
 class ServerPolicy:
     """gcvla_server through one shared PolicyClient."""
 
@@ -186,15 +199,7 @@ class ServerPolicy:
         self.image_encoding = image_encoding
         self.stream = stream
         self.timeout_s = timeout_s
-        layout = ActionLayout.from_model_info(self.info)
-        if layout.is_single_arm:
-            self.arm = None
-        elif layout.is_bimanual:
-            self.arm = "left"  # the simulator has one arm: the left one
-        else:
-            raise ValueError(f"model {self.info.config_name} names action "
-                             f"dims {self.info.dim_names}: neither single-arm "
-                             "nor bimanual")
+        self.arm = simulator_arm(self.info)
         self.views = [v for v in world_views(world)
                       if v in self.info.camera_slots]
         if not self.views:

@@ -48,11 +48,11 @@ from typing import List, Optional
 
 import numpy as np
 
-from gcvla_client import ActionLayout, PolicyClient, RealTimeChunkExecutor
+from gcvla_client import PolicyClient, RealTimeChunkExecutor
 
 from . import __version__, smoothness, stats
 from .eval import Progress, results_json, run_episodes
-from .rollout import EpisodeSpec, _LazyViews, state_vector
+from .rollout import EpisodeSpec, _LazyViews, simulator_arm, state_vector
 from .tasks import PROTOCOL_SEED, all_tasks
 from .worlds import WORLDS, start_episode, world_views
 
@@ -166,8 +166,7 @@ class RtcPolicy:
         self.world = world
         self.stream = stream
         self.image_encoding = image_encoding
-        layout = ActionLayout.from_model_info(self.info)
-        self.arm = None if layout.is_single_arm else "left"
+        self.arm = simulator_arm(self.info)
         self.views = [v for v in world_views(world)
                       if v in self.info.camera_slots]
 

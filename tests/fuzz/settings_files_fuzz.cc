@@ -37,6 +37,13 @@ std::vector<std::string> Fields(const std::string& line) {
   return absl::StrSplit(line, absl::ByAnyChar(" \t"), absl::SkipEmpty());
 }
 
+// A refusal never quotes a secret of the file (a token or a key).
+void CheckDoesNotQuote(const absl::Status& refusal, const std::string& secret,
+                       const char* what) {
+  FUZZ_CHECK(refusal.message().find(secret) == absl::string_view::npos,
+             "the refusal quotes a %s: %s", what, refusal.ToString().c_str());
+}
+
 // RFC 6750 b64token characters, as a token is written.
 bool IsTokenText(const std::string& word) {
   for (const char c : word) {
@@ -64,14 +71,10 @@ void Tokens(const std::string& text) {
       }
       // Text the file holds elsewhere too (a bad role is quoted) is not
       // only this line's token.
-      if (text.find(fields[0], text.find(fields[0]) + 1) !=
-          std::string::npos) {
+      if (text.find(fields[0], text.find(fields[0]) + 1) != std::string::npos) {
         continue;
       }
-      FUZZ_CHECK(tokens.status().message().find(fields[0]) ==
-                     absl::string_view::npos,
-                 "the refusal quotes a token: %s",
-                 tokens.status().ToString().c_str());
+      CheckDoesNotQuote(tokens.status(), fields[0], "token");
     }
     return;
   }
@@ -93,9 +96,7 @@ void Keys(const std::string& text) {
     fuzz::CheckRefusal(keys.status(), "keys.txt");
     for (const std::string& line : lines) {
       if (line.size() < 2 * EpisodeStateKeys::kMinKeyBytes) continue;
-      FUZZ_CHECK(keys.status().message().find(line) == absl::string_view::npos,
-                 "the refusal quotes a key: %s",
-                 keys.status().ToString().c_str());
+      CheckDoesNotQuote(keys.status(), line, "key");
     }
     return;
   }
