@@ -10,17 +10,17 @@
 
 namespace gcvla::sim {
 
-// The 4-DoF gantry and parallel gripper of sim/gcvla_sim/mujoco_scenes/gantry_table.xml driven by
-// the simulator's action rows: [dx, dy, dz, drx, dry, drz, gripper] per
-// control tick (sim/README.md, "Action"), the same convention as the
-// kinematic world. A tick moves the servo targets of x, y, z and yaw by the
-// clipped deltas, commands the fingers shut (gripper > 0) or open, and runs
-// `substeps_per_tick` physics steps. The targets lead the measured joints by
-// at most `max_lead_m` (`max_lead_rad`), so an arm blocked by the table or a
-// cube presses with a bounded force instead of winding up. The servo
-// targets live in the world's controls (so a MujocoWorld::Snapshot holds
-// them too); the arm keeps only a pointer to the world, which must outlive
-// it. One thread at a time, as the world.
+// The 4-DoF gantry and parallel gripper of
+// sim/gcvla_sim/mujoco_scenes/gantry_table.xml driven by the simulator's action
+// rows: [dx, dy, dz, drx, dry, drz, gripper] per control tick (sim/README.md,
+// "Action"), the same convention as the kinematic world. A tick moves the servo
+// targets of x, y, z and yaw by the clipped deltas, commands the fingers shut
+// (gripper > 0) or open, and runs `substeps_per_tick` physics steps. The
+// targets lead the measured joints by at most `max_lead_m` (`max_lead_rad`), so
+// an arm blocked by the table or a cube presses with a bounded force instead of
+// winding up. The servo targets live in the world's controls (so a
+// MujocoWorld::Snapshot holds them too); the arm keeps only a pointer to the
+// world, which must outlive it. One thread at a time, as the world.
 class GantryArm {
  public:
   struct Options {

@@ -257,11 +257,12 @@ void ActRequestSeeds() {
 // The first byte picks the parser (settings_files_fuzz.cc): 0 the token
 // file, 1 the key file, 2 a version_policy.
 void SettingsFilesSeeds() {
-  const std::string tokens = std::string(1, '\0') +
-                             "# tokens\n"
-                             "0123456789abcdef0123456789abcdef client\n"
-                             "fedcba9876543210fedcba9876543210 client,priority\n"
-                             "admin-token-0123456789 admin\n";
+  const std::string tokens =
+      std::string(1, '\0') +
+      "# tokens\n"
+      "0123456789abcdef0123456789abcdef client\n"
+      "fedcba9876543210fedcba9876543210 client,priority\n"
+      "admin-token-0123456789 admin\n";
   Write("settings_files", "tokens_valid", tokens);
   Write("settings_files", "tokens_near_short",
         std::string(1, '\0') + "short client\n");

@@ -506,9 +506,9 @@ TEST(VersionPolicyTest, ParsesSelectsAndRefusesWithTheField) {
             "specific:1,5");
   // "specific" with no list served nothing, silently (found by
   // settings_files_fuzz: it printed back as "specific:", which is refused).
-  for (const char* bad : {"", "latest", "latest:0", "latest:x", "specific",
-                          "specific:", "specific:0", "specific:01", "newest:1",
-                          "all:2"}) {
+  for (const char* bad :
+       {"", "latest", "latest:0", "latest:x", "specific",
+        "specific:", "specific:0", "specific:01", "newest:1", "all:2"}) {
     absl::StatusOr<VersionPolicy> policy = VersionPolicy::Parse(bad, "--f");
     ASSERT_FALSE(policy.ok()) << bad;
     EXPECT_THAT(policy.status().message(),

@@ -136,9 +136,8 @@ class ServerProcess {
                             std::istreambuf_iterator<char>());
       const int port = PortAfter(log, "gcvla_server: listening on ");
       const int metrics = PortAfter(log, "gcvla_server: metrics on ");
-      const bool serving =
-          log.find("gcvla_server: warm-up done, SERVING\n") !=
-          std::string::npos;
+      const bool serving = log.find("gcvla_server: warm-up done, SERVING\n") !=
+                           std::string::npos;
       if (port > 0 && metrics > 0 && serving) {
         address_ = "127.0.0.1:" + std::to_string(port);
         metrics_address_ = "127.0.0.1:" + std::to_string(metrics);
