@@ -13,7 +13,8 @@ add_library(gcvla_server_core
 )
 target_link_libraries(gcvla_server_core PUBLIC
   gcvla_proto gcvla_package ${OpenCV_LIBS} OpenSSL::Crypto
-  absl::status absl::statusor absl::strings absl::str_format)
+  absl::status absl::statusor absl::strings absl::str_format
+  absl::flat_hash_map)
 target_include_directories(gcvla_server_core PUBLIC ${OpenCV_INCLUDE_DIRS})
 
 # ---- Service, scheduler wiring and main (below) ----------------------------

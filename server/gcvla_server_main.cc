@@ -104,8 +104,11 @@ ABSL_FLAG(std::string, tls_client_ca_file, "",
           "PEM CA bundle; set = mTLS: every client must present a "
           "certificate this CA signed (needs --tls_cert_file)");
 ABSL_FLAG(std::string, auth_token_file, "",
-          "bearer tokens, one `<token> <role>[,<role>...]` per line, roles "
-          "client, priority, admin, '#' comments; set = every "
+          "bearer tokens, one `<token> <role>[,<role>...] [tenant=NAME] "
+          "[weight=W]` per line, roles client, priority, admin, '#' "
+          "comments; a token without tenant= is its own tenant (named by "
+          "the first 8 hex digits of its sha256), weight (0, 1000] defaults "
+          "to 1, a tenant's lines give it one weight; set = every "
           "gcvla.v1.PolicyService call needs `authorization: Bearer <token>` "
           "with the client role, PRIORITY_HIGH also the priority role; "
           "health stays open");

@@ -1,5 +1,5 @@
 // PeerLogRateLimiter: the error-log budget of PolicyService, split by who
-// caused the line. Each peer (a token's holder, else a client address) gets
+// caused the line. Each peer (a token's tenant, else a client address) gets
 // `per_peer` lines and bytes per wall-clock second, and all of them
 // together `total` (a LogRateLimiter): one client's flood spends its own
 // budget and at most per_peer of the total, so another client's first
@@ -14,9 +14,11 @@
 
 #include "absl/base/thread_annotations.h"
 #include "absl/container/flat_hash_map.h"
+#include "absl/strings/str_cat.h"
 #include "absl/strings/string_view.h"
 #include "absl/synchronization/mutex.h"
 #include "absl/time/time.h"
+#include "server/auth_tokens.h"
 #include "server/log_rate_limiter.h"
 
 namespace gcvla {
@@ -95,6 +97,20 @@ class PeerLogRateLimiter {
   absl::flat_hash_map<std::string, Budget> peers_ ABSL_GUARDED_BY(mu_);
   Budget shared_ ABSL_GUARDED_BY(mu_);
 };
+
+// The peer an error line is charged to: "tenant:<name>" for a caller a
+// token names (`known`: its tokens share one budget), else "ip:<address>"
+// from gRPC's peer string ("ipv4:127.0.0.1:5000", "ipv6:[::1]:5000"), the
+// port dropped: one client, many connections.
+inline std::string PeerLogKey(const Caller* known, absl::string_view peer) {
+  if (known != nullptr) return absl::StrCat("tenant:", known->tenant);
+  const size_t port = peer.rfind(':');
+  const size_t scheme = peer.find(':');
+  if (port == absl::string_view::npos || port == scheme) {
+    return absl::StrCat("ip:", peer);
+  }
+  return absl::StrCat("ip:", peer.substr(scheme + 1, port - scheme - 1));
+}
 
 }  // namespace gcvla
 

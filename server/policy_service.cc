@@ -5,7 +5,6 @@
 #include <optional>
 #include <utility>
 
-#include "absl/hash/hash.h"
 #include "absl/strings/escaping.h"
 #include "absl/strings/str_cat.h"
 #include "absl/strings/str_format.h"
@@ -27,6 +26,14 @@ absl::Time DeadlineOf(const grpc::CallbackServerContext* context) {
 
 int64_t Micros(absl::Duration d) { return absl::ToInt64Microseconds(d); }
 
+std::optional<absl::string_view> AuthorizationOf(
+    const grpc::CallbackServerContext& context) {
+  const auto& metadata = context.client_metadata();
+  auto it = metadata.find("authorization");
+  if (it == metadata.end()) return std::nullopt;
+  return absl::string_view(it->second.data(), it->second.size());
+}
+
 }  // namespace
 
 // One episode per stream, answered in order: read, act, write, read...
@@ -35,16 +42,16 @@ class PolicyService::StreamReactor
  public:
   StreamReactor(PolicyService* service, grpc::CallbackServerContext* context)
       : service_(service), deadline_(DeadlineOf(context)) {
-    absl::StatusOr<RoleSet> roles = service_->Authenticate(*context);
-    log_key_ = service_->LogKey(*context, roles.ok());
-    if (!roles.ok()) {
-      const grpc::Status refused = ToGrpcStatus(roles.status());
+    absl::StatusOr<Caller> caller = service_->Authenticate(*context);
+    log_key_ = service_->LogKey(*context, caller);
+    if (!caller.ok()) {
+      const grpc::Status refused = ToGrpcStatus(caller.status());
       service_->RecordAnswer(
           {Rpc::kStreamActions, "", -1, absl::Now(), log_key_}, refused);
       Finish(refused);
       return;
     }
-    roles_ = *roles;
+    roles_ = caller->roles;
     StartRead(&request_);
   }
 
@@ -125,12 +132,11 @@ class PolicyService::ReloadReactor : public grpc::ServerUnaryReactor {
   ReloadReactor(PolicyService* service, grpc::CallbackServerContext* context,
                 v1::ListModelsResponse* response)
       : service_(service), deadline_(DeadlineOf(context)) {
-    absl::Status answer =
-        service_->Authenticate(*context, Role::kAdmin).status();
-    call_ = std::make_shared<Call>(
-        this, response,
-        service_->LogKey(*context,
-                         answer.code() != absl::StatusCode::kUnauthenticated));
+    const absl::StatusOr<Caller> caller =
+        service_->Authenticate(*context, Role::kAdmin);
+    absl::Status answer = caller.status();
+    call_ = std::make_shared<Call>(this, response,
+                                   service_->LogKey(*context, caller));
     if (answer.ok() && service_->draining_) {
       answer = absl::UnavailableError("server is draining");
     }
@@ -227,19 +233,20 @@ grpc::ServerUnaryReactor* PolicyService::Act(
     grpc::CallbackServerContext* context, const v1::ActRequest* request,
     v1::ActResponse* response) {
   grpc::ServerUnaryReactor* reactor = context->DefaultReactor();
-  absl::StatusOr<RoleSet> roles = Authenticate(*context);
-  const grpc::Status refused = roles.ok() ? CheckPriority(*request, *roles)
-                                          : ToGrpcStatus(roles.status());
+  absl::StatusOr<Caller> caller = Authenticate(*context);
+  const grpc::Status refused = caller.ok()
+                                   ? CheckPriority(*request, caller->roles)
+                                   : ToGrpcStatus(caller.status());
   if (!refused.ok()) {
     RecordAnswer({Rpc::kAct, request->episode_id(), -1, absl::Now(),
-                  LogKey(*context, roles.ok())},
+                  LogKey(*context, caller)},
                  refused);
     reactor->Finish(refused);
     return reactor;
   }
   Submit(
       Rpc::kAct, *request, response, DeadlineOf(context),
-      [context] { return context->IsCancelled(); }, LogKey(*context, true),
+      [context] { return context->IsCancelled(); }, LogKey(*context, caller),
       [reactor](const grpc::Status& status) { reactor->Finish(status); });
   return reactor;
 }
@@ -253,7 +260,8 @@ grpc::ServerUnaryReactor* PolicyService::GetModelInfo(
     grpc::CallbackServerContext* context,
     const v1::GetModelInfoRequest* request, v1::ModelInfo* info) {
   const absl::Time start = absl::Now();
-  absl::Status answer = Authenticate(*context).status();
+  const absl::StatusOr<Caller> caller = Authenticate(*context);
+  absl::Status answer = caller.status();
   if (answer.ok()) {
     absl::StatusOr<v1::ModelInfo> found = models_->Info(request->model());
     if (found.ok()) {
@@ -264,9 +272,7 @@ grpc::ServerUnaryReactor* PolicyService::GetModelInfo(
   }
   const grpc::Status status = ToGrpcStatus(answer);
   grpc::ServerUnaryReactor* reactor = context->DefaultReactor();
-  RecordAnswer({Rpc::kGetModelInfo, "", -1, start,
-                LogKey(*context, status.error_code() !=
-                                     grpc::StatusCode::UNAUTHENTICATED)},
+  RecordAnswer({Rpc::kGetModelInfo, "", -1, start, LogKey(*context, caller)},
                status);
   reactor->Finish(status);
   return reactor;
@@ -276,12 +282,12 @@ grpc::ServerUnaryReactor* PolicyService::ReportOutcome(
     grpc::CallbackServerContext* context,
     const v1::ReportOutcomeRequest* request, v1::ReportOutcomeResponse*) {
   const absl::Time start = absl::Now();
-  absl::Status status = Authenticate(*context).status();
+  const absl::StatusOr<Caller> caller = Authenticate(*context);
+  absl::Status status = caller.status();
   if (status.ok()) status = RecordOutcome(*request);
   const grpc::Status answer = ToGrpcStatus(status);
   RecordAnswer({Rpc::kReportOutcome, request->episode_id(), -1, start,
-                LogKey(*context, answer.error_code() !=
-                                     grpc::StatusCode::UNAUTHENTICATED)},
+                LogKey(*context, caller)},
                answer);
   grpc::ServerUnaryReactor* reactor = context->DefaultReactor();
   reactor->Finish(answer);
@@ -292,11 +298,10 @@ grpc::ServerUnaryReactor* PolicyService::ListModels(
     grpc::CallbackServerContext* context, const v1::ListModelsRequest*,
     v1::ListModelsResponse* response) {
   const absl::Time start = absl::Now();
-  const grpc::Status status = ToGrpcStatus(Authenticate(*context).status());
+  const absl::StatusOr<Caller> caller = Authenticate(*context);
+  const grpc::Status status = ToGrpcStatus(caller.status());
   if (status.ok()) *response = models_->List();
-  RecordAnswer({Rpc::kListModels, "", -1, start,
-                LogKey(*context, status.error_code() !=
-                                     grpc::StatusCode::UNAUTHENTICATED)},
+  RecordAnswer({Rpc::kListModels, "", -1, start, LogKey(*context, caller)},
                status);
   grpc::ServerUnaryReactor* reactor = context->DefaultReactor();
   reactor->Finish(status);
@@ -333,48 +338,40 @@ absl::Status PolicyService::RecordOutcome(
   return written;
 }
 
-absl::StatusOr<RoleSet> PolicyService::Authenticate(
+absl::StatusOr<Caller> PolicyService::Authenticate(
     const grpc::CallbackServerContext& context, Role needed) const {
-  if (parts_.auth_tokens == nullptr) return kAllRoles;
-  std::optional<absl::string_view> authorization;
-  const auto& metadata = context.client_metadata();
-  if (auto it = metadata.find("authorization"); it != metadata.end()) {
-    authorization = absl::string_view(it->second.data(), it->second.size());
-  }
-  absl::StatusOr<RoleSet> roles =
-      parts_.auth_tokens->Authenticate(authorization);
-  if (!roles.ok()) return roles.status();
-  if (needed == Role::kAdmin && !HasRole(*roles, Role::kAdmin)) {
+  if (parts_.auth_tokens == nullptr) return Caller{};
+  absl::StatusOr<Caller> caller =
+      parts_.auth_tokens->Authenticate(AuthorizationOf(context));
+  if (!caller.ok()) return caller.status();
+  if (needed == Role::kAdmin && !HasRole(caller->roles, Role::kAdmin)) {
     return absl::PermissionDeniedError(
         "authorization: the token lacks the admin role, which ReloadModels "
         "needs");
   }
-  if (needed == Role::kClient && !HasRole(*roles, Role::kClient)) {
+  if (needed == Role::kClient && !HasRole(caller->roles, Role::kClient)) {
     return absl::PermissionDeniedError(
         "authorization: the token lacks the client role, which every "
         "gcvla.v1.PolicyService call but ReloadModels needs");
   }
-  return roles;
+  return caller;
 }
 
 std::string PolicyService::LogKey(const grpc::CallbackServerContext& context,
-                                  bool authenticated) const {
-  if (authenticated && parts_.auth_tokens != nullptr) {
-    const auto& metadata = context.client_metadata();
-    if (auto it = metadata.find("authorization"); it != metadata.end()) {
-      // Only a known token gets its own budget: junk tokens, each new,
-      // would otherwise buy a fresh budget per request.
-      return absl::StrCat("token:",
-                          absl::Hex(absl::HashOf(absl::string_view(
-                              it->second.data(), it->second.size()))));
+                                  const absl::StatusOr<Caller>& caller) const {
+  // Only a known token gets its tenant's budget: junk tokens, each new,
+  // would otherwise buy a fresh budget per request. Without tokens every
+  // call is tenant "default": the address tells the clients apart.
+  if (parts_.auth_tokens != nullptr) {
+    if (caller.ok()) return PeerLogKey(&*caller, context.peer());
+    if (caller.status().code() == absl::StatusCode::kPermissionDenied) {
+      // A known token without the role: rare, so identified again.
+      absl::StatusOr<Caller> known =
+          parts_.auth_tokens->Authenticate(AuthorizationOf(context));
+      if (known.ok()) return PeerLogKey(&*known, context.peer());
     }
   }
-  // "ipv4:127.0.0.1:5000", "ipv6:[::1]:5000": the address without its port.
-  const std::string peer = context.peer();
-  const size_t port = peer.rfind(':');
-  const size_t scheme = peer.find(':');
-  if (port == std::string::npos || port == scheme) return "ip:" + peer;
-  return absl::StrCat("ip:", peer.substr(scheme + 1, port - scheme - 1));
+  return PeerLogKey(nullptr, context.peer());
 }
 
 grpc::Status PolicyService::CheckPriority(const v1::ActRequest& request,

@@ -12,7 +12,7 @@
 // (both escaped, the id and the message cut to a bound: server/log_text.h),
 // at most Options::error_log_lines_per_second of them and
 // error_log_bytes_per_second of their bytes, and of those at most
-// error_log_lines_per_second_per_peer from any one peer (a token's holder,
+// error_log_lines_per_second_per_peer from any one peer (a token's tenant,
 // else a client address: PeerLogRateLimiter), so one client's junk cannot
 // silence the log for the others. Its reactors are private
 // nested classes. Thread-safety: all methods may be called concurrently by
@@ -55,9 +55,9 @@ class PolicyService final : public v1::PolicyService::CallbackService {
     // ... and at most about this many bytes of them per second (a line
     // is under 2 KiB: ids and messages are cut). 0 or less logs no errors.
     int64_t error_log_bytes_per_second = 8 << 10;
-    // ... of which one peer (the holder of one token; without a known
-    // token, one client IP address) gets at most this many lines and bytes
-    // per second. 0 or less logs no errors.
+    // ... of which one peer (the tenant of a token, server/auth_tokens.h;
+    // without a known token, one client IP address) gets at most this many
+    // lines and bytes per second. 0 or less logs no errors.
     int error_log_lines_per_second_per_peer = 5;
     int64_t error_log_bytes_per_second_per_peer = 2 << 10;
     // Most requests decoded (images decoded and resized) at once; beyond it
@@ -157,22 +157,24 @@ class PolicyService final : public v1::PolicyService::CallbackService {
               const Completion& done) const;
   // Counts and, if it is an error or the access log is on, logs one answer.
   void RecordAnswer(const RequestTag& tag, const grpc::Status& status) const;
-  // The caller's roles: all of them without auth_tokens, else those of the
-  // call's bearer token. UNAUTHENTICATED without a known token,
-  // PERMISSION_DENIED without `needed` (the client role, for every call
-  // but ReloadModels, which needs admin).
-  absl::StatusOr<RoleSet> Authenticate(
+  // The caller: the default Caller (every role, tenant "default") without
+  // auth_tokens, else the roles and tenant of the call's bearer token.
+  // UNAUTHENTICATED without a known token, PERMISSION_DENIED without
+  // `needed` (the client role, for every call but ReloadModels, which needs
+  // admin).
+  absl::StatusOr<Caller> Authenticate(
       const grpc::CallbackServerContext& context,
       Role needed = Role::kClient) const;
   // Appends the outcome to the rollout log: FAILED_PRECONDITION without
   // one, INVALID_ARGUMENT for a bad episode id, DATA_LOSS if the write
   // failed.
   absl::Status RecordOutcome(const v1::ReportOutcomeRequest& request) const;
-  // Who an error line of this call is charged to: "token:<hash>" when the
-  // call carries a token the server knows (`authenticated`), else
-  // "ip:<address>" (the port dropped: one client, many connections).
+  // Who an error line of this call is charged to: "tenant:<name>" when the
+  // call carries a token the server knows (`caller` is its Authenticate()
+  // answer: OK, or PERMISSION_DENIED for a known token without the role),
+  // else "ip:<address>" (the port dropped: one client, many connections).
   std::string LogKey(const grpc::CallbackServerContext& context,
-                     bool authenticated) const;
+                     const absl::StatusOr<Caller>& caller) const;
   // PERMISSION_DENIED when `request` asks for PRIORITY_HIGH and `roles`
   // lack the priority role.
   static grpc::Status CheckPriority(const v1::ActRequest& request,

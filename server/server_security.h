@@ -25,9 +25,9 @@ struct SecurityOptions {
   // with tls_client_ca_file too, clients must present a certificate that CA
   // signed (mTLS).
   TlsFiles tls;
-  // One `<token> <role>[,<role>...]` per line (server/auth_tokens.h); set,
-  // every gcvla.v1.PolicyService call needs a bearer token. Health, and
-  // reflection when on, need none.
+  // One `<token> <roles> [tenant=NAME] [weight=W]` per line
+  // (server/auth_tokens.h); set, every gcvla.v1.PolicyService call needs a
+  // bearer token. Health, and reflection when on, need none.
   std::string auth_token_file;
   // One hex HMAC-SHA256 key per line (server/episode_state_keys.h): the
   // first signs EpisodeStates, all verify. Empty: states carry a sha256

@@ -271,6 +271,29 @@ void SettingsFilesSeeds() {
   Write("settings_files", "tokens_near_repeated",
         std::string(1, '\0') + "0123456789abcdef0123456789abcdef client\n" +
             "0123456789abcdef0123456789abcdef admin\n");
+  Write("settings_files", "tokens_tenants",
+        std::string(1, '\0') +
+            "0123456789abcdef0123456789abcdef client tenant=lab weight=2\n"
+            "fedcba9876543210fedcba9876543210 client,priority tenant=lab\n"
+            "robot-token-0123456789 client,priority weight=0.5\n"
+            "admin-token-0123456789 admin tenant=ops.team_1\n");
+  for (const auto& [name, options] :
+       std::vector<std::pair<std::string, std::string>>{
+           {"tokens_near_key", "tenant=lab wieght=2"},
+           {"tokens_near_no_equals", "tenant"},
+           {"tokens_near_repeated_key", "weight=1 weight=1"},
+           {"tokens_near_weight_zero", "weight=0"},
+           {"tokens_near_weight_nan", "weight=nan"},
+           {"tokens_near_weight_big", "weight=1000.01"},
+           {"tokens_near_tenant_name", "tenant=lab/1"}}) {
+    Write("settings_files", name,
+          std::string(1, '\0') + "0123456789abcdef0123456789abcdef client " +
+              options + "\n");
+  }
+  Write("settings_files", "tokens_near_conflicting_weight",
+        std::string(1, '\0') +
+            "0123456789abcdef0123456789abcdef client tenant=lab weight=2\n"
+            "fedcba9876543210fedcba9876543210 client tenant=lab weight=3\n");
   const std::string key(kKeyFile);
   Write("settings_files", "keys_valid",
         std::string(1, '\1') + "# keys\n" + key + std::string(64, 'f') + "\n");

@@ -5,14 +5,17 @@
 // file. Accepted or refused, never a crash; a refusal is INVALID_ARGUMENT
 // naming the file and never quotes a token or a key; what is accepted is
 // what the file says (each token grants its roles, each key is found by its
-// id, a policy prints back to itself).
+// id, a policy prints back to itself; each token is the tenant its line
+// names, or its digest-named own, with a weight in range).
 #include <algorithm>
+#include <cmath>
 #include <cstddef>
 #include <cstdint>
 #include <string>
 #include <vector>
 
 #include "absl/strings/ascii.h"
+#include "absl/strings/match.h"
 #include "absl/strings/str_split.h"
 #include "server/auth_tokens.h"
 #include "server/episode_state_keys.h"
@@ -55,6 +58,25 @@ bool IsTokenText(const std::string& word) {
   return true;
 }
 
+// Tenants are unique, named 1..64 name characters, weighted in (0, max].
+void CheckTenants(const AuthTokens& tokens) {
+  FUZZ_CHECK(
+      !tokens.tenants().empty() && tokens.tenants().size() <= tokens.size(),
+      "%zu tenants for %zu tokens", tokens.tenants().size(), tokens.size());
+  for (size_t i = 0; i < tokens.tenants().size(); ++i) {
+    const AuthTokens::Tenant& t = tokens.tenants()[i];
+    FUZZ_CHECK(std::isfinite(t.weight) && t.weight > 0 &&
+                   t.weight <= AuthTokens::kMaxWeight,
+               "tenant '%s' has weight %g", t.name.c_str(), t.weight);
+    FUZZ_CHECK(!t.name.empty() && t.name.size() <= AuthTokens::kMaxTenantChars,
+               "a tenant name of %zu characters", t.name.size());
+    for (size_t j = 0; j < i; ++j) {
+      FUZZ_CHECK(tokens.tenants()[j].name != t.name, "tenant '%s' twice",
+                 t.name.c_str());
+    }
+  }
+}
+
 void Tokens(const std::string& text) {
   const absl::StatusOr<AuthTokens> tokens =
       AuthTokens::Parse(text, "tokens.txt");
@@ -79,12 +101,32 @@ void Tokens(const std::string& text) {
     return;
   }
   FUZZ_CHECK(!lines.empty(), "no entry line, yet accepted");
+  CheckTenants(*tokens);
   for (const std::string& line : lines) {
-    const std::string token = Fields(line).at(0);
+    const std::vector<std::string> fields = Fields(line);
+    const std::string& token = fields.at(0);
     FUZZ_CHECK(tokens->RolesOf(token) != kNoRoles, "line '%s' grants nothing",
                line.c_str());
-    FUZZ_CHECK(tokens->Authenticate("Bearer " + token).ok(),
-               "line '%s' does not authenticate", line.c_str());
+    const absl::StatusOr<Caller> caller =
+        tokens->Authenticate("Bearer " + token);
+    FUZZ_CHECK(caller.ok(), "line '%s' does not authenticate", line.c_str());
+    FUZZ_CHECK(caller->roles == tokens->RolesOf(token),
+               "line '%s': Authenticate and RolesOf disagree", line.c_str());
+    std::string tenant;
+    for (size_t i = 2; i < fields.size(); ++i) {
+      if (absl::StartsWith(fields[i], "tenant=")) tenant = fields[i].substr(7);
+    }
+    FUZZ_CHECK(
+        tenant.empty() ? caller->tenant.size() == AuthTokens::kDigestTenantChars
+                       : caller->tenant == tenant,
+        "line '%s' is tenant '%s'", line.c_str(), caller->tenant.c_str());
+    bool listed = false;
+    for (const AuthTokens::Tenant& t : tokens->tenants()) {
+      listed =
+          listed || (t.name == caller->tenant && t.weight == caller->weight);
+    }
+    FUZZ_CHECK(listed, "line '%s': tenant '%s' weight %g is not in tenants()",
+               line.c_str(), caller->tenant.c_str(), caller->weight);
   }
 }
 

@@ -26,7 +26,8 @@ endforeach()
 # The error-log limiters of PolicyService (header-only).
 add_executable(log_rate_limiter_test log_rate_limiter_test.cc)
 target_link_libraries(log_rate_limiter_test PRIVATE
-  absl::time absl::synchronization absl::flat_hash_map GTest::gtest_main)
+  absl::time absl::synchronization absl::flat_hash_map absl::strings
+  absl::statusor GTest::gtest_main)
 gtest_discover_tests(log_rate_limiter_test)
 
 # The service on a FakePolicyModel: these link no libtorch.

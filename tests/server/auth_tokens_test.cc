@@ -5,12 +5,14 @@
 
 #include <gmock/gmock.h>
 #include <gtest/gtest.h>
+#include <openssl/sha.h>
 #include <sys/stat.h>
 
 #include <cstdio>
 #include <fstream>
 #include <string>
 
+#include "absl/strings/escaping.h"
 #include "absl/strings/str_cat.h"
 
 namespace gcvla {
@@ -65,10 +67,10 @@ TEST(AuthTokensTest, NearMissesAndPrefixesAreUnknown) {
 
 TEST(AuthTokensTest, AuthenticateReadsABearerValue) {
   const AuthTokens tokens = ParseOk(absl::StrCat(kClientToken, " client\n"));
-  absl::StatusOr<RoleSet> ok =
+  absl::StatusOr<Caller> ok =
       tokens.Authenticate(absl::StrCat("Bearer ", kClientToken));
   ASSERT_TRUE(ok.ok()) << ok.status();
-  EXPECT_EQ(*ok, Roles(Role::kClient));
+  EXPECT_EQ(ok->roles, Roles(Role::kClient));
   // The scheme is case-insensitive (RFC 7235).
   EXPECT_TRUE(tokens.Authenticate(absl::StrCat("bearer  ", kClientToken)).ok());
 
@@ -95,9 +97,11 @@ TEST(AuthTokensTest, MalformedLinesAreRefusedByFileAndLine) {
   };
   const Case cases[] = {
       {good + kPriorityToken + "\n",
-       "tokens.txt:2: expected `<token> <role>[,<role>...]`, got 1 fields"},
+       "tokens.txt:2: expected `<token> <role>[,<role>...] [tenant=NAME] "
+       "[weight=W]`, got 1 field"},
       {absl::StrCat("#\n", kPriorityToken, " client, priority\n"),
-       "tokens.txt:2: expected `<token> <role>[,<role>...]`, got 3 fields"},
+       "tokens.txt:2: unknown role \"\"; roles are client, priority, admin "
+       "(the roles are one field: no space after a comma)"},
       {absl::StrCat(kPriorityToken, " client,root\n"),
        "tokens.txt:1: unknown role \"root\"; roles are client, priority, "
        "admin"},
@@ -119,7 +123,170 @@ TEST(AuthTokensTest, MalformedLinesAreRefusedByFileAndLine) {
        "tokens.txt:3: the same token as line 1; give each token one line"},
       {"# only a comment\n\n",
        "tokens.txt: no tokens, so every call would be refused; write one "
-       "`<token> <role>[,<role>...]` per line"},
+       "`<token> <role>[,<role>...] [tenant=NAME] [weight=W]` per line"},
+  };
+  for (const Case& c : cases) {
+    const absl::Status status = ParseError(c.text);
+    EXPECT_EQ(status.code(), absl::StatusCode::kInvalidArgument) << c.text;
+    EXPECT_EQ(status.message(), c.message) << c.text;
+  }
+}
+
+// The first 8 hex digits of the token's sha256, computed here apart from
+// the parser.
+std::string DigestName(const std::string& token) {
+  unsigned char digest[SHA256_DIGEST_LENGTH];
+  SHA256(reinterpret_cast<const unsigned char*>(token.data()), token.size(),
+         digest);
+  return absl::BytesToHexString(
+             absl::string_view(reinterpret_cast<char*>(digest), 32))
+      .substr(0, 8);
+}
+
+TEST(AuthTokensTest, TenantsShareAWeightGivenOnAnyOfTheirLines) {
+  constexpr char kLabToken2[] = "lab-second-token-000";
+  constexpr char kOwnToken[] = "own-tenant-token-000";
+  const AuthTokens tokens = ParseOk(absl::StrCat(
+      kClientToken, " client tenant=lab\n",                        //
+      kPriorityToken, " client,priority weight=2.5 tenant=lab\n",  //
+      kLabToken2, " client tenant=lab weight=2.5\n",               //
+      kOwnToken, " client weight=.5e0\n",                          //
+      kAdminToken, " admin tenant=ops.team_1-x\n"));
+  ASSERT_EQ(tokens.tenants().size(), 3u);
+  EXPECT_EQ(tokens.tenants()[0].name, "lab");
+  EXPECT_EQ(tokens.tenants()[0].weight, 2.5);  // from line 2, lines 1 and 3 too
+  EXPECT_EQ(tokens.tenants()[1].name, DigestName(kOwnToken));
+  EXPECT_EQ(tokens.tenants()[1].weight, 0.5);
+  EXPECT_EQ(tokens.tenants()[2].name, "ops.team_1-x");
+  EXPECT_EQ(tokens.tenants()[2].weight, 1.0);
+
+  absl::StatusOr<Caller> lab =
+      tokens.Authenticate(absl::StrCat("Bearer ", kClientToken));
+  ASSERT_TRUE(lab.ok()) << lab.status();
+  EXPECT_EQ(lab->tenant, "lab");
+  EXPECT_EQ(lab->weight, 2.5);
+  EXPECT_EQ(lab->roles, Roles(Role::kClient));
+  absl::StatusOr<Caller> priority =
+      tokens.Authenticate(absl::StrCat("Bearer ", kPriorityToken));
+  ASSERT_TRUE(priority.ok()) << priority.status();
+  EXPECT_EQ(priority->tenant, "lab");
+  EXPECT_EQ(priority->roles, Roles(Role::kClient, Role::kPriority));
+  absl::StatusOr<Caller> own =
+      tokens.Authenticate(absl::StrCat("Bearer ", kOwnToken));
+  ASSERT_TRUE(own.ok()) << own.status();
+  EXPECT_EQ(own->tenant, DigestName(kOwnToken));
+  EXPECT_EQ(own->weight, 0.5);
+}
+
+TEST(AuthTokensTest, ATokenWithoutTenantIsItsOwnDigestNamedTenant) {
+  const AuthTokens tokens = ParseOk(absl::StrCat(
+      kClientToken, " client\n", kPriorityToken, " client,priority\n"));
+  ASSERT_EQ(tokens.tenants().size(), 2u);
+  const std::string first = DigestName(kClientToken);
+  const std::string second = DigestName(kPriorityToken);
+  ASSERT_NE(first, second);
+  EXPECT_EQ(tokens.tenants()[0].name, first);
+  EXPECT_EQ(tokens.tenants()[1].name, second);
+  EXPECT_EQ(tokens.tenants()[0].weight, 1.0);
+  EXPECT_EQ(tokens.Authenticate(absl::StrCat("Bearer ", kClientToken))->tenant,
+            first);
+  EXPECT_EQ(
+      tokens.Authenticate(absl::StrCat("Bearer ", kPriorityToken))->tenant,
+      second);
+  // A digest name is the token's digest, never the token's own text.
+  EXPECT_EQ(first.size(), AuthTokens::kDigestTenantChars);
+  EXPECT_EQ(std::string(kClientToken).find(first), std::string::npos);
+}
+
+TEST(AuthTokensTest, TheDefaultCallerIsTenantDefault) {
+  const Caller caller;
+  EXPECT_EQ(caller.tenant, "default");
+  EXPECT_EQ(caller.weight, 1.0);
+  EXPECT_EQ(caller.roles, kAllRoles);
+}
+
+TEST(AuthTokensTest, BadTenantAndWeightFieldsAreRefusedByLineAndField) {
+  const std::string a = absl::StrCat(kClientToken, " client");
+  const std::string b = absl::StrCat(kPriorityToken, " client");
+  struct Case {
+    std::string text;
+    std::string message;
+  };
+  const Case cases[] = {
+      {a + " foo=1\n",
+       "tokens.txt:1: field 3: unknown key \"foo\"; keys are tenant, weight"},
+      {a + " tenant=lab Weight=2\n",
+       "tokens.txt:1: field 4: unknown key \"Weight\"; keys are tenant, "
+       "weight"},
+      {a + " =2\n",
+       "tokens.txt:1: field 3: unknown key of 0 characters; keys are tenant, "
+       "weight"},
+      {a + " tenant\n",
+       "tokens.txt:1: field 3: expected tenant=NAME or weight=W after the "
+       "roles, got a field without '='"},
+      {a + " tenant=lab tenant=lab\n",
+       "tokens.txt:1: field 4: tenant= repeats field 3; give each key once"},
+      {a + " weight=1 tenant=x weight=1\n",
+       "tokens.txt:1: field 5: weight= repeats field 3; give each key once"},
+      {a + " weight=0\n", "tokens.txt:1: weight: 0 is outside (0, 1000]"},
+      {a + " weight=-2\n", "tokens.txt:1: weight: -2 is outside (0, 1000]"},
+      {a + " weight=1000.5\n",
+       "tokens.txt:1: weight: 1000.5 is outside (0, 1000]"},
+      {a + " weight=abc\n",
+       "tokens.txt:1: weight: not a number (3 characters); W is a decimal "
+       "number in (0, 1000]"},
+      {a + " weight=\n",
+       "tokens.txt:1: weight: not a number (0 characters); W is a decimal "
+       "number in (0, 1000]"},
+      {a + " weight=2x\n",
+       "tokens.txt:1: weight: not a number (2 characters); W is a decimal "
+       "number in (0, 1000]"},
+      {a + " weight=inf\n",
+       "tokens.txt:1: weight: not finite; W is a decimal number in (0, 1000]"},
+      {a + " weight=1e999\n",
+       "tokens.txt:1: weight: not finite (beyond a double); W is a decimal "
+       "number in (0, 1000]"},
+      {a + " weight=0x10\n",
+       "tokens.txt:1: weight: not a number (4 characters); W is a decimal "
+       "number in (0, 1000]"},
+      {a + " weight=1e\n",
+       "tokens.txt:1: weight: not a number (2 characters); W is a decimal "
+       "number in (0, 1000]"},
+      {a + " weight=.\n",
+       "tokens.txt:1: weight: not a number (1 characters); W is a decimal "
+       "number in (0, 1000]"},
+      {a + " weight=nan\n",
+       "tokens.txt:1: weight: not finite; W is a decimal number in (0, 1000]"},
+      {a + " weight=-Infinity\n",
+       "tokens.txt:1: weight: not finite; W is a decimal number in (0, 1000]"},
+      {a + " tenant=\n",
+       "tokens.txt:1: tenant: a name is 1..64 of A-Z a-z 0-9 _ . -, got 0 "
+       "characters"},
+      {a + " tenant=" + std::string(65, 'x') + "\n",
+       "tokens.txt:1: tenant: a name is 1..64 of A-Z a-z 0-9 _ . -, got 65 "
+       "characters"},
+      {a + " tenant=lab/1\n",
+       "tokens.txt:1: tenant: character 4 of the name is outside A-Z a-z 0-9 "
+       "_ . -"},
+      {a + " tenant=lab weight=2\n" + b + " tenant=lab weight=3\n",
+       "tokens.txt:2: weight: tenant \"lab\" has weight=2 from line 1, this "
+       "line gives 3; give a tenant one weight (on one of its lines, or the "
+       "same on each)"},
+      {a + " tenant=lab\n" + b + " tenant=lab weight=2\n" + kAdminToken +
+           " admin tenant=lab weight=1\n",
+       "tokens.txt:3: weight: tenant \"lab\" has weight=2 from line 2, this "
+       "line gives 1; give a tenant one weight (on one of its lines, or the "
+       "same on each)"},
+      {a + "\n" + b + " tenant=" + DigestName(kClientToken) + "\n",
+       absl::StrCat("tokens.txt:2: tenant: \"", DigestName(kClientToken),
+                    "\" is the digest name of line 1's token; name this "
+                    "tenant otherwise")},
+      {b + " tenant=" + DigestName(kClientToken) + "\n" + a + "\n",
+       absl::StrCat("tokens.txt:2: tenant: this line's token has the digest "
+                    "name \"",
+                    DigestName(kClientToken),
+                    "\", which line 1 already names; give this token "
+                    "tenant=NAME")},
   };
   for (const Case& c : cases) {
     const absl::Status status = ParseError(c.text);
@@ -130,12 +297,20 @@ TEST(AuthTokensTest, MalformedLinesAreRefusedByFileAndLine) {
 
 TEST(AuthTokensTest, RefusalsNeverQuoteTheToken) {
   const std::string token = "not-a-secret-anymore-if-logged";
+  const std::string other = "another-secret-token-000";
   for (const std::string& text :
        {token + " client,root\n", token + " client extra\n",
-        token + "\" client\n", token + " client\n" + token + " client\n"}) {
+        token + "\" client\n", token + " client\n" + token + " client\n",
+        token + " client " + other + "\n", token + " client " + other + "=1\n",
+        token + " client tenant=" + other + "/\n",
+        token + " client tenant=" + other + std::string(64, 'x') + "\n",
+        token + " client weight=" + other + "\n",
+        token + " client tenant=a weight=1\n" + other +
+            " client tenant=a weight=2\n"}) {
     const absl::Status status = ParseError(text);
     ASSERT_FALSE(status.ok()) << text;
     EXPECT_THAT(std::string(status.message()), Not(HasSubstr(token)));
+    EXPECT_THAT(std::string(status.message()), Not(HasSubstr(other)));
   }
 }
 
@@ -153,7 +328,9 @@ TEST(AuthTokensTest, ReadFileUsesThePathAsTheSource) {
   ASSERT_EQ(chmod(path.c_str(), 0600), 0);  // others may not read tokens
   const absl::Status status = AuthTokens::ReadFile(path).status();
   EXPECT_EQ(status.message(),
-            path + ":2: expected `<token> <role>[,<role>...]`, got 1 fields");
+            path +
+                ":2: expected `<token> <role>[,<role>...] [tenant=NAME] "
+                "[weight=W]`, got 1 field");
   std::ofstream(path) << kClientToken << " client\n";
   absl::StatusOr<AuthTokens> tokens = AuthTokens::ReadFile(path);
   std::remove(path.c_str());

@@ -144,5 +144,20 @@ TEST(PeerLogRateLimiterTest, BytesPerPeerBoundLongLines) {
   EXPECT_EQ(limiter.Allow("q", t0, 600), PeerVerdict::kLog);
 }
 
+TEST(PeerLogKeyTest, TokensOfOneTenantShareAKeyAndAddressesDropThePort) {
+  const Caller lab_a{kAllRoles, "lab", 2.0};
+  const Caller lab_b{static_cast<RoleSet>(Role::kClient), "lab", 2.0};
+  const Caller other{kAllRoles, "other", 1.0};
+  EXPECT_EQ(PeerLogKey(&lab_a, "ipv4:10.0.0.1:5000"), "tenant:lab");
+  EXPECT_EQ(PeerLogKey(&lab_a, "ipv4:10.0.0.1:5000"),
+            PeerLogKey(&lab_b, "ipv4:10.0.0.2:6000"));
+  EXPECT_NE(PeerLogKey(&lab_a, "ipv4:10.0.0.1:5000"),
+            PeerLogKey(&other, "ipv4:10.0.0.1:5000"));
+  EXPECT_EQ(PeerLogKey(nullptr, "ipv4:10.0.0.1:5000"), "ip:10.0.0.1");
+  EXPECT_EQ(PeerLogKey(nullptr, "ipv4:10.0.0.1:5001"), "ip:10.0.0.1");
+  EXPECT_EQ(PeerLogKey(nullptr, "ipv6:[::1]:5000"), "ip:[::1]");
+  EXPECT_EQ(PeerLogKey(nullptr, "unix:/tmp/sock"), "ip:unix:/tmp/sock");
+}
+
 }  // namespace
 }  // namespace gcvla

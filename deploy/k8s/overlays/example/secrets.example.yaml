@@ -39,6 +39,7 @@ metadata:
   namespace: gcvla
 type: Opaque
 stringData:
-  # `<token> <role>[,<role>...]` per line, roles client, priority, admin.
+  # `<token> <role>[,<role>...] [tenant=NAME] [weight=W]` per line, roles
+  # client, priority, admin (docs/SECURITY.md "Tokens and roles").
   tokens.txt: |
     <REPLACE-ME: openssl rand -hex 32> client
