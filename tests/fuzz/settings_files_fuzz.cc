@@ -137,7 +137,12 @@ void Keys(const std::string& text) {
   if (!keys.ok()) {
     fuzz::CheckRefusal(keys.status(), "keys.txt");
     for (const std::string& line : lines) {
-      if (line.size() < 2 * EpisodeStateKeys::kMinKeyBytes) continue;
+      // A key is one run without spaces; the parser's fixed texts are
+      // sentences, so a line copied from one is not taken for a key.
+      if (line.size() < 2 * EpisodeStateKeys::kMinKeyBytes ||
+          line.find_first_of(" \t") != std::string::npos) {
+        continue;
+      }
       CheckDoesNotQuote(keys.status(), line, "key");
     }
     return;
