@@ -24,10 +24,12 @@ target_include_directories(gcvla_server_core PUBLIC ${OpenCV_INCLUDE_DIRS})
 # libtorch, so its tests run on a fake model. gcvla_server injects the
 # libtorch one.
 add_library(gcvla_serving
+  episode_owners.cc
   grpc_transport.cc
   model_manager.cc
   model_repository.cc
   model_runner.cc
+  outcome_admission.cc
   output_check.cc
   policy_server.cc
   policy_service.cc

@@ -118,9 +118,25 @@ ABSL_FLAG(std::optional<bool>, reflection, std::nullopt,
 // Stage 4 (models/python/README.md).
 ABSL_FLAG(std::string, rollout_log_dir, "",
           "write one JSON-lines record per computed request (GCRF context, "
-          "mu, latent, b_t, router p, Q values, episode id and step) and per "
-          "ReportOutcome call to shards in this directory (made if missing); "
-          "empty = no log, ReportOutcome is FAILED_PRECONDITION");
+          "mu, latent, b_t, router p, Q values, tenant, episode id and "
+          "step) and per ReportOutcome call to shards in this directory "
+          "(made if missing); empty = no log, ReportOutcome is "
+          "FAILED_PRECONDITION");
+ABSL_FLAG(int64_t, rollout_log_max_bytes, int64_t{1} << 30,
+          "every shard of --rollout_log_dir together, in bytes (all writers "
+          "sharing the directory): when a shard begins, the oldest are "
+          "removed to keep under it; a record that cannot fit is dropped "
+          "(gcvla_rollout_records_dropped_total)");
+ABSL_FLAG(int64_t, rollout_log_shard_bytes, int64_t{64} << 20,
+          "a rollout-log shard ends before it would pass this many bytes "
+          "(>= 4096, <= --rollout_log_max_bytes)");
+ABSL_FLAG(int64_t, rollout_log_max_queued_records, 8192,
+          "rollout records waiting for the log's writer thread at most; "
+          "beyond, they are dropped (counted), so a slow disk never holds up "
+          "a batch; a ReportOutcome that finds it full is RESOURCE_EXHAUSTED");
+ABSL_FLAG(double, report_outcomes_per_second_per_tenant, 50,
+          "ReportOutcome calls a second each tenant may make (a burst of one "
+          "second's worth); beyond, RESOURCE_EXHAUSTED");
 ABSL_FLAG(double, rollout_sigma, 0,
           "> 0 (with --rollout_log_dir): Stage-4 collection, every request "
           "samples its residual latent z = mu + sigma * eps (eps from the "
@@ -225,7 +241,14 @@ PolicyServer::Options ServerOptions() {
   o.service.max_concurrent_decodes =
       absl::GetFlag(FLAGS_max_concurrent_decodes);
 
+  o.service.outcomes.per_tenant_per_second =
+      absl::GetFlag(FLAGS_report_outcomes_per_second_per_tenant);
+
   o.rollout.directory = absl::GetFlag(FLAGS_rollout_log_dir);
+  o.rollout.directory_max_bytes = absl::GetFlag(FLAGS_rollout_log_max_bytes);
+  o.rollout.shard_max_bytes = absl::GetFlag(FLAGS_rollout_log_shard_bytes);
+  o.rollout.max_queued_records =
+      absl::GetFlag(FLAGS_rollout_log_max_queued_records);
   o.rollout.latent_sigma =
       static_cast<float>(absl::GetFlag(FLAGS_rollout_sigma));
 

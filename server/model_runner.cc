@@ -79,33 +79,17 @@ void ModelRunner::RunBatch(std::vector<std::unique_ptr<ActTask>> batch) {
 void ModelRunner::LogRollouts(
     const std::vector<std::unique_ptr<ActTask>>& batch,
     const std::vector<ActInput>& inputs,
-    const std::vector<absl::StatusOr<ActResult>>& results) {
+    const std::vector<absl::StatusOr<ActResult>>& results) const {
   std::vector<RolloutStep> steps;
   for (size_t i = 0; i < batch.size(); ++i) {
     if (!results[i].ok()) continue;
     const DecodedRequest& request = batch[i]->request();
-    steps.push_back({request.episode_id, request.step,
+    steps.push_back({request.tenant, request.episode_id, request.step,
                      inputs[i].options.gcrf_mode,
                      inputs[i].options.latent_sigma, &*results[i]});
   }
-  const absl::Status written = rollout_log_->AppendSteps(steps);
-  if (metrics_ != nullptr) {
-    if (written.ok()) {
-      metrics_->rollout_step_records_total->Increment(
-          static_cast<double>(steps.size()));
-    } else {
-      metrics_->rollout_write_errors_total.Increment();
-    }
-  }
-  if (!written.ok() && !rollout_log_failing_.exchange(true)) {
-    std::fprintf(stderr,
-                 "gcvla_server: %s (counted in "
-                 "gcvla_rollout_write_errors_total; said once until a write "
-                 "succeeds)\n",
-                 std::string(written.message()).c_str());
-  } else if (written.ok()) {
-    rollout_log_failing_ = false;
-  }
+  // RESOURCE_EXHAUSTED (the writer is behind) is counted by the log.
+  rollout_log_->AppendSteps(steps).IgnoreError();
 }
 
 void ModelRunner::RecordBatch(

@@ -7,9 +7,10 @@
 // (CheckModelOutput) fails alone with INTERNAL. Records per batch (compute
 // time, size) and per row (queue wait, GCRF decisions, valid GC slots) in
 // ServerMetrics, and each answered row in the Stage-4 RolloutLog when one is
-// given. Called on scheduler worker threads (several at once when
-// num_workers > 1); its only state is whether the last rollout write failed
-// (atomic), and the metrics and the log are thread-safe.
+// given (queued: the log's own thread writes it, so the disk never holds a
+// batch up). Called on scheduler worker threads (several at once when
+// num_workers > 1); it holds no state, and the metrics and the log are
+// thread-safe.
 #ifndef GCVLA_SERVER_MODEL_RUNNER_H_
 #define GCVLA_SERVER_MODEL_RUNNER_H_
 
@@ -31,8 +32,6 @@ class ModelRunner : public BatchRunner<ActTask> {
     // Where the model's batches and rows are recorded; not owned, must
     // outlive the runner. Null records nothing.
     ModelSeries* series = nullptr;
-    // Where rollout records are counted; not owned. Null counts nothing.
-    ServerMetrics* metrics = nullptr;
     // Where each computed row is recorded for Stage 4; not owned. Null:
     // no rollout log.
     RolloutLog* rollout_log = nullptr;
@@ -42,7 +41,6 @@ class ModelRunner : public BatchRunner<ActTask> {
   ModelRunner(PolicyModel* model, const Options& options)
       : model_(model),
         series_(options.series),
-        metrics_(options.metrics),
         rollout_log_(options.rollout_log) {}
 
   void RunBatch(std::vector<std::unique_ptr<ActTask>> batch) override;
@@ -53,20 +51,18 @@ class ModelRunner : public BatchRunner<ActTask> {
   // Replaces each answer CheckModelOutput() refuses with its INTERNAL error.
   void RefuseInvalidOutputs(
       std::vector<absl::StatusOr<ActResult>>& results) const;
-  // One rollout record per answered row; a failed write is counted (and
-  // logged when it follows a good one), never the request's failure.
+  // One rollout record per answered row, queued; what the log cannot take
+  // or write it counts, and it is never the request's failure.
   void LogRollouts(const std::vector<std::unique_ptr<ActTask>>& batch,
                    const std::vector<ActInput>& inputs,
-                   const std::vector<absl::StatusOr<ActResult>>& results);
+                   const std::vector<absl::StatusOr<ActResult>>& results) const;
   void RecordBatch(const std::vector<std::unique_ptr<ActTask>>& batch,
                    const std::vector<absl::StatusOr<ActResult>>& results,
                    const BatchTiming& timing) const;
 
   PolicyModel* const model_;
   ModelSeries* const series_;
-  ServerMetrics* const metrics_;
   RolloutLog* const rollout_log_;
-  std::atomic<bool> rollout_log_failing_{false};
 };
 
 }  // namespace gcvla

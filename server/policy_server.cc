@@ -78,7 +78,8 @@ absl::StatusOr<std::unique_ptr<PolicyServer>> PolicyServer::StartWith(
   if (!options.rollout.directory.empty()) {
     RolloutLog::Options rollout = options.rollout;
     rollout.fingerprint = rollout_fingerprint;
-    absl::StatusOr<std::unique_ptr<RolloutLog>> log = RolloutLog::Open(rollout);
+    absl::StatusOr<std::unique_ptr<RolloutLog>> log =
+        RolloutLog::Open(rollout, s->metrics_->RolloutCounters());
     if (!log.ok()) return log.status();
     s->rollout_log_ = *std::move(log);
   }
@@ -87,7 +88,6 @@ absl::StatusOr<std::unique_ptr<PolicyServer>> PolicyServer::StartWith(
   manager.version.batching = options.batching;
   manager.version.limits = options.limits;
   manager.version.state_keys = security->state_keys;
-  manager.version.runner.metrics = s->metrics_.get();
   manager.version.runner.rollout_log = s->rollout_log_.get();
   manager.metrics = s->metrics_.get();
   s->models_ = std::make_unique<ModelManager>(manager, std::move(loader));

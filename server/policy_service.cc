@@ -51,7 +51,7 @@ class PolicyService::StreamReactor
       Finish(refused);
       return;
     }
-    roles_ = caller->roles;
+    caller_ = *std::move(caller);
     StartRead(&request_);
   }
 
@@ -74,7 +74,8 @@ class PolicyService::StreamReactor
       Finish(status);
       return;
     }
-    if (grpc::Status refused = CheckPriority(request_, roles_); !refused.ok()) {
+    if (grpc::Status refused = CheckPriority(request_, caller_.roles);
+        !refused.ok()) {
       service_->RecordAnswer({Rpc::kStreamActions, request_.episode_id(), -1,
                               absl::Now(), log_key_},
                              refused);
@@ -83,7 +84,7 @@ class PolicyService::StreamReactor
     }
     service_->Submit(
         Rpc::kStreamActions, request_, &response_, deadline_,
-        [this] { return cancelled_.load(); }, log_key_,
+        [this] { return cancelled_.load(); }, caller_.tenant, log_key_,
         [this](const grpc::Status& status) {
           if (status.ok()) {
             StartWrite(&response_);
@@ -114,7 +115,7 @@ class PolicyService::StreamReactor
  private:
   PolicyService* const service_;
   const absl::Time deadline_;
-  RoleSet roles_ = kNoRoles;  // the caller's, checked once at stream start
+  Caller caller_;  // checked once at stream start
   std::string log_key_;
   std::string episode_id_;
   v1::ActRequest request_;
@@ -215,7 +216,12 @@ absl::Status PolicyService::Options::Validate() const {
         absl::StrCat("max_concurrent_decodes must be at least 1, got ",
                      max_concurrent_decodes));
   }
-  return absl::OkStatus();
+  if (max_remembered_episodes < 1) {
+    return absl::InvalidArgumentError(
+        absl::StrCat("max_remembered_episodes must be at least 1, got ",
+                     max_remembered_episodes));
+  }
+  return outcomes.Validate();
 }
 
 PolicyService::PolicyService(const Options& options, const Parts& parts)
@@ -224,6 +230,8 @@ PolicyService::PolicyService(const Options& options, const Parts& parts)
       models_(parts.models),
       metrics_(parts.metrics),
       admission_(options.max_concurrent_decodes, parts.max_queue_size),
+      outcome_admission_(options.outcomes),
+      episode_owners_(static_cast<size_t>(options.max_remembered_episodes)),
       error_log_limiter_({{options.error_log_lines_per_second,
                            options.error_log_bytes_per_second},
                           options.error_log_lines_per_second_per_peer,
@@ -246,7 +254,8 @@ grpc::ServerUnaryReactor* PolicyService::Act(
   }
   Submit(
       Rpc::kAct, *request, response, DeadlineOf(context),
-      [context] { return context->IsCancelled(); }, LogKey(*context, caller),
+      [context] { return context->IsCancelled(); }, caller->tenant,
+      LogKey(*context, caller),
       [reactor](const grpc::Status& status) { reactor->Finish(status); });
   return reactor;
 }
@@ -284,7 +293,7 @@ grpc::ServerUnaryReactor* PolicyService::ReportOutcome(
   const absl::Time start = absl::Now();
   const absl::StatusOr<Caller> caller = Authenticate(*context);
   absl::Status status = caller.status();
-  if (status.ok()) status = RecordOutcome(*request);
+  if (status.ok()) status = RecordOutcome(*request, caller->tenant);
   const grpc::Status answer = ToGrpcStatus(status);
   RecordAnswer({Rpc::kReportOutcome, request->episode_id(), -1, start,
                 LogKey(*context, caller)},
@@ -315,7 +324,7 @@ grpc::ServerUnaryReactor* PolicyService::ReloadModels(
 }
 
 absl::Status PolicyService::RecordOutcome(
-    const v1::ReportOutcomeRequest& request) const {
+    const v1::ReportOutcomeRequest& request, const std::string& tenant) {
   if (parts_.rollout_log == nullptr) {
     return absl::FailedPreconditionError(
         "ReportOutcome: this server writes no rollout log (start it with "
@@ -328,14 +337,19 @@ absl::Status PolicyService::RecordOutcome(
         absl::StrCat("episode_id: must be 1..", max_id_bytes, " bytes, got ",
                      request.episode_id().size()));
   }
-  const absl::Status written = parts_.rollout_log->AppendOutcome(
-      request.episode_id(), request.success());
-  if (written.ok()) {
-    metrics_->rollout_outcome_records_total->Increment();
-  } else {
-    metrics_->rollout_write_errors_total.Increment();
+  if (absl::Status admitted = outcome_admission_.Admit(tenant, absl::Now());
+      !admitted.ok()) {
+    return admitted;
   }
-  return written;
+  // Which tenant is not said: the caller learns only that it is not its.
+  if (episode_owners_.Check(tenant, request.episode_id()) ==
+      EpisodeOwners::Verdict::kRanByOthers) {
+    return absl::PermissionDeniedError(
+        "ReportOutcome: another tenant ran this episode here; a tenant "
+        "labels only the episodes it ran");
+  }
+  return parts_.rollout_log->AppendOutcome(tenant, request.episode_id(),
+                                           request.success());
 }
 
 absl::StatusOr<Caller> PolicyService::Authenticate(
@@ -397,7 +411,8 @@ absl::StatusOr<Admission::Slot> PolicyService::AdmitForDecode(
 void PolicyService::Submit(Rpc rpc, const v1::ActRequest& request,
                            v1::ActResponse* response, absl::Time deadline,
                            std::function<bool()> is_cancelled,
-                           std::string log_key, Completion done) {
+                           const std::string& tenant, std::string log_key,
+                           Completion done) {
   RequestTag tag{rpc, request.episode_id(), -1, absl::Now(),
                  std::move(log_key)};
   last_arrival_us_ = absl::ToUnixMicros(tag.start);
@@ -446,8 +461,10 @@ void PolicyService::Submit(Rpc rpc, const v1::ActRequest& request,
   // use: a forged state naming a retired version does not keep it loaded.
   version->Touch(absl::Now());
   tag.step = decoded->step;
+  decoded->tenant = tenant;
   if (parts_.rollout_log != nullptr) {
     decoded->input.options.latent_sigma = parts_.rollout_log->latent_sigma();
+    episode_owners_.Record(tenant, request.episode_id());
   }
   const absl::Duration preprocess = absl::Now() - tag.start;
   metrics_->preprocess_seconds.Observe(absl::ToDoubleSeconds(preprocess));

@@ -33,7 +33,9 @@
 #include "server/act_task.h"
 #include "server/admission.h"
 #include "server/auth_tokens.h"
+#include "server/episode_owners.h"
 #include "server/model_manager.h"
+#include "server/outcome_admission.h"
 #include "server/peer_log_rate_limiter.h"
 #include "server/request_decoder.h"
 #include "server/rollout_log.h"
@@ -64,6 +66,12 @@ class PolicyService final : public v1::PolicyService::CallbackService {
     // a request is refused RESOURCE_EXHAUSTED before any decode (Admission).
     // At least 1.
     int max_concurrent_decodes = 4;
+    // ReportOutcome's rate bound per tenant (OutcomeAdmission).
+    OutcomeAdmission::Options outcomes;
+    // (tenant, episode id) pairs remembered to refuse a ReportOutcome for
+    // an episode only other tenants ran (EpisodeOwners); about 300 bytes
+    // each at most.
+    int max_remembered_episodes = 16384;
 
     // INVALID_ARGUMENT naming the first field out of range.
     absl::Status Validate() const;
@@ -140,10 +148,10 @@ class PolicyService final : public v1::PolicyService::CallbackService {
   // Decodes `request` and schedules it; `done` runs exactly once, on this
   // thread if the request never reaches the queue, else on a model worker.
   // `rpc` is Act or StreamActions (one call per stream message).
-  // `log_key` is the caller's LogKey.
+  // `tenant` is the caller's (Caller::tenant), `log_key` its LogKey.
   void Submit(Rpc rpc, const v1::ActRequest& request, v1::ActResponse* response,
               absl::Time deadline, std::function<bool()> is_cancelled,
-              std::string log_key, Completion done);
+              const std::string& tenant, std::string log_key, Completion done);
   // A decode slot (Admission), after dropping dead queued requests from
   // `scheduler` if its queue looked full.
   absl::StatusOr<Admission::Slot> AdmitForDecode(
@@ -165,10 +173,13 @@ class PolicyService final : public v1::PolicyService::CallbackService {
   absl::StatusOr<Caller> Authenticate(
       const grpc::CallbackServerContext& context,
       Role needed = Role::kClient) const;
-  // Appends the outcome to the rollout log: FAILED_PRECONDITION without
-  // one, INVALID_ARGUMENT for a bad episode id, DATA_LOSS if the write
-  // failed.
-  absl::Status RecordOutcome(const v1::ReportOutcomeRequest& request) const;
+  // Queues the outcome, as `tenant`'s, for the rollout log:
+  // FAILED_PRECONDITION without one, INVALID_ARGUMENT for a bad episode
+  // id, RESOURCE_EXHAUSTED past the tenant's rate or when the log's queue
+  // is full, PERMISSION_DENIED when only other tenants ran the episode
+  // here (EpisodeOwners).
+  absl::Status RecordOutcome(const v1::ReportOutcomeRequest& request,
+                             const std::string& tenant);
   // Who an error line of this call is charged to: "tenant:<name>" when the
   // call carries a token the server knows (`caller` is its Authenticate()
   // answer: OK, or PERMISSION_DENIED for a known token without the role),
@@ -185,6 +196,8 @@ class PolicyService final : public v1::PolicyService::CallbackService {
   ModelManager* const models_;
   ServerMetrics* const metrics_;
   Admission admission_;
+  OutcomeAdmission outcome_admission_;
+  EpisodeOwners episode_owners_;
   mutable PeerLogRateLimiter error_log_limiter_;
   std::atomic<bool> draining_{false};
   std::atomic<int64_t> last_arrival_us_{

@@ -42,6 +42,9 @@ int64_t DefaultDecodedPixelBudget(int image_size);
 // A request ready for the scheduler, plus what the response needs.
 struct DecodedRequest {
   std::string episode_id;
+  // Who sent it (the caller's tenant, server/auth_tokens.h): set by the
+  // service after decoding, recorded in the rollout log.
+  std::string tenant;
   ActInput input;  // input.options.seed == seed
   // Never UNSPECIFIED: resolved to DIAGNOSTICS_LEVEL_SUMMARY.
   v1::DiagnosticsLevel diagnostics = v1::DIAGNOSTICS_LEVEL_SUMMARY;

@@ -146,8 +146,26 @@ ServerMetrics::ServerMetrics(Registry* r, const std::string& version)
           "Times a model batch ran longer than --stall_timeout_ms.")),
       rollout_write_errors_total(SingleCounter(
           r, "gcvla_rollout_write_errors_total",
-          "Appends to the rollout log (--rollout_log_dir) that failed; their "
-          "records are lost.")) {
+          "Writes to the rollout log (--rollout_log_dir) that failed; their "
+          "records are lost (gcvla_rollout_records_dropped_total).")),
+      rollout_shards_removed_total(SingleCounter(
+          r, "gcvla_rollout_shards_removed_total",
+          "Rollout-log shards removed, oldest first, to keep the directory "
+          "under --rollout_log_max_bytes.")) {
+  auto& dropped =
+      metrics::BuildCounter()
+          .Name("gcvla_rollout_records_dropped_total")
+          .Help(
+              "Rollout-log records lost, never a request: queue_full (the "
+              "writer thread was --rollout_log_max_queued_records behind), "
+              "write_failed (the disk refused them), over_bound (no room "
+              "under --rollout_log_max_bytes).")
+          .LabelNames({"reason"})
+          .Register(*r);
+  for (int i = 0; i < RolloutLog::kNumDrops; ++i) {
+    rollout_records_dropped_total[i] = &dropped.Add(
+        {{"reason", RolloutLog::DropName(static_cast<RolloutLog::Drop>(i))}});
+  }
   auto& rollout = metrics::BuildCounter()
                       .Name("gcvla_rollout_records_total")
                       .Help(
@@ -384,6 +402,16 @@ void ServerMetrics::RecordRequest(Rpc rpc, int grpc_code,
   if (std::optional<RejectReason> reason = ReasonFor(code)) {
     rejected_requests_total[static_cast<int>(*reason)]->Increment();
   }
+}
+
+RolloutLog::Counters ServerMetrics::RolloutCounters() const {
+  RolloutLog::Counters c;
+  c.step_records = rollout_step_records_total;
+  c.outcome_records = rollout_outcome_records_total;
+  c.write_errors = &rollout_write_errors_total;
+  c.dropped_records = rollout_records_dropped_total;
+  c.shards_removed = &rollout_shards_removed_total;
+  return c;
 }
 
 }  // namespace gcvla

@@ -25,6 +25,7 @@
 #include "metrics/family.h"
 #include "metrics/registry.h"
 #include "server/output_check.h"
+#include "server/rollout_log.h"
 
 namespace gcvla {
 
@@ -118,10 +119,15 @@ struct ServerMetrics {
   metrics::Gauge& model_stalled;
   metrics::Counter& model_stalls_total;
   // The Stage-4 rollout log (--rollout_log_dir): records written, by kind,
-  // and appends that failed (their records are lost).
+  // writes that failed, records lost by reason, shards removed to keep the
+  // directory bound. RolloutCounters() hands them to the log's writer.
   metrics::Counter* rollout_step_records_total = nullptr;
   metrics::Counter* rollout_outcome_records_total = nullptr;
   metrics::Counter& rollout_write_errors_total;
+  std::array<metrics::Counter*, RolloutLog::kNumDrops>
+      rollout_records_dropped_total{};
+  metrics::Counter& rollout_shards_removed_total;
+  RolloutLog::Counters RolloutCounters() const;
 
  private:
   void RegisterRequestSeries(metrics::Registry* registry);

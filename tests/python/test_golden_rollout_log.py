@@ -18,8 +18,10 @@ from gcvla_testing import golden
 FORMAT = golden.load("rollout_log.json")
 SHARD = FORMAT["shards_read_in_order"][0]
 STEPS = [r for r in FORMAT["records"] if r["kind"] == "step"]
-OUTCOMES = {r["episode_id"]: r["success"] for r in FORMAT["records"]
-            if r["kind"] == "outcome"}
+# An episode is (tenant, episode_id): one tenant's records never replace or
+# label another's.
+OUTCOMES = {(r["tenant"], r["episode_id"]): r["success"]
+            for r in FORMAT["records"] if r["kind"] == "outcome"}
 
 
 def _log(directory, lines):
@@ -50,11 +52,14 @@ def test_the_reader_reads_every_golden_record_back(tmp_path):
     assert len(r) == len(STEPS) and r.skipped_lines == 0
     assert r.episodes == len(OUTCOMES)
     assert r.fingerprints == {s["fingerprint"] for s in STEPS}
-    rows = {(e, int(s)): i for i, (e, s) in enumerate(zip(r.episode_id,
-                                                          r.step))}
+    rows = {(t, e, int(s)): i
+            for i, (t, e, s) in enumerate(zip(r.tenant, r.episode_id,
+                                              r.step))}
+    assert len(rows) == len(STEPS)
     for record in STEPS:
-        i = rows[(record["episode_id"], record["step"])]
-        where = f"{record['episode_id']!r} step {record['step']}"
+        episode = (record["tenant"], record["episode_id"])
+        i = rows[episode + (record["step"],)]
+        where = f"{episode!r} step {record['step']}"
         for field in ("context", "mu", "latent"):
             assert getattr(r, field).dtype == np.float32
             assert np.array_equal(getattr(r, field)[i],
@@ -66,7 +71,40 @@ def test_the_reader_reads_every_golden_record_back(tmp_path):
             assert bool(getattr(r, field)[i]) is record[field], (where, field)
         assert r.gcrf_mode[i] == record["gcrf_mode"], where
         assert r.time_unix_us[i] == record["time_unix_us"], where
-        assert bool(r.success[i]) is OUTCOMES[record["episode_id"]], where
+        assert bool(r.success[i]) is OUTCOMES[episode], where
+
+
+def test_another_tenants_records_under_the_same_id_stay_its_own(tmp_path):
+    """The golden log holds tenant "other"'s step 0 and outcome under
+    "lab"'s episode id "collect-0", written later: lab's step keeps its own
+    values and label, and other's step its own."""
+    log = str(tmp_path / "log")
+    shutil.copy(golden.path("rollout_log_records.jsonl"),
+                _log(log, []) + "/" + SHARD)
+    r = load_rollouts(log)
+    rows = [i for i, (e, s) in enumerate(zip(r.episode_id, r.step))
+            if e == "collect-0" and s == 0]
+    assert sorted(r.tenant[i] for i in rows) == ["lab", "other"]
+    assert r.duplicate_steps == 0
+    for i in rows:
+        lab = r.tenant[i] == "lab"
+        assert bool(r.success[i]) is lab  # lab succeeded, other did not
+        assert r.q_mu[i] == np.float32(-0.0123 if lab else 9.5)
+
+
+def test_a_tenants_own_records_still_replace_each_other(tmp_path):
+    """Within one tenant the last record wins, as before: a retried step
+    and a relabel."""
+    lines = _golden_lines("rollout_log_records.jsonl")
+    relabel = lines[len(STEPS)].replace('"success":true', '"success":false')
+    relabel = relabel.replace("1750000000000010", "1750000000000099")
+    r = load_rollouts(_log(str(tmp_path / "log"), lines + [lines[0],
+                                                           relabel]))
+    assert r.duplicate_steps == 1
+    i = next(i for i, (t, e, s) in enumerate(zip(r.tenant, r.episode_id,
+                                                 r.step))
+             if (t, e, s) == ("lab", "collect-0", 0))
+    assert not r.success[i]
 
 
 @pytest.mark.parametrize("index", range(len(FORMAT["refused"])))

@@ -53,9 +53,11 @@ def _vector(n, *key):
     return rng.normal(size=n).astype(np.float32).tolist()
 
 
-def _step(episode, step, t, fingerprint="sha256:test", **changes):
+def _step(episode, step, t, fingerprint="sha256:test", tenant="lab",
+          **changes):
     record = dict(
-        kind="step", episode_id=episode, step=step, fingerprint=fingerprint,
+        kind="step", tenant=tenant, episode_id=episode, step=step,
+        fingerprint=fingerprint,
         gcrf_mode="forced_on", sigma=0.5, context=_vector(C, episode, step),
         mu=_vector(L, "mu", episode, step),
         latent=_vector(L, "z", episode, step), intervened=True,
@@ -65,9 +67,9 @@ def _step(episode, step, t, fingerprint="sha256:test", **changes):
     return record
 
 
-def _outcome(episode, success, t):
-    return dict(kind="outcome", episode_id=episode, success=success,
-                time_unix_us=t)
+def _outcome(episode, success, t, tenant="lab"):
+    return dict(kind="outcome", tenant=tenant, episode_id=episode,
+                success=success, time_unix_us=t)
 
 
 # ---- the loader ------------------------------------------------------
@@ -90,7 +92,7 @@ def test_loader_joins_dedups_and_skips_crashed_lines(tmp_path):
         _outcome("a", True, T0 + 30),
         _outcome("b", True, T0 + 80),
         _outcome("d", True, T0 + 40),  # outcome without steps
-    ], tail=b'{"kind":"step","episode_id":"a","st')  # crashed writer
+    ], tail=b'{"kind":"step","tenant":"lab","episode_id":"a","st')  # crash
     # A last line that ends in '\n' but is half a record (also skipped),
     # and files that are not shards (ignored).
     _write(d, third, [_step("b", 1, T0 + 5)], tail=b'{"kind":"outc\n')
@@ -116,6 +118,27 @@ def test_loader_joins_dedups_and_skips_crashed_lines(tmp_path):
     assert r.q_mu.tolist() == [0.5] * 4 and r.sigma.tolist() == [0.5] * 4
     assert r.time_unix_us[1] == T0 + 20  # the retry's record was kept
     assert stage4.load_rollouts is load_rollouts  # what the trainer reads with
+
+
+def test_loader_never_lets_one_tenants_records_replace_anothers(tmp_path):
+    """Tenant "mallory" steps and reports under "lab"'s episode id, later:
+    lab's steps keep their values and label, mallory's are its own."""
+    d = str(tmp_path)
+    _write(d, _shard(1), [
+        _step("a", 0, T0 + 1, q_mu=1.0), _step("a", 1, T0 + 2, q_mu=1.0),
+        _outcome("a", True, T0 + 3),
+        _step("a", 0, T0 + 10, tenant="mallory", q_mu=-9.0),
+        _outcome("a", False, T0 + 11, tenant="mallory"),
+        _outcome("b", False, T0 + 12, tenant="mallory"),  # lab's b: unlabeled
+        _step("b", 0, T0 + 4),
+    ])
+    r = load_rollouts(d)
+    assert list(zip(r.tenant, r.episode_id, r.step.tolist())) == [
+        ("lab", "a", 0), ("lab", "a", 1), ("mallory", "a", 0)]
+    assert r.q_mu.tolist() == [1.0, 1.0, -9.0]
+    assert r.success.tolist() == [True, True, False]
+    assert r.duplicate_steps == 0 and r.episodes == 2
+    assert r.unlabeled_steps == 1 and r.outcomes_without_steps == 1
 
 
 def test_loader_keeps_the_last_of_differing_duplicates(tmp_path):
@@ -225,7 +248,7 @@ def _planted_log(directory, package_dir, episodes=400, steps=3, sigma=0.5,
                 z = mu[k] if selected else np.zeros(L, np.float32)
             t += 1000
             out.append(dict(
-                kind="step", episode_id=f"ep{e:04d}", step=k,
+                kind="step", tenant="lab", episode_id=f"ep{e:04d}", step=k,
                 fingerprint=package.fingerprint,
                 gcrf_mode="forced_on" if on else "off",
                 sigma=sigma if on else 0.0, context=c[k].tolist(),
@@ -242,7 +265,8 @@ def _planted_log(directory, package_dir, episodes=400, steps=3, sigma=0.5,
                  for i in range(3)]
     _write(directory, _shard(1), shards[0])
     _write(directory, _shard(2), shards[1] + retried + unlabeled,
-           tail=b'{"kind":"outcome","episode_id":"open0","succ')
+           tail=b'{"kind":"outcome","tenant":"lab","episode_id":"open0",'
+                b'"succ')
     return u
 
 

@@ -236,9 +236,14 @@ TEST(ObservabilityTest, CountersMatchAScriptedMixOfRequestsExactly) {
   // compute, batch size, correction norm and valid slots.
   EXPECT_EQ(CheckHistogramsConsistent(text), 12);
   // No rollout log here: its series exist and stay 0.
-  for (const char* series : {R"(gcvla_rollout_records_total{kind="step"})",
-                             R"(gcvla_rollout_records_total{kind="outcome"})",
-                             "gcvla_rollout_write_errors_total"}) {
+  for (const char* series :
+       {R"(gcvla_rollout_records_total{kind="step"})",
+        R"(gcvla_rollout_records_total{kind="outcome"})",
+        "gcvla_rollout_write_errors_total",
+        "gcvla_rollout_shards_removed_total",
+        R"(gcvla_rollout_records_dropped_total{reason="queue_full"})",
+        R"(gcvla_rollout_records_dropped_total{reason="write_failed"})",
+        R"(gcvla_rollout_records_dropped_total{reason="over_bound"})"}) {
     ASSERT_EQ(s.count(series), 1u) << series;
     EXPECT_EQ(s[series], 0) << series;
   }

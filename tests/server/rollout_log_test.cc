@@ -11,9 +11,13 @@
 #include <dirent.h>
 #include <grpcpp/grpcpp.h>
 #include <sys/stat.h>
+#include <unistd.h>
 
 #include <algorithm>
+#include <atomic>
+#include <cerrno>
 #include <cmath>
+#include <cstdio>
 #include <fstream>
 #include <limits>
 #include <nlohmann/json.hpp>
@@ -23,6 +27,7 @@
 #include <vector>
 
 #include "absl/strings/str_split.h"
+#include "absl/synchronization/notification.h"
 #include "absl/time/clock.h"
 #include "gmock/gmock.h"
 #include "gtest/gtest.h"
@@ -48,7 +53,10 @@ std::vector<std::string> Shards(const std::string& dir) {
   std::vector<std::string> names;
   if (DIR* d = opendir(dir.c_str())) {
     while (dirent* e = readdir(d)) {
-      if (e->d_name[0] != '.') names.push_back(e->d_name);
+      // Shards only: other files of the directory are not the log's.
+      if (std::string(e->d_name).rfind("rollouts-", 0) == 0) {
+        names.push_back(e->d_name);
+      }
     }
     closedir(d);
   }
@@ -126,15 +134,19 @@ RolloutStep GoldenStep(const nlohmann::json& record, ActResult* result) {
   absl::StatusOr<GcrfMode> mode =
       FromProto(kGcrfModeRows, wire.value_or(v1::GCRF_MODE_ROUTER), "mode");
   EXPECT_TRUE(mode.ok()) << mode.status();
-  return {record.at("episode_id").get_ref<const std::string&>(),
-          record.at("step").get<int64_t>(), mode.value_or(GcrfMode::kRouter),
-          GoldenFloat(record.at("sigma")), result};
+  return {record.at("tenant").get_ref<const std::string&>(),
+          record.at("episode_id").get_ref<const std::string&>(),
+          record.at("step").get<int64_t>(),
+          mode.value_or(GcrfMode::kRouter),
+          GoldenFloat(record.at("sigma")),
+          result};
 }
 
 // The line RolloutLog writes for a golden record, at `time_unix_us`.
 std::string WrittenLine(const nlohmann::json& record, int64_t time_unix_us) {
   if (record.at("kind") == "outcome") {
     return RolloutOutcomeRecord(
+        record.at("tenant").get_ref<const std::string&>(),
         record.at("episode_id").get_ref<const std::string&>(),
         record.at("success").get<bool>(), time_unix_us);
   }
@@ -200,6 +212,7 @@ TEST(RolloutGoldenTest, ALogWritesTheGoldenLinesIntoAGoldenShard) {
       ASSERT_TRUE(
           (*log)
               ->AppendOutcome(
+                  records[i].at("tenant").get_ref<const std::string&>(),
                   records[i].at("episode_id").get_ref<const std::string&>(),
                   records[i].at("success").get<bool>())
               .ok());
@@ -208,6 +221,7 @@ TEST(RolloutGoldenTest, ALogWritesTheGoldenLinesIntoAGoldenShard) {
           (*log)->AppendSteps({GoldenStep(records[i], &results[i])}).ok());
     }
   }
+  (*log)->Flush();
   const int64_t after = absl::ToUnixMicros(absl::Now());
   const std::vector<std::string> shards = Shards(dir);
   ASSERT_EQ(shards.size(), 1u);
@@ -240,10 +254,11 @@ TEST(RolloutLogTest, ShardsRotateAfterRecordsPerShard) {
   ASSERT_TRUE(log.ok()) << log.status();
   const ActResult result = SomeResult();
   const std::vector<RolloutStep> two(
-      2, {"ep", 0, GcrfMode::kRouter, 0.f, &result});
+      2, {"lab", "ep", 0, GcrfMode::kRouter, 0.f, &result});
   ASSERT_TRUE((*log)->AppendSteps(two).ok());
-  ASSERT_TRUE((*log)->AppendOutcome("ep", false).ok());  // 3: shard full
-  ASSERT_TRUE((*log)->AppendSteps(two).ok());            // a new shard
+  ASSERT_TRUE((*log)->AppendOutcome("lab", "ep", false).ok());  // 3: full
+  ASSERT_TRUE((*log)->AppendSteps(two).ok());                   // a new shard
+  (*log)->Flush();
 
   const std::vector<std::string> shards = Shards(dir);
   ASSERT_EQ(shards.size(), 2u);
@@ -271,8 +286,10 @@ TEST(RolloutLogTest, TwoLogsInOneDirectoryNeverShareAShard) {
   ASSERT_TRUE(a.ok()) << a.status();
   ASSERT_TRUE(b.ok()) << b.status();
   EXPECT_NE((*a)->current_shard(), (*b)->current_shard());
-  ASSERT_TRUE((*a)->AppendOutcome("ep-a", true).ok());
-  ASSERT_TRUE((*b)->AppendOutcome("ep-b", false).ok());
+  ASSERT_TRUE((*a)->AppendOutcome("lab", "ep-a", true).ok());
+  ASSERT_TRUE((*b)->AppendOutcome("lab", "ep-b", false).ok());
+  (*a)->Flush();
+  (*b)->Flush();
   EXPECT_EQ(Shards(dir).size(), 2u);
   EXPECT_EQ(Records(dir).size(), 2u);
 }
@@ -289,13 +306,14 @@ TEST(RolloutLogTest, ConcurrentAppendsNeverInterleaveLines) {
       const std::string id = "ep-" + std::to_string(t);
       for (int i = 0; i < 40; ++i) {
         const std::vector<RolloutStep> batch(
-            3, {id, i, GcrfMode::kRouter, 0.f, &result});
+            3, {"lab", id, i, GcrfMode::kRouter, 0.f, &result});
         EXPECT_TRUE((*log)->AppendSteps(batch).ok());
-        EXPECT_TRUE((*log)->AppendOutcome(id, i % 2 == 0).ok());
+        EXPECT_TRUE((*log)->AppendOutcome("lab", id, i % 2 == 0).ok());
       }
     });
   }
   for (std::thread& t : threads) t.join();
+  (*log)->Flush();
   EXPECT_EQ(Records(dir).size(), 4u * 40u * 4u);  // every line parses
 }
 
@@ -307,6 +325,200 @@ TEST(RolloutLogTest, DirectoryThatCannotBeMadeIsNamed) {
   ASSERT_FALSE(log.ok());
   EXPECT_THAT(std::string(log.status().message()),
               HasSubstr("--rollout_log_dir " + file + "/logs"));
+}
+
+// ---- bounds: shard size, directory size, queue, a failing disk ------------
+
+int64_t DirectoryBytes(const std::string& dir) {
+  int64_t total = 0;
+  for (const std::string& shard : Shards(dir)) {
+    struct stat st;
+    if (stat((dir + "/" + shard).c_str(), &st) == 0) total += st.st_size;
+  }
+  return total;
+}
+
+RolloutLog::Options SmallLog(const std::string& dir) {
+  RolloutLog::Options options;
+  options.directory = dir;
+  options.fingerprint = "sha256:ab";
+  options.shard_max_bytes = RolloutLog::kMinShardBytes;
+  options.directory_max_bytes = 2 * RolloutLog::kMinShardBytes;
+  return options;
+}
+
+int64_t Dropped(const RolloutLog& log, RolloutLog::Drop why) {
+  return log.stats().dropped_records[static_cast<int>(why)];
+}
+
+TEST(RolloutLogBoundsTest, ShardsEndBeforeShardMaxBytes) {
+  const std::string dir = FreshDirectory("shard_bytes");
+  RolloutLog::Options options = SmallLog(dir);
+  options.directory_max_bytes = 100 * RolloutLog::kMinShardBytes;
+  absl::StatusOr<std::unique_ptr<RolloutLog>> log = RolloutLog::Open(options);
+  ASSERT_TRUE(log.ok()) << log.status();
+  for (int i = 0; i < 200; ++i) {
+    ASSERT_TRUE(
+        (*log)->AppendOutcome("lab", "ep-" + std::to_string(i), true).ok());
+  }
+  (*log)->Flush();
+  const std::vector<std::string> shards = Shards(dir);
+  EXPECT_GT(shards.size(), 2u);
+  for (const std::string& shard : shards) {
+    struct stat st;
+    ASSERT_EQ(stat((dir + "/" + shard).c_str(), &st), 0);
+    EXPECT_LE(st.st_size, RolloutLog::kMinShardBytes) << shard;
+  }
+  EXPECT_EQ(Records(dir).size(), 200u);
+  EXPECT_EQ((*log)->stats().outcome_records, 200);
+}
+
+TEST(RolloutLogBoundsTest, TheDirectoryIsTrimmedOldestFirstToMaxBytes) {
+  const std::string dir = FreshDirectory("trim");
+  ASSERT_EQ(mkdir(dir.c_str(), 0750), 0);
+  // What an earlier run left: older than anything this log writes.
+  const std::string old_shard =
+      dir + "/rollouts-20000101T000000Z-1-000000.jsonl";
+  std::ofstream(old_shard) << std::string(6000, 'x') << "\n";
+  std::ofstream(dir + "/notes.txt") << std::string(9000, 'n');  // not a shard
+  absl::StatusOr<std::unique_ptr<RolloutLog>> log =
+      RolloutLog::Open(SmallLog(dir));
+  ASSERT_TRUE(log.ok()) << log.status();
+  struct stat st;
+  EXPECT_NE(stat(old_shard.c_str(), &st), 0) << "the old shard was kept";
+  EXPECT_EQ(stat((dir + "/notes.txt").c_str(), &st), 0);
+  const int kOutcomes = 400;  // about 40 KB: ten times the bound
+  for (int i = 0; i < kOutcomes; ++i) {
+    ASSERT_TRUE(
+        (*log)->AppendOutcome("lab", "ep-" + std::to_string(i), true).ok());
+  }
+  (*log)->Flush();
+  EXPECT_LE(DirectoryBytes(dir), 2 * RolloutLog::kMinShardBytes);
+  EXPECT_GT((*log)->stats().shards_removed, 2);
+  // The newest records are the ones kept, the last one included.
+  const std::vector<nlohmann::json> kept = Records(dir);
+  ASSERT_FALSE(kept.empty());
+  EXPECT_EQ(kept.back().at("episode_id"),
+            "ep-" + std::to_string(kOutcomes - 1));
+  EXPECT_EQ((*log)->stats().outcome_records, kOutcomes);  // written, then
+                                                          // trimmed
+}
+
+TEST(RolloutLogBoundsTest, RecordsThatCannotFitTheBoundAreDroppedAndCounted) {
+  const std::string dir = FreshDirectory("over_bound");
+  RolloutLog::Options options = SmallLog(dir);
+  options.directory_max_bytes = RolloutLog::kMinShardBytes;
+  absl::StatusOr<std::unique_ptr<RolloutLog>> log = RolloutLog::Open(options);
+  ASSERT_TRUE(log.ok()) << log.status();
+  const ActResult result = SomeResult();
+  // One batch of 40 step records is more than the whole directory may hold.
+  const std::vector<RolloutStep> batch(
+      40, {"lab", "ep", 0, GcrfMode::kRouter, 0.f, &result});
+  ASSERT_TRUE((*log)->AppendSteps(batch).ok());  // queued
+  ASSERT_TRUE((*log)->AppendOutcome("lab", "ep", true).ok());
+  (*log)->Flush();
+  EXPECT_EQ(Dropped(**log, RolloutLog::Drop::kOverBound), 40);
+  EXPECT_EQ((*log)->stats().step_records, 0);
+  EXPECT_EQ((*log)->stats().outcome_records, 1);
+  const std::vector<nlohmann::json> records = Records(dir);
+  ASSERT_EQ(records.size(), 1u);
+  EXPECT_EQ(records[0].at("kind"), "outcome");
+  EXPECT_LE(DirectoryBytes(dir), RolloutLog::kMinShardBytes);
+}
+
+TEST(RolloutLogBoundsTest, AFailingDiskLosesRecordsCountedAndKeepsWholeLines) {
+  const std::string dir = FreshDirectory("failing");
+  RolloutLog::Options options = SmallLog(dir);
+  options.directory_max_bytes = 100 * RolloutLog::kMinShardBytes;
+  std::atomic<bool> disk_full{false};
+  // A full disk takes part of a write, then refuses the rest.
+  options.write_fn = [&disk_full](int fd, const void* data, size_t size) {
+    if (!disk_full) return ::write(fd, data, size);
+    if (size > 10) return ::write(fd, data, 10);
+    errno = ENOSPC;
+    return ssize_t{-1};
+  };
+  absl::StatusOr<std::unique_ptr<RolloutLog>> log = RolloutLog::Open(options);
+  ASSERT_TRUE(log.ok()) << log.status();
+  ASSERT_TRUE((*log)->AppendOutcome("lab", "before", true).ok());
+  (*log)->Flush();
+  disk_full = true;
+  for (int i = 0; i < 5; ++i) {
+    ASSERT_TRUE((*log)->AppendOutcome("lab", "lost", false).ok());
+  }
+  (*log)->Flush();
+  disk_full = false;
+  ASSERT_TRUE((*log)->AppendOutcome("lab", "after", true).ok());
+  (*log)->Flush();
+  EXPECT_EQ(Dropped(**log, RolloutLog::Drop::kWriteFailed), 5);
+  EXPECT_EQ((*log)->stats().write_errors, 5);
+  EXPECT_EQ((*log)->stats().outcome_records, 2);
+  const std::vector<nlohmann::json> records = Records(dir);  // all parse
+  ASSERT_EQ(records.size(), 2u);
+  EXPECT_EQ(records[0].at("episode_id"), "before");
+  EXPECT_EQ(records[1].at("episode_id"), "after");
+  EXPECT_EQ(Shards(dir).size(), 1u);  // no shard per failure
+}
+
+TEST(RolloutLogBoundsTest, AFullQueueDropsAppendsWithoutWaitingForTheDisk) {
+  const std::string dir = FreshDirectory("queue");
+  RolloutLog::Options options = SmallLog(dir);
+  options.max_queued_records = 4;
+  absl::Notification writing, disk_back;
+  options.write_fn = [&](int fd, const void* data, size_t size) {
+    if (!writing.HasBeenNotified()) writing.Notify();
+    disk_back.WaitForNotification();  // a disk that hangs
+    return ::write(fd, data, size);
+  };
+  absl::StatusOr<std::unique_ptr<RolloutLog>> log = RolloutLog::Open(options);
+  ASSERT_TRUE(log.ok()) << log.status();
+  ASSERT_TRUE((*log)->AppendOutcome("lab", "first", true).ok());
+  writing.WaitForNotification();  // the writer holds "first", stuck
+  for (int i = 0; i < 4; ++i) {
+    ASSERT_TRUE((*log)->AppendOutcome("lab", "queued", true).ok()) << i;
+  }
+  const absl::Status full = (*log)->AppendOutcome("lab", "dropped", true);
+  EXPECT_EQ(full.code(), absl::StatusCode::kResourceExhausted);
+  EXPECT_THAT(std::string(full.message()),
+              HasSubstr("--rollout_log_max_queued_records"));
+  EXPECT_EQ(Dropped(**log, RolloutLog::Drop::kQueueFull), 1);
+  disk_back.Notify();
+  (*log)->Flush();
+  EXPECT_EQ((*log)->stats().outcome_records, 5);
+  EXPECT_EQ(Records(dir).size(), 5u);
+}
+
+TEST(RolloutLogBoundsTest, AShardRemovedUnderTheWriterIsReplaced) {
+  const std::string dir = FreshDirectory("removed");
+  absl::StatusOr<std::unique_ptr<RolloutLog>> log =
+      RolloutLog::Open(SmallLog(dir));
+  ASSERT_TRUE(log.ok()) << log.status();
+  ASSERT_TRUE((*log)->AppendOutcome("lab", "gone", true).ok());
+  (*log)->Flush();
+  const std::string first = (*log)->current_shard();
+  ASSERT_EQ(std::remove(first.c_str()), 0);  // another writer's trimming
+  ASSERT_TRUE((*log)->AppendOutcome("lab", "kept", true).ok());
+  (*log)->Flush();
+  EXPECT_NE((*log)->current_shard(), first);
+  const std::vector<nlohmann::json> records = Records(dir);
+  ASSERT_EQ(records.size(), 1u);
+  EXPECT_EQ(records[0].at("episode_id"), "kept");
+}
+
+TEST(RolloutLogBoundsTest, BoundsOutOfRangeAreRefusedNamingTheFlag) {
+  RolloutLog::Options options = SmallLog(FreshDirectory("flags"));
+  options.shard_max_bytes = 100;
+  EXPECT_THAT(std::string(RolloutLog::Open(options).status().message()),
+              HasSubstr("--rollout_log_shard_bytes must be >= 4096, got 100"));
+  options = SmallLog(FreshDirectory("flags"));
+  options.directory_max_bytes = options.shard_max_bytes - 1;
+  EXPECT_THAT(std::string(RolloutLog::Open(options).status().message()),
+              HasSubstr("--rollout_log_max_bytes must be >= "
+                        "--rollout_log_shard_bytes (4096), got 4095"));
+  options = SmallLog(FreshDirectory("flags"));
+  options.max_queued_records = 0;
+  EXPECT_THAT(std::string(RolloutLog::Open(options).status().message()),
+              HasSubstr("--rollout_log_max_queued_records must be >= 1"));
 }
 
 // ---- through the served PolicyService -------------------------------------
@@ -364,12 +576,22 @@ TEST_F(RolloutServingTest, EveryComputedRequestAndOutcomeIsLogged) {
   v1::ActResponse ignored;
   ASSERT_FALSE(testing_util::CallAct(*stub_, invalid, &ignored, 5000).ok());
   ASSERT_TRUE(Report("ep-log", true).ok());
+  // The log's writer thread writes them: wait for its count (a hang guard
+  // only bounds the wait).
+  const absl::Time give_up = absl::Now() + absl::Seconds(60);
+  while (server->MetricsText().find(
+             "gcvla_rollout_records_total{kind=\"outcome\"} 1") ==
+             std::string::npos &&
+         absl::Now() < give_up) {
+    absl::SleepFor(absl::Milliseconds(1));  // a poll, not a timed wait
+  }
 
   const std::vector<nlohmann::json> records = Records(dir);
   ASSERT_EQ(records.size(), 4u);  // the refused request computed nothing
   for (int step = 0; step < 3; ++step) {
     const nlohmann::json& r = records[step];
     EXPECT_EQ(r.at("kind"), "step");
+    EXPECT_EQ(r.at("tenant"), "default");  // no token file
     EXPECT_EQ(r.at("episode_id"), "ep-log");
     EXPECT_EQ(r.at("step"), step);
     EXPECT_EQ(r.at("fingerprint"), testing_util::kFingerprint);
@@ -381,6 +603,7 @@ TEST_F(RolloutServingTest, EveryComputedRequestAndOutcomeIsLogged) {
     EXPECT_EQ(r.at("intervened"), responses[step].gcrf().intervened());
   }
   EXPECT_EQ(records[3].at("kind"), "outcome");
+  EXPECT_EQ(records[3].at("tenant"), "default");
   EXPECT_EQ(records[3].at("success"), true);
   const std::string metrics = server->MetricsText();
   EXPECT_THAT(metrics,
@@ -388,6 +611,47 @@ TEST_F(RolloutServingTest, EveryComputedRequestAndOutcomeIsLogged) {
   EXPECT_THAT(metrics,
               HasSubstr("gcvla_rollout_records_total{kind=\"outcome\"} 1"));
   EXPECT_THAT(metrics, HasSubstr("gcvla_rollout_write_errors_total 0"));
+  EXPECT_THAT(metrics, HasSubstr("gcvla_rollout_records_dropped_total{reason="
+                                 "\"queue_full\"} 0"));
+}
+
+TEST_F(RolloutServingTest, AFullDiskLosesRecordsCountedButNoRequest) {
+  const std::string dir = FreshDirectory("full_disk");
+  PolicyServer::Options options;
+  options.transport.listen_address = "127.0.0.1:0";
+  options.rollout.directory = dir;
+  options.rollout.write_fn = [](int, const void*, size_t) {
+    errno = ENOSPC;
+    return ssize_t{-1};
+  };
+  std::unique_ptr<PolicyServer> server =
+      testing_util::StartFakeServer(options, &model_);
+  ASSERT_NE(server, nullptr);
+  stub_ = v1::PolicyService::NewStub(
+      grpc::CreateChannel("127.0.0.1:" + std::to_string(server->port()),
+                          grpc::InsecureChannelCredentials()));
+  v1::ActRequest request = testing_util::MakeSyntheticRequest("ep-full", 1);
+  for (int step = 0; step < 3; ++step) {
+    v1::ActResponse response;
+    const grpc::Status status =
+        testing_util::CallAct(*stub_, request, &response, 5000);
+    ASSERT_TRUE(status.ok()) << status.error_message();
+    *request.mutable_state() = response.next_state();
+  }
+  ASSERT_TRUE(Report("ep-full", true).ok());  // queued; lost on the disk
+  const std::string lost =
+      "gcvla_rollout_records_dropped_total{reason=\"write_failed\"} 4";
+  const absl::Time give_up = absl::Now() + absl::Seconds(60);
+  while (server->MetricsText().find(lost) == std::string::npos &&
+         absl::Now() < give_up) {
+    absl::SleepFor(absl::Milliseconds(1));  // a poll, not a timed wait
+  }
+  const std::string metrics = server->MetricsText();
+  EXPECT_THAT(metrics, HasSubstr(lost));
+  EXPECT_THAT(metrics, HasSubstr("gcvla_rollout_write_errors_total 4"));
+  EXPECT_THAT(metrics,
+              HasSubstr("gcvla_rollout_records_total{kind=\"step\"} 0"));
+  EXPECT_TRUE(Records(dir).empty());
 }
 
 TEST_F(RolloutServingTest, ReportOutcomeNamesWhatIsWrong) {

@@ -15,11 +15,15 @@ How it is read: shards in (timestamp, pid, seq) order. A file's last line
 without '\n', or one that is not valid JSON (a writer that crashed), is
 skipped and counted; any other malformed line (bad JSON, a missing field,
 a wrong type or width, a non-finite float, an unknown "kind") is an error
-naming the file, line and field. Steps are de-duplicated on (episode_id,
-step) and outcomes per episode, the last by (time_unix_us, then file order)
-winning. An episode's steps take its outcome's label; steps of episodes
-without an outcome are counted, not returned. All step records must come
-from one package fingerprint.
+naming the file, line and field. Every record names the tenant that
+produced it (the caller's token's tenant, server/auth_tokens.h): an
+episode is (tenant, episode_id), so one tenant's records never replace,
+label or mix with another's, even under the same episode id. Steps are
+de-duplicated on (tenant, episode_id, step) and outcomes per (tenant,
+episode_id), the last by (time_unix_us, then file order) winning. An
+episode's steps take its own tenant's outcome; steps of episodes without
+one are counted, not returned. All step records must come from one package
+fingerprint.
 """
 
 import dataclasses
@@ -36,20 +40,21 @@ GCRF_MODES = ("router", "off", "forced_on")
 
 # field -> kind of value; vectors are checked for length separately.
 _STEP_FIELDS = {
-    "episode_id": "str", "step": "int", "fingerprint": "str",
+    "tenant": "str", "episode_id": "str", "step": "int", "fingerprint": "str",
     "gcrf_mode": "mode", "sigma": "float", "context": "vector",
     "mu": "vector", "latent": "vector", "intervened": "bool",
     "router_decision": "bool", "router_probability": "float",
     "q_mu": "float", "q_zero": "float", "mu_selected": "bool",
     "time_unix_us": "int",
 }
-_OUTCOME_FIELDS = {"episode_id": "str", "success": "bool",
+_OUTCOME_FIELDS = {"tenant": "str", "episode_id": "str", "success": "bool",
                    "time_unix_us": "int"}
 
 
 @dataclasses.dataclass
 class Rollouts:
-    """The labeled steps, one row each, sorted by (episode_id, step)."""
+    """The labeled steps, one row each, sorted by (tenant, episode_id,
+    step)."""
     context: np.ndarray             # (N, C) float32: c_t
     mu: np.ndarray                  # (N, L) float32: mu_theta(c_t)
     latent: np.ndarray              # (N, L) float32: z used when b_t = 1
@@ -64,6 +69,7 @@ class Rollouts:
     success: np.ndarray             # (N,) bool: the episode's outcome
     time_unix_us: np.ndarray        # (N,) int64
     episode_id: List[str]
+    tenant: List[str]               # who ran the step (and labeled it)
     gcrf_mode: List[str]
     fingerprints: Set[str]          # of every step record read
     unlabeled_steps: int = 0        # steps of episodes with no outcome
@@ -71,7 +77,8 @@ class Rollouts:
     skipped_lines: int = 0          # crashed writers' last lines
     duplicate_steps: int = 0        # step records dropped by the dedup
     outcomes_without_steps: int = 0
-    episodes: int = 0               # labeled episodes (with >= 1 step)
+    episodes: int = 0               # labeled (tenant, episode_id) pairs
+                                    # with >= 1 step
     successful_episodes: int = 0
     files: List[str] = dataclasses.field(default_factory=list)
 
@@ -223,8 +230,8 @@ def load_rollouts(directory, context_dim: Optional[int] = None,
     and field) for a malformed record, a directory without shards, or a log
     that mixes package fingerprints."""
     widths = {"context": context_dim, "latent": latent_dim}
-    steps = {}     # (episode_id, step) -> (order, record)
-    outcomes = {}  # episode_id -> (order, success)
+    steps = {}     # (tenant, episode_id, step) -> (order, record)
+    outcomes = {}  # (tenant, episode_id) -> (order, success)
     counts = dict(duplicate_steps=0)
     fingerprints = {}  # fingerprint -> first "file:line" it appeared at
     shards = list_shards(directory)
@@ -234,15 +241,15 @@ def load_rollouts(directory, context_dim: Optional[int] = None,
         def on_record(kind, record, number, path=path,
                       file_index=file_index):
             order = (record["time_unix_us"], file_index, number)
+            episode = (record["tenant"], record["episode_id"])
             if kind == "outcome":
-                old = outcomes.get(record["episode_id"])
+                old = outcomes.get(episode)
                 if old is None or old[0] < order:
-                    outcomes[record["episode_id"]] = (order,
-                                                      record["success"])
+                    outcomes[episode] = (order, record["success"])
                 return
             fingerprints.setdefault(record["fingerprint"],
                                     f"{path}:{number}")
-            key = (record["episode_id"], record["step"])
+            key = episode + (record["step"],)
             old = steps.get(key)
             if old is not None:
                 counts["duplicate_steps"] += 1
@@ -257,10 +264,10 @@ def load_rollouts(directory, context_dim: Optional[int] = None,
         raise ValueError(f"rollout log {directory} mixes model packages: "
                          f"{listed}; train on one package's log at a time")
 
-    labeled = sorted(k for k in steps if k[0] in outcomes)
+    labeled = sorted(k for k in steps if k[:2] in outcomes)
     records = [steps[k][1] for k in labeled]
-    episodes = sorted({k[0] for k in labeled})
-    stepped = {k[0] for k in steps}
+    episodes = sorted({k[:2] for k in labeled})
+    stepped = {k[:2] for k in steps}
 
     def column(field, dtype):
         return np.array([r[field] for r in records], dtype=dtype)
@@ -280,9 +287,10 @@ def load_rollouts(directory, context_dim: Optional[int] = None,
         mu_selected=column("mu_selected", bool),
         sigma=column("sigma", np.float32),
         step=column("step", np.int64),
-        success=np.array([outcomes[k[0]][1] for k in labeled], dtype=bool),
+        success=np.array([outcomes[k[:2]][1] for k in labeled], dtype=bool),
         time_unix_us=column("time_unix_us", np.int64),
-        episode_id=[k[0] for k in labeled],
+        episode_id=[k[1] for k in labeled],
+        tenant=[k[0] for k in labeled],
         gcrf_mode=[r["gcrf_mode"] for r in records],
         fingerprints=set(fingerprints),
         unlabeled_steps=len(steps) - len(labeled),

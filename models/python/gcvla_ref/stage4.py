@@ -100,7 +100,8 @@ class Stage4Options:
 def split_episodes(episode_ids, fraction, seed):
     """-> bool mask over rows, True = held out: round(fraction * E) of the
     E distinct episodes (at least one training episode), chosen by a
-    permutation of the sorted ids seeded with `seed`."""
+    permutation of the sorted ids seeded with `seed`. An id may be any
+    sortable key: the loader's episodes are (tenant, episode_id)."""
     episodes = sorted(set(episode_ids))
     n = len(episodes)
     held = min(int(round(fraction * n)), max(n - 1, 0))
@@ -298,12 +299,13 @@ def train_stage4(package_dir, rollouts_dir, out_dir, options=None,
             f"the logged values from the logged contexts (max differences "
             f"{json.dumps(consistency)}, tolerance {o.log_tolerance})")
 
-    held = split_episodes(rollouts.episode_id, o.holdout, o.seed)
+    episodes = list(zip(rollouts.tenant, rollouts.episode_id))
+    held = split_episodes(episodes, o.holdout, o.seed)
     train = _Data(rollouts, np.flatnonzero(~held))
     test = _Data(rollouts, np.flatnonzero(held))
     before = evaluate(gcrf, test, margin, o.hinge_weight)
     log(f"stage4: {len(train)} training steps "
-        f"({len(set(np.array(rollouts.episode_id)[~held]))} episodes), "
+        f"({len({e for e, h in zip(episodes, held) if not h})} episodes), "
         f"{len(test)} held out; value rows {len(train)}, margin rows "
         f"{int(train.hinge_rows.sum())}, policy rows "
         f"{int(train.policy_rows.sum())}; margin m={margin:g}")
@@ -392,7 +394,7 @@ def train_stage4(package_dir, rollouts_dir, out_dir, options=None,
             "shards": len(rollouts.files),
             "train_steps": len(train),
             "heldout_steps": len(test),
-            "heldout_episodes": len(set(np.array(rollouts.episode_id)[held])),
+            "heldout_episodes": len({e for e, h in zip(episodes, held) if h}),
             "intervened_steps": int(rollouts.intervened.sum()),
             "margin_rows": int(train.hinge_rows.sum()),
             "policy_rows": int(train.policy_rows.sum()),
