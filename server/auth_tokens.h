@@ -68,7 +68,8 @@ class AuthTokens {
   // (A-Z a-z 0-9 - . _ ~ + /, then '=' padding), at least kMinTokenChars.
   // NAME is 1..kMaxTenantChars of A-Z a-z 0-9 _ . -; a token without
   // tenant= is its own tenant, named by the first kDigestTenantChars hex
-  // digits of its sha256. W is a finite number in (0, kMaxWeight]. A
+  // digits of its sha256. W is a decimal number ([+-]d[.d][e[+-]d]: no
+  // hex, inf or nan) in (0, kMaxWeight]. A
   // tenant's weight is the one its lines give: several lines may give it
   // (all the same) or one line only (the others take it); none gives 1.
   // Refuses (INVALID_ARGUMENT) the first bad line as "<source>:<line>: ..."

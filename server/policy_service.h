@@ -14,7 +14,9 @@
 // error_log_bytes_per_second of their bytes, and of those at most
 // error_log_lines_per_second_per_peer from any one peer (a token's tenant,
 // else a client address: PeerLogRateLimiter), so one client's junk cannot
-// silence the log for the others. Its reactors are private
+// silence the log for the others. ReportOutcome is rate-bounded per
+// tenant (OutcomeAdmission) and refused for an episode only other tenants
+// ran here (EpisodeOwners, fed by every step served). Its reactors are private
 // nested classes. Thread-safety: all methods may be called concurrently by
 // gRPC threads; BeginDrain() from any thread.
 #ifndef GCVLA_SERVER_POLICY_SERVICE_H_

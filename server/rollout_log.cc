@@ -395,10 +395,11 @@ void RolloutLog::WriteChunk(const Chunk& chunk) {
     // Cut what part of the chunk went in, so the shard holds whole lines
     // only; if that fails too, end the shard (its cut last line is what
     // the reader skips).
-    if (written > 0 && ftruncate(fd_, shard_bytes_) != 0) CloseShard();
-    ReportWriteError(absl::DataLossError(
+    const absl::Status failed = absl::DataLossError(
         absl::StrCat("rollout log ", shard_path_, ": write failed (",
-                     std::strerror(error), ")")));
+                     std::strerror(error), ")"));
+    if (written > 0 && ftruncate(fd_, shard_bytes_) != 0) CloseShard();
+    ReportWriteError(failed);
     CountDrop(Drop::kWriteFailed, chunk.records);
     return;
   }
