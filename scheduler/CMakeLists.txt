@@ -2,6 +2,7 @@
 add_library(gcvla_scheduler
   batching_policy.cc
   clock.cc
+  usable_cores.cc
 )
 target_link_libraries(gcvla_scheduler PUBLIC
   absl::base absl::memory absl::status absl::statusor absl::str_format

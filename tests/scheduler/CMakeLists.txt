@@ -2,7 +2,9 @@
 # ctest -L scheduler runs this folder's tests (docs/TESTING.md).
 set_property(DIRECTORY APPEND PROPERTY LABELS scheduler)
 add_executable(scheduler_test
-  batch_scheduler_test.cc
+  shared_batch_scheduler_test.cc
+  shared_scheduler_fairness_test.cc
+  usable_cores_test.cc
   batching_policy_test.cc
   fake_clock_test.cc
 )
