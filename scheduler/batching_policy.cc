@@ -41,4 +41,31 @@ std::string AbslUnparseFlag(BatchingPolicy policy) {
   return std::string(BatchingPolicyName(policy));
 }
 
+absl::string_view TimeoutActionName(TimeoutAction action) {
+  return action == TimeoutAction::kKeep ? "keep" : "reject";
+}
+
+absl::StatusOr<TimeoutAction> ParseTimeoutAction(absl::string_view name) {
+  for (TimeoutAction action : {TimeoutAction::kReject, TimeoutAction::kKeep}) {
+    if (name == TimeoutActionName(action)) return action;
+  }
+  return absl::InvalidArgumentError(
+      absl::StrFormat("timeout action must be reject or keep; got '%s'", name));
+}
+
+bool AbslParseFlag(absl::string_view text, TimeoutAction* action,
+                   std::string* error) {
+  absl::StatusOr<TimeoutAction> parsed = ParseTimeoutAction(text);
+  if (!parsed.ok()) {
+    *error = std::string(parsed.status().message());
+    return false;
+  }
+  *action = *parsed;
+  return true;
+}
+
+std::string AbslUnparseFlag(TimeoutAction action) {
+  return std::string(TimeoutActionName(action));
+}
+
 }  // namespace gcvla

@@ -28,6 +28,19 @@ bool AbslParseFlag(absl::string_view text, BatchingPolicy* policy,
                    std::string* error);
 std::string AbslUnparseFlag(BatchingPolicy policy);
 
+// What happens to a task that has waited its level's queue timeout
+// (SharedBatchScheduler::LevelOptions): kReject drops it
+// (DEADLINE_EXCEEDED); kKeep keeps it until its own deadline, behind the
+// tasks of its level still within the timeout (Triton's DELAY).
+enum class TimeoutAction { kReject, kKeep };
+
+// "reject" or "keep"; the parse quotes a bad name and the accepted ones.
+absl::string_view TimeoutActionName(TimeoutAction action);
+absl::StatusOr<TimeoutAction> ParseTimeoutAction(absl::string_view name);
+bool AbslParseFlag(absl::string_view text, TimeoutAction* action,
+                   std::string* error);
+std::string AbslUnparseFlag(TimeoutAction action);
+
 }  // namespace gcvla
 
 #endif  // GCVLA_SCHEDULER_BATCHING_POLICY_H_

@@ -101,12 +101,6 @@ class SharedBatchScheduler {
   struct TenantState;
 
  public:
-  // What happens to a task that waited a level's queue_timeout_us.
-  enum class TimeoutAction {
-    kReject,  // dropped: DEADLINE_EXCEEDED
-    kKeep,    // kept until its own deadline, behind the tasks still in time
-  };
-
   // One priority level's queue policy.
   struct LevelOptions {
     // Most tasks of this level queued or reserved, over every queue; >= 1.
@@ -120,8 +114,8 @@ class SharedBatchScheduler {
     TimeoutAction timeout_action = TimeoutAction::kReject;
   };
 
-  // A tenant's share and bounds; a tenant not in Options::tenants gets the
-  // defaults.
+  // A tenant's share and bounds; a tenant not in Options::tenants gets
+  // Options::default_tenant.
   struct TenantOptions {
     // Its share of the workers when several tenants are backlogged, relative
     // to the others' weights; finite and > 0.
@@ -142,6 +136,8 @@ class SharedBatchScheduler {
     // Indexed by Priority.
     std::array<LevelOptions, kNumPriorities> levels;
     std::map<std::string, TenantOptions> tenants;
+    // Every tenant not in `tenants`.
+    TenantOptions default_tenant;
     // Not owned; must outlive the scheduler. nullptr means Clock::Real().
     Clock* clock = nullptr;
   };

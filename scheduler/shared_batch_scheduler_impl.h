@@ -56,7 +56,10 @@ absl::Status SharedBatchScheduler<T>::Validate(const Options& options) {
           LevelName(level), l.queue_timeout_us));
     }
   }
-  for (const auto& [name, t] : options.tenants) {
+  std::vector<std::pair<std::string, TenantOptions>> tenants(
+      options.tenants.begin(), options.tenants.end());
+  tenants.emplace_back("(default)", options.default_tenant);
+  for (const auto& [name, t] : tenants) {
     if (!(std::isfinite(t.weight) && t.weight > 0)) {
       return absl::InvalidArgumentError(absl::StrFormat(
           "tenant \"%s\": weight must be finite and > 0; got %g", name,
@@ -167,8 +170,9 @@ SharedBatchScheduler<T>::TenantLocked(const std::string& name) {
   if (inserted) {
     tenant.name = name;
     auto configured = options_.tenants.find(name);
-    if (configured != options_.tenants.end())
-      tenant.options = configured->second;
+    tenant.options = configured != options_.tenants.end()
+                         ? configured->second
+                         : options_.default_tenant;
     const TenantOptions& o = tenant.options;
     tenant.bucket =
         TokenBucket(o.rate_per_second,

@@ -1,17 +1,20 @@
-// ActTask: one decoded ActRequest waiting in the BatchScheduler for its
-// batch. Owns the decoded request and the completion callback that finishes
-// the RPC; that callback runs exactly once, from the scheduler (Reject) or
-// from the ModelRunner, on a worker thread.
+// ActTask: one decoded ActRequest waiting in the server's
+// SharedBatchScheduler (ActScheduler) for its batch. Owns the decoded request
+// and the completion callback that finishes the RPC; that callback runs exactly
+// once, from the scheduler (Reject) or from the ModelRunner, on a worker
+// thread.
 #ifndef GCVLA_SERVER_ACT_TASK_H_
 #define GCVLA_SERVER_ACT_TASK_H_
 
 #include <functional>
+#include <string>
 #include <utility>
 
 #include "absl/status/statusor.h"
 #include "absl/time/time.h"
 #include "models/act_types.h"
 #include "scheduler/batch_task.h"
+#include "scheduler/shared_batch_scheduler.h"
 #include "server/request_decoder.h"
 
 namespace gcvla {
@@ -30,15 +33,17 @@ class ActTask : public BatchTask {
                                   const BatchTiming&)>;
 
   ActTask(DecodedRequest request, absl::Time deadline, Priority priority,
-          std::function<bool()> is_cancelled, Done done)
+          std::string tenant, std::function<bool()> is_cancelled, Done done)
       : request_(std::move(request)),
         deadline_(deadline),
         priority_(priority),
+        tenant_(std::move(tenant)),
         is_cancelled_(std::move(is_cancelled)),
         done_(std::move(done)) {}
 
   absl::Time deadline() const override { return deadline_; }
   Priority priority() const override { return priority_; }
+  const std::string& tenant() const override { return tenant_; }
   bool IsCancelled() const override { return is_cancelled_ && is_cancelled_(); }
   void Reject(absl::Status status) override { Complete(std::move(status), {}); }
 
@@ -58,9 +63,13 @@ class ActTask : public BatchTask {
   DecodedRequest request_;
   const absl::Time deadline_;
   const Priority priority_;
+  const std::string tenant_;
   const std::function<bool()> is_cancelled_;
   Done done_;
 };
+
+// The server's one scheduler: every served version has a queue in it.
+using ActScheduler = SharedBatchScheduler<ActTask>;
 
 }  // namespace gcvla
 

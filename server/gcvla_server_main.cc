@@ -58,8 +58,37 @@ ABSL_FLAG(gcvla::BatchingPolicy, batching, gcvla::BatchingPolicy::kEager,
 ABSL_FLAG(int64_t, max_queue_delay_us, 2000,
           "--batching=fixed_delay only: longest the oldest queued request "
           "waits for its batch to fill");
-ABSL_FLAG(int, max_queue_size, 256, "most queued requests; beyond: overload");
-ABSL_FLAG(int, num_workers, 1, "model worker threads");
+ABSL_FLAG(int, max_queue_size, 256,
+          "most PRIORITY_NORMAL requests queued or being decoded, over every "
+          "model; beyond: RESOURCE_EXHAUSTED, or the newest request of a "
+          "tenant over its weight's share is pushed out");
+ABSL_FLAG(int, high_max_queue_size, 64,
+          "most PRIORITY_HIGH requests queued or being decoded: room of "
+          "their own, which NORMAL work never takes");
+ABSL_FLAG(int64_t, high_queue_timeout_us, 0,
+          "longest a PRIORITY_HIGH request waits in the queue before "
+          "--high_timeout_action; 0 = until its own deadline");
+ABSL_FLAG(gcvla::TimeoutAction, high_timeout_action,
+          gcvla::TimeoutAction::kReject,
+          "reject (DEADLINE_EXCEEDED) or keep (until its own deadline, "
+          "behind the requests still within the timeout)");
+ABSL_FLAG(int64_t, normal_queue_timeout_us, 0,
+          "the same for PRIORITY_NORMAL requests");
+ABSL_FLAG(gcvla::TimeoutAction, normal_timeout_action,
+          gcvla::TimeoutAction::kReject,
+          "the same for PRIORITY_NORMAL requests");
+ABSL_FLAG(int, tenant_max_queue_size, 0,
+          "most requests one tenant (token file tenant=, see "
+          "--auth_token_file) may have queued; 0 = no bound of its own");
+ABSL_FLAG(double, tenant_rate_per_s, 0,
+          "requests per second one tenant may send on average (token "
+          "bucket); 0 = no rate bound");
+ABSL_FLAG(double, tenant_burst, 0,
+          "requests one tenant may send at once at that rate; 0 = "
+          "max(1, --tenant_rate_per_s)");
+ABSL_FLAG(int, num_workers, 0,
+          "model worker threads, shared by every model and version; 0 = one "
+          "per core this process may use (CPU affinity and cgroup quota)");
 ABSL_FLAG(int, intra_op_threads, 1,
           "libtorch intra-op threads per process (0: one per core); OpenBLAS "
           "always runs one (docs/BENCHMARKS.md)");
@@ -204,12 +233,30 @@ PolicyServer::Options ServerOptions() {
   repository.retired_retention =
       Seconds(absl::GetFlag(FLAGS_retired_retention_s));
 
-  BatchScheduler<ActTask>::Options& batching = o.batching;
+  ActScheduler::QueueOptions& batching = o.batching;
   batching.policy = absl::GetFlag(FLAGS_batching);
   batching.max_batch_size = absl::GetFlag(FLAGS_max_batch_size);
   batching.max_queue_delay_us = absl::GetFlag(FLAGS_max_queue_delay_us);
-  batching.max_queue_size = absl::GetFlag(FLAGS_max_queue_size);
-  batching.num_workers = absl::GetFlag(FLAGS_num_workers);
+
+  ActScheduler::Options& scheduling = o.scheduling;
+  scheduling.num_workers = absl::GetFlag(FLAGS_num_workers);
+  ActScheduler::LevelOptions& high =
+      scheduling.levels[static_cast<int>(Priority::kHigh)];
+  high.max_queued = absl::GetFlag(FLAGS_high_max_queue_size);
+  high.queue_timeout_us = absl::GetFlag(FLAGS_high_queue_timeout_us);
+  high.timeout_action = absl::GetFlag(FLAGS_high_timeout_action);
+  ActScheduler::LevelOptions& normal =
+      scheduling.levels[static_cast<int>(Priority::kNormal)];
+  normal.max_queued = absl::GetFlag(FLAGS_max_queue_size);
+  normal.queue_timeout_us = absl::GetFlag(FLAGS_normal_queue_timeout_us);
+  normal.timeout_action = absl::GetFlag(FLAGS_normal_timeout_action);
+  for (ActScheduler::LevelOptions& level : scheduling.levels) {
+    level.max_reserved = absl::GetFlag(FLAGS_max_concurrent_decodes);
+  }
+  ActScheduler::TenantOptions& tenant = scheduling.default_tenant;
+  tenant.max_queued = absl::GetFlag(FLAGS_tenant_max_queue_size);
+  tenant.rate_per_second = absl::GetFlag(FLAGS_tenant_rate_per_s);
+  tenant.burst = absl::GetFlag(FLAGS_tenant_burst);
 
   RequestLimits& limits = o.limits;
   limits.max_instruction_bytes = absl::GetFlag(FLAGS_max_instruction_bytes);
@@ -219,8 +266,6 @@ PolicyServer::Options ServerOptions() {
       absl::GetFlag(FLAGS_max_decoded_pixels_per_request);
 
   o.service.access_log = absl::GetFlag(FLAGS_access_log);
-  o.service.max_concurrent_decodes =
-      absl::GetFlag(FLAGS_max_concurrent_decodes);
 
   o.rollout.directory = absl::GetFlag(FLAGS_rollout_log_dir);
   o.rollout.latent_sigma =
@@ -270,14 +315,16 @@ void LogStartup(const PolicyServer& server, const PolicyServer::Options& o) {
   std::fprintf(stderr,
                "gcvla_server: device %s\n"
                "gcvla_server: batching policy=%s max_batch_size=%d "
-               "max_queue_delay_us=%lld%s max_queue_size=%d num_workers=%d\n"
+               "max_queue_delay_us=%lld%s; queues HIGH %d, NORMAL %d; "
+               "num_workers=%d (shared)\n"
                "gcvla_server: listening on %s (port %d)\n",
                absl::GetFlag(FLAGS_device).c_str(),
                std::string(BatchingPolicyName(o.batching.policy)).c_str(),
                o.batching.max_batch_size,
                static_cast<long long>(o.batching.max_queue_delay_us),
                o.batching.policy == BatchingPolicy::kEager ? " (unused)" : "",
-               o.batching.max_queue_size, o.batching.num_workers,
+               o.scheduling.levels[0].max_queued,
+               o.scheduling.levels[1].max_queued, server.num_workers(),
                o.transport.listen_address.c_str(), server.port());
   if (o.health.metrics_address.empty()) {
     std::fprintf(stderr, "gcvla_server: metrics off, access log %s\n",
@@ -315,8 +362,9 @@ bool StopRequestedDuring(const char* stage) {
 // What a drained server says last: every request the scheduler accepted was
 // run (and answered with its row) or rejected with an error, none dropped.
 void LogFinalCounts(const PolicyServer& server) {
-  const BatchScheduler<ActTask>::Stats s = server.scheduler_stats();
-  const int64_t rejected = s.rejected_expired + s.rejected_cancelled;
+  const ActScheduler::Stats s = server.scheduler_stats();
+  const int64_t rejected =
+      s.rejected_expired + s.rejected_cancelled + s.pushed_out;
   std::fprintf(stderr,
                "gcvla_server: stopped: %lld requests accepted, %lld run, "
                "%lld rejected in the queue, %lld unaccounted\n",

@@ -23,8 +23,7 @@ constexpr absl::Duration kMaintenanceTick = absl::Milliseconds(250);
 
 std::string StateName(v1::ModelVersionState state) { return WireName(state); }
 
-void Add(BatchScheduler<ActTask>::Stats* total,
-         const BatchScheduler<ActTask>::Stats& s) {
+void Add(ActScheduler::Stats* total, const ActScheduler::Stats& s) {
   total->accepted += s.accepted;
   total->tasks_run += s.tasks_run;
   total->batches_run += s.batches_run;
@@ -33,6 +32,8 @@ void Add(BatchScheduler<ActTask>::Stats* total,
   total->refused_draining += s.refused_draining;
   total->rejected_expired += s.rejected_expired;
   total->rejected_cancelled += s.rejected_cancelled;
+  total->refused_tenant += s.refused_tenant;
+  total->pushed_out += s.pushed_out;
 }
 
 }  // namespace
@@ -636,7 +637,7 @@ void ModelManager::UnloadRetired(absl::Time now) {
           // Gone from the listing, from /metrics and from routing in this
           // one step, so a step of its episodes is told so (and a scrape
           // no longer shows it) even while its weights are being freed.
-          Add(&unloaded_stats_, v.served->scheduler().stats());
+          Add(&unloaded_stats_, v.served->queue().stats());
           gone_.push_back(
               {model_it->first, v.served->version(), v.served->fingerprint()});
           if (gone_.size() > kGoneVersionsRemembered) gone_.pop_front();
@@ -675,7 +676,7 @@ void ModelManager::Unload(const std::string& name,
                           std::shared_ptr<ServedVersion> served) {
   const int64_t version = served->version();
   const absl::Time idle_since = served->last_request();
-  served.reset();  // stops its scheduler, frees the weights
+  served.reset();  // stops its queue, frees the weights
   malloc_trim(0);  // hand the freed heap back to the system
   std::fprintf(stderr,
                "gcvla_server: model %s version %lld unloaded (last request "
@@ -710,7 +711,7 @@ void ModelManager::Stop() {
       }
     }
   }
-  for (const auto& served : loaded) served->scheduler().Stop();
+  for (const auto& served : loaded) served->queue().Stop();
 }
 
 size_t ModelManager::queue_depth() const {
@@ -718,7 +719,7 @@ size_t ModelManager::queue_depth() const {
   size_t depth = 0;
   for (const auto& [name, model] : models_) {
     for (const auto& [version, v] : model.versions) {
-      if (v.served) depth += v.served->scheduler().queue_depth();
+      if (v.served) depth += v.served->queue().queue_depth();
     }
   }
   return depth;
@@ -730,20 +731,20 @@ absl::Time ModelManager::oldest_in_flight_batch_start() const {
   for (const auto& [name, model] : models_) {
     for (const auto& [version, v] : model.versions) {
       if (v.served) {
-        oldest = std::min(oldest,
-                          v.served->scheduler().oldest_in_flight_batch_start());
+        oldest =
+            std::min(oldest, v.served->queue().oldest_in_flight_batch_start());
       }
     }
   }
   return oldest;
 }
 
-BatchScheduler<ActTask>::Stats ModelManager::scheduler_stats() const {
+ActScheduler::Stats ModelManager::scheduler_stats() const {
   absl::ReaderMutexLock lock(&mu_);
-  BatchScheduler<ActTask>::Stats total = unloaded_stats_;
+  ActScheduler::Stats total = unloaded_stats_;
   for (const auto& [name, model] : models_) {
     for (const auto& [version, v] : model.versions) {
-      if (v.served) Add(&total, v.served->scheduler().stats());
+      if (v.served) Add(&total, v.served->queue().stats());
     }
   }
   return total;
@@ -765,7 +766,7 @@ void ModelManager::PublishMetrics() const {
       options_.metrics->SetModelVersionCount(name, StateName(state), count);
     }
     for (const auto& [version, v] : model.versions) {
-      if (v.served) depth += v.served->scheduler().queue_depth();
+      if (v.served) depth += v.served->queue().queue_depth();
     }
     model.series->queue_depth->Set(static_cast<double>(depth));
   }

@@ -83,7 +83,7 @@ class ModelManager {
 
   struct Options {
     RepositoryOptions repository;
-    // Every version's scheduler, limits and keys; runner.series is set per
+    // Every version's queue, limits and keys; runner.series is set per
     // model here.
     ServedVersion::Options version;
     ServerMetrics* metrics = nullptr;  // not owned; required
@@ -159,14 +159,14 @@ class ModelManager {
   std::thread::id maintenance_thread_id() const {
     return maintenance_.get_id();
   }
-  // Stops the maintenance thread, then every scheduler (queued requests
+  // Stops the maintenance thread, then every version's queue (queued requests
   // run). Idempotent.
   void Stop();
 
   // Over every loaded version (and, for stats, those unloaded before).
   size_t queue_depth() const;
   absl::Time oldest_in_flight_batch_start() const;
-  BatchScheduler<ActTask>::Stats scheduler_stats() const;
+  ActScheduler::Stats scheduler_stats() const;
   // Sets the per-model gauges (queue depth, versions by state).
   void PublishMetrics() const;
 
@@ -254,7 +254,7 @@ class ModelManager {
   mutable absl::Mutex mu_;
   std::map<std::string, ModelEntry> models_ ABSL_GUARDED_BY(mu_);
   std::deque<GoneVersion> gone_ ABSL_GUARDED_BY(mu_);  // the last few
-  BatchScheduler<ActTask>::Stats unloaded_stats_ ABSL_GUARDED_BY(mu_);
+  ActScheduler::Stats unloaded_stats_ ABSL_GUARDED_BY(mu_);
   bool stopped_ ABSL_GUARDED_BY(mu_) = false;
   bool maintenance_started_ ABSL_GUARDED_BY(mu_) = false;
   std::vector<ReloadDone> reload_waiters_ ABSL_GUARDED_BY(mu_);

@@ -9,10 +9,20 @@
 
 #include "absl/strings/str_cat.h"
 #include "metrics/text_format.h"
+#include "scheduler/usable_cores.h"
 
 namespace gcvla {
 
 namespace {
+
+// The scheduler's options as the server runs it: num_workers 0 takes the
+// cores this process may use.
+ActScheduler::Options SchedulingOptions(const ActScheduler::Options& flags,
+                                        const ServerSecurity& security) {
+  ActScheduler::Options options = flags;
+  if (options.num_workers == 0) options.num_workers = UsableCores();
+  return options;
+}
 
 // How long Drain() waits for calls to stop arriving before Shutdown.
 constexpr absl::Duration kDrainQuietPeriod = absl::Milliseconds(100);
@@ -51,7 +61,7 @@ absl::StatusOr<std::unique_ptr<PolicyServer>> PolicyServer::Start(
 absl::Status PolicyServer::Validate(const Options& options) {
   for (const absl::Status& s :
        {options.transport.Validate(), options.repository.Validate(),
-        options.service.Validate(), options.rollout.Validate()}) {
+        options.rollout.Validate()}) {
     if (!s.ok()) return s;
   }
   if (options.health.stall_timeout_ms < 0) {
@@ -82,9 +92,14 @@ absl::StatusOr<std::unique_ptr<PolicyServer>> PolicyServer::StartWith(
     if (!log.ok()) return log.status();
     s->rollout_log_ = *std::move(log);
   }
+  absl::StatusOr<std::unique_ptr<ActScheduler>> scheduler =
+      ActScheduler::Create(SchedulingOptions(options.scheduling, *security));
+  if (!scheduler.ok()) return scheduler.status();
+  s->scheduler_ = *std::move(scheduler);
   ModelManager::Options manager;
   manager.repository = options.repository;
-  manager.version.batching = options.batching;
+  manager.version.queue = options.batching;
+  manager.version.scheduler = s->scheduler_.get();
   manager.version.limits = options.limits;
   manager.version.state_keys = security->state_keys;
   manager.version.runner.metrics = s->metrics_.get();
@@ -99,7 +114,6 @@ absl::StatusOr<std::unique_ptr<PolicyServer>> PolicyServer::StartWith(
   parts.metrics = s->metrics_.get();
   parts.auth_tokens = security->auth_tokens;
   parts.rollout_log = s->rollout_log_.get();
-  parts.max_queue_size = options.batching.max_queue_size;
   s->service_ = std::make_unique<PolicyService>(options.service, parts);
   if (absl::Status grpc = s->StartGrpc(*security); !grpc.ok()) return grpc;
   s->UpdateHealth();
@@ -205,6 +219,7 @@ void PolicyServer::Drain(absl::Duration grace) {
   // the deadline, and cancels them.
   const absl::Time deadline = absl::Now() + grace;
   models_->Stop();
+  scheduler_->Stop();
   // Calls that reach the server once Shutdown has begun are cancelled by
   // gRPC before any handler sees them (CANCELLED "CANCELLED",
   // grpc/grpc#41785; the clients retry those too). Until no call has

@@ -28,7 +28,6 @@
 #include "metrics/metrics_http_server.h"
 #include "metrics/registry.h"
 #include "models/policy_model.h"
-#include "scheduler/batch_scheduler.h"
 #include "server/act_task.h"
 #include "server/grpc_transport.h"
 #include "server/model_manager.h"
@@ -65,8 +64,12 @@ class PolicyServer {
     // The model repository, for Start() with a loader; Start() with a
     // fixed model uses only its retirement settings (none apply).
     ModelManager::RepositoryOptions repository;
-    BatchScheduler<ActTask>::Options batching;  // every version's scheduler
-    RequestLimits limits;                       // every version's decoder
+    // The one scheduler: its workers, each level's queue policy and the
+    // tenants' bounds (Start() adds each token file tenant's weight).
+    ActScheduler::Options scheduling;
+    // Every version's queue (a model's settings file overrides it).
+    ActScheduler::QueueOptions batching;
+    RequestLimits limits;  // every version's decoder
     PolicyService::Options service;
     // Stage 4 (server/rollout_log.h): with a directory, one record per
     // computed request and per ReportOutcome call; fingerprint is set here.
@@ -113,9 +116,11 @@ class PolicyServer {
   size_t queue_depth() const { return models_->queue_depth(); }
   // Every request the scheduler accepted, ran and rejected so far; after
   // Drain(), accepted == tasks_run + rejected_* (nothing left queued).
-  BatchScheduler<ActTask>::Stats scheduler_stats() const {
+  ActScheduler::Stats scheduler_stats() const {
     return models_->scheduler_stats();
   }
+  // The scheduler's worker threads (--num_workers, 0 resolved).
+  int num_workers() const { return scheduler_->num_workers(); }
   // The HTTP side port; 0 when metrics_address is empty.
   int metrics_port() const { return http_ ? http_->port() : 0; }
   // What GET /metrics answers: every series, the queue depth sampled now.
@@ -142,6 +147,8 @@ class PolicyServer {
   metrics::Registry registry_;
   std::unique_ptr<ServerMetrics> metrics_;
   std::unique_ptr<RolloutLog> rollout_log_;
+  // Before models_: its queues (in the versions) go first.
+  std::unique_ptr<ActScheduler> scheduler_;
   std::unique_ptr<ModelManager> models_;
   std::string state_description_;
   std::unique_ptr<PolicyService> service_;

@@ -76,7 +76,7 @@ class PolicyService::StreamReactor
     }
     service_->Submit(
         Rpc::kStreamActions, request_, &response_, deadline_,
-        [this] { return cancelled_.load(); }, log_key_,
+        [this] { return cancelled_.load(); }, log_key_, tenant_,
         [this](const grpc::Status& status) {
           if (status.ok()) {
             StartWrite(&response_);
@@ -108,6 +108,7 @@ class PolicyService::StreamReactor
   PolicyService* const service_;
   const absl::Time deadline_;
   RoleSet roles_ = kNoRoles;  // the caller's, checked once at stream start
+  std::string tenant_ = DefaultTenant();  // the caller's
   std::string log_key_;
   std::string episode_id_;
   v1::ActRequest request_;
@@ -203,21 +204,11 @@ grpc::Status ToGrpcStatus(const absl::Status& status) {
                       std::string(status.message()));
 }
 
-absl::Status PolicyService::Options::Validate() const {
-  if (max_concurrent_decodes < 1) {
-    return absl::InvalidArgumentError(
-        absl::StrCat("max_concurrent_decodes must be at least 1, got ",
-                     max_concurrent_decodes));
-  }
-  return absl::OkStatus();
-}
-
 PolicyService::PolicyService(const Options& options, const Parts& parts)
     : options_(options),
       parts_(parts),
       models_(parts.models),
       metrics_(parts.metrics),
-      admission_(options.max_concurrent_decodes, parts.max_queue_size),
       error_log_limiter_({{options.error_log_lines_per_second,
                            options.error_log_bytes_per_second},
                           options.error_log_lines_per_second_per_peer,
@@ -240,6 +231,7 @@ grpc::ServerUnaryReactor* PolicyService::Act(
   Submit(
       Rpc::kAct, *request, response, DeadlineOf(context),
       [context] { return context->IsCancelled(); }, LogKey(*context, true),
+      std::string(DefaultTenant()),
       [reactor](const grpc::Status& status) { reactor->Finish(status); });
   return reactor;
 }
@@ -387,20 +379,11 @@ grpc::Status PolicyService::CheckPriority(const v1::ActRequest& request,
                       "priority: PRIORITY_HIGH needs the priority role");
 }
 
-absl::StatusOr<Admission::Slot> PolicyService::AdmitForDecode(
-    BatchScheduler<ActTask>& scheduler) {
-  absl::StatusOr<Admission::Slot> slot =
-      admission_.Admit(scheduler.queue_depth());
-  // Queued requests that expired or were cancelled (behind a stuck worker)
-  // give their room up before this one is refused.
-  if (slot.ok() || scheduler.DropDeadTasks() == 0) return slot;
-  return admission_.Admit(scheduler.queue_depth());
-}
-
 void PolicyService::Submit(Rpc rpc, const v1::ActRequest& request,
                            v1::ActResponse* response, absl::Time deadline,
                            std::function<bool()> is_cancelled,
-                           std::string log_key, Completion done) {
+                           std::string log_key, std::string tenant,
+                           Completion done) {
   RequestTag tag{rpc, request.episode_id(), -1, absl::Now(),
                  std::move(log_key)};
   last_arrival_us_ = absl::ToUnixMicros(tag.start);
@@ -412,13 +395,11 @@ void PolicyService::Submit(Rpc rpc, const v1::ActRequest& request,
            done);
     return;
   }
-  // Room first: a request the queue cannot take is not decoded. The slot is
-  // held while the request is decoded and given back just before it is
-  // scheduled: held past Schedule(), an idle worker could already be running
-  // the task while it still counted as being decoded, and a request that
-  // fits would be refused (the scheduler enforces the queue's bound itself).
-  // Routing reads the fingerprint the state names, unverified, and checks
-  // the episode id's length first; every HMAC runs under a decode slot.
+  // Room first: a request the queue cannot take is not decoded. The
+  // reservation holds the request's room in its level (and counts it as
+  // being decoded) until Schedule() makes it a queued task. Routing reads
+  // the fingerprint the state names, unverified, and checks the episode
+  // id's length first; every HMAC runs under a reservation.
   absl::StatusOr<ModelManager::Routing> routed = models_->Route(
       request.model(), request.state().blob(), request.episode_id());
   if (!routed.ok()) {
@@ -426,13 +407,16 @@ void PolicyService::Submit(Rpc rpc, const v1::ActRequest& request,
     return;
   }
   std::shared_ptr<ServedVersion> version = std::move(routed->version);
-  absl::StatusOr<Admission::Slot> admitted =
-      AdmitForDecode(version->scheduler());
-  if (!admitted.ok()) {
-    Finish(tag, ToGrpcStatus(admitted.status()), done);
+  // The level is read here, before decoding; the decoder checks the enum.
+  const Priority priority = request.priority() == v1::PRIORITY_HIGH
+                                ? Priority::kHigh
+                                : Priority::kNormal;
+  absl::StatusOr<ActScheduler::Reservation> reservation =
+      version->queue().Reserve(priority, tenant);
+  if (!reservation.ok()) {
+    Finish(tag, ToGrpcStatus(reservation.status()), done);
     return;
   }
-  std::optional<Admission::Slot> slot(*std::move(admitted));
   if (!routed->state_gone.ok()) {  // refused either way: as forged or as gone
     const absl::Status verified = version->decoder().codec().Verify(
         request.state().blob(), request.episode_id());
@@ -454,8 +438,6 @@ void PolicyService::Submit(Rpc rpc, const v1::ActRequest& request,
   }
   const absl::Duration preprocess = absl::Now() - tag.start;
   metrics_->preprocess_seconds.Observe(absl::ToDoubleSeconds(preprocess));
-  const Priority priority =
-      decoded->priority == 0 ? Priority::kHigh : Priority::kNormal;
   // gRPC cancels a call whose deadline passed; that is the deadline's doing,
   // so leave it to the scheduler's deadline check (DEADLINE_EXCEEDED).
   auto cancelled_by_client = [is_cancelled = std::move(is_cancelled),
@@ -463,7 +445,8 @@ void PolicyService::Submit(Rpc rpc, const v1::ActRequest& request,
     return is_cancelled() && absl::Now() < deadline;
   };
   auto task = std::make_unique<ActTask>(
-      std::move(*decoded), deadline, priority, std::move(cancelled_by_client),
+      std::move(*decoded), deadline, priority, std::move(tenant),
+      std::move(cancelled_by_client),
       // The version stays loaded until the request is answered.
       [this, version, tag, preprocess, response, done](
           const ActTask& task, absl::StatusOr<ActResult> result,
@@ -471,8 +454,8 @@ void PolicyService::Submit(Rpc rpc, const v1::ActRequest& request,
         Respond(*version, task, std::move(result), timing, tag, preprocess,
                 response, done);
       });
-  slot.reset();
-  if (absl::Status status = version->scheduler().Schedule(&task);
+  if (absl::Status status =
+          version->queue().Schedule(*std::move(reservation), &task);
       !status.ok()) {
     Finish(tag, ToGrpcStatus(status), done);  // the task stayed with us
   }

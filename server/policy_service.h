@@ -29,9 +29,7 @@
 
 #include "gcvla/v1/policy.grpc.pb.h"
 #include "models/policy_model.h"
-#include "scheduler/batch_scheduler.h"
 #include "server/act_task.h"
-#include "server/admission.h"
 #include "server/auth_tokens.h"
 #include "server/model_manager.h"
 #include "server/peer_log_rate_limiter.h"
@@ -60,13 +58,6 @@ class PolicyService final : public v1::PolicyService::CallbackService {
     // per second. 0 or less logs no errors.
     int error_log_lines_per_second_per_peer = 5;
     int64_t error_log_bytes_per_second_per_peer = 2 << 10;
-    // Most requests decoded (images decoded and resized) at once; beyond it
-    // a request is refused RESOURCE_EXHAUSTED before any decode (Admission).
-    // At least 1.
-    int max_concurrent_decodes = 4;
-
-    // INVALID_ARGUMENT naming the first field out of range.
-    absl::Status Validate() const;
   };
 
   // What the service works with; none owned, all must outlive it.
@@ -80,9 +71,6 @@ class PolicyService final : public v1::PolicyService::CallbackService {
     // Stage 4: where ReportOutcome writes, and whose latent_sigma every
     // request gets. Null: ReportOutcome is FAILED_PRECONDITION.
     RolloutLog* rollout_log = nullptr;
-    // What Admission lets each version's queue hold: the schedulers'
-    // max_queue_size.
-    int max_queue_size = 256;
   };
 
   PolicyService(const Options& options, const Parts& parts);
@@ -140,14 +128,13 @@ class PolicyService final : public v1::PolicyService::CallbackService {
   // Decodes `request` and schedules it; `done` runs exactly once, on this
   // thread if the request never reaches the queue, else on a model worker.
   // `rpc` is Act or StreamActions (one call per stream message).
-  // `log_key` is the caller's LogKey.
+  // `log_key` is the caller's LogKey, `tenant` whose share it is run in.
+  // Admission is one decision, before decoding: room in the version's
+  // queue for the request's level and tenant (ActScheduler::Queue::Reserve,
+  // which also bounds the decodes running at once).
   void Submit(Rpc rpc, const v1::ActRequest& request, v1::ActResponse* response,
               absl::Time deadline, std::function<bool()> is_cancelled,
-              std::string log_key, Completion done);
-  // A decode slot (Admission), after dropping dead queued requests from
-  // `scheduler` if its queue looked full.
-  absl::StatusOr<Admission::Slot> AdmitForDecode(
-      BatchScheduler<ActTask>& scheduler);
+              std::string log_key, std::string tenant, Completion done);
   void Respond(const ServedVersion& version, const ActTask& task,
                absl::StatusOr<ActResult> result, const BatchTiming& timing,
                const RequestTag& tag, absl::Duration preprocess,
@@ -182,7 +169,6 @@ class PolicyService final : public v1::PolicyService::CallbackService {
   const Parts parts_;
   ModelManager* const models_;
   ServerMetrics* const metrics_;
-  Admission admission_;
   mutable PeerLogRateLimiter error_log_limiter_;
   std::atomic<bool> draining_{false};
   std::atomic<int64_t> last_arrival_us_{

@@ -21,7 +21,7 @@ absl::StatusOr<std::unique_ptr<ServedVersion>> ServedVersion::Create(
     const Options& options) {
   std::unique_ptr<ServedVersion> v(
       new ServedVersion(std::move(name), version, std::move(model),
-                        options.batching.max_batch_size));
+                        options.queue.max_batch_size));
   absl::StatusOr<RequestDecoder> decoder =
       RequestDecoder::Create(v->model_->config(), v->model_->fingerprint(),
                              options.limits, options.state_keys);
@@ -32,10 +32,12 @@ absl::StatusOr<std::unique_ptr<ServedVersion>> ServedVersion::Create(
                            v->model_->config().ToJson(), options.limits);
   v->info_.set_model_name(v->name_);
   v->info_.set_model_version(v->version_);
-  absl::StatusOr<std::unique_ptr<BatchScheduler<ActTask>>> scheduler =
-      BatchScheduler<ActTask>::Create(options.batching, v->runner_.get());
-  if (!scheduler.ok()) return scheduler.status();
-  v->scheduler_ = *std::move(scheduler);
+  ActScheduler::QueueOptions queue = options.queue;
+  queue.model = v->name_;
+  absl::StatusOr<std::unique_ptr<ActScheduler::Queue>> added =
+      options.scheduler->AddQueue(queue, v->runner_.get());
+  if (!added.ok()) return added.status();
+  v->queue_ = *std::move(added);
   return v;
 }
 

@@ -1,12 +1,12 @@
 // ServedVersion: one loaded version of one model and the parts that serve
 // it: its PolicyModel, its RequestDecoder (whose EpisodeStateCodec binds
-// the version's fingerprint), its ModelRunner and its own BatchScheduler, so
-// that a batch never mixes models or versions. ModelManager owns each
-// through a shared_ptr that requests routed to it copy, so a version
-// unloaded while a request is queued or running stays alive until that
-// request is answered. Destruction stops the scheduler (queued requests
-// still run). Thread-safety: everything but the destructor may be called
-// from any thread; the scheduler and the decoder are thread-safe.
+// the version's fingerprint), its ModelRunner and its queue in the server's
+// one ActScheduler, so that a batch never mixes models or versions.
+// ModelManager owns each through a shared_ptr that requests routed to it copy,
+// so a version unloaded while a request is queued or running stays alive until
+// that request is answered. Destruction stops its queue (queued requests still
+// run). Thread-safety: everything but the destructor may be called from any
+// thread; the queue and the decoder are thread-safe.
 #ifndef GCVLA_SERVER_SERVED_VERSION_H_
 #define GCVLA_SERVER_SERVED_VERSION_H_
 
@@ -19,7 +19,6 @@
 #include "absl/time/time.h"
 #include "gcvla/v1/policy.pb.h"
 #include "models/policy_model.h"
-#include "scheduler/batch_scheduler.h"
 #include "server/act_task.h"
 #include "server/model_runner.h"
 #include "server/request_decoder.h"
@@ -29,13 +28,16 @@ namespace gcvla {
 class ServedVersion {
  public:
   struct Options {
-    BatchScheduler<ActTask>::Options batching;
+    // Its queue's batching (model = the version's model name, set here).
+    ActScheduler::QueueOptions queue;
+    ActScheduler* scheduler = nullptr;  // not owned, must outlive the version
     RequestLimits limits;
     EpisodeStateKeys state_keys;
     ModelRunner::Options runner;  // not owned, must outlive the version
   };
 
-  // INVALID_ARGUMENT for bad limits or batching options.
+  // INVALID_ARGUMENT for bad limits or batching options; UNAVAILABLE when
+  // the scheduler is stopping.
   static absl::StatusOr<std::unique_ptr<ServedVersion>> Create(
       std::string name, int64_t version, std::unique_ptr<PolicyModel> model,
       const Options& options);
@@ -51,7 +53,7 @@ class ServedVersion {
   const PolicyModel& model() const { return *model_; }
   const std::string& fingerprint() const { return model_->fingerprint(); }
   const RequestDecoder& decoder() const { return *decoder_; }
-  BatchScheduler<ActTask>& scheduler() const { return *scheduler_; }
+  ActScheduler::Queue& queue() const { return *queue_; }
   // GetModelInfo's answer for this version.
   const v1::ModelInfo& info() const { return info_; }
 
@@ -77,7 +79,7 @@ class ServedVersion {
   std::atomic<int64_t> last_request_us_{
       absl::ToUnixMicros(absl::InfinitePast())};
   // Last: stopped and destroyed first, while the runner and model live.
-  std::unique_ptr<BatchScheduler<ActTask>> scheduler_;
+  std::unique_ptr<ActScheduler::Queue> queue_;
 };
 
 }  // namespace gcvla

@@ -46,5 +46,15 @@ TEST(BatchingPolicyTest, FlagParsingUsesTheSameNames) {
   EXPECT_THAT(error, HasSubstr("'sometimes'"));
 }
 
+TEST(TimeoutActionTest, NamesRoundTripAndABadOneIsQuoted) {
+  for (TimeoutAction action : {TimeoutAction::kReject, TimeoutAction::kKeep}) {
+    EXPECT_EQ(*ParseTimeoutAction(TimeoutActionName(action)), action);
+  }
+  const absl::StatusOr<TimeoutAction> bad = ParseTimeoutAction("delay");
+  EXPECT_EQ(bad.status().code(), absl::StatusCode::kInvalidArgument);
+  EXPECT_EQ(bad.status().message(),
+            "timeout action must be reject or keep; got 'delay'");
+}
+
 }  // namespace
 }  // namespace gcvla

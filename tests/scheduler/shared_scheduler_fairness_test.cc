@@ -412,7 +412,7 @@ TEST_F(SharedSchedulerTest, LevelTimeoutRejectsOrKeepsBehind) {
   // 3 ms, "normal-new" 1 ms.
   options.levels[0].queue_timeout_us = 1500;  // HIGH: reject
   options.levels[1].queue_timeout_us = 1500;  // NORMAL: keep, behind
-  options.levels[1].timeout_action = Shared::TimeoutAction::kKeep;
+  options.levels[1].timeout_action = TimeoutAction::kKeep;
   Start(options);
   AddQueue("hold");
   AddQueue("m");

@@ -37,7 +37,8 @@ std::vector<std::unique_ptr<ActTask>> MakeBatch(int size,
     request.episode_id = "ep-" + std::to_string(i);
     request.input = SyntheticActInput(config, i);
     batch.push_back(std::make_unique<ActTask>(
-        std::move(request), absl::InfiniteFuture(), Priority::kNormal, nullptr,
+        std::move(request), absl::InfiniteFuture(), Priority::kNormal,
+        DefaultTenant(), nullptr,
         [answers, i, first_throws](const ActTask&,
                                    absl::StatusOr<ActResult> result,
                                    const BatchTiming&) {

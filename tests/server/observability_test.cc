@@ -382,7 +382,7 @@ TEST(ObservabilityTest, StalledModelIsNotServingUntilItsBatchReturns) {
   options.transport.listen_address = "127.0.0.1:0";
   options.health.metrics_address = "127.0.0.1:0";
   options.batching.max_batch_size = 1;
-  options.batching.max_queue_size = 4;
+  options.scheduling.levels[static_cast<int>(Priority::kNormal)].max_queued = 4;
   options.health.stall_timeout_ms = 200;
   testing_util::FakePolicyModel* model = nullptr;
   auto server = testing_util::StartFakeServer(options, &model);

@@ -43,7 +43,8 @@ std::unique_ptr<PolicyServer> StartServer(int max_batch_size,
   options.batching.policy = BatchingPolicy::kFixedDelay;
   options.batching.max_batch_size = max_batch_size;
   options.batching.max_queue_delay_us = max_queue_delay_us;
-  options.batching.max_queue_size = max_queue_size;
+  options.scheduling.levels[static_cast<int>(Priority::kNormal)].max_queued =
+      max_queue_size;
   return testing_util::StartFakeServer(options, model);
 }
 
@@ -101,8 +102,10 @@ TEST(PolicyServerOptionsTest, EachGroupIsValidatedBeforeStartNamingTheField) {
        "max_connection_age_grace_ms must be >= 0, got -5"},
       {[](auto& o) { o.repository.retired_idle = absl::Seconds(-1); },
        "retired_idle must be >= 0, got -1s"},
-      {[](auto& o) { o.service.max_concurrent_decodes = 0; },
-       "max_concurrent_decodes must be at least 1, got 0"},
+      {[](auto& o) { o.scheduling.levels[1].max_reserved = 0; },
+       "NORMAL level: max_reserved must be at least 1; got 0"},
+      {[](auto& o) { o.scheduling.num_workers = -1; },
+       "num_workers must be at least 1; got -1"},
       {[](auto& o) { o.rollout.latent_sigma = 0.5f; },
        "--rollout_sigma > 0 samples latents for Stage-4 collection and "
        "needs --rollout_log_dir to record them"},
@@ -240,17 +243,10 @@ TEST(PolicyServerTest, FullQueueRefusesBeforeDecoding) {
   std::thread a(
       [&] { statuses[0] = Call(*stub, MakeRequest("a", 0), &responses[0]); });
   ASSERT_TRUE(model->AwaitHeldBatches(1, absl::Seconds(10)));
-  // A's decode slot is given back when its Submit() returns, which may be
-  // after A reached the model: until then B is refused for room; retry.
-  std::thread b([&] {
-    for (int i = 0; i < 1000; ++i) {
-      statuses[1] = Call(*stub, MakeRequest("b", 1), &responses[1]);
-      if (statuses[1].error_code() != grpc::StatusCode::RESOURCE_EXHAUSTED) {
-        break;
-      }
-      absl::SleepFor(absl::Milliseconds(5));
-    }
-  });
+  // A's room became its queued task when it was scheduled and left the
+  // queue with it: B fits at its first try.
+  std::thread b(
+      [&] { statuses[1] = Call(*stub, MakeRequest("b", 1), &responses[1]); });
   for (int i = 0; i < 1000 && server->queue_depth() < 1; ++i) {
     absl::SleepFor(absl::Milliseconds(5));
   }
@@ -263,9 +259,9 @@ TEST(PolicyServerTest, FullQueueRefusesBeforeDecoding) {
   v1::ActResponse response;
   const grpc::Status refused = Call(*stub, c, &response);
   EXPECT_EQ(refused.error_code(), grpc::StatusCode::RESOURCE_EXHAUSTED);
-  // (B's own decode slot may still be held as it returns from Submit.)
   EXPECT_THAT(refused.error_message(),
-              HasSubstr("batch queue is full: 1 tasks queued and "));
+              HasSubstr("batch queue is full: 1 NORMAL tasks queued or being "
+                        "decoded (max_queue_size = 1)"));
   model->Release();
   a.join();
   b.join();
@@ -525,7 +521,7 @@ TEST(PolicyServerTest, DrainUnderLoadAnswersEveryAcceptedRequest) {
         << c << ": " << clients.last(c).error_message();
   }
   const int answered = clients.answered();
-  const BatchScheduler<ActTask>::Stats stats = server->scheduler_stats();
+  const ActScheduler::Stats stats = server->scheduler_stats();
   EXPECT_GE(answered, 100);
   EXPECT_EQ(model->rows_seen(), answered);
   EXPECT_EQ(stats.tasks_run, answered);
