@@ -24,6 +24,7 @@ target_include_directories(gcvla_server_core PUBLIC ${OpenCV_INCLUDE_DIRS})
 # libtorch one.
 add_library(gcvla_serving
   grpc_transport.cc
+  model_batching.cc
   model_manager.cc
   model_repository.cc
   model_runner.cc

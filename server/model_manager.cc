@@ -10,9 +10,11 @@
 
 #include "absl/strings/str_cat.h"
 #include "absl/strings/str_join.h"
+#include "models/package/contained_file.h"
 #include "proto/enum_names.h"
 #include "server/episode_state_codec.h"
 #include "server/log_text.h"
+#include "server/model_batching.h"
 
 namespace gcvla {
 namespace {
@@ -58,11 +60,29 @@ ModelManager::ModelManager(const Options& options, Loader loader)
 
 ModelManager::~ModelManager() { Stop(); }
 
-absl::StatusOr<std::unique_ptr<ServedVersion>> ModelManager::CreateVersion(
-    const std::string& name, int64_t version,
-    std::unique_ptr<PolicyModel> model, ModelSeries* series) const {
+absl::StatusOr<ServedVersion::Options> ModelManager::VersionOptions(
+    ModelSeries* series, const std::string& batching_file) const {
   ServedVersion::Options version_options = options_.version;
   version_options.runner.series = series;
+  version_options.batching_source = "flags";
+  if (!batching_file.empty()) {
+    absl::StatusOr<std::string> text =
+        ReadContainedFile(batching_file, options_.repository.directory,
+                          kMaxModelBatchingBytes, batching_file);
+    if (!text.ok()) return text.status();
+    absl::StatusOr<ModelBatching> settings =
+        ModelBatching::Parse(*text, batching_file);
+    if (!settings.ok()) return settings.status();
+    version_options.queue = settings->Apply(version_options.queue);
+    version_options.batching_source = batching_file;
+  }
+  return version_options;
+}
+
+absl::StatusOr<std::unique_ptr<ServedVersion>> ModelManager::CreateVersion(
+    const std::string& name, int64_t version,
+    std::unique_ptr<PolicyModel> model,
+    const ServedVersion::Options& version_options) const {
   return ServedVersion::Create(name, version, std::move(model),
                                version_options);
 }
@@ -71,7 +91,7 @@ absl::Status ModelManager::AddFixed(std::unique_ptr<PolicyModel> model) {
   const std::string name = model->config().name;
   ModelSeries* series = options_.metrics->ForModel(name);
   absl::StatusOr<std::unique_ptr<ServedVersion>> served =
-      CreateVersion(name, 1, std::move(model), series);
+      CreateVersion(name, 1, std::move(model), *VersionOptions(series, ""));
   if (!served.ok()) return served.status();
   options_.metrics->AddModelVersion(name, 1, (*served)->fingerprint(),
                                     (*served)->model().config().name);
@@ -115,10 +135,15 @@ void ModelManager::LoadVersion(const std::string& name, int64_t version,
   absl::Status failure;
   std::shared_ptr<ServedVersion> served;
   try {
-    absl::StatusOr<std::unique_ptr<PolicyModel>> model = loader_(files.path);
+    // The settings first: a bad file fails the version before any weight
+    // is read.
+    absl::StatusOr<ServedVersion::Options> version_options =
+        VersionOptions(series, files.batching_file);
+    absl::StatusOr<std::unique_ptr<PolicyModel>> model =
+        version_options.ok() ? loader_(files.path) : version_options.status();
     if (model.ok()) {
       absl::StatusOr<std::unique_ptr<ServedVersion>> created =
-          CreateVersion(name, version, *std::move(model), series);
+          CreateVersion(name, version, *std::move(model), *version_options);
       if (created.ok()) {
         served = *std::move(created);
       } else {
@@ -536,7 +561,10 @@ v1::ListModelsResponse ModelManager::List() const {
       v1::ModelVersionStatus* vs = status->add_versions();
       vs->set_version(version);
       vs->set_state(v.state);
-      if (v.served != nullptr) vs->set_fingerprint(v.served->fingerprint());
+      if (v.served != nullptr) {
+        vs->set_fingerprint(v.served->fingerprint());
+        *vs->mutable_batching() = v.served->batching();
+      }
       vs->set_reason(v.reason);
       vs->set_state_since_unix_us(absl::ToUnixMicros(v.since));
       vs->set_default_version(&v == serving);

@@ -242,10 +242,15 @@ class ModelManager {
                                           const v1::ModelSpec& spec,
                                           const std::string& fingerprint) const
       ABSL_SHARED_LOCKS_REQUIRED(mu_);
-  // A ServedVersion recording into `series`, from options_.version.
+  // options_.version recording into `series`, with the model's
+  // `batching_file` (empty: none) put over its queue options; the file's
+  // read error, or INVALID_ARGUMENT naming its line and field.
+  absl::StatusOr<ServedVersion::Options> VersionOptions(
+      ModelSeries* series, const std::string& batching_file) const;
   absl::StatusOr<std::unique_ptr<ServedVersion>> CreateVersion(
       const std::string& name, int64_t version,
-      std::unique_ptr<PolicyModel> model, ModelSeries* series) const;
+      std::unique_ptr<PolicyModel> model,
+      const ServedVersion::Options& version_options) const;
 
   const Options options_;
   const Loader loader_;

@@ -10,6 +10,7 @@
 #include "absl/strings/str_join.h"
 #include "absl/strings/str_split.h"
 #include "models/package/contained_file.h"
+#include "server/model_batching.h"
 
 namespace gcvla {
 namespace {
@@ -33,6 +34,18 @@ absl::Status BadPolicy(absl::string_view field, absl::string_view text,
   return absl::InvalidArgumentError(
       absl::StrCat(field, ": \"", text, "\" ", why,
                    "; expected latest:N, all or specific:V[,V...]"));
+}
+
+// "name:size:mtime" of one file (size 0 unless a regular file).
+std::string FileSignature(const fs::path& file) {
+  std::error_code ec;
+  const fs::directory_entry entry(file, ec);
+  std::error_code entry_ec;
+  const auto size = entry.is_regular_file(entry_ec) ? entry.file_size(entry_ec)
+                                                    : uintmax_t{0};
+  const auto mtime = entry.last_write_time(entry_ec);
+  return absl::StrCat(";", file.filename().string(), ":", size, ":",
+                      mtime.time_since_epoch().count());
 }
 
 std::string SignatureOf(const fs::path& dir) {
@@ -188,6 +201,11 @@ absl::StatusOr<std::vector<RepositoryModel>> ScanRepository(
       if (!policy.ok()) return policy.status();
       model.policy = *std::move(policy);
     }
+    const fs::path batching_file = model_dir.path() / kModelBatchingFile;
+    std::string batching_signature;
+    if (fs::exists(fs::symlink_status(batching_file, dir_ec))) {
+      batching_signature = FileSignature(batching_file);
+    }
     for (const fs::directory_entry& version_dir :
          fs::directory_iterator(model_dir.path(), dir_ec)) {
       int64_t version = 0;
@@ -196,8 +214,10 @@ absl::StatusOr<std::vector<RepositoryModel>> ScanRepository(
           !version_dir.is_directory(version_ec)) {
         continue;
       }
-      model.versions[version] = {version_dir.path().string(),
-                                 SignatureOf(version_dir.path())};
+      model.versions[version] = {
+          version_dir.path().string(),
+          SignatureOf(version_dir.path()) + batching_signature,
+          batching_signature.empty() ? "" : batching_file.string()};
     }
     models.push_back(std::move(model));
   }

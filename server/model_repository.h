@@ -1,6 +1,7 @@
 // The model repository on disk (gcvla_server --model_repository DIR):
 //   DIR/<name>/<version>/        a model package (config.json, ...)
 //   DIR/<name>/version_policy    optional, one line: which versions to serve
+//   DIR/<name>/batching.json     optional: the model's batching settings
 // Names are 1..64 of [A-Za-z0-9_.-] and do not start with '.'; versions are
 // decimal integers >= 1 without leading zeros. Anything else in DIR or in a
 // model's directory (a `.v3.partial` being copied, a README) is skipped, so
@@ -41,8 +42,12 @@ struct RepositoryVersion {
   std::string path;  // DIR/<name>/<version>
   // Changes when any file directly in the version's directory changes
   // (names, sizes, modification times): a version that failed to load is
-  // tried again only once its files change (or on ReloadModels).
+  // tried again only once its files change (or on ReloadModels); the
+  // model's batching.json counts as one of its files.
   std::string signature;
+  // DIR/<name>/batching.json when the model has one (server/model_batching.h),
+  // else empty.
+  std::string batching_file;
 };
 
 struct RepositoryModel {

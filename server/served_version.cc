@@ -4,6 +4,7 @@
 #include <vector>
 
 #include "models/synthetic_observation.h"
+#include "server/model_batching.h"
 #include "server/model_info.h"
 
 namespace gcvla {
@@ -38,6 +39,7 @@ absl::StatusOr<std::unique_ptr<ServedVersion>> ServedVersion::Create(
       options.scheduler->AddQueue(queue, v->runner_.get());
   if (!added.ok()) return added.status();
   v->queue_ = *std::move(added);
+  v->batching_ = BatchingSettingsOf(queue, options.batching_source);
   return v;
 }
 

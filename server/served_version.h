@@ -31,6 +31,8 @@ class ServedVersion {
     // Its queue's batching (model = the version's model name, set here).
     ActScheduler::QueueOptions queue;
     ActScheduler* scheduler = nullptr;  // not owned, must outlive the version
+    // Where `queue` came from, for ListModels: "flags" or a batching.json.
+    std::string batching_source = "flags";
     RequestLimits limits;
     EpisodeStateKeys state_keys;
     ModelRunner::Options runner;  // not owned, must outlive the version
@@ -56,6 +58,8 @@ class ServedVersion {
   ActScheduler::Queue& queue() const { return *queue_; }
   // GetModelInfo's answer for this version.
   const v1::ModelInfo& info() const { return info_; }
+  // ListModels' account of its queue's batching.
+  const v1::BatchingSettings& batching() const { return batching_; }
 
   // When a request whose episode state verified last decoded here
   // (InfinitePast: never): what keeps a retired version loaded. A request
@@ -76,6 +80,7 @@ class ServedVersion {
   std::unique_ptr<RequestDecoder> decoder_;
   std::unique_ptr<ModelRunner> runner_;
   v1::ModelInfo info_;
+  v1::BatchingSettings batching_;
   std::atomic<int64_t> last_request_us_{
       absl::ToUnixMicros(absl::InfinitePast())};
   // Last: stopped and destroyed first, while the runner and model live.

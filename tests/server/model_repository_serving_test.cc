@@ -332,6 +332,51 @@ TEST_F(RepositoryTest, BrokenVersionLeavesTheServingOneAndIsReported) {
                                          std::pair{int64_t{2}, kServing}));
 }
 
+TEST_F(RepositoryTest, BatchingFileSetsItsModelsQueueAndListModelsShowsIt) {
+  AddVersion("arm", 1, 'a');
+  AddVersion("cam", 1, 'c');
+  std::ofstream(root_ / "arm" / "batching.json")
+      << R"({"max_batch_size": 2, "weight": 2.5, "max_queue_size_high": 4})";
+  Start("arm");
+  const v1::ListModelsResponse list = List();
+  ASSERT_EQ(list.models_size(), 2);
+  const v1::BatchingSettings& arm = list.models(0).versions(0).batching();
+  EXPECT_EQ(arm.max_batch_size(), 2);
+  EXPECT_DOUBLE_EQ(arm.weight(), 2.5);
+  EXPECT_EQ(arm.max_queue_size_high(), 4);
+  EXPECT_EQ(arm.source(), (root_ / "arm" / "batching.json").string());
+  const v1::BatchingSettings& cam = list.models(1).versions(0).batching();
+  EXPECT_EQ(cam.max_batch_size(), 8);  // the server's options
+  EXPECT_DOUBLE_EQ(cam.weight(), 1.0);
+  EXPECT_EQ(cam.source(), "flags");
+  v1::ActResponse r;
+  ASSERT_TRUE(Act("e", "arm", "", &r).ok());
+}
+
+TEST_F(RepositoryTest, BadBatchingFileFailsTheVersionNamingFileLineAndField) {
+  AddVersion("arm", 1, 'a');
+  Start();
+  const fs::path file = root_ / "arm" / "batching.json";
+  std::ofstream(file) << "{\"max_batch_size\": 4,\n \"speed\": 3}";
+  AddVersion("arm", 2, 'b');
+  ASSERT_TRUE(server_->Reload().ok());
+  EXPECT_THAT(States("arm"), ElementsAre(std::pair{int64_t{1}, kServing},
+                                         std::pair{int64_t{2}, kFailed}));
+  EXPECT_THAT(List().models(0).versions(1).reason(),
+              HasSubstr(file.string() + ":2: speed: unknown field"));
+  EXPECT_EQ(fakes_.Tries(root_ / "arm" / "2"), 0);  // no weight was read
+  v1::ActResponse r;
+  ASSERT_TRUE(Act("e", "arm", "", &r).ok());
+  EXPECT_EQ(r.model().version(), 1);
+  // A fixed file is a changed file: the next reload tries again.
+  std::ofstream(file, std::ios::trunc) << R"({"max_batch_size": 4})";
+  ASSERT_TRUE(server_->Reload().ok());
+  EXPECT_THAT(States("arm"), ElementsAre(std::pair{int64_t{1}, kRetired},
+                                         std::pair{int64_t{2}, kServing}));
+  EXPECT_EQ(List().models(0).versions(1).batching().max_batch_size(), 4);
+  EXPECT_EQ(fakes_.Tries(root_ / "arm" / "2"), 1);
+}
+
 TEST_F(RepositoryTest, PollingSwapsUnderClosedLoopLoadWithoutAFailure) {
   AddVersion("arm", 1, 'a');
   Start("", /*poll=*/absl::Milliseconds(100));
