@@ -103,6 +103,24 @@ struct ServerMetrics {
   void SetModelVersionCount(const std::string& name, const std::string& state,
                             int count);
 
+  // What the scheduler counted for one tenant (ActScheduler::TenantStats).
+  struct TenantSample {
+    std::string tenant;
+    double weight = 1.0;
+    int64_t accepted = 0;
+    int64_t computed = 0;
+    int64_t refused = 0;
+    int64_t pushed_out = 0;
+    int queued = 0;
+  };
+  // Set at scrape: gcvla_tenant_requests_total{tenant, outcome} (accepted,
+  // computed, refused, pushed_out), gcvla_tenant_queued{tenant} and
+  // gcvla_tenant_weight{tenant}. Tenants are those of the token file and
+  // "default": a bounded set.
+  void SetTenant(const TenantSample& sample);
+  // gcvla_queued_requests{priority}: requests queued per level, at scrape.
+  void SetLevelQueued(const std::string& priority, int queued);
+
   // One finished request (or stream message): requests_total{rpc, code},
   // its latency, and for a refused one rejected_requests_total{reason}.
   void RecordRequest(Rpc rpc, int grpc_code, double latency_seconds);
@@ -143,6 +161,12 @@ struct ServerMetrics {
   metrics::Family<metrics::Counter>* loads_family_ = nullptr;
   metrics::Family<metrics::Gauge>* model_info_family_ = nullptr;
   metrics::Family<metrics::Gauge>* model_versions_family_ = nullptr;
+  metrics::Family<metrics::Counter>* tenant_requests_family_ = nullptr;
+  metrics::Family<metrics::Gauge>* tenant_queued_family_ = nullptr;
+  metrics::Family<metrics::Gauge>* tenant_weight_family_ = nullptr;
+  metrics::Family<metrics::Gauge>* level_queued_family_ = nullptr;
+  // Orders SetTenant()'s catch-up of its counters with the scheduler's.
+  absl::Mutex tenants_mu_;
   absl::Mutex models_mu_;
   std::map<std::string, std::unique_ptr<ModelSeries>> models_
       ABSL_GUARDED_BY(models_mu_);
