@@ -259,15 +259,17 @@ void ServerMetrics::RegisterModelFamilies(Registry* r) {
   tenant_weight_family_ =
       &metrics::BuildGauge()
            .Name("gcvla_tenant_weight")
-           .Help("Each tenant's weight: its share of the workers when several "
-                 "are backlogged.")
+           .Help(
+               "Each tenant's weight: its share of the workers when several "
+               "are backlogged.")
            .LabelNames({"tenant"})
            .Register(*r);
   level_queued_family_ =
       &metrics::BuildGauge()
            .Name("gcvla_queued_requests")
-           .Help("Requests queued for a batch, by priority level, over every "
-                 "model.")
+           .Help(
+               "Requests queued for a batch, by priority level, over every "
+               "model.")
            .LabelNames({"priority"})
            .Register(*r);
 }
