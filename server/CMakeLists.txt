@@ -26,6 +26,7 @@ target_include_directories(gcvla_server_core PUBLIC ${OpenCV_INCLUDE_DIRS})
 add_library(gcvla_serving
   episode_owners.cc
   grpc_transport.cc
+  model_batching.cc
   model_manager.cc
   model_repository.cc
   model_runner.cc

@@ -10,9 +10,11 @@
 
 #include "absl/strings/str_cat.h"
 #include "absl/strings/str_join.h"
+#include "models/package/contained_file.h"
 #include "proto/enum_names.h"
 #include "server/episode_state_codec.h"
 #include "server/log_text.h"
+#include "server/model_batching.h"
 
 namespace gcvla {
 namespace {
@@ -23,8 +25,7 @@ constexpr absl::Duration kMaintenanceTick = absl::Milliseconds(250);
 
 std::string StateName(v1::ModelVersionState state) { return WireName(state); }
 
-void Add(BatchScheduler<ActTask>::Stats* total,
-         const BatchScheduler<ActTask>::Stats& s) {
+void Add(ActScheduler::Stats* total, const ActScheduler::Stats& s) {
   total->accepted += s.accepted;
   total->tasks_run += s.tasks_run;
   total->batches_run += s.batches_run;
@@ -33,6 +34,8 @@ void Add(BatchScheduler<ActTask>::Stats* total,
   total->refused_draining += s.refused_draining;
   total->rejected_expired += s.rejected_expired;
   total->rejected_cancelled += s.rejected_cancelled;
+  total->refused_tenant += s.refused_tenant;
+  total->pushed_out += s.pushed_out;
 }
 
 }  // namespace
@@ -57,11 +60,29 @@ ModelManager::ModelManager(const Options& options, Loader loader)
 
 ModelManager::~ModelManager() { Stop(); }
 
-absl::StatusOr<std::unique_ptr<ServedVersion>> ModelManager::CreateVersion(
-    const std::string& name, int64_t version,
-    std::unique_ptr<PolicyModel> model, ModelSeries* series) const {
+absl::StatusOr<ServedVersion::Options> ModelManager::VersionOptions(
+    ModelSeries* series, const std::string& batching_file) const {
   ServedVersion::Options version_options = options_.version;
   version_options.runner.series = series;
+  version_options.batching_source = "flags";
+  if (!batching_file.empty()) {
+    absl::StatusOr<std::string> text =
+        ReadContainedFile(batching_file, options_.repository.directory,
+                          kMaxModelBatchingBytes, batching_file);
+    if (!text.ok()) return text.status();
+    absl::StatusOr<ModelBatching> settings =
+        ModelBatching::Parse(*text, batching_file);
+    if (!settings.ok()) return settings.status();
+    version_options.queue = settings->Apply(version_options.queue);
+    version_options.batching_source = batching_file;
+  }
+  return version_options;
+}
+
+absl::StatusOr<std::unique_ptr<ServedVersion>> ModelManager::CreateVersion(
+    const std::string& name, int64_t version,
+    std::unique_ptr<PolicyModel> model,
+    const ServedVersion::Options& version_options) const {
   return ServedVersion::Create(name, version, std::move(model),
                                version_options);
 }
@@ -70,7 +91,7 @@ absl::Status ModelManager::AddFixed(std::unique_ptr<PolicyModel> model) {
   const std::string name = model->config().name;
   ModelSeries* series = options_.metrics->ForModel(name);
   absl::StatusOr<std::unique_ptr<ServedVersion>> served =
-      CreateVersion(name, 1, std::move(model), series);
+      CreateVersion(name, 1, std::move(model), *VersionOptions(series, ""));
   if (!served.ok()) return served.status();
   options_.metrics->AddModelVersion(name, 1, (*served)->fingerprint(),
                                     (*served)->model().config().name);
@@ -114,10 +135,15 @@ void ModelManager::LoadVersion(const std::string& name, int64_t version,
   absl::Status failure;
   std::shared_ptr<ServedVersion> served;
   try {
-    absl::StatusOr<std::unique_ptr<PolicyModel>> model = loader_(files.path);
+    // The settings first: a bad file fails the version before any weight
+    // is read.
+    absl::StatusOr<ServedVersion::Options> version_options =
+        VersionOptions(series, files.batching_file);
+    absl::StatusOr<std::unique_ptr<PolicyModel>> model =
+        version_options.ok() ? loader_(files.path) : version_options.status();
     if (model.ok()) {
       absl::StatusOr<std::unique_ptr<ServedVersion>> created =
-          CreateVersion(name, version, *std::move(model), series);
+          CreateVersion(name, version, *std::move(model), *version_options);
       if (created.ok()) {
         served = *std::move(created);
       } else {
@@ -535,7 +561,10 @@ v1::ListModelsResponse ModelManager::List() const {
       v1::ModelVersionStatus* vs = status->add_versions();
       vs->set_version(version);
       vs->set_state(v.state);
-      if (v.served != nullptr) vs->set_fingerprint(v.served->fingerprint());
+      if (v.served != nullptr) {
+        vs->set_fingerprint(v.served->fingerprint());
+        *vs->mutable_batching() = v.served->batching();
+      }
       vs->set_reason(v.reason);
       vs->set_state_since_unix_us(absl::ToUnixMicros(v.since));
       vs->set_default_version(&v == serving);
@@ -636,7 +665,7 @@ void ModelManager::UnloadRetired(absl::Time now) {
           // Gone from the listing, from /metrics and from routing in this
           // one step, so a step of its episodes is told so (and a scrape
           // no longer shows it) even while its weights are being freed.
-          Add(&unloaded_stats_, v.served->scheduler().stats());
+          Add(&unloaded_stats_, v.served->queue().stats());
           gone_.push_back(
               {model_it->first, v.served->version(), v.served->fingerprint()});
           if (gone_.size() > kGoneVersionsRemembered) gone_.pop_front();
@@ -675,7 +704,7 @@ void ModelManager::Unload(const std::string& name,
                           std::shared_ptr<ServedVersion> served) {
   const int64_t version = served->version();
   const absl::Time idle_since = served->last_request();
-  served.reset();  // stops its scheduler, frees the weights
+  served.reset();  // stops its queue, frees the weights
   malloc_trim(0);  // hand the freed heap back to the system
   std::fprintf(stderr,
                "gcvla_server: model %s version %lld unloaded (last request "
@@ -710,7 +739,7 @@ void ModelManager::Stop() {
       }
     }
   }
-  for (const auto& served : loaded) served->scheduler().Stop();
+  for (const auto& served : loaded) served->queue().Stop();
 }
 
 size_t ModelManager::queue_depth() const {
@@ -718,7 +747,7 @@ size_t ModelManager::queue_depth() const {
   size_t depth = 0;
   for (const auto& [name, model] : models_) {
     for (const auto& [version, v] : model.versions) {
-      if (v.served) depth += v.served->scheduler().queue_depth();
+      if (v.served) depth += v.served->queue().queue_depth();
     }
   }
   return depth;
@@ -730,20 +759,20 @@ absl::Time ModelManager::oldest_in_flight_batch_start() const {
   for (const auto& [name, model] : models_) {
     for (const auto& [version, v] : model.versions) {
       if (v.served) {
-        oldest = std::min(oldest,
-                          v.served->scheduler().oldest_in_flight_batch_start());
+        oldest =
+            std::min(oldest, v.served->queue().oldest_in_flight_batch_start());
       }
     }
   }
   return oldest;
 }
 
-BatchScheduler<ActTask>::Stats ModelManager::scheduler_stats() const {
+ActScheduler::Stats ModelManager::scheduler_stats() const {
   absl::ReaderMutexLock lock(&mu_);
-  BatchScheduler<ActTask>::Stats total = unloaded_stats_;
+  ActScheduler::Stats total = unloaded_stats_;
   for (const auto& [name, model] : models_) {
     for (const auto& [version, v] : model.versions) {
-      if (v.served) Add(&total, v.served->scheduler().stats());
+      if (v.served) Add(&total, v.served->queue().stats());
     }
   }
   return total;
@@ -765,7 +794,7 @@ void ModelManager::PublishMetrics() const {
       options_.metrics->SetModelVersionCount(name, StateName(state), count);
     }
     for (const auto& [version, v] : model.versions) {
-      if (v.served) depth += v.served->scheduler().queue_depth();
+      if (v.served) depth += v.served->queue().queue_depth();
     }
     model.series->queue_depth->Set(static_cast<double>(depth));
   }

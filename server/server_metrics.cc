@@ -257,6 +257,62 @@ void ServerMetrics::RegisterModelFamilies(Registry* r) {
                "retired, failed).")
            .LabelNames({"model", "state"})
            .Register(*r);
+  tenant_requests_family_ =
+      &metrics::BuildCounter()
+           .Name("gcvla_tenant_requests_total")
+           .Help(
+               "Act requests (and stream messages) by tenant (the token "
+               "file's tenant=; default without tokens) and what the "
+               "scheduler did with them: accepted into the queue, computed, "
+               "refused (no room, tenant bound or rate), pushed_out (queued, "
+               "then dropped for a tenant under its share).")
+           .LabelNames({"tenant", "outcome"})
+           .Register(*r);
+  tenant_queued_family_ =
+      &metrics::BuildGauge()
+           .Name("gcvla_tenant_queued")
+           .Help("Requests of each tenant queued or being decoded now.")
+           .LabelNames({"tenant"})
+           .Register(*r);
+  tenant_weight_family_ =
+      &metrics::BuildGauge()
+           .Name("gcvla_tenant_weight")
+           .Help(
+               "Each tenant's weight: its share of the workers when several "
+               "are backlogged.")
+           .LabelNames({"tenant"})
+           .Register(*r);
+  level_queued_family_ =
+      &metrics::BuildGauge()
+           .Name("gcvla_queued_requests")
+           .Help(
+               "Requests queued for a batch, by priority level, over every "
+               "model.")
+           .LabelNames({"priority"})
+           .Register(*r);
+}
+
+void ServerMetrics::SetTenant(const TenantSample& sample) {
+  absl::MutexLock lock(&tenants_mu_);
+  const std::pair<const char*, int64_t> outcomes[] = {
+      {"accepted", sample.accepted},
+      {"computed", sample.computed},
+      {"refused", sample.refused},
+      {"pushed_out", sample.pushed_out}};
+  for (const auto& [outcome, count] : outcomes) {
+    metrics::Counter& counter = tenant_requests_family_->Add(
+        {{"tenant", sample.tenant}, {"outcome", outcome}});
+    const double behind = static_cast<double>(count) - counter.Value();
+    if (behind > 0) counter.Increment(behind);
+  }
+  tenant_queued_family_->Add({{"tenant", sample.tenant}})
+      .Set(static_cast<double>(sample.queued));
+  tenant_weight_family_->Add({{"tenant", sample.tenant}}).Set(sample.weight);
+}
+
+void ServerMetrics::SetLevelQueued(const std::string& priority, int queued) {
+  level_queued_family_->Add({{"priority", priority}})
+      .Set(static_cast<double>(queued));
 }
 
 ModelSeries* ServerMetrics::ForModel(const std::string& name) {
