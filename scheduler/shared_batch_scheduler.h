@@ -42,7 +42,10 @@ namespace gcvla {
 // Which queue a free worker serves: among the queues whose batch may close
 // (kEager: any task queued; kFixedDelay: max_batch_size tasks queued, the
 // oldest has waited max_queue_delay_us, or the queue is stopping),
-//   1. the level: a queue holding kHigh tasks before any holding none;
+//   1. the level: a queue holding kHigh tasks before any holding none
+//      (with Options::high_priority_workers, those workers take kHigh
+//      tasks alone, and while one of them is idle the others leave kHigh
+//      tasks to it);
 //   2. the model's weighted fair share: the queue whose model has used the
 //      least worker time per unit of weight (start-time fair queueing on
 //      virtual time: a model's virtual time grows by each batch's run time
@@ -133,6 +136,12 @@ class SharedBatchScheduler {
     // Threads that close and run batches, for every queue; at least 1
     // (UsableCores() is what a server takes).
     int num_workers = 1;
+    // Of those, how many run only kHigh batches (0 .. num_workers - 1):
+    // a HIGH task then neither waits behind a NORMAL batch (while one of
+    // them is free) nor rides in one, at the cost of the cores they hold
+    // back from NORMAL work. 0: every worker takes HIGH first, then fills
+    // the batch with NORMAL tasks.
+    int high_priority_workers = 0;
     // Indexed by Priority.
     std::array<LevelOptions, kNumPriorities> levels;
     std::map<std::string, TenantOptions> tenants;
@@ -237,6 +246,8 @@ class SharedBatchScheduler {
   int num_workers() const { return options_.num_workers; }
   // Tasks queued (not reservations) at `priority` over every queue.
   int level_depth(Priority priority) const;
+  // High-priority workers waiting for HIGH work now.
+  int idle_high_priority_workers() const;
   // Every tenant seen so far (those of Options::tenants from the start).
   std::map<std::string, TenantStats> tenant_stats() const;
 
@@ -387,18 +398,27 @@ class SharedBatchScheduler {
   Rejects DropDeadTasksLocked(QueueState& queue, absl::Time now)
       ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_);
 
-  void WorkerLoop();
+  // The levels, most urgent first, a worker may take tasks of now.
+  struct Levels {
+    int first;
+    int last;
+  };
+  // `high_only`: one of Options::high_priority_workers.
+  void WorkerLoop(bool high_only);
   // Blocks until a batch closes; nullopt once stopping and nothing is queued.
-  std::optional<ClosedBatch> NextBatch() ABSL_LOCKS_EXCLUDED(mu_);
+  std::optional<ClosedBatch> NextBatch(bool high_only) ABSL_LOCKS_EXCLUDED(mu_);
   // Whether `queue`'s batch may close at `now`; if not, lowers *next_close
   // to when it may.
   bool ReadyLocked(const QueueState& queue, absl::Time now,
                    absl::Time* next_close) const
       ABSL_SHARED_LOCKS_REQUIRED(mu_);
-  // The queue a free worker serves now (see the class comment), or null.
-  QueueState* PickQueueLocked(absl::Time now, absl::Time* next_close) const
+  // The queue a free worker taking `levels` serves now (see the class
+  // comment), or null.
+  QueueState* PickQueueLocked(absl::Time now, Levels levels,
+                              absl::Time* next_close) const
       ABSL_SHARED_LOCKS_REQUIRED(mu_);
-  ClosedBatch CloseBatchLocked(QueueState& queue, absl::Time now)
+  ClosedBatch CloseBatchLocked(QueueState& queue, Levels levels,
+                               absl::Time now)
       ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_);
   // Moves up to the batch's room of `level`'s tasks into `batch`, in
   // tenant fair-share order.
@@ -428,6 +448,8 @@ class SharedBatchScheduler {
   std::array<int, kNumPriorities> level_queued_ ABSL_GUARDED_BY(mu_){};
   std::array<int, kNumPriorities> level_reserved_ ABSL_GUARDED_BY(mu_){};
   int total_queued_ ABSL_GUARDED_BY(mu_) = 0;
+  // High-priority workers waiting for HIGH work.
+  int idle_high_workers_ ABSL_GUARDED_BY(mu_) = 0;
   // Virtual time of the last model batch and the last tenant task taken: a
   // model or tenant that becomes backlogged starts no earlier.
   double model_virtual_now_ ABSL_GUARDED_BY(mu_) = 0.0;

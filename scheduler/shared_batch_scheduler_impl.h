@@ -26,8 +26,9 @@ SharedBatchScheduler<T>::Create(const Options& options) {
       absl::WrapUnique(new SharedBatchScheduler(options));
   absl::MutexLock lock(&scheduler->stop_mu_);
   for (int i = 0; i < options.num_workers; ++i) {
+    const bool high_only = i < options.high_priority_workers;
     scheduler->workers_.emplace_back(
-        [s = scheduler.get()] { s->WorkerLoop(); });
+        [s = scheduler.get(), high_only] { s->WorkerLoop(high_only); });
   }
   return scheduler;
 }
@@ -37,6 +38,12 @@ absl::Status SharedBatchScheduler<T>::Validate(const Options& options) {
   if (options.num_workers < 1) {
     return absl::InvalidArgumentError(absl::StrFormat(
         "num_workers must be at least 1; got %d", options.num_workers));
+  }
+  if (options.high_priority_workers < 0 ||
+      options.high_priority_workers >= options.num_workers) {
+    return absl::InvalidArgumentError(absl::StrFormat(
+        "high_priority_workers must be in [0, num_workers - 1 = %d]; got %d",
+        options.num_workers - 1, options.high_priority_workers));
   }
   for (int level = 0; level < kNumPriorities; ++level) {
     const LevelOptions& l = options.levels[level];
@@ -187,6 +194,12 @@ template <typename T>
 int SharedBatchScheduler<T>::level_depth(Priority priority) const {
   absl::MutexLock lock(&mu_);
   return level_queued_[static_cast<int>(priority)];
+}
+
+template <typename T>
+int SharedBatchScheduler<T>::idle_high_priority_workers() const {
+  absl::MutexLock lock(&mu_);
+  return idle_high_workers_;
 }
 
 template <typename T>
@@ -621,28 +634,37 @@ typename SharedBatchScheduler<T>::Stats SharedBatchScheduler<T>::Queue::stats()
 // The workers.
 
 template <typename T>
-void SharedBatchScheduler<T>::WorkerLoop() {
-  while (std::optional<ClosedBatch> batch = NextBatch()) {
+void SharedBatchScheduler<T>::WorkerLoop(bool high_only) {
+  while (std::optional<ClosedBatch> batch = NextBatch(high_only)) {
     Process(*std::move(batch));
   }
 }
 
 template <typename T>
 std::optional<typename SharedBatchScheduler<T>::ClosedBatch>
-SharedBatchScheduler<T>::NextBatch() {
+SharedBatchScheduler<T>::NextBatch(bool high_only) {
   absl::MutexLock lock(&mu_);
   while (true) {
     if (stopping_ && total_queued_ == 0) return std::nullopt;
     const absl::Time now = clock_->Now();
     absl::Time next_close = absl::InfiniteFuture();
-    if (QueueState* queue = PickQueueLocked(now, &next_close)) {
-      return CloseBatchLocked(*queue, now);
+    // A high-priority worker takes HIGH work alone; while one is idle the
+    // others leave HIGH work to it, so it never rides in a NORMAL batch.
+    const Levels levels = high_only               ? Levels{0, 0}
+                          : idle_high_workers_ > 0 ? Levels{1, 1}
+                                                   : Levels{0, 1};
+    if (QueueState* queue = PickQueueLocked(now, levels, &next_close)) {
+      return CloseBatchLocked(*queue, levels, now);
     }
     const int64_t seen = generation_;
     auto changed = [this, seen]() ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_) {
       return generation_ != seen;
     };
+    // No wake-up for the others: while this one is idle they leave the
+    // next HIGH task to it, and a batch it closes wakes them.
+    if (high_only) ++idle_high_workers_;
     clock_->AwaitWithDeadline(&mu_, absl::Condition(&changed), next_close);
+    if (high_only) --idle_high_workers_;
   }
 }
 
@@ -670,13 +692,15 @@ bool SharedBatchScheduler<T>::ReadyLocked(const QueueState& queue,
 
 template <typename T>
 typename SharedBatchScheduler<T>::QueueState*
-SharedBatchScheduler<T>::PickQueueLocked(absl::Time now,
+SharedBatchScheduler<T>::PickQueueLocked(absl::Time now, Levels levels,
                                          absl::Time* next_close) const {
   QueueState* best = nullptr;
   std::tuple<int, double, absl::Time, int64_t> best_key;
   for (QueueState* queue : queues_) {
+    int level = levels.first;
+    while (level <= levels.last && queue->tasks[level].empty()) ++level;
+    if (level > levels.last) continue;
     if (!ReadyLocked(*queue, now, next_close)) continue;
-    const int level = queue->tasks[0].empty() ? 1 : 0;
     absl::Time earliest = absl::InfiniteFuture();
     int64_t first = std::numeric_limits<int64_t>::max();
     for (const Queued& entry : queue->tasks[level]) {
@@ -695,10 +719,11 @@ SharedBatchScheduler<T>::PickQueueLocked(absl::Time now,
 
 template <typename T>
 typename SharedBatchScheduler<T>::ClosedBatch
-SharedBatchScheduler<T>::CloseBatchLocked(QueueState& queue, absl::Time now) {
+SharedBatchScheduler<T>::CloseBatchLocked(QueueState& queue, Levels levels,
+                                          absl::Time now) {
   ClosedBatch batch;
   batch.queue = &queue;
-  for (int level = 0; level < kNumPriorities; ++level) {
+  for (int level = levels.first; level <= levels.last; ++level) {
     FillFromLevelLocked(queue, level, now, &batch);
   }
   ++generation_;

@@ -62,6 +62,11 @@ ABSL_FLAG(int, max_queue_size, 256,
           "most PRIORITY_NORMAL requests queued or being decoded, over every "
           "model; beyond: RESOURCE_EXHAUSTED, or the newest request of a "
           "tenant over its weight's share is pushed out");
+ABSL_FLAG(int, high_priority_workers, 0,
+          "of the --num_workers, how many run only PRIORITY_HIGH batches: a "
+          "robot's request then neither waits behind nor rides in an "
+          "evaluation's NORMAL batch, at the cost of the cores held back "
+          "from NORMAL work; 0 = every worker takes HIGH first");
 ABSL_FLAG(int, high_max_queue_size, 64,
           "most PRIORITY_HIGH requests queued or being decoded: room of "
           "their own, which NORMAL work never takes");
@@ -259,6 +264,7 @@ PolicyServer::Options ServerOptions() {
 
   ActScheduler::Options& scheduling = o.scheduling;
   scheduling.num_workers = absl::GetFlag(FLAGS_num_workers);
+  scheduling.high_priority_workers = absl::GetFlag(FLAGS_high_priority_workers);
   ActScheduler::LevelOptions& high =
       scheduling.levels[static_cast<int>(Priority::kHigh)];
   high.max_queued = absl::GetFlag(FLAGS_high_max_queue_size);

@@ -3,6 +3,7 @@
 #include <map>
 #include <memory>
 #include <string>
+#include <thread>
 #include <utility>
 #include <vector>
 
@@ -446,6 +447,48 @@ TEST_F(SharedSchedulerTest, StoppingOneQueueLeavesTheOthersServing) {
   ASSERT_TRUE(recorder_.WaitForTasks(3));
 }
 
+TEST_F(SharedSchedulerTest, AHighPriorityWorkerRunsHighWorkAloneAndAtOnce) {
+  Shared::Options options;
+  options.num_workers = 2;
+  options.high_priority_workers = 1;
+  Start(options);
+  AddQueue("m");
+  recorder_.Hold();
+  // The other worker takes NORMAL work only, even with HIGH queued.
+  ASSERT_TRUE(Schedule("m", "n0").ok());
+  ASSERT_TRUE(recorder_.WaitForTasks(1));
+  ASSERT_TRUE(Schedule("m", "n1").ok());
+  ASSERT_TRUE(Schedule("m", "h0", "default", Priority::kHigh).ok());
+  // The high-priority worker was free: h0 runs now, alone, beside n0.
+  ASSERT_TRUE(recorder_.WaitForTasks(2));
+  const auto batches = recorder_.batches();
+  ASSERT_EQ(batches.size(), 2u);
+  EXPECT_THAT(batches[1].second, ElementsAre("h0"));
+  EXPECT_EQ(queues_.at("m")->queue_depth(), 1u);  // n1 waits for n0's worker
+  recorder_.Release();
+  ASSERT_TRUE(recorder_.WaitForTasks(3));
+  EXPECT_THAT(recorder_.batches()[2].second, ElementsAre("n1"));
+}
+
+TEST_F(SharedSchedulerTest, WithTheHighWorkerBusyAnotherTakesHighWork) {
+  Shared::Options options;
+  options.num_workers = 2;
+  options.high_priority_workers = 1;
+  Start(options);
+  AddQueue("m");
+  recorder_.Hold();
+  // Once it waits, the other worker leaves h0 to it.
+  while (scheduler_->idle_high_priority_workers() == 0) {
+    std::this_thread::yield();
+  }
+  ASSERT_TRUE(Schedule("m", "h0", "default", Priority::kHigh).ok());
+  ASSERT_TRUE(recorder_.WaitForTasks(1));
+  // h0 holds the high-priority worker: the other takes h1 at once.
+  ASSERT_TRUE(Schedule("m", "h1", "default", Priority::kHigh).ok());
+  ASSERT_TRUE(recorder_.WaitForTasks(2));
+  EXPECT_THAT(recorder_.batches()[1].second, ElementsAre("h1"));
+}
+
 TEST_F(SharedSchedulerTest, CreateRejectsBadLevelAndTenantOptions) {
   struct Bad {
     std::function<void(Shared::Options&)> spoil;
@@ -454,6 +497,8 @@ TEST_F(SharedSchedulerTest, CreateRejectsBadLevelAndTenantOptions) {
   const std::vector<Bad> cases = {
       {[](auto& o) { o.num_workers = 0; },
        "num_workers must be at least 1; got 0"},
+      {[](auto& o) { o.high_priority_workers = 1; },
+       "high_priority_workers must be in [0, num_workers - 1 = 0]; got 1"},
       {[](auto& o) { o.levels[1].max_queued = 0; },
        "NORMAL level: max_queued must be at least 1; got 0"},
       {[](auto& o) { o.levels[0].max_reserved = 0; },
