@@ -26,6 +26,7 @@ absl::StatusOr<v1::ActResponse> Episode::Step(
   if (!client_->options().model.name().empty()) {
     *request.mutable_model() = client_->options().model;
   }
+  request.set_priority(client_->options().priority);
   *request.mutable_options() =
       options_override != nullptr ? *options_override : default_options_;
   absl::StatusOr<v1::ActResponse> response = Send(request);

@@ -68,6 +68,9 @@ class PolicyClient {
     // Which served model (docs/MODELS.md) GetModelInfo and every Episode
     // step name; unset: the server's default model.
     v1::ModelSpec model;
+    // The priority every Episode step asks for; PRIORITY_HIGH needs a token
+    // with the priority role on a server that checks tokens.
+    v1::Priority priority = v1::PRIORITY_UNSPECIFIED;
   };
 
   // Validates `options` (quoting the bad value, naming the field and path of

@@ -4,6 +4,7 @@ add_library(gcvla_loadgen_lib
   latency_summary.cc
   load_generator.cc
   open_loop_schedule.cc
+  request_flags.cc
   result_json.cc
   stats_recorder.cc
   synthetic_frames.cc

@@ -17,6 +17,7 @@
 #include "absl/strings/str_split.h"
 #include "absl/time/clock.h"
 #include "client/loadgen/load_generator.h"
+#include "client/loadgen/request_flags.h"
 #include "client/loadgen/result_json.h"
 #include "client/rtc_flags.h"
 #include "proto/enum_names.h"
@@ -53,6 +54,12 @@ ABSL_FLAG(double, rtc_max_guidance_weight, 0,
           "beta of the guided modes; 0: the package default");
 ABSL_FLAG(double, wait_for_server_s, 30, "how long to wait for SERVING");
 ABSL_FLAG(bool, quiet, false, "no progress lines");
+ABSL_FLAG(std::string, priority, "normal",
+          "normal | high: the priority level of every request; high needs a "
+          "token with the priority role on a server with tokens");
+ABSL_FLAG(std::string, model, "",
+          "NAME or NAME:VERSION of the served model every request asks for "
+          "(docs/MODELS.md); empty = the server's default model");
 // Security (docs/SECURITY.md); the token is read from a file so that it
 // does not show in `ps` or the shell history.
 ABSL_FLAG(std::string, tls_ca_file, "",
@@ -92,6 +99,14 @@ absl::StatusOr<LoadGenerator::Options> GeneratorOptions() {
   options.client.tls_cert_file = absl::GetFlag(FLAGS_tls_cert_file);
   options.client.tls_key_file = absl::GetFlag(FLAGS_tls_key_file);
   options.client.auth_token_file = absl::GetFlag(FLAGS_auth_token_file);
+  absl::StatusOr<v1::Priority> priority =
+      ParsePriorityFlag(absl::GetFlag(FLAGS_priority));
+  if (!priority.ok()) return priority.status();
+  options.client.priority = *priority;
+  absl::StatusOr<v1::ModelSpec> model =
+      ParseModelFlag(absl::GetFlag(FLAGS_model));
+  if (!model.ok()) return model.status();
+  options.client.model = *std::move(model);
   options.wait_for_server_s = absl::GetFlag(FLAGS_wait_for_server_s);
   options.frames.image_size = absl::GetFlag(FLAGS_image_size);
   options.frames.jpeg_quality = absl::GetFlag(FLAGS_jpeg_quality);
@@ -120,11 +135,11 @@ absl::StatusOr<LoadGenerator::Options> GeneratorOptions() {
 
 void PrintSummary(const RunResult& r) {
   std::printf(
-      "%s %s C=%d: %.1f req/s, ok %lld, failed %lld, latency p50 %.2f p90 "
+      "%s %s %s C=%d: %.1f req/s, ok %lld, failed %lld, latency p50 %.2f p90 "
       "%.2f p95 %.2f p99 %.2f max %.2f ms; server queue %.0f preprocess "
       "%.0f compute %.0f us, mean batch %.2f (per batch %.2f)\n",
-      r.mode.c_str(), r.transport.c_str(), r.concurrency, r.throughput_rps,
-      static_cast<long long>(r.requests_ok),
+      r.mode.c_str(), r.transport.c_str(), r.priority.c_str(), r.concurrency,
+      r.throughput_rps, static_cast<long long>(r.requests_ok),
       static_cast<long long>(r.requests_failed), r.latency.p50_us / 1e3,
       r.latency.p90_us / 1e3, r.latency.p95_us / 1e3, r.latency.p99_us / 1e3,
       r.latency.max_us / 1e3, r.server.mean_queue_us,
@@ -238,8 +253,9 @@ int Run() {
 int main(int argc, char** argv) {
   absl::SetProgramUsageMessage(
       "gcvla_loadgen [--target HOST:PORT] [--concurrency C | --sweep 1,2,4 | "
-      "--rate_rps R] [--stream] [--duration_s S] [--json FILE] [--rtc_mode "
-      "guided --rtc_executed_steps S --rtc_delay_steps D]");
+      "--rate_rps R] [--stream] [--duration_s S] [--json FILE] [--priority "
+      "high] [--model NAME[:VERSION]] [--rtc_mode guided --rtc_executed_steps "
+      "S --rtc_delay_steps D]");
   absl::ParseCommandLine(argc, argv);
   return gcvla::loadgen::Run();
 }

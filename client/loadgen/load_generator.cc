@@ -147,6 +147,13 @@ absl::StatusOr<RunResult> LoadGenerator::Run(const Load& load) {
   result.mode = load.rate_rps > 0 ? "open_loop" : "closed_loop";
   result.transport = load.stream ? "stream" : "act";
   result.concurrency = load.concurrency;
+  const v1::Priority priority = options_.client.priority;
+  result.priority = WireName(
+      priority == v1::PRIORITY_UNSPECIFIED ? v1::PRIORITY_NORMAL : priority);
+  const v1::ModelSpec& model = options_.client.model;
+  result.model = model.version() > 0
+                     ? absl::StrCat(model.name(), ":", model.version())
+                     : model.name();
   result.target_rate_rps = load.rate_rps;
   result.image_size = options_.frames.image_size;
   result.encoding = WireName(options_.frames.encoding);

@@ -45,6 +45,8 @@ nlohmann::json RunResultToJson(const RunResult& result) {
   return {{"mode", result.mode},
           {"transport", result.transport},
           {"concurrency", result.concurrency},
+          {"priority", result.priority},
+          {"model", result.model},
           {"target_rate_rps", result.target_rate_rps},
           {"image_size", result.image_size},
           {"encoding", result.encoding},

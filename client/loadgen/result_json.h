@@ -3,6 +3,7 @@
 //
 //   {"mode": "closed_loop"|"open_loop", "transport": "act"|"stream",
 //    "concurrency": int, "target_rate_rps": number (0 in closed loop),
+//    "priority": "normal"|"high", "model": "NAME[:VERSION]" ("" = default),
 //    "image_size": int, "encoding": "jpeg"|"png"|"rgb8",
 //    "warmup_s": number, "measured_s": number,
 //    "requests": {"sent": int, "ok": int, "failed": int},

@@ -39,9 +39,11 @@ struct ScheduleLag {
 };
 
 struct RunResult {
-  std::string mode;            // "closed_loop" | "open_loop"
-  std::string transport;       // "act" | "stream"
-  int concurrency = 0;         // episodes (closed) or max in flight (open)
+  std::string mode;                 // "closed_loop" | "open_loop"
+  std::string transport;            // "act" | "stream"
+  int concurrency = 0;              // episodes (closed) or max in flight (open)
+  std::string priority = "normal";  // of every request: "normal" | "high"
+  std::string model;  // what every request named: "NAME[:VERSION]"; "": none
   double target_rate_rps = 0;  // open loop; 0 for closed loop
   int image_size = 0;
   std::string encoding;

@@ -215,6 +215,8 @@ RunResult HandMadeResult() {
   r.requests_failed = 1;
   r.throughput_rps = 1;
   r.latency = SummarizeLatencies({100, 300});
+  r.priority = "high";
+  r.model = "arm:3";
   r.errors_by_code = {{"UNAVAILABLE", 1}};
   r.error_latency_by_code = {{"UNAVAILABLE", SummarizeLatencies({40})}};
   r.retries = 7;
@@ -239,6 +241,8 @@ TEST(ResultJsonTest, KeysAndTypesFollowTheSchema) {
   EXPECT_EQ(j.at("transport"), "stream");
   EXPECT_TRUE(j.at("concurrency").is_number_integer());
   EXPECT_EQ(j.at("concurrency"), 8);
+  EXPECT_EQ(j.at("priority"), "high");
+  EXPECT_EQ(j.at("model"), "arm:3");
   EXPECT_TRUE(j.at("target_rate_rps").is_number());
   EXPECT_EQ(j.at("image_size"), 224);
   EXPECT_EQ(j.at("encoding"), "jpeg");
@@ -273,7 +277,7 @@ TEST(ResultJsonTest, KeysAndTypesFollowTheSchema) {
   EXPECT_EQ(rtc.at("delay_steps"), 2);
   EXPECT_DOUBLE_EQ(rtc.at("max_guidance_weight").get<double>(), 2.5);
   EXPECT_EQ(rtc.at("applied"), 1);
-  EXPECT_EQ(j.size(), 17u);  // no key beyond the documented ones
+  EXPECT_EQ(j.size(), 19u);  // no key beyond the documented ones
 }
 
 TEST(ResultJsonTest, ClosedLoopHasNullScheduleAndSweepIsAnArray) {
