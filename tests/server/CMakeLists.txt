@@ -87,6 +87,17 @@ add_dependencies(hostile_input_test gcvla_server)
 gtest_discover_tests(hostile_input_test PROPERTIES TIMEOUT 120)
 
 
+# Issue 27: a HIGH client under a NORMAL flood is never refused (the real
+# binary; ctest -L scheduling).
+add_executable(priority_flood_process_test priority_flood_process_test.cc)
+target_link_libraries(priority_flood_process_test PRIVATE
+  gcvla_proto gRPC::grpc++ absl::synchronization absl::time GTest::gtest_main)
+target_compile_definitions(priority_flood_process_test PRIVATE
+  GCVLA_SERVER_BINARY="$<TARGET_FILE:gcvla_server>")
+add_dependencies(priority_flood_process_test gcvla_server)
+gtest_discover_tests(priority_flood_process_test
+  PROPERTIES TIMEOUT 90 LABELS scheduling)
+
 # Issue 28 item 1: the side port under an unterminated 64 MiB request line
 # and 16 trickling sockets.
 add_executable(metrics_port_process_test metrics_port_process_test.cc)
