@@ -16,11 +16,19 @@ namespace gcvla {
 namespace {
 
 // The scheduler's options as the server runs it: num_workers 0 takes the
-// cores this process may use.
+// cores this process may use; each tenant of the token file gets the
+// tenants' bounds with its own weight.
 ActScheduler::Options SchedulingOptions(const ActScheduler::Options& flags,
                                         const ServerSecurity& security) {
   ActScheduler::Options options = flags;
   if (options.num_workers == 0) options.num_workers = UsableCores();
+  if (security.auth_tokens != nullptr) {
+    for (const AuthTokens::Tenant& tenant : security.auth_tokens->tenants()) {
+      ActScheduler::TenantOptions& t = options.tenants[tenant.name];
+      t = options.default_tenant;
+      t.weight = tenant.weight;
+    }
+  }
   return options;
 }
 
@@ -159,6 +167,13 @@ absl::Status PolicyServer::StartGrpc(const ServerSecurity& security) {
 
 std::string PolicyServer::MetricsText() const {
   models_->PublishMetrics();
+  for (const auto& [name, t] : scheduler_->tenant_stats()) {
+    metrics_->SetTenant({name, t.weight, t.accepted, t.tasks_run, t.refused,
+                         t.pushed_out, t.queued});
+  }
+  metrics_->SetLevelQueued("high", scheduler_->level_depth(Priority::kHigh));
+  metrics_->SetLevelQueued("normal",
+                           scheduler_->level_depth(Priority::kNormal));
   return metrics::FormatText(registry_.Collect());
 }
 

@@ -26,13 +26,14 @@ endforeach()
 # The error-log limiters of PolicyService (header-only).
 add_executable(log_rate_limiter_test log_rate_limiter_test.cc)
 target_link_libraries(log_rate_limiter_test PRIVATE
-  absl::time absl::synchronization absl::flat_hash_map GTest::gtest_main)
+  absl::time absl::synchronization absl::flat_hash_map absl::strings
+  absl::statusor GTest::gtest_main)
 gtest_discover_tests(log_rate_limiter_test)
 
 # The service on a FakePolicyModel: these link no libtorch.
 foreach(test_name policy_server_test observability_test model_runner_test
     model_repository_serving_test
-    model_batching_test rollout_log_test)
+    model_batching_test scheduling_test rollout_log_test)
   add_executable(${test_name} ${test_name}.cc)
   target_link_libraries(${test_name} PRIVATE
     gcvla_serving gcvla_fake_model GTest::gtest_main GTest::gmock)
