@@ -12,8 +12,9 @@ ratios:
               idle (targets: 0 and <= 2x)
   b_tenants   tenant B (C=4) alone, then while tenant A floods (C=64,
               --max_queue_size 32): B refusals, B p99 ratio (0, <= 2x); then
-              both backlogged (A C=48, B C=16): each tenant's share of the
-              computed requests (equal weights: 0.5 +- 0.1)
+              both backlogged (A C=96, B C=32, the default room): each
+              tenant's share of the computed requests (equal weights:
+              0.5 +- 0.1)
   c_models    a repository of two tiny models (gcvla-model init, seeds 1, 2):
               one alone (C=48), then both (C=48 and C=24): total throughput
               both / alone (>= 0.9x) and each model's share (0.5 +- 0.1);
@@ -210,12 +211,18 @@ def scenario_b(args, lg, work):
         flood_a, with_flood = lg.run(address, [
             (s + 4, 2, ["--concurrency", "64"] + tenant["a"]),
             (s, 5, ["--concurrency", "4"] + tenant["b"])])
+    # Both backlogged: with 2 workers a batch of 16 takes 8 of each, so a
+    # tenant needs more than 16 in flight to keep tasks queued; the server's
+    # default room (256) refuses none of the 128.
+    share_flags = ["--auth_token_file", tokens]
+    with server(args.server, share_flags, work, "b_share") as address:
         share_a, share_b = lg.run(address, [
-            (s, 3, ["--concurrency", "48"] + tenant["a"]),
-            (s, 3, ["--concurrency", "16"] + tenant["b"])])
+            (s, 3, ["--concurrency", "96"] + tenant["a"]),
+            (s, 3, ["--concurrency", "32"] + tenant["b"])])
     ok_a, ok_b = share_a["requests"]["ok"], share_b["requests"]["ok"]
     return {
         "server_flags": flags,
+        "share_server_flags": share_flags,
         "results": {"b_alone": alone, "a_flood": flood_a,
                     "b_with_flood": with_flood, "share_a": share_a,
                     "share_b": share_b},
@@ -333,26 +340,25 @@ def scenario_d(args, lg, work):
             "old_server": args.old_server or None}
 
 
+def priority_rows(flood, x, idle_p99_ms):
+    """a's two rows for one flood; x holds that flood's counts and p99."""
+    return [(f"a ({flood}): HIGH refusals = 0",
+             f"{x['high_refused']} (NORMAL refused {x['normal_refused']})",
+             x["high_refused"] == 0),
+            (f"a ({flood}): HIGH p99 flooded / idle <= 2x",
+             f"{x['high_p99_flooded_ms']:.1f} / {idle_p99_ms:.1f} ms = "
+             f"{x['high_p99_ratio']:.2f}x", x["high_p99_ratio"] <= 2)]
+
+
 def verdicts(r):
     """(target, measured, met) rows for the markdown table."""
     rows = []
     if "a_priority" in r:
         a = r["a_priority"]
-        rows.append(("a: HIGH refusals under the NORMAL flood = 0",
-                     f"{a['high_refused']} (NORMAL refused "
-                     f"{a['normal_refused']})", a["high_refused"] == 0))
-        rows.append(("a: HIGH p99 flooded / idle <= 2x",
-                     f"{a['high_p99_flooded_ms']:.1f} / "
-                     f"{a['high_p99_idle_ms']:.1f} ms = "
-                     f"{a['high_p99_ratio']:.2f}x", a["high_p99_ratio"] <= 2))
-        o = a["open"]
-        rows.append(("a (open-loop flood, 300 req/s): HIGH refusals = 0",
-                     f"{o['high_refused']} (NORMAL refused "
-                     f"{o['normal_refused']})", o["high_refused"] == 0))
-        rows.append(("a (open-loop flood): HIGH p99 flooded / idle <= 2x",
-                     f"{o['high_p99_flooded_ms']:.1f} / "
-                     f"{a['high_p99_idle_ms']:.1f} ms = "
-                     f"{o['high_p99_ratio']:.2f}x", o["high_p99_ratio"] <= 2))
+        rows += priority_rows("closed-loop flood, C=48", a,
+                              a["high_p99_idle_ms"])
+        rows += priority_rows("open-loop flood, 300 req/s", a["open"],
+                              a["high_p99_idle_ms"])
     if "b_tenants" in r:
         b = r["b_tenants"]
         rows.append(("b: B refusals while A floods = 0",
@@ -362,8 +368,8 @@ def verdicts(r):
                      f"{b['b_p99_with_flood_ms']:.1f} / "
                      f"{b['b_p99_alone_ms']:.1f} ms = "
                      f"{b['b_p99_ratio']:.2f}x", b["b_p99_ratio"] <= 2))
-        rows.append(("b: share of computed requests 0.5 +- 0.1 (A C=48, "
-                     "B C=16)", f"A {b['share_a']:.3f}, B {b['share_b']:.3f}",
+        rows.append(("b: share of computed requests 0.5 +- 0.1 (A C=96, "
+                     "B C=32)", f"A {b['share_a']:.3f}, B {b['share_b']:.3f}",
                      abs(b["share_a"] - 0.5) <= 0.1))
     if "c_models" in r:
         c = r["c_models"]
