@@ -24,8 +24,8 @@ word says how it is checked:
 
 The "Removed" section is not checked. Besides the rows: every results file
 under docs/eval, docs/reliability and docs/measured is cited by some row,
-and docs/BENCHMARKS.md holds tests/bench/bench_notes.md word for word (it
-is generated from it).
+and docs/BENCHMARKS.md holds tests/bench/bench_notes.md and
+tests/bench/scheduling_notes.md word for word (it is generated from them).
 """
 
 import json
@@ -276,8 +276,10 @@ def test_every_results_file_is_cited():
                     f"{folder}/{name} backs no figure in docs/FIGURES.md"
 
 
-def test_benchmarks_md_holds_its_notes():
-    notes = read("tests/bench/bench_notes.md").rstrip()
+@pytest.mark.parametrize("notes_file", ["tests/bench/bench_notes.md",
+                                        "tests/bench/scheduling_notes.md"])
+def test_benchmarks_md_holds_its_notes(notes_file):
+    notes = read(notes_file).rstrip()
     assert notes in read("docs/BENCHMARKS.md"), \
-        "docs/BENCHMARKS.md is generated with tests/bench/bench_notes.md " \
+        f"docs/BENCHMARKS.md is generated with {notes_file} " \
         "inside: edit the notes and apply the same change there"
