@@ -36,6 +36,8 @@ add_library(gcvla_serving
   server_metrics.cc
   server_security.cc
   stall_watchdog.cc
+  stream_idle_timer.cc
+  transport_authenticator.cc
 )
 target_link_libraries(gcvla_serving PUBLIC
   gcvla_server_core gcvla_scheduler gcvla_metrics

@@ -82,6 +82,14 @@ ABSL_FLAG(int64_t, max_connection_idle_s, 300,
 ABSL_FLAG(int64_t, max_connection_age_s, 3600,
           "close connections this old (after a 300 s grace for their "
           "calls), so clients rebalance across replicas; 0 = never");
+ABSL_FLAG(double, stream_idle_timeout_s, 60,
+          "close a StreamActions stream that waits this long for its "
+          "client's next message, DEADLINE_EXCEEDED stream idle timeout; "
+          "0 = never");
+ABSL_FLAG(int64_t, grpc_memory_quota_mib, 256,
+          "most memory gRPC's transport holds for all connections "
+          "(buffers, messages not yet parsed); beyond it senders wait and "
+          "streams are cancelled RESOURCE_EXHAUSTED");
 ABSL_FLAG(std::string, metrics_address, "127.0.0.1:9464",
           "HTTP side port for /metrics, /healthz, /readyz; empty = none");
 ABSL_FLAG(bool, access_log, false,
@@ -187,6 +195,10 @@ PolicyServer::Options ServerOptions() {
       SecondsToMs(absl::GetFlag(FLAGS_max_connection_idle_s));
   transport.max_connection_age_ms =
       SecondsToMs(absl::GetFlag(FLAGS_max_connection_age_s));
+  transport.memory_quota_bytes =
+      std::clamp<int64_t>(absl::GetFlag(FLAGS_grpc_memory_quota_mib), -1,
+                          int64_t{1} << 30) *
+      (int64_t{1} << 20);
 
   SecurityOptions& security = o.security;
   security.tls.tls_cert_file = absl::GetFlag(FLAGS_tls_cert_file);
@@ -221,6 +233,8 @@ PolicyServer::Options ServerOptions() {
   o.service.access_log = absl::GetFlag(FLAGS_access_log);
   o.service.max_concurrent_decodes =
       absl::GetFlag(FLAGS_max_concurrent_decodes);
+  o.service.stream_idle_timeout_ms = absl::ToInt64Milliseconds(
+      Seconds(absl::GetFlag(FLAGS_stream_idle_timeout_s)));
 
   o.rollout.directory = absl::GetFlag(FLAGS_rollout_log_dir);
   o.rollout.latent_sigma =

@@ -2,6 +2,7 @@
 
 #include <grpcpp/ext/proto_server_reflection_plugin.h>
 #include <grpcpp/health_check_service_interface.h>
+#include <grpcpp/resource_quota.h>
 
 #include <algorithm>
 #include <limits>
@@ -21,6 +22,7 @@ constexpr int kMinClientPingIntervalMs = 10000;
 constexpr int kMaxPingStrikes = 2;
 constexpr int kKeepaliveTimeMs = 60000;
 constexpr int kKeepaliveTimeoutMs = 20000;
+constexpr int64_t kMinMemoryQuotaBytes = int64_t{1} << 20;
 
 // gRPC channel arguments are ints.
 int ClampToInt(int64_t value) {
@@ -75,6 +77,11 @@ absl::Status TransportOptions::Validate() const {
           absl::StrCat(name, " must be >= 0, got ", value));
     }
   }
+  if (memory_quota_bytes < kMinMemoryQuotaBytes) {
+    return absl::InvalidArgumentError(absl::StrCat(
+        "memory_quota_bytes must be at least ", kMinMemoryQuotaBytes,
+        " (1 MiB), got ", memory_quota_bytes));
+  }
   return absl::OkStatus();
 }
 
@@ -92,6 +99,9 @@ absl::StatusOr<GrpcServer> StartGrpcServer(
   // gRPC sets SO_REUSEPORT by default: a second server on a taken port would
   // start and silently share its calls. Refuse instead.
   builder.AddChannelArgument(GRPC_ARG_ALLOW_REUSEPORT, 0);
+  grpc::ResourceQuota quota("gcvla_transport");
+  quota.Resize(static_cast<size_t>(options.memory_quota_bytes));
+  builder.SetResourceQuota(quota);
   builder.SetMaxReceiveMessageSize(options.max_message_bytes);
   builder.SetMaxSendMessageSize(options.max_message_bytes);
   builder.AddChannelArgument(GRPC_ARG_MAX_CONCURRENT_STREAMS,

@@ -1,8 +1,8 @@
 // The gRPC listening side of gcvla_server: TransportOptions (the port and
 // the per-connection limits, as gcvla_server's flags name them) and
 // StartGrpcServer, which builds and starts the grpc::Server with them, the
-// keepalive policy, the standard health service and, when asked for,
-// reflection. Stateless; call from one thread at start-up.
+// transport's memory quota, the keepalive policy, the standard health service
+// and, when asked for, reflection. Stateless; call from one thread at start-up.
 #ifndef GCVLA_SERVER_GRPC_TRANSPORT_H_
 #define GCVLA_SERVER_GRPC_TRANSPORT_H_
 
@@ -32,6 +32,12 @@ struct TransportOptions {
   // spread over replicas again; 0: never. Both at least 0.
   int64_t max_connection_age_ms = 60 * 60 * 1000;
   int64_t max_connection_age_grace_ms = 5 * 60 * 1000;
+  // Most memory gRPC's transport may hold for all connections together
+  // (grpc::ResourceQuota): read and write buffers, messages received and
+  // not yet parsed. Under pressure gRPC shrinks the HTTP/2 flow-control
+  // windows (senders wait), then closes idle connections and cancels
+  // streams (RESOURCE_EXHAUSTED). At least 1 MiB.
+  int64_t memory_quota_bytes = int64_t{256} << 20;
 
   // INVALID_ARGUMENT naming the first field out of range and its value.
   absl::Status Validate() const;

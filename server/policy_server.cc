@@ -101,6 +101,12 @@ absl::StatusOr<std::unique_ptr<PolicyServer>> PolicyServer::StartWith(
   parts.rollout_log = s->rollout_log_.get();
   parts.max_queue_size = options.batching.max_queue_size;
   s->service_ = std::make_unique<PolicyService>(options.service, parts);
+  if (security->transport_authenticator != nullptr) {
+    security->transport_authenticator->SetRefusalObserver(
+        [service = s->service_.get()](Rpc rpc, const absl::Status& refused) {
+          service->RecordTransportRefusal(rpc, refused);
+        });
+  }
   if (absl::Status grpc = s->StartGrpc(*security); !grpc.ok()) return grpc;
   s->UpdateHealth();
   if (absl::Status health = s->StartHealthReporting(); !health.ok()) {

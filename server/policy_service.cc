@@ -13,6 +13,7 @@
 #include "server/model_info.h"
 #include "server/reactor_handoff.h"
 #include "server/response_encoder.h"
+#include "server/stream_idle_timer.h"
 
 namespace gcvla {
 namespace {
@@ -34,7 +35,9 @@ class PolicyService::StreamReactor
     : public grpc::ServerBidiReactor<v1::ActRequest, v1::ActResponse> {
  public:
   StreamReactor(PolicyService* service, grpc::CallbackServerContext* context)
-      : service_(service), deadline_(DeadlineOf(context)) {
+      : service_(service),
+        deadline_(DeadlineOf(context)),
+        idle_(service->stream_idle_timeout(), [this] { FinishIdle(); }) {
     absl::StatusOr<RoleSet> roles = service_->Authenticate(*context);
     log_key_ = service_->LogKey(*context, roles.ok());
     if (!roles.ok()) {
@@ -45,37 +48,43 @@ class PolicyService::StreamReactor
       return;
     }
     roles_ = *roles;
-    StartRead(&request_);
+    ReadNext();
   }
 
   void OnReadDone(bool ok) override {
     const HandOffOnReturn reaction(this);  // before OnDone (reactor_handoff.h)
+    if (!idle_.Disarm()) return;  // closed as idle; FinishIdle() finishes
     if (!ok) {  // the client closed its side: the episode is over
       Finish(grpc::Status::OK);
       return;
     }
-    if (episode_id_.empty()) episode_id_ = request_.episode_id();
-    if (request_.episode_id() != episode_id_) {
+    service_->metrics_->act_requests_parsed_total.Increment();
+    // The message is this reaction's alone from here: the reactor keeps
+    // nothing of it (up to --max_message_bytes) while the stream idles.
+    v1::ActRequest request;
+    request.Swap(&request_);
+    if (episode_id_.empty()) episode_id_ = request.episode_id();
+    if (request.episode_id() != episode_id_) {
       const grpc::Status status(
           grpc::StatusCode::INVALID_ARGUMENT,
           absl::StrCat("episode_id: a stream carries one episode (\"",
                        ForLog(episode_id_, kMaxLoggedIdBytes), "\"), got \"",
-                       ForLog(request_.episode_id(), kMaxLoggedIdBytes), "\""));
-      service_->RecordAnswer({Rpc::kStreamActions, request_.episode_id(), -1,
+                       ForLog(request.episode_id(), kMaxLoggedIdBytes), "\""));
+      service_->RecordAnswer({Rpc::kStreamActions, request.episode_id(), -1,
                               absl::Now(), log_key_},
                              status);
       Finish(status);
       return;
     }
-    if (grpc::Status refused = CheckPriority(request_, roles_); !refused.ok()) {
-      service_->RecordAnswer({Rpc::kStreamActions, request_.episode_id(), -1,
+    if (grpc::Status refused = CheckPriority(request, roles_); !refused.ok()) {
+      service_->RecordAnswer({Rpc::kStreamActions, request.episode_id(), -1,
                               absl::Now(), log_key_},
                              refused);
       Finish(refused);
       return;
     }
     service_->Submit(
-        Rpc::kStreamActions, request_, &response_, deadline_,
+        Rpc::kStreamActions, request, &response_, deadline_,
         [this] { return cancelled_.load(); }, log_key_,
         [this](const grpc::Status& status) {
           if (status.ok()) {
@@ -92,7 +101,8 @@ class PolicyService::StreamReactor
       Finish(grpc::Status(grpc::StatusCode::CANCELLED, "stream write failed"));
       return;
     }
-    StartRead(&request_);
+    response_ = v1::ActResponse();  // its memory too
+    ReadNext();
   }
 
   void OnCancel() override {
@@ -105,14 +115,33 @@ class PolicyService::StreamReactor
   }
 
  private:
+  void ReadNext() {
+    idle_.Arm();
+    StartRead(&request_);
+  }
+  // On an alarm thread, while the read is still pending (it then fails).
+  void FinishIdle() {
+    const grpc::Status idle(
+        grpc::StatusCode::DEADLINE_EXCEEDED,
+        absl::StrCat("stream idle timeout: no message for ",
+                     absl::FormatDuration(service_->stream_idle_timeout()),
+                     " (--stream_idle_timeout_s); the stream is closed, open "
+                     "a new one to go on with the episode"));
+    service_->metrics_->stream_idle_closes_total.Increment();
+    service_->RecordAnswer(
+        {Rpc::kStreamActions, episode_id_, -1, absl::Now(), log_key_}, idle);
+    Finish(idle);
+  }
+
   PolicyService* const service_;
   const absl::Time deadline_;
   RoleSet roles_ = kNoRoles;  // the caller's, checked once at stream start
   std::string log_key_;
   std::string episode_id_;
-  v1::ActRequest request_;
+  v1::ActRequest request_;  // the read in progress
   v1::ActResponse response_;
   std::atomic<bool> cancelled_{false};
+  StreamIdleTimer idle_;  // last: its alarms may call FinishIdle()
 };
 
 // One ReloadModels call. The reload runs on the model lifecycle's thread
@@ -209,7 +238,23 @@ absl::Status PolicyService::Options::Validate() const {
         absl::StrCat("max_concurrent_decodes must be at least 1, got ",
                      max_concurrent_decodes));
   }
+  if (stream_idle_timeout_ms < 0) {
+    return absl::InvalidArgumentError(absl::StrCat(
+        "stream_idle_timeout_ms must be >= 0, got ", stream_idle_timeout_ms));
+  }
   return absl::OkStatus();
+}
+
+void PolicyService::RecordTransportRefusal(Rpc rpc,
+                                           const absl::Status& refused) const {
+  RecordAnswer({rpc, "", -1, absl::Now(), "transport:unauthenticated"},
+               ToGrpcStatus(refused));
+}
+
+absl::Duration PolicyService::stream_idle_timeout() const {
+  return options_.stream_idle_timeout_ms == 0
+             ? absl::InfiniteDuration()
+             : absl::Milliseconds(options_.stream_idle_timeout_ms);
 }
 
 PolicyService::PolicyService(const Options& options, const Parts& parts)
@@ -227,6 +272,7 @@ grpc::ServerUnaryReactor* PolicyService::Act(
     grpc::CallbackServerContext* context, const v1::ActRequest* request,
     v1::ActResponse* response) {
   grpc::ServerUnaryReactor* reactor = context->DefaultReactor();
+  metrics_->act_requests_parsed_total.Increment();
   absl::StatusOr<RoleSet> roles = Authenticate(*context);
   const grpc::Status refused = roles.ok() ? CheckPriority(*request, *roles)
                                           : ToGrpcStatus(roles.status());

@@ -64,6 +64,11 @@ class PolicyService final : public v1::PolicyService::CallbackService {
     // a request is refused RESOURCE_EXHAUSTED before any decode (Admission).
     // At least 1.
     int max_concurrent_decodes = 4;
+    // A StreamActions stream waiting this long for its client's next
+    // message is closed, DEADLINE_EXCEEDED "stream idle timeout: ..." (and
+    // counted in gcvla_stream_idle_closes_total): an idle stream holds a
+    // stream slot of its connection. 0: never. At least 0.
+    int64_t stream_idle_timeout_ms = 60 * 1000;
 
     // INVALID_ARGUMENT naming the first field out of range.
     absl::Status Validate() const;
@@ -89,6 +94,11 @@ class PolicyService final : public v1::PolicyService::CallbackService {
 
   // From now on new requests are answered UNAVAILABLE; in-flight ones finish.
   void BeginDrain() { draining_ = true; }
+  // A call TransportAuthenticator refused before it reached the service
+  // (and before its message was parsed): counted and logged as the
+  // service's own refusals are. The transport knows no peer address, so
+  // these lines share one error-log budget ("transport:unauthenticated").
+  void RecordTransportRefusal(Rpc rpc, const absl::Status& refused) const;
   // When the last Act call or stream message arrived (InfinitePast: none).
   absl::Time last_arrival() const {
     return absl::FromUnixMicros(last_arrival_us_.load());
@@ -173,6 +183,8 @@ class PolicyService final : public v1::PolicyService::CallbackService {
   // "ip:<address>" (the port dropped: one client, many connections).
   std::string LogKey(const grpc::CallbackServerContext& context,
                      bool authenticated) const;
+  // Options::stream_idle_timeout_ms; InfiniteDuration for 0.
+  absl::Duration stream_idle_timeout() const;
   // PERMISSION_DENIED when `request` asks for PRIORITY_HIGH and `roles`
   // lack the priority role.
   static grpc::Status CheckPriority(const v1::ActRequest& request,

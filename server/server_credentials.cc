@@ -1,10 +1,13 @@
 #include "server/server_credentials.h"
 
+#include <grpc/grpc.h>
+#include <grpc/grpc_security.h>
 #include <openssl/bio.h>
 #include <openssl/err.h>
 #include <openssl/pem.h>
 #include <openssl/x509.h>
 
+#include <cstdlib>
 #include <utility>
 
 #include "absl/strings/str_cat.h"
@@ -16,6 +19,35 @@ namespace {
 using Bio = std::unique_ptr<BIO, decltype(&BIO_free)>;
 using X509Ptr = std::unique_ptr<X509, decltype(&X509_free)>;
 using KeyPtr = std::unique_ptr<EVP_PKEY, decltype(&EVP_PKEY_free)>;
+
+// A port's credentials made from gRPC's core ones (plaintext or TLS), so
+// that an auth metadata processor can be set on either: the C++
+// InsecureServerCredentials() refuses one (it asserts).
+class CoreServerCredentials final : public grpc::ServerCredentials {
+ public:
+  // The base class's constructor initializes gRPC, which the core calls
+  // that make the credentials to Adopt() need.
+  CoreServerCredentials() = default;
+  ~CoreServerCredentials() override {
+    if (credentials_ != nullptr) grpc_server_credentials_release(credentials_);
+  }
+  void Adopt(grpc_server_credentials* credentials) {
+    credentials_ = credentials;
+  }
+  void SetAuthMetadataProcessor(
+      const std::shared_ptr<grpc::AuthMetadataProcessor>&) override {
+    // TransportAuthenticator::InstallOn sets the core processor instead.
+    std::abort();
+  }
+
+ private:
+  int AddPortToServer(const std::string& address,
+                      grpc_server* server) override {
+    return grpc_server_add_http2_port(server, address.c_str(), credentials_);
+  }
+
+  grpc_server_credentials* credentials_ = nullptr;
+};
 
 Bio MemoryBio(const std::string& pem) {
   return Bio(BIO_new_mem_buf(pem.data(), static_cast<int>(pem.size())),
@@ -96,14 +128,9 @@ absl::Status CheckKeyPair(const TlsFiles& files, const std::string& cert_pem,
   return absl::OkStatus();
 }
 
-}  // namespace
-
-absl::StatusOr<std::shared_ptr<grpc::ServerCredentials>> MakeServerCredentials(
+// Core TLS credentials from checked PEM files.
+absl::StatusOr<grpc_server_credentials*> MakeTlsCredentials(
     const TlsFiles& files) {
-  if (absl::Status combination = CheckCombination(files); !combination.ok()) {
-    return combination;
-  }
-  if (files.tls_cert_file.empty()) return grpc::InsecureServerCredentials();
   absl::StatusOr<std::string> cert =
       ReadOptionFile("tls_cert_file", files.tls_cert_file);
   if (!cert.ok()) return cert.status();
@@ -113,23 +140,55 @@ absl::StatusOr<std::shared_ptr<grpc::ServerCredentials>> MakeServerCredentials(
   if (absl::Status pair = CheckKeyPair(files, *cert, *key); !pair.ok()) {
     return pair;
   }
-  grpc::SslServerCredentialsOptions options(
-      GRPC_SSL_DONT_REQUEST_CLIENT_CERTIFICATE);
-  options.pem_key_cert_pairs.push_back({*std::move(key), *std::move(cert)});
+  std::string ca;
   if (!files.tls_client_ca_file.empty()) {
-    absl::StatusOr<std::string> ca =
+    absl::StatusOr<std::string> read =
         ReadOptionFile("tls_client_ca_file", files.tls_client_ca_file);
-    if (!ca.ok()) return ca.status();
-    if (FirstCertificate(*ca) == nullptr) {
+    if (!read.ok()) return read.status();
+    if (FirstCertificate(*read) == nullptr) {
       return absl::InvalidArgumentError(
           absl::StrCat("tls_client_ca_file ", files.tls_client_ca_file,
                        ": no PEM certificate in it"));
     }
-    options.pem_root_certs = *std::move(ca);
-    options.client_certificate_request =
-        GRPC_SSL_REQUEST_AND_REQUIRE_CLIENT_CERTIFICATE_AND_VERIFY;
+    ca = *std::move(read);
   }
-  return grpc::SslServerCredentials(options);
+  grpc_ssl_pem_key_cert_pair pair = {key->c_str(), cert->c_str()};
+  // Copies what it is given.
+  grpc_server_credentials* credentials = grpc_ssl_server_credentials_create_ex(
+      ca.empty() ? nullptr : ca.c_str(), &pair, 1,
+      ca.empty() ? GRPC_SSL_DONT_REQUEST_CLIENT_CERTIFICATE
+                 : GRPC_SSL_REQUEST_AND_REQUIRE_CLIENT_CERTIFICATE_AND_VERIFY,
+      nullptr);
+  if (credentials == nullptr) {
+    return absl::InvalidArgumentError(
+        absl::StrCat("tls_cert_file ", files.tls_cert_file,
+                     ": gRPC refused the certificate and key"));
+  }
+  return credentials;
+}
+
+}  // namespace
+
+absl::StatusOr<std::shared_ptr<grpc::ServerCredentials>> MakeServerCredentials(
+    const TlsFiles& files,
+    std::shared_ptr<TransportAuthenticator> authenticator) {
+  if (absl::Status combination = CheckCombination(files); !combination.ok()) {
+    return combination;
+  }
+  auto port = std::make_shared<CoreServerCredentials>();
+  grpc_server_credentials* credentials = nullptr;
+  if (files.tls_cert_file.empty()) {
+    credentials = grpc_insecure_server_credentials_create();
+  } else {
+    absl::StatusOr<grpc_server_credentials*> tls = MakeTlsCredentials(files);
+    if (!tls.ok()) return tls.status();
+    credentials = *tls;
+  }
+  port->Adopt(credentials);
+  if (authenticator != nullptr) {
+    TransportAuthenticator::InstallOn(std::move(authenticator), credentials);
+  }
+  return port;
 }
 
 }  // namespace gcvla

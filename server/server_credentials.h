@@ -5,7 +5,10 @@
 // files are read and checked once, here: a missing file, one with no PEM
 // certificate, or a key that does not belong to the certificate is refused
 // with a message naming the option and the path, rather than leaving gRPC to
-// fail the listen without a reason. Stateless; safe from any thread.
+// fail the listen without a reason. With a TransportAuthenticator, the
+// port checks each gcvla.v1.PolicyService call's bearer token before any of
+// its messages is parsed (server/transport_authenticator.h). Stateless; safe
+// from any thread.
 #ifndef GCVLA_SERVER_SERVER_CREDENTIALS_H_
 #define GCVLA_SERVER_SERVER_CREDENTIALS_H_
 
@@ -15,6 +18,7 @@
 #include <string>
 
 #include "absl/status/statusor.h"
+#include "server/transport_authenticator.h"
 
 namespace gcvla {
 
@@ -27,9 +31,11 @@ struct TlsFiles {
 
 // INVALID_ARGUMENT for a combination that cannot work (a key without a
 // certificate, a client CA without TLS) or a file that does not parse;
-// NOT_FOUND for a file that cannot be read.
+// NOT_FOUND for a file that cannot be read. `authenticator` null: no token
+// check at the transport.
 absl::StatusOr<std::shared_ptr<grpc::ServerCredentials>> MakeServerCredentials(
-    const TlsFiles& files);
+    const TlsFiles& files,
+    std::shared_ptr<TransportAuthenticator> authenticator = nullptr);
 
 }  // namespace gcvla
 

@@ -144,6 +144,15 @@ ServerMetrics::ServerMetrics(Registry* r, const std::string& version)
       model_stalls_total(SingleCounter(
           r, "gcvla_model_stalls_total",
           "Times a model batch ran longer than --stall_timeout_ms.")),
+      act_requests_parsed_total(SingleCounter(
+          r, "gcvla_act_requests_parsed_total",
+          "ActRequest messages parsed and handed to the service (Act calls "
+          "and StreamActions messages); calls refused at the transport for "
+          "their token add none.")),
+      stream_idle_closes_total(SingleCounter(
+          r, "gcvla_stream_idle_closes_total",
+          "StreamActions streams closed DEADLINE_EXCEEDED for waiting longer "
+          "than --stream_idle_timeout_s for their next message.")),
       rollout_write_errors_total(SingleCounter(
           r, "gcvla_rollout_write_errors_total",
           "Appends to the rollout log (--rollout_log_dir) that failed; their "

@@ -117,6 +117,12 @@ struct ServerMetrics {
   // 1 while a batch has been in the model longer than stall_timeout_ms.
   metrics::Gauge& model_stalled;
   metrics::Counter& model_stalls_total;
+  // ActRequest messages gRPC parsed and handed to PolicyService (Act calls,
+  // StreamActions messages): a call refused at the transport adds none.
+  metrics::Counter& act_requests_parsed_total;
+  // StreamActions streams closed for waiting longer than
+  // --stream_idle_timeout_s for their next message.
+  metrics::Counter& stream_idle_closes_total;
   // The Stage-4 rollout log (--rollout_log_dir): records written, by kind,
   // and appends that failed (their records are lost).
   metrics::Counter* rollout_step_records_total = nullptr;

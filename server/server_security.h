@@ -17,6 +17,7 @@
 #include "server/auth_tokens.h"
 #include "server/episode_state_keys.h"
 #include "server/server_credentials.h"
+#include "server/transport_authenticator.h"
 
 namespace gcvla {
 
@@ -45,7 +46,10 @@ struct SecurityOptions {
 struct ServerSecurity {
   std::shared_ptr<grpc::ServerCredentials> credentials;
   std::shared_ptr<const AuthTokens> auth_tokens;  // null: no tokens
-  EpisodeStateKeys state_keys;                    // empty: checksums only
+  // With tokens: checks them at the port, before any message is parsed;
+  // its refusal observer is set before the server starts.
+  std::shared_ptr<TransportAuthenticator> transport_authenticator;
+  EpisodeStateKeys state_keys;  // empty: checksums only
   bool reflection = false;
 
   // Reads every file `options` names; a bad one fails naming the option

@@ -177,11 +177,18 @@ def test_nginx_limits_match_the_server():
         d.setdefault(key, []).append(value.strip())
     assert d["http2_max_concurrent_streams"] == [
         defaults["max_concurrent_streams"]]
-    idle_s = int(defaults["max_connection_idle_s"])
+    # An idle stream: the server closes it first, with its own status
+    # (--stream_idle_timeout_s), and nginx gives up on it within 10 s more.
+    stream_idle_s = float(defaults["stream_idle_timeout_s"])
     for key in ("grpc_read_timeout", "client_body_timeout",
                 "grpc_send_timeout", "send_timeout"):
         (value,) = d[key]
-        assert value.endswith("s") and int(value[:-1]) <= idle_s, (key, value)
+        assert value.endswith("s"), (key, value)
+        assert stream_idle_s < int(value[:-1]) <= stream_idle_s + 10, (
+            key, value, stream_idle_s)
+    # A client connection without streams: the server's idle bound.
+    idle_s = int(defaults["max_connection_idle_s"])
+    assert f"{idle_s}s" in d["keepalive_timeout"], d["keepalive_timeout"]
     zones = {re.search(r"zone=(\w+)", z).group(1)
              for z in d["limit_req_zone"] + d["limit_conn_zone"]}
     used = {v.split()[0] for v in d["limit_conn"]} | {

@@ -29,6 +29,12 @@ target_link_libraries(log_rate_limiter_test PRIVATE
   absl::time absl::synchronization absl::flat_hash_map GTest::gtest_main)
 gtest_discover_tests(log_rate_limiter_test)
 
+# The idle timer of StreamActions streams, on gRPC's alarms.
+add_executable(stream_idle_timer_test stream_idle_timer_test.cc)
+target_link_libraries(stream_idle_timer_test PRIVATE
+  gcvla_serving GTest::gtest_main)
+gtest_discover_tests(stream_idle_timer_test PROPERTIES TIMEOUT 120)
+
 # The service on a FakePolicyModel: these link no libtorch.
 foreach(test_name policy_server_test observability_test model_runner_test
     model_repository_serving_test
@@ -106,6 +112,17 @@ target_compile_definitions(repository_files_process_test PRIVATE
   GCVLA_SOURCE_DIR="${CMAKE_SOURCE_DIR}")
 add_dependencies(repository_files_process_test gcvla_server)
 gtest_discover_tests(repository_files_process_test PROPERTIES TIMEOUT 180)
+
+# Issue 28 item 3: 4 MiB requests of two million empty images without a
+# token, and idle streams that each got a 3.9 MiB message answered.
+add_executable(transport_memory_process_test transport_memory_process_test.cc)
+target_link_libraries(transport_memory_process_test PRIVATE
+  gcvla_proto gRPC::grpc++ absl::synchronization GTest::gtest_main
+  GTest::gmock)
+target_compile_definitions(transport_memory_process_test PRIVATE
+  GCVLA_SERVER_BINARY="$<TARGET_FILE:gcvla_server>")
+add_dependencies(transport_memory_process_test gcvla_server)
+gtest_discover_tests(transport_memory_process_test PROPERTIES TIMEOUT 120)
 
 # /metrics against the real Prometheus tools (Debian's `prometheus` package,
 # installed by deploy/install-deps.sh); a missing tool fails the test.

@@ -10,6 +10,7 @@
 #include <gtest/gtest.h>
 
 #include <atomic>
+#include <chrono>
 #include <functional>
 #include <limits>
 #include <thread>
@@ -347,6 +348,32 @@ TEST(PolicyServerTest, StreamRefusesASecondEpisode) {
   const grpc::Status status = stream->Finish();
   EXPECT_EQ(status.error_code(), grpc::StatusCode::INVALID_ARGUMENT);
   EXPECT_THAT(status.error_message(), HasSubstr("episode_id"));
+}
+
+// Issue 28 item 3: a stream waiting longer than stream_idle_timeout_ms for
+// its next message is closed with a status that says so, counted; the
+// client's next read ends with it (the wait is the hang guard's only).
+TEST(PolicyServerTest, AnIdleStreamIsClosedDeadlineExceededAndCounted) {
+  PolicyServer::Options options;
+  options.transport.listen_address = "127.0.0.1:0";
+  options.service.stream_idle_timeout_ms = 200;
+  auto server = testing_util::StartFakeServer(options);
+  ASSERT_NE(server, nullptr);
+  auto stub = Connect(*server);
+  grpc::ClientContext context;
+  context.set_deadline(std::chrono::system_clock::now() +
+                       std::chrono::seconds(60));
+  auto stream = stub->StreamActions(&context);
+  v1::ActResponse response;
+  ASSERT_TRUE(stream->Write(MakeRequest("idle", 0)));
+  ASSERT_TRUE(stream->Read(&response));
+  EXPECT_FALSE(stream->Read(&response));
+  const grpc::Status status = stream->Finish();
+  EXPECT_EQ(status.error_code(), grpc::StatusCode::DEADLINE_EXCEEDED);
+  EXPECT_THAT(status.error_message(),
+              HasSubstr("stream idle timeout: no message for 200ms"));
+  EXPECT_THAT(server->MetricsText(),
+              HasSubstr("\ngcvla_stream_idle_closes_total 1\n"));
 }
 
 TEST(PolicyServerTest, EpisodeStateFromOneServerContinuesOnAnother) {

@@ -1,0 +1,61 @@
+#include "server/stream_idle_timer.h"
+
+#include <utility>
+
+namespace gcvla {
+
+StreamIdleTimer::StreamIdleTimer(absl::Duration timeout,
+                                 std::function<void()> on_idle)
+    : timeout_(timeout), shared_(std::make_shared<Shared>()) {
+  shared_->on_idle = std::move(on_idle);
+}
+
+StreamIdleTimer::~StreamIdleTimer() {
+  absl::MutexLock lock(&shared_->mu);
+  shared_->gone = true;
+  // alarm_ goes after this: destroying it cancels it, and its callback,
+  // whenever it runs, finds the timer gone.
+}
+
+void StreamIdleTimer::Arm() {
+  if (timeout_ == absl::InfiniteDuration()) return;
+  const uint64_t wait = ++waits_;
+  {
+    absl::MutexLock lock(&shared_->mu);
+    if (shared_->idle) return;
+    shared_->waiting = wait;
+  }
+  alarm_ = std::make_unique<grpc::Alarm>();
+  alarm_->Set(absl::ToChronoTime(absl::Now() + timeout_),
+              [weak = std::weak_ptr<Shared>(shared_), wait](bool fired) {
+                OnAlarm(weak, wait, fired);
+              });
+}
+
+bool StreamIdleTimer::Disarm() {
+  {
+    absl::MutexLock lock(&shared_->mu);
+    if (shared_->idle) return false;
+    shared_->waiting = 0;
+  }
+  if (alarm_ != nullptr) alarm_->Cancel();
+  return true;
+}
+
+void StreamIdleTimer::OnAlarm(const std::weak_ptr<Shared>& weak, uint64_t wait,
+                              bool fired) {
+  if (!fired) return;  // cancelled: the wait ended or the timer is gone
+  const std::shared_ptr<Shared> shared = weak.lock();
+  if (shared == nullptr) return;
+  {
+    absl::MutexLock lock(&shared->mu);
+    if (shared->gone || shared->idle || shared->waiting != wait) return;
+    shared->idle = true;
+    shared->waiting = 0;
+  }
+  // The reactor cannot be deleted before on_idle's Finish: nothing else
+  // finishes it now (Disarm() says so), and OnDone follows Finish.
+  shared->on_idle();
+}
+
+}  // namespace gcvla
