@@ -117,8 +117,8 @@ gtest_discover_tests(repository_files_process_test PROPERTIES TIMEOUT 180)
 # token, and idle streams that each got a 3.9 MiB message answered.
 add_executable(transport_memory_process_test transport_memory_process_test.cc)
 target_link_libraries(transport_memory_process_test PRIVATE
-  gcvla_proto gRPC::grpc++ absl::synchronization GTest::gtest_main
-  GTest::gmock)
+  gcvla_proto gcvla_client_lib gRPC::grpc++ absl::synchronization
+  GTest::gtest_main GTest::gmock)
 target_compile_definitions(transport_memory_process_test PRIVATE
   GCVLA_SERVER_BINARY="$<TARGET_FILE:gcvla_server>")
 add_dependencies(transport_memory_process_test gcvla_server)

@@ -7,7 +7,8 @@
 // answered once for a 3.9 MiB message (an unknown field pads it) and left
 // idle: the streams keep no message, so the resident size stays within
 // 64 MiB of idle; and idle streams are closed after --stream_idle_timeout_s,
-// DEADLINE_EXCEEDED "stream idle timeout", counted.
+// DEADLINE_EXCEEDED "stream idle timeout", counted. And past
+// --grpc_memory_quota_mib, streams are reset rather than buffered.
 #include <grpcpp/generic/generic_stub.h>
 #include <grpcpp/grpcpp.h>
 #include <gtest/gtest.h>
@@ -25,6 +26,8 @@
 #include <vector>
 
 #include "absl/synchronization/blocking_counter.h"
+#include "client/grpc_status.h"
+#include "client/retry_policy.h"
 #include "gcvla/v1/policy.grpc.pb.h"
 #include "gmock/gmock.h"
 #include "tests/testing/raw_http.h"
@@ -317,6 +320,70 @@ TEST(TransportMemoryProcessTest, IdleStreamsAreClosedAfterTheTimeout) {
   EXPECT_EQ(server.Metric("gcvla_requests_total{rpc=\"StreamActions\",code="
                           "\"DEADLINE_EXCEEDED\"}"),
             kConnections * kStreams);
+}
+
+// --grpc_memory_quota_mib is gRPC's soft bound: past it gRPC sheds load,
+// resetting streams (RST_STREAM ENHANCE_YOUR_CALM: RESOURCE_EXHAUSTED at
+// the client) or closing connections (GOAWAY: UNAVAILABLE), both of which
+// gcvla_client retries. 192 streams sending 3.9 MiB at once offer ~750 MiB
+// against 16 MiB: some are shed, every other one is answered, and the
+// server serves on. (The peak resident size is printed, not bounded: the
+// quota counts gRPC's buffers, not the parsed messages.)
+TEST(TransportMemoryProcessTest, PastTheMemoryQuotaStreamsAreShedRetryably) {
+  Server server({"--grpc_memory_quota_mib=16"});
+  ASSERT_NO_FATAL_FAILURE(server.WaitServing());
+  const int64_t idle_kib = StatusKib(server.pid(), "VmRSS:");
+  ASSERT_TRUE(ResetPeakResident(server.pid()));
+  const v1::ActRequest padded =
+      PaddedTo(testing_util::MinimalActRequest(server.info(), "at-once"),
+               kMessageBytes - kMessageBytes / 40);
+  constexpr int kConnections = 3;
+  constexpr int kStreams = 64;
+  std::vector<std::unique_ptr<v1::PolicyService::Stub>> stubs;
+  for (int c = 0; c < kConnections; ++c) {
+    stubs.push_back(v1::PolicyService::NewStub(server.NewConnection(c)));
+  }
+  std::atomic<int> answered{0}, shed{0}, other{0};
+  std::vector<std::thread> senders;
+  for (int i = 0; i < kConnections * kStreams; ++i) {
+    senders.emplace_back([&, i] {
+      grpc::ClientContext context;
+      server.Prepare(&context, 120);
+      auto stream = stubs[i % kConnections]->StreamActions(&context);
+      v1::ActResponse response;
+      if (stream->Write(padded) && stream->Read(&response)) {
+        ++answered;
+        context.TryCancel();
+        return;
+      }
+      const absl::Status status = client::ToAbslStatus(stream->Finish());
+      if (client::IsRetryable(status)) {
+        ++shed;
+      } else {
+        ++other;
+        ADD_FAILURE() << status;
+      }
+    });
+  }
+  for (std::thread& sender : senders) sender.join();
+  const int64_t peak_kib = StatusKib(server.pid(), "VmHWM:");
+  EXPECT_GT(shed, 0);
+  EXPECT_EQ(answered + shed, kConnections * kStreams);
+  EXPECT_EQ(other, 0);
+  grpc::ClientContext context;
+  server.Prepare(&context, 30);
+  v1::ActResponse response;
+  const grpc::Status after =
+      v1::PolicyService::NewStub(server.channel())
+          ->Act(&context,
+                testing_util::MinimalActRequest(server.info(), "after"),
+                &response);
+  EXPECT_TRUE(after.ok()) << after.error_message();
+  std::fprintf(stderr,
+               "quota 16 MiB: %d answered, %d shed; idle %lld KiB, peak "
+               "%lld KiB\n",
+               answered.load(), shed.load(), static_cast<long long>(idle_kib),
+               static_cast<long long>(peak_kib));
 }
 
 }  // namespace
