@@ -2,6 +2,8 @@
 
 #include <utility>
 
+#include "server/reactor_handoff.h"
+
 namespace gcvla {
 
 StreamIdleTimer::StreamIdleTimer(absl::Duration timeout,
@@ -11,10 +13,20 @@ StreamIdleTimer::StreamIdleTimer(absl::Duration timeout,
 }
 
 StreamIdleTimer::~StreamIdleTimer() {
-  absl::MutexLock lock(&shared_->mu);
-  shared_->gone = true;
-  // alarm_ goes after this: destroying it cancels it, and its callback,
-  // whenever it runs, finds the timer gone.
+  {
+    absl::MutexLock lock(&shared_->mu);
+    shared_->gone = true;
+  }
+  // Cancels it; its callback, whenever it runs, finds the timer gone.
+  DropAlarm();
+}
+
+void StreamIdleTimer::DropAlarm() {
+  // gRPC frees an alarm's callback only once that callback has returned
+  // (a reference count inside libgrpc++, which TSan cannot see): tell TSan,
+  // paired with the HandOff that ends each callback.
+  TakeOver(alarm_.get());
+  alarm_.reset();
 }
 
 void StreamIdleTimer::Arm() {
@@ -25,10 +37,13 @@ void StreamIdleTimer::Arm() {
     if (shared_->idle) return;
     shared_->waiting = wait;
   }
+  DropAlarm();  // the last wait's, cancelled by Disarm()
   alarm_ = std::make_unique<grpc::Alarm>();
   alarm_->Set(absl::ToChronoTime(absl::Now() + timeout_),
-              [weak = std::weak_ptr<Shared>(shared_), wait](bool fired) {
+              [weak = std::weak_ptr<Shared>(shared_), wait,
+               alarm = static_cast<void*>(alarm_.get())](bool fired) {
                 OnAlarm(weak, wait, fired);
+                HandOff(alarm);
               });
 }
 

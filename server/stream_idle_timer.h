@@ -49,6 +49,8 @@ class StreamIdleTimer {
   };
   static void OnAlarm(const std::weak_ptr<Shared>& weak, uint64_t wait,
                       bool fired);
+  // Destroys alarm_ (cancelling it, if still set).
+  void DropAlarm();
 
   const absl::Duration timeout_;
   const std::shared_ptr<Shared> shared_;
