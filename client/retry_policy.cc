@@ -24,6 +24,11 @@ constexpr absl::string_view kResetByPeer =
 // same message fails the same way on every replica.
 constexpr absl::string_view kTooLarge = "message larger than max";
 
+// The start of the DEADLINE_EXCEEDED a server gives a StreamActions stream
+// its client left idle past --stream_idle_timeout_s (server/
+// policy_service.cc): the step the client sends next never ran.
+constexpr absl::string_view kIdleStreamClosed = "stream idle timeout: ";
+
 // The whole message of the CANCELLED gRPC core gives a call that a
 // shutting-down server never handed to a handler (filter_stack_call.cc's
 // ExternalUnref; grpc/grpc#41785).
@@ -66,6 +71,8 @@ bool IsRetryable(const absl::Status& status) {
   return absl::IsUnavailable(status) ||
          (absl::IsResourceExhausted(status) &&
           !absl::StrContains(status.message(), kTooLarge)) ||
+         (absl::IsDeadlineExceeded(status) &&
+          absl::StartsWith(status.message(), kIdleStreamClosed)) ||
          IsTransportReset(status) || IsDroppedAtShutdown(status);
 }
 

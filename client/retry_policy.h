@@ -15,10 +15,11 @@ namespace gcvla::client {
 // memory, so the same request (the same EpisodeState) gives the same answer
 // on any replica. Only UNAVAILABLE (no replica reachable, a connection
 // dropped mid-call, a draining replica), RESOURCE_EXHAUSTED (a full queue;
-// not a message over a size limit, which every replica refuses), a call
-// reset by a proxy (IsTransportReset) and a call a shutting-down server
-// dropped before it ran (IsDroppedAtShutdown) are retried; every other
-// status is the answer.
+// not a message over a size limit, which every replica refuses), a stream
+// the server closed as idle (DEADLINE_EXCEEDED "stream idle timeout: ..."),
+// a call reset by a proxy (IsTransportReset) and a call a shutting-down
+// server dropped before it ran (IsDroppedAtShutdown) are retried; every
+// other status is the answer.
 struct RetryPolicy {
   // Tries in all, the first included; 1 = no retries.
   int max_attempts = 5;

@@ -16,7 +16,9 @@
 #include <thread>
 
 #include "absl/status/status.h"
+#include "client/episode.h"
 #include "client/grpc_status.h"
+#include "client/policy_client.h"
 #include "client/retry_policy.h"
 #include "gcvla/v1/policy.grpc.pb.h"
 #include "models/synthetic_observation.h"
@@ -374,6 +376,37 @@ TEST(PolicyServerTest, AnIdleStreamIsClosedDeadlineExceededAndCounted) {
               HasSubstr("stream idle timeout: no message for 200ms"));
   EXPECT_THAT(server->MetricsText(),
               HasSubstr("\ngcvla_stream_idle_closes_total 1\n"));
+}
+
+// The C++ client's stream episode goes on after the server closed its idle
+// stream: the step sent on the closed stream is retried on a new one.
+TEST(PolicyServerTest, AStreamEpisodeGoesOnAfterItsStreamWasClosedAsIdle) {
+  PolicyServer::Options options;
+  options.transport.listen_address = "127.0.0.1:0";
+  options.service.stream_idle_timeout_ms = 200;
+  auto server = testing_util::StartFakeServer(options);
+  ASSERT_NE(server, nullptr);
+  client::PolicyClient::Options client_options;
+  client_options.address = "127.0.0.1:" + std::to_string(server->port());
+  client_options.timeout_ms = 30000;
+  auto policy_client = client::PolicyClient::Create(client_options);
+  ASSERT_TRUE(policy_client.ok()) << policy_client.status();
+  client::Episode episode(policy_client->get(), "idle-then-on",
+                          client::Episode::Transport::kStream);
+  ASSERT_TRUE(episode.Step(MakeRequest("idle-then-on", 0).observation()).ok());
+  // The hang guard of the wait for the close; the close itself is an event.
+  const absl::Time give_up = absl::Now() + absl::Seconds(60);
+  while (server->MetricsText().find("\ngcvla_stream_idle_closes_total 1\n") ==
+             std::string::npos &&
+         absl::Now() < give_up) {
+    absl::SleepFor(absl::Milliseconds(10));
+  }
+  ASSERT_THAT(server->MetricsText(),
+              HasSubstr("\ngcvla_stream_idle_closes_total 1\n"));
+  const absl::StatusOr<v1::ActResponse> second =
+      episode.Step(MakeRequest("idle-then-on", 1).observation());
+  ASSERT_TRUE(second.ok()) << second.status();
+  EXPECT_EQ(second->step(), 1);
 }
 
 TEST(PolicyServerTest, EpisodeStateFromOneServerContinuesOnAnother) {

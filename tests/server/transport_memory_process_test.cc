@@ -43,14 +43,6 @@ constexpr char kToken[] = "transport-memory-test-token-0123456789";
 constexpr int64_t kMessageBytes = int64_t{4} << 20;  // --max_message_bytes
 constexpr int64_t kSlackKib = 64 << 10;              // the 64 MiB
 
-std::string TempPath(const std::string& stem) {
-  char path[256];
-  std::snprintf(path, sizeof(path), "/tmp/gcvla_%s_XXXXXX", stem.c_str());
-  const int fd = mkstemp(path);
-  if (fd >= 0) close(fd);
-  return path;
-}
-
 // `field` of /proc/<pid>/status ("VmHWM:") in KiB, or -1.
 int64_t StatusKib(pid_t pid, const std::string& field) {
   std::ifstream status("/proc/" + std::to_string(pid) + "/status");
@@ -139,6 +131,15 @@ class Server {
       context->AddMetadata("authorization", std::string("Bearer ") + token_);
     }
   }
+  // One minimal Act call on channel().
+  grpc::Status ActOnce(const std::string& episode_id) const {
+    grpc::ClientContext context;
+    Prepare(&context, 30);
+    v1::ActResponse response;
+    return v1::PolicyService::NewStub(channel_)->Act(
+        &context, testing_util::MinimalActRequest(info_, episode_id),
+        &response);
+  }
   // A channel of its own connection.
   std::shared_ptr<grpc::Channel> NewConnection(int index) const {
     grpc::ChannelArguments args;
@@ -166,24 +167,16 @@ class Server {
 
 TEST(TransportMemoryProcessTest,
      UnauthenticatedHugeRequestsAreRefusedUnparsed) {
-  const std::string tokens = TempPath("transport_tokens");
+  const std::string tokens = ::testing::TempDir() + "gcvla_transport_tokens." +
+                             std::to_string(getpid());
   std::ofstream(tokens) << kToken << " client\n";
   ASSERT_EQ(chmod(tokens.c_str(), 0600), 0);
   Server server({"--auth_token_file=" + tokens});
   ASSERT_NO_FATAL_FAILURE(server.WaitServing(kToken));
   // The transport's check does not refuse a known token: one request
   // parsed and answered.
-  {
-    grpc::ClientContext context;
-    server.Prepare(&context, 30);
-    v1::ActResponse response;
-    const grpc::Status status =
-        v1::PolicyService::NewStub(server.channel())
-            ->Act(&context,
-                  testing_util::MinimalActRequest(server.info(), "with-token"),
-                  &response);
-    ASSERT_TRUE(status.ok()) << status.error_message();
-  }
+  const grpc::Status with_token = server.ActOnce("with-token");
+  ASSERT_TRUE(with_token.ok()) << with_token.error_message();
   ASSERT_EQ(server.Metric("gcvla_act_requests_parsed_total"), 1);
 
   // About two million entries, the whole message within 4 MiB.
@@ -370,14 +363,7 @@ TEST(TransportMemoryProcessTest, PastTheMemoryQuotaStreamsAreShedRetryably) {
   EXPECT_GT(shed, 0);
   EXPECT_EQ(answered + shed, kConnections * kStreams);
   EXPECT_EQ(other, 0);
-  grpc::ClientContext context;
-  server.Prepare(&context, 30);
-  v1::ActResponse response;
-  const grpc::Status after =
-      v1::PolicyService::NewStub(server.channel())
-          ->Act(&context,
-                testing_util::MinimalActRequest(server.info(), "after"),
-                &response);
+  const grpc::Status after = server.ActOnce("after");
   EXPECT_TRUE(after.ok()) << after.error_message();
   std::fprintf(stderr,
                "quota 16 MiB: %d answered, %d shed; idle %lld KiB, peak "

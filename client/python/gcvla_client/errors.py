@@ -120,14 +120,23 @@ def is_dropped_at_shutdown(error):
             error.details() == _DROPPED_AT_SHUTDOWN)
 
 
+# The start of the DEADLINE_EXCEEDED a server gives a StreamActions stream
+# its client left idle past --stream_idle_timeout_s: the step the client
+# sends next never ran.
+_IDLE_STREAM_CLOSED = "stream idle timeout: "
+
+
 def is_retryable(error):
     """A grpc.RpcError the client retries: UNAVAILABLE, RESOURCE_EXHAUSTED
-    (a full queue, not a message over a size limit), a transport reset
-    (is_transport_reset) or a call dropped at shutdown
-    (is_dropped_at_shutdown)."""
+    (a full queue, not a message over a size limit), a stream the server
+    closed as idle, a transport reset (is_transport_reset) or a call
+    dropped at shutdown (is_dropped_at_shutdown)."""
     if (error.code() == grpc.StatusCode.RESOURCE_EXHAUSTED and
             _TOO_LARGE in (error.details() or "")):
         return False
+    if (error.code() == grpc.StatusCode.DEADLINE_EXCEEDED and
+            (error.details() or "").startswith(_IDLE_STREAM_CLOSED)):
+        return True
     return (error.code() in RETRYABLE or is_transport_reset(error) or
             is_dropped_at_shutdown(error))
 
