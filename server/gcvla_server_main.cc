@@ -88,8 +88,8 @@ ABSL_FLAG(double, stream_idle_timeout_s, 60,
           "0 = never");
 ABSL_FLAG(int64_t, grpc_memory_quota_mib, 256,
           "most memory gRPC's transport holds for all connections "
-          "(buffers, messages not yet parsed); beyond it senders wait and "
-          "streams are cancelled RESOURCE_EXHAUSTED");
+          "(buffers, messages not yet parsed); beyond it gRPC resets "
+          "streams and closes connections, which clients retry");
 ABSL_FLAG(std::string, metrics_address, "127.0.0.1:9464",
           "HTTP side port for /metrics, /healthz, /readyz; empty = none");
 ABSL_FLAG(bool, access_log, false,

@@ -34,9 +34,11 @@ struct TransportOptions {
   int64_t max_connection_age_grace_ms = 5 * 60 * 1000;
   // Most memory gRPC's transport may hold for all connections together
   // (grpc::ResourceQuota): read and write buffers, messages received and
-  // not yet parsed. Under pressure gRPC shrinks the HTTP/2 flow-control
-  // windows (senders wait), then closes idle connections and cancels
-  // streams (RESOURCE_EXHAUSTED). At least 1 MiB.
+  // not yet parsed. Past it gRPC sheds load: it resets streams
+  // (RESOURCE_EXHAUSTED at the client) and closes connections
+  // (UNAVAILABLE), both of which the clients retry. A soft bound on gRPC's
+  // buffers, not on the process: a message already parsed is outside it
+  // (docs/SECURITY.md). At least 1 MiB.
   int64_t memory_quota_bytes = int64_t{256} << 20;
 
   // INVALID_ARGUMENT naming the first field out of range and its value.
