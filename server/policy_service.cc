@@ -101,7 +101,6 @@ class PolicyService::StreamReactor
       Finish(grpc::Status(grpc::StatusCode::CANCELLED, "stream write failed"));
       return;
     }
-    response_ = v1::ActResponse();  // its memory too
     ReadNext();
   }
 
