@@ -123,6 +123,12 @@ absl::StatusOr<std::unique_ptr<PolicyServer>> PolicyServer::StartWith(
   parts.auth_tokens = security->auth_tokens;
   parts.rollout_log = s->rollout_log_.get();
   s->service_ = std::make_unique<PolicyService>(options.service, parts);
+  if (security->transport_authenticator != nullptr) {
+    security->transport_authenticator->SetRefusalObserver(
+        [service = s->service_.get()](Rpc rpc, const absl::Status& refused) {
+          service->RecordTransportRefusal(rpc, refused);
+        });
+  }
   if (absl::Status grpc = s->StartGrpc(*security); !grpc.ok()) return grpc;
   s->UpdateHealth();
   if (absl::Status health = s->StartHealthReporting(); !health.ok()) {
