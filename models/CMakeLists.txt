@@ -5,12 +5,14 @@ add_library(gcvla_package
   model_config.cc
   model_flops.cc
   act_types.cc
+  precision.cc
   rtc.cc
   synthetic_observation.cc
   package/contained_file.cc
   package/json_depth.cc
   package/sha256.cc
   package/manifest.cc
+  package/half_float.cc
   package/safetensors.cc
   package/model_package.cc
 )

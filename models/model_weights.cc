@@ -71,7 +71,14 @@ absl::Status LoadWeights(const SafetensorsFile& weights,
   if (absl::Status s = ValidateTensors(weights, expected); !s.ok()) return s;
   torch::NoGradGuard no_grad;
   for (auto& [name, param] : SortedParameters(policy)) {
-    const absl::Span<const float> data = weights.F32(*weights.Find(name));
+    const TensorEntry& entry = *weights.Find(name);
+    // BF16 and F16 tensors are widened (exactly) to the fp32 parameter;
+    // SetMatmulPrecision narrows the serving ones afterwards.
+    const std::vector<float> widened =
+        entry.dtype == "F32" ? std::vector<float>() : weights.ToF32(entry);
+    const absl::Span<const float> data = entry.dtype == "F32"
+                                             ? weights.F32(entry)
+                                             : absl::MakeConstSpan(widened);
     const torch::Tensor source = torch::from_blob(
         const_cast<float*>(data.data()), param.sizes(), torch::kFloat32);
     param.copy_(source);
@@ -91,10 +98,15 @@ void InitializeWeights(uint64_t seed, GcvlaPolicyImpl& policy) {
 std::vector<TensorToWrite> ExportWeights(GcvlaPolicyImpl& policy) {
   std::vector<TensorToWrite> tensors;
   for (const auto& [name, param] : SortedParameters(policy)) {
-    const torch::Tensor cpu = param.detach().to(torch::kCPU).contiguous();
+    // A bf16 parameter (SetMatmulPrecision) is written BF16: its values
+    // widened here are exactly what the file then holds.
+    const bool bf16 = param.scalar_type() == torch::kBFloat16;
+    const torch::Tensor cpu =
+        param.detach().to(torch::kCPU).to(torch::kFloat32).contiguous();
     const float* begin = cpu.data_ptr<float>();
     tensors.push_back({name, cpu.sizes().vec(),
-                       std::vector<float>(begin, begin + cpu.numel())});
+                       std::vector<float>(begin, begin + cpu.numel()),
+                       bf16 ? "BF16" : "F32"});
   }
   return tensors;
 }

@@ -33,6 +33,8 @@ absl::Status LoadWeights(const SafetensorsFile& weights,
 // and the reader's output projections 0 (a fresh reader is a no-op).
 void InitializeWeights(uint64_t seed, GcvlaPolicyImpl& policy);
 
+// Every parameter, sorted by name, in the dtype it is held in: BF16 for the
+// matmul weights SetMatmulPrecision(kBf16) narrowed, F32 otherwise.
 std::vector<TensorToWrite> ExportWeights(GcvlaPolicyImpl& policy);
 
 }  // namespace gcvla

@@ -13,6 +13,7 @@
 #include "absl/strings/match.h"
 #include "absl/strings/str_cat.h"
 #include "models/package/contained_file.h"
+#include "models/package/half_float.h"
 #include "models/package/manifest.h"
 #include "models/package/sha256.h"
 
@@ -99,6 +100,29 @@ absl::Status CheckWeightsBudget(const ModelConfig& config,
   return absl::OkStatus();
 }
 
+// A BF16/F16 tensor to write whose finite values all stay finite when
+// rounded to its dtype.
+absl::Status CheckDtypeHoldsValues(const TensorToWrite& t) {
+  if (!IsFloatingDtype(t.dtype)) {
+    return absl::InvalidArgumentError(
+        absl::StrCat("tensor '", t.name, "' has dtype '", t.dtype,
+                     "', expected F32, BF16 or F16"));
+  }
+  if (t.dtype == "F32") return absl::OkStatus();
+  const bool bf16 = t.dtype == "BF16";
+  for (size_t i = 0; i < t.data.size(); ++i) {
+    const float value = t.data[i];
+    const float rounded = bf16 ? Bf16BitsToFloat(FloatToBf16Bits(value))
+                               : F16BitsToFloat(FloatToF16Bits(value));
+    if (std::isfinite(value) && !std::isfinite(rounded)) {
+      return absl::InvalidArgumentError(
+          absl::StrCat("tensor '", t.name, "' value ", value, " at flat index ",
+                       i, " overflows ", t.dtype));
+    }
+  }
+  return absl::OkStatus();
+}
+
 absl::Status CheckTensorsToWrite(const std::vector<TensorToWrite>& tensors) {
   std::set<std::string> names;
   for (const TensorToWrite& t : tensors) {
@@ -124,6 +148,7 @@ absl::Status CheckTensorsToWrite(const std::vector<TensorToWrite>& tensors) {
           "tensor '", t.name, "' has ", t.data.size(), " values but shape ",
           ShapeToString(t.shape), " holds ", numel));
     }
+    if (absl::Status s = CheckDtypeHoldsValues(t); !s.ok()) return s;
   }
   return absl::OkStatus();
 }
@@ -178,15 +203,17 @@ absl::StatusOr<ModelPackage> ReadModelPackage(
 
 absl::Status CheckWeightsHoldConfig(const ModelPackage& package) {
   const uint64_t parameters = package.config.ParameterCount();
-  uint64_t tensor_bytes = 0;
+  // Elements, not bytes: F32, BF16 and F16 tensors all load.
+  uint64_t tensor_values = 0;
   for (const TensorEntry& entry : package.weights.entries()) {
-    tensor_bytes += entry.end - entry.begin;  // inside the file: no overflow
+    // Inside the file (no overflow); the dtype is known (size > 0).
+    tensor_values +=
+        (entry.end - entry.begin) / SafetensorsDtypeSize(entry.dtype);
   }
-  if (tensor_bytes != parameters * sizeof(float)) {
+  if (tensor_values != parameters) {
     return absl::InvalidArgumentError(absl::StrCat(
-        kWeightsFile, ": holds ", tensor_bytes, " bytes of tensors, but ",
-        kConfigFile, " implies ", parameters, " F32 parameters (",
-        parameters * sizeof(float), " bytes)"));
+        kWeightsFile, ": holds ", tensor_values, " tensor values, but ",
+        kConfigFile, " implies ", parameters, " parameters"));
   }
   return absl::OkStatus();
 }
@@ -214,9 +241,10 @@ absl::Status ValidateTensors(const SafetensorsFile& weights,
   }
   for (const ExpectedTensor& e : expected) {
     const TensorEntry& entry = *weights.Find(e.name);
-    if (entry.dtype != "F32") {
-      return absl::InvalidArgumentError(absl::StrCat(
-          "tensor '", e.name, "' has dtype ", entry.dtype, ", expected F32"));
+    if (!IsFloatingDtype(entry.dtype)) {
+      return absl::InvalidArgumentError(
+          absl::StrCat("tensor '", e.name, "' has dtype ", entry.dtype,
+                       ", expected F32, BF16 or F16"));
     }
   }
   for (const ExpectedTensor& e : expected) {
@@ -228,7 +256,13 @@ absl::Status ValidateTensors(const SafetensorsFile& weights,
     }
   }
   for (const ExpectedTensor& e : expected) {
-    absl::Span<const float> values = weights.F32(*weights.Find(e.name));
+    const TensorEntry& entry = *weights.Find(e.name);
+    // F32 values are read in place; BF16 and F16 ones widened first.
+    const std::vector<float> widened =
+        entry.dtype == "F32" ? std::vector<float>() : weights.ToF32(entry);
+    const absl::Span<const float> values = entry.dtype == "F32"
+                                               ? weights.F32(entry)
+                                               : absl::MakeConstSpan(widened);
     for (size_t i = 0; i < values.size(); ++i) {
       if (std::isfinite(values[i])) continue;
       const char* kind =

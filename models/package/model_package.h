@@ -18,7 +18,8 @@
 
 namespace gcvla {
 
-// A tensor the model needs: its module path and shape (dtype is always F32).
+// A tensor the model needs: its module path and shape (stored as F32, BF16
+// or F16; the loader converts it to the serving precision).
 struct ExpectedTensor {
   std::string name;
   std::vector<int64_t> shape;
@@ -63,14 +64,15 @@ absl::StatusOr<ModelPackage> ReadModelPackage(
     const std::string& dir, const PackageReadOptions& options);
 absl::StatusOr<ModelPackage> ReadModelPackage(const std::string& dir);
 
-// INVALID_ARGUMENT unless the weights' tensors take exactly the bytes of the
-// F32 parameters the config implies (config.ParameterCount()): the check a
-// loader makes before it builds (allocates) the modules of that config.
+// INVALID_ARGUMENT unless the weights' tensors hold exactly as many values
+// as the config implies parameters (config.ParameterCount()), whatever
+// their dtypes: the check a loader makes before it builds (allocates) the
+// modules of that config.
 absl::Status CheckWeightsHoldConfig(const ModelPackage& package);
 
 // Reports (INVALID_ARGUMENT) the first problem, checking in this order over
 // the whole list: a missing tensor, an unexpected tensor, a dtype other than
-// F32, a wrong shape, a non-finite value (with its flat index).
+// F32, BF16 or F16, a wrong shape, a non-finite value (with its flat index).
 absl::Status ValidateTensors(const SafetensorsFile& weights,
                              absl::Span<const ExpectedTensor> expected);
 

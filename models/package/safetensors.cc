@@ -8,6 +8,7 @@
 #include "absl/status/status.h"
 #include "absl/strings/str_cat.h"
 #include "absl/strings/str_join.h"
+#include "models/package/half_float.h"
 #include "models/package/json_depth.h"
 #include "nlohmann/json.hpp"
 
@@ -29,8 +30,10 @@ using Json = nlohmann::json;
 // real header.
 constexpr uint64_t kMaxHeaderBytes = kMaxSafetensorsHeaderBytes;
 
+}  // namespace
+
 // Bytes per element of every dtype the format defines.
-int DtypeSize(absl::string_view dtype) {
+int SafetensorsDtypeSize(absl::string_view dtype) {
   static const auto* const kSizes = new std::map<std::string, int, std::less<>>{
       {"BOOL", 1}, {"U8", 1},  {"I8", 1},  {"F8_E4M3", 1}, {"F8_E5M2", 1},
       {"I16", 2},  {"U16", 2}, {"F16", 2}, {"BF16", 2},    {"I32", 4},
@@ -38,6 +41,12 @@ int DtypeSize(absl::string_view dtype) {
   auto it = kSizes->find(dtype);
   return it == kSizes->end() ? 0 : it->second;
 }
+
+bool IsFloatingDtype(absl::string_view dtype) {
+  return dtype == "F32" || dtype == "BF16" || dtype == "F16";
+}
+
+namespace {
 
 absl::Status Refuse(absl::string_view label, absl::string_view what) {
   return absl::InvalidArgumentError(absl::StrCat(label, ": ", what));
@@ -106,7 +115,7 @@ absl::StatusOr<TensorEntry> ParseEntry(const std::string& name,
 // Checks what an entry says about itself: known dtype, non-negative shape,
 // ordered offsets and a byte length that matches shape x dtype.
 absl::Status CheckEntry(const TensorEntry& entry, absl::string_view label) {
-  const int dtype_size = DtypeSize(entry.dtype);
+  const int dtype_size = SafetensorsDtypeSize(entry.dtype);
   if (dtype_size == 0) {
     return Refuse(label,
                   absl::StrCat("tensor '", entry.name, "' has unknown dtype '",
@@ -207,6 +216,20 @@ absl::Status ParseHeader(absl::string_view header_text, absl::string_view label,
   return absl::OkStatus();
 }
 
+// t's values in t.dtype: F32 as they are, BF16/F16 rounded.
+void AppendData(const TensorToWrite& t, std::string* out) {
+  if (t.dtype == "F32") {
+    out->append(reinterpret_cast<const char*>(t.data.data()),
+                t.data.size() * sizeof(float));
+    return;
+  }
+  const bool bf16 = t.dtype == "BF16";
+  for (float value : t.data) {
+    const uint16_t bits = bf16 ? FloatToBf16Bits(value) : FloatToF16Bits(value);
+    out->append(reinterpret_cast<const char*>(&bits), sizeof(bits));
+  }
+}
+
 }  // namespace
 
 std::string ShapeToString(absl::Span<const int64_t> shape) {
@@ -236,6 +259,25 @@ absl::Span<const float> SafetensorsFile::F32(const TensorEntry& entry) const {
   absl::string_view raw = RawData(*own);
   return absl::Span<const float>(reinterpret_cast<const float*>(raw.data()),
                                  raw.size() / sizeof(float));
+}
+
+std::vector<float> SafetensorsFile::ToF32(const TensorEntry& entry) const {
+  const TensorEntry* own = Find(entry.name);
+  if (own == nullptr) return {};
+  if (own->dtype == "F32") {
+    const absl::Span<const float> values = F32(*own);
+    return std::vector<float>(values.begin(), values.end());
+  }
+  if (own->dtype != "BF16" && own->dtype != "F16") return {};
+  const absl::string_view raw = RawData(*own);
+  std::vector<float> values(raw.size() / 2);
+  const bool bf16 = own->dtype == "BF16";
+  for (size_t i = 0; i < values.size(); ++i) {
+    uint16_t bits;
+    std::memcpy(&bits, raw.data() + 2 * i, sizeof(bits));
+    values[i] = bf16 ? Bf16BitsToFloat(bits) : F16BitsToFloat(bits);
+  }
+  return values;
 }
 
 absl::StatusOr<SafetensorsFile> ParseSafetensors(std::string bytes,
@@ -296,8 +338,8 @@ std::string SerializeSafetensors(
   Json header = Json::object();
   uint64_t offset = 0;
   for (const TensorToWrite* t : sorted) {
-    const uint64_t size = t->data.size() * sizeof(float);
-    header[t->name] = {{"dtype", "F32"},
+    const uint64_t size = t->data.size() * SafetensorsDtypeSize(t->dtype);
+    header[t->name] = {{"dtype", t->dtype},
                        {"shape", t->shape},
                        {"data_offsets", {offset, offset + size}}};
     offset += size;
@@ -311,10 +353,7 @@ std::string SerializeSafetensors(
   std::memcpy(out.data(), &header_bytes, sizeof(header_bytes));
   out.reserve(8 + header_text.size() + offset);
   out += header_text;
-  for (const TensorToWrite* t : sorted) {
-    out.append(reinterpret_cast<const char*>(t->data.data()),
-               t->data.size() * sizeof(float));
-  }
+  for (const TensorToWrite* t : sorted) AppendData(*t, &out);
   return out;
 }
 

@@ -50,6 +50,10 @@ class SafetensorsFile {
   // The values of an F32 tensor of this file (looked up by entry.name);
   // empty when the file has no such tensor or its dtype is not F32.
   absl::Span<const float> F32(const TensorEntry& entry) const;
+  // The values of an F32, BF16 or F16 tensor of this file widened to float
+  // (exactly: every bf16 and binary16 value is a float); empty when the
+  // file has no such tensor or its dtype is none of those.
+  std::vector<float> ToF32(const TensorEntry& entry) const;
   // The tensor's bytes, whatever its dtype; empty when not in this file.
   absl::string_view RawData(const TensorEntry& entry) const;
 
@@ -77,18 +81,29 @@ class SafetensorsFile {
 absl::StatusOr<SafetensorsFile> ParseSafetensors(std::string bytes,
                                                  absl::string_view file_label);
 
+// Bytes per element of a dtype the format defines ("F32": 4); 0 for any
+// other string.
+int SafetensorsDtypeSize(absl::string_view dtype);
+
+// The dtypes a model's weights may be stored in: F32, BF16 and F16.
+bool IsFloatingDtype(absl::string_view dtype);
+
 struct TensorToWrite {
   std::string name;
   std::vector<int64_t> shape;
   std::vector<float> data;  // row-major, numel(shape) values
+  // How the values are stored: "F32", or "BF16"/"F16" (rounded to nearest
+  // even; see models/package/half_float.h).
+  std::string dtype = "F32";
 };
 
-// Serializes F32 tensors deterministically: data laid out in name order,
-// header JSON compact with sorted keys and space-padded to a multiple of 8
-// bytes (as the reference implementation does), "__metadata__" omitted when
-// empty. Same input, byte-identical output. Precondition: names are unique
-// and each data.size() equals the product of its shape (WriteModelPackage
-// checks this); otherwise ParseSafetensors refuses the result.
+// Serializes tensors (each in its dtype) deterministically: data laid out in
+// name order, header JSON compact with sorted keys and space-padded to a
+// multiple of 8 bytes (as the reference implementation does), "__metadata__"
+// omitted when empty. Same input, byte-identical output. Precondition: names
+// are unique and each data.size() equals the product of its shape
+// (WriteModelPackage checks this); otherwise ParseSafetensors refuses the
+// result.
 std::string SerializeSafetensors(
     const std::vector<TensorToWrite>& tensors,
     const std::map<std::string, std::string>& metadata);

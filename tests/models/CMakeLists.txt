@@ -3,7 +3,8 @@
 set_property(DIRECTORY APPEND PROPERTY LABELS models)
 
 # Package layer: safetensors, manifest, config (torch-free).
-foreach(test_name package_test config_test package_files_test)
+foreach(test_name package_test config_test package_files_test
+    half_float_package_test)
   add_executable(${test_name} ${test_name}.cc)
   target_link_libraries(${test_name} PRIVATE
     gcvla_package GTest::gtest_main GTest::gmock)

@@ -201,10 +201,9 @@ TEST_F(PackageFilesTest, LargestSizesConfigIsRefusedBeforeTheWeightsAreRead) {
   absl::StatusOr<ModelPackage> read = ReadModelPackage(root_ + "/pkg", options);
   ASSERT_TRUE(read.ok()) << read.status();
   EXPECT_EQ(CheckWeightsHoldConfig(*read).message(),
-            "model.safetensors: holds 0 bytes of tensors, but config.json "
+            "model.safetensors: holds 0 tensor values, but config.json "
             "implies " +
-                std::to_string(parameters) + " F32 parameters (" +
-                std::to_string(parameters * 4) + " bytes)");
+                std::to_string(parameters) + " parameters");
 }
 
 TEST_F(PackageFilesTest, WeightsRecordedLargerThanTheBudgetAreNotRead) {

@@ -492,13 +492,13 @@ TEST(ValidateTensorsTest, ReportsExtraTensor) {
 
 TEST(ValidateTensorsTest, ReportsWrongDtype) {
   absl::StatusOr<SafetensorsFile> file = ParseSafetensors(
-      MakeFile(R"({"x":{"dtype":"F16","shape":[2],"data_offsets":[0,4]}})",
+      MakeFile(R"({"x":{"dtype":"I16","shape":[2],"data_offsets":[0,4]}})",
                std::string(4, '\0')),
       "test");
   ASSERT_TRUE(file.ok()) << file.status();
   const std::vector<ExpectedTensor> expected = {{"x", {2}}};
   EXPECT_EQ(ValidateTensors(*file, expected).message(),
-            "tensor 'x' has dtype F16, expected F32");
+            "tensor 'x' has dtype I16, expected F32, BF16 or F16");
 }
 
 TEST(ValidateTensorsTest, ReportsWrongShape) {

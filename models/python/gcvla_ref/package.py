@@ -138,10 +138,12 @@ def _write_atomically(path, data):
     os.replace(tmp, path)
 
 
-def write_package(directory, config, tensors):
-    """Writes config.json (canonical), model.safetensors (F32, metadata
+def write_package(directory, config, tensors, dtypes=None):
+    """Writes config.json (canonical), model.safetensors (metadata
     {"format": "gcvla", "config_name": name}) and manifest.json, the manifest
-    last; returns the fingerprint. `tensors`: name -> float32 array."""
+    last; returns the fingerprint. `tensors`: name -> float32 array, stored
+    as dtypes.get(name, "F32") ("F32", "BF16" or "F16")."""
+    dtypes = dtypes or {}
     for name, value in tensors.items():
         array = np.asarray(value)
         if array.dtype != np.float32:
@@ -149,11 +151,18 @@ def write_package(directory, config, tensors):
                                "expected float32")
         if not np.isfinite(array).all():
             raise PackageError(f"tensor '{name}' has a non-finite value")
+        dtype = dtypes.get(name, "F32")
+        if not np.isfinite(safetensors_np.round_to(array, dtype)).all():
+            raise PackageError(f"tensor '{name}' has a value that overflows "
+                               f"{dtype}")
     config_bytes = config.to_json().encode("utf-8")
     # Round trip through the parser: refuse what a server would refuse.
     ModelConfig.from_json_text(config_bytes.decode("utf-8"))
-    weights_bytes = safetensors_np.serialize(
-        tensors, {"format": "gcvla", "config_name": config.name})
+    try:
+        weights_bytes = safetensors_np.serialize(
+            tensors, {"format": "gcvla", "config_name": config.name}, dtypes)
+    except safetensors_np.SafetensorsError as e:
+        raise PackageError(str(e))
     manifest_bytes = manifest_json(config_bytes, weights_bytes).encode("utf-8")
     os.makedirs(directory, exist_ok=True)
     _write_atomically(os.path.join(directory, CONFIG_FILE), config_bytes)

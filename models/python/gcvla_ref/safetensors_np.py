@@ -20,7 +20,34 @@ _DTYPES = {
     "I32": np.dtype("<i4"), "U32": np.dtype("<u4"), "F32": np.dtype("<f4"),
     "I64": np.dtype("<i8"), "U64": np.dtype("<u8"), "F64": np.dtype("<f8"),
 }
+# BF16 has no numpy dtype: its tensors are read (widened exactly) as float32.
 _MAX_HEADER_BYTES = 100_000_000
+_WRITABLE = ("F32", "BF16", "F16")
+
+
+def bf16_bits(array):
+    """float32 array -> uint16 bfloat16 bits, rounded to nearest even (as
+    models/package/half_float.cc; finite values only)."""
+    bits = np.ascontiguousarray(array, dtype="<f4").view("<u4")
+    rounding = np.uint32(0x7FFF) + ((bits >> np.uint32(16)) & np.uint32(1))
+    return ((bits + rounding) >> np.uint32(16)).astype("<u2")
+
+
+def bf16_to_float32(bits):
+    """uint16 bfloat16 bits -> float32 values (exact)."""
+    return (np.asarray(bits, dtype="<u2").astype("<u4")
+            << np.uint32(16)).view("<f4")
+
+
+def round_to(array, dtype):
+    """float32 values as `dtype` ("F32", "BF16", "F16") stores them, as
+    float32."""
+    array = np.asarray(array, dtype=np.float32)
+    if dtype == "BF16":
+        return bf16_to_float32(bf16_bits(array)).reshape(array.shape)
+    if dtype == "F16":
+        return array.astype("<f2").astype(np.float32)
+    return array
 
 
 class SafetensorsError(ValueError):
@@ -28,7 +55,8 @@ class SafetensorsError(ValueError):
 
 
 def parse(data, label="model.safetensors"):
-    """bytes -> (dict name -> np.ndarray (read-only views), metadata dict).
+    """bytes -> (dict name -> np.ndarray (read-only views; BF16 tensors
+    widened to float32 copies), metadata dict).
 
     Refuses what the C++ parser refuses: truncation, a bad header, unknown
     dtypes, sizes that do not match shape x dtype, overlapping tensors."""
@@ -63,6 +91,9 @@ def parse(data, label="model.safetensors"):
             fail(f"bad header: tensor '{name}' needs dtype, shape and "
                  "data_offsets")
         dtype = _DTYPES.get(entry["dtype"])
+        bf16 = entry["dtype"] == "BF16"
+        if bf16:
+            dtype = np.dtype("<u2")
         if dtype is None:
             fail(f"tensor '{name}' has unknown dtype '{entry['dtype']}'")
         shape = entry["shape"]
@@ -78,7 +109,8 @@ def parse(data, label="model.safetensors"):
                  f"but data section has {len(body)}")
         if end > begin:
             spans.append((begin, end, name))
-        tensors[name] = np.frombuffer(body[begin:end], dtype=dtype).reshape(
+        array = np.frombuffer(body[begin:end], dtype=dtype)
+        tensors[name] = (bf16_to_float32(array) if bf16 else array).reshape(
             shape)
     spans.sort()
     for (_, prev_end, prev), (begin, _, name) in zip(spans, spans[1:]):
@@ -87,15 +119,26 @@ def parse(data, label="model.safetensors"):
     return tensors, dict(metadata)
 
 
-def serialize(tensors, metadata=None):
-    """dict name -> float32 array-like -> bytes (F32 only, as the C++
-    writer)."""
+def serialize(tensors, metadata=None, dtypes=None):
+    """dict name -> float32 array-like -> bytes, as the C++ writer; each
+    tensor stored as dtypes.get(name, "F32"): "F32", "BF16" or "F16"
+    (rounded to nearest even)."""
     header, blobs, offset = {}, [], 0
+    dtypes = dtypes or {}
     for name in sorted(tensors):
         array = np.ascontiguousarray(np.asarray(tensors[name]),
                                      dtype=np.dtype("<f4"))
-        raw = array.tobytes()
-        header[name] = {"dtype": "F32", "shape": list(array.shape),
+        dtype = dtypes.get(name, "F32")
+        if dtype not in _WRITABLE:
+            raise SafetensorsError(f"tensor '{name}' has dtype '{dtype}', "
+                                   "expected F32, BF16 or F16")
+        if dtype == "BF16":
+            raw = bf16_bits(array).tobytes()
+        elif dtype == "F16":
+            raw = array.astype("<f2").tobytes()
+        else:
+            raw = array.tobytes()
+        header[name] = {"dtype": dtype, "shape": list(array.shape),
                         "data_offsets": [offset, offset + len(raw)]}
         blobs.append(raw)
         offset += len(raw)
