@@ -30,6 +30,7 @@ add_library(gcvla_model
   allocator_tuning.cc
   compute_threads.cc
   nn/attention.cc
+  nn/linear.cc
   nn/transformer_block.cc
   vlm.cc
   gc_head.cc

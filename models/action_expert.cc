@@ -31,19 +31,17 @@ ActionExpertImpl::ActionExpertImpl(const ModelConfig& config)
       hidden_dim_(config.action_hidden_dim),
       flow_steps_(config.flow_steps) {
   const int64_t d = config.action_hidden_dim;
-  in_proj = register_module("in_proj", torch::nn::Linear(config.action_dim, d));
+  in_proj = register_module("in_proj", Linear(config.action_dim, d));
   pos_embed =
       register_parameter("pos_embed", torch::zeros({config.action_horizon, d}));
   time_mlp = register_module("time_mlp", Mlp(d, d, d));
-  state_proj =
-      register_module("state_proj", torch::nn::Linear(config.state_dim, d));
+  state_proj = register_module("state_proj", Linear(config.state_dim, d));
   blocks = register_module("blocks", torch::nn::ModuleList());
   for (int i = 0; i < config.action_layers; ++i) {
     blocks->push_back(ActionBlock(config));
   }
   final_norm = register_module("final_norm", MakeLayerNorm(d));
-  out_proj =
-      register_module("out_proj", torch::nn::Linear(d, config.action_dim));
+  out_proj = register_module("out_proj", Linear(d, config.action_dim));
   for (size_t i = 0; i < config.reader_blocks.size(); ++i) {
     reader_index_[config.reader_blocks[i]] = static_cast<int>(i);
   }

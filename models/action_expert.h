@@ -67,13 +67,13 @@ class ActionExpertImpl : public torch::nn::Module {
                          const ActionPrefix& prefix, GeometryReaderImpl& reader,
                          const torch::Tensor& clean_tokens = torch::Tensor());
 
-  torch::nn::Linear in_proj{nullptr};
+  Linear in_proj{nullptr};
   torch::Tensor pos_embed;  // (H_A, d_a)
   Mlp time_mlp{nullptr};
-  torch::nn::Linear state_proj{nullptr};
+  Linear state_proj{nullptr};
   torch::nn::ModuleList blocks{nullptr};
   torch::nn::LayerNorm final_norm{nullptr};
-  torch::nn::Linear out_proj{nullptr};
+  Linear out_proj{nullptr};
 
  private:
   // Sinusoidal embeddings of the flow times `taus`: (taus.size(), d_a).

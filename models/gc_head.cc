@@ -3,8 +3,8 @@
 namespace gcvla {
 
 GcHeadImpl::GcHeadImpl(const ModelConfig& config) {
-  proj = register_module("proj", torch::nn::Linear(config.vlm_hidden_dim,
-                                                   config.gc_codebook_size));
+  proj = register_module(
+      "proj", Linear(config.vlm_hidden_dim, config.gc_codebook_size));
   if (config.gc_codebook_dim > 0) {
     codebook = register_parameter(
         "codebook",

@@ -7,6 +7,7 @@
 #define GCVLA_MODELS_GC_HEAD_H_
 
 #include "models/model_config.h"
+#include "models/nn/linear.h"
 #include "models/nn/torch_includes.h"
 
 namespace gcvla {
@@ -22,7 +23,7 @@ class GcHeadImpl : public torch::nn::Module {
   explicit GcHeadImpl(const ModelConfig& config);
   GcPrediction forward(const torch::Tensor& gc_hidden);
 
-  torch::nn::Linear proj{nullptr};
+  Linear proj{nullptr};
   torch::Tensor codebook;  // (K, d_gc); undefined when codebook_dim == 0
 };
 TORCH_MODULE(GcHead);

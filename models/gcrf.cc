@@ -7,12 +7,9 @@ GcrfImpl::GcrfImpl(const ModelConfig& config) : config_(config) {
   const int64_t context = config.gcrf_context_dim();
   const int64_t hidden = config.gcrf_hidden_dim;
   const int64_t latent = int64_t{config.action_horizon} * config.action_dim;
-  base_proj =
-      register_module("base_proj", torch::nn::Linear(config.action_dim, part));
-  gc_proj = register_module("gc_proj",
-                            torch::nn::Linear(config.vlm_hidden_dim, part));
-  flow_proj = register_module("flow_proj",
-                              torch::nn::Linear(2 * config.action_dim, part));
+  base_proj = register_module("base_proj", Linear(config.action_dim, part));
+  gc_proj = register_module("gc_proj", Linear(config.vlm_hidden_dim, part));
+  flow_proj = register_module("flow_proj", Linear(2 * config.action_dim, part));
   router = register_module("router", Mlp(context, hidden, 1));
   residual = register_module("residual", Mlp(context, hidden, latent));
   value = register_module("value", Mlp(context + latent, hidden, 1));

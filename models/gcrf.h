@@ -45,7 +45,7 @@ class GcrfImpl : public torch::nn::Module {
   torch::Tensor NextFlowHistory(const torch::Tensor& final_x,
                                 const torch::Tensor& applied_correction);
 
-  torch::nn::Linear base_proj{nullptr}, gc_proj{nullptr}, flow_proj{nullptr};
+  Linear base_proj{nullptr}, gc_proj{nullptr}, flow_proj{nullptr};
   Mlp router{nullptr}, residual{nullptr}, value{nullptr};
   torch::Tensor physical_mask;  // buffer (A): 1 on physical dims
 

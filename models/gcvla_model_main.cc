@@ -2,7 +2,11 @@
 //   gcvla-model init --config models/configs/tiny.json --seed 0 --out DIR
 //   gcvla-model inspect DIR
 //   gcvla-model verify DIR
-//   gcvla-model act DIR [--batch 4]   (one batched replan on synthetic input)
+//   gcvla-model act DIR [--batch 4] [--precision bf16]
+//                                     (one batched replan on synthetic input)
+//   gcvla-model convert DIR --precision bf16 --out DIR2
+//     bf16: the tensors served in bf16 (SetMatmulPrecision) stored BF16,
+//     rounded to nearest even, the rest F32; fp32: every tensor F32.
 #include <cstdio>
 #include <fstream>
 #include <iostream>
@@ -21,8 +25,12 @@
 
 ABSL_FLAG(std::string, config, "", "init: path of a config.json");
 ABSL_FLAG(uint64_t, seed, 0, "init: weight seed; act: first request seed");
-ABSL_FLAG(std::string, out, "", "init: package directory to write");
+ABSL_FLAG(std::string, out, "", "init, convert: package directory to write");
 ABSL_FLAG(int, batch, 4, "act: number of requests in the batch");
+ABSL_FLAG(std::string, precision, "fp32",
+          "act: the precision to serve in; convert: the package's precision "
+          "(fp32: every tensor F32; bf16: the matmul weights served in bf16 "
+          "stored BF16, the rest F32)");
 
 namespace gcvla {
 namespace {
@@ -114,9 +122,44 @@ int Verify(const std::string& dir) {
   return 0;
 }
 
+// The package at `dir` loaded in --precision.
+absl::StatusOr<std::unique_ptr<TorchPolicyModel>> LoadInPrecision(
+    const std::string& dir) {
+  absl::StatusOr<Precision> precision =
+      ParsePrecision(absl::GetFlag(FLAGS_precision));
+  if (!precision.ok()) {
+    return absl::InvalidArgumentError(
+        absl::StrCat("--precision: ", precision.status().message()));
+  }
+  TorchPolicyModel::Options options;
+  options.precision = *precision;
+  return TorchPolicyModel::Load(dir, options);
+}
+
+int Convert(const std::string& dir) {
+  const std::string out = absl::GetFlag(FLAGS_out);
+  if (out.empty()) {
+    return Fail(absl::InvalidArgumentError("convert needs --out"));
+  }
+  absl::StatusOr<std::unique_ptr<TorchPolicyModel>> model =
+      LoadInPrecision(dir);
+  if (!model.ok()) return Fail(model.status());
+  if (absl::Status s = WriteModelPackage(out, (*model)->config(),
+                                         ExportWeights(*(*model)->policy()));
+      !s.ok()) {
+    return Fail(s);
+  }
+  absl::StatusOr<ModelPackage> written = ReadModelPackage(out);
+  if (!written.ok()) return Fail(written.status());
+  std::printf("wrote %s (%s) fingerprint %s\n", out.c_str(),
+              std::string(PrecisionName((*model)->precision())).c_str(),
+              written->fingerprint.c_str());
+  return 0;
+}
+
 int Act(const std::string& dir) {
   absl::StatusOr<std::unique_ptr<TorchPolicyModel>> model =
-      TorchPolicyModel::Load(dir, {});
+      LoadInPrecision(dir);
   if (!model.ok()) return Fail(model.status());
   const ModelConfig& c = (*model)->config();
   std::vector<ActInput> batch;
@@ -149,7 +192,8 @@ int Act(const std::string& dir) {
 int main(int argc, char** argv) {
   absl::SetProgramUsageMessage(
       "gcvla-model init --config FILE --seed N --out DIR | inspect DIR | "
-      "verify DIR | act DIR [--batch N]");
+      "verify DIR | act DIR [--batch N] [--precision P] | "
+      "convert DIR --precision fp32|bf16 --out DIR2");
   std::vector<char*> args = absl::ParseCommandLine(argc, argv);
   const std::string verb = args.size() > 1 ? args[1] : "";
   if (verb == "init" && args.size() == 2) return gcvla::Init();
@@ -157,6 +201,7 @@ int main(int argc, char** argv) {
     if (verb == "inspect") return gcvla::Inspect(args[2]);
     if (verb == "verify") return gcvla::Verify(args[2]);
     if (verb == "act") return gcvla::Act(args[2]);
+    if (verb == "convert") return gcvla::Convert(args[2]);
   }
   std::fprintf(stderr, "usage: %s\n",
                std::string(absl::ProgramUsageMessage()).c_str());

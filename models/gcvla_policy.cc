@@ -355,4 +355,12 @@ torch::Tensor GcvlaPolicyImpl::RecordedApartGuidance(
   return at::zeros_like(x).index_copy_(0, rows, g);
 }
 
+void SetMatmulPrecision(Precision precision, GcvlaPolicyImpl& policy) {
+  if (precision == Precision::kFp32) return;
+  HoldLinearWeightsInBf16(*policy.vlm);
+  HoldLinearWeightsInBf16(*policy.reader);
+  HoldLinearWeightsInBf16(*policy.action_expert);
+  FuseAttentionProjections(policy);
+}
+
 }  // namespace gcvla

@@ -17,6 +17,7 @@
 #include "models/gcrf.h"
 #include "models/geometry_reader.h"
 #include "models/model_config.h"
+#include "models/precision.h"
 #include "models/vlm.h"
 
 namespace gcvla {
@@ -180,6 +181,14 @@ class GcvlaPolicyImpl : public torch::nn::Module {
   std::atomic<int64_t> recorded_rows_{0};
 };
 TORCH_MODULE(GcvlaPolicy);
+
+// Precision::kBf16 holds the Linear weights of the VLM, the geometry reader
+// and the action expert in bf16 (models/nn/linear.h) and re-fuses their
+// attention projections; the GC head (its argmax picks the tokens), the
+// GCRF (router, residual, value heads, context projections), embeddings,
+// the patch convolution, LayerNorms and biases stay fp32. kFp32 changes
+// nothing. Call once at load, after Module::to, before any Act.
+void SetMatmulPrecision(Precision precision, GcvlaPolicyImpl& policy);
 
 }  // namespace gcvla
 

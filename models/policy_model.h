@@ -15,6 +15,7 @@
 #include "absl/types/span.h"
 #include "models/act_types.h"
 #include "models/model_config.h"
+#include "models/precision.h"
 
 namespace gcvla {
 
@@ -34,6 +35,9 @@ class PolicyModel {
   // "sha256:<hex>" of the package's manifest.json; bound into every
   // EpisodeState.
   virtual const std::string& fingerprint() const = 0;
+  // What the matmuls run in (models/precision.h); ModelInfo and
+  // gcvla_model_info report it.
+  virtual Precision precision() const { return Precision::kFp32; }
 };
 
 }  // namespace gcvla

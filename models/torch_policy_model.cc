@@ -1,5 +1,7 @@
 #include "models/torch_policy_model.h"
 
+#include <malloc.h>
+
 #include <new>
 
 #include "absl/strings/str_cat.h"
@@ -16,6 +18,7 @@ struct TorchPolicyModel::Impl {
   ModelConfig config;
   std::string fingerprint;
   torch::Device device{torch::kCPU};
+  Precision precision = Precision::kFp32;
   GcvlaPolicy policy{nullptr};
 };
 
@@ -51,10 +54,18 @@ absl::StatusOr<std::unique_ptr<TorchPolicyModel>> TorchPolicyModel::Load(
   try {
     impl.policy->to(impl.device);
     FuseAttentionProjections(*impl.policy);
+    SetMatmulPrecision(options.precision, *impl.policy);
+    impl.precision = options.precision;
+    // The fp32 copies bf16 replaced were freed in blocks the heap keeps
+    // (models/allocator_tuning.h): give their pages back.
+    if (options.precision == Precision::kBf16) malloc_trim(0);
   } catch (const c10::Error& e) {
     return absl::FailedPreconditionError(
         absl::StrCat("cannot place the model on device \"", options.device,
                      "\": ", e.what_without_backtrace()));
+  }
+  if (options.precision == Precision::kBf16) {
+    if (absl::Status s = CheckBf16LinearRuns(impl.device); !s.ok()) return s;
   }
   impl.policy->eval();
   return model;
@@ -98,6 +109,9 @@ std::vector<absl::StatusOr<ActResult>> TorchPolicyModel::Act(
   } catch (const std::bad_alloc&) {
     failure = absl::InternalError(absl::StrCat(
         "model computation ran out of memory for a batch of ", rows.size()));
+  } catch (const std::exception& e) {  // a kernel library's own (oneDNN)
+    failure = absl::InternalError(
+        absl::StrCat("model computation failed: ", e.what()));
   }
   for (size_t r : valid_rows) results[r] = failure;
   return results;
@@ -107,6 +121,7 @@ const ModelConfig& TorchPolicyModel::config() const { return impl_->config; }
 const std::string& TorchPolicyModel::fingerprint() const {
   return impl_->fingerprint;
 }
+Precision TorchPolicyModel::precision() const { return impl_->precision; }
 GcvlaPolicy& TorchPolicyModel::policy() { return impl_->policy; }
 
 }  // namespace gcvla

@@ -13,6 +13,7 @@
 #include "absl/types/span.h"
 #include "models/package/model_package.h"
 #include "models/policy_model.h"
+#include "models/precision.h"
 
 namespace gcvla {
 
@@ -31,6 +32,10 @@ class TorchPolicyModel final : public PolicyModel {
     // load allocate (models/package/model_package.h), checked before any
     // weight is read or tensor built.
     PackageReadOptions package;
+    // What the matmul weights are held and multiplied in
+    // (SetMatmulPrecision, models/gcvla_policy.h); the package's tensors,
+    // F32, BF16 or F16, are converted to it on load.
+    Precision precision = Precision::kFp32;
   };
 
   // Loads and verifies a package directory (config.json, model.safetensors,
@@ -48,6 +53,7 @@ class TorchPolicyModel final : public PolicyModel {
 
   const ModelConfig& config() const override;
   const std::string& fingerprint() const override;
+  Precision precision() const override;
 
   // The modules themselves, for the model tool and the benchmarks.
   GcvlaPolicy& policy();

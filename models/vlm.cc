@@ -9,8 +9,7 @@ VlmImpl::VlmImpl(const ModelConfig& config) : config_(config) {
       register_module("text_embed", torch::nn::Embedding(kTextVocab, d));
   text_pos =
       register_parameter("text_pos", torch::zeros({config.max_text_tokens, d}));
-  state_proj =
-      register_module("state_proj", torch::nn::Linear(config.state_dim, d));
+  state_proj = register_module("state_proj", Linear(config.state_dim, d));
   patch_embed = register_module(
       "patch_embed",
       torch::nn::Conv2d(torch::nn::Conv2dOptions(3, d, p).stride(p)));

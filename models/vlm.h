@@ -32,7 +32,7 @@ class VlmImpl : public torch::nn::Module {
 
   torch::nn::Embedding text_embed{nullptr};
   torch::Tensor text_pos;  // (T, d)
-  torch::nn::Linear state_proj{nullptr};
+  Linear state_proj{nullptr};
   torch::nn::Conv2d patch_embed{nullptr};
   torch::Tensor patch_pos;   // (P, d)
   torch::Tensor view_embed;  // (3, d)

@@ -19,6 +19,7 @@
 #include "absl/time/clock.h"
 #include "models/allocator_tuning.h"
 #include "models/default_model.h"
+#include "models/precision.h"
 #include "proto/enum_names.h"
 #include "scheduler/batching_policy.h"
 #include "server/policy_server.h"
@@ -64,6 +65,11 @@ ABSL_FLAG(int, intra_op_threads, 1,
           "libtorch intra-op threads per process (0: one per core); OpenBLAS "
           "always runs one (docs/BENCHMARKS.md)");
 ABSL_FLAG(std::string, device, "cpu", "torch device: cpu, cuda, cuda:1, ...");
+ABSL_FLAG(std::string, precision, "fp32",
+          "fp32 or bf16: what the model's matmul weights are held and "
+          "multiplied in (bf16: the VLM, reader and action expert Linears in "
+          "bfloat16 with fp32 accumulation; LayerNorm, softmax, the flow "
+          "state, the GCRF and EpisodeState stay fp32; docs/MODELS.md)");
 ABSL_FLAG(int, max_instruction_bytes, 1024, "longest instruction, bytes");
 // Bounded work per request and per connection.
 ABSL_FLAG(int, max_message_bytes, 4 << 20, "largest gRPC message, bytes");
@@ -137,6 +143,9 @@ TorchPolicyModel::Options TorchOptions() {
   TorchPolicyModel::Options options;
   options.device = absl::GetFlag(FLAGS_device);
   options.intra_op_threads = absl::GetFlag(FLAGS_intra_op_threads);
+  // Run() refused a bad --precision before any load.
+  options.precision =
+      ParsePrecision(absl::GetFlag(FLAGS_precision)).value_or(Precision::kFp32);
   // A repository version's files must lie in the repository; a
   // --model_dir's in its directory (the default).
   options.package.root = absl::GetFlag(FLAGS_model_repository);
@@ -268,11 +277,12 @@ void LogStartup(const PolicyServer& server, const PolicyServer::Options& o) {
     }
   }
   std::fprintf(stderr,
-               "gcvla_server: device %s\n"
+               "gcvla_server: device %s, precision %s\n"
                "gcvla_server: batching policy=%s max_batch_size=%d "
                "max_queue_delay_us=%lld%s max_queue_size=%d num_workers=%d\n"
                "gcvla_server: listening on %s (port %d)\n",
                absl::GetFlag(FLAGS_device).c_str(),
+               absl::GetFlag(FLAGS_precision).c_str(),
                std::string(BatchingPolicyName(o.batching.policy)).c_str(),
                o.batching.max_batch_size,
                static_cast<long long>(o.batching.max_queue_delay_us),
@@ -334,6 +344,13 @@ int Run() {
   sigaction(SIGTERM, &action, nullptr);
   sigaction(SIGINT, &action, nullptr);
 
+  if (absl::StatusOr<Precision> precision =
+          ParsePrecision(absl::GetFlag(FLAGS_precision));
+      !precision.ok()) {
+    std::fprintf(stderr, "gcvla_server: --precision: %s\n",
+                 std::string(precision.status().message()).c_str());
+    return 1;
+  }
   PolicyServer::Options options = ServerOptions();
   absl::StatusOr<VersionPolicy> policy = VersionPolicy::Parse(
       absl::GetFlag(FLAGS_version_policy), "--version_policy");

@@ -72,8 +72,9 @@ absl::Status ModelManager::AddFixed(std::unique_ptr<PolicyModel> model) {
   absl::StatusOr<std::unique_ptr<ServedVersion>> served =
       CreateVersion(name, 1, std::move(model), series);
   if (!served.ok()) return served.status();
-  options_.metrics->AddModelVersion(name, 1, (*served)->fingerprint(),
-                                    (*served)->model().config().name);
+  options_.metrics->AddModelVersion(
+      name, 1, (*served)->fingerprint(), (*served)->model().config().name,
+      std::string(PrecisionName((*served)->model().precision())));
   absl::MutexLock lock(&mu_);
   ModelEntry& entry = EntryLocked(name);
   entry.policy = VersionPolicy{};
@@ -153,8 +154,9 @@ void ModelManager::LoadVersion(const std::string& name, int64_t version,
     SetState(name, version, v1::MODEL_VERSION_STATE_FAILED, reason);
     return;
   }
-  options_.metrics->AddModelVersion(name, version, served->fingerprint(),
-                                    served->model().config().name);
+  options_.metrics->AddModelVersion(
+      name, version, served->fingerprint(), served->model().config().name,
+      std::string(PrecisionName(served->model().precision())));
   std::fprintf(stderr,
                "gcvla_server: model %s version %lld loaded%s from %s in %s, "
                "fingerprint %s\n",
@@ -642,7 +644,8 @@ void ModelManager::UnloadRetired(absl::Time now) {
           if (gone_.size() > kGoneVersionsRemembered) gone_.pop_front();
           options_.metrics->RemoveModelVersion(
               model_it->first, v.served->version(), v.served->fingerprint(),
-              v.served->model().config().name);
+              v.served->model().config().name,
+              std::string(PrecisionName(v.served->model().precision())));
           unload.emplace_back(model_it->first, std::move(v.served));
           it = model.versions.erase(it);
         } else {

@@ -32,6 +32,7 @@ absl::StatusOr<std::unique_ptr<ServedVersion>> ServedVersion::Create(
                            v->model_->config().ToJson(), options.limits);
   v->info_.set_model_name(v->name_);
   v->info_.set_model_version(v->version_);
+  v->info_.set_precision(std::string(PrecisionName(v->model_->precision())));
   absl::StatusOr<std::unique_ptr<BatchScheduler<ActTask>>> scheduler =
       BatchScheduler<ActTask>::Create(options.batching, v->runner_.get());
   if (!scheduler.ok()) return scheduler.status();

@@ -225,12 +225,12 @@ void ServerMetrics::RegisterModelFamilies(Registry* r) {
       "gcvla_model_load_failures_total",
       "Model versions that failed to verify, load or warm up (each try); "
       "the version serving before stays.");
-  model_info_family_ =
-      &metrics::BuildGauge()
-           .Name("gcvla_model_info")
-           .Help("Each loaded model version; always 1.")
-           .LabelNames({"model", "version", "fingerprint", "config_name"})
-           .Register(*r);
+  model_info_family_ = &metrics::BuildGauge()
+                            .Name("gcvla_model_info")
+                            .Help("Each loaded model version; always 1.")
+                            .LabelNames({"model", "version", "fingerprint",
+                                         "config_name", "precision"})
+                            .Register(*r);
   model_versions_family_ =
       &metrics::BuildGauge()
            .Name("gcvla_model_versions")
@@ -271,22 +271,26 @@ ModelSeries* ServerMetrics::ForModel(const std::string& name) {
 
 void ServerMetrics::AddModelVersion(const std::string& name, int64_t version,
                                     const std::string& fingerprint,
-                                    const std::string& config_name) {
+                                    const std::string& config_name,
+                                    const std::string& precision) {
   model_info_family_
       ->Add({{"model", name},
              {"version", std::to_string(version)},
              {"fingerprint", fingerprint},
-             {"config_name", config_name}})
+             {"config_name", config_name},
+             {"precision", precision}})
       .Set(1);
 }
 
 void ServerMetrics::RemoveModelVersion(const std::string& name, int64_t version,
                                        const std::string& fingerprint,
-                                       const std::string& config_name) {
+                                       const std::string& config_name,
+                                       const std::string& precision) {
   model_info_family_->Remove({{"model", name},
                               {"version", std::to_string(version)},
                               {"fingerprint", fingerprint},
-                              {"config_name", config_name}});
+                              {"config_name", config_name},
+                              {"precision", precision}});
 }
 
 void ServerMetrics::RemoveModel(const std::string& name) {

@@ -90,14 +90,16 @@ struct ServerMetrics {
   // left the repository. The caller guarantees that nothing records into
   // the ModelSeries any more (its versions are unloaded).
   void RemoveModel(const std::string& name);
-  // gcvla_model_info{model, version, fingerprint, config_name} = 1 while
-  // that version is loaded.
+  // gcvla_model_info{model, version, fingerprint, config_name, precision}
+  // = 1 while that version is loaded (precision: PrecisionName).
   void AddModelVersion(const std::string& name, int64_t version,
                        const std::string& fingerprint,
-                       const std::string& config_name);
+                       const std::string& config_name,
+                       const std::string& precision);
   void RemoveModelVersion(const std::string& name, int64_t version,
                           const std::string& fingerprint,
-                          const std::string& config_name);
+                          const std::string& config_name,
+                          const std::string& precision);
   // gcvla_model_versions{model, state}: how many of the model's versions
   // are in each state (state: the ModelVersionState name), set at scrape.
   void SetModelVersionCount(const std::string& name, const std::string& state,

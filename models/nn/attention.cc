@@ -35,29 +35,28 @@ AttentionImpl::AttentionImpl(int64_t query_dim, int64_t context_dim,
       self_fusable_(query_dim == context_dim) {
   TORCH_CHECK(query_dim % num_heads == 0, "query_dim ", query_dim,
               " not divisible by num_heads ", num_heads);
-  q_proj = register_module("q_proj", torch::nn::Linear(query_dim, query_dim));
-  k_proj = register_module("k_proj", torch::nn::Linear(context_dim, query_dim));
-  v_proj = register_module("v_proj", torch::nn::Linear(context_dim, query_dim));
-  out_proj =
-      register_module("out_proj", torch::nn::Linear(query_dim, query_dim));
+  q_proj = register_module("q_proj", Linear(query_dim, query_dim));
+  k_proj = register_module("k_proj", Linear(context_dim, query_dim));
+  v_proj = register_module("v_proj", Linear(context_dim, query_dim));
+  out_proj = register_module("out_proj", Linear(query_dim, query_dim));
   FuseProjections();
 }
 
 void AttentionImpl::FuseProjections() {
   torch::NoGradGuard no_grad;
-  std::vector<torch::nn::Linear> parts;
+  std::vector<Linear> parts;
   if (self_fusable_) parts.push_back(q_proj);
   parts.push_back(k_proj);
   parts.push_back(v_proj);
   std::vector<torch::Tensor> weights, biases;
-  for (const torch::nn::Linear& part : parts) {
+  for (const Linear& part : parts) {
     weights.push_back(part->weight);
     biases.push_back(part->bias);
   }
   fused_weight_ = at::cat(weights, 0);
   fused_bias_ = at::cat(biases, 0);
   int64_t row = 0;
-  for (torch::nn::Linear& part : parts) {
+  for (Linear& part : parts) {
     const int64_t rows = part->weight.size(0);
     part->weight.set_data(fused_weight_.narrow(0, row, rows));
     part->bias.set_data(fused_bias_.narrow(0, row, rows));
@@ -79,7 +78,7 @@ std::vector<torch::Tensor> AttentionImpl::SplitHeads(const torch::Tensor& t,
 
 KeyValue AttentionImpl::ProjectKeyValue(const torch::Tensor& context) {
   std::vector<torch::Tensor> kv =
-      SplitHeads(at::linear(context, kv_weight_, kv_bias_), 2);
+      SplitHeads(ApplyLinear(context, kv_weight_, kv_bias_), 2);
   return {kv[0], kv[1]};
 }
 
@@ -94,7 +93,7 @@ torch::Tensor AttentionImpl::SelfAttend(const torch::Tensor& x,
                                         const torch::Tensor& key_bias) {
   TORCH_CHECK(self_fusable_, "SelfAttend needs query_dim == context_dim");
   std::vector<torch::Tensor> qkv =
-      SplitHeads(at::linear(x, fused_weight_, fused_bias_), 3);
+      SplitHeads(ApplyLinear(x, fused_weight_, fused_bias_), 3);
   // An output of unbind may not be modified in place under autograd.
   qkv[0] = x.requires_grad() ? qkv[0].mul(scale_) : qkv[0].mul_(scale_);
   return out_proj(AttendHeads(qkv[0], {qkv[1], qkv[2]}, key_bias));
@@ -122,6 +121,10 @@ torch::Tensor AttentionImpl::AttendHeads(const torch::Tensor& q,
     return MergeHeads(RecordedScores(q3, k3, v3, bias3, chunk), batch, queries);
   }
   torch::Tensor heads = at::empty({pairs, queries, head_dim_}, q.options());
+  if (fused_weight_.scalar_type() == at::kBFloat16) {
+    Bf16Products(q3, k3, v3, bias3, chunk, heads);
+    return MergeHeads(heads, batch, queries);
+  }
   at::parallel_for(0, pairs, chunk, [&](int64_t begin, int64_t end) {
     for (int64_t first = begin; first < end; first += chunk) {
       const int64_t n = std::min(chunk, end - first);
@@ -142,6 +145,32 @@ torch::Tensor AttentionImpl::MergeHeads(const torch::Tensor& heads,
   return heads.view({batch, num_heads_, queries, head_dim_})
       .transpose(1, 2)
       .reshape({batch, queries, num_heads_ * head_dim_});
+}
+
+void AttentionImpl::Bf16Products(const torch::Tensor& q3,
+                                 const torch::Tensor& k3,
+                                 const torch::Tensor& v3,
+                                 const torch::Tensor& bias3, int64_t chunk,
+                                 torch::Tensor& heads) const {
+  // AttendHeads' chunks with both products in bf16 (fp32 accumulation):
+  // the scores come back as bf16 and are widened before the bias, the
+  // softmax and its statistics, all fp32; the probabilities are rounded to
+  // bf16 for the value product, whose result is widened into `heads`.
+  const torch::Tensor q = q3.to(at::kBFloat16);
+  const torch::Tensor k = k3.to(at::kBFloat16);
+  const torch::Tensor v = v3.to(at::kBFloat16);
+  at::parallel_for(0, q3.size(0), chunk, [&](int64_t begin, int64_t end) {
+    for (int64_t first = begin; first < end; first += chunk) {
+      const int64_t n = std::min(chunk, end - first);
+      torch::Tensor scores =
+          at::bmm(q.narrow(0, first, n), k.narrow(0, first, n).transpose(1, 2))
+              .to(at::kFloat);
+      if (bias3.defined()) scores.add_(bias3.narrow(0, first, n));
+      at::_softmax_out(scores, scores, -1, /*half_to_float=*/false);
+      heads.narrow(0, first, n)
+          .copy_(at::bmm(scores.to(at::kBFloat16), v.narrow(0, first, n)));
+    }
+  });
 }
 
 torch::Tensor AttentionImpl::RecordedScores(const torch::Tensor& q3,
@@ -172,8 +201,8 @@ void FuseAttentionProjections(torch::nn::Module& module) {
 }
 
 MlpImpl::MlpImpl(int64_t dim, int64_t hidden_dim, int64_t out_dim) {
-  fc1 = register_module("fc1", torch::nn::Linear(dim, hidden_dim));
-  fc2 = register_module("fc2", torch::nn::Linear(hidden_dim, out_dim));
+  fc1 = register_module("fc1", Linear(dim, hidden_dim));
+  fc2 = register_module("fc2", Linear(hidden_dim, out_dim));
 }
 
 torch::Tensor MlpImpl::forward(const torch::Tensor& x) {

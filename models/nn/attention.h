@@ -10,7 +10,9 @@
 // them without copies. The softmax scale is applied to Q; masks arrive as an
 // additive key bias built once per batch (KeyBias). Scores are computed in
 // chunks of (row, head) pairs small enough to stay in cache, and the chunks
-// run on libtorch's intra-op threads.
+// run on libtorch's intra-op threads. When the projections are held in
+// bf16 (SetMatmulPrecision), both products run in bf16 too, the softmax in
+// fp32 (Bf16Products).
 //
 // Under grad mode, with queries that require grad (the guided flow steps of
 // real-time chunking), the same kernels run out of place on the calling
@@ -21,6 +23,7 @@
 #ifndef GCVLA_MODELS_NN_ATTENTION_H_
 #define GCVLA_MODELS_NN_ATTENTION_H_
 
+#include "models/nn/linear.h"
 #include "models/nn/torch_includes.h"
 
 namespace gcvla {
@@ -61,8 +64,7 @@ class AttentionImpl : public torch::nn::Module {
   // device (Module::to gives each parameter storage of its own).
   void FuseProjections();
 
-  torch::nn::Linear q_proj{nullptr}, k_proj{nullptr}, v_proj{nullptr},
-      out_proj{nullptr};
+  Linear q_proj{nullptr}, k_proj{nullptr}, v_proj{nullptr}, out_proj{nullptr};
 
  private:
   // (B, S, parts * H * Dh) -> parts tensors of (B, H, S, Dh), contiguous.
@@ -72,6 +74,11 @@ class AttentionImpl : public torch::nn::Module {
                             const torch::Tensor& key_bias);
   torch::Tensor MergeHeads(const torch::Tensor& heads, int64_t batch,
                            int64_t queries) const;
+  // AttendHeads' products in bf16 (the model holds its weights in bf16),
+  // into heads (B*H, T, Dh) fp32.
+  void Bf16Products(const torch::Tensor& q3, const torch::Tensor& k3,
+                    const torch::Tensor& v3, const torch::Tensor& bias3,
+                    int64_t chunk, torch::Tensor& heads) const;
   // AttendHeads for queries that require grad: (B*H, T, Dh).
   torch::Tensor RecordedScores(const torch::Tensor& q3, const torch::Tensor& k3,
                                const torch::Tensor& v3,
@@ -96,7 +103,7 @@ class MlpImpl : public torch::nn::Module {
  public:
   MlpImpl(int64_t dim, int64_t hidden_dim, int64_t out_dim);
   torch::Tensor forward(const torch::Tensor& x);
-  torch::nn::Linear fc1{nullptr}, fc2{nullptr};
+  Linear fc1{nullptr}, fc2{nullptr};
 };
 TORCH_MODULE(Mlp);
 

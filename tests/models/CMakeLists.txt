@@ -24,7 +24,7 @@ target_link_libraries(gcvla_model_test_util PUBLIC gcvla_model GTest::gtest)
 target_compile_definitions(gcvla_model_test_util PRIVATE
   GCVLA_SOURCE_DIR="${CMAKE_SOURCE_DIR}")
 
-foreach(test_name policy_model_test gcvla_policy_test)
+foreach(test_name policy_model_test gcvla_policy_test precision_test)
   add_executable(${test_name} ${test_name}.cc)
   target_link_libraries(${test_name} PRIVATE
     gcvla_model_test_util GTest::gtest_main GTest::gmock)
@@ -32,6 +32,20 @@ foreach(test_name policy_model_test gcvla_policy_test)
   gcvla_add_kernel_reruns(${test_name}
     COMMAND $<TARGET_FILE:${test_name}> TIMEOUT 300)
 endforeach()
+
+# bf16 matmuls on another oneDNN kernel: AVX512_CORE (bf16 emulated by
+# its fp32 gemm) keeps the bound; below AVX-512 oneDNN has no bf16 matmul
+# at all and the load must refuse bf16 (docs/MODELS.md "Precision").
+add_test(NAME precision_test@onednn_avx512_core
+  COMMAND $<TARGET_FILE:precision_test>)
+set_tests_properties(precision_test@onednn_avx512_core PROPERTIES
+  ENVIRONMENT "ONEDNN_MAX_CPU_ISA=AVX512_CORE" TIMEOUT 300)
+add_test(NAME precision_test@onednn_avx2
+  COMMAND $<TARGET_FILE:precision_test>
+          --gtest_filter=PrecisionTest.Bf16LoadsOrIsRefusedNamingFp32)
+set_tests_properties(precision_test@onednn_avx2 PROPERTIES
+  ENVIRONMENT "ONEDNN_MAX_CPU_ISA=AVX2;GCVLA_EXPECT_BF16_REFUSED=1"
+  TIMEOUT 300)
 
 add_executable(allocator_tuning_test allocator_tuning_test.cc)
 target_link_libraries(allocator_tuning_test PRIVATE gcvla_model GTest::gtest_main)

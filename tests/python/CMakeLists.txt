@@ -34,6 +34,10 @@ gcvla_add_pytest(python_failover test_failover.py TIMEOUT 330 LABELS client)
 # the Stage-4 trainer.
 gcvla_add_pytest(python_parity test_parity.py TIMEOUT 90 LABELS models)
 gcvla_add_pytest(python_export test_export.py TIMEOUT 120 LABELS models)
+# --precision bf16 against the fp32 reference within the derived bound;
+# bf16 packages from gcvla_ref and from gcvla-model convert.
+gcvla_add_pytest(python_precision test_precision.py TIMEOUT 300
+  LABELS models)
 gcvla_add_pytest(python_config_conventions test_config_conventions.py
   TIMEOUT 60 LABELS models)
 # The reader against tests/golden/rollout_log*, which the C++ writer's

@@ -224,7 +224,8 @@ TEST(ObservabilityTest, CountersMatchAScriptedMixOfRequestsExactly) {
   EXPECT_EQ(s["gcvla_in_flight_requests"], 0);
   EXPECT_EQ(s[R"(gcvla_queue_depth{model="tiny"})"], 0);
   EXPECT_EQ(s["gcvla_model_info{model=\"tiny\",version=\"1\",fingerprint=\"" +
-              testing_util::kFingerprint + "\",config_name=\"tiny\"}"],
+              testing_util::kFingerprint +
+              "\",config_name=\"tiny\",precision=\"fp32\"}"],
             1);
   EXPECT_EQ(s[R"(gcvla_model_versions{model="tiny",state="serving"})"], 1);
   EXPECT_EQ(s[R"(gcvla_model_versions{model="tiny",state="failed"})"], 0);

@@ -161,6 +161,7 @@ class ModelInfo:
     router_threshold: float
     model_name: str = ""  # the server's name and version for it
     model_version: int = 0
+    precision: str = ""  # "fp32" or "bf16": what the matmuls run in
 
     @classmethod
     def from_proto(cls, m):
@@ -178,7 +179,7 @@ class ModelInfo:
             residual_scale_epsilon=m.residual_scale_epsilon,
             selection_margin=m.selection_margin,
             router_threshold=m.router_threshold, model_name=m.model_name,
-            model_version=m.model_version)
+            model_version=m.model_version, precision=m.precision)
 
 
 @dataclasses.dataclass

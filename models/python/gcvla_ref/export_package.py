@@ -7,6 +7,12 @@
     /usr/bin/python3 -m gcvla_ref.export_package --config cfg.json \
         --safetensors OLD/model.safetensors --out DIR   # repackage weights
 
+--precision bf16 stores the tensors a bf16 server multiplies in bf16 (the
+Linear weights of the VLM, reader and action expert) as BF16, rounded to
+nearest even, and the rest F32: byte-identical to `gcvla-model convert
+--precision bf16` of the fp32 package. A state dict saved in bf16 or fp16
+is taken as it is (widened exactly to float32 first).
+
 The last form carries an existing package's weights into a new config, e.g.
 one written before config.json stated its "conventions": add the section
 (after checking the training code follows them) and repackage.
@@ -31,9 +37,14 @@ from .model import GcvlaPolicy
 from .package import write_package
 
 
-def export_package(state_dict, config, out_dir):
-    """state_dict: name -> tensor/array; config: ModelConfig, a config.json
-    dict, or its text. Returns the package fingerprint."""
+def export_package(state_dict, config, out_dir, precision="fp32"):
+    """state_dict: name -> tensor/array (float32, bfloat16 or float16);
+    config: ModelConfig, a config.json dict, or its text; precision: "fp32"
+    (every tensor F32) or "bf16" (see the module doc). Returns the package
+    fingerprint."""
+    if precision not in ("fp32", "bf16"):
+        raise ValueError(f"precision '{precision}' is not one of 'fp32', "
+                         "'bf16'")
     if isinstance(config, str):
         config = ModelConfig.from_json_text(config)
     elif isinstance(config, dict):
@@ -41,13 +52,19 @@ def export_package(state_dict, config, out_dir):
     tensors = {}
     for name, value in state_dict.items():
         t = torch.as_tensor(value).detach().to("cpu")
+        if t.dtype in (torch.bfloat16, torch.float16):
+            t = t.to(torch.float32)  # exact
         if t.dtype != torch.float32:
             raise ValueError(f"tensor '{name}' has dtype {t.dtype}, expected "
                              "torch.float32")
         tensors[name] = t.contiguous().numpy()
     # The same checks the server's loader makes (names, shapes, finite).
-    GcvlaPolicy(config).load_package_tensors(tensors)
-    return write_package(out_dir, config, tensors)
+    policy = GcvlaPolicy(config)
+    policy.load_package_tensors(tensors)
+    dtypes = {}
+    if precision == "bf16":
+        dtypes = {name: "BF16" for name in policy.bf16_tensor_names()}
+    return write_package(out_dir, config, tensors, dtypes)
 
 
 def random_state_dict(config, seed, scale=1.0):
@@ -72,6 +89,9 @@ def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--config", required=True, help="config.json to export")
     p.add_argument("--out", required=True, help="package directory to write")
+    p.add_argument("--precision", choices=("fp32", "bf16"), default="fp32",
+                   help="bf16: the matmul weights a bf16 server holds in "
+                   "bf16 stored BF16, the rest F32")
     src = p.add_mutually_exclusive_group(required=True)
     src.add_argument("--state_dict", help="torch.save()d state dict")
     src.add_argument("--random_seed", type=int,
@@ -90,7 +110,7 @@ def main(argv=None):
         state = {name: np.array(view) for name, view in views.items()}
     else:
         state = random_state_dict(config, args.random_seed)
-    fingerprint = export_package(state, config, args.out)
+    fingerprint = export_package(state, config, args.out, args.precision)
     print(f"wrote {args.out} (config {config.name}) fingerprint {fingerprint}")
     return 0
 

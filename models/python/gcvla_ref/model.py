@@ -430,6 +430,21 @@ class GcvlaPolicy(nn.Module):
 
     # ---- weights -------------------------------------------------------
 
+    # The parts whose Linear weights a bf16 server holds in bf16 (the C++
+    # SetMatmulPrecision); the GC head and the GCRF stay fp32.
+    BF16_PARTS = ("vlm", "reader", "action_expert")
+
+    def bf16_tensor_names(self):
+        """The tensors served in bf16 under --precision bf16, which a bf16
+        package stores BF16: the Linear weights of BF16_PARTS."""
+        names = set()
+        for part in self.BF16_PARTS:
+            for module_name, module in getattr(self, part).named_modules():
+                if isinstance(module, nn.Linear):
+                    prefix = f"{part}.{module_name}" if module_name else part
+                    names.add(f"{prefix}.weight")
+        return sorted(names)
+
     def expected_tensors(self):
         """name -> shape, sorted by name (the package's tensor list)."""
         return {k: tuple(v.shape) for k, v in sorted(
@@ -447,6 +462,8 @@ class GcvlaPolicy(nn.Module):
                 raise ValueError(f"unexpected tensor '{name}'")
         for name, shape in expected.items():
             array = tensors[name]
+            if array.dtype == "float16":  # F16 (BF16 arrives widened)
+                array = tensors[name] = array.astype("float32")
             if array.dtype != "float32":
                 raise ValueError(f"tensor '{name}' has dtype {array.dtype}, "
                                  "expected F32")

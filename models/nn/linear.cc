@@ -1,0 +1,46 @@
+#include "models/nn/linear.h"
+
+#include "absl/strings/str_cat.h"
+
+namespace gcvla {
+
+torch::Tensor ApplyLinear(const torch::Tensor& x, const torch::Tensor& weight,
+                          const torch::Tensor& bias) {
+  if (weight.scalar_type() != at::kBFloat16) return at::linear(x, weight, bias);
+  torch::Tensor y = at::linear(x.to(at::kBFloat16), weight).to(at::kFloat);
+  return bias.defined() ? y.add_(bias) : y;
+}
+
+void HoldLinearWeightsInBf16(torch::nn::Module& module) {
+  torch::NoGradGuard no_grad;
+  for (const std::shared_ptr<torch::nn::Module>& child : module.modules()) {
+    if (auto* linear = child->as<LinearImpl>()) {
+      linear->weight.set_data(linear->weight.to(at::kBFloat16));
+    }
+  }
+}
+
+absl::Status CheckBf16LinearRuns(const torch::Device& device) {
+  try {
+    c10::InferenceMode inference_mode;
+    const auto options = at::TensorOptions().device(device);
+    // Large enough for libtorch to hand it to oneDNN (it keeps products
+    // under 16^3 multiply-adds on its own kernel); every sum exact.
+    const torch::Tensor x = at::ones({2, 32, 64}, options);
+    const torch::Tensor w = at::ones({64, 64}, options.dtype(at::kBFloat16));
+    const torch::Tensor y = ApplyLinear(x, w, at::zeros({64}, options));
+    if (y.sum().item<float>() != 2 * 32 * 64 * 64) {
+      return absl::FailedPreconditionError(
+          "precision bf16: a bf16 matmul on this machine gave a wrong sum; "
+          "serve in fp32");
+    }
+  } catch (const std::exception& e) {  // c10::Error, or oneDNN's own
+    return absl::FailedPreconditionError(absl::StrCat(
+        "precision bf16: this machine's libtorch cannot run a bf16 matmul (",
+        e.what(),
+        "; is ONEDNN_MAX_CPU_ISA below AVX512_CORE?); serve in fp32"));
+  }
+  return absl::OkStatus();
+}
+
+}  // namespace gcvla

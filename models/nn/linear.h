@@ -1,0 +1,41 @@
+// Linear: torch::nn::Linear whose weight may be held in bfloat16. With an
+// fp32 weight, forward is torch::nn::Linear's (at::linear, bit for bit);
+// with a bf16 one (HoldLinearWeightsInBf16), the input is rounded to bf16,
+// multiplied in bf16 with fp32 accumulation (libtorch's oneDNN kernel), the
+// product returned as fp32 and the bias, which stays fp32, added in fp32.
+// Thread-safety: read-only forward; the weights change only at load.
+#ifndef GCVLA_MODELS_NN_LINEAR_H_
+#define GCVLA_MODELS_NN_LINEAR_H_
+
+#include "absl/status/status.h"
+#include "models/nn/torch_includes.h"
+
+namespace gcvla {
+
+// y = x W^T + b in W's precision (fp32 or bf16, as above); x and y fp32.
+torch::Tensor ApplyLinear(const torch::Tensor& x, const torch::Tensor& weight,
+                          const torch::Tensor& bias);
+
+class LinearImpl : public torch::nn::LinearImpl {
+ public:
+  using torch::nn::LinearImpl::LinearImpl;
+  torch::Tensor forward(const torch::Tensor& x) {
+    return ApplyLinear(x, weight, bias);
+  }
+};
+TORCH_MODULE(Linear);
+
+// Converts the weight (not the bias) of every Linear in `module` to bf16.
+// Attention's fused projections must be re-fused afterwards
+// (FuseAttentionProjections).
+void HoldLinearWeightsInBf16(torch::nn::Module& module);
+
+// OK when a bf16 ApplyLinear runs on `device` in this process;
+// FAILED_PRECONDITION quoting libtorch's error otherwise. (libtorch sends
+// bf16 matmuls to oneDNN on any AVX-512 CPU, and oneDNN capped below
+// AVX-512 by ONEDNN_MAX_CPU_ISA has no bf16 matmul.)
+absl::Status CheckBf16LinearRuns(const torch::Device& device);
+
+}  // namespace gcvla
+
+#endif  // GCVLA_MODELS_NN_LINEAR_H_
