@@ -293,6 +293,160 @@ def model_bench_table(path):
     return lines
 
 
+PRECISION_CONFIGS = ("tiny", "small", "base")
+
+
+def _precision_rows(inproc):
+    """(batch -> {precision: row}) of an inprocess_bench --precisions run."""
+    rows = {}
+    for r in inproc["results"]:
+        rows.setdefault(r["batch_size"], {})[r["precision"]] = r
+    return rows
+
+
+def _served_rps(served, precision):
+    """The best C = 16 throughput of a precision over the alternated
+    rounds of precision_bench.sh."""
+    best = 0.0
+    for r in served["rounds"]:
+        result = r["result"]
+        point = result[0] if isinstance(result, list) else result
+        if r["precision"] == precision:
+            best = max(best, point["throughput_rps"])
+    return best
+
+
+def _rss_kib(path):
+    with open(path) as f:
+        for line in f:
+            if line.startswith("VmRSS:"):
+                return int(line.split()[1])
+    return None
+
+
+def precision_targets(inprocs, served, rss):
+    """Issue #29's targets, each from one run's ratios."""
+    lines = []
+    base = inprocs.get("base")
+    if base:
+        rows = _precision_rows(base)
+        for b in (1, 4):
+            if b in rows and {"fp32", "bf16"} <= set(rows[b]):
+                ratio = (rows[b]["bf16"]["cpu_us_per_request"] /
+                         rows[b]["fp32"]["cpu_us_per_request"])
+                lines.append(
+                    f"- base, in-process, batch {b}: bf16 costs **{ratio:.2f}×** "
+                    f"fp32 per request (CPU time; target ≤ 0.5×): "
+                    f"{verdict(ratio <= 0.5)}.")
+    for c, target in (("small", 2.0), ("tiny", 1.5)):
+        if c in served:
+            ratio = (_served_rps(served[c], "bf16") /
+                     _served_rps(served[c], "fp32"))
+            lines.append(
+                f"- {c}, served C = 16: bf16 **{ratio:.2f}×** fp32 throughput "
+                f"(target ≥ {target}×): {verdict(ratio >= target)}.")
+    for c, target in (("small", 0.40), ("base", 0.60)):
+        inproc = inprocs.get(c)
+        row = _precision_rows(inproc).get(16, {}).get("bf16") if inproc else None
+        if row:
+            frac = row["fraction_of_probe"]
+            lines.append(
+                f"- {c} at batch 16 in bf16: **{100 * frac:.1f} %** of the "
+                f"same-run bf16 probe ({inproc['bf16_probe_gflops']:.1f} "
+                f"GFLOP/s) (target ≥ {100 * target:.0f} %): "
+                f"{verdict(frac >= target)}.")
+    if rss.get("fp32") and rss.get("bf16"):
+        ratio = rss["bf16"] / rss["fp32"]
+        lines.append(
+            f"- base resident memory: bf16 {rss['bf16']} KiB against fp32 "
+            f"{rss['fp32']} KiB = **{ratio:.2f}×** (target ≤ 0.6×): "
+            f"{verdict(ratio <= 0.6)}.")
+    return lines
+
+
+def precision_table(config, inproc):
+    lines = [f"| {config} batch | precision | µs/request (wall) | "
+             "CPU µs/request | bf16 ÷ fp32 (CPU) | GFLOP/s | % of the "
+             "probe of its precision | % of its ISA peak |",
+             "|---|---|---|---|---|---|---|---|"]
+    for b, by in sorted(_precision_rows(inproc).items()):
+        for p in ("fp32", "bf16"):
+            r = by.get(p)
+            if r is None:
+                continue
+            ratio = ""
+            if p == "bf16" and "fp32" in by:
+                cost = (r["cpu_us_per_request"] /
+                        by["fp32"]["cpu_us_per_request"])
+                ratio = f"{cost:.2f}"
+            peak = r.get("fraction_of_isa_peak")
+            peak = "" if peak is None else f"{100 * peak:.1f} %"
+            lines.append(
+                f"| {b} | {p} | {r['us_per_request']:.0f} | "
+                f"{r['cpu_us_per_request']:.0f} | {ratio} | "
+                f"{r['gflops']:.1f} | {100 * r['fraction_of_probe']:.1f} % | "
+                f"{peak} |")
+    return lines
+
+
+def precision_section(measured):
+    """docs/BENCHMARKS.md's precision section from tests/bench/
+    precision_bench.sh's files in `measured` (docs/measured), or []."""
+    inprocs, served, rss = {}, {}, {}
+    for c in PRECISION_CONFIGS:
+        path = f"{measured}/precision_inprocess_{c}.json"
+        if os.path.exists(path):
+            inprocs[c] = load(path)
+        path = f"{measured}/precision_served_{c}.json"
+        if os.path.exists(path):
+            served[c] = load(path)
+    for p in ("fp32", "bf16"):
+        path = f"{measured}/precision_rss_base_{p}.txt"
+        if os.path.exists(path):
+            rss[p] = _rss_kib(path)
+    if not inprocs:
+        return []
+    first = next(iter(inprocs.values()))
+    peak = first["isa_peak"]
+    out = ["## Precision: fp32 against bf16 (issue #29)", "",
+           "`tests/bench/precision_bench.sh` (files in `docs/measured/"
+           "precision_*`): `inprocess_bench --precisions fp32,bf16 "
+           "--batch_sizes 1,4,16` measures each batch size in each precision "
+           "in turn in one process, between fp32 and bf16 1024³ probes; "
+           "served: `gcvla_loadgen --concurrency 16` against a `--precision "
+           "fp32` and a `--precision bf16` server, alternated twice, the best "
+           "of each; memory: `server_rss.sh --model_dir base --precision P`. "
+           "The ratios use CPU time (steadier than wall time on this shared "
+           "machine: "
+           f"load average {first['run']['load_average']} when the tiny run "
+           "started).", "",
+           f"Ceilings, one core: fp32 probe "
+           f"**{first['sgemm_probe_gflops']:.1f} GFLOP/s** (OpenBLAS), bf16 "
+           f"probe **{first['bf16_probe_gflops']:.1f} GFLOP/s** (oneDNN); "
+           f"ISA peak = measured clock {peak['clock_ghz']:.2f} GHz × FLOP per "
+           f"cycle of the widest FMA ({peak['widest_fp32_fma']}: "
+           f"{peak['fp32_flop_per_cycle']} fp32, AVX512_BF16 VDPBF16PS: "
+           f"{peak['bf16_flop_per_cycle']} bf16, {peak['fma_pipes']} FMA "
+           f"pipes assumed) = **{peak['fp32_peak_gflops']:.0f}** fp32 and "
+           f"**{peak['bf16_peak_gflops']:.0f} GFLOP/s** bf16 "
+           "(`tests/bench/isa_peak.h`: features from cpuid, the clock from a "
+           "dependent imul chain, since the VM's /proc/cpuinfo gives the "
+           "nominal 2.1 GHz).", ""]
+    targets = precision_targets(inprocs, served, rss)
+    if targets:
+        out += ["Targets:", ""] + targets + [""]
+    for c, inproc in inprocs.items():
+        out += precision_table(c, inproc) + [""]
+    if served:
+        out += ["| config | served C = 16, fp32 req/s | bf16 req/s | bf16 ÷ "
+                "fp32 |", "|---|---|---|---|"]
+        for c, s in served.items():
+            f, b = _served_rps(s, "fp32"), _served_rps(s, "bf16")
+            out.append(f"| {c} | {f:.1f} | {b:.1f} | {b / f:.2f} |")
+        out.append("")
+    return out
+
+
 def pyplot():
     """matplotlib's pyplot on the Agg backend, or None when it is missing."""
     try:
@@ -427,6 +581,8 @@ def main():
         out += ["![cost per request and FLOP efficiency against batch size]"
                 "(bench_batch_cost.png)", ""]
     out += rtc_section(args.results, args.configs.split())
+    out += precision_section(os.path.join(os.path.dirname(__file__), "..",
+                                          "..", "docs", "measured"))
     out += ["## Served: closed-loop concurrency sweep", "",
             f"Server: `{srv}` (and `--max_batch_size 1`). "
             f"Loadgen: `{lg} --sweep {args.sweep} --json FILE`.", "",

@@ -6,15 +6,21 @@
 //   {"config": str, "fingerprint": str, "intra_op_threads": int,
 //    "flops_per_request": {"prefix": num, "gc_head": num, "flow_step": num,
 //                          "flow_steps": int, "gcrf": num, "total": num},
+//    "precisions": [str, ...],
 //    "sgemm_probe_gflops": num,
 //    "sgemm_probe": {"size": int, "before": {"best_gflops": num,
 //                    "median_gflops": num}, "after": {...}},
-//    "results": [{"batch_size": int, "iterations": int,
+//    "bf16_probe_gflops": num, "bf16_probe": {...}   (with bf16)
+//    "isa_peak": {"widest_fp32_fma": str, "avx512_bf16": bool,
+//                 "clock_ghz": num, "fma_pipes": int,
+//                 "fp32_flop_per_cycle": int, "bf16_flop_per_cycle": int,
+//                 "fp32_peak_gflops": num, "bf16_peak_gflops": num},
+//    "results": [{"precision": str, "batch_size": int, "iterations": int,
 //                 "mean_batch_ms": num, "p50_batch_ms": num,
 //                 "p99_batch_ms": num, "requests_per_s": num,
 //                 "us_per_request": num, "cpu_us_per_request": num,
-//                 "gflops": num,
-//                 "fraction_of_probe": num}, ...],
+//                 "gflops": num, "fraction_of_probe": num,
+//                 "fraction_of_isa_peak": num}, ...],
 //    "rtc": {"executed_steps": int, "delay_steps": int,
 //            "max_guidance_weight": num, "rounds": int,
 //            "rows_per_batch": int (0: all),
@@ -28,8 +34,12 @@
 // cpu_us_per_request: the process's CPU time over the same calls (steadier
 // than wall time when other jobs share the cores).
 // sgemm_probe_gflops: the best 1024^3 float32 matmul, over runs before and
-// after the batches (tests/bench/sgemm_probe.h); fraction_of_probe = gflops
-// / sgemm_probe_gflops.
+// after the batches (tests/bench/sgemm_probe.h); bf16_probe_gflops the same
+// in bf16; fraction_of_probe = gflops / the probe of the row's precision;
+// fraction_of_isa_peak = gflops / (intra_op_threads or cores) x that
+// precision's one-core peak (tests/bench/isa_peak.h).
+// --precisions fp32,bf16 loads the package once per precision and measures
+// each batch size in each precision in turn, so the ratios are same-run.
 // rtc: tests/bench/rtc_rows.h, measured after the plain rows, which are the
 // same with or without it. prefix_trained_for_bench: the package made from
 // --config was marked trained for RTC_MODE_PREFIX (its weights are not; the
@@ -44,6 +54,7 @@
 #include <fstream>
 #include <nlohmann/json.hpp>
 #include <sstream>
+#include <thread>
 #include <vector>
 
 #include "absl/flags/flag.h"
@@ -55,6 +66,7 @@
 #include "models/model_flops.h"
 #include "models/synthetic_observation.h"
 #include "models/torch_policy_model.h"
+#include "tests/bench/isa_peak.h"
 #include "tests/bench/rtc_rows.h"
 #include "tests/bench/sgemm_probe.h"
 
@@ -81,6 +93,8 @@ ABSL_FLAG(int, rtc_rounds, 3,
 ABSL_FLAG(double, min_time_s, 1.0, "measured seconds per batch size");
 ABSL_FLAG(int, min_iterations, 5,
           "measured Act calls per batch size, at least");
+ABSL_FLAG(std::string, precisions, "fp32",
+          "comma-separated: fp32, bf16 (--precision of gcvla_server)");
 ABSL_FLAG(int, intra_op_threads, 1,
           "libtorch threads (0: one per core); the default is gcvla_server's");
 
@@ -250,12 +264,83 @@ nlohmann::json ProbeJson(const SgemmProbeResult& probe) {
           {"median_gflops", probe.median_gflops}};
 }
 
+absl::StatusOr<std::vector<Precision>> Precisions() {
+  std::vector<Precision> precisions;
+  for (absl::string_view name :
+       absl::StrSplit(absl::GetFlag(FLAGS_precisions), ',')) {
+    absl::StatusOr<Precision> p = ParsePrecision(name);
+    if (!p.ok()) return p.status();
+    precisions.push_back(*p);
+  }
+  return precisions;
+}
+
+nlohmann::json IsaPeakJson(const IsaPeak& peak) {
+  return {{"widest_fp32_fma", peak.widest_fp32_fma},
+          {"avx512_bf16", peak.avx512_bf16},
+          {"clock_ghz", peak.clock_ghz},
+          {"fma_pipes", kFmaPipes},
+          {"fp32_flop_per_cycle", peak.fp32_flop_per_cycle},
+          {"bf16_flop_per_cycle", peak.bf16_flop_per_cycle},
+          {"fp32_peak_gflops", peak.fp32_peak_gflops},
+          {"bf16_peak_gflops", peak.bf16_peak_gflops}};
+}
+
+// The probe of one precision, best of runs before and after the batches.
+struct Probe {
+  SgemmProbeResult before, after;
+  double best() const {
+    return std::max(before.best_gflops, after.best_gflops);
+  }
+  nlohmann::json Json(int size) const {
+    return {{"size", size},
+            {"before", ProbeJson(before)},
+            {"after", ProbeJson(after)}};
+  }
+};
+
+absl::StatusOr<std::vector<std::unique_ptr<TorchPolicyModel>>> LoadModels(
+    const std::vector<Precision>& precisions) {
+  absl::StatusOr<std::string> dir = PackageDir();
+  if (!dir.ok()) return dir.status();
+  std::vector<std::unique_ptr<TorchPolicyModel>> models;
+  for (Precision precision : precisions) {
+    TorchPolicyModel::Options options;
+    options.intra_op_threads = absl::GetFlag(FLAGS_intra_op_threads);
+    options.precision = precision;
+    absl::StatusOr<std::unique_ptr<TorchPolicyModel>> model =
+        TorchPolicyModel::Load(*dir, options);
+    if (!model.ok()) return model.status();
+    models.push_back(*std::move(model));
+  }
+  return models;
+}
+
+// Each row's fractions of its precision's probe and ISA peak.
+void AddFractions(const Probe& fp32, const Probe& bf16, const IsaPeak& peak,
+                  nlohmann::json& results) {
+  const int threads = absl::GetFlag(FLAGS_intra_op_threads);
+  const double cores =
+      threads > 0 ? threads : std::thread::hardware_concurrency();
+  for (nlohmann::json& r : results) {
+    const bool is_bf16 = r["precision"] == "bf16";
+    const double gflops = r["gflops"].get<double>();
+    r["fraction_of_probe"] = gflops / (is_bf16 ? bf16.best() : fp32.best());
+    const double core_peak =
+        is_bf16 ? peak.bf16_peak_gflops : peak.fp32_peak_gflops;
+    if (core_peak > 0) r["fraction_of_isa_peak"] = gflops / (cores * core_peak);
+  }
+}
+
 int Run() {
   absl::StatusOr<std::vector<int>> batches =
       BatchSizes(absl::GetFlag(FLAGS_batch_sizes), "--batch_sizes");
   absl::StatusOr<std::vector<int>> rtc_batches =
       BatchSizes(absl::GetFlag(FLAGS_rtc_batch_sizes), "--rtc_batch_sizes");
-  absl::Status flags = !batches.ok() ? batches.status() : rtc_batches.status();
+  absl::StatusOr<std::vector<Precision>> precisions = Precisions();
+  absl::Status flags = !batches.ok()      ? batches.status()
+                       : !precisions.ok() ? precisions.status()
+                                          : rtc_batches.status();
   for (const std::string& mode : RtcModeNames()) {
     if (flags.ok()) flags = RtcModeFromName(mode).status();
   }
@@ -263,48 +348,60 @@ int Run() {
     std::fprintf(stderr, "inprocess_bench: %s\n", flags.ToString().c_str());
     return 2;
   }
-  absl::StatusOr<std::string> dir = PackageDir();
-  TorchPolicyModel::Options options;
-  options.intra_op_threads = absl::GetFlag(FLAGS_intra_op_threads);
-  absl::StatusOr<std::unique_ptr<TorchPolicyModel>> model =
-      dir.ok()
-          ? TorchPolicyModel::Load(*dir, options)
-          : absl::StatusOr<std::unique_ptr<TorchPolicyModel>>(dir.status());
-  if (!model.ok()) {
+  absl::StatusOr<std::vector<std::unique_ptr<TorchPolicyModel>>> models =
+      LoadModels(*precisions);
+  if (!models.ok()) {
     std::fprintf(stderr, "inprocess_bench: %s\n",
-                 model.status().ToString().c_str());
+                 models.status().ToString().c_str());
     return 1;
   }
-  const RequestFlops flops = CountRequestFlops((*model)->config());
+  TorchPolicyModel& first = *models->front();
+  const bool with_bf16 =
+      std::count(precisions->begin(), precisions->end(), Precision::kBf16) > 0;
+  const RequestFlops flops = CountRequestFlops(first.config());
   // Probed on both sides of the batches: the machine is shared, and the
   // best of the two is the ceiling this run could have reached.
-  const SgemmProbeOptions probe_options;
-  const SgemmProbeResult before = MeasureSgemm(probe_options);
+  const SgemmProbeOptions fp32_options;
+  SgemmProbeOptions bf16_options;
+  bf16_options.dtype = at::kBFloat16;
+  Probe fp32, bf16;
+  fp32.before = MeasureSgemm(fp32_options);
+  if (with_bf16) bf16.before = MeasureSgemm(bf16_options);
+  const IsaPeak peak = MeasureIsaPeak();
   nlohmann::json results = nlohmann::json::array();
   for (int b : *batches) {
-    results.push_back(MeasureBatch(**model, b, flops.total()));
-    std::fprintf(stderr, "inprocess_bench: %s\n",
-                 results.back().dump().c_str());
+    for (size_t p = 0; p < models->size(); ++p) {
+      nlohmann::json row = {
+          {"precision", std::string(PrecisionName((*precisions)[p]))}};
+      row.update(MeasureBatch(*(*models)[p], b, flops.total()));
+      results.push_back(std::move(row));
+      std::fprintf(stderr, "inprocess_bench: %s\n",
+                   results.back().dump().c_str());
+    }
   }
   nlohmann::json rtc = nullptr;
   if (!RtcModeNames().empty()) {
-    rtc = RtcJson(**model, *rtc_batches, flops.total());
+    rtc = RtcJson(first, *rtc_batches, flops.total());
   }
-  const SgemmProbeResult after = MeasureSgemm(probe_options);
-  const double probe_gflops = std::max(before.best_gflops, after.best_gflops);
-  for (nlohmann::json& r : results) {
-    r["fraction_of_probe"] = r["gflops"].get<double>() / probe_gflops;
+  fp32.after = MeasureSgemm(fp32_options);
+  if (with_bf16) bf16.after = MeasureSgemm(bf16_options);
+  AddFractions(fp32, bf16, peak, results);
+  nlohmann::json precision_names = nlohmann::json::array();
+  for (Precision p : *precisions) precision_names.push_back(PrecisionName(p));
+  nlohmann::json out = {
+      {"config", first.config().name},
+      {"fingerprint", first.fingerprint()},
+      {"intra_op_threads", absl::GetFlag(FLAGS_intra_op_threads)},
+      {"precisions", precision_names},
+      {"flops_per_request", FlopsJson(flops)},
+      {"sgemm_probe_gflops", fp32.best()},
+      {"sgemm_probe", fp32.Json(fp32_options.size)},
+      {"isa_peak", IsaPeakJson(peak)},
+      {"results", results}};
+  if (with_bf16) {
+    out["bf16_probe_gflops"] = bf16.best();
+    out["bf16_probe"] = bf16.Json(bf16_options.size);
   }
-  nlohmann::json out = {{"config", (*model)->config().name},
-                        {"fingerprint", (*model)->fingerprint()},
-                        {"intra_op_threads", options.intra_op_threads},
-                        {"flops_per_request", FlopsJson(flops)},
-                        {"sgemm_probe_gflops", probe_gflops},
-                        {"sgemm_probe",
-                         {{"size", probe_options.size},
-                          {"before", ProbeJson(before)},
-                          {"after", ProbeJson(after)}}},
-                        {"results", results}};
   if (!rtc.is_null()) out["rtc"] = std::move(rtc);
   std::printf("%s\n", out.dump(2).c_str());
   return 0;

@@ -24,6 +24,9 @@ struct SgemmProbeResult {
 
 struct SgemmProbeOptions {
   int size = 1024;  // n of the n x n x n torch::mm
+  // kBFloat16: the bf16 probe (libtorch hands it to oneDNN, fp32
+  // accumulation), the ceiling of --precision bf16.
+  at::ScalarType dtype = at::kFloat;
   int warmups = 2;  // untimed runs (thread pools, page faults)
   int runs = 9;     // timed runs; best and median are reported
 };
@@ -31,9 +34,9 @@ struct SgemmProbeOptions {
 inline SgemmProbeResult MeasureSgemm(const SgemmProbeOptions& options = {}) {
   c10::InferenceMode inference_mode;
   const int64_t n = options.size;
-  const at::Tensor a = at::randn({n, n}, at::kFloat);
-  const at::Tensor b = at::randn({n, n}, at::kFloat);
-  at::Tensor c = at::empty({n, n}, at::kFloat);
+  const at::Tensor a = at::randn({n, n}, at::kFloat).to(options.dtype);
+  const at::Tensor b = at::randn({n, n}, at::kFloat).to(options.dtype);
+  at::Tensor c = at::empty({n, n}, at::TensorOptions(options.dtype));
   for (int i = 0; i < options.warmups; ++i) at::mm_out(c, a, b);
   std::vector<double> gflops;
   const double flop = 2.0 * n * n * n;
