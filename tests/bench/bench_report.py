@@ -349,12 +349,14 @@ def precision_targets(inprocs, served, rss):
         inproc = inprocs.get(c)
         row = _precision_rows(inproc).get(16, {}).get("bf16") if inproc else None
         if row:
-            frac = row["fraction_of_probe"]
+            wall = row["fraction_of_probe"]
+            cpu = _cpu_gflops(inproc, row) / inproc["bf16_probe_gflops"]
             lines.append(
-                f"- {c} at batch 16 in bf16: **{100 * frac:.1f} %** of the "
+                f"- {c} at batch 16 in bf16: **{100 * cpu:.1f} %** of the "
                 f"same-run bf16 probe ({inproc['bf16_probe_gflops']:.1f} "
-                f"GFLOP/s) (target ≥ {100 * target:.0f} %): "
-                f"{verdict(frac >= target)}.")
+                f"GFLOP/s) per CPU second, {100 * wall:.1f} % per wall "
+                f"second (target ≥ {100 * target:.0f} %): "
+                f"{verdict(cpu >= target)}.")
     if rss.get("fp32") and rss.get("bf16"):
         ratio = rss["bf16"] / rss["fp32"]
         lines.append(
@@ -364,11 +366,19 @@ def precision_targets(inprocs, served, rss):
     return lines
 
 
+def _cpu_gflops(inproc, row):
+    """Matmul GFLOP per CPU second of a row (its wall-time `gflops` counts
+    the time slices other jobs took)."""
+    return (inproc["flops_per_request"]["total"] /
+            row["cpu_us_per_request"] * 1e-3)
+
+
 def precision_table(config, inproc):
     lines = [f"| {config} batch | precision | µs/request (wall) | "
-             "CPU µs/request | bf16 ÷ fp32 (CPU) | GFLOP/s | % of the "
-             "probe of its precision | % of its ISA peak |",
-             "|---|---|---|---|---|---|---|---|"]
+             "CPU µs/request | bf16 ÷ fp32 (CPU) | GFLOP/s (wall) | GFLOP "
+             "per CPU-s | % of the probe of its precision (CPU) | % of its "
+             "ISA peak (CPU) |",
+             "|---|---|---|---|---|---|---|---|---|"]
     for b, by in sorted(_precision_rows(inproc).items()):
         for p in ("fp32", "bf16"):
             r = by.get(p)
@@ -379,13 +389,15 @@ def precision_table(config, inproc):
                 cost = (r["cpu_us_per_request"] /
                         by["fp32"]["cpu_us_per_request"])
                 ratio = f"{cost:.2f}"
-            peak = r.get("fraction_of_isa_peak")
-            peak = "" if peak is None else f"{100 * peak:.1f} %"
+            cpu = _cpu_gflops(inproc, r)
+            probe = inproc["bf16_probe_gflops" if p == "bf16" else
+                           "sgemm_probe_gflops"]
+            peak = inproc["isa_peak"][f"{p}_peak_gflops"]
             lines.append(
                 f"| {b} | {p} | {r['us_per_request']:.0f} | "
                 f"{r['cpu_us_per_request']:.0f} | {ratio} | "
-                f"{r['gflops']:.1f} | {100 * r['fraction_of_probe']:.1f} % | "
-                f"{peak} |")
+                f"{r['gflops']:.1f} | {cpu:.1f} | {100 * cpu / probe:.1f} % | "
+                f"{100 * cpu / peak:.1f} % |")
     return lines
 
 
@@ -431,7 +443,16 @@ def precision_section(measured):
            f"**{peak['bf16_peak_gflops']:.0f} GFLOP/s** bf16 "
            "(`tests/bench/isa_peak.h`: features from cpuid, the clock from a "
            "dependent imul chain, since the VM's /proc/cpuinfo gives the "
-           "nominal 2.1 GHz).", ""]
+           "nominal 2.1 GHz).", "",
+           "The probes are wall-time best runs and the rows' CPU-time "
+           "GFLOP rates are not: on a loaded machine the probes lose more "
+           "than the rows (a fraction of a probe above 100 % is that), so "
+           "the efficiency columns and the two efficiency targets are "
+           "only as good as the machine was quiet; the bf16 ÷ fp32 cost "
+           "ratios, both measured the same way in one process, are what a "
+           "run measures well. Resident memory is the server's after "
+           "warm-up (batches of its max_batch_size): it holds the "
+           "activation heap the warm-up grew, not only the weights.", ""]
     targets = precision_targets(inprocs, served, rss)
     if targets:
         out += ["Targets:", ""] + targets + [""]
