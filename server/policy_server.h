@@ -1,7 +1,8 @@
 // PolicyServer: one serving process's parts wired together: the
 // ModelManager with the served model versions (one fixed PolicyModel, or a
 // model repository it reloads: server/model_manager.h), each with its own
-// decoder, BatchScheduler and ModelRunner, the PolicyService, and the
+// decoder, ModelRunner and queue in the server's one ActScheduler (which
+// PolicyServer owns, with its worker pool), the PolicyService, and the
 // grpc::Server (TLS or mTLS when configured) with the standard health service
 // and, when on, reflection, plus the metrics Registry and, when metrics_address
 // is set, the HTTP side port

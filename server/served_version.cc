@@ -33,6 +33,7 @@ absl::StatusOr<std::unique_ptr<ServedVersion>> ServedVersion::Create(
                            v->model_->config().ToJson(), options.limits);
   v->info_.set_model_name(v->name_);
   v->info_.set_model_version(v->version_);
+  v->info_.set_precision(std::string(PrecisionName(v->model_->precision())));
   ActScheduler::QueueOptions queue = options.queue;
   queue.model = v->name_;
   absl::StatusOr<std::unique_ptr<ActScheduler::Queue>> added =
