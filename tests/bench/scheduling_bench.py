@@ -162,9 +162,10 @@ def ratio(a, b):
 OPEN_FLOOD = ["--rate_rps", "300", "--concurrency", "64"]
 
 
-def scenario_a(args, lg, work):
+def scenario_a(args, lg, work, extra_flags=()):
     tokens, client = token_files(work, ["n", "h"], {"h": "client,priority"})
-    flags = ["--auth_token_file", tokens, "--max_queue_size", "8"]
+    flags = ["--auth_token_file", tokens, "--max_queue_size", "8",
+             *extra_flags]
     # Up to 32 in flight: the 10 Hz schedule holds at up to 3 s latency.
     high = ["--rate_rps", "10", "--concurrency", "32", "--priority", "high",
             "--auth_token_file", client["h"]]
@@ -359,6 +360,12 @@ def verdicts(r):
                               a["high_p99_idle_ms"])
         rows += priority_rows("open-loop flood, 300 req/s", a["open"],
                               a["high_p99_idle_ms"])
+    if "a_high_worker" in r:
+        a = r["a_high_worker"]
+        rows += priority_rows("--high_priority_workers 1, closed loop", a,
+                              a["high_p99_idle_ms"])
+        rows += priority_rows("--high_priority_workers 1, open loop",
+                              a["open"], a["high_p99_idle_ms"])
     if "b_tenants" in r:
         b = r["b_tenants"]
         rows.append(("b: B refusals while A floods = 0",
@@ -408,8 +415,16 @@ def markdown(rows):
     return "\n".join(lines)
 
 
-SCENARIOS = {"a_priority": scenario_a, "b_tenants": scenario_b,
-             "c_models": scenario_c, "d_baseline": scenario_d}
+def scenario_a_high_worker(args, lg, work):
+    """a with one of the two workers running HIGH batches only."""
+    return scenario_a(args, lg, work, ["--num_workers", "2",
+                                        "--high_priority_workers", "1"])
+
+
+SCENARIOS = {"a_priority": scenario_a,
+             "a_high_worker": scenario_a_high_worker,
+             "b_tenants": scenario_b, "c_models": scenario_c,
+             "d_baseline": scenario_d}
 
 
 def parse_args(argv):
