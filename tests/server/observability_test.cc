@@ -440,10 +440,16 @@ TEST(ObservabilityTest, StalledModelIsNotServingUntilItsBatchReturns) {
     v1::ActResponse response;
     live_status = Call(*stub, MakeRequest("live", 9), &response);
   });
-  for (int i = 0; i < 10000 && server->queue_depth() != 1; ++i) {
+  // Queued once the scheduler has accepted it (the stuck request, the four
+  // expired ones, the live one). A dead request still queued gives its room
+  // up only when the level is full, so the queue may hold it too.
+  constexpr int64_t kAccepted = 1 + kQueued + 1;
+  for (int i = 0; i < 10000 && server->scheduler_stats().accepted < kAccepted;
+       ++i) {
     absl::SleepFor(absl::Milliseconds(1));
   }
-  EXPECT_EQ(server->queue_depth(), 1u);
+  EXPECT_EQ(server->scheduler_stats().accepted, kAccepted);
+  EXPECT_EQ(server->scheduler_stats().refused_overload, 0);
   model->Release();
   stuck.join();
   live.join();
