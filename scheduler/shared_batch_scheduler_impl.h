@@ -749,10 +749,11 @@ void SharedBatchScheduler<T>::FillFromLevelLocked(QueueState& queue, int level,
   if (tasks.empty() || batch->to_run.size() >= full) return;
   // Each tenant's tasks in the order it wants them: those still within the
   // level's timeout first, then by deadline, then as scheduled.
-  auto key = [&](size_t i) {
-    return std::make_tuple(PastLevelTimeoutLocked(level, tasks[i], now),
-                           tasks[i].task->deadline(), tasks[i].sequence);
-  };
+  std::vector<std::tuple<bool, absl::Time, int64_t>> key(tasks.size());
+  for (size_t i = 0; i < tasks.size(); ++i) {
+    key[i] = std::make_tuple(PastLevelTimeoutLocked(level, tasks[i], now),
+                             tasks[i].task->deadline(), tasks[i].sequence);
+  }
   std::map<TenantState*, std::vector<size_t>> by_tenant;
   for (size_t i = 0; i < tasks.size(); ++i) {
     by_tenant[tasks[i].tenant].push_back(i);
@@ -760,7 +761,7 @@ void SharedBatchScheduler<T>::FillFromLevelLocked(QueueState& queue, int level,
   std::vector<std::pair<std::vector<size_t>, size_t>> lines;  // (order, next)
   for (auto& [tenant, order] : by_tenant) {
     std::sort(order.begin(), order.end(),
-              [&](size_t a, size_t b) { return key(a) < key(b); });
+              [&key](size_t a, size_t b) { return key[a] < key[b]; });
     lines.emplace_back(std::move(order), 0);
   }
   std::vector<bool> taken(tasks.size(), false);
