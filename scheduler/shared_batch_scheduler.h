@@ -417,8 +417,7 @@ class SharedBatchScheduler {
   QueueState* PickQueueLocked(absl::Time now, Levels levels,
                               absl::Time* next_close) const
       ABSL_SHARED_LOCKS_REQUIRED(mu_);
-  ClosedBatch CloseBatchLocked(QueueState& queue, Levels levels,
-                               absl::Time now)
+  ClosedBatch CloseBatchLocked(QueueState& queue, Levels levels, absl::Time now)
       ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_);
   // Moves up to the batch's room of `level`'s tasks into `batch`, in
   // tenant fair-share order.

@@ -650,7 +650,7 @@ SharedBatchScheduler<T>::NextBatch(bool high_only) {
     absl::Time next_close = absl::InfiniteFuture();
     // A high-priority worker takes HIGH work alone; while one is idle the
     // others leave HIGH work to it, so it never rides in a NORMAL batch.
-    const Levels levels = high_only               ? Levels{0, 0}
+    const Levels levels = high_only                ? Levels{0, 0}
                           : idle_high_workers_ > 0 ? Levels{1, 1}
                                                    : Levels{0, 1};
     if (QueueState* queue = PickQueueLocked(now, levels, &next_close)) {
