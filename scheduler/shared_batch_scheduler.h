@@ -427,6 +427,13 @@ class SharedBatchScheduler {
   // Rejects what was dropped, runs the rest, then settles the accounts.
   void Process(ClosedBatch batch) ABSL_LOCKS_EXCLUDED(mu_);
   static void RejectAll(Rejects dropped);
+  // The room a level's bound counts: its queued tasks and reservations.
+  int LevelHeldLocked(int level) const ABSL_SHARED_LOCKS_REQUIRED(mu_) {
+    return level_queued_[level] + level_reserved_[level];
+  }
+  int TotalQueuedLocked() const ABSL_SHARED_LOCKS_REQUIRED(mu_) {
+    return level_queued_[0] + level_queued_[1];
+  }
 
   const Options options_;
   Clock* const clock_;
@@ -443,10 +450,9 @@ class SharedBatchScheduler {
   std::set<QueueState*> queues_ ABSL_GUARDED_BY(mu_);
   std::map<std::string, ModelState> models_ ABSL_GUARDED_BY(mu_);
   std::map<std::string, TenantState> tenants_ ABSL_GUARDED_BY(mu_);
-  std::array<int, kNumPriorities> level_held_ ABSL_GUARDED_BY(mu_){};
+  // Tasks queued and reservations held, per level, over every queue.
   std::array<int, kNumPriorities> level_queued_ ABSL_GUARDED_BY(mu_){};
   std::array<int, kNumPriorities> level_reserved_ ABSL_GUARDED_BY(mu_){};
-  int total_queued_ ABSL_GUARDED_BY(mu_) = 0;
   // High-priority workers waiting for HIGH work.
   int idle_high_workers_ ABSL_GUARDED_BY(mu_) = 0;
   // Virtual time of the last model batch and the last tenant task taken: a

@@ -244,7 +244,6 @@ void SharedBatchScheduler<T>::ReleaseLocked(Reservation& reservation) {
   const int level = reservation.level_;
   --reservation.queue_->reserved[level];
   --level_reserved_[level];
-  --level_held_[level];
   --reservation.tenant_->held[level];
   reservation.queue_ = nullptr;
   ++generation_;
@@ -289,7 +288,6 @@ SharedBatchScheduler<T>::ReserveLocked(QueueState& queue, int level,
   }
   ++queue.reserved[level];
   ++level_reserved_[level];
-  ++level_held_[level];
   ++tenant.held[level];
   Reservation reservation;
   reservation.scheduler_ = this;
@@ -332,19 +330,19 @@ absl::Status SharedBatchScheduler<T>::CheckRoomLocked(QueueState& queue,
           queue.options.model, name, queue.held(level), queue_bound));
     }
   }
-  if (level_held_[level] >= bounds.max_queued) {
+  if (LevelHeldLocked(level) >= bounds.max_queued) {
     for (QueueState* q : queues_) {
       Rejects dead = DropDeadTasksLocked(*q, now);
       for (auto& d : dead) dropped->push_back(std::move(d));
     }
   }
-  if (level_held_[level] >= bounds.max_queued &&
+  if (LevelHeldLocked(level) >= bounds.max_queued &&
       !PushOutLocked(level, tenant, dropped)) {
     ++queue.stats.refused_overload;
     return absl::ResourceExhaustedError(absl::StrFormat(
         "batch queue is full: %d %s tasks queued or being decoded "
         "(max_queue_size = %d)",
-        level_held_[level], name, bounds.max_queued));
+        LevelHeldLocked(level), name, bounds.max_queued));
   }
   if (!tenant.bucket.TryTake(now)) {
     ++queue.stats.refused_tenant;
@@ -480,7 +478,6 @@ absl::Status SharedBatchScheduler<T>::ScheduleLocked(QueueState& queue,
   ++queue.model->queued;
   ++tenant.queued[level];
   ++level_queued_[level];
-  ++total_queued_;
   (*task)->enqueue_time_ = now;
   queue.tasks[level].push_back({std::move(*task), &tenant, next_sequence_++});
   ++queue.stats.accepted;
@@ -495,9 +492,7 @@ void SharedBatchScheduler<T>::ForgetLocked(QueueState& queue, int level,
   --entry.tenant->held[level];
   --entry.tenant->queued[level];
   --queue.model->queued;
-  --level_held_[level];
   --level_queued_[level];
-  --total_queued_;
 }
 
 template <typename T>
@@ -645,7 +640,7 @@ std::optional<typename SharedBatchScheduler<T>::ClosedBatch>
 SharedBatchScheduler<T>::NextBatch(bool high_only) {
   absl::MutexLock lock(&mu_);
   while (true) {
-    if (stopping_ && total_queued_ == 0) return std::nullopt;
+    if (stopping_ && TotalQueuedLocked() == 0) return std::nullopt;
     const absl::Time now = clock_->Now();
     absl::Time next_close = absl::InfiniteFuture();
     // A high-priority worker takes HIGH work alone; while one is idle the
@@ -758,30 +753,29 @@ void SharedBatchScheduler<T>::FillFromLevelLocked(QueueState& queue, int level,
   for (size_t i = 0; i < tasks.size(); ++i) {
     by_tenant[tasks[i].tenant].push_back(i);
   }
-  std::vector<std::pair<std::vector<size_t>, size_t>> lines;  // (order, next)
+  using Line = std::pair<std::vector<size_t>, size_t>;  // (order, next)
+  std::vector<Line> lines;
   for (auto& [tenant, order] : by_tenant) {
     std::sort(order.begin(), order.end(),
               [&key](size_t a, size_t b) { return key[a] < key[b]; });
     lines.emplace_back(std::move(order), 0);
   }
+  // A line's next task as the batch takes them: in time before late, then
+  // the tenant with the least virtual time, then the tenant's own order.
+  auto next_of = [&key, &tasks](const Line& line) {
+    const size_t i = line.first[line.second];
+    const auto& [late, deadline, sequence] = key[i];
+    return std::make_tuple(late, tasks[i].tenant->virtual_time, deadline,
+                           sequence);
+  };
   std::vector<bool> taken(tasks.size(), false);
   while (batch->to_run.size() < full) {
-    std::pair<std::vector<size_t>, size_t>* pick = nullptr;
-    for (auto& line : lines) {
-      if (line.second == line.first.size()) continue;
-      if (pick == nullptr) {
+    Line* pick = nullptr;
+    for (Line& line : lines) {
+      if (line.second < line.first.size() &&
+          (pick == nullptr || next_of(line) < next_of(*pick))) {
         pick = &line;
-        continue;
       }
-      const Queued& a = tasks[line.first[line.second]];
-      const Queued& b = tasks[pick->first[pick->second]];
-      const auto ka = std::make_tuple(PastLevelTimeoutLocked(level, a, now),
-                                      a.tenant->virtual_time,
-                                      a.task->deadline(), a.sequence);
-      const auto kb = std::make_tuple(PastLevelTimeoutLocked(level, b, now),
-                                      b.tenant->virtual_time,
-                                      b.task->deadline(), b.sequence);
-      if (ka < kb) pick = &line;
     }
     if (pick == nullptr) break;
     const size_t index = pick->first[pick->second++];
