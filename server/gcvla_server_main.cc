@@ -103,7 +103,8 @@ ABSL_FLAG(std::string, precision, "fp32",
           "fp32 or bf16: what the model's matmul weights are held and "
           "multiplied in (bf16: the VLM, reader and action expert Linears in "
           "bfloat16 with fp32 accumulation; LayerNorm, softmax, the flow "
-          "state, the GCRF and EpisodeState stay fp32; docs/MODELS.md)");
+          "state, the GCRF and EpisodeState stay fp32; docs/MODELS.md); a "
+          "repository model's batching.json \"precision\" overrides it");
 ABSL_FLAG(int, max_instruction_bytes, 1024, "longest instruction, bytes");
 // Bounded work per request and per connection.
 ABSL_FLAG(int, max_message_bytes, 4 << 20, "largest gRPC message, bytes");
@@ -215,18 +216,21 @@ TorchPolicyModel::Options TorchOptions() {
   return options;
 }
 // The one place that picks the PolicyModel implementation the server gets:
-// a package directory (--model_dir, each version of --model_repository).
+// a package directory (--model_dir, each version of --model_repository), in
+// `precision` (a repository model's batching.json) or else --precision.
 absl::StatusOr<std::unique_ptr<PolicyModel>> LoadPackage(
-    const std::string& dir) {
+    const std::string& dir, std::optional<Precision> precision) {
+  TorchPolicyModel::Options options = TorchOptions();
+  options.precision = precision.value_or(options.precision);
   absl::StatusOr<std::unique_ptr<TorchPolicyModel>> model =
-      TorchPolicyModel::Load(dir, TorchOptions());
+      TorchPolicyModel::Load(dir, options);
   if (!model.ok()) return model.status();
   return std::unique_ptr<PolicyModel>(*std::move(model));
 }
 // --model_dir, or the embedded default without it.
 absl::StatusOr<std::unique_ptr<PolicyModel>> LoadModel() {
   const std::string dir = absl::GetFlag(FLAGS_model_dir);
-  if (!dir.empty()) return LoadPackage(dir);
+  if (!dir.empty()) return LoadPackage(dir, std::nullopt);
   absl::StatusOr<std::unique_ptr<TorchPolicyModel>> model =
       LoadDefaultModel(TorchOptions());
   if (!model.ok()) return model.status();
@@ -360,10 +364,12 @@ void LogStartup(const PolicyServer& server, const PolicyServer::Options& o) {
     for (const v1::ModelVersionStatus& v : model.versions()) {
       std::fprintf(
           stderr,
-          "gcvla_server: model %s%s version %lld (%s) %s, fingerprint %s%s%s\n",
+          "gcvla_server: model %s%s version %lld (%s) %s, fingerprint "
+          "%s%s%s%s%s\n",
           model.name().c_str(), model.default_model() ? " (default)" : "",
           static_cast<long long>(v.version()), source.c_str(),
           WireName(v.state()).c_str(), v.fingerprint().c_str(),
+          v.precision().empty() ? "" : ", precision ", v.precision().c_str(),
           v.reason().empty() ? "" : ": ", v.reason().c_str());
     }
   }

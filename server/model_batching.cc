@@ -82,12 +82,20 @@ absl::Status ReadField(const FieldReader& reader, const std::string& field,
                           absl::StrFormat("must be in (0, 1000]; got %g", w));
     }
     settings->weight = w;
+  } else if (field == "precision") {
+    if (!value.is_string()) return reader.Error(field, "must be a string");
+    absl::StatusOr<Precision> precision =
+        ParsePrecision(value.get<std::string>());
+    if (!precision.ok()) {
+      return reader.Error(field, precision.status().message());
+    }
+    settings->precision = *precision;
   } else {
     return reader.Error(
         field,
         "unknown field; expected batching, max_batch_size, "
         "max_queue_delay_us, max_queue_size_high, max_queue_size_normal, "
-        "weight");
+        "weight, precision");
   }
   return absl::OkStatus();
 }

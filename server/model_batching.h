@@ -4,11 +4,14 @@
 // value:
 //   {"batching": "eager" | "fixed_delay", "max_batch_size": 1..4096,
 //    "max_queue_delay_us": 0..60000000, "max_queue_size_high": 0..1000000,
-//    "max_queue_size_normal": 0..1000000, "weight": (0, 1000]}
+//    "max_queue_size_normal": 0..1000000, "weight": (0, 1000],
+//    "precision": "fp32" | "bf16"}
 // max_queue_size_*: this model's own bound per level, inside the server's
 // (0: the server's alone); weight: its share of the workers when several
-// models are backlogged. Read when a version loads: a version keeps the
-// settings it loaded with. Immutable; any thread.
+// models are backlogged; precision: what its versions load and run their
+// matmuls in (models/precision.h), over --precision. Read when a version
+// loads, before its weights: a version keeps the settings it loaded with.
+// Immutable; any thread.
 #ifndef GCVLA_SERVER_MODEL_BATCHING_H_
 #define GCVLA_SERVER_MODEL_BATCHING_H_
 
@@ -19,6 +22,7 @@
 #include "absl/status/statusor.h"
 #include "absl/strings/string_view.h"
 #include "gcvla/v1/policy.pb.h"
+#include "models/precision.h"
 #include "scheduler/batching_policy.h"
 #include "server/act_task.h"
 
@@ -36,6 +40,8 @@ struct ModelBatching {
   std::optional<int> max_queue_size_high;
   std::optional<int> max_queue_size_normal;
   std::optional<double> weight;
+  // Absent: the server's --precision.
+  std::optional<Precision> precision;
 
   // The settings in `text`; INVALID_ARGUMENT "<source>:<line>: <field>: ..."
   // for text that is not a JSON object, an unknown field, a value of the

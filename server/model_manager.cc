@@ -60,23 +60,25 @@ ModelManager::ModelManager(const Options& options, Loader loader)
 
 ModelManager::~ModelManager() { Stop(); }
 
-absl::StatusOr<ServedVersion::Options> ModelManager::VersionOptions(
+absl::StatusOr<ModelManager::VersionSettings> ModelManager::VersionSettingsOf(
     ModelSeries* series, const std::string& batching_file) const {
-  ServedVersion::Options version_options = options_.version;
-  version_options.runner.series = series;
-  version_options.batching_source = "flags";
+  VersionSettings settings;
+  settings.served = options_.version;
+  settings.served.runner.series = series;
+  settings.served.batching_source = "flags";
   if (!batching_file.empty()) {
     absl::StatusOr<std::string> text =
         ReadContainedFile(batching_file, options_.repository.directory,
                           kMaxModelBatchingBytes, batching_file);
     if (!text.ok()) return text.status();
-    absl::StatusOr<ModelBatching> settings =
+    absl::StatusOr<ModelBatching> file =
         ModelBatching::Parse(*text, batching_file);
-    if (!settings.ok()) return settings.status();
-    version_options.queue = settings->Apply(version_options.queue);
-    version_options.batching_source = batching_file;
+    if (!file.ok()) return file.status();
+    settings.served.queue = file->Apply(settings.served.queue);
+    settings.served.batching_source = batching_file;
+    settings.precision = file->precision;
   }
-  return version_options;
+  return settings;
 }
 
 absl::StatusOr<std::unique_ptr<ServedVersion>> ModelManager::CreateVersion(
@@ -90,8 +92,8 @@ absl::StatusOr<std::unique_ptr<ServedVersion>> ModelManager::CreateVersion(
 absl::Status ModelManager::AddFixed(std::unique_ptr<PolicyModel> model) {
   const std::string name = model->config().name;
   ModelSeries* series = options_.metrics->ForModel(name);
-  absl::StatusOr<std::unique_ptr<ServedVersion>> served =
-      CreateVersion(name, 1, std::move(model), *VersionOptions(series, ""));
+  absl::StatusOr<std::unique_ptr<ServedVersion>> served = CreateVersion(
+      name, 1, std::move(model), VersionSettingsOf(series, "")->served);
   if (!served.ok()) return served.status();
   options_.metrics->AddModelVersion(
       name, 1, (*served)->fingerprint(), (*served)->model().config().name,
@@ -138,13 +140,14 @@ void ModelManager::LoadVersion(const std::string& name, int64_t version,
   try {
     // The settings first: a bad file fails the version before any weight
     // is read.
-    absl::StatusOr<ServedVersion::Options> version_options =
-        VersionOptions(series, files.batching_file);
+    absl::StatusOr<VersionSettings> settings =
+        VersionSettingsOf(series, files.batching_file);
     absl::StatusOr<std::unique_ptr<PolicyModel>> model =
-        version_options.ok() ? loader_(files.path) : version_options.status();
+        settings.ok() ? loader_(files.path, settings->precision)
+                      : settings.status();
     if (model.ok()) {
       absl::StatusOr<std::unique_ptr<ServedVersion>> created =
-          CreateVersion(name, version, *std::move(model), *version_options);
+          CreateVersion(name, version, *std::move(model), settings->served);
       if (created.ok()) {
         served = *std::move(created);
       } else {
@@ -566,6 +569,8 @@ v1::ListModelsResponse ModelManager::List() const {
       if (v.served != nullptr) {
         vs->set_fingerprint(v.served->fingerprint());
         *vs->mutable_batching() = v.served->batching();
+        vs->set_precision(
+            std::string(PrecisionName(v.served->model().precision())));
       }
       vs->set_reason(v.reason);
       vs->set_state_since_unix_us(absl::ToUnixMicros(v.since));

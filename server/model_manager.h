@@ -37,6 +37,7 @@
 #include <functional>
 #include <map>
 #include <memory>
+#include <optional>
 #include <string>
 #include <thread>
 #include <vector>
@@ -47,6 +48,7 @@
 #include "absl/time/time.h"
 #include "gcvla/v1/policy.pb.h"
 #include "models/policy_model.h"
+#include "models/precision.h"
 #include "server/model_repository.h"
 #include "server/served_version.h"
 #include "server/server_metrics.h"
@@ -55,9 +57,11 @@ namespace gcvla {
 
 class ModelManager {
  public:
-  // Loads and verifies the package in a version's directory.
+  // Loads and verifies the package in a version's directory, in
+  // `precision`: the one the model's batching.json names, or nullopt for the
+  // server's own (gcvla_server --precision).
   using Loader = std::function<absl::StatusOr<std::unique_ptr<PolicyModel>>(
-      const std::string& dir)>;
+      const std::string& dir, std::optional<Precision> precision)>;
 
   // What gcvla_server's repository flags set.
   struct RepositoryOptions {
@@ -242,10 +246,17 @@ class ModelManager {
                                           const v1::ModelSpec& spec,
                                           const std::string& fingerprint) const
       ABSL_SHARED_LOCKS_REQUIRED(mu_);
-  // options_.version recording into `series`, with the model's
-  // `batching_file` (empty: none) put over its queue options; the file's
-  // read error, or INVALID_ARGUMENT naming its line and field.
-  absl::StatusOr<ServedVersion::Options> VersionOptions(
+  // What a version loads with: options_.version recording into its series,
+  // with the model's batching.json put over its queue, and the precision
+  // that file names (nullopt: none, or the file does not set it).
+  struct VersionSettings {
+    ServedVersion::Options served;
+    std::optional<Precision> precision;
+  };
+  // The settings for a version of a model whose `batching_file` is given
+  // (empty: none); the file's read error, or INVALID_ARGUMENT naming its
+  // line and field.
+  absl::StatusOr<VersionSettings> VersionSettingsOf(
       ModelSeries* series, const std::string& batching_file) const;
   absl::StatusOr<std::unique_ptr<ServedVersion>> CreateVersion(
       const std::string& name, int64_t version,

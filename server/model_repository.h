@@ -2,6 +2,7 @@
 //   DIR/<name>/<version>/        a model package (config.json, ...)
 //   DIR/<name>/version_policy    optional, one line: which versions to serve
 //   DIR/<name>/batching.json     optional: the model's batching settings
+//                                and precision
 // Names are 1..64 of [A-Za-z0-9_.-] and do not start with '.'; versions are
 // decimal integers >= 1 without leading zeros. Anything else in DIR or in a
 // model's directory (a `.v3.partial` being copied, a README) is skipped, so

@@ -2,7 +2,8 @@
 binary, real packages (gcvla-model init with different seeds) and the
 Python client: versions swapped by polling under closed-loop load, corrupt
 new versions (bad checksum, wrong shapes) that leave the old one serving,
-two models in one server answering as two single-model servers, an episode
+two models in one server answering as two single-model servers (and each
+in the precision its batching.json names), an episode
 started on v1 finishing on v1 while new ones start on v2, and the memory a
 retired version gives back once unloaded."""
 
@@ -225,6 +226,43 @@ def test_two_models_answer_as_two_single_model_servers(packages, start_server,
     with PolicyClient(both.address, model="leg") as client:
         with pytest.raises(NotFound, match="model.name"):
             client.act("e", *observation(0))
+
+
+def test_each_model_answers_in_its_batching_json_precision(packages,
+                                                          start_server,
+                                                          tmp_path):
+    """One package as two models, "arm" with batching.json precision bf16
+    and "cam" without (the server's --precision fp32): each answers as a
+    single-model server in its precision does, and says so."""
+    repo = str(tmp_path / "repo")
+    publish(packages[1], repo, "arm", 1)
+    publish(packages[1], repo, "cam", 1)
+    with open(os.path.join(repo, "arm", "batching.json"), "w") as f:
+        f.write('{"precision": "bf16"}\n')
+    both = start_server("--model_repository", repo, "--default_model", "arm",
+                        "--precision", "fp32", "--max_batch_size", "1")
+    singles = {p: start_server("--model_dir", packages[1], "--precision", p,
+                               "--max_batch_size", "1")
+               for p in ("fp32", "bf16")}
+    with PolicyClient(both.address) as client:
+        listed = {m.name: m.versions[0].precision
+                  for m in client.list_models()}
+    assert listed == {"arm": "bf16", "cam": "fp32"}
+    chunks = {}
+    for name, precision in (("arm", "bf16"), ("cam", "fp32")):
+        with PolicyClient(both.address, model=name) as shared, \
+                PolicyClient(singles[precision].address) as alone:
+            assert shared.model_info().precision == precision
+            assert alone.model_info().precision == precision
+            images, state = observation(0)
+            x = shared.episode("ep").act(images, state, seed=5)
+            y = alone.episode("ep").act(images, state, seed=5)
+            assert x.model_name == name
+            np.testing.assert_allclose(x.raw_actions, y.raw_actions,
+                                       rtol=0, atol=1e-6)
+            chunks[name] = np.asarray(x.raw_actions)
+    # The two precisions really differ: bf16 weights round the fp32 ones.
+    assert np.max(np.abs(chunks["arm"] - chunks["cam"])) > 1e-5
 
 
 def test_episode_on_v1_finishes_on_v1_then_is_told(packages, start_server,

@@ -15,9 +15,14 @@ TEST(ModelBatchingTest, EveryFieldOverridesTheFlagsAndAbsentOnesKeepThem) {
   const absl::StatusOr<ModelBatching> settings = ModelBatching::Parse(
       R"({"batching": "fixed_delay", "max_batch_size": 4,
           "max_queue_delay_us": 500, "max_queue_size_high": 3,
-          "max_queue_size_normal": 30, "weight": 2.5})",
+          "max_queue_size_normal": 30, "weight": 2.5, "precision": "bf16"})",
       "repo/arm/batching.json");
   ASSERT_TRUE(settings.ok()) << settings.status();
+  EXPECT_EQ(settings->precision, Precision::kBf16);
+  const absl::StatusOr<ModelBatching> fp32 = ModelBatching::Parse(
+      R"({"precision": "fp32"})", "repo/leg/batching.json");
+  ASSERT_TRUE(fp32.ok()) << fp32.status();
+  EXPECT_EQ(fp32->precision, Precision::kFp32);
   ActScheduler::QueueOptions flags;
   flags.max_batch_size = 16;
   const ActScheduler::QueueOptions q = settings->Apply(flags);
@@ -31,6 +36,7 @@ TEST(ModelBatchingTest, EveryFieldOverridesTheFlagsAndAbsentOnesKeepThem) {
   const absl::StatusOr<ModelBatching> empty =
       ModelBatching::Parse("{}", "repo/cam/batching.json");
   ASSERT_TRUE(empty.ok());
+  EXPECT_EQ(empty->precision, std::nullopt);  // the server's --precision
   const ActScheduler::QueueOptions kept = empty->Apply(flags);
   EXPECT_EQ(kept.max_batch_size, 16);
   EXPECT_EQ(kept.policy, BatchingPolicy::kEager);
@@ -69,6 +75,12 @@ TEST(ModelBatchingTest, BadSettingsNameTheFileLineAndField) {
       {"{\"batching\": \"lazy\"}",
        "b.json:1: batching: batching policy must be eager or fixed_delay; got "
        "'lazy'"},
+      {"{\"max_batch_size\": 4,\n\"precision\": \"fp16\"}",
+       "b.json:2: precision: precision \"fp16\" is not one of \"fp32\", "
+       "\"bf16\""},
+      {"{\"precision\": 16}", "b.json:1: precision: must be a string"},
+      {"{\"precision\": \"BF16\"}",
+       "b.json:1: precision: precision \"BF16\" is not one of "},
       {"[1, 2]", "b.json:1: must be a JSON object"},
       {"{\"max_batch_size\": ", "b.json: not JSON: "},
       {std::string(100, '[') + std::string(100, ']'), "b.json"},

@@ -13,10 +13,12 @@
 #include <filesystem>
 #include <fstream>
 #include <map>
+#include <optional>
 #include <thread>
 
 #include "absl/strings/match.h"
 #include "absl/strings/str_cat.h"
+#include "absl/strings/str_split.h"
 #include "absl/synchronization/mutex.h"
 #include "absl/synchronization/notification.h"
 #include "gcvla/v1/policy.grpc.pb.h"
@@ -43,6 +45,8 @@ struct LoadedFakes {
   std::map<std::string, FakePolicyModel*> by_dir;
   std::map<std::string, int> tries_by_dir;  // every call, failures too
   std::map<std::string, std::thread::id> thread_by_dir;
+  // The precision each load was asked for (nullopt: the server's own).
+  std::map<std::string, std::optional<Precision>> precision_by_dir;
   int loads = 0;
   bool gate_entered = false;
   bool released = false;
@@ -64,11 +68,12 @@ struct LoadedFakes {
 };
 
 ModelManager::Loader FakeLoader(LoadedFakes* fakes) {
-  return [fakes](const std::string& dir)
+  return [fakes](const std::string& dir, std::optional<Precision> precision)
              -> absl::StatusOr<std::unique_ptr<PolicyModel>> {
     {
       absl::MutexLock lock(&fakes->mu);
       ++fakes->tries_by_dir[dir];
+      fakes->precision_by_dir[dir] = precision;
       fakes->thread_by_dir[dir] = std::this_thread::get_id();
       if (fs::exists(fs::path(dir) / "gated")) {
         fakes->gate_entered = true;
@@ -81,8 +86,10 @@ ModelManager::Loader FakeLoader(LoadedFakes* fakes) {
     std::ifstream in(fs::path(dir) / "fingerprint");
     std::string fingerprint;
     std::getline(in, fingerprint);
-    auto model = std::make_unique<FakePolicyModel>(testing_util::TinyConfig(),
-                                                   fingerprint);
+    // The fakes' "server precision" is fp32.
+    auto model = std::make_unique<FakePolicyModel>(
+        testing_util::TinyConfig(), fingerprint,
+        precision.value_or(Precision::kFp32));
     absl::MutexLock lock(&fakes->mu);
     fakes->by_dir[dir] = model.get();
     ++fakes->loads;
@@ -375,6 +382,64 @@ TEST_F(RepositoryTest, BadBatchingFileFailsTheVersionNamingFileLineAndField) {
                                          std::pair{int64_t{2}, kServing}));
   EXPECT_EQ(List().models(0).versions(1).batching().max_batch_size(), 4);
   EXPECT_EQ(fakes_.Tries(root_ / "arm" / "2"), 1);
+}
+
+TEST_F(RepositoryTest, BatchingFilePrecisionLoadsThatModelInItAloneAndIsShown) {
+  AddVersion("arm", 1, 'a');
+  AddVersion("cam", 1, 'c');
+  std::ofstream(root_ / "arm" / "batching.json")
+      << R"({"max_batch_size": 2, "precision": "bf16"})";
+  Start("arm");
+  {
+    absl::MutexLock lock(&fakes_.mu);
+    EXPECT_EQ(fakes_.precision_by_dir[(root_ / "arm" / "1").string()],
+              std::optional<Precision>(Precision::kBf16));
+    EXPECT_EQ(fakes_.precision_by_dir[(root_ / "cam" / "1").string()],
+              std::nullopt);  // the server's --precision
+  }
+  const v1::ListModelsResponse list = List();
+  ASSERT_EQ(list.models_size(), 2);
+  EXPECT_EQ(list.models(0).versions(0).precision(), "bf16");
+  EXPECT_EQ(list.models(1).versions(0).precision(), "fp32");
+  for (const auto& [model, precision] :
+       std::vector<std::pair<std::string, std::string>>{{"arm", "bf16"},
+                                                        {"cam", "fp32"}}) {
+    grpc::ClientContext context;
+    v1::GetModelInfoRequest info_request;
+    info_request.mutable_model()->set_name(model);
+    v1::ModelInfo info;
+    ASSERT_TRUE(stub_->GetModelInfo(&context, info_request, &info).ok());
+    EXPECT_EQ(info.precision(), precision) << model;
+    v1::ActResponse r;
+    ASSERT_TRUE(Act("e-" + model, model, "", &r).ok()) << model;
+    EXPECT_EQ(r.model().name(), model);
+    std::string info_line;
+    for (absl::string_view line :
+         absl::StrSplit(server_->MetricsText(), '\n')) {
+      if (absl::StartsWith(line, "gcvla_model_info{") &&
+          absl::StrContains(line, absl::StrCat("model=\"", model, "\""))) {
+        info_line = std::string(line);
+      }
+    }
+    EXPECT_THAT(info_line,
+                HasSubstr(absl::StrCat("precision=\"", precision, "\"")));
+  }
+}
+
+TEST_F(RepositoryTest, BadPrecisionFailsTheVersionBeforeItsWeightsAreRead) {
+  AddVersion("arm", 1, 'a');
+  Start();
+  const fs::path file = root_ / "arm" / "batching.json";
+  std::ofstream(file) << "{\"max_batch_size\": 4,\n \"precision\": \"fp16\"}";
+  AddVersion("arm", 2, 'b');
+  ASSERT_TRUE(server_->Reload().ok());
+  EXPECT_THAT(States("arm"), ElementsAre(std::pair{int64_t{1}, kServing},
+                                         std::pair{int64_t{2}, kFailed}));
+  EXPECT_THAT(List().models(0).versions(1).reason(),
+              HasSubstr(file.string() + ":2: precision: precision \"fp16\" " +
+                        "is not one of \"fp32\", \"bf16\""));
+  EXPECT_EQ(fakes_.Tries(root_ / "arm" / "2"), 0);
+  EXPECT_EQ(List().models(0).versions(0).precision(), "fp32");
 }
 
 TEST_F(RepositoryTest, PollingSwapsUnderClosedLoopLoadWithoutAFailure) {

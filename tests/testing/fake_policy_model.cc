@@ -7,8 +7,11 @@
 
 namespace gcvla::testing_util {
 
-FakePolicyModel::FakePolicyModel(ModelConfig config, std::string fingerprint)
-    : config_(std::move(config)), fingerprint_(std::move(fingerprint)) {}
+FakePolicyModel::FakePolicyModel(ModelConfig config, std::string fingerprint,
+                                 Precision precision)
+    : config_(std::move(config)),
+      fingerprint_(std::move(fingerprint)),
+      precision_(precision) {}
 
 std::vector<float> FakePolicyModel::ChunkFor(const ModelConfig& config,
                                              uint64_t seed, int64_t step,

@@ -19,6 +19,7 @@
 #include "absl/synchronization/mutex.h"
 #include "absl/time/time.h"
 #include "models/policy_model.h"
+#include "models/precision.h"
 
 namespace gcvla::testing_util {
 
@@ -31,12 +32,15 @@ class FakePolicyModel final : public PolicyModel {
   // Edits a row's answer before it is returned (e.g. a NaN action).
   using AnswerRule = std::function<void(const ActInput&, ActResult&)>;
 
-  FakePolicyModel(ModelConfig config, std::string fingerprint);
+  // `precision`: what it reports (its answers do not depend on it).
+  FakePolicyModel(ModelConfig config, std::string fingerprint,
+                  Precision precision = Precision::kFp32);
 
   std::vector<absl::StatusOr<ActResult>> Act(
       absl::Span<const ActInput> batch) override;
   const ModelConfig& config() const override { return config_; }
   const std::string& fingerprint() const override { return fingerprint_; }
+  Precision precision() const override { return precision_; }
 
   // The action chunk every row with this seed, step and state gets:
   // horizon x action_dim, zero on non-physical dims. The router fires
@@ -67,6 +71,7 @@ class FakePolicyModel final : public PolicyModel {
 
   const ModelConfig config_;
   const std::string fingerprint_;
+  const Precision precision_;
   mutable absl::Mutex mu_;
   RowRule row_rule_ ABSL_GUARDED_BY(mu_);
   AnswerRule answer_rule_ ABSL_GUARDED_BY(mu_);

@@ -189,6 +189,7 @@ class ModelVersionStatus:
     fingerprint: str
     reason: str  # why it failed
     default_version: bool  # the one new episodes get
+    precision: str = ""  # loaded versions: "fp32" or "bf16"
 
 
 @dataclasses.dataclass
@@ -206,7 +207,8 @@ class ModelStatus:
                         version=v.version,
                         state=name_of(MODEL_VERSION_STATES, v.state),
                         fingerprint=v.fingerprint, reason=v.reason,
-                        default_version=v.default_version)
+                        default_version=v.default_version,
+                        precision=v.precision)
                         for v in m.versions])
                 for m in response.models]
 
