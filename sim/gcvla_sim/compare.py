@@ -1,7 +1,9 @@
 """Paired comparison of two columns from two results files (gcvla-eval
 --out): the same protocol's episodes matched by (suite, task, initial
-state), the difference in success and the exact McNemar p-value, and each
-column's rate with its 95 % Wilson interval, overall and per family.
+state), the paired counts (both won, only a, only b, neither), the
+difference in success and the exact McNemar p-value, each column's rate
+with its 95 % Wilson interval, and whether b's rate lies inside a's
+interval; overall, per family and per task ("<suite>/<task>").
 
     python3 -m gcvla_sim.compare base.json:off stage4.json:router \\
         [--out paired.json]
@@ -45,16 +47,29 @@ def compare(a_arg, b_arg):
     groups = {"all": keys}
     for family in sorted({a[k][0] for k in keys}):
         groups[family] = [k for k in keys if a[k][0] == family]
+    for suite, task in sorted({(k[0], k[1]) for k in keys}):
+        groups[f"{suite}/{task}"] = [k for k in keys
+                                     if (k[0], k[1]) == (suite, task)]
     for name, ks in groups.items():
-        only_a = sum(a[k][1] and not b[k][1] for k in ks)
-        only_b = sum(b[k][1] and not a[k][1] for k in ks)
-        out[name] = {
-            "pairs": len(ks), "only_a": only_a, "only_b": only_b,
-            "delta_pp": 100.0 * (only_b - only_a) / max(len(ks), 1),
-            "mcnemar_exact_p": stats.mcnemar_exact_p(only_a, only_b),
-            "a": _rate(sum(a[k][1] for k in ks), len(ks)),
-            "b": _rate(sum(b[k][1] for k in ks), len(ks))}
+        out[name] = _paired(a, b, ks)
     return out
+
+
+def _paired(a, b, keys):
+    """The paired account of episodes `keys` (see the module's comment)."""
+    both = sum(a[k][1] and b[k][1] for k in keys)
+    only_a = sum(a[k][1] and not b[k][1] for k in keys)
+    only_b = sum(b[k][1] and not a[k][1] for k in keys)
+    rate_a = _rate(sum(a[k][1] for k in keys), len(keys))
+    rate_b = _rate(sum(b[k][1] for k in keys), len(keys))
+    low, high = rate_a["ci95"]
+    return {
+        "pairs": len(keys), "both": both, "only_a": only_a, "only_b": only_b,
+        "neither": len(keys) - both - only_a - only_b,
+        "delta_pp": 100.0 * (only_b - only_a) / max(len(keys), 1),
+        "mcnemar_exact_p": stats.mcnemar_exact_p(only_a, only_b),
+        "a": rate_a, "b": rate_b,
+        "b_inside_a_ci95": low <= rate_b["rate"] <= high}
 
 
 def main(argv=None):
@@ -72,8 +87,10 @@ def main(argv=None):
         if isinstance(r, dict):
             print(f"{name}: {r['b']['successes']}/{r['pairs']} vs "
                   f"{r['a']['successes']}/{r['pairs']}, {r['delta_pp']:+.1f} "
-                  f"pp ({r['only_a']} only a, {r['only_b']} only b; exact "
-                  f"McNemar p = {r['mcnemar_exact_p']:.3g})")
+                  f"pp ({r['both']} both, {r['only_a']} only a, "
+                  f"{r['only_b']} only b, {r['neither']} neither; exact "
+                  f"McNemar p = {r['mcnemar_exact_p']:.3g}; b inside a's "
+                  f"95 % interval: {r['b_inside_a_ci95']})")
     if args.out:
         with open(args.out, "w") as f:
             json.dump(result, f, indent=1)

@@ -249,6 +249,59 @@ def test_mcnemar_exact_p_from_discordant_pairs():
     assert mcnemar_exact_p(3, 3) == 1.0
 
 
+def _results_file(path, successes, digest="sha256:cohort"):
+    """A results file (gcvla-eval --out) of ablation `off` with the given
+    success per (task, initial state)."""
+    episodes = [{"suite": "tabletop", "task": task, "family": "reach",
+                 "initial_state": i, "ablation": "off", "success": won}
+                for (task, i), won in successes.items()]
+    with open(path, "w") as f:
+        json.dump({"protocol": {"initial_states_sha256": digest},
+                   "episodes": episodes}, f)
+    return f"{path}:off"
+
+
+def test_compare_gives_paired_counts_mcnemar_and_the_interval_check(
+        tmp_path):
+    from gcvla_sim.compare import compare
+    # Task r: 10 pairs, 6 both, 2 only a, 0 only b, 2 neither; task s: 4
+    # pairs, 1 both, 0 only a, 1 only b, 2 neither.
+    a_wins = [1, 1, 1, 1, 1, 1, 1, 1, 0, 0]
+    b_wins = [1, 1, 1, 1, 1, 1, 0, 0, 0, 0]
+    a = {("r", i): bool(w) for i, w in enumerate(a_wins)}
+    b = {("r", i): bool(w) for i, w in enumerate(b_wins)}
+    a.update({("s", 0): True, ("s", 1): False, ("s", 2): False,
+              ("s", 3): False})
+    b.update({("s", 0): True, ("s", 1): True, ("s", 2): False,
+              ("s", 3): False})
+    out = compare(_results_file(tmp_path / "a.json", a),
+                  _results_file(tmp_path / "b.json", b))
+    r = out["tabletop/r"]
+    assert (r["pairs"], r["both"], r["only_a"], r["only_b"], r["neither"]) \
+        == (10, 6, 2, 0, 2)
+    assert r["mcnemar_exact_p"] == pytest.approx(mcnemar_exact_p(2, 0))
+    assert r["a"]["successes"] == 8 and r["b"]["successes"] == 6
+    # 6/10 against 8/10's interval [0.490, 0.943]: inside.
+    assert r["a"]["ci95"] == list(wilson_interval(8, 10))
+    assert r["b_inside_a_ci95"] is True
+    s = out["tabletop/s"]
+    assert (s["both"], s["only_a"], s["only_b"], s["neither"]) == \
+        (1, 0, 1, 2)
+    total = out["all"]
+    assert (total["pairs"], total["both"], total["only_a"], total["only_b"],
+            total["neither"]) == (14, 7, 2, 1, 4)
+    assert total["delta_pp"] == pytest.approx(100.0 * (1 - 2) / 14)
+    # 0/10 against 8/10: outside.
+    c = {("r", i): False for i in range(10)}
+    c.update({("s", i): False for i in range(4)})
+    far = compare(_results_file(tmp_path / "a.json", a),
+                  _results_file(tmp_path / "c.json", c))
+    assert far["tabletop/r"]["b_inside_a_ci95"] is False
+    with pytest.raises(ValueError, match="different cohorts"):
+        compare(_results_file(tmp_path / "a.json", a),
+                _results_file(tmp_path / "d.json", b, digest="sha256:other"))
+
+
 # ---- the eval runner ---------------------------------------------------------
 
 def test_ablation_presets_and_custom_specs():
