@@ -9,3 +9,10 @@ target_link_libraries(inprocess_bench PRIVATE
   gcvla_model absl::flags absl::flags_parse nlohmann_json::nlohmann_json)
 target_compile_definitions(inprocess_bench PRIVATE
   GCVLA_SOURCE_DIR="${CMAKE_SOURCE_DIR}")
+
+# Where a served C = 1 request's time goes besides compute (issue #29):
+# client-side call, door floors and protobuf codec times, JSON.
+add_executable(served_overhead_bench served_overhead_bench.cc)
+target_link_libraries(served_overhead_bench PRIVATE
+  gcvla_proto gRPC::grpc++ absl::flags absl::flags_parse
+  nlohmann_json::nlohmann_json)

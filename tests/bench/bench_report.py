@@ -470,6 +470,85 @@ def precision_section(measured):
     return out
 
 
+def _overhead_row(label, client, load, x):
+    """One client's row of the served-overhead table (served_overhead_bench
+    JSON, or gcvla_loadgen's with `x["latency_us"]`)."""
+    if "latency_us" in x:  # gcvla_loadgen
+        srv = x["server"]
+        lat, compute = x["latency_us"]["mean"], srv["mean_compute_us"]
+        rest = srv["mean_total_us"] - compute - srv["mean_queue_us"] - \
+            srv["mean_preprocess_us"]
+        return (f"| {label} | {client} | {load} | {compute:.0f} | "
+                f"{lat - compute:.0f} | – | {srv['mean_queue_us']:.0f} / – | "
+                f"{srv['mean_preprocess_us']:.0f} | {rest:.0f} | "
+                f"{lat - srv['mean_total_us']:.0f} / – | – |")
+    srv = x["server"]
+    floors = (f"{x['median_floor_same_request_not_found_us']:.0f} / "
+              f"{x['median_floor_empty_request_us']:.0f}"
+              if x["floors"] else "–")
+    return (f"| {label} | {client} | {load} | {x['mean_compute_us']:.0f} | "
+            f"{x['latency_minus_compute_us']:.0f} | "
+            f"{x['median_latency_minus_compute_us']:.0f} | "
+            f"{srv['mean_queue_us']:.0f} / {x['median_queue_us']:.0f} | "
+            f"{srv['mean_preprocess_us']:.0f} | "
+            f"{srv['rest_of_total_us']:.0f} | "
+            f"{x['outside_server_total_us']:.0f} / "
+            f"{x['median_outside_server_total_us']:.0f} | {floors} |")
+
+
+def served_overhead_section(measured):
+    """docs/BENCHMARKS.md's served C = 1 overhead section from
+    tests/bench/served_overhead.sh's file in `measured`, or []."""
+    path = f"{measured}/served_overhead_tiny_c1.json"
+    if not os.path.exists(path):
+        return []
+    d = load(path)
+    rounds = d["rounds"]
+    first = rounds[0]["bench"]
+    codec = first["protobuf_us"]
+    out = ["## Served C = 1 overhead: where the time goes (issue #29)", "",
+           f"`{d['command']}` ({d['started_at'][:10]}): {d['server']}; raw "
+           f"RGB8 views at {first['image_size']}² (3 views, "
+           f"{first['mean_request_bytes']:.0f} request bytes, "
+           f"{first['mean_response_bytes']:.0f} response bytes with SUMMARY "
+           "diagnostics), one closed-loop episode, "
+           f"{first['requests']} measured requests per run, three clients "
+           "in turn per round: `served_overhead_bench` (a raw gRPC stub; "
+           "after each Act two calls the server answers at the door: the "
+           "same request naming a model it does not serve, NOT_FOUND before "
+           "any decode, and an empty request), the same with the Acts back "
+           "to back (`--floors=false`), and `gcvla_loadgen --concurrency 1 "
+           "--image_encoding rgb8 --image_size 32` (what the issue-#11 "
+           "target reads).", "",
+           "Columns: latency is the client's; compute, queue, preprocess "
+           "and total are `ServerTiming`'s; rest of total = total − queue − "
+           "preprocess − compute (batch assembly and split, the output "
+           "check, metrics, `EncodeActResponse` with its EpisodeState); "
+           "outside = client latency − total (the unary call: the client's "
+           "and server's gRPC paths, the loopback, and the hand-off of the "
+           "finished response from the model worker to gRPC). Means and "
+           "per-request medians, µs.", "",
+           "| round | client | load average | compute | latency − compute "
+           "(mean) | latency − compute (median) | queue (mean / median) | "
+           "preprocess | rest of total | outside (mean / median) | door "
+           "floors (median: same request refused / empty) |",
+           "|---|---|---|---|---|---|---|---|---|---|---|"]
+    for i, r in enumerate(rounds, 1):
+        out.append(_overhead_row(i, "bench", r["bench_load_average"],
+                                 r["bench"]))
+        out.append(_overhead_row(i, "bench, back to back",
+                                 r["bench_act_alone_load_average"],
+                                 r["bench_act_alone"]))
+        out.append(_overhead_row(i, "loadgen", r["loadgen_load_average"],
+                                 r["loadgen"]))
+    out += ["", "Client-side protobuf (best of 5, first round): request "
+            f"serialize {codec['request_serialize']:.2f} µs, parse "
+            f"{codec['request_parse']:.2f} µs; response serialize "
+            f"{codec['response_serialize']:.2f} µs, parse "
+            f"{codec['response_parse']:.2f} µs.", ""]
+    return out
+
+
 def pyplot():
     """matplotlib's pyplot on the Agg backend, or None when it is missing."""
     try:
@@ -606,6 +685,8 @@ def main():
     out += rtc_section(args.results, args.configs.split())
     out += precision_section(os.path.join(os.path.dirname(__file__), "..",
                                           "..", "docs", "measured"))
+    out += served_overhead_section(os.path.join(
+        os.path.dirname(__file__), "..", "..", "docs", "measured"))
     out += ["## Served: closed-loop concurrency sweep", "",
             f"Server: `{srv}` (and `--max_batch_size 1`). "
             f"Loadgen: `{lg} --sweep {args.sweep} --json FILE`.", "",
