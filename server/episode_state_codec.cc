@@ -4,6 +4,7 @@
 #include <openssl/evp.h>
 #include <openssl/hmac.h>
 
+#include <atomic>
 #include <cmath>
 #include <cstring>
 #include <utility>
@@ -153,15 +154,15 @@ absl::Status ReadLayout(absl::string_view blob, BlobLayout* layout) {
   return absl::OkStatus();
 }
 
-// `count` floats at `offset` into `out`, each finite and within
-// [-bound, bound]; `name` is the field in the message.
-absl::Status ReadFloats(absl::string_view blob, size_t offset, uint64_t count,
-                        absl::string_view name, float bound,
-                        std::vector<float>* out) {
+// The floats of `bytes` (little-endian float32 each) into `out`, each
+// finite and within [-bound, bound]; `name` is the field in the message.
+absl::Status ReadFloats(absl::string_view bytes, absl::string_view name,
+                        float bound, std::vector<float>* out) {
+  const size_t count = bytes.size() / 4;
   out->reserve(count);
-  for (uint64_t i = 0; i < count; ++i) {
-    const float value = FloatFromBits(
-        static_cast<uint32_t>(GetLittleEndian(blob, offset + 4 * i, 4)));
+  for (size_t i = 0; i < count; ++i) {
+    const float value =
+        FloatFromBits(static_cast<uint32_t>(GetLittleEndian(bytes, 4 * i, 4)));
     if (!std::isfinite(value)) {
       return BlobError(
           absl::StrCat(name, "[", i, "] is not finite (", value, ")"));
@@ -178,43 +179,51 @@ absl::Status ReadFloats(absl::string_view blob, size_t offset, uint64_t count,
 // Step, h_flow and the previous chunk, range-checked whatever the tag said
 // (a signing key may leak; a model may misbehave). Both float arrays are
 // empty at step 0 and have their widths after it.
-absl::StatusOr<FlowHistory> ReadHistory(absl::string_view blob,
-                                        const BlobLayout& layout,
+absl::StatusOr<FlowHistory> ReadHistory(const ParsedEpisodeState& state,
                                         int h_flow_dim,
                                         int previous_chunk_floats) {
   FlowHistory history;
-  history.step =
-      static_cast<int64_t>(GetLittleEndian(blob, layout.step_offset, 8));
+  history.step = state.step();
   if (history.step < 0 || history.step >= EpisodeStateCodec::kMaxStep) {
     return BlobError(absl::StrCat("step ", history.step, " is outside [0, ",
                                   EpisodeStateCodec::kMaxStep, ")"));
   }
   const bool at_start = history.step == 0;
-  if (layout.count != static_cast<uint64_t>(h_flow_dim) &&
-      !(at_start && layout.count == 0)) {
-    return BlobError(absl::StrCat("h_flow has ", layout.count,
-                                  " floats at step ", history.step,
-                                  ", expected ", h_flow_dim));
+  const uint64_t count = state.h_flow_bytes().size() / 4;
+  const uint64_t chunk_count = state.previous_chunk_bytes().size() / 4;
+  if (count != static_cast<uint64_t>(h_flow_dim) && !(at_start && count == 0)) {
+    return BlobError(absl::StrCat("h_flow has ", count, " floats at step ",
+                                  history.step, ", expected ", h_flow_dim));
   }
-  if (layout.chunk_count != static_cast<uint64_t>(previous_chunk_floats) &&
-      !(at_start && layout.chunk_count == 0)) {
-    return BlobError(absl::StrCat("previous_chunk has ", layout.chunk_count,
+  if (chunk_count != static_cast<uint64_t>(previous_chunk_floats) &&
+      !(at_start && chunk_count == 0)) {
+    return BlobError(absl::StrCat("previous_chunk has ", chunk_count,
                                   " floats at step ", history.step,
                                   ", expected ", previous_chunk_floats));
   }
   if (absl::Status s =
-          ReadFloats(blob, layout.step_offset + 12, layout.count, "h_flow",
+          ReadFloats(state.h_flow_bytes(), "h_flow",
                      EpisodeStateCodec::kMaxAbsHFlow, &history.h_flow);
       !s.ok()) {
     return s;
   }
   if (absl::Status s = ReadFloats(
-          blob, layout.chunk_offset + 4, layout.chunk_count, "previous_chunk",
+          state.previous_chunk_bytes(), "previous_chunk",
           EpisodeStateCodec::kMaxAbsPreviousChunk, &history.previous_chunk);
       !s.ok()) {
     return s;
   }
   return history;
+}
+
+std::atomic<EpisodeStateCodec::ReadCounts*> read_counts{nullptr};
+
+void Count(std::atomic<int64_t> EpisodeStateCodec::ReadCounts::*counter) {
+  EpisodeStateCodec::ReadCounts* counts =
+      read_counts.load(std::memory_order_relaxed);
+  if (counts != nullptr) {
+    (counts->*counter).fetch_add(1, std::memory_order_relaxed);
+  }
 }
 
 }  // namespace
@@ -265,9 +274,10 @@ std::string EpisodeStateCodec::Encode(const FlowHistory& history,
   return blob;
 }
 
-absl::Status EpisodeStateCodec::VerifyTag(absl::string_view blob, uint16_t auth,
-                                          uint32_t key_id,
+absl::Status EpisodeStateCodec::VerifyTag(const ParsedEpisodeState& state,
                                           absl::string_view episode_id) const {
+  const uint16_t auth = state.auth();
+  const uint32_t key_id = state.key_id();
   const EpisodeStateKeys::Key* key = nullptr;
   if (keys_.empty() && auth == kAuthHmacSha256) {
     return CannotContinue(
@@ -287,11 +297,9 @@ absl::Status EpisodeStateCodec::VerifyTag(absl::string_view blob, uint16_t auth,
                                          ", which this server does not hold"));
     }
   }
-  const absl::string_view signed_bytes =
-      blob.substr(0, blob.size() - kTagBytes);
-  const std::string expected = Tag(key, episode_id, signed_bytes);
-  if (CRYPTO_memcmp(expected.data(), blob.data() + signed_bytes.size(),
-                    kTagBytes) == 0) {
+  Count(&ReadCounts::tag_checks);
+  const std::string expected = Tag(key, episode_id, state.signed_bytes());
+  if (CRYPTO_memcmp(expected.data(), state.tag().data(), kTagBytes) == 0) {
     return absl::OkStatus();
   }
   return BlobError(absl::StrCat(
@@ -301,37 +309,63 @@ absl::Status EpisodeStateCodec::VerifyTag(absl::string_view blob, uint16_t auth,
       "episode_id it was issued for"));
 }
 
-absl::StatusOr<std::string> EpisodeStateCodec::Fingerprint(
-    absl::string_view blob) {
+ParsedEpisodeState EpisodeStateCodec::Parse(absl::string_view blob) {
+  Count(&ReadCounts::parses);
+  ParsedEpisodeState state;
+  state.blob_ = blob;
+  if (blob.empty()) return state;
   BlobLayout layout;
-  if (absl::Status s = ReadLayout(blob, &layout); !s.ok()) return s;
-  return std::string(blob.substr(kHeaderBytes, layout.fingerprint_bytes));
+  state.status_ = ReadLayout(blob, &layout);
+  if (!state.status_.ok()) return state;
+  state.version_ = kVersion;
+  state.auth_ = layout.auth;
+  state.key_id_ = layout.key_id;
+  state.fingerprint_ = blob.substr(kHeaderBytes, layout.fingerprint_bytes);
+  state.signed_bytes_ = blob.substr(0, blob.size() - kTagBytes);
+  state.tag_ = blob.substr(blob.size() - kTagBytes);
+  state.step_ =
+      static_cast<int64_t>(GetLittleEndian(blob, layout.step_offset, 8));
+  state.h_flow_bytes_ = blob.substr(layout.step_offset + 12, 4 * layout.count);
+  state.previous_chunk_bytes_ =
+      blob.substr(layout.chunk_offset + 4, 4 * layout.chunk_count);
+  return state;
 }
 
-absl::Status EpisodeStateCodec::Verify(absl::string_view blob,
-                                       absl::string_view episode_id) const {
-  BlobLayout layout;
-  if (absl::Status s = ReadLayout(blob, &layout); !s.ok()) return s;
-  return VerifyTag(blob, layout.auth, layout.key_id, episode_id);
+void EpisodeStateCodec::SetReadCountsForTest(ReadCounts* counts) {
+  read_counts.store(counts, std::memory_order_relaxed);
+}
+
+absl::StatusOr<EpisodeStateCodec::VerifiedState> EpisodeStateCodec::Verify(
+    const ParsedEpisodeState& state, absl::string_view episode_id) const {
+  if (!state.status().ok()) return state.status();
+  if (!state.empty()) {
+    if (absl::Status s = VerifyTag(state, episode_id); !s.ok()) return s;
+  }
+  return VerifiedState(this, state);
+}
+
+absl::StatusOr<FlowHistory> EpisodeStateCodec::Decode(
+    const VerifiedState& verified) const {
+  if (verified.verifier_ != this) {
+    return absl::InternalError(
+        "state.blob: decoded by a codec other than the one that verified it");
+  }
+  const ParsedEpisodeState& state = verified.parsed();
+  if (state.empty()) return FlowHistory{};
+  if (state.fingerprint() != model_fingerprint_) {
+    return CannotContinue(
+        absl::StrCat("episode state is from model ",
+                     ForLog(state.fingerprint(), kMaxLoggedIdBytes),
+                     ", this server runs ", model_fingerprint_));
+  }
+  return ReadHistory(state, h_flow_dim_, previous_chunk_floats_);
 }
 
 absl::StatusOr<FlowHistory> EpisodeStateCodec::Decode(
     absl::string_view blob, absl::string_view episode_id) const {
-  if (blob.empty()) return FlowHistory{};
-  BlobLayout layout;
-  if (absl::Status s = ReadLayout(blob, &layout); !s.ok()) return s;
-  if (absl::Status s = VerifyTag(blob, layout.auth, layout.key_id, episode_id);
-      !s.ok()) {
-    return s;
-  }
-  const absl::string_view fingerprint =
-      blob.substr(kHeaderBytes, layout.fingerprint_bytes);
-  if (fingerprint != model_fingerprint_) {
-    return CannotContinue(absl::StrCat(
-        "episode state is from model ", ForLog(fingerprint, kMaxLoggedIdBytes),
-        ", this server runs ", model_fingerprint_));
-  }
-  return ReadHistory(blob, layout, h_flow_dim_, previous_chunk_floats_);
+  absl::StatusOr<VerifiedState> verified = Verify(Parse(blob), episode_id);
+  if (!verified.ok()) return verified.status();
+  return Decode(*verified);
 }
 
 std::string EpisodeStateCodec::Description() const {

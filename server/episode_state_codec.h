@@ -1,18 +1,22 @@
 // EpisodeStateCodec: turns the FlowHistory one replan hands to the next into
-// the opaque EpisodeState blob a client sends back, and checks it on return.
+// the opaque EpisodeState blob a client sends back, and checks it on return:
+// Parse (once, where a request enters), Verify (the tag), Decode.
 // Owns the model fingerprint and the episode-state keys it binds into every
 // blob, and the h_flow and previous-chunk widths it expects. Immutable
 // after construction; safe from any thread.
 #ifndef GCVLA_SERVER_EPISODE_STATE_CODEC_H_
 #define GCVLA_SERVER_EPISODE_STATE_CODEC_H_
 
+#include <atomic>
 #include <cstdint>
 #include <string>
+#include <utility>
 
 #include "absl/status/statusor.h"
 #include "absl/strings/string_view.h"
 #include "models/act_types.h"
 #include "server/episode_state_keys.h"
+#include "server/parsed_episode_state.h"
 
 namespace gcvla {
 
@@ -60,27 +64,56 @@ class EpisodeStateCodec {
   std::string Encode(const FlowHistory& history,
                      absl::string_view episode_id) const;
 
-  // An empty blob is an episode start: step 0, empty h_flow. Anything else
-  // must be a blob Encode wrote for `episode_id`. INVALID_ARGUMENT
-  // "state.blob: ..." when it is malformed, does not verify (edited,
-  // forged, or from another episode) or holds an out-of-range step or
-  // h_flow or previous_chunk; FAILED_PRECONDITION when it may be genuine
-  // but this server cannot continue it: another model, a key this server
-  // does not hold, a signed state without keys or an unsigned one with
-  // them, version 1 or 2 (from an older server).
+  // A request's state read once, where the request enters: length, magic,
+  // version, auth kind and exact size checked, the header's fields and the
+  // parts' places kept; NOT verified. Never fails: a malformed blob's
+  // refusal (Decode's INVALID_ARGUMENT, or FAILED_PRECONDITION for version 1
+  // or 2) is the result's status(). An empty blob is an episode start.
+  static ParsedEpisodeState Parse(absl::string_view blob);
+
+  // A state whose tag verified under one codec's keys for one episode_id:
+  // only Verify() makes one, and only that codec's Decode() reads it, so no
+  // unverified byte reaches the range checks or the model.
+  class VerifiedState {
+   public:
+    const ParsedEpisodeState& parsed() const { return parsed_; }
+
+   private:
+    friend class EpisodeStateCodec;
+    VerifiedState(const EpisodeStateCodec* verifier, ParsedEpisodeState parsed)
+        : verifier_(verifier), parsed_(std::move(parsed)) {}
+    const EpisodeStateCodec* verifier_;
+    ParsedEpisodeState parsed_;
+  };
+
+  // The tag check, whatever model the state names; runs the HMAC, so only
+  // under an admission reservation (PolicyService::Submit). An empty state
+  // verifies as itself. Errors: `state`'s own status(), else
+  // FAILED_PRECONDITION when this server cannot check it (a key it does
+  // not hold, a signed state without keys or an unsigned one with them),
+  // else INVALID_ARGUMENT when the tag does not verify (edited, forged, or
+  // from another episode).
+  absl::StatusOr<VerifiedState> Verify(const ParsedEpisodeState& state,
+                                       absl::string_view episode_id) const;
+  // An empty state is step 0 with empty h_flow. FAILED_PRECONDITION when
+  // the state is from another model; INVALID_ARGUMENT "state.blob: ..."
+  // when it holds an out-of-range step, h_flow or previous_chunk; INTERNAL
+  // for a state another codec verified.
+  absl::StatusOr<FlowHistory> Decode(const VerifiedState& state) const;
+  // Parse, Verify and Decode of a blob read nowhere else: it must be one
+  // Encode wrote for `episode_id`; the errors are theirs.
   absl::StatusOr<FlowHistory> Decode(absl::string_view blob,
                                      absl::string_view episode_id) const;
 
-  // The model fingerprint a non-empty blob names, NOT verified (Decode by
-  // the codec of that model verifies the blob): to route a step to the
-  // model version its episode started on. INVALID_ARGUMENT as Decode for a
-  // malformed blob.
-  static absl::StatusOr<std::string> Fingerprint(absl::string_view blob);
-  // OK when a non-empty `blob` is well formed and its tag verifies for
-  // `episode_id` under this codec's keys, whatever model it names; the
-  // errors are Decode's.
-  absl::Status Verify(absl::string_view blob,
-                      absl::string_view episode_id) const;
+  // For tests that pin how often a request's state is read: while set (a
+  // process-wide pointer; null, the default, stops), every Parse() and
+  // every tag check Verify() runs count into it. Off, each costs one
+  // relaxed load.
+  struct ReadCounts {
+    std::atomic<int64_t> parses{0};
+    std::atomic<int64_t> tag_checks{0};
+  };
+  static void SetReadCountsForTest(ReadCounts* counts);
 
   const std::string& model_fingerprint() const { return model_fingerprint_; }
   bool authenticated() const { return !keys_.empty(); }
@@ -93,8 +126,8 @@ class EpisodeStateCodec {
   static std::string Tag(const EpisodeStateKeys::Key* key,
                          absl::string_view episode_id,
                          absl::string_view signed_bytes);
-  // OK when `blob`'s tag is one this server would have written.
-  absl::Status VerifyTag(absl::string_view blob, uint16_t auth, uint32_t key_id,
+  // OK when `state`'s tag is one this server would have written.
+  absl::Status VerifyTag(const ParsedEpisodeState& state,
                          absl::string_view episode_id) const;
 
   std::string model_fingerprint_;

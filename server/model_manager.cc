@@ -461,7 +461,7 @@ absl::StatusOr<std::shared_ptr<ServedVersion>> ModelManager::ForNewEpisode(
 
 absl::StatusOr<ModelManager::Routing> ModelManager::ForEpisodeState(
     const std::string& name, const ModelEntry& model, const v1::ModelSpec& spec,
-    const std::string& fingerprint) const {
+    absl::string_view fingerprint) const {
   std::shared_ptr<ServedVersion> routed;
   for (const auto& [version, v] : model.versions) {
     if (v.served != nullptr && v.served->fingerprint() == fingerprint) {
@@ -503,7 +503,7 @@ absl::StatusOr<ModelManager::Routing> ModelManager::ForEpisodeState(
 }
 
 absl::StatusOr<ModelManager::Routing> ModelManager::Route(
-    const v1::ModelSpec& spec, const std::string& state_blob,
+    const v1::ModelSpec& spec, const ParsedEpisodeState& state,
     const std::string& episode_id) const {
   // First, before any lookup or HMAC: the id is what every tag covers.
   const int max_id_bytes = options_.version.limits.max_episode_id_bytes;
@@ -518,12 +518,8 @@ absl::StatusOr<ModelManager::Routing> ModelManager::Route(
   if (!model.ok()) return model.status();
   // A malformed state goes where an episode start would: the version
   // that would start it decodes (and refuses) it.
-  absl::StatusOr<std::string> fingerprint;
-  if (!state_blob.empty()) {
-    fingerprint = EpisodeStateCodec::Fingerprint(state_blob);
-  }
-  if (!state_blob.empty() && fingerprint.ok()) {
-    return ForEpisodeState(name, **model, spec, *fingerprint);
+  if (!state.empty() && state.status().ok()) {
+    return ForEpisodeState(name, **model, spec, state.fingerprint());
   }
   absl::StatusOr<std::shared_ptr<ServedVersion>> served =
       ForNewEpisode(name, **model, spec.version());

@@ -50,6 +50,7 @@
 #include "models/policy_model.h"
 #include "models/precision.h"
 #include "server/model_repository.h"
+#include "server/parsed_episode_state.h"
 #include "server/served_version.h"
 #include "server/server_metrics.h"
 
@@ -130,8 +131,10 @@ class ModelManager {
     absl::Status state_gone;
   };
   // The version a request runs on: the version its EpisodeState names
-  // (`state_blob` non-empty; the fingerprint it names, NOT verified: the
-  // routed version's decoder verifies it), else the one `spec` names, else
+  // (`state` non-empty and well formed; the fingerprint it names, NOT
+  // verified: the routed version's codec verifies it), else (an episode
+  // start, or a malformed state, which that version's decoder refuses) the
+  // one `spec` names, else
   // the model's newest serving version. INVALID_ARGUMENT "episode_id: ..."
   // for an id that is empty or over max_episode_id_bytes, checked first.
   // NOT_FOUND "model.name: ..." / "model.version: ..." for a model or
@@ -142,7 +145,7 @@ class ModelManager {
   // version. Runs no HMAC and marks nothing used: the caller does both
   // after admission (PolicyService::Submit).
   absl::StatusOr<Routing> Route(const v1::ModelSpec& spec,
-                                const std::string& state_blob,
+                                const ParsedEpisodeState& state,
                                 const std::string& episode_id) const;
   absl::StatusOr<v1::ModelInfo> Info(const v1::ModelSpec& spec) const;
   v1::ListModelsResponse List() const;
@@ -244,7 +247,7 @@ class ModelManager {
   absl::StatusOr<Routing> ForEpisodeState(const std::string& name,
                                           const ModelEntry& model,
                                           const v1::ModelSpec& spec,
-                                          const std::string& fingerprint) const
+                                          absl::string_view fingerprint) const
       ABSL_SHARED_LOCKS_REQUIRED(mu_);
   // What a version loads with: options_.version recording into its series,
   // with the model's batching.json put over its queue, and the precision

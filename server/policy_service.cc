@@ -8,8 +8,10 @@
 #include "absl/strings/escaping.h"
 #include "absl/strings/str_cat.h"
 #include "absl/strings/str_format.h"
+#include "server/episode_state_codec.h"
 #include "server/log_text.h"
 #include "server/model_info.h"
+#include "server/parsed_episode_state.h"
 #include "server/reactor_handoff.h"
 #include "server/response_encoder.h"
 #include "server/stream_idle_timer.h"
@@ -453,13 +455,17 @@ void PolicyService::Submit(Rpc rpc, const v1::ActRequest& request,
            done);
     return;
   }
+  // The state's header is read once, here; routing, the tag check and the
+  // decoder all read this value (the blob is not parsed again).
+  const ParsedEpisodeState state =
+      EpisodeStateCodec::Parse(request.state().blob());
   // Room first: a request the queue cannot take is not decoded. The
   // reservation holds the request's room in its level (and counts it as
   // being decoded) until Schedule() makes it a queued task. Routing reads
   // the fingerprint the state names, unverified, and checks the episode
-  // id's length first; every HMAC runs under a reservation.
-  absl::StatusOr<ModelManager::Routing> routed = models_->Route(
-      request.model(), request.state().blob(), request.episode_id());
+  // id's length first; every HMAC runs under a reservation, once.
+  absl::StatusOr<ModelManager::Routing> routed =
+      models_->Route(request.model(), state, request.episode_id());
   if (!routed.ok()) {
     Finish(tag, ToGrpcStatus(routed.status()), done);
     return;
@@ -476,13 +482,14 @@ void PolicyService::Submit(Rpc rpc, const v1::ActRequest& request,
     return;
   }
   if (!routed->state_gone.ok()) {  // refused either way: as forged or as gone
-    const absl::Status verified = version->decoder().codec().Verify(
-        request.state().blob(), request.episode_id());
+    const absl::Status verified =
+        version->decoder().codec().Verify(state, request.episode_id()).status();
     Finish(tag, ToGrpcStatus(verified.ok() ? routed->state_gone : verified),
            done);
     return;
   }
-  absl::StatusOr<DecodedRequest> decoded = version->decoder().Decode(request);
+  absl::StatusOr<DecodedRequest> decoded =
+      version->decoder().Decode(request, state);
   if (!decoded.ok()) {
     Finish(tag, ToGrpcStatus(decoded.status()), done);
     return;

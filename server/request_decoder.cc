@@ -145,6 +145,11 @@ RequestDecoder::RequestDecoder(ModelConfig config,
 
 absl::StatusOr<DecodedRequest> RequestDecoder::Decode(
     const v1::ActRequest& request) const {
+  return Decode(request, EpisodeStateCodec::Parse(request.state().blob()));
+}
+
+absl::StatusOr<DecodedRequest> RequestDecoder::Decode(
+    const v1::ActRequest& request, const ParsedEpisodeState& state) const {
   const std::string& episode_id = request.episode_id();
   if (episode_id.empty() ||
       episode_id.size() > static_cast<size_t>(limits_.max_episode_id_bytes)) {
@@ -159,8 +164,10 @@ absl::StatusOr<DecodedRequest> RequestDecoder::Decode(
       !s.ok()) {
     return s;
   }
-  absl::StatusOr<FlowHistory> history =
-      codec_.Decode(request.state().blob(), episode_id);
+  absl::StatusOr<EpisodeStateCodec::VerifiedState> verified =
+      codec_.Verify(state, episode_id);
+  if (!verified.ok()) return verified.status();
+  absl::StatusOr<FlowHistory> history = codec_.Decode(*verified);
   if (!history.ok()) return history.status();
   out.step = history->step;
   out.input.history = *std::move(history);

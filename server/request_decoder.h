@@ -15,6 +15,7 @@
 #include "models/model_config.h"
 #include "server/episode_state_codec.h"
 #include "server/image_preprocessor.h"
+#include "server/parsed_episode_state.h"
 
 namespace gcvla {
 
@@ -66,6 +67,14 @@ class RequestDecoder {
   // "observation.images[1] (wrist_left): ...", "observation.state[3]: ...",
   // "options.gcrf_mode: ..."); FAILED_PRECONDITION for an EpisodeState
   // written by another model. Cheap checks run before any image is decoded.
+  // `state` is EpisodeStateCodec::Parse of request.state().blob(), read
+  // once where the request entered; the decoder verifies its tag (in field
+  // order, where the state's errors come) and decodes it, never reading
+  // the blob again.
+  absl::StatusOr<DecodedRequest> Decode(const v1::ActRequest& request,
+                                        const ParsedEpisodeState& state) const;
+  // The same, parsing request.state().blob() itself: for a request whose
+  // state was read nowhere else (tests, fuzzing).
   absl::StatusOr<DecodedRequest> Decode(const v1::ActRequest& request) const;
 
   const ModelConfig& config() const { return config_; }

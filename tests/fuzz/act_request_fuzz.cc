@@ -1,11 +1,12 @@
-// ActRequest wire bytes -> protobuf parse -> RequestDecoder::Decode (every
-// field's validation, the EpisodeState, the images). An accepted request is
-// one the model can run: each present view exactly image_size^2 x 3 bytes,
-// state_dim finite values, max_text_tokens tokens, h_flow empty or the
-// model's width, the previous chunk empty or H_A x its physical dims, RTC
-// options the model takes, a step in range. A refusal is INVALID_ARGUMENT (or
-// FAILED_PRECONDITION, for a state from elsewhere) naming a field of the
-// request.
+// ActRequest wire bytes -> protobuf parse -> EpisodeStateCodec::Parse of its
+// state -> RequestDecoder::Decode of both, as PolicyService::Submit runs them
+// (every field's validation, the EpisodeState, the images). An accepted
+// request is one the model can run: each present view exactly
+// image_size^2 x 3 bytes, state_dim finite values, max_text_tokens tokens,
+// h_flow empty or the model's width, the previous chunk empty or H_A x its
+// physical dims, RTC options the model takes, a step in range. A refusal is
+// INVALID_ARGUMENT (or FAILED_PRECONDITION, for a state from elsewhere)
+// naming a field of the request.
 #include <cmath>
 #include <cstddef>
 #include <cstdint>
@@ -47,8 +48,10 @@ extern "C" int LLVMFuzzerTestOneInput(const uint8_t* data, size_t size) {
   gcvla::v1::ActRequest request;
   if (!request.ParseFromArray(data, static_cast<int>(size))) return 0;
 
-  const absl::StatusOr<gcvla::DecodedRequest> decoded =
-      decoder->Decode(request);
+  // As PolicyService::Submit does: the state parsed once, where the request
+  // enters, and the decoder handed that value.
+  const absl::StatusOr<gcvla::DecodedRequest> decoded = decoder->Decode(
+      request, gcvla::EpisodeStateCodec::Parse(request.state().blob()));
   if (!decoded.ok()) {
     const absl::Status& s = decoded.status();
     FUZZ_CHECK(s.code() == absl::StatusCode::kInvalidArgument ||

@@ -1,11 +1,12 @@
-// EpisodeState blob -> EpisodeStateCodec::Decode, on a codec without keys
-// (sha256 tag) and one with an HMAC key. The first input byte picks the
-// codec and whether the harness seals the rest: sealed, the harness appends
-// the tag the codec expects (sha256, or HMAC-SHA256 under the test key, over
-// u32 len(episode_id) | episode_id | bytes, as episode_state_codec.h
-// documents), so mutations reach the layout and range checks behind the
-// tag instead of stopping at it. An accepted blob is canonical: Encode of
-// what it decodes to gives the same bytes back.
+// EpisodeState blob -> EpisodeStateCodec::Parse, Verify and Decode (the
+// request path's steps; Decode(blob) must agree with them), on a codec
+// without keys (sha256 tag) and one with an HMAC key. The first input byte
+// picks the codec and whether the harness seals the rest: sealed, the
+// harness appends the tag the codec expects (sha256, or HMAC-SHA256 under
+// the test key, over u32 len(episode_id) | episode_id | bytes, as
+// episode_state_codec.h documents), so mutations reach the layout and range
+// checks behind the tag instead of stopping at it. An accepted blob is
+// canonical: Encode of what it decodes to gives the same bytes back.
 #include <openssl/hmac.h>
 #include <openssl/sha.h>
 
@@ -69,8 +70,26 @@ extern "C" int LLVMFuzzerTestOneInput(const uint8_t* data, size_t size) {
   std::string blob(reinterpret_cast<const char*>(data) + 1, size - 1);
   if (sealed) blob += gcvla::Tag(keyed, blob);
 
+  // The request path's steps: Parse once, Verify, Decode what verified.
+  const gcvla::ParsedEpisodeState state = EpisodeStateCodec::Parse(blob);
+  if (state.status().ok() && !state.empty()) {
+    FUZZ_CHECK(
+        std::string(state.signed_bytes()) + std::string(state.tag()) == blob,
+        "signed bytes and tag are not the blob");
+    FUZZ_CHECK(state.h_flow_bytes().size() % 4 == 0 &&
+                   state.previous_chunk_bytes().size() % 4 == 0,
+               "float parts of %zu and %zu bytes", state.h_flow_bytes().size(),
+               state.previous_chunk_bytes().size());
+  }
+  const absl::StatusOr<EpisodeStateCodec::VerifiedState> verified =
+      codec.Verify(state, gcvla::kEpisodeId);
+  FUZZ_CHECK(state.status().ok() || verified.status() == state.status(),
+             "Verify did not pass on Parse's refusal");
   const absl::StatusOr<gcvla::FlowHistory> history =
-      codec.Decode(blob, gcvla::kEpisodeId);
+      verified.ok() ? codec.Decode(*verified)
+                    : absl::StatusOr<gcvla::FlowHistory>(verified.status());
+  FUZZ_CHECK(history.status() == codec.Decode(blob, gcvla::kEpisodeId).status(),
+             "the split path and Decode(blob) disagree");
   if (!history.ok()) {
     gcvla::fuzz::CheckRefusal(history.status(), "state.blob: ",
                               absl::StatusCode::kFailedPrecondition);

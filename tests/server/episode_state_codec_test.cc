@@ -16,10 +16,12 @@
 #include "gmock/gmock.h"
 #include "gtest/gtest.h"
 #include "models/package/sha256.h"
+#include "tests/testing/episode_state_read_counts.h"
 
 namespace gcvla {
 namespace {
 
+using ::gcvla::testing_util::ScopedEpisodeStateReadCounts;
 using ::testing::HasSubstr;
 
 const std::string kFingerprint = "sha256:" + std::string(64, 'a');
@@ -569,6 +571,86 @@ TEST_F(SignedEpisodeStateTest, DescriptionNamesSigningAndVerifyingKeyIds) {
   EXPECT_EQ(rotated_.Description(),
             "episode states are signed with HMAC-SHA256 key id 9f72ea0c; 2 "
             "keys verify (9f72ea0c, 02d449a3)");
+}
+
+// The request path reads a state once: Parse keeps the header's fields and
+// the parts' places, and Verify and Decode read only that value.
+TEST_F(EpisodeStateCodecTest, ParseReadsTheHeaderOnceForVerifyAndDecode) {
+  const std::string blob = ChecksummedBlob(5, Ramp(kPartDim));
+  ScopedEpisodeStateReadCounts counts;
+  const ParsedEpisodeState state = EpisodeStateCodec::Parse(blob);
+  ASSERT_TRUE(state.status().ok()) << state.status();
+  EXPECT_FALSE(state.empty());
+  EXPECT_EQ(state.version(), EpisodeStateCodec::kVersion);
+  EXPECT_EQ(state.auth(), 0);
+  EXPECT_EQ(state.key_id(), 0u);
+  EXPECT_EQ(state.fingerprint(), kFingerprint);
+  EXPECT_EQ(state.step(), 5);
+  EXPECT_EQ(state.h_flow_bytes().size(), 4u * kPartDim);
+  EXPECT_EQ(state.previous_chunk_bytes().size(), 4u * kChunkFloats);
+  EXPECT_EQ(std::string(state.signed_bytes()) + std::string(state.tag()), blob);
+  absl::StatusOr<EpisodeStateCodec::VerifiedState> verified =
+      codec_.Verify(state, kEpisode);
+  ASSERT_TRUE(verified.ok()) << verified.status();
+  absl::StatusOr<FlowHistory> decoded = codec_.Decode(*verified);
+  ASSERT_TRUE(decoded.ok()) << decoded.status();
+  EXPECT_EQ(decoded->step, 5);
+  EXPECT_EQ(decoded->h_flow, Ramp(kPartDim));
+  EXPECT_EQ(decoded->previous_chunk, Chunk());
+  EXPECT_EQ(counts.parses(), 1);
+  EXPECT_EQ(counts.tag_checks(), 1);
+}
+
+TEST_F(EpisodeStateCodecTest, DecodeOfABlobParsesItAndChecksItsTagOnce) {
+  const std::string blob = codec_.Encode(History(3), kEpisode);
+  ScopedEpisodeStateReadCounts counts;
+  ASSERT_TRUE(codec_.Decode(blob, kEpisode).ok());
+  EXPECT_EQ(counts.parses(), 1);
+  EXPECT_EQ(counts.tag_checks(), 1);
+}
+
+// A malformed state's refusal is Decode's, kept for the decoder to report
+// in field order; no tag is computed over it.
+TEST_F(EpisodeStateCodecTest, MalformedStateIsRefusedByParseWithoutATag) {
+  for (const std::string& blob :
+       {std::string("garbage"), ChecksummedBlob(1, Ramp(kPartDim)) + "x",
+        ChecksummedBlob(1, Ramp(kPartDim), kEpisode, kFingerprint, 2)}) {
+    ScopedEpisodeStateReadCounts counts;
+    const ParsedEpisodeState state = EpisodeStateCodec::Parse(blob);
+    const absl::Status decoded = codec_.Decode(blob, kEpisode).status();
+    ASSERT_FALSE(state.status().ok());
+    EXPECT_EQ(state.status(), decoded);
+    EXPECT_EQ(codec_.Verify(state, kEpisode).status(), decoded);
+    EXPECT_EQ(counts.tag_checks(), 0);
+  }
+}
+
+TEST_F(EpisodeStateCodecTest, EmptyStateVerifiesAndDecodesToAnEpisodeStart) {
+  ScopedEpisodeStateReadCounts counts;
+  const ParsedEpisodeState state = EpisodeStateCodec::Parse("");
+  EXPECT_TRUE(state.empty());
+  absl::StatusOr<EpisodeStateCodec::VerifiedState> verified =
+      codec_.Verify(state, kEpisode);
+  ASSERT_TRUE(verified.ok()) << verified.status();
+  absl::StatusOr<FlowHistory> decoded = codec_.Decode(*verified);
+  ASSERT_TRUE(decoded.ok()) << decoded.status();
+  EXPECT_EQ(decoded->step, 0);
+  EXPECT_TRUE(decoded->h_flow.empty());
+  EXPECT_EQ(counts.tag_checks(), 0);
+}
+
+// What one codec verified (under its keys) another does not decode.
+TEST_F(EpisodeStateCodecTest, OnlyTheVerifyingCodecDecodesAState) {
+  const EpisodeStateCodec twin(kFingerprint, kPartDim, EpisodeStateKeys(),
+                               kChunkFloats);
+  const std::string blob = codec_.Encode(History(2), kEpisode);
+  absl::StatusOr<EpisodeStateCodec::VerifiedState> verified =
+      twin.Verify(EpisodeStateCodec::Parse(blob), kEpisode);
+  ASSERT_TRUE(verified.ok()) << verified.status();
+  absl::StatusOr<FlowHistory> decoded = codec_.Decode(*verified);
+  ASSERT_FALSE(decoded.ok());
+  EXPECT_EQ(decoded.status().code(), absl::StatusCode::kInternal);
+  EXPECT_TRUE(twin.Decode(*verified).ok());
 }
 
 TEST(DefaultSeedTest, MatchesSha256OfEpisodeAndStep) {

@@ -25,6 +25,7 @@
 #include "server/model_repository.h"
 #include "server/policy_server.h"
 #include "tests/server/serving_test_util.h"
+#include "tests/testing/episode_state_read_counts.h"
 #include "tests/testing/fake_policy_model.h"
 
 namespace gcvla {
@@ -722,6 +723,40 @@ TEST_F(RepositoryTest, OverLongEpisodeIdIsRefusedBeforeItsStateIsRead) {
   s = Act(std::string(129, 'e'), "", forged, &r);
   EXPECT_EQ(s.error_code(), grpc::StatusCode::INVALID_ARGUMENT);
   EXPECT_EQ(s.error_message(), "episode_id: must be 1..128 bytes, got 129");
+}
+
+// Issue 27 item 5: a request's state is parsed once, where it enters, and
+// its tag checked once, under the reservation, whichever way it goes: on to
+// its version, refused as naming no loaded version, or refused for its id
+// (before any tag).
+TEST_F(RepositoryTest, EachRequestParsesItsStateOnceAndChecksItsTagOnce) {
+  AddVersion("arm", 1, 'a');
+  Start();
+  v1::ActResponse step0;
+  ASSERT_TRUE(Act("ep", "", "", &step0).ok());
+  v1::ActResponse r;
+  {
+    testing_util::ScopedEpisodeStateReadCounts counts;
+    ASSERT_TRUE(Act("ep", "", step0.next_state().blob(), &r).ok());
+    EXPECT_EQ(counts.parses(), 1);
+    EXPECT_EQ(counts.tag_checks(), 1);
+  }
+  std::string forged = step0.next_state().blob();
+  forged[20] ^= 1;  // inside the fingerprint: names no loaded version
+  {
+    testing_util::ScopedEpisodeStateReadCounts counts;
+    EXPECT_EQ(Act("ep", "", forged, &r).error_code(),
+              grpc::StatusCode::INVALID_ARGUMENT);
+    EXPECT_EQ(counts.parses(), 1);
+    EXPECT_EQ(counts.tag_checks(), 1);
+  }
+  {
+    testing_util::ScopedEpisodeStateReadCounts counts;
+    EXPECT_EQ(Act(std::string(129, 'e'), "", forged, &r).error_code(),
+              grpc::StatusCode::INVALID_ARGUMENT);
+    EXPECT_EQ(counts.parses(), 1);
+    EXPECT_EQ(counts.tag_checks(), 0);
+  }
 }
 
 TEST_F(RepositoryTest, ReloadModelsRunsOnTheMaintenanceThread) {

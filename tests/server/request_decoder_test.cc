@@ -3,6 +3,7 @@
 #include "server/request_decoder.h"
 
 #include <cmath>
+#include <cstring>
 #include <functional>
 #include <limits>
 #include <string>
@@ -12,6 +13,7 @@
 #include "gmock/gmock.h"
 #include "gtest/gtest.h"
 #include "tests/server/server_test_util.h"
+#include "tests/testing/episode_state_read_counts.h"
 
 namespace gcvla {
 namespace {
@@ -22,10 +24,12 @@ using ::gcvla::testing_util::kFingerprint;
 using ::gcvla::testing_util::kOtherFingerprint;
 using ::gcvla::testing_util::PatternRgb;
 using ::gcvla::testing_util::Rgb8Image;
+using ::gcvla::testing_util::ScopedEpisodeStateReadCounts;
 using ::gcvla::testing_util::TinyConfig;
 using ::testing::ElementsAre;
 using ::testing::ElementsAreArray;
 using ::testing::HasSubstr;
+using ::testing::Not;
 
 const std::vector<float> kState = {0.5f,  -1.f,  2.f,  0.f,
                                    3.25f, 1e-3f, -7.f, 9.f};
@@ -321,6 +325,62 @@ TEST_F(RequestDecoderTest, RefusesEpisodeStateIssuedForAnotherEpisodeId) {
   ExpectRefused([&](v1::ActRequest* r) { r->mutable_state()->set_blob(blob); },
                 absl::StatusCode::kInvalidArgument,
                 "state.blob: checksum mismatch");
+}
+
+// The service parses a request's state once, where it enters; the decoder
+// verifies and decodes that value and never reads the blob again (here the
+// request's own blob is garbage: reading it would refuse the request).
+TEST_F(RequestDecoderTest, DecodesTheParsedStateWithoutReadingTheBlobAgain) {
+  const std::string blob = decoder_.codec().Encode(History(3, 0.125f), "ep-1");
+  const ParsedEpisodeState state = EpisodeStateCodec::Parse(blob);
+  v1::ActRequest request = GoodRequest();
+  request.mutable_state()->set_blob("garbage");
+  ScopedEpisodeStateReadCounts counts;
+  absl::StatusOr<DecodedRequest> decoded = decoder_.Decode(request, state);
+  ASSERT_TRUE(decoded.ok()) << decoded.status();
+  EXPECT_EQ(decoded->step, 3);
+  EXPECT_EQ(decoded->input.history.h_flow, std::vector<float>(32, 0.125f));
+  EXPECT_EQ(counts.parses(), 0);
+  EXPECT_EQ(counts.tag_checks(), 1);
+}
+
+// No byte the tag does not vouch for reaches the range checks or the model:
+// an edit that puts a NaN into h_flow is refused by the tag, not by the
+// value's check.
+TEST_F(RequestDecoderTest, EditedStateIsRefusedByItsTagBeforeAnyValueIsRead) {
+  std::string blob = decoder_.codec().Encode(History(3), "ep-1");
+  // h_flow[0]: after magic, version, auth, key id, fingerprint length, the
+  // fingerprint, the step and the count.
+  const size_t h_flow0 = 4 + 2 + 2 + 4 + 2 + kFingerprint.size() + 8 + 4;
+  const float nan = std::numeric_limits<float>::quiet_NaN();
+  std::memcpy(&blob[h_flow0], &nan, 4);
+  v1::ActRequest request = GoodRequest();
+  request.mutable_state()->set_blob(blob);
+  absl::StatusOr<DecodedRequest> decoded =
+      decoder_.Decode(request, EpisodeStateCodec::Parse(blob));
+  ASSERT_FALSE(decoded.ok());
+  EXPECT_EQ(decoded.status().code(), absl::StatusCode::kInvalidArgument);
+  EXPECT_THAT(decoded.status().message(),
+              HasSubstr("state.blob: checksum mismatch"));
+  EXPECT_THAT(decoded.status().message(), Not(HasSubstr("finite")));
+}
+
+// Parsed where the request enters, a malformed state is still reported in
+// field order: a bad option before it wins.
+TEST_F(RequestDecoderTest, ParsedStateErrorsComeInFieldOrder) {
+  v1::ActRequest request = GoodRequest();
+  request.mutable_state()->set_blob("garbage");
+  request.mutable_options()->set_gcrf_mode(static_cast<v1::GcrfMode>(99));
+  absl::StatusOr<DecodedRequest> decoded = decoder_.Decode(
+      request, EpisodeStateCodec::Parse(request.state().blob()));
+  ASSERT_FALSE(decoded.ok());
+  EXPECT_THAT(decoded.status().message(), HasSubstr("options.gcrf_mode"));
+  request.mutable_options()->clear_gcrf_mode();
+  decoded = decoder_.Decode(request,
+                            EpisodeStateCodec::Parse(request.state().blob()));
+  ASSERT_FALSE(decoded.ok());
+  EXPECT_THAT(decoded.status().message(),
+              HasSubstr("state.blob: too short: 7 bytes"));
 }
 
 TEST(SignedRequestDecoderTest, SignedStateOfTheRequestsEpisodeIsAccepted) {
