@@ -11,6 +11,9 @@ packages=(
   openssl
   libgtest-dev libgmock-dev libbenchmark-dev
   nlohmann-json3-dev libmicrohttpd-dev
+  # The openpi websocket front door (server/openpi/): Boost.Beast and
+  # msgpack, both header-only; its Python tests' client.
+  libboost-dev libmsgpack-cxx-dev python3-websockets python3-msgpack
   prometheus
   nginx-light
   systemd

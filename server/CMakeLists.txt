@@ -17,6 +17,21 @@ target_link_libraries(gcvla_server_core PUBLIC
   absl::flat_hash_map)
 target_include_directories(gcvla_server_core PUBLIC ${OpenCV_INCLUDE_DIRS})
 
+# openpi's websocket protocol, torch- and network-free parts: the strict
+# msgpack reader, NumPy arrays, the mapping file, observation -> Observation
+# and the answer maps (server/openpi/; the front door is in gcvla_serving).
+add_library(gcvla_openpi_codec
+  openpi/msgpack_reader.cc
+  openpi/ndarray.cc
+  openpi/observation_decoder.cc
+  openpi/openpi_answer.cc
+  openpi/openpi_mapping.cc
+)
+target_link_libraries(gcvla_openpi_codec PUBLIC
+  gcvla_proto nlohmann_json::nlohmann_json
+  absl::status absl::statusor absl::strings)
+target_compile_definitions(gcvla_openpi_codec PUBLIC MSGPACK_NO_BOOST)
+
 # ---- Service, scheduler wiring and main (below) ----------------------------
 
 # The service over any PolicyModel (models/policy_model.h) and the metrics it

@@ -22,6 +22,9 @@ foreach(test_name
   gtest_discover_tests(${test_name})
 endforeach()
 
+# The openpi websocket front door and its codec (label openpi too).
+add_subdirectory(openpi)
+
 # ---- Service and integration tests (below) ---------------------------------
 # The error-log limiters of PolicyService (header-only).
 add_executable(log_rate_limiter_test log_rate_limiter_test.cc)
