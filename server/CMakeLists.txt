@@ -57,9 +57,15 @@ add_library(gcvla_serving
   stall_watchdog.cc
   stream_idle_timer.cc
   transport_authenticator.cc
+  openpi/openpi_front_door.cc
+  openpi/openpi_http.cc
+  openpi/openpi_session.cc
 )
+# The openpi front door: Boost.Beast/Asio (header-only) with OpenSSL for wss.
+find_package(Boost 1.74 REQUIRED)
 target_link_libraries(gcvla_serving PUBLIC
-  gcvla_server_core gcvla_scheduler gcvla_metrics
+  gcvla_server_core gcvla_scheduler gcvla_metrics gcvla_openpi_codec
+  Boost::headers OpenSSL::SSL Threads::Threads
   absl::flat_hash_map gRPC::grpc++ gRPC::grpc++_reflection)
 target_compile_definitions(gcvla_serving PRIVATE
   GCVLA_VERSION="${PROJECT_VERSION}")

@@ -197,6 +197,27 @@ ABSL_FLAG(std::string, state_key_file, "",
           "ending episodes; replicas sharing it continue each other's "
           "episodes. Empty = states are integrity-checked only");
 
+ABSL_FLAG(std::string, openpi_listen, "",
+          "host:port of openpi's websocket policy protocol (openpi_client's "
+          "WebsocketClientPolicy; server/openpi/), e.g. 127.0.0.1:8000; port 0 "
+          "picks a free one. Empty = off. TLS (wss), --auth_token_file "
+          "(Authorization: Api-Key <token>) and --stream_idle_timeout_s apply "
+          "to it too");
+ABSL_FLAG(std::string, openpi_mapping, "",
+          "with --openpi_listen: the JSON file that maps observation keys to "
+          "cameras, state and prompt, and says which action dims are returned "
+          "(deploy/openpi/libero.json, deploy/openpi/aloha.json)");
+ABSL_FLAG(int64_t, openpi_max_message_bytes, int64_t{16} << 20,
+          "largest openpi websocket message, bytes; a larger one closes the "
+          "connection (1009)");
+ABSL_FLAG(int, openpi_max_connections, 256,
+          "most open openpi connections; more are refused 503");
+ABSL_FLAG(int64_t, openpi_request_timeout_ms, 30000,
+          "each openpi observation's deadline, ms (openpi clients send none)");
+ABSL_FLAG(int, openpi_threads, 2,
+          "threads of the openpi front door (websocket framing, msgpack, "
+          "mapping)");
+
 namespace gcvla {
 namespace {
 
@@ -328,6 +349,14 @@ PolicyServer::Options ServerOptions() {
 
   o.health.metrics_address = absl::GetFlag(FLAGS_metrics_address);
   o.health.stall_timeout_ms = absl::GetFlag(FLAGS_stall_timeout_ms);
+
+  openpi::OpenpiFrontDoor::Options& openpi = o.openpi;
+  openpi.listen_address = absl::GetFlag(FLAGS_openpi_listen);
+  openpi.mapping_file = absl::GetFlag(FLAGS_openpi_mapping);
+  openpi.max_message_bytes = absl::GetFlag(FLAGS_openpi_max_message_bytes);
+  openpi.max_connections = absl::GetFlag(FLAGS_openpi_max_connections);
+  openpi.request_timeout_ms = absl::GetFlag(FLAGS_openpi_request_timeout_ms);
+  openpi.threads = absl::GetFlag(FLAGS_openpi_threads);
   return o;
 }
 
@@ -391,6 +420,11 @@ void LogStartup(const PolicyServer& server, const PolicyServer::Options& o) {
                  "/healthz, /readyz; access log %s\n",
                  o.health.metrics_address.c_str(), server.metrics_port(),
                  o.service.access_log ? "on" : "off");
+  }
+  if (!o.openpi.listen_address.empty()) {
+    std::fprintf(stderr,
+                 "gcvla_server: openpi websocket listening on %s (port %d)\n",
+                 o.openpi.listen_address.c_str(), server.openpi_port());
   }
   std::fprintf(stderr, "gcvla_server: %s\n",
                server.episode_state_description().c_str());

@@ -130,6 +130,9 @@ absl::StatusOr<std::unique_ptr<PolicyServer>> PolicyServer::StartWith(
         });
   }
   if (absl::Status grpc = s->StartGrpc(*security); !grpc.ok()) return grpc;
+  if (absl::Status openpi = s->StartOpenpi(*security); !openpi.ok()) {
+    return openpi;
+  }
   s->UpdateHealth();
   if (absl::Status health = s->StartHealthReporting(); !health.ok()) {
     return health;
@@ -168,6 +171,24 @@ absl::Status PolicyServer::StartGrpc(const ServerSecurity& security) {
   if (!grpc.ok()) return grpc.status();
   server_ = std::move(grpc->server);
   port_ = grpc->port;
+  return absl::OkStatus();
+}
+
+absl::Status PolicyServer::StartOpenpi(const ServerSecurity& security) {
+  if (options_.openpi.listen_address.empty()) return absl::OkStatus();
+  openpi::OpenpiFrontDoor::Options options = options_.openpi;
+  options.idle_timeout_ms = options_.service.stream_idle_timeout_ms;
+  openpi::OpenpiFrontDoor::Parts parts;
+  parts.service = service_.get();
+  parts.models = models_.get();
+  parts.metrics = metrics_.get();
+  parts.auth_tokens = security.auth_tokens;
+  parts.tls = options_.security.tls;
+  parts.serving = [this] { return serving(); };
+  absl::StatusOr<std::unique_ptr<openpi::OpenpiFrontDoor>> door =
+      openpi::OpenpiFrontDoor::Start(options, parts);
+  if (!door.ok()) return door.status();
+  openpi_ = *std::move(door);
   return absl::OkStatus();
 }
 
@@ -234,6 +255,7 @@ void PolicyServer::Drain(absl::Duration grace) {
   if (server_ == nullptr) return;  // Start() failed before listening
   UpdateHealth();
   service_->BeginDrain();
+  if (openpi_ != nullptr) openpi_->BeginDrain();
   // Stop() closes the open batches at once (queued requests run now rather
   // than wait out a fixed_delay max_queue_delay_us) and returns when they are
   // answered; Shutdown then waits for the calls still open (streams) until
@@ -241,6 +263,9 @@ void PolicyServer::Drain(absl::Duration grace) {
   const absl::Time deadline = absl::Now() + grace;
   models_->Stop();
   scheduler_->Stop();
+  // Every observation it submitted is answered now: the websockets close
+  // (1001) as their answers are written.
+  if (openpi_ != nullptr) openpi_->Stop(deadline);
   // Calls that reach the server once Shutdown has begun are cancelled by
   // gRPC before any handler sees them (CANCELLED "CANCELLED",
   // grpc/grpc#41785; the clients retry those too). Until no call has

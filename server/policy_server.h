@@ -10,9 +10,10 @@
 // Lifecycle: Start() (models loaded, listening, health NOT_SERVING) ->
 // Warmup() (SERVING; the repository is polled from then on) -> Drain()
 // (NOT_SERVING, new calls UNAVAILABLE, in-flight calls answered,
-// schedulers stopped). While a batch has been in
-// the model longer than stall_timeout_ms the server reports NOT_SERVING too
-// (StallWatchdog), and SERVING again once the batch returns.
+// schedulers stopped). With Options::openpi, the openpi websocket front
+// door (server/openpi/openpi_front_door.h) serves on its own port too. While a
+// batch has been in the model longer than stall_timeout_ms the server reports
+// NOT_SERVING too (StallWatchdog), and SERVING again once the batch returns.
 // Thread-safety: Drain() may be called from any thread, once; the rest from
 // the owning thread.
 #ifndef GCVLA_SERVER_POLICY_SERVER_H_
@@ -33,6 +34,7 @@
 #include "server/grpc_transport.h"
 #include "server/model_manager.h"
 #include "server/model_runner.h"
+#include "server/openpi/openpi_front_door.h"
 #include "server/policy_service.h"
 #include "server/request_decoder.h"
 #include "server/rollout_log.h"
@@ -76,6 +78,10 @@ class PolicyServer {
     // computed request and per ReportOutcome call; fingerprint is set here.
     RolloutLog::Options rollout;
     HealthOptions health;
+    // The openpi websocket front door (server/openpi/): off with an empty
+    // listen_address. Its idle timeout is service.stream_idle_timeout_ms;
+    // its TLS and tokens are security's.
+    openpi::OpenpiFrontDoor::Options openpi;
   };
 
   // Serves `model` alone, as version 1 of its config's name.
@@ -122,6 +128,8 @@ class PolicyServer {
   }
   // The scheduler's worker threads (--num_workers, 0 resolved).
   int num_workers() const { return scheduler_->num_workers(); }
+  // The openpi websocket port; 0 when openpi.listen_address is empty.
+  int openpi_port() const { return openpi_ ? openpi_->port() : 0; }
   // The HTTP side port; 0 when metrics_address is empty.
   int metrics_port() const { return http_ ? http_->port() : 0; }
   // What GET /metrics answers: every series, the queue depth sampled now.
@@ -143,6 +151,7 @@ class PolicyServer {
   void UpdateHealth();
   void OnStallChange(bool stalled, absl::Duration running);
   absl::Status StartGrpc(const ServerSecurity& security);
+  absl::Status StartOpenpi(const ServerSecurity& security);
 
   Options options_;
   metrics::Registry registry_;
@@ -153,6 +162,9 @@ class PolicyServer {
   std::unique_ptr<ModelManager> models_;
   std::string state_description_;
   std::unique_ptr<PolicyService> service_;
+  // After service_ (goes first); stopped in Drain() once the schedulers
+  // have answered every observation it submitted.
+  std::unique_ptr<openpi::OpenpiFrontDoor> openpi_;
   std::unique_ptr<grpc::Server> server_;
   std::unique_ptr<metrics::MetricsHttpServer> http_;
   int port_ = 0;

@@ -257,6 +257,28 @@ void PolicyService::RecordTransportRefusal(Rpc rpc,
                ToGrpcStatus(refused));
 }
 
+void PolicyService::SubmitAct(ActCall call, const v1::ActRequest& request,
+                              v1::ActResponse* response, ActDone done) {
+  std::function<bool()> is_cancelled = std::move(call.is_cancelled);
+  if (!is_cancelled) is_cancelled = [] { return false; };
+  Submit(call.rpc, request, response, call.deadline, std::move(is_cancelled),
+         call.tenant, std::move(call.log_key),
+         [done = std::move(done)](const grpc::Status& status) {
+           done(status.ok() ? absl::OkStatus()
+                            : absl::Status(static_cast<absl::StatusCode>(
+                                               status.error_code()),
+                                           status.error_message()));
+         });
+}
+
+void PolicyService::RecordTransportAnswer(Rpc rpc,
+                                          const std::string& episode_id,
+                                          absl::Time start,
+                                          const std::string& log_key,
+                                          const absl::Status& status) const {
+  RecordAnswer({rpc, episode_id, -1, start, log_key}, ToGrpcStatus(status));
+}
+
 absl::Duration PolicyService::stream_idle_timeout() const {
   return options_.stream_idle_timeout_ms == 0
              ? absl::InfiniteDuration()

@@ -100,6 +100,30 @@ class PolicyService final : public v1::PolicyService::CallbackService {
   // service's own refusals are. The transport knows no peer address, so
   // these lines share one error-log budget ("transport:unauthenticated").
   void RecordTransportRefusal(Rpc rpc, const absl::Status& refused) const;
+  // One Act that came over a transport other than gRPC (the openpi
+  // websocket front door, server/openpi/): what Submit() needs of it.
+  struct ActCall {
+    Rpc rpc = Rpc::kOpenpi;  // its label in gcvla_requests_total
+    absl::Time deadline = absl::InfiniteFuture();
+    // True once the caller went away (its connection closed); null: never.
+    std::function<bool()> is_cancelled;
+    std::string tenant = "default";  // Caller::tenant, whose share it runs in
+    std::string log_key;             // whose error-log budget (PeerLogKey)
+  };
+  using ActDone = std::function<void(const absl::Status&)>;
+  // The one Act path (Route -> Queue::Reserve -> decode -> Schedule) for a
+  // request a transport authenticated itself (`call.tenant`): refused
+  // UNAVAILABLE while draining, counted and logged as an Act answer is.
+  // `done` runs exactly once, on this thread if the request never reaches
+  // the queue, else on a model worker; `response` is filled when it is OK
+  // and must live until then. PRIORITY_HIGH is the transport's to check.
+  void SubmitAct(ActCall call, const v1::ActRequest& request,
+                 v1::ActResponse* response, ActDone done);
+  // An answer a transport gave without SubmitAct (an observation that did
+  // not map to an ActRequest): counted and logged as every answer is.
+  void RecordTransportAnswer(Rpc rpc, const std::string& episode_id,
+                             absl::Time start, const std::string& log_key,
+                             const absl::Status& status) const;
   // When the last Act call or stream message arrived (InfinitePast: none).
   absl::Time last_arrival() const {
     return absl::FromUnixMicros(last_arrival_us_.load());

@@ -91,8 +91,16 @@ const char* RpcName(Rpc rpc) {
       return "ListModels";
     case Rpc::kReloadModels:
       return "ReloadModels";
+    case Rpc::kOpenpi:
+      return "openpi";
   }
   return "unknown";
+}
+
+const char* OpenpiConnectionOutcomeName(OpenpiConnectionOutcome outcome) {
+  static constexpr const char* kNames[] = {
+      "accepted", "unauthenticated", "forbidden", "over_limit", "bad_request"};
+  return kNames[static_cast<int>(outcome)];
 }
 
 const char* GrpcCodeName(int code) {
@@ -153,6 +161,9 @@ ServerMetrics::ServerMetrics(Registry* r, const std::string& version)
           r, "gcvla_stream_idle_closes_total",
           "StreamActions streams closed DEADLINE_EXCEEDED for waiting longer "
           "than --stream_idle_timeout_s for their next message.")),
+      openpi_connections(SingleGauge(
+          r, "gcvla_openpi_connections",
+          "Open websockets of the openpi front door (--openpi_listen).")),
       rollout_write_errors_total(SingleCounter(
           r, "gcvla_rollout_write_errors_total",
           "Writes to the rollout log (--rollout_log_dir) that failed; their "
@@ -185,6 +196,21 @@ ServerMetrics::ServerMetrics(Registry* r, const std::string& version)
                       .Register(*r);
   rollout_step_records_total = &rollout.Add({{"kind", "step"}});
   rollout_outcome_records_total = &rollout.Add({{"kind", "outcome"}});
+  auto& openpi = metrics::BuildCounter()
+                     .Name("gcvla_openpi_connections_total")
+                     .Help(
+                         "Connections to the openpi front door, by how their "
+                         "websocket upgrade ended: accepted, unauthenticated "
+                         "(401), forbidden (403), over_limit (503, "
+                         "--openpi_max_connections), bad_request (not a "
+                         "websocket upgrade, or a broken one).")
+                     .LabelNames({"outcome"})
+                     .Register(*r);
+  for (int i = 0; i < int(openpi_connections_total.size()); ++i) {
+    openpi_connections_total[i] = &openpi.Add(
+        {{"outcome", OpenpiConnectionOutcomeName(
+                         static_cast<OpenpiConnectionOutcome>(i))}});
+  }
   RegisterRequestSeries(r);
   RegisterModelFamilies(r);
   RegisterInfoSeries(r, version);

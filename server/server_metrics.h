@@ -36,8 +36,10 @@ enum class Rpc : int {
   kReportOutcome = 3,
   kListModels = 4,
   kReloadModels = 5,
+  // One observation over the openpi websocket front door (server/openpi/).
+  kOpenpi = 6,
 };
-inline constexpr int kNumRpcs = 6;
+inline constexpr int kNumRpcs = 7;
 // grpc::StatusCode runs 0 (OK) .. 16 (UNAUTHENTICATED).
 inline constexpr int kNumGrpcCodes = 17;
 
@@ -52,6 +54,16 @@ enum class RejectReason : int {
 inline constexpr int kNumRejectReasons = 6;
 
 const char* RpcName(Rpc rpc);
+
+// How an openpi websocket connection's upgrade ended.
+enum class OpenpiConnectionOutcome : int {
+  kAccepted = 0,
+  kUnauthenticated = 1,  // 401
+  kForbidden = 2,        // 403
+  kOverLimit = 3,        // 503: --openpi_max_connections open
+  kBadRequest = 4,       // not a websocket upgrade, or a broken one
+};
+const char* OpenpiConnectionOutcomeName(OpenpiConnectionOutcome outcome);
 // "OK", "INVALID_ARGUMENT", ...; "UNKNOWN" outside 0..16.
 const char* GrpcCodeName(int code);
 const char* RejectReasonName(RejectReason reason);
@@ -144,6 +156,10 @@ struct ServerMetrics {
   // StreamActions streams closed for waiting longer than
   // --stream_idle_timeout_s for their next message.
   metrics::Counter& stream_idle_closes_total;
+  // The openpi websocket front door: open websockets, and connections by
+  // how their upgrade ended (OpenpiConnectionOutcome).
+  metrics::Gauge& openpi_connections;
+  std::array<metrics::Counter*, 5> openpi_connections_total{};
   // The Stage-4 rollout log (--rollout_log_dir): records written, by kind,
   // writes that failed, records lost by reason, shards removed to keep the
   // directory bound. RolloutCounters() hands them to the log's writer.

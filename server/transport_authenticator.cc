@@ -24,6 +24,7 @@ absl::string_view View(const grpc_slice& slice) {
 std::optional<Rpc> RpcOfPath(absl::string_view path) {
   if (!absl::ConsumePrefix(&path, kServicePrefix)) return std::nullopt;
   for (int rpc = 0; rpc < kNumRpcs; ++rpc) {
+    if (static_cast<Rpc>(rpc) == Rpc::kOpenpi) continue;  // not a gRPC method
     if (path == RpcName(static_cast<Rpc>(rpc))) return static_cast<Rpc>(rpc);
   }
   return std::nullopt;

@@ -89,6 +89,12 @@ class ServerProcess {
     AwaitPorts();
     return metrics_address_;
   }
+  // "127.0.0.1:<port>" of the openpi websocket front door (--openpi_listen)
+  // once the server is SERVING; empty when its log names none.
+  const std::string& openpi_address() const {
+    AwaitPorts();
+    return openpi_address_;
+  }
 
   // Sends `signal_number`, waits for the exit, and returns the wait status
   // (-1 if it could not be reaped). The destructor then has nothing to do.
@@ -141,6 +147,9 @@ class ServerProcess {
       if (port > 0 && metrics > 0 && serving) {
         address_ = "127.0.0.1:" + std::to_string(port);
         metrics_address_ = "127.0.0.1:" + std::to_string(metrics);
+        const int openpi =
+            PortAfter(log, "gcvla_server: openpi websocket listening on ");
+        if (openpi > 0) openpi_address_ = "127.0.0.1:" + std::to_string(openpi);
         return;
       }
       std::this_thread::sleep_for(std::chrono::milliseconds(5));
@@ -151,6 +160,7 @@ class ServerProcess {
   const bool own_log_;
   mutable std::string address_;
   mutable std::string metrics_address_;
+  mutable std::string openpi_address_;
   pid_t pid_ = -1;
 };
 
