@@ -7,3 +7,12 @@ target_link_libraries(openpi_codec_test PRIVATE
 target_compile_definitions(openpi_codec_test PRIVATE
   GCVLA_SOURCE_DIR="${CMAKE_SOURCE_DIR}")
 gtest_discover_tests(openpi_codec_test)
+
+# The front door in process: PolicyServer on a FakePolicyModel, a Beast
+# websocket client, and a gRPC client to compare with.
+add_executable(openpi_front_door_test openpi_front_door_test.cc)
+target_link_libraries(openpi_front_door_test PRIVATE
+  gcvla_serving gcvla_fake_model GTest::gtest_main GTest::gmock)
+target_compile_definitions(openpi_front_door_test PRIVATE
+  GCVLA_SOURCE_DIR="${CMAKE_SOURCE_DIR}")
+gtest_discover_tests(openpi_front_door_test PROPERTIES TIMEOUT 120)
