@@ -145,7 +145,8 @@ absl::Status OpenpiFrontDoor::Listen(const std::string& address) {
     tcp::resolver resolver(io_);
     const tcp::endpoint endpoint =
         resolver.resolve(host, std::to_string(port))->endpoint();
-    acceptor_ = std::make_unique<tcp::acceptor>(io_);
+    // On a strand: the accept handler and BeginDrain()'s close never race.
+    acceptor_ = std::make_unique<tcp::acceptor>(net::make_strand(io_));
     acceptor_->open(endpoint.protocol());
     acceptor_->set_option(net::socket_base::reuse_address(true));
     acceptor_->bind(endpoint);
@@ -185,7 +186,8 @@ void OpenpiFrontDoor::Accept() {
 
 void OpenpiFrontDoor::BeginDrain() {
   if (context_.draining.exchange(true)) return;
-  net::post(io_, [this] {
+  if (acceptor_ == nullptr) return;  // Start() failed before listening
+  net::post(acceptor_->get_executor(), [this] {
     boost::beast::error_code ignored;
     acceptor_->close(ignored);
   });

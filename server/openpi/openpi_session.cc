@@ -404,7 +404,11 @@ void OpenpiSession<Stream>::Close(websocket::close_code code,
 template <class Stream>
 void OpenpiSession<Stream>::BeginDrain() {
   draining_ = true;
-  if (upgraded_ && reading_) {
+  if (!upgraded_) {  // a handshake still going: it ends here
+    beast::get_lowest_layer(ws_).cancel();
+    return;
+  }
+  if (reading_) {
     Close(websocket::close_code::going_away, "server is draining");
   }
 }

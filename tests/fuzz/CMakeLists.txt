@@ -13,7 +13,7 @@ set(_fuzz_seeds ${CMAKE_CURRENT_SOURCE_DIR}/corpus)
 
 # target -> libraries, largest input (bytes)
 set(_fuzz_targets act_request episode_state image config manifest safetensors
-  settings_files)
+  settings_files openpi_observation)
 set(_fuzz_libs_act_request gcvla_server_core)
 set(_fuzz_libs_episode_state gcvla_server_core OpenSSL::Crypto)
 set(_fuzz_libs_image gcvla_server_core)
@@ -21,6 +21,7 @@ set(_fuzz_libs_config gcvla_package)
 set(_fuzz_libs_manifest gcvla_package)
 set(_fuzz_libs_safetensors gcvla_package)
 set(_fuzz_libs_settings_files gcvla_serving)
+set(_fuzz_libs_openpi_observation gcvla_openpi_codec gcvla_server_core)
 set(_fuzz_max_len_act_request 65536)
 set(_fuzz_max_len_episode_state 1024)
 set(_fuzz_max_len_image 65536)
@@ -28,6 +29,7 @@ set(_fuzz_max_len_config 16384)
 set(_fuzz_max_len_manifest 4096)
 set(_fuzz_max_len_safetensors 8192)
 set(_fuzz_max_len_settings_files 4096)
+set(_fuzz_max_len_openpi_observation 65536)
 
 foreach(target ${_fuzz_targets})
   add_executable(${target}_fuzz ${target}_fuzz.cc)
@@ -51,7 +53,8 @@ endforeach()
 # fuzz_seeds_current fails when the checked-in ones differ from what the
 # writers give today (a format changed: regenerate and commit).
 add_executable(make_fuzz_seeds make_seeds.cc)
-target_link_libraries(make_fuzz_seeds PRIVATE gcvla_server_core ${OpenCV_LIBS})
+target_link_libraries(make_fuzz_seeds PRIVATE gcvla_server_core
+  gcvla_openpi_codec ${OpenCV_LIBS})
 target_compile_definitions(make_fuzz_seeds PRIVATE
   GCVLA_SOURCE_DIR="${CMAKE_SOURCE_DIR}")
 add_test(NAME fuzz_seeds_current

@@ -25,6 +25,7 @@
 #include "server/episode_state_codec.h"
 #include "server/episode_state_keys.h"
 #include "tests/fuzz/fuzz_util.h"
+#include "tests/server/openpi/msgpack_builder.h"
 
 namespace gcvla {
 namespace {
@@ -312,6 +313,38 @@ void SettingsFilesSeeds() {
   }
 }
 
+// openpi websocket messages under the LIBERO mapping (as
+// openpi_observation_fuzz.cc decodes them).
+void OpenpiObservationSeeds() {
+  using openpi::testing::MsgpackValue;
+  const MsgpackValue libero = openpi::testing::LiberoObservation(16, 16);
+  const std::string whole = openpi::testing::Pack(libero);
+  Write("openpi_observation", "libero", whole);
+  MsgpackValue first = libero;
+  first.Set("reset", MsgpackValue::Bool(true));
+  first.Set("episode_id", MsgpackValue::Str("fuzz-episode"));
+  Write("openpi_observation", "libero_reset_episode_id",
+        openpi::testing::Pack(first));
+  MsgpackValue list_state = libero;
+  std::vector<MsgpackValue> state;
+  for (int i = 0; i < 8; ++i) state.push_back(MsgpackValue::Float(0.5 * i));
+  list_state.Set("observation/state", MsgpackValue::List(state));
+  list_state.Erase("observation/wrist_image").Erase("prompt");
+  Write("openpi_observation", "libero_list_state_head_only",
+        openpi::testing::Pack(list_state));
+  MsgpackValue dtype = libero;
+  dtype.Set("observation/state",
+            openpi::testing::NdArray("<i2", {8}, std::string(16, '\0')));
+  Write("openpi_observation", "near_state_dtype", openpi::testing::Pack(dtype));
+  MsgpackValue bytes = libero;
+  bytes.Set(
+      "observation/image",
+      openpi::testing::NdArray("|u1", {16, 16, 3}, std::string(767, 'x')));
+  Write("openpi_observation", "near_image_bytes", openpi::testing::Pack(bytes));
+  Write("openpi_observation", "near_truncated",
+        whole.substr(0, whole.size() - 9));
+}
+
 }  // namespace
 }  // namespace gcvla
 
@@ -328,5 +361,6 @@ int main(int argc, char** argv) {
   gcvla::ImageSeeds();
   gcvla::ActRequestSeeds();
   gcvla::SettingsFilesSeeds();
+  gcvla::OpenpiObservationSeeds();
   return 0;
 }

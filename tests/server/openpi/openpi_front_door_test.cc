@@ -74,6 +74,10 @@ class WsClient {
     ws_.binary(true);
     ws_.write(net::buffer(bytes));
   }
+  void SendText(const std::string& text) {
+    ws_.text(true);
+    ws_.write(net::buffer(text));
+  }
   // The next message; `binary` says which kind it was. Empty with ec set
   // when the server closed.
   std::string Receive(bool* binary = nullptr, beast::error_code* ec = nullptr) {
@@ -425,6 +429,81 @@ TEST_F(OpenpiFrontDoorTest, DrainClosesIdleWebsocketsWith1001) {
   drain.join();
   EXPECT_EQ(ec, websocket::error::closed);
   EXPECT_EQ(client.reason().code, websocket::close_code::going_away);
+}
+
+TEST_F(OpenpiFrontDoorTest, ConnectionsOverTheBoundAreRefused503) {
+  PolicyServer::Options options = Options();
+  options.openpi.max_connections = 2;
+  Start(options);
+  WsClient a(port()), b(port());
+  ASSERT_TRUE(a.connected());
+  ASSERT_TRUE(b.connected());
+  EXPECT_EQ(UpgradeStatus(port(), ""), http::status::service_unavailable);
+  EXPECT_THAT(server_->MetricsText(),
+              ::testing::HasSubstr(
+                  "gcvla_openpi_connections_total{outcome=\"over_limit\"} 1"));
+  EXPECT_THAT(server_->MetricsText(),
+              ::testing::HasSubstr("gcvla_openpi_connections 2"));
+}
+
+TEST_F(OpenpiFrontDoorTest, AnIdleWebsocketIsClosedWith1001) {
+  PolicyServer::Options options = Options();
+  options.service.stream_idle_timeout_ms = 50;
+  Start(options);
+  WsClient client(port());
+  ASSERT_TRUE(client.connected());
+  client.Receive();
+  beast::error_code ec;
+  client.Receive(nullptr, &ec);  // returns when the server closes
+  EXPECT_EQ(ec, websocket::error::closed);
+  EXPECT_EQ(client.reason().code, websocket::close_code::going_away);
+  EXPECT_THAT(std::string(client.reason().reason.c_str()),
+              ::testing::StartsWith("idle timeout: no message for 50ms"));
+}
+
+TEST_F(OpenpiFrontDoorTest, ATextFrameIsAnErrorNotAnObservation) {
+  Start(Options());
+  WsClient client(port());
+  ASSERT_TRUE(client.connected());
+  client.Receive();
+  client.SendText("{\"prompt\": \"hi\"}");
+  bool binary = true;
+  EXPECT_EQ(client.Receive(&binary),
+            "INVALID_ARGUMENT: observation: expected a binary msgpack "
+            "frame, got text");
+  EXPECT_FALSE(binary);
+  client.Send(testing::Pack(Observation(0)));
+  client.Receive(&binary);
+  EXPECT_TRUE(binary);
+}
+
+TEST(OpenpiFrontDoorStartTest, BadFlagsFailStartNamingTheFlag) {
+  PolicyServer::Options options;
+  options.transport.listen_address = "127.0.0.1:0";
+  options.health.metrics_address.clear();
+  options.openpi.listen_address = "127.0.0.1:0";
+  absl::Status status =
+      PolicyServer::Start(options, testing_util::MakeFakeModel()).status();
+  EXPECT_EQ(status.code(), absl::StatusCode::kInvalidArgument);
+  EXPECT_THAT(status.message(),
+              ::testing::HasSubstr("--openpi_mapping is required"));
+  const std::string mapping = ::testing::TempDir() + "/openpi_bad_mapping.json";
+  std::ofstream(mapping)
+      << R"({"name":"x","prompt":{"key":"p"},"images":[{"key":"i","slot":"head"}],
+             "state":{"key":"s","index":[0,1,2,3,4,5,6,7,8]}})";
+  options.openpi.mapping_file = mapping;
+  status = PolicyServer::Start(options, testing_util::MakeFakeModel()).status();
+  EXPECT_EQ(status.code(), absl::StatusCode::kFailedPrecondition);
+  EXPECT_THAT(status.message(),
+              ::testing::HasSubstr(absl::StrCat(
+                  "--openpi_mapping: ", mapping,
+                  ": state.index: 9 entries, more than the model's "
+                  "state_dim 8")));
+  options.openpi.mapping_file = MappingFile();
+  options.openpi.listen_address = "127.0.0.1:99999";
+  status = PolicyServer::Start(options, testing_util::MakeFakeModel()).status();
+  EXPECT_THAT(status.message(), ::testing::HasSubstr("--openpi_listen"));
+  std::remove(mapping.c_str());
 }
 
 }  // namespace
