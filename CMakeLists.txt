@@ -21,6 +21,8 @@ find_package(gRPC CONFIG REQUIRED)
 find_package(OpenCV REQUIRED COMPONENTS core imgproc imgcodecs)
 find_package(Eigen3 REQUIRED)
 find_package(nlohmann_json REQUIRED)
+# Header-only: Beast/Asio for the openpi websocket front door (server/openpi/).
+find_package(Boost 1.74 REQUIRED)
 find_package(OpenSSL REQUIRED)
 find_package(GTest REQUIRED)
 find_package(benchmark REQUIRED)

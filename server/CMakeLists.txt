@@ -62,7 +62,6 @@ add_library(gcvla_serving
   openpi/openpi_session.cc
 )
 # The openpi front door: Boost.Beast/Asio (header-only) with OpenSSL for wss.
-find_package(Boost 1.74 REQUIRED)
 target_link_libraries(gcvla_serving PUBLIC
   gcvla_server_core gcvla_scheduler gcvla_metrics gcvla_openpi_codec
   Boost::headers OpenSSL::SSL Threads::Threads
