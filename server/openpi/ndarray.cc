@@ -80,6 +80,14 @@ absl::StatusOr<std::vector<int64_t>> ReadShape(const msgpack::object& map,
   return dims;
 }
 
+// One item at `p`, unaligned.
+template <class T>
+double Load(const char* p) {
+  T v;
+  std::memcpy(&v, p, sizeof(T));
+  return static_cast<double>(v);
+}
+
 }  // namespace
 
 const char* DTypeName(DType dtype) {
@@ -119,34 +127,18 @@ int64_t NdArrayView::num_items() const {
 double NdArrayView::Item(int64_t i) const {
   const char* p = data.data() + i * ItemSize(dtype);
   switch (dtype) {  // little-endian host (x86-64, aarch64)
-    case DType::kF4: {
-      float v;
-      std::memcpy(&v, p, 4);
-      return v;
-    }
-    case DType::kF8: {
-      double v;
-      std::memcpy(&v, p, 8);
-      return v;
-    }
+    case DType::kF4:
+      return Load<float>(p);
+    case DType::kF8:
+      return Load<double>(p);
     case DType::kU1:
-      return static_cast<uint8_t>(*p);
-    case DType::kI4: {
-      int32_t v;
-      std::memcpy(&v, p, 4);
-      return v;
-    }
-    case DType::kI8: {
-      int64_t v;
-      std::memcpy(&v, p, 8);
-      return static_cast<double>(v);
-    }
+      return Load<uint8_t>(p);
+    case DType::kI4:
+      return Load<int32_t>(p);
+    case DType::kI8:
+      return Load<int64_t>(p);
   }
   return 0;
-}
-
-bool IsNdArray(const msgpack::object& object) {
-  return FindKey(object, "__ndarray__") != nullptr;
 }
 
 absl::StatusOr<NdArrayView> ReadNdArray(const msgpack::object& object,

@@ -34,8 +34,6 @@ struct NdArrayView {
   double Item(int64_t i) const;
 };
 
-// True for a map with the key "__ndarray__".
-bool IsNdArray(const msgpack::object& object);
 // INVALID_ARGUMENT "<key>: ..." for anything out of the contract.
 absl::StatusOr<NdArrayView> ReadNdArray(const msgpack::object& object,
                                         absl::string_view key,
