@@ -1,5 +1,6 @@
 #include "server/openpi/openpi_session.h"
 
+#include <boost/asio/dispatch.hpp>
 #include <boost/asio/post.hpp>
 #include <boost/beast/http.hpp>
 
@@ -79,6 +80,12 @@ OpenpiSession<Stream>::~OpenpiSession() {
 
 template <class Stream>
 void OpenpiSession<Stream>::Start() {
+  net::dispatch(ws_.get_executor(),
+                [self = this->shared_from_this()] { self->Begin(); });
+}
+
+template <class Stream>
+void OpenpiSession<Stream>::Begin() {
   {
     absl::MutexLock lock(&context_->mu);
     id_ = context_->next_session_id++;

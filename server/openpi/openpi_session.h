@@ -39,12 +39,16 @@ class OpenpiSession
   OpenpiSession(OpenpiContext* context, boost::asio::ip::tcp::socket socket,
                 boost::asio::ssl::context* tls, bool over_limit);
   ~OpenpiSession();
+  // Goes on on the session's strand (the caller's thread is the
+  // acceptor's).
   void Start();
 
  private:
   using Self = OpenpiSession<Stream>;
   static constexpr bool kTls = std::is_same_v<Stream, TlsStream>;
 
+  // Registers the drain hook, then the TLS handshake or the HTTP request.
+  void Begin();
   void ReadRequest();
   void OnRequest(boost::beast::error_code ec);
   void Answer(HttpResponse response);

@@ -233,9 +233,10 @@ TEST(ObservabilityTest, CountersMatchAScriptedMixOfRequestsExactly) {
   EXPECT_EQ(s[R"(gcvla_model_load_failures_total{model="tiny"})"], 0);
   EXPECT_EQ(s[R"(gcvla_build_info{version="0.1.0"})"], 1);
   EXPECT_GT(s["gcvla_process_start_time_seconds"], 1.7e9);
-  // 6 request-latency series (one per RPC), queue wait, preprocess,
-  // compute, batch size, correction norm and valid slots.
-  EXPECT_EQ(CheckHistogramsConsistent(text), 12);
+  // 7 request-latency series (one per RPC, the openpi websocket's
+  // included), queue wait, preprocess, compute, batch size, correction norm
+  // and valid slots.
+  EXPECT_EQ(CheckHistogramsConsistent(text), 13);
   // No rollout log here: its series exist and stay 0.
   for (const char* series :
        {R"(gcvla_rollout_records_total{kind="step"})",
