@@ -347,6 +347,8 @@ TEST_F(OpenpiFrontDoorTest, ConnectionsOverTheBoundAreRefused503) {
   WsClient a(port()), b(port());
   ASSERT_TRUE(a.connected());
   ASSERT_TRUE(b.connected());
+  a.Receive();  // the metadata comes after the server counted the websocket
+  b.Receive();
   EXPECT_EQ(UpgradeStatus(port(), ""), http::status::service_unavailable);
   EXPECT_THAT(server_->MetricsText(),
               ::testing::HasSubstr(
