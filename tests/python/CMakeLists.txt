@@ -62,6 +62,15 @@ gcvla_add_pytest(python_model_repository test_model_repository.py
 # Real-time chunking through the real binary: every bad input, prefix mode
 # on trained and untrained packages, states carrying the previous chunk.
 gcvla_add_pytest(python_rtc test_rtc.py TIMEOUT 120 LABELS server)
+# openpi's websocket protocol (--openpi_listen, issue #31) through a client
+# written from its description (gcvla_testing/openpi_ws.py): episodes,
+# mappings, actions equal to gRPC's, batching; every bad input; keys, wss.
+gcvla_add_pytest(python_openpi test_openpi.py TIMEOUT 300
+  LABELS server openpi)
+gcvla_add_pytest(python_openpi_errors test_openpi_errors.py TIMEOUT 300
+  LABELS server openpi)
+gcvla_add_pytest(python_openpi_security test_openpi_security.py
+  TIMEOUT 300 LABELS server openpi)
 
 # sim/: the simulator, the eval harness against the server, the training
 # recipe.

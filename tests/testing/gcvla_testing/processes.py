@@ -50,6 +50,11 @@ _DIE_WITH_PARENT = ["setpriv", "--pdeathsig", "KILL"]
 
 _FLAGS_CACHE = {}
 
+# The start-up lines that give the ports the server bound (port 0 asked).
+_LISTENING = re.compile(r"gcvla_server: listening on \S+ \(port (\d+)\)")
+_OPENPI_LISTENING = re.compile(
+    r"gcvla_server: openpi websocket listening on \S+ \(port (\d+)\)")
+
 
 def _side_port_flags(binary):
     """Turns off the HTTP metrics side port where the binary has one: its
@@ -86,6 +91,10 @@ class ServerProcess:
         self.address = f"127.0.0.1:{self.port}"
         side = re.search(r"metrics on http://\S+ \(port (\d+)\)", self.log())
         self.metrics_port = int(side.group(1)) if side else None
+        # --openpi_listen: the websocket front door's own port (printed
+        # before SERVING), else None.
+        openpi = _OPENPI_LISTENING.search(self.log())
+        self.openpi_port = int(openpi.group(1)) if openpi else None
 
     def log(self):
         with open(self.log_path, "rb") as f:
@@ -96,7 +105,7 @@ class ServerProcess:
         while time.monotonic() < deadline:
             text = self.log()
             if "SERVING" in text:
-                return int(re.search(r"\(port (\d+)\)", text).group(1))
+                return int(_LISTENING.search(text).group(1))
             if self.proc.poll() is not None:
                 raise RuntimeError(f"gcvla_server exited with "
                                    f"{self.proc.returncode}:\n{text}")
@@ -113,14 +122,17 @@ class ServerProcess:
         """Requests this server answered OK, by its --access_log lines."""
         return len(re.findall(rf"access {rpc} .* code=OK", self.log()))
 
-    def metric(self, name):
+    def metric(self, name, **labels):
         """The sum of a metric's samples on /metrics (the server needs
-        --metrics_address=127.0.0.1:0)."""
+        --metrics_address=127.0.0.1:0); with labels, of the samples that
+        carry each label="value" given."""
         url = f"http://127.0.0.1:{self.metrics_port}/metrics"
         with urllib.request.urlopen(url, timeout=10) as reply:
             text = reply.read().decode()
-        return sum(float(m.group(1)) for m in re.finditer(
-            rf"^{re.escape(name)}(?:{{[^}}]*}})? (\S+)$", text, re.M))
+        wanted = {f'{k}="{v}"' for k, v in labels.items()}
+        return sum(float(m.group(2)) for m in re.finditer(
+            rf"^{re.escape(name)}(?:{{([^}}]*)}})? (\S+)$", text, re.M)
+            if wanted <= set((m.group(1) or "").split(",")))
 
     def kill(self):
         """SIGKILL, as a crashed or OOM-killed replica."""
