@@ -1,9 +1,10 @@
 #!/usr/bin/python3
 """Writes docs/BENCHMARKS.md and the concurrency plot from run_bench.sh's
 JSON results (gcvla_loadgen --json, inprocess_bench, model_bench). The
-analysis text comes verbatim from tests/bench/bench_notes.md when present, and
+analysis text comes verbatim from tests/bench/bench_notes.md when present,
 the scheduling section (tests/bench/scheduling_bench.py's) from
-tests/bench/scheduling_notes.md."""
+tests/bench/scheduling_notes.md and the openpi websocket section
+(tests/bench/openpi_bench.py's) from tests/bench/openpi_notes.md."""
 import argparse
 import json
 import os
@@ -657,11 +658,12 @@ def main():
     if not plot(args, res):
         out += ["", "(plot skipped: matplotlib is missing; "
                 "`deploy/install-deps.sh` installs python3-matplotlib)"]
-    # Measured apart by tests/bench/scheduling_bench.py; kept verbatim.
-    scheduling = os.path.join(os.path.dirname(__file__),
-                              "scheduling_notes.md")
-    if os.path.exists(scheduling):
-        out += ["", open(scheduling).read().rstrip()]
+    # Measured apart by tests/bench/scheduling_bench.py and
+    # tests/bench/openpi_bench.py; kept verbatim.
+    for name in ("scheduling_notes.md", "openpi_notes.md"):
+        notes = os.path.join(os.path.dirname(__file__), name)
+        if os.path.exists(notes):
+            out += ["", open(notes).read().rstrip()]
     with open(args.markdown, "w") as f:
         f.write("\n".join(out) + "\n")
 

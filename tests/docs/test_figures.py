@@ -24,8 +24,9 @@ word says how it is checked:
 
 The "Removed" section is not checked. Besides the rows: every results file
 under docs/eval, docs/reliability and docs/measured is cited by some row,
-and docs/BENCHMARKS.md holds tests/bench/bench_notes.md and
-tests/bench/scheduling_notes.md word for word (it is generated from them).
+and docs/BENCHMARKS.md holds tests/bench/bench_notes.md,
+tests/bench/scheduling_notes.md and tests/bench/openpi_notes.md word for
+word (it is generated from them).
 """
 
 import json
@@ -277,7 +278,8 @@ def test_every_results_file_is_cited():
 
 
 @pytest.mark.parametrize("notes_file", ["tests/bench/bench_notes.md",
-                                        "tests/bench/scheduling_notes.md"])
+                                        "tests/bench/scheduling_notes.md",
+                                        "tests/bench/openpi_notes.md"])
 def test_benchmarks_md_holds_its_notes(notes_file):
     notes = read(notes_file).rstrip()
     assert notes in read("docs/BENCHMARKS.md"), \

@@ -19,6 +19,7 @@ import urllib.request
 
 import numpy as np
 import pytest
+import websockets
 
 import gcvla_ref
 from gcvla_client import PolicyClient
@@ -358,3 +359,61 @@ def test_aloha_mapping_chw_images_and_14_dims(aloha_server):
         np.testing.assert_array_equal(a["actions"], r.actions)
     np.testing.assert_array_equal(masked["actions"], alone.actions)
     assert not np.array_equal(masked["actions"], all_three.actions)
+
+
+@pytest.fixture(scope="module")
+def limits_server(start_server, tiny_package):
+    return start_server("--model_dir", tiny_package, "--stream_idle_timeout_s",
+                        "1", "--openpi_max_connections", "2",
+                        "--openpi_max_message_bytes", "1048576",
+                        *openpi_flags(LIBERO))
+
+
+def test_connections_over_the_limit_are_refused(limits_server):
+    before = limits_server.metric("gcvla_openpi_connections_total",
+                                  outcome="over_limit")
+    with ws(limits_server) as a, ws(limits_server) as b:
+        wait_for(lambda: limits_server.metric("gcvla_openpi_connections")
+                 == 2, "two connections")
+        with pytest.raises((websockets.exceptions.InvalidStatusCode,
+                            websockets.exceptions.ConnectionClosed)):
+            with ws(limits_server) as c:
+                c.infer(libero_observation(20)[0])
+        obs, _, _ = libero_observation(21)
+        assert a.infer(obs)["step"] == 0 and b.infer(obs)["step"] == 0
+    wait_for(lambda: limits_server.metric(
+        "gcvla_openpi_connections_total", outcome="over_limit") - before == 1,
+        "one over_limit")
+    wait_for(lambda: limits_server.metric("gcvla_openpi_connections") == 0,
+             "both closed")
+
+
+def test_message_bound_follows_the_flag(limits_server):
+    obs, _, _ = libero_observation(22)
+    with ws(limits_server) as policy:
+        with pytest.raises(websockets.exceptions.ConnectionClosed) as e:
+            policy.infer({**obs, "extra": bytes(1 << 20)})
+    assert e.value.code == 1009 and "1048576" in e.value.reason, \
+        (e.value.code, e.value.reason)
+
+
+def test_an_idle_connection_is_closed_1001(limits_server):
+    """--stream_idle_timeout_s 1: the next frame the client reads is the
+    close (the test waits on it, not on a clock)."""
+    with ws(limits_server) as policy:
+        policy.infer(libero_observation(23)[0])
+        with pytest.raises(websockets.exceptions.ConnectionClosed) as e:
+            policy.recv_raw()
+    assert e.value.code == 1001 and "idle timeout" in e.value.reason, \
+        (e.value.code, e.value.reason)
+
+
+def test_drain_closes_connections_1001(start_server, tiny_package):
+    server = start_server("--model_dir", tiny_package, *openpi_flags(LIBERO))
+    with ws(server) as policy:
+        policy.infer(libero_observation(24)[0])
+        server.terminate()
+        with pytest.raises(websockets.exceptions.ConnectionClosed) as e:
+            policy.recv_raw()
+    assert e.value.code == 1001, (e.value.code, e.value.reason)
+    assert server.wait(timeout_s=60) == 0, server.log()
