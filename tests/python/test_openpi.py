@@ -231,6 +231,18 @@ def str_keyed(obs):
     return out
 
 
+def batch_histogram(server):
+    return (server.metric("gcvla_batch_size_sum"),
+            server.metric("gcvla_batch_size_count"))
+
+
+def batched_since(server, before):
+    """A batch of more than one request has run since `before`: the
+    histogram's sum grew by more than its count."""
+    total, batches = batch_histogram(server)
+    return total - before[0] > batches - before[1]
+
+
 def test_sixteen_websocket_episodes_batch_together(libero_server):
     """16 connections in closed loop until the server has run a batch of
     more than one of them (the batch-size histogram on /metrics, and the
@@ -238,6 +250,7 @@ def test_sixteen_websocket_episodes_batch_together(libero_server):
     connections gauge follows them."""
     requests_before = libero_server.metric("gcvla_requests_total",
                                            rpc="openpi")
+    before = batch_histogram(libero_server)
     obs = [libero_observation(100 + i)[0] for i in range(16)]
     batched = threading.Event()
     answers = [[] for _ in range(16)]
@@ -258,9 +271,8 @@ def test_sixteen_websocket_episodes_batch_together(libero_server):
         threads = [threading.Thread(target=run, args=(i,)) for i in range(16)]
         for t in threads:
             t.start()
-        wait_for(lambda: errors or libero_server.metric(
-            "gcvla_batch_size_sum") > libero_server.metric(
-            "gcvla_batch_size_count"), "a batch of more than one request")
+        wait_for(lambda: errors or batched_since(libero_server, before),
+                 "a batch of more than one request")
         batched.set()
         for t in threads:
             t.join(HANG_S)

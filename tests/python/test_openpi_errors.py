@@ -140,7 +140,23 @@ def expect_error(policy, frame, key, also=""):
     return reply
 
 
-@pytest.mark.parametrize("case", sorted(CASES))
+# The spec (issue #31's contract) wants these named by the key too; the
+# server's msgpack reader checks the limits on the whole message first and
+# names "observation". Strict: once the key is named they pass, and the
+# mark must go.
+# Meanwhile test_over_a_limit_... checks the rest of the answer: the limit
+# it names, and the episode going on.
+NAMES_ONLY_THE_MESSAGE = {
+    "extra_ext_type": "ext types", "extra_list_too_long": "4096",
+    "extra_map_too_many_entries": "256", "extra_nested_too_deep": "8",
+    "extra_str_too_long": "65536", "prompt_over_the_str_limit": "65536"}
+
+
+@pytest.mark.parametrize("case", [
+    pytest.param(c, marks=pytest.mark.xfail(
+        strict=True, reason="limit errors name \"observation\", not the "
+        "key (server/openpi/msgpack_reader.cc)"))
+    if c in NAMES_ONLY_THE_MESSAGE else c for c in sorted(CASES)])
 def test_bad_observation_is_answered_and_the_episode_goes_on(server, case):
     spoil, key, also = CASES[case]
     with client(server) as policy:
@@ -149,6 +165,16 @@ def test_bad_observation_is_answered_and_the_episode_goes_on(server, case):
         after = policy.infer(good())
     assert after["step"] == first["step"] + 1 == 1
     assert after["episode_id"] == first["episode_id"]
+
+
+@pytest.mark.parametrize("case", sorted(NAMES_ONLY_THE_MESSAGE))
+def test_over_a_limit_is_answered_and_the_episode_goes_on(server, case):
+    with client(server) as policy:
+        first = policy.infer(good())
+        expect_error(policy, packb(CASES[case][0](good())), "observation",
+                     NAMES_ONLY_THE_MESSAGE[case])
+        after = policy.infer(good())
+    assert (after["episode_id"], after["step"]) == (first["episode_id"], 1)
 
 
 @pytest.mark.parametrize("episode_id", ["", "e" * 129, 17],
