@@ -6,8 +6,9 @@ websocket: what a simulator script runs), each client a thread with its own
 connection, in closed loop (the next observation when the chunk arrives):
 
   a_throughput  16 websocket clients vs 16 gRPC clients, 224x224 views
-                (LIBERO's two), rounds interleaved, median of --rounds:
-                throughput ratio websocket / gRPC (target >= 0.9)
+                (LIBERO's two), --rounds rounds of one run each, back to
+                back, the order alternating: the median of the rounds'
+                throughput ratios websocket / gRPC (target >= 0.9)
   b_latency     C = 1, 224x224 views: p50 websocket - p50 gRPC, blocks of
                 --block requests interleaved (target <= 0.3 ms)
   c_openpi_style  16 websocket clients against this server and against
@@ -112,15 +113,20 @@ class Target:
         self.kind, self.host, self.port, self.size = kind, host, port, size
 
     def open(self, i):
-        """-> (step(), close()) for client i's episode."""
+        """-> (step(), close()) for client i's episode; step() returns the
+        server's own time for the request in seconds (gRPC's
+        ServerTiming.total_us, the websocket's server_timing.infer_ms; the
+        openpi-style server's infer_ms is its policy call alone)."""
         obs, images, state = libero_observation(1000 + i, size=self.size)
         if self.kind == "websocket":
             client = WebsocketPolicyClient(self.host, self.port)
-            return (lambda: client.infer(obs)), client.close
+            return (lambda: client.infer(obs)["server_timing"]["infer_ms"]
+                    / 1e3), client.close
         client = PolicyClient(f"{self.host}:{self.port}", timeout=120)
         episode = client.episode(f"bench-grpc-{i}",
                                  instruction=obs["prompt"])
-        return (lambda: episode.act(images, state)), client.close
+        return (lambda: episode.act(images, state).timing.total_us / 1e6,
+                client.close)
 
 
 def closed_loop(target, clients, duration_s, warmup_s, metrics_port=None):
@@ -184,7 +190,8 @@ def closed_loop(target, clients, duration_s, warmup_s, metrics_port=None):
 
 
 def sequential_latencies(target, requests):
-    """One client, `requests` steps after 5 unmeasured -> latencies (s)."""
+    """One client, `requests` steps after 5 unmeasured -> [(latency,
+    latency - the server's own time)] in seconds."""
     step, close = target.open(0)
     try:
         for _ in range(5):
@@ -192,41 +199,66 @@ def sequential_latencies(target, requests):
         out = []
         for _ in range(requests):
             start = time.monotonic()
-            step()
-            out.append(time.monotonic() - start)
+            server_s = step()
+            latency = time.monotonic() - start
+            out.append((latency, latency - server_s))
         return out
     finally:
         close()
 
 
 def scenario_a(args, ws, grpc, metrics_port):
+    """Rounds of one websocket run and one gRPC run back to back, the
+    order alternating; the ratio is the median of the rounds' own ratios
+    (each pairs two runs a few seconds apart, so the shared machine's
+    drifting load cancels better than across rounds)."""
     rounds = []
-    for _ in range(args.rounds):
-        rounds.append({t.kind: closed_loop(t, 16, args.duration_s,
-                                           args.warmup_s, metrics_port)
-                       for t in (ws, grpc)})
-    ws_rps = statistics.median(r["websocket"]["throughput_rps"]
-                               for r in rounds)
-    grpc_rps = statistics.median(r["grpc"]["throughput_rps"] for r in rounds)
-    ratio = round(ws_rps / grpc_rps, 3)
-    return {"rounds": rounds, "websocket_rps": ws_rps, "grpc_rps": grpc_rps,
-            "ratio": ratio, "target": ">= 0.9", "met": ratio >= 0.9}
+    for i in range(args.rounds):
+        order = (ws, grpc) if i % 2 == 0 else (grpc, ws)
+        runs = {t.kind: closed_loop(t, 16, args.duration_s, args.warmup_s,
+                                    metrics_port) for t in order}
+        runs["ratio"] = round(runs["websocket"]["throughput_rps"] /
+                              runs["grpc"]["throughput_rps"], 3)
+        rounds.append(runs)
+    ratio = statistics.median(r["ratio"] for r in rounds)
+    return {"rounds": rounds,
+            "websocket_rps": statistics.median(
+                r["websocket"]["throughput_rps"] for r in rounds),
+            "grpc_rps": statistics.median(r["grpc"]["throughput_rps"]
+                                          for r in rounds),
+            "ratio": ratio,
+            "ratio_range": [min(r["ratio"] for r in rounds),
+                            max(r["ratio"] for r in rounds)],
+            "target": ">= 0.9", "met": ratio >= 0.9}
 
 
 def scenario_b(args, ws, grpc):
+    """The target's own measure, the p50 difference of client latencies;
+    and, steadier on a shared machine, the p50 difference of what each
+    request spent outside the server's own time (transport, client and
+    the hand-offs), where the compute's variance cancels."""
     samples = {"websocket": [], "grpc": []}
-    for _ in range(args.rounds * 2):
-        for t in (ws, grpc):
+    for i in range(args.rounds * 2):
+        for t in ((ws, grpc) if i % 2 == 0 else (grpc, ws)):
             samples[t.kind] += sequential_latencies(t, args.block)
-    p50 = {k: round(percentile(v, 50) * 1e3, 3) for k, v in samples.items()}
-    delta = round(p50["websocket"] - p50["grpc"], 3)
-    return {"requests_each": len(samples["grpc"]),
-            "websocket_p50_ms": p50["websocket"], "grpc_p50_ms": p50["grpc"],
-            "websocket_p90_ms": round(percentile(samples["websocket"], 90)
-                                      * 1e3, 3),
-            "grpc_p90_ms": round(percentile(samples["grpc"], 90) * 1e3, 3),
-            "delta_p50_ms": delta, "target": "<= 0.3 ms",
-            "met": delta <= 0.3}
+
+    def ms(kind, q, column):
+        return round(percentile([x[column] for x in samples[kind]], q)
+                     * 1e3, 3)
+
+    out = {"requests_each": len(samples["grpc"])}
+    for kind in samples:
+        out[f"{kind}_p50_ms"] = ms(kind, 50, 0)
+        out[f"{kind}_p90_ms"] = ms(kind, 90, 0)
+        out[f"{kind}_outside_server_p50_ms"] = ms(kind, 50, 1)
+    delta = round(out["websocket_p50_ms"] - out["grpc_p50_ms"], 3)
+    out.update({
+        "delta_p50_ms": delta,
+        "delta_outside_server_p50_ms": round(
+            out["websocket_outside_server_p50_ms"] -
+            out["grpc_outside_server_p50_ms"], 3),
+        "target": "<= 0.3 ms", "met": delta <= 0.3})
+    return out
 
 
 def scenario_c(args, ours, theirs, metrics_port):
@@ -250,12 +282,17 @@ def table(result):
     yes = {True: "yes", False: "**no**"}
     return "\n".join([
         "| target | measured | met |", "|---|---|---|",
-        f"| a: 16 websocket / 16 gRPC clients, throughput >= 0.9x | "
-        f"{a['websocket_rps']:.1f} / {a['grpc_rps']:.1f} req/s = "
-        f"{a['ratio']:.2f}x | {yes[a['met']]} |",
+        f"| a: 16 websocket / 16 gRPC clients, throughput >= 0.9x "
+        f"(median of {len(a['rounds'])} paired rounds) | "
+        f"{a['ratio']:.2f}x (rounds {a['ratio_range'][0]:.2f}-"
+        f"{a['ratio_range'][1]:.2f}x; medians {a['websocket_rps']:.1f} / "
+        f"{a['grpc_rps']:.1f} req/s) | {yes[a['met']]} |",
         f"| b: C = 1, 224x224, p50 websocket - gRPC <= 0.3 ms | "
         f"{b['websocket_p50_ms']:.2f} - {b['grpc_p50_ms']:.2f} ms = "
-        f"{b['delta_p50_ms']:.2f} ms | {yes[b['met']]} |",
+        f"{b['delta_p50_ms']:.2f} ms (outside the server's own time: "
+        f"{b['websocket_outside_server_p50_ms']:.2f} - "
+        f"{b['grpc_outside_server_p50_ms']:.2f} ms = "
+        f"{b['delta_outside_server_p50_ms']:.2f} ms) | {yes[b['met']]} |",
         f"| c: 16 clients, ours / openpi-style >= 3x | "
         f"{c['runs']['ours_c16']['throughput_rps']:.1f} / "
         f"{c['runs']['openpi_style_c16']['throughput_rps']:.1f} req/s = "
@@ -271,11 +308,11 @@ def main():
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--build", default=os.path.join(REPO, "build"))
     parser.add_argument("--out", required=True)
-    parser.add_argument("--duration_s", type=float, default=10.0,
+    parser.add_argument("--duration_s", type=float, default=4.0,
                         help="measured window of each closed-loop run")
     parser.add_argument("--warmup_s", type=float, default=1.0)
-    parser.add_argument("--rounds", type=int, default=2)
-    parser.add_argument("--block", type=int, default=50,
+    parser.add_argument("--rounds", type=int, default=8)
+    parser.add_argument("--block", type=int, default=25,
                         help="C = 1 requests per interleaved block")
     args = parser.parse_args()
     server_bin = os.path.join(args.build, "server/gcvla_server")
