@@ -26,7 +26,7 @@ from gcvla_client import PolicyClient
 from gcvla_testing.fixtures import REPO
 from gcvla_testing.observations import (aloha_observation,
                                         libero_observation, observation)
-from gcvla_testing.openpi_ws import WebsocketPolicyClient
+from gcvla_testing.openpi_ws import WebsocketPolicyClient, packb
 from gcvla_testing.polling import HANG_S, wait_for
 
 LIBERO = os.path.join(REPO, "deploy/openpi/libero.json")
@@ -387,10 +387,10 @@ def test_connections_over_the_limit_are_refused(limits_server):
     with ws(limits_server) as a, ws(limits_server) as b:
         wait_for(lambda: limits_server.metric("gcvla_openpi_connections")
                  == 2, "two connections")
-        with pytest.raises((websockets.exceptions.InvalidStatusCode,
-                            websockets.exceptions.ConnectionClosed)):
-            with ws(limits_server) as c:
-                c.infer(libero_observation(20)[0])
+        # --helpfull: "more are refused 503".
+        with pytest.raises(websockets.exceptions.InvalidStatusCode) as e:
+            ws(limits_server)
+        assert e.value.status_code == 503
         obs, _, _ = libero_observation(21)
         assert a.infer(obs)["step"] == 0 and b.infer(obs)["step"] == 0
     wait_for(lambda: limits_server.metric(
@@ -429,3 +429,19 @@ def test_drain_closes_connections_1001(start_server, tiny_package):
             policy.recv_raw()
     assert e.value.code == 1001, (e.value.code, e.value.reason)
     assert server.wait(timeout_s=60) == 0, server.log()
+
+
+def test_aloha_mapping_errors_name_the_nested_key(aloha_server):
+    obs, hwc, state = aloha_observation(6, size=48)
+    hwc_high = {**obs, "images": {**obs["images"], "cam_high": hwc["head"]}}
+    no_high = {**obs, "images": {k: v for k, v in obs["images"].items()
+                                 if k != "cam_high"}}
+    with ws(aloha_server) as policy:
+        for bad, key in ((hwc_high, "cam_high"), (no_high, "cam_high"),
+                         ({**obs, "images": "none"}, "images"),
+                         ({**obs, "state": state[:8]}, "state"),
+                         ({**obs, "state": np.append(state, 0)}, "state")):
+            reply = policy.infer_raw(packb(bad))
+            assert isinstance(reply, str) and reply.startswith(
+                "INVALID_ARGUMENT: ") and key in reply, reply
+        assert policy.infer(obs)["step"] == 0
