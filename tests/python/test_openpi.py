@@ -7,7 +7,9 @@ protocol's description: the metadata on connect, answers and episodes
 actions equal to the gRPC client's for the same episode id (hence seed),
 to the float; 16 websocket episodes batching together and with gRPC
 requests (polled from /metrics and the answers' batch sizes); /healthz and
-plain HTTP on the same port."""
+plain HTTP on the same port; the connection limit (503), the message bound
+(1009), the idle close and the drain close (1001). Bad observations are
+test_openpi_errors.py's, keys and TLS test_openpi_security.py's."""
 
 import os
 import re
@@ -171,39 +173,48 @@ def grpc_views(images, wrist):
             **({"wrist_left": images["wrist_left"]} if wrist else {})}
 
 
-@pytest.mark.parametrize("variant", ["both_views", "head_only_no_prompt",
-                                     "f8_list_state_224", "str_keys_48x40"])
-def test_libero_actions_equal_grpc_for_the_same_episode(libero_server,
-                                                        variant):
+# How each parity case sends the same observation: view size (and width),
+# the wrist view, the prompt, the state as a float32 array, a float64 array
+# or a plain list, the ndarray maps keyed by bin (openpi's) or by str.
+PARITY_CASES = {
+    "both_views": {},
+    "head_only_no_prompt": {"wrist": False, "prompt": False},
+    "list_state_224": {"size": 224, "state": "list"},
+    "f8_state_str_keys_48x40": {"size": 48, "width": 40, "state": "<f8",
+                                "str_keys": True},
+}
+
+
+@pytest.mark.parametrize("case", sorted(PARITY_CASES))
+def test_libero_actions_equal_grpc_for_the_same_episode(libero_server, case):
     """Same episode id, same views, state and prompt: the same seed per
     step (a function of episode id and step), the same actions to the
     float, step after step. Run one request at a time, so both sides are
     computed alone (batch 1)."""
-    size = {"f8_list_state_224": 224, "str_keys_48x40": 48}.get(variant, 32)
-    obs, images, state = libero_observation(
-        4, size=size, wrist=variant != "head_only_no_prompt")
-    if variant == "str_keys_48x40":
-        images = {k: np.ascontiguousarray(v[:, :40]) for k, v in
-                  images.items()}
-        obs["observation/image"] = images["head"]
+    c = PARITY_CASES[case]
+    wrist, with_prompt = c.get("wrist", True), c.get("prompt", True)
+    _, images, state = libero_observation(4, size=c.get("size", 32))
+    images = {k: np.ascontiguousarray(v[:, :c.get("width", v.shape[1])])
+              for k, v in images.items()}
+    obs = {"observation/image": images["head"],
+           "observation/state": {"list": [float(x) for x in state],
+                                 "<f8": state.astype(np.float64)}.get(
+                                     c.get("state"), state)}
+    if wrist:
         obs["observation/wrist_image"] = images["wrist_left"]
-    prompt = obs.pop("prompt") if variant == "head_only_no_prompt" \
-        else obs["prompt"]
-    instruction = "" if variant == "head_only_no_prompt" else prompt
-    if variant == "f8_list_state_224":
-        obs["observation/state"] = [float(x) for x in
-                                    state.astype(np.float64)]
-    episode_id = f"parity-{variant}"
+    if with_prompt:
+        obs["prompt"] = "open the drawer"
+    episode_id = f"parity-{case}"
     first = {**obs, "episode_id": episode_id}
-    if variant == "str_keys_48x40":
+    if c.get("str_keys"):
         first = str_keyed(first)
     steps = 4
     with ws(libero_server) as policy:
         answers = [policy.infer(first)] + [policy.infer(obs)
                                            for _ in range(steps - 1)]
-    wrist = variant != "head_only_no_prompt"
     with grpc(libero_server) as client:
-        episode = client.episode(episode_id, instruction=instruction)
+        episode = client.episode(
+            episode_id, instruction="open the drawer" if with_prompt else "")
         expected = [episode.act(grpc_views(images, wrist), state)
                     for _ in range(steps)]
     for step, (a, r) in enumerate(zip(answers, expected)):
