@@ -1,7 +1,8 @@
 """The openpi websocket front door (issue #31) with the server's identity
 flags: `Authorization: Api-Key <token>` (or Bearer) from --auth_token_file
 with the gRPC roles (a missing or unknown key is refused 401 at the
-upgrade, a key without the client role 403, each counted by outcome), wss
+upgrade, a key without the client role 403, each counted by outcome; the
+key's tenant is the connection's in the scheduler), wss
 with --tls_cert_file / --tls_key_file trusted through the test CA
 (tests/testing/make_test_certs.sh), and client certificates required with
 --tls_client_ca_file. /healthz needs no key."""
@@ -22,6 +23,7 @@ from gcvla_testing.polling import wait_for
 LIBERO = os.path.join(REPO, "deploy/openpi/libero.json")
 CLIENT_KEY = "openpi-client-token-0123456789abcdef"
 ADMIN_KEY = "openpi-admin-token-0123456789abcdef"
+TENANT_KEY = "openpi-tenant-token-0123456789abcdef"
 
 
 @pytest.fixture(scope="module")
@@ -31,7 +33,8 @@ def pki(work_dir):
                     directory], check=True, capture_output=True, timeout=60)
     tokens = os.path.join(directory, "tokens.txt")
     with open(tokens, "w") as f:
-        f.write(f"# test tokens\n{CLIENT_KEY} client\n{ADMIN_KEY} admin\n")
+        f.write(f"# test tokens\n{CLIENT_KEY} client\n{ADMIN_KEY} admin\n"
+                f"{TENANT_KEY} client tenant=robots\n")
     os.chmod(tokens, 0o600)  # the server refuses a token file others read
     return lambda name: os.path.join(directory, name)
 
@@ -79,6 +82,20 @@ def test_bearer_is_accepted_too(wss_server, pki):
     with connect(wss_server, pki,
                  authorization=f"Bearer {CLIENT_KEY}") as policy:
         assert policy.infer(obs)["step"] == 0
+
+
+def test_the_keys_tenant_is_the_connections_tenant(wss_server, pki):
+    """The scheduler counts the steps under the token's tenant=."""
+    def computed():
+        return wss_server.metric("gcvla_tenant_requests_total",
+                                 tenant="robots", outcome="computed")
+
+    before = computed()
+    obs, _, _ = libero_observation(14)
+    with connect(wss_server, pki, api_key=TENANT_KEY) as policy:
+        for _ in range(3):
+            policy.infer(obs)
+    wait_for(lambda: computed() - before == 3, "3 steps of tenant robots")
 
 
 def test_missing_or_unknown_key_is_refused_401(wss_server, pki):
