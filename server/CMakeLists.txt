@@ -28,7 +28,7 @@ add_library(gcvla_openpi_codec
   openpi/openpi_mapping.cc
 )
 target_link_libraries(gcvla_openpi_codec PUBLIC
-  gcvla_proto nlohmann_json::nlohmann_json
+  gcvla_server_core gcvla_proto nlohmann_json::nlohmann_json
   absl::status absl::statusor absl::strings)
 target_compile_definitions(gcvla_openpi_codec PUBLIC MSGPACK_NO_BOOST)
 

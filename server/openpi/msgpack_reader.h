@@ -1,7 +1,9 @@
-// ReadMsgpack: the strict msgpack reader of the openpi front door. Parses
-// one whole message (no trailing bytes) with libmsgpack-cxx under
-// MsgpackLimits (nesting depth, map entries, list length, str bytes, bin
-// bytes); ext types are refused. str and bin values reference the message
+// ReadMsgpack: the strict msgpack reader of the openpi front door. Checks
+// one whole message (no trailing bytes) against MsgpackLimits (nesting
+// depth, map entries, list length, str bytes, bin bytes; ext types refused)
+// on its bytes, before anything is allocated for them, naming where a limit
+// is broken ("observation: images/cam_high: ..."), then parses it with
+// libmsgpack-cxx under the same limits. str and bin values reference the message
 // bytes (no copy), so the bytes must outlive the returned handle. Also the
 // lookups the decoders share: map keys may be str or bin (openpi's NumPy
 // packer sends bin keys). Stateless; safe from any thread.
@@ -30,7 +32,9 @@ struct MsgpackLimits {
   int64_t max_bin_bytes = int64_t{16} << 20;
 };
 
-// INVALID_ARGUMENT "<what>: ..." naming the limit or the malformed part.
+// INVALID_ARGUMENT "<what>: <path>: ..." naming the limit or the malformed
+// part and, where there is one, its path: map keys from the top joined by
+// "/" (escaped, cut to 64 bytes), list indices as "[i]".
 absl::StatusOr<msgpack::object_handle> ReadMsgpack(
     absl::string_view bytes, const MsgpackLimits& limits,
     absl::string_view what = "message");

@@ -140,23 +140,16 @@ def expect_error(policy, frame, key, also=""):
     return reply
 
 
-# The spec (issue #31's contract) wants these named by the key too; the
-# server's msgpack reader checks the limits on the whole message first and
-# names "observation". Strict: once the key is named they pass, and the
-# mark must go.
-# Meanwhile test_over_a_limit_... checks the rest of the answer: the limit
-# it names, and the episode going on.
-NAMES_ONLY_THE_MESSAGE = {
+# The limits are checked on the message's bytes before anything is
+# allocated for them, and still name the key at fault (above) and the limit
+# (here): the number each case's error gives.
+LIMIT_CASES = {
     "extra_ext_type": "ext types", "extra_list_too_long": "4096",
     "extra_map_too_many_entries": "256", "extra_nested_too_deep": "8",
     "extra_str_too_long": "65536", "prompt_over_the_str_limit": "65536"}
 
 
-@pytest.mark.parametrize("case", [
-    pytest.param(c, marks=pytest.mark.xfail(
-        strict=True, reason="limit errors name \"observation\", not the "
-        "key (server/openpi/msgpack_reader.cc)"))
-    if c in NAMES_ONLY_THE_MESSAGE else c for c in sorted(CASES)])
+@pytest.mark.parametrize("case", sorted(CASES))
 def test_bad_observation_is_answered_and_the_episode_goes_on(server, case):
     spoil, key, also = CASES[case]
     with client(server) as policy:
@@ -167,12 +160,13 @@ def test_bad_observation_is_answered_and_the_episode_goes_on(server, case):
     assert after["episode_id"] == first["episode_id"]
 
 
-@pytest.mark.parametrize("case", sorted(NAMES_ONLY_THE_MESSAGE))
+@pytest.mark.parametrize("case", sorted(LIMIT_CASES))
 def test_over_a_limit_is_answered_and_the_episode_goes_on(server, case):
+    spoil, key, _ = CASES[case]
     with client(server) as policy:
         first = policy.infer(good())
-        expect_error(policy, packb(CASES[case][0](good())), "observation",
-                     NAMES_ONLY_THE_MESSAGE[case])
+        expect_error(policy, packb(spoil(good())), f"observation: {key}",
+                     LIMIT_CASES[case])
         after = policy.infer(good())
     assert (after["episode_id"], after["step"]) == (first["episode_id"], 1)
 

@@ -108,6 +108,46 @@ TEST(MsgpackReaderTest, MapListAndStrLimits) {
       HasSubstr("str's byte count exceeds the limit of 65536"));
 }
 
+// Each limit is found on the bytes, before msgpack allocates for them, and
+// its error names where: map keys from the top joined by "/", list indices.
+TEST(MsgpackReaderTest, LimitErrorsNameTheKeyAtFault) {
+  const auto message = [](const MsgpackValue& v) {
+    return std::string(
+        ReadMsgpack(testing::Pack(v), {}, "observation").status().message());
+  };
+  MsgpackValue obs = testing::LiberoObservation();
+  obs.Set("prompt", MsgpackValue::Str(std::string((64 << 10) + 1, 'x')));
+  EXPECT_EQ(message(obs),
+            "observation: prompt: a str's byte count exceeds the limit of "
+            "65536");
+  obs = testing::LiberoObservation();
+  obs.Set("extra", MsgpackValue::List(
+                       std::vector<MsgpackValue>(4097, MsgpackValue::Int(0))));
+  EXPECT_EQ(message(obs),
+            "observation: extra: a list's length exceeds the limit of 4096");
+  MsgpackValue big = MsgpackValue::Map();
+  for (int k = 0; k < 257; ++k)
+    big.Set("k" + std::to_string(k), MsgpackValue::Int(k));
+  MsgpackValue images = MsgpackValue::Map();
+  images.Set("cam_high", big);
+  obs.Set("extra", MsgpackValue::Int(1)).Set("images", images);
+  EXPECT_EQ(message(obs),
+            "observation: images/cam_high: a map's entry count exceeds the "
+            "limit of 256");
+  obs.Set("images", MsgpackValue::Int(1))
+      .Set("deep", MsgpackValue::List({Nested(8)}));
+  EXPECT_THAT(message(obs), HasSubstr("observation: deep[0][0][0][0][0][0]"
+                                      "[0]: nested deeper than 8"));
+  // An ext in a list inside a map, and a key over the str limit.
+  const std::string ext_in_list =
+      std::string("\x81\xa1k\x92\x01\xd4\x01\x00", 8);
+  EXPECT_EQ(ReadMsgpack(ext_in_list, {}, "observation").status().message(),
+            "observation: k[1]: msgpack ext types are not accepted");
+  MsgpackValue long_key = MsgpackValue::Map();
+  long_key.Set(std::string((64 << 10) + 1, 'y'), MsgpackValue::Int(1));
+  EXPECT_THAT(message(long_key), HasSubstr("observation: (a key): a str's"));
+}
+
 TEST(MsgpackReaderTest, ExtTypesTruncationAndTrailingBytesAreRefused) {
   for (const std::string& ext :
        {std::string("\xd4\x01\x00", 3), std::string("\xc7\x00\x01", 3)}) {
