@@ -18,6 +18,13 @@ connection, in closed loop (the next observation when the chunk arrives):
                 reference takes): throughput ratio (target >= 3x); and both
                 at C = 1, which separates batching from the cost of one
                 inference.
+  d_one_at_a_time  the same 16 websocket clients against this server and
+                against a second gcvla_server on the same package that runs
+                one inference at a time (--max_batch_size 1 --num_workers 1):
+                openpi's serving discipline on our own kernels, so the
+                ratio is what batching and the worker pool buy, and nothing
+                of the reference's eager PyTorch (the same >= 3x target,
+                read strictly).
 
 The server: the tiny package (gcvla-model init --seed 0), --intra_op_threads
 1, its default workers and eager batching, --openpi_mapping
@@ -276,27 +283,57 @@ def scenario_c(args, ours, theirs, metrics_port):
             "target": ">= 3x at 16 clients", "met": ratio >= 3.0}
 
 
+def scenario_d(args, ours, one_at_a_time, metrics_port):
+    runs = {}
+    for i in range(args.rounds // 2):
+        order = ((ours, "ours"), (one_at_a_time, "one_at_a_time"))
+        for target, name in (order if i % 2 == 0 else order[::-1]):
+            runs.setdefault(name, []).append(closed_loop(
+                target, 16, args.duration_s, args.warmup_s,
+                metrics_port if name == "ours" else None))
+    ratios = [round(o["throughput_rps"] / t["throughput_rps"], 3)
+              for o, t in zip(runs["ours"], runs["one_at_a_time"])]
+    ratio = statistics.median(ratios)
+    return {"runs": runs, "round_ratios": ratios, "ratio_c16": ratio,
+            "target": ">= 3x at 16 clients", "met": ratio >= 3.0}
+
+
 def table(result):
-    a, b, c = (result["a_throughput"], result["b_latency"],
-               result["c_openpi_style"])
     yes = {True: "yes", False: "**no**"}
-    return "\n".join([
-        "| target | measured | met |", "|---|---|---|",
-        f"| a: 16 websocket / 16 gRPC clients, throughput >= 0.9x "
-        f"(median of {len(a['rounds'])} paired rounds) | "
-        f"{a['ratio']:.2f}x (rounds {a['ratio_range'][0]:.2f}-"
-        f"{a['ratio_range'][1]:.2f}x; medians {a['websocket_rps']:.1f} / "
-        f"{a['grpc_rps']:.1f} req/s) | {yes[a['met']]} |",
-        f"| b: C = 1, 224x224, p50 websocket - gRPC <= 0.3 ms | "
-        f"{b['websocket_p50_ms']:.2f} - {b['grpc_p50_ms']:.2f} ms = "
-        f"{b['delta_p50_ms']:.2f} ms (outside the server's own time: "
-        f"{b['websocket_outside_server_p50_ms']:.2f} - "
-        f"{b['grpc_outside_server_p50_ms']:.2f} ms = "
-        f"{b['delta_outside_server_p50_ms']:.2f} ms) | {yes[b['met']]} |",
-        f"| c: 16 clients, ours / openpi-style >= 3x | "
-        f"{c['runs']['ours_c16']['throughput_rps']:.1f} / "
-        f"{c['runs']['openpi_style_c16']['throughput_rps']:.1f} req/s = "
-        f"{c['ratio_c16']:.2f}x | {yes[c['met']]} |"])
+    rows = ["| target | measured | met |", "|---|---|---|"]
+    if "a_throughput" in result:
+        a = result["a_throughput"]
+        rows.append(
+            f"| a: 16 websocket / 16 gRPC clients, throughput >= 0.9x "
+            f"(median of {len(a['rounds'])} paired rounds) | "
+            f"{a['ratio']:.2f}x (rounds {a['ratio_range'][0]:.2f}-"
+            f"{a['ratio_range'][1]:.2f}x; medians {a['websocket_rps']:.1f} / "
+            f"{a['grpc_rps']:.1f} req/s) | {yes[a['met']]} |")
+    if "b_latency" in result:
+        b = result["b_latency"]
+        rows.append(
+            f"| b: C = 1, 224x224, p50 websocket - gRPC <= 0.3 ms | "
+            f"{b['websocket_p50_ms']:.2f} - {b['grpc_p50_ms']:.2f} ms = "
+            f"{b['delta_p50_ms']:.2f} ms (outside the server's own time: "
+            f"{b['websocket_outside_server_p50_ms']:.2f} - "
+            f"{b['grpc_outside_server_p50_ms']:.2f} ms = "
+            f"{b['delta_outside_server_p50_ms']:.2f} ms) | {yes[b['met']]} |")
+    if "c_openpi_style" in result:
+        c = result["c_openpi_style"]
+        rows.append(
+            f"| c: 16 clients, ours / openpi-style >= 3x | "
+            f"{c['runs']['ours_c16']['throughput_rps']:.1f} / "
+            f"{c['runs']['openpi_style_c16']['throughput_rps']:.1f} req/s = "
+            f"{c['ratio_c16']:.2f}x | {yes[c['met']]} |")
+    if "d_one_at_a_time" in result:
+        d = result["d_one_at_a_time"]
+        rows.append(
+            f"| d: 16 clients, ours / ours one at a time (--max_batch_size 1 "
+            f"--num_workers 1) >= 3x (median of {len(d['round_ratios'])} "
+            f"paired rounds) | {d['ratio_c16']:.2f}x (rounds "
+            f"{min(d['round_ratios']):.2f}-{max(d['round_ratios']):.2f}x) | "
+            f"{yes[d['met']]} |")
+    return "\n".join(rows)
 
 
 def git_commit():
@@ -314,7 +351,10 @@ def main():
     parser.add_argument("--rounds", type=int, default=8)
     parser.add_argument("--block", type=int, default=25,
                         help="C = 1 requests per interleaved block")
+    parser.add_argument("--scenarios", default="a,b,c,d",
+                        help="which of a,b,c,d to run")
     args = parser.parse_args()
+    wanted = set(args.scenarios.split(","))
     server_bin = os.path.join(args.build, "server/gcvla_server")
     model_bin = os.path.join(args.build, "models/gcvla-model")
     flags = ["--intra_op_threads", "1", "--openpi_listen", "127.0.0.1:0",
@@ -342,19 +382,32 @@ def main():
                 process([sys.executable, os.path.join(
                     os.path.dirname(__file__), "openpi_style_server.py"),
                     "--package", package], [STYLE], tmp, "openpi_style",
-                    env=env) as (s, _):
+                    env=env) as (s, _), \
+                process([server_bin, "--listen", "127.0.0.1:0", "--model_dir",
+                         package, "--max_batch_size", "1", "--num_workers",
+                         "1"] + flags,
+                        [LISTENING, OPENPI, METRICS, re.compile("SERVING")],
+                        tmp, "gcvla_server_one_at_a_time") as (one, _):
             grpc_port, ws_port, metrics_port = (int(x.group(1))
                                                 for x in m[:3])
             style_port = int(s[0].group(1))
             ws224 = Target("websocket", "127.0.0.1", ws_port, 224)
             grpc224 = Target("grpc", "127.0.0.1", grpc_port, 224)
-            result["a_throughput"] = scenario_a(args, ws224, grpc224,
-                                                metrics_port)
-            result["b_latency"] = scenario_b(args, ws224, grpc224)
-            result["c_openpi_style"] = scenario_c(
-                args, Target("websocket", "127.0.0.1", ws_port, 32),
-                Target("websocket", "127.0.0.1", style_port, 32),
-                metrics_port)
+            if "a" in wanted:
+                result["a_throughput"] = scenario_a(args, ws224, grpc224,
+                                                    metrics_port)
+            if "b" in wanted:
+                result["b_latency"] = scenario_b(args, ws224, grpc224)
+            if "c" in wanted:
+                result["c_openpi_style"] = scenario_c(
+                    args, Target("websocket", "127.0.0.1", ws_port, 32),
+                    Target("websocket", "127.0.0.1", style_port, 32),
+                    metrics_port)
+            if "d" in wanted:
+                result["d_one_at_a_time"] = scenario_d(
+                    args, ws224, Target("websocket", "127.0.0.1",
+                                        int(one[1].group(1)), 224),
+                    metrics_port)
     result["uptime_after"] = uptime()
     result["table"] = table(result)
     os.makedirs(os.path.dirname(os.path.abspath(args.out)), exist_ok=True)
