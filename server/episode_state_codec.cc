@@ -216,11 +216,13 @@ absl::StatusOr<FlowHistory> ReadHistory(const ParsedEpisodeState& state,
   return history;
 }
 
+// Release/acquire: a thread that sees the counts a test installed sees them
+// constructed.
 std::atomic<EpisodeStateCodec::ReadCounts*> read_counts{nullptr};
 
 void Count(std::atomic<int64_t> EpisodeStateCodec::ReadCounts::*counter) {
   EpisodeStateCodec::ReadCounts* counts =
-      read_counts.load(std::memory_order_relaxed);
+      read_counts.load(std::memory_order_acquire);
   if (counts != nullptr) {
     (counts->*counter).fetch_add(1, std::memory_order_relaxed);
   }
@@ -332,7 +334,7 @@ ParsedEpisodeState EpisodeStateCodec::Parse(absl::string_view blob) {
 }
 
 void EpisodeStateCodec::SetReadCountsForTest(ReadCounts* counts) {
-  read_counts.store(counts, std::memory_order_relaxed);
+  read_counts.store(counts, std::memory_order_release);
 }
 
 absl::StatusOr<EpisodeStateCodec::VerifiedState> EpisodeStateCodec::Verify(
