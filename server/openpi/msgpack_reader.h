@@ -3,9 +3,9 @@
 // depth, map entries, list length, str bytes, bin bytes; ext types refused)
 // on its bytes, before anything is allocated for them, naming where a limit
 // is broken ("observation: images/cam_high: ..."), then parses it with
-// libmsgpack-cxx under the same limits. str and bin values reference the message
-// bytes (no copy), so the bytes must outlive the returned handle. Also the
-// lookups the decoders share: map keys may be str or bin (openpi's NumPy
+// libmsgpack-cxx under the same limits. str and bin values reference the
+// message bytes (no copy), so the bytes must outlive the returned handle. Also
+// the lookups the decoders share: map keys may be str or bin (openpi's NumPy
 // packer sends bin keys). Stateless; safe from any thread.
 #ifndef GCVLA_SERVER_OPENPI_MSGPACK_READER_H_
 #define GCVLA_SERVER_OPENPI_MSGPACK_READER_H_
