@@ -49,6 +49,10 @@ class LimitScan {
   }
   std::string Path() const;
   absl::Status Error(absl::string_view message) const;
+  absl::Status Truncated() const {
+    return absl::InvalidArgumentError(
+        absl::StrCat(what_, ": truncated msgpack (", bytes_.size(), " bytes)"));
+  }
 
   const absl::string_view bytes_;
   const MsgpackLimits& limits_;
@@ -61,8 +65,7 @@ class LimitScan {
 absl::Status LimitScan::Run() {
   while (!done_) {
     if (pos_ >= bytes_.size()) {
-      return absl::InvalidArgumentError(absl::StrCat(
-          what_, ": truncated msgpack (", bytes_.size(), " bytes)"));
+      return Truncated();
     }
     if (absl::Status s = Step(); !s.ok()) return s;
   }
@@ -98,8 +101,7 @@ absl::Status LimitScan::Step() {
                     : b == 0xdb || b == 0xc6 || b == 0xdd || b == 0xdf ? 4
                                                                        : 0;
   if (width > 0 && !ReadLength(width, &n)) {
-    return absl::InvalidArgumentError(
-        absl::StrCat(what_, ": truncated msgpack (", bytes_.size(), " bytes)"));
+    return Truncated();
   }
   switch (b) {
     case 0xd9:
@@ -137,8 +139,7 @@ absl::Status LimitScan::Payload(uint64_t header, uint64_t bytes, bool str,
                               limits_.max_bin_bytes));
   }
   if (pos_ + header + bytes > bytes_.size()) {
-    return absl::InvalidArgumentError(
-        absl::StrCat(what_, ": truncated msgpack (", bytes_.size(), " bytes)"));
+    return Truncated();
   }
   if (reading_key()) {
     const absl::string_view item = bytes_.substr(pos_, header + bytes);
@@ -209,12 +210,6 @@ absl::Status LimitScan::Error(absl::string_view message) const {
                    : absl::StrCat(what_, ": ", path, ": ", message));
 }
 
-absl::Status LimitError(absl::string_view what, absl::string_view part,
-                        int64_t limit) {
-  return absl::InvalidArgumentError(
-      absl::StrCat(what, ": a ", part, " exceeds the limit of ", limit));
-}
-
 }  // namespace
 
 absl::StatusOr<msgpack::object_handle> ReadMsgpack(absl::string_view bytes,
@@ -227,30 +222,14 @@ absl::StatusOr<msgpack::object_handle> ReadMsgpack(absl::string_view bytes,
   if (absl::Status s = LimitScan(bytes, limits, what).Run(); !s.ok()) {
     return s;
   }
-  // The scan saw every limit kept: msgpack's own (the same) are a second
-  // line only.
+  // The scan has refused every limit broken, ext types, truncation and
+  // bytes that are not msgpack: msgpack's own limits (the same) and this
+  // catch are a second line only.
   std::size_t offset = 0;
   msgpack::object_handle handle;
   try {
     handle = msgpack::unpack(bytes.data(), bytes.size(), offset,
                              ReferenceStrAndBin, nullptr, limit);
-  } catch (const msgpack::array_size_overflow&) {
-    return LimitError(what, "list's length", limits.max_list_length);
-  } catch (const msgpack::map_size_overflow&) {
-    return LimitError(what, "map's entry count", limits.max_map_entries);
-  } catch (const msgpack::str_size_overflow&) {
-    return LimitError(what, "str's byte count", limits.max_str_bytes);
-  } catch (const msgpack::bin_size_overflow&) {
-    return LimitError(what, "bin's byte count", limits.max_bin_bytes);
-  } catch (const msgpack::ext_size_overflow&) {
-    return absl::InvalidArgumentError(
-        absl::StrCat(what, ": msgpack ext types are not accepted"));
-  } catch (const msgpack::depth_size_overflow&) {
-    return absl::InvalidArgumentError(absl::StrCat(
-        what, ": nested deeper than ", limits.max_depth, " maps and lists"));
-  } catch (const msgpack::insufficient_bytes&) {
-    return absl::InvalidArgumentError(
-        absl::StrCat(what, ": truncated msgpack (", bytes.size(), " bytes)"));
   } catch (const std::exception& e) {
     return absl::InvalidArgumentError(
         absl::StrCat(what, ": not msgpack (", e.what(), ")"));
