@@ -42,7 +42,12 @@ add_library(gcvla_serving
   episode_owners.cc
   grpc_transport.cc
   model_batching.cc
+  model_lifecycle.cc
+  model_maintenance.cc
   model_manager.cc
+  model_metrics_publisher.cc
+  model_router.cc
+  model_table.cc
   model_repository.cc
   model_runner.cc
   outcome_admission.cc

@@ -2,7 +2,7 @@
 // it: its PolicyModel, its RequestDecoder (whose EpisodeStateCodec binds
 // the version's fingerprint), its ModelRunner and its queue in the server's
 // one ActScheduler, so that a batch never mixes models or versions.
-// ModelManager owns each through a shared_ptr that requests routed to it copy,
+// ModelTable owns each through a shared_ptr that requests routed to it copy,
 // so a version unloaded while a request is queued or running stays alive until
 // that request is answered. Destruction stops its queue (queued requests still
 // run). Thread-safety: everything but the destructor may be called from any
