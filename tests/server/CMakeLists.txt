@@ -39,9 +39,15 @@ target_link_libraries(stream_idle_timer_test PRIVATE
   gcvla_serving GTest::gtest_main)
 gtest_discover_tests(stream_idle_timer_test PROPERTIES TIMEOUT 120)
 
+# The maintenance thread alone, on a scripted reload.
+add_executable(model_maintenance_test model_maintenance_test.cc)
+target_link_libraries(model_maintenance_test PRIVATE
+  gcvla_serving GTest::gtest_main GTest::gmock)
+gtest_discover_tests(model_maintenance_test PROPERTIES TIMEOUT 120)
+
 # The service on a FakePolicyModel: these link no libtorch.
 foreach(test_name policy_server_test observability_test model_runner_test
-    model_repository_serving_test
+    model_repository_serving_test model_table_test
     model_batching_test scheduling_test rollout_log_test
     outcome_admission_test)
   add_executable(${test_name} ${test_name}.cc)
