@@ -6,6 +6,8 @@ set -euo pipefail
 packages=(
   build-essential cmake ninja-build pkg-config git
   libtorch-dev libopenblas0-pthread
+  # oneDNN headers for the fp32 matmul path (models/nn/onednn_matmul.h).
+  libdnnl-dev
   libgrpc++-dev protobuf-compiler-grpc libprotobuf-dev protobuf-compiler
   libopencv-dev libeigen3-dev libabsl-dev libssl-dev
   openssl

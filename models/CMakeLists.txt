@@ -30,7 +30,9 @@ add_library(gcvla_model
   allocator_tuning.cc
   compute_threads.cc
   nn/attention.cc
+  nn/fp32_matmul.cc
   nn/linear.cc
+  nn/onednn_matmul.cc
   nn/transformer_block.cc
   vlm.cc
   gc_head.cc
@@ -43,8 +45,12 @@ add_library(gcvla_model
   torch_policy_model.cc
   default_model.cc
 )
+# Debian's libdnnl (libdnnl-dev): the fp32 matmul path (OneDnnMatmul); the
+# same libdnnl.so.2 that Debian's libtorch_cpu runs its bf16 matmuls on.
+find_library(GCVLA_DNNL_LIBRARY dnnl REQUIRED)
 target_link_libraries(gcvla_model PUBLIC gcvla_package ${TORCH_LIBRARIES}
-  absl::flat_hash_set)
+  absl::flat_hash_set absl::flat_hash_map absl::synchronization
+  ${GCVLA_DNNL_LIBRARY})
 target_compile_options(gcvla_model PUBLIC ${TORCH_CXX_FLAGS})
 target_precompile_headers(gcvla_model PRIVATE nn/torch_includes.h)
 

@@ -19,6 +19,7 @@
 #include "absl/time/clock.h"
 #include "models/allocator_tuning.h"
 #include "models/default_model.h"
+#include "models/nn/fp32_matmul.h"
 #include "models/precision.h"
 #include "proto/enum_names.h"
 #include "scheduler/batching_policy.h"
@@ -105,6 +106,11 @@ ABSL_FLAG(std::string, precision, "fp32",
           "bfloat16 with fp32 accumulation; LayerNorm, softmax, the flow "
           "state, the GCRF and EpisodeState stay fp32; docs/MODELS.md); a "
           "repository model's batching.json \"precision\" overrides it");
+ABSL_FLAG(std::string, fp32_matmul, "auto",
+          "auto, openblas or onednn: the kernel of fp32 Linears (auto: "
+          "oneDNN where it runs AVX-512, measured about 2x OpenBLAS there, "
+          "else OpenBLAS; docs/MODELS.md \"fp32 matmul kernel\"); bf16 "
+          "models always run libtorch's oneDNN bf16 matmul");
 ABSL_FLAG(int, max_instruction_bytes, 1024, "longest instruction, bytes");
 // Bounded work per request and per connection.
 ABSL_FLAG(int, max_message_bytes, 4 << 20, "largest gRPC message, bytes");
@@ -485,6 +491,17 @@ int Run() {
                  std::string(precision.status().message()).c_str());
     return 1;
   }
+  absl::StatusOr<Fp32Matmul> fp32_matmul =
+      ParseFp32Matmul(absl::GetFlag(FLAGS_fp32_matmul));
+  if (!fp32_matmul.ok()) {
+    std::fprintf(stderr, "gcvla_server: --fp32_matmul: %s\n",
+                 std::string(fp32_matmul.status().message()).c_str());
+    return 1;
+  }
+  std::fprintf(stderr,
+               "gcvla_server: fp32 matmul kernel %s (--fp32_matmul %s)\n",
+               std::string(Fp32MatmulName(SetFp32Matmul(*fp32_matmul))).c_str(),
+               std::string(Fp32MatmulName(*fp32_matmul)).c_str());
   PolicyServer::Options options = ServerOptions();
   absl::StatusOr<VersionPolicy> policy = VersionPolicy::Parse(
       absl::GetFlag(FLAGS_version_policy), "--version_policy");

@@ -1,12 +1,20 @@
 #include "models/nn/linear.h"
 
 #include "absl/strings/str_cat.h"
+#include "models/nn/fp32_matmul.h"
+#include "models/nn/onednn_matmul.h"
 
 namespace gcvla {
 
 torch::Tensor ApplyLinear(const torch::Tensor& x, const torch::Tensor& weight,
                           const torch::Tensor& bias) {
-  if (weight.scalar_type() != at::kBFloat16) return at::linear(x, weight, bias);
+  if (weight.scalar_type() != at::kBFloat16) {
+    if (Fp32MatmulInEffect() == Fp32Matmul::kOneDnn &&
+        OneDnnMatmul::Takes(x, weight, bias)) {
+      return OneDnnMatmul::Shared().Linear(x, weight, bias);
+    }
+    return at::linear(x, weight, bias);
+  }
   torch::Tensor y = at::linear(x.to(at::kBFloat16), weight).to(at::kFloat);
   return bias.defined() ? y.add_(bias) : y;
 }

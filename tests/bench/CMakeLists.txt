@@ -16,3 +16,11 @@ add_executable(served_overhead_bench served_overhead_bench.cc)
 target_link_libraries(served_overhead_bench PRIVATE
   gcvla_proto gRPC::grpc++ absl::flags absl::flags_parse
   nlohmann_json::nlohmann_json)
+
+# fp32 matmul kernels per shape class, OpenBLAS against oneDNN (issue #29).
+add_executable(fp32_matmul_bench fp32_matmul_bench.cc)
+find_package(OpenMP REQUIRED COMPONENTS CXX)
+target_link_libraries(fp32_matmul_bench PRIVATE gcvla_model absl::flags
+  absl::flags_parse nlohmann_json::nlohmann_json OpenMP::OpenMP_CXX)
+target_compile_definitions(fp32_matmul_bench PRIVATE
+  GCVLA_SOURCE_DIR="${CMAKE_SOURCE_DIR}")

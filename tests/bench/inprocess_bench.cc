@@ -64,6 +64,7 @@
 #include "models/allocator_tuning.h"
 #include "models/init_package.h"
 #include "models/model_flops.h"
+#include "models/nn/fp32_matmul.h"
 #include "models/synthetic_observation.h"
 #include "models/torch_policy_model.h"
 #include "tests/bench/isa_peak.h"
@@ -95,6 +96,10 @@ ABSL_FLAG(int, min_iterations, 5,
           "measured Act calls per batch size, at least");
 ABSL_FLAG(std::string, precisions, "fp32",
           "comma-separated: fp32, bf16 (--precision of gcvla_server)");
+ABSL_FLAG(std::string, fp32_matmuls, "",
+          "comma list of auto, openblas, onednn (--fp32_matmul): each batch "
+          "size of an fp32 model measured under each in turn, same run; "
+          "empty: auto only");
 ABSL_FLAG(int, intra_op_threads, 1,
           "libtorch threads (0: one per core); the default is gcvla_server's");
 
@@ -299,6 +304,18 @@ struct Probe {
   }
 };
 
+absl::StatusOr<std::vector<Fp32Matmul>> Fp32Matmuls() {
+  std::vector<Fp32Matmul> kernels;
+  const std::string text = absl::GetFlag(FLAGS_fp32_matmuls);
+  if (text.empty()) return std::vector<Fp32Matmul>{Fp32Matmul::kAuto};
+  for (absl::string_view part : absl::StrSplit(text, ',')) {
+    absl::StatusOr<Fp32Matmul> kernel = ParseFp32Matmul(part);
+    if (!kernel.ok()) return kernel.status();
+    kernels.push_back(*kernel);
+  }
+  return kernels;
+}
+
 absl::StatusOr<std::vector<std::unique_ptr<TorchPolicyModel>>> LoadModels(
     const std::vector<Precision>& precisions) {
   absl::StatusOr<std::string> dir = PackageDir();
@@ -338,8 +355,10 @@ int Run() {
   absl::StatusOr<std::vector<int>> rtc_batches =
       BatchSizes(absl::GetFlag(FLAGS_rtc_batch_sizes), "--rtc_batch_sizes");
   absl::StatusOr<std::vector<Precision>> precisions = Precisions();
+  absl::StatusOr<std::vector<Fp32Matmul>> kernels = Fp32Matmuls();
   absl::Status flags = !batches.ok()      ? batches.status()
                        : !precisions.ok() ? precisions.status()
+                       : !kernels.ok()    ? kernels.status()
                                           : rtc_batches.status();
   for (const std::string& mode : RtcModeNames()) {
     if (flags.ok()) flags = RtcModeFromName(mode).status();
@@ -371,14 +390,23 @@ int Run() {
   nlohmann::json results = nlohmann::json::array();
   for (int b : *batches) {
     for (size_t p = 0; p < models->size(); ++p) {
-      nlohmann::json row = {
-          {"precision", std::string(PrecisionName((*precisions)[p]))}};
-      row.update(MeasureBatch(*(*models)[p], b, flops.total()));
-      results.push_back(std::move(row));
-      std::fprintf(stderr, "inprocess_bench: %s\n",
-                   results.back().dump().c_str());
+      const bool fp32 = (*precisions)[p] == Precision::kFp32;
+      for (Fp32Matmul kernel : *kernels) {
+        if (!fp32 && kernel != kernels->front()) continue;  // no fp32 matmul
+        nlohmann::json row = {
+            {"precision", std::string(PrecisionName((*precisions)[p]))}};
+        if (fp32) {
+          row["fp32_matmul"] =
+              std::string(Fp32MatmulName(SetFp32Matmul(kernel)));
+        }
+        row.update(MeasureBatch(*(*models)[p], b, flops.total()));
+        results.push_back(std::move(row));
+        std::fprintf(stderr, "inprocess_bench: %s\n",
+                     results.back().dump().c_str());
+      }
     }
   }
+  SetFp32Matmul(Fp32Matmul::kAuto);
   nlohmann::json rtc = nullptr;
   if (!RtcModeNames().empty()) {
     rtc = RtcJson(first, *rtc_batches, flops.total());

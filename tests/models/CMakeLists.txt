@@ -69,3 +69,19 @@ target_link_libraries(parameter_count_test PRIVATE gcvla_model GTest::gtest_main
 target_compile_definitions(parameter_count_test PRIVATE
   GCVLA_SOURCE_DIR="${CMAKE_SOURCE_DIR}")
 gtest_discover_tests(parameter_count_test)
+
+# OneDnnMatmul and ApplyLinear's fp32 kernel choice (models/nn/fp32_matmul.h);
+# @onednn_avx2: oneDNN capped below AVX-512, where kAuto must pick OpenBLAS.
+add_executable(onednn_matmul_test onednn_matmul_test.cc)
+# OpenMP: the test reads the OpenMP thread count oneDNN runs with.
+find_package(OpenMP REQUIRED COMPONENTS CXX)
+target_link_libraries(onednn_matmul_test PRIVATE
+  gcvla_model GTest::gtest_main OpenMP::OpenMP_CXX)
+gtest_discover_tests(onednn_matmul_test)
+gcvla_add_kernel_reruns(onednn_matmul_test
+  COMMAND $<TARGET_FILE:onednn_matmul_test> TIMEOUT 120)
+add_test(NAME onednn_matmul_test@onednn_avx2
+  COMMAND $<TARGET_FILE:onednn_matmul_test>)
+set_tests_properties(onednn_matmul_test@onednn_avx2 PROPERTIES
+  ENVIRONMENT "ONEDNN_MAX_CPU_ISA=AVX2;GCVLA_EXPECT_FP32_MATMUL=openblas"
+  TIMEOUT 120)

@@ -235,3 +235,25 @@ def test_rtc_in_mixed_batches_matches_reference(batching_server,
         chunk = episode_state_previous_chunk(response.next_state.blob)
         assert np.abs(chunk - ref["final_x"][:, :7].ravel()).max() <= \
             RTC_TOLERANCE, name
+
+
+@pytest.mark.parametrize("kernel", ["openblas", "onednn"])
+def test_every_option_matches_reference_on_each_fp32_kernel(
+        kernel, start_server, reference):
+    """--fp32_matmul forced each way (the default, auto, is one of them):
+    both stay within the parity tolerances of the fp32 reference."""
+    served = start_server("--intra_op_threads", "1", "--fp32_matmul", kernel)
+    assert f"fp32 matmul kernel {kernel} (--fp32_matmul {kernel})" in \
+        served.log()
+    policy, package = reference
+    with gcvla_client.PolicyClient(served.address, timeout=60) as c:
+        run_parity_cases(c, policy, package.fingerprint)
+
+
+def test_bad_fp32_matmul_flag_is_refused_naming_it(server_binary):
+    run = subprocess.run([server_binary, "--listen", "127.0.0.1:0",
+                          "--fp32_matmul", "mkl"], capture_output=True,
+                         timeout=60)
+    assert run.returncode == 1
+    assert (b"--fp32_matmul: fp32_matmul must be auto, openblas or onednn, "
+            b"got 'mkl'" in run.stderr)

@@ -1,0 +1,166 @@
+#include "models/nn/onednn_matmul.h"
+
+#include <ATen/Parallel.h>
+
+#include <utility>
+#include <vector>
+
+#include "absl/strings/str_cat.h"
+#include "dnnl.hpp"
+
+namespace gcvla {
+namespace {
+
+using Tag = dnnl::memory::format_tag;
+using Type = dnnl::memory::data_type;
+
+const dnnl::engine& CpuEngine() {
+  static const dnnl::engine* const engine =
+      new dnnl::engine(dnnl::engine::kind::cpu, 0);
+  return *engine;
+}
+
+// The calling thread's stream and scratchpad (grown to the largest asked).
+struct ThreadState {
+  dnnl::stream stream{CpuEngine()};
+  at::Tensor scratchpad = at::empty({0}, at::kByte);
+};
+
+ThreadState& ThisThread() {
+  thread_local ThreadState state;
+  return state;
+}
+
+}  // namespace
+
+struct OneDnnMatmul::Primitive {
+  dnnl::memory::desc src, weights, bias, dst, scratchpad;
+  dnnl::matmul matmul;
+  std::string implementation;
+};
+
+OneDnnMatmul::OneDnnMatmul(const Options& options) : options_(options) {}
+OneDnnMatmul::~OneDnnMatmul() = default;
+
+absl::StatusOr<std::unique_ptr<OneDnnMatmul>> OneDnnMatmul::Create(
+    const Options& options) {
+  if (options.max_primitives < 1) {
+    return absl::InvalidArgumentError(
+        absl::StrCat("OneDnnMatmul: max_primitives must be at least 1, got ",
+                     options.max_primitives));
+  }
+  return std::unique_ptr<OneDnnMatmul>(new OneDnnMatmul(options));
+}
+
+OneDnnMatmul& OneDnnMatmul::Shared() {
+  static OneDnnMatmul* const shared = new OneDnnMatmul(Options{});
+  return *shared;
+}
+
+bool OneDnnMatmul::Takes(const torch::Tensor& x, const torch::Tensor& weight,
+                         const torch::Tensor& bias) {
+  const auto fp32_cpu = [](const torch::Tensor& t) {
+    return t.scalar_type() == at::kFloat && t.device().is_cpu() &&
+           t.layout() == at::kStrided;
+  };
+  if (!fp32_cpu(x) || !fp32_cpu(weight) || x.dim() < 1 || weight.dim() != 2 ||
+      !weight.is_contiguous()) {
+    return false;
+  }
+  const int64_t n = weight.size(0), k = weight.size(1);
+  if (n == 0 || k == 0 || x.size(-1) != k) return false;
+  if (bias.defined() && (!fp32_cpu(bias) || bias.dim() != 1 ||
+                         bias.size(0) != n || !bias.is_contiguous())) {
+    return false;
+  }
+  const bool records_grad = at::GradMode::is_enabled() &&
+                            (x.requires_grad() || weight.requires_grad() ||
+                             (bias.defined() && bias.requires_grad()));
+  return !records_grad;
+}
+
+std::shared_ptr<const OneDnnMatmul::Primitive> OneDnnMatmul::Find(
+    const Key& key) {
+  {
+    absl::MutexLock lock(&mu_);
+    if (auto it = primitives_.find(key); it != primitives_.end()) {
+      ++stats_.cache_hits;
+      return it->second;
+    }
+  }
+  // Created outside the lock (hundreds of microseconds); a racing thread
+  // may create the same one, and the first inserted is kept.
+  auto made = std::make_shared<Primitive>();
+  made->src = dnnl::memory::desc({key.m, key.k}, Type::f32, Tag::ab);
+  made->weights = dnnl::memory::desc({key.k, key.n}, Type::f32, Tag::ba);
+  made->dst = dnnl::memory::desc({key.m, key.n}, Type::f32, Tag::ab);
+  if (key.bias) made->bias = dnnl::memory::desc({1, key.n}, Type::f32, Tag::ab);
+  dnnl::primitive_attr attr;
+  attr.set_scratchpad_mode(dnnl::scratchpad_mode::user);
+  const dnnl::matmul::primitive_desc desc(
+      dnnl::matmul::desc(made->src, made->weights, made->bias, made->dst), attr,
+      CpuEngine());
+  made->scratchpad = desc.scratchpad_desc();
+  made->implementation = desc.impl_info_str();
+  made->matmul = dnnl::matmul(desc);
+  absl::MutexLock lock(&mu_);
+  if (static_cast<int>(primitives_.size()) >= options_.max_primitives) {
+    primitives_.clear();
+  }
+  ++stats_.primitives_created;
+  auto [it, inserted] = primitives_.emplace(key, std::move(made));
+  stats_.cached = static_cast<int64_t>(primitives_.size());
+  return it->second;
+}
+
+torch::Tensor OneDnnMatmul::Linear(const torch::Tensor& x,
+                                   const torch::Tensor& weight,
+                                   const torch::Tensor& bias) {
+  const int64_t k = weight.size(1), n = weight.size(0);
+  std::vector<int64_t> y_shape = x.sizes().vec();
+  y_shape.back() = n;
+  const torch::Tensor rows = x.contiguous();
+  const int64_t m = k == 0 ? 0 : rows.numel() / k;
+  torch::Tensor y = at::empty(y_shape, x.options());
+  if (m == 0) return y;
+  const std::shared_ptr<const Primitive> p = Find({m, k, n, bias.defined()});
+  ThreadState& thread = ThisThread();
+  const int64_t scratch_bytes = static_cast<int64_t>(p->scratchpad.get_size());
+  if (thread.scratchpad.numel() < scratch_bytes) {
+    thread.scratchpad = at::empty({scratch_bytes}, at::kByte);
+  }
+  // oneDNN (Debian's build: OpenMP) threads as the calling thread's OpenMP
+  // setting says; this makes that libtorch's intra-op count
+  // (SetComputeThreads), as libtorch's own kernels do on every thread.
+  at::internal::lazy_init_num_threads();
+  const dnnl::engine& engine = CpuEngine();
+  std::unordered_map<int, dnnl::memory> args = {
+      {DNNL_ARG_SRC, dnnl::memory(p->src, engine, rows.data_ptr())},
+      {DNNL_ARG_WEIGHTS, dnnl::memory(p->weights, engine, weight.data_ptr())},
+      {DNNL_ARG_DST, dnnl::memory(p->dst, engine, y.data_ptr())},
+      {DNNL_ARG_SCRATCHPAD,
+       dnnl::memory(p->scratchpad, engine, thread.scratchpad.data_ptr())}};
+  if (bias.defined()) {
+    args.emplace(DNNL_ARG_BIAS, dnnl::memory(p->bias, engine, bias.data_ptr()));
+  }
+  p->matmul.execute(thread.stream, args);
+  thread.stream.wait();
+  return y;
+}
+
+OneDnnMatmul::Stats OneDnnMatmul::stats() const {
+  absl::MutexLock lock(&mu_);
+  return stats_;
+}
+
+std::vector<OneDnnMatmul::CachedShape> OneDnnMatmul::Cached() const {
+  absl::MutexLock lock(&mu_);
+  std::vector<CachedShape> shapes;
+  for (const auto& [key, primitive] : primitives_) {
+    shapes.push_back(
+        {key.m, key.k, key.n, key.bias, primitive->implementation});
+  }
+  return shapes;
+}
+
+}  // namespace gcvla

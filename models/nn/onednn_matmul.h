@@ -1,0 +1,89 @@
+// OneDnnMatmul: fp32 y = x W^T + b through oneDNN's matmul primitive on
+// plain row-major memory: x as M x K ("ab"), W as torch stores it (N x K,
+// described to oneDNN as K x N "ba", so no reorder), the bias fused.
+// Owns a cache of primitives keyed by (M, K, N, bias), each created on first
+// use and kept; a full cache (Options::max_primitives) is cleared first.
+// Thread-safe: the cache is under a mutex; each call executes on the calling
+// thread's own stream and scratchpad, with libtorch's intra-op thread count.
+#ifndef GCVLA_MODELS_NN_ONEDNN_MATMUL_H_
+#define GCVLA_MODELS_NN_ONEDNN_MATMUL_H_
+
+#include <cstdint>
+#include <memory>
+#include <string>
+#include <vector>
+
+#include "absl/base/thread_annotations.h"
+#include "absl/container/flat_hash_map.h"
+#include "absl/status/statusor.h"
+#include "absl/synchronization/mutex.h"
+#include "models/nn/torch_includes.h"
+
+namespace gcvla {
+
+class OneDnnMatmul {
+ public:
+  struct Options {
+    int max_primitives = 512;  // cached (M, K, N, bias) shapes, at most
+  };
+  struct Stats {
+    int64_t primitives_created = 0;  // cache misses so far
+    int64_t cache_hits = 0;
+    int64_t cached = 0;  // primitives held now
+  };
+  // One cached primitive: its shape and oneDNN's name for the kernel it
+  // picked (e.g. "brg:avx512_core"), for benchmarks and tests.
+  struct CachedShape {
+    int64_t m = 0, k = 0, n = 0;
+    bool bias = false;
+    std::string implementation;
+  };
+
+  // INVALID_ARGUMENT quoting max_primitives when it is below 1.
+  static absl::StatusOr<std::unique_ptr<OneDnnMatmul>> Create(
+      const Options& options);
+  // The process-wide instance ApplyLinear uses (default Options).
+  static OneDnnMatmul& Shared();
+
+  ~OneDnnMatmul();
+
+  // True when Linear takes these operands: CPU fp32 x with at least one
+  // dimension and its last dimension K, a contiguous fp32 N x K weight, an
+  // undefined or contiguous fp32 bias of N, and no autograd to record.
+  static bool Takes(const torch::Tensor& x, const torch::Tensor& weight,
+                    const torch::Tensor& bias);
+  // at::linear(x, weight, bias) for operands that Takes(); x of any rank and
+  // strides (made contiguous first), y of x's shape with K -> N.
+  torch::Tensor Linear(const torch::Tensor& x, const torch::Tensor& weight,
+                       const torch::Tensor& bias);
+
+  Stats stats() const;
+  std::vector<CachedShape> Cached() const;
+
+ private:
+  struct Key {
+    int64_t m, k, n;
+    bool bias;
+    bool operator==(const Key& o) const {
+      return m == o.m && k == o.k && n == o.n && bias == o.bias;
+    }
+    template <typename H>
+    friend H AbslHashValue(H h, const Key& key) {
+      return H::combine(std::move(h), key.m, key.k, key.n, key.bias);
+    }
+  };
+  struct Primitive;  // dnnl objects, kept out of this header
+
+  explicit OneDnnMatmul(const Options& options);
+  std::shared_ptr<const Primitive> Find(const Key& key);
+
+  const Options options_;
+  mutable absl::Mutex mu_;
+  absl::flat_hash_map<Key, std::shared_ptr<const Primitive>> primitives_
+      ABSL_GUARDED_BY(mu_);
+  Stats stats_ ABSL_GUARDED_BY(mu_);
+};
+
+}  // namespace gcvla
+
+#endif  // GCVLA_MODELS_NN_ONEDNN_MATMUL_H_

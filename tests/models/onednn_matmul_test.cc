@@ -1,0 +1,249 @@
+// OneDnnMatmul (models/nn/onednn_matmul.h) and the fp32 dispatch of
+// ApplyLinear (models/nn/fp32_matmul.h): oneDNN's product against
+// at::linear within the fp32 bound below, 3-D, strided and empty inputs,
+// the primitive cache, the operands it refuses, the kAuto rule, its
+// threads, and a bf16 matmul (libtorch) beside it in one process.
+//
+// The bound: each of at::linear and oneDNN sums K products and a bias in
+// fp32, in some order, with or without FMA; each result then differs from
+// the exact y by at most gamma_{K+1} (|x| |W|^T + |b|) per element
+// (Higham, Accuracy and Stability of Numerical Algorithms, 3.1), with
+// gamma_n = n u / (1 - n u) and u = 2^-24. So the two differ by at most
+// twice that: a worst case, not a tail, so it cannot flake.
+#include "models/nn/onednn_matmul.h"
+
+#include <gtest/gtest.h>
+#include <omp.h>
+
+#include <cstdlib>
+#include <string>
+#include <thread>
+#include <vector>
+
+#include "absl/strings/match.h"
+#include "dnnl.hpp"
+#include "models/nn/fp32_matmul.h"
+#include "models/nn/linear.h"
+
+namespace gcvla {
+namespace {
+
+// Elementwise 2 gamma_{K+1} (|x| |W|^T + |b|), in double.
+at::Tensor Fp32PairBound(const at::Tensor& x, const at::Tensor& w,
+                         const at::Tensor& b) {
+  const double u = 1.0 / (1 << 24);
+  const double n = static_cast<double>(w.size(1) + 1);
+  const double gamma = n * u / (1 - n * u);
+  at::Tensor magnitude =
+      at::matmul(x.abs().to(at::kDouble), w.abs().to(at::kDouble).t());
+  if (b.defined()) magnitude = magnitude + b.abs().to(at::kDouble);
+  return 2 * gamma * magnitude;
+}
+
+// Count of elements of |y - at::linear| over the bound (0 expected).
+int64_t OverBound(const at::Tensor& y, const at::Tensor& x, const at::Tensor& w,
+                  const at::Tensor& b) {
+  const at::Tensor diff =
+      (y.to(at::kDouble) - at::linear(x, w, b).to(at::kDouble)).abs();
+  return (diff > Fp32PairBound(x, w, b)).sum().item<int64_t>();
+}
+
+std::unique_ptr<OneDnnMatmul> Fresh(int max_primitives = 512) {
+  OneDnnMatmul::Options options;
+  options.max_primitives = max_primitives;
+  return OneDnnMatmul::Create(options).value();
+}
+
+class OneDnnMatmulTest : public testing::Test {
+ protected:
+  void SetUp() override { at::manual_seed(0); }
+  c10::InferenceMode inference_mode_;
+};
+
+TEST_F(OneDnnMatmulTest, MatchesAtLinearWithinTheFp32BoundAtModelShapes) {
+  auto matmul = Fresh();
+  // K from 1 to the base MLP's 2048; the bound grows with K.
+  const std::vector<std::vector<int64_t>> shapes = {
+      {1, 1, 1},       {3, 7, 5},       {380, 64, 192},
+      {10, 384, 1536}, {33, 2048, 512}, {1, 64, 64}};
+  for (const auto& s : shapes) {
+    const at::Tensor x = at::randn({s[0], s[1]});
+    const at::Tensor w = at::randn({s[2], s[1]});
+    const at::Tensor b = at::randn({s[2]});
+    for (const at::Tensor& bias : {b, at::Tensor()}) {
+      const at::Tensor y = matmul->Linear(x, w, bias);
+      ASSERT_EQ(y.sizes(), (std::vector<int64_t>{s[0], s[2]}));
+      EXPECT_EQ(OverBound(y, x, w, bias), 0)
+          << s[0] << "x" << s[1] << "x" << s[2] << " bias " << bias.defined();
+    }
+  }
+}
+
+TEST_F(OneDnnMatmulTest, ThreeDimensionalAndNonContiguousInputs) {
+  auto matmul = Fresh();
+  const at::Tensor w = at::randn({48, 32});
+  const at::Tensor b = at::randn({48});
+  const at::Tensor x3 = at::randn({4, 9, 32});
+  const at::Tensor transposed = at::randn({9, 4, 32}).transpose(0, 1);
+  const at::Tensor sliced = at::randn({4, 9, 64}).slice(2, 0, 64, 2);
+  for (const at::Tensor& x : {x3, transposed, sliced}) {
+    ASSERT_TRUE(OneDnnMatmul::Takes(x, w, b));
+    const at::Tensor y = matmul->Linear(x, w, b);
+    ASSERT_EQ(y.sizes(), (std::vector<int64_t>{4, 9, 48}));
+    EXPECT_EQ(OverBound(y.reshape({-1, 48}), x.reshape({-1, 32}), w, b), 0);
+  }
+}
+
+TEST_F(OneDnnMatmulTest, EmptyBatchGivesAnEmptyResultAndNoPrimitive) {
+  auto matmul = Fresh();
+  const at::Tensor w = at::randn({8, 16});
+  EXPECT_EQ(matmul->Linear(at::randn({0, 16}), w, at::randn({8})).sizes(),
+            (std::vector<int64_t>{0, 8}));
+  EXPECT_EQ(matmul->Linear(at::randn({2, 0, 16}), w, at::Tensor()).sizes(),
+            (std::vector<int64_t>{2, 0, 8}));
+  EXPECT_EQ(matmul->stats().primitives_created, 0);
+}
+
+TEST_F(OneDnnMatmulTest, CachesOnePrimitivePerShapeAndBias) {
+  auto matmul = Fresh();
+  const at::Tensor w = at::randn({24, 16});
+  matmul->Linear(at::randn({5, 16}), w, at::randn({24}));
+  matmul->Linear(at::randn({5, 16}), w, at::randn({24}));  // a hit
+  OneDnnMatmul::Stats stats = matmul->stats();
+  EXPECT_EQ(stats.primitives_created, 1);
+  EXPECT_EQ(stats.cache_hits, 1);
+  matmul->Linear(at::randn({5, 16}), w, at::Tensor());     // no bias: new
+  matmul->Linear(at::randn({6, 16}), w, at::randn({24}));  // new M
+  stats = matmul->stats();
+  EXPECT_EQ(stats.primitives_created, 3);
+  EXPECT_EQ(stats.cached, 3);
+  ASSERT_EQ(matmul->Cached().size(), 3u);
+  EXPECT_FALSE(matmul->Cached().front().implementation.empty());
+}
+
+TEST_F(OneDnnMatmulTest, AFullCacheIsClearedFirst) {
+  auto matmul = Fresh(/*max_primitives=*/2);
+  const at::Tensor w = at::randn({4, 4});
+  for (int64_t m : {1, 2, 3})
+    matmul->Linear(at::randn({m, 4}), w, at::Tensor());
+  EXPECT_EQ(matmul->stats().primitives_created, 3);
+  EXPECT_EQ(matmul->stats().cached, 1);
+}
+
+TEST_F(OneDnnMatmulTest, CreateRefusesNoPrimitivesQuotingTheValue) {
+  OneDnnMatmul::Options options;
+  options.max_primitives = 0;
+  const auto made = OneDnnMatmul::Create(options);
+  ASSERT_FALSE(made.ok());
+  EXPECT_TRUE(absl::StrContains(made.status().message(), "max_primitives"));
+  EXPECT_TRUE(absl::StrContains(made.status().message(), "got 0"));
+}
+
+TEST(OneDnnMatmulTakesTest, RefusesWhatItCannotRunAsIs) {
+  const at::Tensor x = at::randn({3, 8});
+  const at::Tensor w = at::randn({5, 8});
+  EXPECT_TRUE(OneDnnMatmul::Takes(x, w, at::Tensor()));
+  EXPECT_FALSE(OneDnnMatmul::Takes(x, w.to(at::kBFloat16), at::Tensor()));
+  EXPECT_FALSE(OneDnnMatmul::Takes(x.to(at::kDouble), w, at::Tensor()));
+  EXPECT_FALSE(OneDnnMatmul::Takes(x, at::randn({8, 5}).t(), at::Tensor()));
+  EXPECT_FALSE(OneDnnMatmul::Takes(x, at::randn({5, 7}), at::Tensor()));
+  EXPECT_FALSE(OneDnnMatmul::Takes(x, w, at::randn({4})));
+  EXPECT_FALSE(OneDnnMatmul::Takes(x, at::randn({5, 0}), at::Tensor()));
+  // Outside inference mode, a product autograd must record stays torch's.
+  const at::Tensor trained = at::randn({5, 8}).requires_grad_();
+  EXPECT_FALSE(OneDnnMatmul::Takes(x, trained, at::Tensor()));
+  at::NoGradGuard no_grad;
+  EXPECT_TRUE(OneDnnMatmul::Takes(x, trained, at::Tensor()));
+}
+
+TEST(Fp32MatmulTest, ParsesEachNameAndQuotesABadOne) {
+  for (Fp32Matmul k :
+       {Fp32Matmul::kAuto, Fp32Matmul::kOpenBlas, Fp32Matmul::kOneDnn}) {
+    EXPECT_EQ(ParseFp32Matmul(Fp32MatmulName(k)).value(), k);
+  }
+  const auto bad = ParseFp32Matmul("mkl");
+  ASSERT_FALSE(bad.ok());
+  EXPECT_TRUE(absl::StrContains(bad.status().message(), "'mkl'"));
+  EXPECT_TRUE(absl::StrContains(bad.status().message(), "fp32_matmul"));
+}
+
+// The kAuto rule: oneDNN where it runs AVX-512 (every measured shape class
+// won there), OpenBLAS otherwise; ctest's @onednn_avx2 rerun caps oneDNN
+// below AVX-512 with ONEDNN_MAX_CPU_ISA and expects OpenBLAS.
+TEST(Fp32MatmulTest, AutoPicksOneDnnOnlyWhereItRunsAvx512) {
+  const char* expect = std::getenv("GCVLA_EXPECT_FP32_MATMUL");
+  const bool avx512 = __builtin_cpu_supports("avx512f");
+  const Fp32Matmul want = expect != nullptr ? ParseFp32Matmul(expect).value()
+                                            : (avx512 ? Fp32Matmul::kOneDnn
+                                                      : Fp32Matmul::kOpenBlas);
+  EXPECT_EQ(SetFp32Matmul(Fp32Matmul::kAuto), want);
+  EXPECT_EQ(SetFp32Matmul(Fp32Matmul::kOpenBlas), Fp32Matmul::kOpenBlas);
+  EXPECT_EQ(SetFp32Matmul(Fp32Matmul::kOneDnn), Fp32Matmul::kOneDnn);
+  SetFp32Matmul(Fp32Matmul::kAuto);
+}
+
+TEST(Fp32MatmulTest, ApplyLinearFollowsTheChoice) {
+  c10::InferenceMode inference_mode;
+  const at::Tensor x = at::randn({7, 40});
+  const at::Tensor w = at::randn({12, 40});
+  const at::Tensor b = at::randn({12});
+  SetFp32Matmul(Fp32Matmul::kOpenBlas);
+  const int64_t before = OneDnnMatmul::Shared().stats().primitives_created +
+                         OneDnnMatmul::Shared().stats().cache_hits;
+  // The same kernel as at::linear in the same process: the same bits.
+  EXPECT_TRUE(at::equal(ApplyLinear(x, w, b), at::linear(x, w, b)));
+  EXPECT_EQ(OneDnnMatmul::Shared().stats().primitives_created +
+                OneDnnMatmul::Shared().stats().cache_hits,
+            before);
+  SetFp32Matmul(Fp32Matmul::kOneDnn);
+  EXPECT_EQ(OverBound(ApplyLinear(x, w, b), x, w, b), 0);
+  EXPECT_EQ(OneDnnMatmul::Shared().stats().primitives_created +
+                OneDnnMatmul::Shared().stats().cache_hits,
+            before + 1);
+  // bf16 weights are never oneDNN-fp32's: libtorch's bf16 path (when this
+  // machine runs bf16 at all), beside the fp32 primitive in one process.
+  if (CheckBf16LinearRuns(torch::kCPU).ok()) {
+    const at::Tensor y = ApplyLinear(x, w.to(at::kBFloat16), b);
+    EXPECT_EQ(y.scalar_type(), at::kFloat);
+    EXPECT_LT((y - at::linear(x, w, b)).abs().max().item<double>(),
+              0.1 * at::linear(x, w, b).abs().max().item<double>());
+    EXPECT_EQ(OverBound(ApplyLinear(x, w, b), x, w, b), 0);
+  }
+  SetFp32Matmul(Fp32Matmul::kAuto);
+}
+
+// oneDNN (Debian's build runs OpenMP) threads as the calling thread's
+// OpenMP setting says; a worker thread the server starts must get
+// libtorch's intra-op count, not OpenMP's default of one per core.
+TEST(OneDnnMatmulThreadsTest, AFreshThreadRunsWithLibtorchsThreadCount) {
+  at::set_num_threads(1);
+  int after = 0;
+  std::thread([&] {
+    c10::InferenceMode inference_mode;
+    OneDnnMatmul::Shared().Linear(at::randn({16, 16}), at::randn({16, 16}),
+                                  at::Tensor());
+    after = omp_get_max_threads();
+  }).join();
+  EXPECT_EQ(after, 1);
+}
+
+TEST(OneDnnMatmulThreadsTest, ConcurrentCallsOnOneShapeEachGetTheirProduct) {
+  auto matmul = Fresh();
+  const at::Tensor w = at::randn({64, 96});
+  const at::Tensor b = at::randn({64});
+  std::vector<at::Tensor> xs, ys(4);
+  for (int i = 0; i < 4; ++i) xs.push_back(at::randn({50, 96}));
+  std::vector<std::thread> threads;
+  for (int i = 0; i < 4; ++i) {
+    threads.emplace_back([&, i] {
+      c10::InferenceMode inference_mode;
+      for (int r = 0; r < 20; ++r) ys[i] = matmul->Linear(xs[i], w, b);
+    });
+  }
+  for (std::thread& t : threads) t.join();
+  c10::InferenceMode inference_mode;
+  for (int i = 0; i < 4; ++i) EXPECT_EQ(OverBound(ys[i], xs[i], w, b), 0);
+}
+
+}  // namespace
+}  // namespace gcvla
