@@ -108,9 +108,10 @@ ABSL_FLAG(std::string, precision, "fp32",
           "repository model's batching.json \"precision\" overrides it");
 ABSL_FLAG(std::string, fp32_matmul, "auto",
           "auto, openblas or onednn: the kernel of fp32 Linears (auto: "
-          "oneDNN where it runs AVX-512, measured about 2x OpenBLAS there, "
-          "else OpenBLAS; docs/MODELS.md \"fp32 matmul kernel\"); bf16 "
-          "models always run libtorch's oneDNN bf16 matmul");
+          "oneDNN where it runs AVX-512, for products above 2^15 "
+          "multiply-adds, about 2x OpenBLAS there; else OpenBLAS; "
+          "docs/MODELS.md \"fp32 matmul kernel\"); bf16 models always run "
+          "libtorch's oneDNN bf16 matmul");
 ABSL_FLAG(int, max_instruction_bytes, 1024, "longest instruction, bytes");
 // Bounded work per request and per connection.
 ABSL_FLAG(int, max_message_bytes, 4 << 20, "largest gRPC message, bytes");
@@ -498,10 +499,9 @@ int Run() {
                  std::string(fp32_matmul.status().message()).c_str());
     return 1;
   }
-  std::fprintf(stderr,
-               "gcvla_server: fp32 matmul kernel %s (--fp32_matmul %s)\n",
-               std::string(Fp32MatmulName(SetFp32Matmul(*fp32_matmul))).c_str(),
-               std::string(Fp32MatmulName(*fp32_matmul)).c_str());
+  SetFp32Matmul(*fp32_matmul);
+  std::fprintf(stderr, "gcvla_server: fp32 matmul kernel %s\n",
+               DescribeFp32Matmul().c_str());
   PolicyServer::Options options = ServerOptions();
   absl::StatusOr<VersionPolicy> policy = VersionPolicy::Parse(
       absl::GetFlag(FLAGS_version_policy), "--version_policy");

@@ -37,10 +37,8 @@ absl::StatusOr<Fp32Matmul> ParseFp32Matmul(absl::string_view text) {
 }
 
 bool OneDnnFp32MatmulWinsHere() {
-  // Measured basis (docs/measured/fp32_matmul_*.json, one thread, same run):
-  // on the AVX-512 EPYC hosts oneDNN's brgemm fp32 matmul ran every model
-  // shape class, 1 x 64 x 64 to 16000 x 128 x 512, at about 2x OpenBLAS's
-  // Haswell kernel; no class lost, so the rule has no shape bound.
+  // Measured on the AVX-512 EPYC hosts (see kOpenBlasMaxMultiplyAdds):
+  // oneDNN's brgemm kernel (brg:avx512_core) against OpenBLAS's Haswell one.
   static const bool wins =
       dnnl::get_effective_cpu_isa() >= dnnl::cpu_isa::avx512_core;
   return wins;
@@ -48,14 +46,33 @@ bool OneDnnFp32MatmulWinsHere() {
 
 Fp32Matmul SetFp32Matmul(Fp32Matmul kernel) {
   Chosen().store(kernel, std::memory_order_relaxed);
-  return Fp32MatmulInEffect();
+  return kernel;
 }
 
-Fp32Matmul Fp32MatmulInEffect() {
-  const Fp32Matmul kernel = Chosen().load(std::memory_order_relaxed);
-  if (kernel != Fp32Matmul::kAuto) return kernel;
-  return OneDnnFp32MatmulWinsHere() ? Fp32Matmul::kOneDnn
-                                    : Fp32Matmul::kOpenBlas;
+Fp32Matmul Fp32MatmulChosen() {
+  return Chosen().load(std::memory_order_relaxed);
+}
+
+bool Fp32LinearOnOneDnn(int64_t m, int64_t k, int64_t n) {
+  switch (Fp32MatmulChosen()) {
+    case Fp32Matmul::kOneDnn:
+      return true;
+    case Fp32Matmul::kOpenBlas:
+      return false;
+    case Fp32Matmul::kAuto:
+      break;
+  }
+  return OneDnnFp32MatmulWinsHere() && m * k * n > kOpenBlasMaxMultiplyAdds;
+}
+
+std::string DescribeFp32Matmul() {
+  const Fp32Matmul chosen = Fp32MatmulChosen();
+  if (chosen != Fp32Matmul::kAuto) return std::string(Fp32MatmulName(chosen));
+  if (!OneDnnFp32MatmulWinsHere()) {
+    return "openblas (auto: oneDNN runs below AVX-512 here)";
+  }
+  return absl::StrCat("onednn above ", kOpenBlasMaxMultiplyAdds,
+                      " multiply-adds, openblas up to it (auto)");
 }
 
 }  // namespace gcvla

@@ -2,12 +2,13 @@
 // weight): OpenBLAS through at::linear, or oneDNN's matmul primitive
 // (OneDnnMatmul). Process-wide, like SetComputeThreads: set once before the
 // model runs (gcvla_server's --fp32_matmul); reading it is lock-free.
-// kAuto resolves by the rule of UseOneDnnForFp32Linear (docs/MODELS.md
+// kAuto picks per product by Fp32LinearOnOneDnn's rule (docs/MODELS.md
 // "fp32 matmul kernel" has its measured basis).
 #ifndef GCVLA_MODELS_NN_FP32_MATMUL_H_
 #define GCVLA_MODELS_NN_FP32_MATMUL_H_
 
 #include <cstdint>
+#include <string>
 
 #include "absl/status/statusor.h"
 #include "absl/strings/string_view.h"
@@ -21,17 +22,32 @@ absl::string_view Fp32MatmulName(Fp32Matmul kernel);
 // The inverse of Fp32MatmulName; INVALID_ARGUMENT quoting `text` otherwise.
 absl::StatusOr<Fp32Matmul> ParseFp32Matmul(absl::string_view text);
 
-// Sets the process-wide choice (default kAuto) and returns what it
-// resolves to here (kOpenBlas or kOneDnn).
+// Sets the process-wide choice (default kAuto); returns `kernel`.
 Fp32Matmul SetFp32Matmul(Fp32Matmul kernel);
-// The choice in force, resolved (kOpenBlas or kOneDnn).
-Fp32Matmul Fp32MatmulInEffect();
+// The choice in force (possibly kAuto).
+Fp32Matmul Fp32MatmulChosen();
 
-// The kAuto rule: true when oneDNN's fp32 matmul runs at AVX-512 or wider
-// on this CPU (dnnl::get_effective_cpu_isa, so ONEDNN_MAX_CPU_ISA counts).
-// Every shape class measured (tests/bench/fp32_matmul_bench.cc) was faster
-// there; below AVX-512 nothing was measured and OpenBLAS stays.
+// kAuto's products: at most this many multiply-adds (M K N) stay on
+// OpenBLAS. Measured basis (docs/measured/fp32_matmul_kernels.json, one
+// thread, same run): oneDNN's call costs about 1 us more than at::linear's
+// (5.3-6 against 4.2-5 us), so every product up to 2^15 multiply-adds
+// (1 x 64 x 1 to 16 x 64 x 32) ran 0.80-0.97x OpenBLAS on oneDNN, and every
+// larger one 1.00-2.49x (1.9-2.0x from about 2^20 on).
+inline constexpr int64_t kOpenBlasMaxMultiplyAdds = int64_t{1} << 15;
+
+// The kAuto rule's first half: true when oneDNN's fp32 matmul runs at
+// AVX-512 or wider here (dnnl::get_effective_cpu_isa, so ONEDNN_MAX_CPU_ISA
+// counts). Below AVX-512 nothing was measured and OpenBLAS stays.
 bool OneDnnFp32MatmulWinsHere();
+
+// Whether an fp32 Linear of M x K times K x N runs on oneDNN under the
+// choice in force: kOneDnn always, kOpenBlas never, kAuto where
+// OneDnnFp32MatmulWinsHere() and M K N > kOpenBlasMaxMultiplyAdds.
+bool Fp32LinearOnOneDnn(int64_t m, int64_t k, int64_t n);
+
+// The choice in force in words, for the start-up log: "openblas",
+// "onednn", or for kAuto what it resolved to here.
+std::string DescribeFp32Matmul();
 
 }  // namespace gcvla
 

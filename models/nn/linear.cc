@@ -9,9 +9,11 @@ namespace gcvla {
 torch::Tensor ApplyLinear(const torch::Tensor& x, const torch::Tensor& weight,
                           const torch::Tensor& bias) {
   if (weight.scalar_type() != at::kBFloat16) {
-    if (Fp32MatmulInEffect() == Fp32Matmul::kOneDnn &&
-        OneDnnMatmul::Takes(x, weight, bias)) {
-      return OneDnnMatmul::Shared().Linear(x, weight, bias);
+    if (OneDnnMatmul::Takes(x, weight, bias)) {
+      const int64_t n = weight.size(0), k = weight.size(1);
+      if (Fp32LinearOnOneDnn(x.numel() / k, k, n)) {
+        return OneDnnMatmul::Shared().Linear(x, weight, bias);
+      }
     }
     return at::linear(x, weight, bias);
   }

@@ -1,6 +1,6 @@
 // Linear: torch::nn::Linear whose weight may be held in bfloat16. With an
-// fp32 weight, forward is at::linear (OpenBLAS) or, where Fp32MatmulInEffect
-// says kOneDnn, OneDnnMatmul (models/nn/fp32_matmul.h; within fp32 rounding
+// fp32 weight, forward is at::linear (OpenBLAS) or, where Fp32LinearOnOneDnn
+// says so, OneDnnMatmul (models/nn/fp32_matmul.h; within fp32 rounding
 // of at::linear, not bit for bit);
 // with a bf16 one (HoldLinearWeightsInBf16), the input is rounded to bf16,
 // multiplied in bf16 with fp32 accumulation (libtorch's oneDNN kernel), the

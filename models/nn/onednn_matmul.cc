@@ -31,6 +31,42 @@ ThreadState& ThisThread() {
   return state;
 }
 
+// A recorded oneDNN Linear: the forward is OneDnnMatmul's own product (so a
+// recorded pass gives the values an unrecorded one does, bit for bit), the
+// backward torch's matmuls (the weights never require grad in serving).
+class RecordedLinear : public torch::autograd::Function<RecordedLinear> {
+ public:
+  static at::Tensor forward(torch::autograd::AutogradContext* ctx,
+                            const at::Tensor& x, const at::Tensor& weight,
+                            const at::Tensor& bias, OneDnnMatmul* matmul) {
+    ctx->save_for_backward({x, weight});
+    at::NoGradGuard no_grad;
+    return matmul->Linear(x, weight, bias);
+  }
+  static torch::autograd::variable_list backward(
+      torch::autograd::AutogradContext* ctx,
+      torch::autograd::variable_list grads) {
+    const torch::autograd::variable_list saved = ctx->get_saved_variables();
+    const at::Tensor& x = saved[0];
+    const at::Tensor& weight = saved[1];
+    const at::Tensor rows = grads[0].reshape({-1, weight.size(0)});
+    at::Tensor grad_x, grad_weight, grad_bias;
+    if (ctx->needs_input_grad(0)) grad_x = grads[0].matmul(weight);
+    if (ctx->needs_input_grad(1)) {
+      grad_weight = rows.t().mm(x.reshape({-1, weight.size(1)}));
+    }
+    if (ctx->needs_input_grad(2)) grad_bias = rows.sum(0);
+    return {grad_x, grad_weight, grad_bias, at::Tensor()};
+  }
+};
+
+bool RecordsGrad(const torch::Tensor& x, const torch::Tensor& weight,
+                 const torch::Tensor& bias) {
+  return at::GradMode::is_enabled() &&
+         (x.requires_grad() || weight.requires_grad() ||
+          (bias.defined() && bias.requires_grad()));
+}
+
 }  // namespace
 
 struct OneDnnMatmul::Primitive {
@@ -73,10 +109,7 @@ bool OneDnnMatmul::Takes(const torch::Tensor& x, const torch::Tensor& weight,
                          bias.size(0) != n || !bias.is_contiguous())) {
     return false;
   }
-  const bool records_grad = at::GradMode::is_enabled() &&
-                            (x.requires_grad() || weight.requires_grad() ||
-                             (bias.defined() && bias.requires_grad()));
-  return !records_grad;
+  return true;
 }
 
 std::shared_ptr<const OneDnnMatmul::Primitive> OneDnnMatmul::Find(
@@ -116,6 +149,9 @@ std::shared_ptr<const OneDnnMatmul::Primitive> OneDnnMatmul::Find(
 torch::Tensor OneDnnMatmul::Linear(const torch::Tensor& x,
                                    const torch::Tensor& weight,
                                    const torch::Tensor& bias) {
+  if (RecordsGrad(x, weight, bias)) {
+    return RecordedLinear::apply(x, weight, bias, this);
+  }
   const int64_t k = weight.size(1), n = weight.size(0);
   std::vector<int64_t> y_shape = x.sizes().vec();
   y_shape.back() = n;

@@ -48,12 +48,14 @@ class OneDnnMatmul {
   ~OneDnnMatmul();
 
   // True when Linear takes these operands: CPU fp32 x with at least one
-  // dimension and its last dimension K, a contiguous fp32 N x K weight, an
-  // undefined or contiguous fp32 bias of N, and no autograd to record.
+  // dimension and its last dimension K, a contiguous fp32 N x K weight, and
+  // an undefined or contiguous fp32 bias of N.
   static bool Takes(const torch::Tensor& x, const torch::Tensor& weight,
                     const torch::Tensor& bias);
   // at::linear(x, weight, bias) for operands that Takes(); x of any rank and
-  // strides (made contiguous first), y of x's shape with K -> N.
+  // strides (made contiguous first), y of x's shape with K -> N. Under
+  // autograd the forward is this same product (the same bits) and the
+  // backward torch's matmuls.
   torch::Tensor Linear(const torch::Tensor& x, const torch::Tensor& weight,
                        const torch::Tensor& bias);
 

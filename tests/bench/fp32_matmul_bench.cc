@@ -4,9 +4,10 @@
 // acts), the best CPU time of at::linear (OpenBLAS) against OneDnnMatmul's
 // primitive on plain row-major memory, bias fused and bias added after,
 // interleaved round by round. Primitive creation is timed on its own (a fresh
-// cache's first call against the steady call). Threads: libtorch's intra-op
-// count (--intra_op_threads, the server's default 1); the JSON records what
-// oneDNN's OpenMP runtime saw on the calling thread and on a fresh thread.
+// cache's first call, wall time, less the steady call's best CPU time).
+// Freed memory is kept for reuse, as gcvla_server does. Threads: libtorch's
+// intra-op count (--intra_op_threads, the server's default 1); the JSON records
+// what oneDNN's OpenMP runtime saw on the calling thread and on a fresh thread.
 //
 //   build/tests/bench/fp32_matmul_bench > docs/measured/fp32_matmul_<host>.json
 #include <omp.h>
@@ -29,6 +30,7 @@
 #include "absl/flags/parse.h"
 #include "absl/strings/str_split.h"
 #include "dnnl.hpp"
+#include "models/allocator_tuning.h"
 #include "models/compute_threads.h"
 #include "models/init_package.h"
 #include "models/nn/fp32_matmul.h"
@@ -128,23 +130,18 @@ nlohmann::json MeasureShape(const Shape& s) {
   const at::Tensor w = at::randn({s.n, s.k});
   const at::Tensor b = s.bias ? at::randn({s.n}) : at::Tensor();
   std::unique_ptr<OneDnnMatmul> fresh = OneDnnMatmul::Create({}).value();
-  auto start = std::chrono::steady_clock::now();
+  const auto start = std::chrono::steady_clock::now();
   fresh->Linear(x, w, b);
   const double first_call_s =
       std::chrono::duration<double>(std::chrono::steady_clock::now() - start)
           .count();
-  start = std::chrono::steady_clock::now();
-  fresh->Linear(x, w, b);
-  const double second_call_s =
-      std::chrono::duration<double>(std::chrono::steady_clock::now() - start)
-          .count();
-  at::Tensor y_blas = at::empty({s.m, s.n});
-  const std::vector<double> best = BestSeconds(
-      [&] { at::linear_out(y_blas, x, w, b); }, [&] { fresh->Linear(x, w, b); },
-      [&] {
-        at::Tensor y = fresh->Linear(x, w, at::Tensor());
-        if (s.bias) y.add_(b);
-      });
+  // Both allocate their result, as ApplyLinear's callers get it.
+  const std::vector<double> best =
+      BestSeconds([&] { at::linear(x, w, b); }, [&] { fresh->Linear(x, w, b); },
+                  [&] {
+                    at::Tensor y = fresh->Linear(x, w, at::Tensor());
+                    if (s.bias) y.add_(b);
+                  });
   const double flop = 2.0 * s.m * s.k * s.n;
   const double max_abs_diff =
       (fresh->Linear(x, w, b) - at::linear(x, w, b)).abs().max().item<double>();
@@ -158,7 +155,8 @@ nlohmann::json MeasureShape(const Shape& s) {
           {"onednn_over_openblas", best[0] / best[1]},
           {"openblas_us", best[0] * 1e6},
           {"onednn_us", best[1] * 1e6},
-          {"primitive_creation_us", (first_call_s - second_call_s) * 1e6},
+          {"first_call_us", first_call_s * 1e6},
+          {"primitive_creation_us", (first_call_s - best[1]) * 1e6},
           {"onednn_implementation", fresh->Cached().front().implementation},
           {"max_abs_diff", max_abs_diff}};
 }
@@ -228,5 +226,6 @@ int Run() {
 
 int main(int argc, char** argv) {
   absl::ParseCommandLine(argc, argv);
+  gcvla::KeepFreedMemoryForReuse();  // as gcvla_server does by default
   return gcvla::Run();
 }

@@ -23,6 +23,7 @@
 #include "absl/strings/match.h"
 #include "dnnl.hpp"
 #include "models/nn/fp32_matmul.h"
+#include "torch/csrc/autograd/autograd.h"
 #include "models/nn/linear.h"
 
 namespace gcvla {
@@ -149,11 +150,49 @@ TEST(OneDnnMatmulTakesTest, RefusesWhatItCannotRunAsIs) {
   EXPECT_FALSE(OneDnnMatmul::Takes(x, at::randn({5, 7}), at::Tensor()));
   EXPECT_FALSE(OneDnnMatmul::Takes(x, w, at::randn({4})));
   EXPECT_FALSE(OneDnnMatmul::Takes(x, at::randn({5, 0}), at::Tensor()));
-  // Outside inference mode, a product autograd must record stays torch's.
-  const at::Tensor trained = at::randn({5, 8}).requires_grad_();
-  EXPECT_FALSE(OneDnnMatmul::Takes(x, trained, at::Tensor()));
+}
+
+// Recorded (the guided RTC path): the forward is the unrecorded product bit
+// for bit (the same kernel and shape; docs/MODELS.md "What runs under
+// autograd"), and the gradients are torch's within the fp32 bound.
+TEST(OneDnnMatmulGradTest, RecordedForwardIsTheUnrecordedOneAndGradsMatch) {
+  auto matmul = Fresh();
+  const at::Tensor w = at::randn({12, 40});
+  const at::Tensor b = at::randn({12});
+  const at::Tensor x0 = at::randn({3, 5, 40});
+  at::Tensor unrecorded;
+  {
+    at::NoGradGuard no_grad;
+    unrecorded = matmul->Linear(x0, w, b);
+  }
+  const at::Tensor x = x0.clone().requires_grad_();
+  const at::Tensor y = matmul->Linear(x, w, b);
+  ASSERT_TRUE(y.requires_grad());
+  EXPECT_TRUE(at::equal(y.detach(), unrecorded));
+  const at::Tensor e = at::randn_like(y);
+  const at::Tensor grad = torch::autograd::grad({y}, {x}, {e})[0];
+  const at::Tensor x_ref = x0.clone().requires_grad_();
+  const at::Tensor grad_ref =
+      torch::autograd::grad({at::linear(x_ref, w, b)}, {x_ref}, {e})[0];
+  // A weight that requires grad gets one too (serving never asks for it).
+  const at::Tensor wg = w.clone().requires_grad_();
+  const at::Tensor grad_w =
+      torch::autograd::grad({matmul->Linear(x0, wg, b)}, {wg}, {e})[0];
+  const at::Tensor wg_ref = w.clone().requires_grad_();
+  const at::Tensor grad_w_ref =
+      torch::autograd::grad({at::linear(x0, wg_ref, b)}, {wg_ref}, {e})[0];
+  // grad_x = e W sums N = 12 products, grad_w = e^T x sums M = 15: each
+  // pair within 2 gamma_n of its magnitudes, as above.
   at::NoGradGuard no_grad;
-  EXPECT_TRUE(OneDnnMatmul::Takes(x, trained, at::Tensor()));
+  const auto gamma = [](double n) {
+    return n / (1 << 24) / (1 - n / (1 << 24));
+  };
+  const at::Tensor e_rows = e.reshape({-1, 12}).abs();
+  const at::Tensor bound_x = 2 * gamma(12) * at::matmul(e.abs(), w.abs());
+  const at::Tensor bound_w =
+      2 * gamma(15) * e_rows.t().mm(x0.reshape({-1, 40}).abs());
+  EXPECT_EQ(((grad - grad_ref).abs() > bound_x).sum().item<int64_t>(), 0);
+  EXPECT_EQ(((grad_w - grad_w_ref).abs() > bound_w).sum().item<int64_t>(), 0);
 }
 
 TEST(Fp32MatmulTest, ParsesEachNameAndQuotesABadOne) {
@@ -167,18 +206,28 @@ TEST(Fp32MatmulTest, ParsesEachNameAndQuotesABadOne) {
   EXPECT_TRUE(absl::StrContains(bad.status().message(), "fp32_matmul"));
 }
 
-// The kAuto rule: oneDNN where it runs AVX-512 (every measured shape class
-// won there), OpenBLAS otherwise; ctest's @onednn_avx2 rerun caps oneDNN
-// below AVX-512 with ONEDNN_MAX_CPU_ISA and expects OpenBLAS.
-TEST(Fp32MatmulTest, AutoPicksOneDnnOnlyWhereItRunsAvx512) {
+// The kAuto rule: oneDNN where it runs AVX-512 (every measured product
+// above 2^15 multiply-adds won there), for products above 2^15 only;
+// OpenBLAS otherwise. ctest's @onednn_avx2 rerun caps oneDNN below AVX-512
+// with ONEDNN_MAX_CPU_ISA and expects OpenBLAS everywhere.
+TEST(Fp32MatmulTest, AutoPicksOneDnnForLargeProductsWhereItRunsAvx512) {
   const char* expect = std::getenv("GCVLA_EXPECT_FP32_MATMUL");
-  const bool avx512 = __builtin_cpu_supports("avx512f");
-  const Fp32Matmul want = expect != nullptr ? ParseFp32Matmul(expect).value()
-                                            : (avx512 ? Fp32Matmul::kOneDnn
-                                                      : Fp32Matmul::kOpenBlas);
-  EXPECT_EQ(SetFp32Matmul(Fp32Matmul::kAuto), want);
-  EXPECT_EQ(SetFp32Matmul(Fp32Matmul::kOpenBlas), Fp32Matmul::kOpenBlas);
-  EXPECT_EQ(SetFp32Matmul(Fp32Matmul::kOneDnn), Fp32Matmul::kOneDnn);
+  const bool avx512 =
+      expect != nullptr ? ParseFp32Matmul(expect).value() == Fp32Matmul::kOneDnn
+                        : __builtin_cpu_supports("avx512f");
+  SetFp32Matmul(Fp32Matmul::kAuto);
+  EXPECT_EQ(Fp32LinearOnOneDnn(32, 32, 33), avx512);  // 33792 > 2^15
+  EXPECT_EQ(Fp32LinearOnOneDnn(1, 14, 512), false);   // 7168
+  EXPECT_EQ(Fp32LinearOnOneDnn(8, 64, 64), false);    // 32768 = 2^15
+  EXPECT_EQ(Fp32LinearOnOneDnn(950, 512, 2048), avx512);
+  EXPECT_TRUE(absl::StrContains(DescribeFp32Matmul(),
+                                avx512 ? "onednn above 32768" : "openblas"));
+  SetFp32Matmul(Fp32Matmul::kOpenBlas);
+  EXPECT_FALSE(Fp32LinearOnOneDnn(950, 512, 2048));
+  EXPECT_EQ(DescribeFp32Matmul(), "openblas");
+  SetFp32Matmul(Fp32Matmul::kOneDnn);
+  EXPECT_TRUE(Fp32LinearOnOneDnn(1, 1, 1));
+  EXPECT_EQ(DescribeFp32Matmul(), "onednn");
   SetFp32Matmul(Fp32Matmul::kAuto);
 }
 

@@ -243,8 +243,7 @@ def test_every_option_matches_reference_on_each_fp32_kernel(
     """--fp32_matmul forced each way (the default, auto, is one of them):
     both stay within the parity tolerances of the fp32 reference."""
     served = start_server("--intra_op_threads", "1", "--fp32_matmul", kernel)
-    assert f"fp32 matmul kernel {kernel} (--fp32_matmul {kernel})" in \
-        served.log()
+    assert f"fp32 matmul kernel {kernel}\n" in served.log()
     policy, package = reference
     with gcvla_client.PolicyClient(served.address, timeout=60) as c:
         run_parity_cases(c, policy, package.fingerprint)
