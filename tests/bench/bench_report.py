@@ -471,6 +471,129 @@ def precision_section(measured):
     return out
 
 
+def _fp32_kernel_bins(shapes):
+    """fp32_matmul_bench's shapes by product size (M K N multiply-adds):
+    count and min / median / max of oneDNN ÷ OpenBLAS speed."""
+    bins = [(0, 2 ** 15, "≤ 2^15"), (2 ** 15, 2 ** 20, "2^15 – 2^20"),
+            (2 ** 20, 2 ** 24, "2^20 – 2^24"), (2 ** 24, 2 ** 60, "> 2^24")]
+    rows = []
+    for lo, hi, label in bins:
+        r = sorted(s["onednn_over_openblas"] for s in shapes
+                   if lo < s["m"] * s["k"] * s["n"] <= hi)
+        if r:
+            rows.append(f"| {label} | {len(r)} | {r[0]:.2f} | "
+                        f"{r[len(r) // 2]:.2f} | {r[-1]:.2f} |")
+    return rows
+
+
+def _fp32_e2e_rows(config, inproc):
+    """One row per batch size: best CPU µs/request of each kernel choice
+    (inprocess_bench --fp32_matmuls, measured in turn) and their ratio."""
+    best = {}
+    for r in inproc["results"]:
+        key = (r["batch_size"], r.get("fp32_matmul", "auto"))
+        best[key] = min(best.get(key, 1e30), r["cpu_us_per_request"])
+    rows = []
+    for b in sorted({k[0] for k in best}):
+        blas, auto = best.get((b, "openblas")), best.get((b, "auto"))
+        if blas and auto:
+            rows.append(f"| {config} | {b} | {blas:.0f} | {auto:.0f} | "
+                        f"{auto / blas:.2f} |")
+    return rows
+
+
+def fp32_matmul_section(measured):
+    """docs/BENCHMARKS.md's "fp32 matmul kernels" section from
+    tests/bench/fp32_matmul_bench.sh's files in `measured`, or []."""
+    path = f"{measured}/fp32_matmul_kernels.json"
+    if not os.path.exists(path):
+        return []
+    k = load(path)
+    shapes = k["shapes"]
+    issue = sorted((s for s in shapes
+                    if any(w.startswith("issue") for w in s["first_seen_in"])),
+                   key=lambda s: s["m"] * s["k"] * s["n"])
+    fused = sorted(s["onednn_fused_bias_gflops"] / s["onednn_bias_after_gflops"]
+                   for s in shapes if s["bias"])
+    created = sorted(s["primitive_creation_us"] for s in shapes)
+    t = k["threading"]
+    out = ["## fp32 matmul kernels: OpenBLAS against oneDNN (issue #29)", "",
+           "`tests/bench/fp32_matmul_bench.sh` (files in `docs/measured/"
+           "fp32_matmul_*`): `fp32_matmul_bench` times, per shape class, "
+           "`at::linear` (OpenBLAS, its Haswell kernel here) against "
+           "`OneDnnMatmul` (`models/nn/onednn_matmul.h`: oneDNN "
+           f"{k['onednn_version']}'s matmul primitive on plain row-major "
+           "memory, x `ab`, the weight as torch stores it described as K × N "
+           "`ba`, no reorder, the primitive cached), interleaved round by "
+           f"round, the best CPU time of {k['rounds']} rounds, "
+           f"{k['intra_op_threads']} thread. The shapes: the issue's GEMM "
+           "table and every Linear that tiny, small and base run at batch 1 "
+           f"and 16, recorded from the cache while the model acts: "
+           f"{len(shapes)} classes. oneDNN picked `"
+           f"{'`, `'.join(sorted({s['onednn_implementation'] for s in shapes}))}"
+           "` for every one.", "",
+           "| M K N (multiply-adds) | shapes | oneDNN ÷ OpenBLAS, min | "
+           "median | max |", "|---|---|---|---|---|"] + _fp32_kernel_bins(
+               shapes) + ["",
+           "| M × K × N | what | OpenBLAS GFLOP/s | oneDNN GFLOP/s | "
+           "oneDNN ÷ OpenBLAS |", "|---|---|---|---|---|"]
+    for s in issue:
+        what = [w for w in s["first_seen_in"] if w.startswith("issue")][0]
+        out.append(f"| {s['m']}×{s['k']}×{s['n']} | {what[7:]} | "
+                   f"{s['openblas_gflops']:.1f} | "
+                   f"{s['onednn_fused_bias_gflops']:.1f} | "
+                   f"{s['onednn_over_openblas']:.2f} |")
+    small = [s for s in shapes if s["m"] * s["k"] * s["n"] <= 2 ** 15]
+    lost = sorted(s["onednn_over_openblas"] for s in small
+                  if s["onednn_over_openblas"] < 1)
+    won = [s for s in small if s["onednn_over_openblas"] >= 1]
+    least = min(shapes, key=lambda s: s["m"] * s["k"] * s["n"])
+    out += ["",
+            f"Up to 2^15 multiply-adds the call's own cost decides (the "
+            f"smallest, {least['m']}×{least['k']}×{least['n']}: OpenBLAS "
+            f"{least['openblas_us']:.1f} µs, oneDNN {least['onednn_us']:.1f} "
+            f"µs, the primitive cached): {len(lost)} "
+            f"of {len(small)} shapes ran slower on oneDNN "
+            f"({lost[0]:.2f}–{lost[-1]:.2f}×); the {len(won)} that won "
+            + ("are all M = 1 products" if all(s["m"] == 1 for s in won)
+               else "include M > 1 products") +
+            ", a few µs each. Above 2^15 "
+            "no shape lost, and from 2^20 on oneDNN's AVX-512 brgemm kernel "
+            "ran about 2× OpenBLAS. So `--fp32_matmul auto` "
+            "(the default) sends fp32 Linears above 2^15 multiply-adds to "
+            "oneDNN where oneDNN runs AVX-512, the rest to OpenBLAS "
+            "(docs/MODELS.md \"fp32 matmul kernel\"). Bias fused into the "
+            f"primitive against added after: median {fused[len(fused) // 2]:.2f}× "
+            "the speed (so it is fused). Primitive creation, once per shape "
+            f"(the first call, less a steady one): median {created[len(created) // 2]:.0f} µs; "
+            "the process's first one also initializes oneDNN. Threads: "
+            f"Debian's libdnnl runs {k['onednn_cpu_runtime']} (libgomp, the "
+            "runtime libtorch's intra-op pool is), and oneDNN threads as its "
+            "calling thread's OpenMP setting says: on a fresh thread, as the "
+            "server's workers are, that was "
+            f"{t['fresh_thread_omp_max_threads_before']} (OpenMP's default, "
+            "one per core) until `OneDnnMatmul` applied libtorch's intra-op "
+            f"count (`at::internal::lazy_init_num_threads`): "
+            f"{t['fresh_thread_omp_max_threads_after']} after, as "
+            "`--intra_op_threads 1` asks.", ""]
+    e2e = []
+    for c in ("tiny", "small"):
+        path = f"{measured}/fp32_matmul_inprocess_{c}.json"
+        if os.path.exists(path):
+            e2e += _fp32_e2e_rows(c, load(path))
+    if e2e:
+        run = load(f"{measured}/fp32_matmul_inprocess_tiny.json")["run"]
+        out += [f"Run {run['date'][:10]} beside other sessions' jobs (load "
+                f"average {run['load_average']} when the tiny end-to-end run "
+                "started). End to end (`inprocess_bench --fp32_matmuls "
+                "openblas,auto,openblas,auto --batch_sizes 1,16`: each batch "
+                "size under each choice in turn, twice, in one process; the "
+                "best CPU µs per request of each):", "",
+                "| config | batch | openblas CPU µs/request | auto (oneDNN) | "
+                "auto ÷ openblas |", "|---|---|---|---|---|"] + e2e + [""]
+    return out
+
+
 def _overhead_row(label, client, load, x):
     """One client's row of the served-overhead table (served_overhead_bench
     JSON, or gcvla_loadgen's with `x["latency_us"]`)."""
@@ -686,6 +809,8 @@ def main():
     out += rtc_section(args.results, args.configs.split())
     out += precision_section(os.path.join(os.path.dirname(__file__), "..",
                                           "..", "docs", "measured"))
+    out += fp32_matmul_section(os.path.join(os.path.dirname(__file__), "..",
+                                            "..", "docs", "measured"))
     out += served_overhead_section(os.path.join(
         os.path.dirname(__file__), "..", "..", "docs", "measured"))
     out += ["## Served: closed-loop concurrency sweep", "",
