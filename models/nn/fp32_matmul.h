@@ -29,10 +29,11 @@ Fp32Matmul Fp32MatmulChosen();
 
 // kAuto's products: at most this many multiply-adds (M K N) stay on
 // OpenBLAS. Measured basis (docs/measured/fp32_matmul_kernels.json, one
-// thread, same run): oneDNN's call costs about 1 us more than at::linear's
-// (5.3-6 against 4.2-5 us), so every product up to 2^15 multiply-adds
-// (1 x 64 x 1 to 16 x 64 x 32) ran 0.80-0.97x OpenBLAS on oneDNN, and every
-// larger one 1.00-2.49x (1.9-2.0x from about 2^20 on).
+// thread, same run, 131 shape classes of tiny, small and base): up to 2^15
+// the call's own cost decides (1 x 64 x 1: oneDNN 5.0 us, at::linear
+// 4.2 us), and 20 of 26 shapes ran 0.80-0.97x OpenBLAS on oneDNN (the 6
+// that won, 1.02-1.42x, are M = 1 products of a few us); above 2^15 none
+// lost (1.00-2.49x), about 2x from 2^20 on.
 inline constexpr int64_t kOpenBlasMaxMultiplyAdds = int64_t{1} << 15;
 
 // The kAuto rule's first half: true when oneDNN's fp32 matmul runs at
