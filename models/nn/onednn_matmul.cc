@@ -2,6 +2,7 @@
 
 #include <ATen/Parallel.h>
 
+#include <unordered_map>
 #include <utility>
 #include <vector>
 
@@ -140,8 +141,8 @@ std::shared_ptr<const OneDnnMatmul::Primitive> OneDnnMatmul::Find(
   if (static_cast<int>(primitives_.size()) >= options_.max_primitives) {
     primitives_.clear();
   }
-  ++stats_.primitives_created;
   auto [it, inserted] = primitives_.emplace(key, std::move(made));
+  if (inserted) ++stats_.primitives_created;
   stats_.cached = static_cast<int64_t>(primitives_.size());
   return it->second;
 }

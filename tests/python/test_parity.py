@@ -240,8 +240,9 @@ def test_rtc_in_mixed_batches_matches_reference(batching_server,
 @pytest.mark.parametrize("kernel", ["openblas", "onednn"])
 def test_every_option_matches_reference_on_each_fp32_kernel(
         kernel, start_server, reference):
-    """--fp32_matmul forced each way (the default, auto, is one of them):
-    both stay within the parity tolerances of the fp32 reference."""
+    """--fp32_matmul forced each way (the default, auto, mixes the two by
+    product size): both stay within the parity tolerances of the fp32
+    reference."""
     served = start_server("--intra_op_threads", "1", "--fp32_matmul", kernel)
     assert f"fp32 matmul kernel {kernel}\n" in served.log()
     policy, package = reference
