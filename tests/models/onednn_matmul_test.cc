@@ -23,8 +23,8 @@
 #include "absl/strings/match.h"
 #include "dnnl.hpp"
 #include "models/nn/fp32_matmul.h"
-#include "torch/csrc/autograd/autograd.h"
 #include "models/nn/linear.h"
+#include "torch/csrc/autograd/autograd.h"
 
 namespace gcvla {
 namespace {
