@@ -19,31 +19,18 @@ CONFIGS="${CONFIGS:-tiny small}"
 KERNELS="${KERNELS:-1}"
 TMP="$(mktemp -d /tmp/gcvla_fp32_matmul_bench.XXXXXX)"
 trap 'rm -rf "$TMP"' EXIT
-header() {
-  echo "{\"machine\": \"$(nproc) vCPU $(grep -m1 'model name' /proc/cpuinfo | cut -d: -f2 | xargs)\"," \
-    "\"date\": \"$(date -u +%Y-%m-%dT%H:%M:%SZ)\"," \
-    "\"load_average\": \"$(cut -d' ' -f1-3 /proc/loadavg)\"," \
-    "\"commit\": \"$(git -C "$ROOT" rev-parse --short HEAD)\"}"
-}
-with_header() {  # JSON file, header, output
-  /usr/bin/python3 - "$@" <<'PY'
-import json, sys
-data = json.load(open(sys.argv[1]))
-data["run"] = json.loads(sys.argv[2])
-json.dump(data, open(sys.argv[3], "w"), indent=1)
-PY
-}
+. "$ROOT/tests/bench/bench_run.sh"
 
 mkdir -p "$OUT"
 if [ "$KERNELS" = 1 ]; then
-  h="$(header)"
+  h="$(run_header)"
   "$BUILD/tests/bench/fp32_matmul_bench" --rounds 5 >"$TMP/kernels.json"
-  with_header "$TMP/kernels.json" "$h" "$OUT/fp32_matmul_kernels.json"
+  stamp_run "$TMP/kernels.json" "$OUT/fp32_matmul_kernels.json" "$h"
 fi
 for config in $CONFIGS; do
-  h="$(header)"
+  h="$(run_header)"
   "$BUILD/tests/bench/inprocess_bench" --config "$config" \
     --fp32_matmuls openblas,auto,openblas,auto --batch_sizes 1,16 \
     --min_time_s 1 --min_iterations 3 >"$TMP/inproc.json"
-  with_header "$TMP/inproc.json" "$h" "$OUT/fp32_matmul_inprocess_$config.json"
+  stamp_run "$TMP/inproc.json" "$OUT/fp32_matmul_inprocess_$config.json" "$h"
 done

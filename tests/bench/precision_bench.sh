@@ -38,12 +38,7 @@ make_package() {
     --seed 0 --out "$PKGS/$1" >/dev/null
   echo "$PKGS/$1"
 }
-header() {
-  echo "{\"machine\": \"$(nproc) vCPU $(grep -m1 'model name' /proc/cpuinfo | cut -d: -f2 | xargs)\"," \
-    "\"date\": \"$(date -u +%Y-%m-%dT%H:%M:%SZ)\"," \
-    "\"load_average\": \"$(cut -d' ' -f1-3 /proc/loadavg)\"," \
-    "\"commit\": \"$(git -C "$ROOT" rev-parse --short HEAD)\"}"
-}
+. "$ROOT/tests/bench/bench_run.sh"
 
 mkdir -p "$OUT"
 for config in $CONFIGS; do
@@ -54,14 +49,8 @@ for config in $CONFIGS; do
   "$BUILD/tests/bench/inprocess_bench" --model_dir "$pkg" \
     --precisions fp32,bf16 --batch_sizes 1,4,16 --min_time_s "$min_time" \
     --min_iterations "$iterations" >"$PKGS/inproc.json"
-  /usr/bin/python3 - "$PKGS/inproc.json" "$OUT/precision_inprocess_$config.json" "$(header)" <<'EOF'
-import json, sys
-data = json.load(open(sys.argv[1]))
-data["run"] = json.loads(sys.argv[3])
-data["run"]["command"] = ("tests/bench/precision_bench.sh (inprocess_bench "
-                          "--precisions fp32,bf16 --batch_sizes 1,4,16)")
-json.dump(data, open(sys.argv[2], "w"), indent=1, sort_keys=True)
-EOF
+  stamp_run "$PKGS/inproc.json" "$OUT/precision_inprocess_$config.json" \
+    "$(run_header)" "tests/bench/precision_bench.sh (inprocess_bench --precisions fp32,bf16 --batch_sizes 1,4,16)"
 done
 
 for config in $SERVED; do
@@ -83,7 +72,7 @@ for config in $SERVED; do
       runs+=("$precision" "$PKGS/served_${precision}_$round.json")
     done
   done
-  /usr/bin/python3 - "$OUT/precision_served_$config.json" "$(header)" "${runs[@]}" <<'EOF'
+  /usr/bin/python3 - "$OUT/precision_served_$config.json" "$(run_header)" "${runs[@]}" <<'EOF'
 import json, sys
 out = {"run": json.loads(sys.argv[2]), "concurrency": 16, "rounds": []}
 out["run"]["command"] = ("tests/bench/precision_bench.sh (gcvla_loadgen "
