@@ -77,8 +77,15 @@ std::vector<torch::Tensor> AttentionImpl::SplitHeads(const torch::Tensor& t,
 }
 
 KeyValue AttentionImpl::ProjectKeyValue(const torch::Tensor& context) {
-  std::vector<torch::Tensor> kv =
-      SplitHeads(ApplyLinear(context, kv_weight_, kv_bias_), 2);
+  torch::Tensor projected = ApplyLinear(context, kv_weight_, kv_bias_);
+  // With bf16 weights the keys and values are held in bf16, the operand
+  // type of both products (Bf16Products rounded them to it on every call):
+  // the same values in half the memory, and the prefix's reuse over the
+  // flow steps converts nothing.
+  if (kv_weight_.scalar_type() == at::kBFloat16) {
+    projected = projected.to(at::kBFloat16);
+  }
+  std::vector<torch::Tensor> kv = SplitHeads(projected, 2);
   return {kv[0], kv[1]};
 }
 
@@ -179,15 +186,19 @@ torch::Tensor AttentionImpl::RecordedScores(const torch::Tensor& q3,
                                             const torch::Tensor& bias3,
                                             int64_t chunk) const {
   // AttendHeads' chunks and kernels, out of place and on this thread (grad
-  // mode is thread-local), so autograd records them; the same values.
+  // mode is thread-local), so autograd records them; the same values. Keys
+  // and values held in bf16 (ProjectKeyValue) are widened: these products
+  // run in fp32.
+  const torch::Tensor k = k3.to(q3.scalar_type());
+  const torch::Tensor v = v3.to(q3.scalar_type());
   std::vector<torch::Tensor> parts;
   for (int64_t first = 0; first < q3.size(0); first += chunk) {
     const int64_t n = std::min(chunk, q3.size(0) - first);
     torch::Tensor scores =
-        at::bmm(q3.narrow(0, first, n), k3.narrow(0, first, n).transpose(1, 2));
+        at::bmm(q3.narrow(0, first, n), k.narrow(0, first, n).transpose(1, 2));
     if (bias3.defined()) scores = scores + bias3.narrow(0, first, n);
     parts.push_back(at::bmm(at::_softmax(scores, -1, /*half_to_float=*/false),
-                            v3.narrow(0, first, n)));
+                            v.narrow(0, first, n)));
   }
   return parts.size() == 1 ? parts[0] : at::cat(parts, 0);
 }
@@ -206,9 +217,7 @@ MlpImpl::MlpImpl(int64_t dim, int64_t hidden_dim, int64_t out_dim) {
 }
 
 torch::Tensor MlpImpl::forward(const torch::Tensor& x) {
-  torch::Tensor hidden = fc1(x);
-  // GELU's backward needs its input: out of place when recorded.
-  return fc2(x.requires_grad() ? at::gelu(hidden) : at::gelu_(hidden));
+  return fc2(ApplyLinearGelu(x, fc1->weight, fc1->bias, fc2->weight));
 }
 
 }  // namespace gcvla

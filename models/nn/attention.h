@@ -12,7 +12,8 @@
 // chunks of (row, head) pairs small enough to stay in cache, and the chunks
 // run on libtorch's intra-op threads. When the projections are held in
 // bf16 (SetMatmulPrecision), both products run in bf16 too, the softmax in
-// fp32 (Bf16Products).
+// fp32 (Bf16Products), and projected keys and values (ProjectKeyValue:
+// the prefix the flow steps reuse) are held in bf16, the operand type.
 //
 // Under grad mode, with queries that require grad (the guided flow steps of
 // real-time chunking), the same kernels run out of place on the calling
@@ -28,7 +29,8 @@
 
 namespace gcvla {
 
-// Projected keys and values, (B, heads, S, head_dim) each, contiguous.
+// Projected keys and values, (B, heads, S, head_dim) each, contiguous; fp32,
+// or bf16 from an Attention whose projections are held in bf16.
 struct KeyValue {
   torch::Tensor key;
   torch::Tensor value;

@@ -8,17 +8,34 @@ namespace gcvla {
 
 torch::Tensor ApplyLinear(const torch::Tensor& x, const torch::Tensor& weight,
                           const torch::Tensor& bias) {
-  if (weight.scalar_type() != at::kBFloat16) {
-    if (OneDnnMatmul::Takes(x, weight, bias)) {
-      const int64_t n = weight.size(0), k = weight.size(1);
-      if (Fp32LinearOnOneDnn(x.numel() / k, k, n)) {
-        return OneDnnMatmul::Shared().Linear(x, weight, bias);
-      }
+  const bool bf16 = weight.scalar_type() == at::kBFloat16;
+  if (OneDnnMatmul::Takes(x, weight, bias)) {
+    const int64_t n = weight.size(0), k = weight.size(1);
+    if (bf16 ? OneDnnMatmul::RunsBf16Here()
+             : Fp32LinearOnOneDnn(x.numel() / k, k, n)) {
+      return OneDnnMatmul::Shared().Linear(x, weight, bias);
     }
-    return at::linear(x, weight, bias);
   }
+  if (!bf16) return at::linear(x, weight, bias);
+  // libtorch's own bf16 kernel (oneDNN below AVX-512 has none): a bf16
+  // product, widened, then the bias.
   torch::Tensor y = at::linear(x.to(at::kBFloat16), weight).to(at::kFloat);
   return bias.defined() ? y.add_(bias) : y;
+}
+
+torch::Tensor ApplyLinearGelu(const torch::Tensor& x,
+                              const torch::Tensor& weight,
+                              const torch::Tensor& bias,
+                              const torch::Tensor& next_weight) {
+  const bool recorded = at::GradMode::is_enabled() && x.requires_grad();
+  if (!recorded && weight.scalar_type() == at::kBFloat16 &&
+      next_weight.scalar_type() == at::kBFloat16 &&
+      OneDnnMatmul::RunsBf16Here() && OneDnnMatmul::Takes(x, weight, bias)) {
+    return OneDnnMatmul::Shared().LinearGelu(x, weight, bias);
+  }
+  torch::Tensor hidden = ApplyLinear(x, weight, bias);
+  // GELU's backward needs its input: out of place when recorded.
+  return recorded ? at::gelu(hidden) : at::gelu_(hidden);
 }
 
 void HoldLinearWeightsInBf16(torch::nn::Module& module) {

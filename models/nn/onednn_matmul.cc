@@ -34,7 +34,9 @@ ThreadState& ThisThread() {
 
 // A recorded oneDNN Linear: the forward is OneDnnMatmul's own product (so a
 // recorded pass gives the values an unrecorded one does, bit for bit), the
-// backward torch's matmuls (the weights never require grad in serving).
+// backward torch's fp32 matmuls (the weights never require grad in
+// serving). With a bf16 weight the rounding of x to bf16 passes the
+// gradient through unchanged, the derivative of the product it rounds.
 class RecordedLinear : public torch::autograd::Function<RecordedLinear> {
  public:
   static at::Tensor forward(torch::autograd::AutogradContext* ctx,
@@ -52,9 +54,12 @@ class RecordedLinear : public torch::autograd::Function<RecordedLinear> {
     const at::Tensor& weight = saved[1];
     const at::Tensor rows = grads[0].reshape({-1, weight.size(0)});
     at::Tensor grad_x, grad_weight, grad_bias;
-    if (ctx->needs_input_grad(0)) grad_x = grads[0].matmul(weight);
+    if (ctx->needs_input_grad(0)) {
+      grad_x = grads[0].matmul(weight.to(grads[0].scalar_type()));
+    }
     if (ctx->needs_input_grad(1)) {
-      grad_weight = rows.t().mm(x.reshape({-1, weight.size(1)}));
+      grad_weight =
+          rows.t().mm(x.reshape({-1, weight.size(1)})).to(weight.scalar_type());
     }
     if (ctx->needs_input_grad(2)) grad_bias = rows.sum(0);
     return {grad_x, grad_weight, grad_bias, at::Tensor()};
@@ -96,11 +101,16 @@ OneDnnMatmul& OneDnnMatmul::Shared() {
 
 bool OneDnnMatmul::Takes(const torch::Tensor& x, const torch::Tensor& weight,
                          const torch::Tensor& bias) {
-  const auto fp32_cpu = [](const torch::Tensor& t) {
-    return t.scalar_type() == at::kFloat && t.device().is_cpu() &&
+  const auto cpu_of = [](const torch::Tensor& t, at::ScalarType type) {
+    return t.scalar_type() == type && t.device().is_cpu() &&
            t.layout() == at::kStrided;
   };
-  if (!fp32_cpu(x) || !fp32_cpu(weight) || x.dim() < 1 || weight.dim() != 2 ||
+  const auto fp32_cpu = [&](const torch::Tensor& t) {
+    return cpu_of(t, at::kFloat);
+  };
+  const bool bf16 = cpu_of(weight, at::kBFloat16);
+  if (!(fp32_cpu(x) || (bf16 && cpu_of(x, at::kBFloat16))) ||
+      !(fp32_cpu(weight) || bf16) || x.dim() < 1 || weight.dim() != 2 ||
       !weight.is_contiguous()) {
     return false;
   }
@@ -111,6 +121,12 @@ bool OneDnnMatmul::Takes(const torch::Tensor& x, const torch::Tensor& weight,
     return false;
   }
   return true;
+}
+
+bool OneDnnMatmul::RunsBf16Here() {
+  static const bool runs =
+      dnnl::get_effective_cpu_isa() >= dnnl::cpu_isa::avx512_core;
+  return runs;
 }
 
 std::shared_ptr<const OneDnnMatmul::Primitive> OneDnnMatmul::Find(
@@ -125,12 +141,20 @@ std::shared_ptr<const OneDnnMatmul::Primitive> OneDnnMatmul::Find(
   // Created outside the lock (hundreds of microseconds); a racing thread
   // may create the same one, and the first inserted is kept.
   auto made = std::make_shared<Primitive>();
-  made->src = dnnl::memory::desc({key.m, key.k}, Type::f32, Tag::ab);
-  made->weights = dnnl::memory::desc({key.k, key.n}, Type::f32, Tag::ba);
-  made->dst = dnnl::memory::desc({key.m, key.n}, Type::f32, Tag::ab);
+  const Type operands = key.bf16 ? Type::bf16 : Type::f32;
+  made->src = dnnl::memory::desc({key.m, key.k}, operands, Tag::ab);
+  made->weights = dnnl::memory::desc({key.k, key.n}, operands, Tag::ba);
+  made->dst = dnnl::memory::desc({key.m, key.n},
+                                 key.gelu ? Type::bf16 : Type::f32, Tag::ab);
   if (key.bias) made->bias = dnnl::memory::desc({1, key.n}, Type::f32, Tag::ab);
   dnnl::primitive_attr attr;
   attr.set_scratchpad_mode(dnnl::scratchpad_mode::user);
+  if (key.gelu) {
+    // On the fp32 accumulator (bias added), before the conversion to dst.
+    dnnl::post_ops ops;
+    ops.append_eltwise(1.0f, dnnl::algorithm::eltwise_gelu_erf, 0.0f, 0.0f);
+    attr.set_post_ops(ops);
+  }
   const dnnl::matmul::primitive_desc desc(
       dnnl::matmul::desc(made->src, made->weights, made->bias, made->dst), attr,
       CpuEngine());
@@ -153,14 +177,34 @@ torch::Tensor OneDnnMatmul::Linear(const torch::Tensor& x,
   if (RecordsGrad(x, weight, bias)) {
     return RecordedLinear::apply(x, weight, bias, this);
   }
+  return Run(x, weight, bias, /*gelu=*/false);
+}
+
+torch::Tensor OneDnnMatmul::LinearGelu(const torch::Tensor& x,
+                                       const torch::Tensor& weight,
+                                       const torch::Tensor& bias) {
+  TORCH_CHECK(weight.scalar_type() == at::kBFloat16,
+              "OneDnnMatmul::LinearGelu needs a bf16 weight");
+  TORCH_CHECK(!RecordsGrad(x, weight, bias),
+              "OneDnnMatmul::LinearGelu is not recorded by autograd");
+  return Run(x, weight, bias, /*gelu=*/true);
+}
+
+torch::Tensor OneDnnMatmul::Run(const torch::Tensor& x,
+                                const torch::Tensor& weight,
+                                const torch::Tensor& bias, bool gelu) {
   const int64_t k = weight.size(1), n = weight.size(0);
   std::vector<int64_t> y_shape = x.sizes().vec();
   y_shape.back() = n;
-  const torch::Tensor rows = x.contiguous();
+  const bool bf16 = weight.scalar_type() == at::kBFloat16;
+  const torch::Tensor rows =
+      bf16 ? x.to(at::kBFloat16).contiguous() : x.contiguous();
   const int64_t m = k == 0 ? 0 : rows.numel() / k;
-  torch::Tensor y = at::empty(y_shape, x.options());
+  torch::Tensor y =
+      at::empty(y_shape, x.options().dtype(gelu ? at::kBFloat16 : at::kFloat));
   if (m == 0) return y;
-  const std::shared_ptr<const Primitive> p = Find({m, k, n, bias.defined()});
+  const std::shared_ptr<const Primitive> p =
+      Find({m, k, n, bias.defined(), bf16, gelu});
   ThreadState& thread = ThisThread();
   const int64_t scratch_bytes = static_cast<int64_t>(p->scratchpad.get_size());
   if (thread.scratchpad.numel() < scratch_bytes) {
@@ -194,8 +238,8 @@ std::vector<OneDnnMatmul::CachedShape> OneDnnMatmul::Cached() const {
   absl::MutexLock lock(&mu_);
   std::vector<CachedShape> shapes;
   for (const auto& [key, primitive] : primitives_) {
-    shapes.push_back(
-        {key.m, key.k, key.n, key.bias, primitive->implementation});
+    shapes.push_back({key.m, key.k, key.n, key.bias, key.bf16, key.gelu,
+                      primitive->implementation});
   }
   return shapes;
 }

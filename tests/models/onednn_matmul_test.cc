@@ -2,14 +2,17 @@
 // ApplyLinear (models/nn/fp32_matmul.h): oneDNN's product against
 // at::linear within the fp32 bound below, 3-D, strided and empty inputs,
 // the primitive cache, the operands it refuses, the kAuto rule, its
-// threads, and a bf16 matmul (libtorch) beside it in one process.
+// threads, and its bf16 product (bf16 weights) beside the fp32 one.
 //
 // The bound: each of at::linear and oneDNN sums K products and a bias in
 // fp32, in some order, with or without FMA; each result then differs from
 // the exact y by at most gamma_{K+1} (|x| |W|^T + |b|) per element
 // (Higham, Accuracy and Stability of Numerical Algorithms, 3.1), with
 // gamma_n = n u / (1 - n u) and u = 2^-24. So the two differ by at most
-// twice that: a worst case, not a tail, so it cannot flake.
+// twice that: a worst case, not a tail, so it cannot flake. A bf16 product
+// is held to the same bound against at::linear of its operands rounded to
+// bf16 and widened: a product of two bf16 values (8 significant bits each)
+// is exact in fp32, so both again sum the same K exact products in fp32.
 #include "models/nn/onednn_matmul.h"
 
 #include <gtest/gtest.h>
@@ -49,6 +52,21 @@ int64_t OverBound(const at::Tensor& y, const at::Tensor& x, const at::Tensor& w,
   return (diff > Fp32PairBound(x, w, b)).sum().item<int64_t>();
 }
 
+// Whether oneDNN's bf16 product is expected here: AVX-512, unless ctest's
+// @onednn_avx2 rerun caps oneDNN below it (GCVLA_EXPECT_FP32_MATMUL, as
+// for the kAuto rule below).
+bool Bf16ExpectedOnOneDnn() {
+  const char* expect = std::getenv("GCVLA_EXPECT_FP32_MATMUL");
+  return expect != nullptr
+             ? ParseFp32Matmul(expect).value() == Fp32Matmul::kOneDnn
+             : __builtin_cpu_supports("avx512f");
+}
+
+// x rounded to bf16 and widened: the operand a bf16 product multiplies.
+at::Tensor Bf16Operand(const at::Tensor& t) {
+  return t.to(at::kBFloat16).to(at::kFloat);
+}
+
 std::unique_ptr<OneDnnMatmul> Fresh(int max_primitives = 512) {
   OneDnnMatmul::Options options;
   options.max_primitives = max_primitives;
@@ -78,6 +96,107 @@ TEST_F(OneDnnMatmulTest, MatchesAtLinearWithinTheFp32BoundAtModelShapes) {
           << s[0] << "x" << s[1] << "x" << s[2] << " bias " << bias.defined();
     }
   }
+}
+
+TEST_F(OneDnnMatmulTest, Bf16WeightsRoundXAndSumInFp32WithinTheBound) {
+  ASSERT_EQ(OneDnnMatmul::RunsBf16Here(), Bf16ExpectedOnOneDnn());
+  if (!OneDnnMatmul::RunsBf16Here()) return;  // ApplyLinearFollowsTheChoice
+  auto matmul = Fresh();
+  const std::vector<std::vector<int64_t>> shapes = {
+      {1, 1, 1}, {3, 7, 5}, {380, 64, 192}, {10, 384, 1536}, {33, 2048, 512}};
+  for (const auto& s : shapes) {
+    const at::Tensor x = at::randn({s[0], s[1]});
+    const at::Tensor w = at::randn({s[2], s[1]}).to(at::kBFloat16);
+    const at::Tensor b = at::randn({s[2]});
+    for (const at::Tensor& bias : {b, at::Tensor()}) {
+      const at::Tensor y = matmul->Linear(x, w, bias);
+      ASSERT_EQ(y.scalar_type(), at::kFloat);
+      ASSERT_EQ(y.sizes(), (std::vector<int64_t>{s[0], s[2]}));
+      EXPECT_EQ(OverBound(y, Bf16Operand(x), w.to(at::kFloat), bias), 0)
+          << s[0] << "x" << s[1] << "x" << s[2] << " bias " << bias.defined();
+    }
+  }
+  // One primitive per type: the fp32 product of the same shape is another.
+  const at::Tensor x = at::randn({4, 16});
+  const at::Tensor w = at::randn({8, 16});
+  const int64_t made = matmul->stats().primitives_created;
+  matmul->Linear(x, w, at::Tensor());
+  matmul->Linear(x, w.to(at::kBFloat16), at::Tensor());
+  EXPECT_EQ(matmul->stats().primitives_created, made + 2);
+  int bf16_shapes = 0;
+  for (const OneDnnMatmul::CachedShape& shape : matmul->Cached()) {
+    bf16_shapes += shape.bf16;
+  }
+  EXPECT_EQ(bf16_shapes, 2 * 5 + 1);
+}
+
+// LinearGelu against at::gelu of Linear's own product rounded to bf16: the
+// two products may sum in another order (within the fp32 bound, times
+// GELU's slope, at most 1.13), and GELU's last fp32 bits (oneDNN's erf
+// against libm's) may move a rounding to the next bf16 value, one bf16
+// unit, at most 2^-7 of the value. A worst case again.
+TEST_F(OneDnnMatmulTest, LinearGeluIsGeluOfTheProductRoundedToBf16) {
+  if (!OneDnnMatmul::RunsBf16Here()) return;  // checked by the test above
+  auto matmul = Fresh();
+  const std::vector<std::vector<int64_t>> shapes = {
+      {1, 64, 64}, {380, 64, 256}, {10, 384, 1536}, {33, 512, 2048}};
+  for (const auto& s : shapes) {
+    const at::Tensor x = at::randn({s[0], s[1]});
+    const at::Tensor w = (at::randn({s[2], s[1]}) / 8).to(at::kBFloat16);
+    const at::Tensor b = at::randn({s[2]});
+    const at::Tensor y = matmul->LinearGelu(x, w, b);
+    ASSERT_EQ(y.scalar_type(), at::kBFloat16);
+    ASSERT_EQ(y.sizes(), (std::vector<int64_t>{s[0], s[2]}));
+    const at::Tensor ref =
+        at::gelu(matmul->Linear(x, w, b)).to(at::kBFloat16).to(at::kDouble);
+    const at::Tensor got = y.to(at::kDouble);
+    const at::Tensor bound =
+        at::maximum(got.abs(), ref.abs()) / 128 +
+        1.13 * Fp32PairBound(Bf16Operand(x), w.to(at::kFloat), b);
+    EXPECT_EQ(((got - ref).abs() > bound).sum().item<int64_t>(), 0)
+        << s[0] << "x" << s[1] << "x" << s[2];
+  }
+  bool cached_gelu = false;
+  for (const OneDnnMatmul::CachedShape& shape : matmul->Cached()) {
+    cached_gelu |= shape.gelu;
+  }
+  EXPECT_TRUE(cached_gelu);
+  // Only for a bf16 weight, and never under autograd.
+  EXPECT_THROW(matmul->LinearGelu(at::randn({2, 8}), at::randn({4, 8}), {}),
+               c10::Error);
+  c10::InferenceMode off(false);
+  EXPECT_THROW(
+      matmul->LinearGelu(at::randn({2, 8}).requires_grad_(),
+                         at::randn({4, 8}).to(at::kBFloat16), at::Tensor()),
+      c10::Error);
+}
+
+// An MLP's first layer: fused into bf16 where both layers are bf16 and
+// nothing is recorded; otherwise GELU of ApplyLinear in fp32.
+TEST_F(OneDnnMatmulTest, ApplyLinearGeluFusesOnlyBetweenBf16Layers) {
+  const at::Tensor x = at::randn({6, 32});
+  const at::Tensor w = at::randn({48, 32}) / 4;
+  const at::Tensor b = at::randn({48});
+  const at::Tensor next = at::randn({8, 48});
+  const at::Tensor fp32 = ApplyLinearGelu(x, w, b, next);
+  EXPECT_EQ(fp32.scalar_type(), at::kFloat);
+  EXPECT_TRUE(at::equal(fp32, at::gelu(ApplyLinear(x, w, b))));
+  // bf16 below (when this machine runs bf16 at all: not under @onednn_avx2).
+  if (!CheckBf16LinearRuns(torch::kCPU).ok()) return;
+  const at::Tensor w16 = w.to(at::kBFloat16);
+  EXPECT_EQ(ApplyLinearGelu(x, w16, b, next).scalar_type(), at::kFloat);
+  if (OneDnnMatmul::RunsBf16Here()) {
+    const at::Tensor fused = ApplyLinearGelu(x, w16, b, next.to(at::kBFloat16));
+    EXPECT_EQ(fused.scalar_type(), at::kBFloat16);
+    EXPECT_TRUE(at::equal(fused, OneDnnMatmul::Shared().LinearGelu(x, w16, b)));
+  }
+  c10::InferenceMode off(false);  // tensors made from here on may record
+  const at::Tensor recorded =
+      ApplyLinearGelu(at::randn({6, 32}).requires_grad_(),
+                      (at::randn({48, 32}) / 4).to(at::kBFloat16),
+                      at::randn({48}), at::randn({8, 48}).to(at::kBFloat16));
+  EXPECT_EQ(recorded.scalar_type(), at::kFloat);
+  EXPECT_TRUE(recorded.requires_grad());
 }
 
 TEST_F(OneDnnMatmulTest, ThreeDimensionalAndNonContiguousInputs) {
@@ -144,7 +263,14 @@ TEST(OneDnnMatmulTakesTest, RefusesWhatItCannotRunAsIs) {
   const at::Tensor x = at::randn({3, 8});
   const at::Tensor w = at::randn({5, 8});
   EXPECT_TRUE(OneDnnMatmul::Takes(x, w, at::Tensor()));
-  EXPECT_FALSE(OneDnnMatmul::Takes(x, w.to(at::kBFloat16), at::Tensor()));
+  EXPECT_TRUE(OneDnnMatmul::Takes(x, w.to(at::kBFloat16), at::randn({5})));
+  // bf16 x (LinearGelu's result) only with a bf16 weight.
+  EXPECT_TRUE(OneDnnMatmul::Takes(x.to(at::kBFloat16), w.to(at::kBFloat16),
+                                  at::Tensor()));
+  EXPECT_FALSE(OneDnnMatmul::Takes(x.to(at::kBFloat16), w, at::Tensor()));
+  EXPECT_FALSE(OneDnnMatmul::Takes(x, w.to(at::kBFloat16),
+                                   at::randn({5}).to(at::kBFloat16)));
+  EXPECT_FALSE(OneDnnMatmul::Takes(x, w.to(at::kHalf), at::Tensor()));
   EXPECT_FALSE(OneDnnMatmul::Takes(x.to(at::kDouble), w, at::Tensor()));
   EXPECT_FALSE(OneDnnMatmul::Takes(x, at::randn({8, 5}).t(), at::Tensor()));
   EXPECT_FALSE(OneDnnMatmul::Takes(x, at::randn({5, 7}), at::Tensor()));
@@ -193,6 +319,34 @@ TEST(OneDnnMatmulGradTest, RecordedForwardIsTheUnrecordedOneAndGradsMatch) {
       2 * gamma(15) * e_rows.t().mm(x0.reshape({-1, 40}).abs());
   EXPECT_EQ(((grad - grad_ref).abs() > bound_x).sum().item<int64_t>(), 0);
   EXPECT_EQ(((grad_w - grad_w_ref).abs() > bound_w).sum().item<int64_t>(), 0);
+}
+
+// The same with a bf16 weight: the recorded forward is the unrecorded one,
+// and grad_x = e W of the widened weight (the rounding of x to bf16 passes
+// the gradient through), within the fp32 bound.
+TEST(OneDnnMatmulGradTest, RecordedBf16ForwardIsTheUnrecordedOne) {
+  if (!OneDnnMatmul::RunsBf16Here()) return;  // checked by the test above
+  auto matmul = Fresh();
+  const at::Tensor w = at::randn({12, 40}).to(at::kBFloat16);
+  const at::Tensor b = at::randn({12});
+  const at::Tensor x0 = at::randn({3, 5, 40});
+  at::Tensor unrecorded;
+  {
+    at::NoGradGuard no_grad;
+    unrecorded = matmul->Linear(x0, w, b);
+  }
+  const at::Tensor x = x0.clone().requires_grad_();
+  const at::Tensor y = matmul->Linear(x, w, b);
+  ASSERT_TRUE(y.requires_grad());
+  EXPECT_TRUE(at::equal(y.detach(), unrecorded));
+  const at::Tensor e = at::randn_like(y);
+  const at::Tensor grad = torch::autograd::grad({y}, {x}, {e})[0];
+  at::NoGradGuard no_grad;
+  const at::Tensor wide = w.to(at::kFloat);
+  const double gamma = 12.0 / (1 << 24) / (1 - 12.0 / (1 << 24));
+  const at::Tensor bound = 2 * gamma * at::matmul(e.abs(), wide.abs());
+  EXPECT_EQ(((grad - at::matmul(e, wide)).abs() > bound).sum().item<int64_t>(),
+            0);
 }
 
 TEST(Fp32MatmulTest, ParsesEachNameAndQuotesABadOne) {
@@ -249,13 +403,28 @@ TEST(Fp32MatmulTest, ApplyLinearFollowsTheChoice) {
   EXPECT_EQ(OneDnnMatmul::Shared().stats().primitives_created +
                 OneDnnMatmul::Shared().stats().cache_hits,
             before + 1);
-  // bf16 weights are never oneDNN-fp32's: libtorch's bf16 path (when this
-  // machine runs bf16 at all), beside the fp32 primitive in one process.
-  if (CheckBf16LinearRuns(torch::kCPU).ok()) {
-    const at::Tensor y = ApplyLinear(x, w.to(at::kBFloat16), b);
+  // bf16 weights, whatever --fp32_matmul says: oneDNN's bf16 product where
+  // it runs (the same bits as the shared instance's), libtorch's bf16 path
+  // elsewhere (when this machine runs bf16 at all), beside the fp32
+  // primitive in one process.
+  const at::Tensor w16 = w.to(at::kBFloat16);
+  for (Fp32Matmul kernel : {Fp32Matmul::kOpenBlas, Fp32Matmul::kOneDnn}) {
+    SetFp32Matmul(kernel);
+    if (!CheckBf16LinearRuns(torch::kCPU).ok()) continue;
+    const OneDnnMatmul::Stats was = OneDnnMatmul::Shared().stats();
+    const at::Tensor y = ApplyLinear(x, w16, b);
+    const OneDnnMatmul::Stats now = OneDnnMatmul::Shared().stats();
     EXPECT_EQ(y.scalar_type(), at::kFloat);
-    EXPECT_LT((y - at::linear(x, w, b)).abs().max().item<double>(),
-              0.1 * at::linear(x, w, b).abs().max().item<double>());
+    EXPECT_EQ(now.primitives_created + now.cache_hits,
+              was.primitives_created + was.cache_hits +
+                  (OneDnnMatmul::RunsBf16Here() ? 1 : 0));
+    if (OneDnnMatmul::RunsBf16Here()) {
+      EXPECT_TRUE(at::equal(y, OneDnnMatmul::Shared().Linear(x, w16, b)));
+      EXPECT_EQ(OverBound(y, Bf16Operand(x), w16.to(at::kFloat), b), 0);
+    } else {
+      EXPECT_LT((y - at::linear(x, w, b)).abs().max().item<double>(),
+                0.1 * at::linear(x, w, b).abs().max().item<double>());
+    }
     EXPECT_EQ(OverBound(ApplyLinear(x, w, b), x, w, b), 0);
   }
   SetFp32Matmul(Fp32Matmul::kAuto);
