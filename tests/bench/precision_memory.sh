@@ -75,8 +75,8 @@ for precision in fp32 bf16; do
   wait "$PID" 2>/dev/null || true
   PID=""
   heaptrack_print -f "$WORK/ht_$precision.zst" -M "$WORK/massif_$precision" \
-    --print-peaks 0 --print-allocators 0 --print-leaks 0 \
-    --print-temporary 0 --print-histogram 0 --print-flamegraph 0 >/dev/null
+    --print-peaks=0 --print-allocators=0 --print-leaks=0 \
+    --print-temporary=0 >/dev/null
   # massif snapshots: time= (s since the start) and mem_heap_B= (live heap
   # bytes); split where the log said "warming up".
   /usr/bin/python3 - "$precision" "$WORK/massif_$precision" "$start" "$loaded" <<'PY'
