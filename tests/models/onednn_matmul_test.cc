@@ -278,6 +278,26 @@ TEST(OneDnnMatmulTakesTest, RefusesWhatItCannotRunAsIs) {
   EXPECT_FALSE(OneDnnMatmul::Takes(x, at::randn({5, 0}), at::Tensor()));
 }
 
+// A recorded product of x0 (x: a leaf copy that requires grad), checked to
+// be the unrecorded product bit for bit.
+struct RecordedPass {
+  at::Tensor x, y;
+};
+RecordedPass RecordedEqualsUnrecorded(OneDnnMatmul& matmul,
+                                      const at::Tensor& x0, const at::Tensor& w,
+                                      const at::Tensor& b) {
+  at::Tensor unrecorded;
+  {
+    at::NoGradGuard no_grad;
+    unrecorded = matmul.Linear(x0, w, b);
+  }
+  const at::Tensor x = x0.clone().requires_grad_();
+  const at::Tensor y = matmul.Linear(x, w, b);
+  EXPECT_TRUE(y.requires_grad());
+  EXPECT_TRUE(at::equal(y.detach(), unrecorded));
+  return {x, y};
+}
+
 // Recorded (the guided RTC path): the forward is the unrecorded product bit
 // for bit (the same kernel and shape; docs/MODELS.md "What runs under
 // autograd"), and the gradients are torch's within the fp32 bound.
@@ -286,15 +306,7 @@ TEST(OneDnnMatmulGradTest, RecordedForwardIsTheUnrecordedOneAndGradsMatch) {
   const at::Tensor w = at::randn({12, 40});
   const at::Tensor b = at::randn({12});
   const at::Tensor x0 = at::randn({3, 5, 40});
-  at::Tensor unrecorded;
-  {
-    at::NoGradGuard no_grad;
-    unrecorded = matmul->Linear(x0, w, b);
-  }
-  const at::Tensor x = x0.clone().requires_grad_();
-  const at::Tensor y = matmul->Linear(x, w, b);
-  ASSERT_TRUE(y.requires_grad());
-  EXPECT_TRUE(at::equal(y.detach(), unrecorded));
+  const auto [x, y] = RecordedEqualsUnrecorded(*matmul, x0, w, b);
   const at::Tensor e = at::randn_like(y);
   const at::Tensor grad = torch::autograd::grad({y}, {x}, {e})[0];
   const at::Tensor x_ref = x0.clone().requires_grad_();
@@ -330,15 +342,7 @@ TEST(OneDnnMatmulGradTest, RecordedBf16ForwardIsTheUnrecordedOne) {
   const at::Tensor w = at::randn({12, 40}).to(at::kBFloat16);
   const at::Tensor b = at::randn({12});
   const at::Tensor x0 = at::randn({3, 5, 40});
-  at::Tensor unrecorded;
-  {
-    at::NoGradGuard no_grad;
-    unrecorded = matmul->Linear(x0, w, b);
-  }
-  const at::Tensor x = x0.clone().requires_grad_();
-  const at::Tensor y = matmul->Linear(x, w, b);
-  ASSERT_TRUE(y.requires_grad());
-  EXPECT_TRUE(at::equal(y.detach(), unrecorded));
+  const auto [x, y] = RecordedEqualsUnrecorded(*matmul, x0, w, b);
   const at::Tensor e = at::randn_like(y);
   const at::Tensor grad = torch::autograd::grad({y}, {x}, {e})[0];
   at::NoGradGuard no_grad;
