@@ -3,7 +3,7 @@
 #include <atomic>
 
 #include "absl/strings/str_cat.h"
-#include "dnnl.hpp"
+#include "models/nn/onednn_matmul.h"
 
 namespace gcvla {
 namespace {
@@ -39,9 +39,7 @@ absl::StatusOr<Fp32Matmul> ParseFp32Matmul(absl::string_view text) {
 bool OneDnnFp32MatmulWinsHere() {
   // Measured on the AVX-512 EPYC hosts (see kOpenBlasMaxMultiplyAdds):
   // oneDNN's brgemm kernel (brg:avx512_core) against OpenBLAS's Haswell one.
-  static const bool wins =
-      dnnl::get_effective_cpu_isa() >= dnnl::cpu_isa::avx512_core;
-  return wins;
+  return OneDnnMatmul::RunsAvx512Here();
 }
 
 Fp32Matmul SetFp32Matmul(Fp32Matmul kernel) {

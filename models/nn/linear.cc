@@ -5,18 +5,28 @@
 #include "models/nn/onednn_matmul.h"
 
 namespace gcvla {
+namespace {
+
+bool IsBf16(const torch::Tensor& t) { return t.scalar_type() == at::kBFloat16; }
+
+// Whether this product runs on OneDnnMatmul: a bf16 one wherever oneDNN
+// runs bf16, an fp32 one where Fp32LinearOnOneDnn says so.
+bool OnOneDnn(const torch::Tensor& x, const torch::Tensor& weight,
+              const torch::Tensor& bias) {
+  if (!OneDnnMatmul::Takes(x, weight, bias)) return false;
+  if (IsBf16(weight)) return OneDnnMatmul::RunsAvx512Here();
+  const int64_t n = weight.size(0), k = weight.size(1);
+  return Fp32LinearOnOneDnn(x.numel() / k, k, n);
+}
+
+}  // namespace
 
 torch::Tensor ApplyLinear(const torch::Tensor& x, const torch::Tensor& weight,
                           const torch::Tensor& bias) {
-  const bool bf16 = weight.scalar_type() == at::kBFloat16;
-  if (OneDnnMatmul::Takes(x, weight, bias)) {
-    const int64_t n = weight.size(0), k = weight.size(1);
-    if (bf16 ? OneDnnMatmul::RunsBf16Here()
-             : Fp32LinearOnOneDnn(x.numel() / k, k, n)) {
-      return OneDnnMatmul::Shared().Linear(x, weight, bias);
-    }
+  if (OnOneDnn(x, weight, bias)) {
+    return OneDnnMatmul::Shared().Linear(x, weight, bias);
   }
-  if (!bf16) return at::linear(x, weight, bias);
+  if (!IsBf16(weight)) return at::linear(x, weight, bias);
   // libtorch's own bf16 kernel (oneDNN below AVX-512 has none): a bf16
   // product, widened, then the bias.
   torch::Tensor y = at::linear(x.to(at::kBFloat16), weight).to(at::kFloat);
@@ -28,9 +38,8 @@ torch::Tensor ApplyLinearGelu(const torch::Tensor& x,
                               const torch::Tensor& bias,
                               const torch::Tensor& next_weight) {
   const bool recorded = at::GradMode::is_enabled() && x.requires_grad();
-  if (!recorded && weight.scalar_type() == at::kBFloat16 &&
-      next_weight.scalar_type() == at::kBFloat16 &&
-      OneDnnMatmul::RunsBf16Here() && OneDnnMatmul::Takes(x, weight, bias)) {
+  if (!recorded && IsBf16(weight) && IsBf16(next_weight) &&
+      OnOneDnn(x, weight, bias)) {
     return OneDnnMatmul::Shared().LinearGelu(x, weight, bias);
   }
   torch::Tensor hidden = ApplyLinear(x, weight, bias);

@@ -123,10 +123,10 @@ bool OneDnnMatmul::Takes(const torch::Tensor& x, const torch::Tensor& weight,
   return true;
 }
 
-bool OneDnnMatmul::RunsBf16Here() {
-  static const bool runs =
+bool OneDnnMatmul::RunsAvx512Here() {
+  static const bool avx512 =
       dnnl::get_effective_cpu_isa() >= dnnl::cpu_isa::avx512_core;
-  return runs;
+  return avx512;
 }
 
 std::shared_ptr<const OneDnnMatmul::Primitive> OneDnnMatmul::Find(

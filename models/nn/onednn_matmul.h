@@ -61,10 +61,12 @@ class OneDnnMatmul {
   // fp32 bias of N.
   static bool Takes(const torch::Tensor& x, const torch::Tensor& weight,
                     const torch::Tensor& bias);
-  // True when oneDNN runs a bf16 matmul here: at AVX-512 or wider
-  // (dnnl::get_effective_cpu_isa, so ONEDNN_MAX_CPU_ISA counts); below it
-  // oneDNN 2.6 has no bf16 matmul and Linear would throw.
-  static bool RunsBf16Here();
+  // True when oneDNN runs at AVX-512 or wider here
+  // (dnnl::get_effective_cpu_isa, so ONEDNN_MAX_CPU_ISA counts): where it
+  // has a bf16 matmul (below it oneDNN 2.6 has none and a bf16 Linear
+  // would throw), and where its fp32 one was measured faster than
+  // OpenBLAS (OneDnnFp32MatmulWinsHere).
+  static bool RunsAvx512Here();
   // at::linear(x, weight, bias) for operands that Takes(), in fp32 (with a
   // bf16 weight, of x rounded to bf16); x of any rank and strides (made
   // contiguous first), y of x's shape with K -> N. Under autograd the

@@ -99,8 +99,8 @@ TEST_F(OneDnnMatmulTest, MatchesAtLinearWithinTheFp32BoundAtModelShapes) {
 }
 
 TEST_F(OneDnnMatmulTest, Bf16WeightsRoundXAndSumInFp32WithinTheBound) {
-  ASSERT_EQ(OneDnnMatmul::RunsBf16Here(), Bf16ExpectedOnOneDnn());
-  if (!OneDnnMatmul::RunsBf16Here()) return;  // ApplyLinearFollowsTheChoice
+  ASSERT_EQ(OneDnnMatmul::RunsAvx512Here(), Bf16ExpectedOnOneDnn());
+  if (!OneDnnMatmul::RunsAvx512Here()) return;  // ApplyLinearFollowsTheChoice
   auto matmul = Fresh();
   const std::vector<std::vector<int64_t>> shapes = {
       {1, 1, 1}, {3, 7, 5}, {380, 64, 192}, {10, 384, 1536}, {33, 2048, 512}};
@@ -136,7 +136,7 @@ TEST_F(OneDnnMatmulTest, Bf16WeightsRoundXAndSumInFp32WithinTheBound) {
 // against libm's) may move a rounding to the next bf16 value, one bf16
 // unit, at most 2^-7 of the value. A worst case again.
 TEST_F(OneDnnMatmulTest, LinearGeluIsGeluOfTheProductRoundedToBf16) {
-  if (!OneDnnMatmul::RunsBf16Here()) return;  // checked by the test above
+  if (!OneDnnMatmul::RunsAvx512Here()) return;  // checked by the test above
   auto matmul = Fresh();
   const std::vector<std::vector<int64_t>> shapes = {
       {1, 64, 64}, {380, 64, 256}, {10, 384, 1536}, {33, 512, 2048}};
@@ -185,7 +185,7 @@ TEST_F(OneDnnMatmulTest, ApplyLinearGeluFusesOnlyBetweenBf16Layers) {
   if (!CheckBf16LinearRuns(torch::kCPU).ok()) return;
   const at::Tensor w16 = w.to(at::kBFloat16);
   EXPECT_EQ(ApplyLinearGelu(x, w16, b, next).scalar_type(), at::kFloat);
-  if (OneDnnMatmul::RunsBf16Here()) {
+  if (OneDnnMatmul::RunsAvx512Here()) {
     const at::Tensor fused = ApplyLinearGelu(x, w16, b, next.to(at::kBFloat16));
     EXPECT_EQ(fused.scalar_type(), at::kBFloat16);
     EXPECT_TRUE(at::equal(fused, OneDnnMatmul::Shared().LinearGelu(x, w16, b)));
@@ -337,7 +337,7 @@ TEST(OneDnnMatmulGradTest, RecordedForwardIsTheUnrecordedOneAndGradsMatch) {
 // and grad_x = e W of the widened weight (the rounding of x to bf16 passes
 // the gradient through), within the fp32 bound.
 TEST(OneDnnMatmulGradTest, RecordedBf16ForwardIsTheUnrecordedOne) {
-  if (!OneDnnMatmul::RunsBf16Here()) return;  // checked by the test above
+  if (!OneDnnMatmul::RunsAvx512Here()) return;  // checked by the test above
   auto matmul = Fresh();
   const at::Tensor w = at::randn({12, 40}).to(at::kBFloat16);
   const at::Tensor b = at::randn({12});
@@ -421,8 +421,8 @@ TEST(Fp32MatmulTest, ApplyLinearFollowsTheChoice) {
     EXPECT_EQ(y.scalar_type(), at::kFloat);
     EXPECT_EQ(now.primitives_created + now.cache_hits,
               was.primitives_created + was.cache_hits +
-                  (OneDnnMatmul::RunsBf16Here() ? 1 : 0));
-    if (OneDnnMatmul::RunsBf16Here()) {
+                  (OneDnnMatmul::RunsAvx512Here() ? 1 : 0));
+    if (OneDnnMatmul::RunsAvx512Here()) {
       EXPECT_TRUE(at::equal(y, OneDnnMatmul::Shared().Linear(x, w16, b)));
       EXPECT_EQ(OverBound(y, Bf16Operand(x), w16.to(at::kFloat), b), 0);
     } else {
