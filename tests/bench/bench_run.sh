@@ -1,6 +1,11 @@
 # Sourced by the bench scripts that write docs/measured/ files: what each
 # file records about its run. Needs ROOT (the checkout) set.
 
+# A TCP port free on 127.0.0.1 now (for a server started next).
+free_port() {
+  /usr/bin/python3 -c 'import socket; s=socket.socket(); s.bind(("127.0.0.1",0)); print(s.getsockname()[1]); s.close()'
+}
+
 # The run's JSON header: machine, date, load average, commit. Take it just
 # before the measurement it describes.
 run_header() {

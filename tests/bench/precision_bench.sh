@@ -30,9 +30,6 @@ cleanup() {
 }
 trap 'cleanup; rm -rf "$PKGS"' EXIT INT TERM
 log() { echo "precision_bench: $*" >&2; }
-free_port() {
-  /usr/bin/python3 -c 'import socket; s=socket.socket(); s.bind(("127.0.0.1",0)); print(s.getsockname()[1]); s.close()'
-}
 make_package() {
   "$BUILD/models/gcvla-model" init --config "$ROOT/models/configs/$1.json" \
     --seed 0 --out "$PKGS/$1" >/dev/null

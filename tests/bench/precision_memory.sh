@@ -11,6 +11,7 @@
 #     (BUILD_DIR, default build; SECONDS_AT_LOAD, default 20)
 set -euo pipefail
 ROOT="$(cd "$(dirname "$0")/../.." && pwd)"
+. "$ROOT/tests/bench/bench_run.sh"
 B="${BUILD_DIR:-$ROOT/build}"
 LOAD_S="${SECONDS_AT_LOAD:-20}"
 WORK="$(mktemp -d /tmp/gcvla_precision_memory.XXXXXX)"
@@ -20,9 +21,6 @@ cleanup() {
   PID=""
 }
 trap 'cleanup; rm -rf "$WORK"' EXIT INT TERM
-free_port() {
-  /usr/bin/python3 -c 'import socket; s=socket.socket(); s.bind(("127.0.0.1",0)); print(s.getsockname()[1]); s.close()'
-}
 rss_kib() { sed -n 's/^VmRSS:[[:space:]]*\([0-9]*\) kB/\1/p' "/proc/$1/status"; }
 wait_for() {  # wait_for LOG TEXT: until the server's log has TEXT
   until grep -q "$2" "$1"; do

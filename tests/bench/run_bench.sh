@@ -15,6 +15,7 @@
 set -euo pipefail
 
 ROOT="$(cd "$(dirname "$0")/../.." && pwd)"
+. "$ROOT/tests/bench/bench_run.sh"
 BUILD="${BUILD_DIR:-$ROOT/build-load}"
 OUT="${OUT_DIR:-$BUILD/bench_results}"
 CONFIGS="${CONFIGS:-tiny small}"
@@ -45,9 +46,6 @@ trap cleanup EXIT INT TERM
 
 log() { echo "run_bench: $*" >&2; }
 
-free_port() {
-  /usr/bin/python3 -c 'import socket; s=socket.socket(); s.bind(("127.0.0.1",0)); print(s.getsockname()[1]); s.close()'
-}
 
 # start_server PACKAGE MAX_BATCH POLICY LOG: starts gcvla_server, sets PORT.
 start_server() {
