@@ -2,8 +2,6 @@
 
 #include <utility>
 
-#include "server/reactor_handoff.h"
-
 namespace gcvla {
 
 StreamIdleTimer::StreamIdleTimer(absl::Duration timeout,
@@ -17,15 +15,13 @@ StreamIdleTimer::~StreamIdleTimer() {
     absl::MutexLock lock(&shared_->mu);
     shared_->gone = true;
   }
-  // Cancels it; its callback, whenever it runs, finds the timer gone.
+  // Its callback, whenever it runs, finds the timer gone.
   DropAlarm();
 }
 
 void StreamIdleTimer::DropAlarm() {
-  // gRPC frees an alarm's callback only once that callback has returned
-  // (a reference count inside libgrpc++, which TSan cannot see): tell TSan,
-  // paired with the HandOff that ends each callback.
-  TakeOver(alarm_.get());
+  if (alarm_ == nullptr) return;
+  alarm_->Cancel();
   alarm_.reset();
 }
 
@@ -37,13 +33,15 @@ void StreamIdleTimer::Arm() {
     if (shared_->idle) return;
     shared_->waiting = wait;
   }
-  DropAlarm();  // the last wait's, cancelled by Disarm()
-  alarm_ = std::make_unique<grpc::Alarm>();
+  DropAlarm();
+  alarm_ = std::make_shared<grpc::Alarm>();
   alarm_->Set(absl::ToChronoTime(absl::Now() + timeout_),
               [weak = std::weak_ptr<Shared>(shared_), wait,
-               alarm = static_cast<void*>(alarm_.get())](bool fired) {
+               alarm = alarm_](bool fired) mutable {
                 OnAlarm(weak, wait, fired);
-                HandOff(alarm);
+                // Last thing the callback does; when the timer let go
+                // first, this destroys the alarm (a callback may).
+                alarm.reset();
               });
 }
 
@@ -53,7 +51,7 @@ bool StreamIdleTimer::Disarm() {
     if (shared_->idle) return false;
     shared_->waiting = 0;
   }
-  if (alarm_ != nullptr) alarm_->Cancel();
+  DropAlarm();
   return true;
 }
 

@@ -49,14 +49,18 @@ class StreamIdleTimer {
   };
   static void OnAlarm(const std::weak_ptr<Shared>& weak, uint64_t wait,
                       bool fired);
-  // Destroys alarm_ (cancelling it, if still set).
+  // Cancels alarm_ (if still set) and lets go of it.
   void DropAlarm();
 
   const absl::Duration timeout_;
   const std::shared_ptr<Shared> shared_;
   uint64_t waits_ = 0;
   // One per wait: an alarm cannot be set again before its callback ran.
-  std::unique_ptr<grpc::Alarm> alarm_;
+  // Its callback holds it too, until it has run: whichever lets go last
+  // destroys it, so the thread that frees the callback is ordered after
+  // the one that ran it (gRPC's own reference count, inside libgrpc++, is
+  // one TSan cannot see).
+  std::shared_ptr<grpc::Alarm> alarm_;
 };
 
 }  // namespace gcvla
