@@ -41,6 +41,8 @@ Stages 1-3 of the paper compressed into one recipe (issue #16 item 3):
    says rtc.prefix_trained with prefix_max_delay_steps D, so the server
    serves RTC_MODE_PREFIX for it. D = 0 is the recipe without it, exactly.
    --rtc_no_prefix_fraction P draws d = 0 with probability P instead;
+   --rtc_shift_row_weights weighs a draw's row r as row r - d (a chunk
+   served d steps late is executed from its row d on);
    --rtc_prefix_noise_m sigma makes the prefix of a draw with d > 0 the
    expert's first d actions plus noise, the rows after them the expert's
    continuation from there (prefix_chunks), since at inference the prefix
@@ -307,19 +309,34 @@ def rtc_prefix_inputs(xt, tau, target, delays):
     return x, tau_tokens, clean.logical_not().to(xt.dtype)
 
 
-def flow_loss(model, prefix, target, x0, tau, row_w, phys, delays=None):
+def rtc_row_weights(row_w, delays):
+    """(B, H_A): row b's token r weighs row_w[r - delays[b]] (the weight of
+    its place among the rows executed after the prefix), row_w[0] for
+    r < delays[b] (the prefix, which the loss masks out anyway)."""
+    horizon = row_w.numel()
+    place = torch.arange(horizon).unsqueeze(0) - delays.unsqueeze(1)
+    return row_w[place.clamp(min=0)]
+
+
+def flow_loss(model, prefix, target, x0, tau, row_w, phys, delays=None,
+              shift_row_weights=False):
     """The flow-matching loss of one draw batch: x_tau = (1 - tau) x0 +
     tau x1, target velocity x1 - x0, squared error on the physical dims,
     chunk row r weighted row_w[r]. delays (B,) (training-time RTC): row b's
     first delays[b] tokens are rtc_prefix_inputs' clean prefix and weigh 0;
     the denominator stays row_w's sum, so a noised token weighs what it
-    weighs without RTC. None is the recipe without RTC (its computation
-    as before, bit for bit). -> (loss, the (B, H_A) token weights)."""
+    weighs without RTC. shift_row_weights (with delays): token r of a row
+    with delay d weighs row_w[r - d] instead, since a chunk served d steps
+    late has its rows d, d + 1, ... executed where a synchronous one has
+    0, 1, ... (rtc_row_weights). None is the recipe without RTC (its
+    computation as before, bit for bit). -> (loss, the (B, H_A) token
+    weights)."""
     xt = (1 - tau).view(-1, 1, 1) * x0 + tau.view(-1, 1, 1) * target
     token_w = row_w.expand(target.size(0), -1)
     if delays is not None:
         xt, tau, keep = rtc_prefix_inputs(xt, tau, target, delays)
-        token_w = row_w * keep
+        row_w_d = rtc_row_weights(row_w, delays) if shift_row_weights else row_w
+        token_w = row_w_d * keep
     v = velocity_rows(model, xt, tau, prefix)
     err = ((v - (target - x0)) ** 2)[:, :, phys].mean(2)
     return (err * token_w).sum(1).mean() / row_w.sum(), token_w
@@ -675,8 +692,9 @@ def train_model(model, t, config, args, log_fn):
         if delays is not None and "x1_prefix" in t:
             target = prefixed_targets(
                 target, repeat_rows(t["x1_prefix"][idx], m), delays)
-        loss_fm, _ = flow_loss(model, prefix, target, x0, tau, row_w, phys,
-                               delays)
+        loss_fm, _ = flow_loss(
+            model, prefix, target, x0, tau, row_w, phys, delays,
+            getattr(args, "rtc_shift_row_weights", False))
         loss = (loss_fm + args.gc_weight * loss_gc +
                 args.ground_weight * loss_patch + args.rel_weight * loss_rel)
         for group in opt.param_groups:
@@ -816,6 +834,13 @@ def parser():
                    "dy dz, u uniform in [0, 1], and whose rows d.. are the "
                    "expert's roll-out after them (prefix_chunks; 0: the "
                    "expert's own chunk, the first recipe; kinematic only)")
+    p.add_argument("--rtc_shift_row_weights", action="store_true",
+                   help="with --rtc_max_delay_steps D: a draw with delay d "
+                   "weighs its chunk row r as the recipe weighs row r - d "
+                   "(--executed_rows and --late_row_weight), since with d "
+                   "actions of the previous chunk still to run the robot "
+                   "executes rows d .. d + executed_rows - 1 of this one "
+                   "(unset: row r weighs as row r, the first recipe)")
     p.add_argument("--init_from", default=None,
                    help="fine-tune: start from this package's weights (its "
                    "config must be --config's but for name, normalization, "
@@ -852,6 +877,8 @@ def main(argv=None):
         if not 0.0 <= args.rtc_no_prefix_fraction < 1.0:
             p.error(f"--rtc_no_prefix_fraction must be in [0, 1), got "
                     f"{args.rtc_no_prefix_fraction}")
+    if args.rtc_shift_row_weights and args.rtc_max_delay_steps < 1:
+        p.error("--rtc_shift_row_weights needs --rtc_max_delay_steps >= 1")
     if args.rtc_prefix_noise_m != 0.0:
         if args.rtc_max_delay_steps == 0:
             p.error("--rtc_prefix_noise_m needs --rtc_max_delay_steps >= 1")

@@ -253,6 +253,8 @@ def test_recipe_is_reproducible_for_a_seed(recipe_packages):
       "--patch_size", "8"], "/sim/packages/tiny-sim-reach: its config.json "
      "image.patch_size is 4, --config gives 8"),
     (["--init_from", "/nonexistent/pkg"], "--init_from /nonexistent/pkg: "),
+    (["--rtc_shift_row_weights"], "--rtc_shift_row_weights needs "
+     "--rtc_max_delay_steps >= 1"),
     (["--rtc_prefix_noise_m", "0.02"], "--rtc_prefix_noise_m needs "
      "--rtc_max_delay_steps >= 1"),
     (["--rtc_max_delay_steps", "4", "--rtc_prefix_noise_m", "-0.01"],
@@ -461,6 +463,30 @@ def test_rtc_flow_loss_leaves_out_exactly_the_first_d_tokens():
         moved[4, 0, phys] += 1.0  # inside row 4's clean prefix
         assert not torch.equal(train.flow_loss(
             model, prefix, moved, x0, tau, row_w, phys, delays)[0], loss)
+
+
+def test_shifted_row_weights_weigh_the_rows_a_late_chunk_executes():
+    """--rtc_shift_row_weights: with delay d the executed rows are d ..
+    d + 4, and they are the ones that weigh 1; the prefix still weighs 0,
+    and a draw with d = 0 weighs as without the shift (the loss with all
+    delays 0 is the unshifted one)."""
+    model, prefix, target, x0, tau, row_w, phys = flow_batch()
+    delays = torch.tensor([0, 1, 2, 3, 4, 4])
+    with torch.no_grad():
+        loss, token_w = train.flow_loss(model, prefix, target, x0, tau,
+                                        row_w, phys, delays, True)
+        for b, d in enumerate(delays.tolist()):
+            assert token_w[b].tolist() == ([0.0] * d + [1.0] * 5 +
+                                           [0.25] * (10 - 5 - d))
+        plain, _ = train.flow_loss(model, prefix, target, x0, tau, row_w,
+                                   phys, delays)
+        assert not torch.equal(loss, plain)
+        zero = torch.zeros(6, dtype=torch.int64)
+        assert torch.equal(
+            train.flow_loss(model, prefix, target, x0, tau, row_w, phys,
+                            zero, True)[0],
+            train.flow_loss(model, prefix, target, x0, tau, row_w, phys,
+                            zero)[0])
 
 
 def test_per_token_velocity_equals_the_served_velocity_with_a_clean_prefix():
