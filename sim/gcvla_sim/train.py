@@ -41,6 +41,8 @@ Stages 1-3 of the paper compressed into one recipe (issue #16 item 3):
    says rtc.prefix_trained with prefix_max_delay_steps D, so the server
    serves RTC_MODE_PREFIX for it. D = 0 is the recipe without it, exactly.
    --rtc_no_prefix_fraction P draws d = 0 with probability P instead;
+   --rtc_prefix_scale_min m scales those prefix actions by c uniform in
+   [m, 1] first (a slow old plan);
    --rtc_shift_row_weights weighs a draw's row r as row r - d (a chunk
    served d steps late is executed from its row d on);
    --rtc_prefix_noise_m sigma makes the prefix of a draw with d > 0 the
@@ -108,7 +110,7 @@ def collect(tasks, states_per_task, seed, image_size, horizon, gc_horizon,
     """-> dict of arrays, one row per kept tick. Each tick is kept with
     probability keep_fraction: rendering is most of the cost, and more
     scenes with fewer ticks each generalize better than as many ticks from
-    fewer scenes. prefix (max_delay_steps, noise_m, generator) adds
+    fewer scenes. prefix (max_delay_steps, noise_m, generator[, scale_min]) adds
     "prefix_chunk", prefix_chunks' (D, horizon, 7) per kept tick, drawn
     from that generator alone (the other arrays are the same without)."""
     rows = {"images": [], "state": [], "chunk": [], "gc": [],
@@ -179,23 +181,30 @@ def _demo_row(task, scene, image_size, horizon, gc_horizon):
     }
 
 
-def prefix_chunks(task, scene, horizon, max_delay_steps, noise_m, g):
+def prefix_chunks(task, scene, horizon, max_delay_steps, noise_m, g,
+                  scale_min=1.0):
     """Training-time RTC's prefixes that are not the expert's own (at
     inference the prefix is the previous chunk's plan, made ticks earlier):
     for d = 1..max_delay_steps, a chunk whose first d actions are the
-    expert's with N(0, (u noise_m)^2) added to dx, dy, dz (u uniform in
+    expert's dx, dy, dz times c (uniform in [scale_min, 1] per chunk; not
+    drawn at scale_min 1) with N(0, (u noise_m)^2) added (u uniform in
     [0, 1] per chunk; clipped to the world's step), executed on a copy of
     the scene, and whose rows d.. are the expert's open-loop roll-out from
-    where they leave the arm. -> (max_delay_steps, horizon, 7) float32."""
+    where they leave the arm. A policy's late rows are often slower than
+    the expert, who moves at full step; c < 1 shows the action expert such
+    prefixes and that the expert then goes on at its own pace. ->
+    (max_delay_steps, horizon, 7) float32."""
     out = []
     for d in range(1, max_delay_steps + 1):
         sim, rows = scene.copy(), []
         scale = noise_m * g.random()
+        c = 1.0 if scale_min == 1.0 else \
+            scale_min + (1.0 - scale_min) * g.random()
         for k in range(horizon):
             a = expert_action(task, sim)
             if k < d:
                 a = a.copy()
-                a[:3] = np.clip(a[:3] + g.normal(0.0, scale, 3),
+                a[:3] = np.clip(c * a[:3] + g.normal(0.0, scale, 3),
                                 -S.MAX_STEP_M, S.MAX_STEP_M)
             rows.append(a)
             sim.step(a)
@@ -834,6 +843,11 @@ def parser():
                    "dy dz, u uniform in [0, 1], and whose rows d.. are the "
                    "expert's roll-out after them (prefix_chunks; 0: the "
                    "expert's own chunk, the first recipe; kinematic only)")
+    p.add_argument("--rtc_prefix_scale_min", type=float, default=1.0,
+                   help="with --rtc_prefix_noise_m: the prefix's expert "
+                   "actions are first scaled by c uniform in [this, 1] per "
+                   "chunk, so the action expert also sees slow prefixes, "
+                   "as a policy's later rows often are (1: no scaling)")
     p.add_argument("--rtc_shift_row_weights", action="store_true",
                    help="with --rtc_max_delay_steps D: a draw with delay d "
                    "weighs its chunk row r as the recipe weighs row r - d "
@@ -879,6 +893,12 @@ def main(argv=None):
                     f"{args.rtc_no_prefix_fraction}")
     if args.rtc_shift_row_weights and args.rtc_max_delay_steps < 1:
         p.error("--rtc_shift_row_weights needs --rtc_max_delay_steps >= 1")
+    if args.rtc_prefix_scale_min != 1.0:
+        if args.rtc_prefix_noise_m == 0.0:
+            p.error("--rtc_prefix_scale_min needs --rtc_prefix_noise_m")
+        if not 0.0 <= args.rtc_prefix_scale_min < 1.0:
+            p.error(f"--rtc_prefix_scale_min must be in [0, 1], got "
+                    f"{args.rtc_prefix_scale_min}")
     if args.rtc_prefix_noise_m != 0.0:
         if args.rtc_max_delay_steps == 0:
             p.error("--rtc_prefix_noise_m needs --rtc_max_delay_steps >= 1")
@@ -925,7 +945,8 @@ def main(argv=None):
         prefix = None
         if args.rtc_prefix_noise_m > 0:  # a generator of its own
             prefix = (args.rtc_max_delay_steps, args.rtc_prefix_noise_m,
-                      np.random.default_rng([args.seed, 26]))
+                      np.random.default_rng([args.seed, 26]),
+                      args.rtc_prefix_scale_min)
         data = collect(tasks, args.states_per_task, args.demo_seed,
                        base.image_size, base.action_horizon, args.gc_horizon,
                        args.noise_m, rng, t0, args.keep_fraction, prefix)

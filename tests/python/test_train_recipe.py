@@ -255,6 +255,14 @@ def test_recipe_is_reproducible_for_a_seed(recipe_packages):
     (["--init_from", "/nonexistent/pkg"], "--init_from /nonexistent/pkg: "),
     (["--rtc_shift_row_weights"], "--rtc_shift_row_weights needs "
      "--rtc_max_delay_steps >= 1"),
+    (["--rtc_max_delay_steps", "4", "--rtc_prefix_scale_min", "0.5"],
+     "--rtc_prefix_scale_min needs --rtc_prefix_noise_m"),
+    (["--rtc_max_delay_steps", "4", "--rtc_prefix_noise_m", "0.03",
+      "--rtc_prefix_scale_min", "-0.5"],
+     "--rtc_prefix_scale_min must be in [0, 1], got -0.5"),
+    (["--rtc_max_delay_steps", "4", "--rtc_prefix_noise_m", "0.03",
+      "--rtc_prefix_scale_min", "nan"],
+     "--rtc_prefix_scale_min must be in [0, 1], got nan"),
     (["--rtc_prefix_noise_m", "0.02"], "--rtc_prefix_noise_m needs "
      "--rtc_max_delay_steps >= 1"),
     (["--rtc_max_delay_steps", "4", "--rtc_prefix_noise_m", "-0.01"],
@@ -578,6 +586,38 @@ def test_prefix_chunks_continue_the_expert_after_a_perturbed_prefix():
                                 np.random.default_rng(1))
     for d in range(4):
         np.testing.assert_array_equal(exact[d], plain)
+
+
+def test_scaled_prefix_chunks_slow_the_prefix_and_the_expert_goes_on():
+    """--rtc_prefix_scale_min: at noise 0 a prefix action is the expert's
+    dx dy dz times one c in [m, 1] per chunk (its other dims the
+    expert's), and the rows after it the expert's roll-out from there; at
+    the default 1 the generator is drawn as before (the same chunks)."""
+    task = get_task("tabletop/reach_red_cube")
+    scene = task.initial_state(3, HELD_OUT_SEED)
+    chunks = train.prefix_chunks(task, scene, 10, 4, 0.0,
+                                 np.random.default_rng(1), 0.0)
+    slowed = 0
+    for d in range(1, 5):
+        sim, scales = scene.copy(), []
+        for k in range(10):
+            a = expert_action(task, sim)
+            if k < d:
+                np.testing.assert_array_equal(chunks[d - 1, k, 3:], a[3:])
+                moving = np.abs(a[:3]) > 1e-6
+                np.testing.assert_allclose(chunks[d - 1, k, :3][~moving], 0)
+                scales += list(chunks[d - 1, k, :3][moving] / a[:3][moving])
+            else:
+                np.testing.assert_allclose(chunks[d - 1, k], a, atol=1e-6)
+            sim.step(chunks[d - 1, k])
+        assert scales and np.ptp(scales) < 1e-5  # one c per chunk
+        assert 0.0 <= scales[0] <= 1.0
+        slowed += int(scales[0] < 0.99)
+    assert slowed >= 3
+    g1, g2 = np.random.default_rng(1), np.random.default_rng(1)
+    np.testing.assert_array_equal(
+        train.prefix_chunks(task, scene, 10, 4, 0.03, g1, 1.0),
+        train.prefix_chunks(task, scene, 10, 4, 0.03, g2))
 
 
 def test_collect_with_prefix_chunks_keeps_the_demonstrations():
