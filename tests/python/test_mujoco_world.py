@@ -12,6 +12,7 @@ process (docs/TESTING.md): never across machines.
 """
 
 import json
+import os
 
 import numpy as np
 import pytest
@@ -261,3 +262,31 @@ def test_server_policy_sends_the_three_views(server, tmp_path, capsys):
     assert results["model"]["views_sent"] == list(VIEWS)
     assert results["protocol"]["world"] == "mujoco"
     assert [e["replans"] for e in results["episodes"]] == [2, 2]
+
+
+SHIPPED_MUJOCO_REACH = os.path.join(
+    os.path.dirname(__file__), "..", "..", "sim", "packages",
+    "tiny-mujoco-reach")
+
+
+def test_shipped_mujoco_reach_policy_reaches_the_cube_when_served(
+        start_server, tmp_path, capsys):
+    """sim/packages/tiny-mujoco-reach (the recipe on the MuJoCo world's
+    reach tasks) served by gcvla_server, closed loop in the physics on
+    held-out states of both reach tasks: it reaches the cube where random
+    weights do not (96 of 100 on the protocol; a rate, not bits, so it
+    holds on any CPU)."""
+    served = start_server("--model_dir", SHIPPED_MUJOCO_REACH,
+                          "--intra_op_threads", "1")
+    out = tmp_path / "reach.json"
+    assert sim_eval.main([
+        "--address", served.address, "--world", "mujoco", "--tasks",
+        "reach_red_cube,reach_yellow_cube", "--seed", "3000",
+        "--initial_states", "5", "--ablations", "off",
+        "--episodes_in_parallel", "4", "--quiet", "--out", str(out)]) == 0
+    capsys.readouterr()
+    results = json.loads(out.read_text())
+    assert results["model"]["config_name"] == "tiny-mujoco-reach"
+    assert len(results["episodes"]) == 10
+    assert sum(e["success"] for e in results["episodes"]) >= 7, \
+        results["episodes"]
