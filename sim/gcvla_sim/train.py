@@ -41,14 +41,14 @@ Stages 1-3 of the paper compressed into one recipe (issue #16 item 3):
    says rtc.prefix_trained with prefix_max_delay_steps D, so the server
    serves RTC_MODE_PREFIX for it. D = 0 is the recipe without it, exactly.
    --rtc_no_prefix_fraction P draws d = 0 with probability P instead;
-   --rtc_prefix_scale_min m scales those prefix actions by c uniform in
-   [m, 1] first (a slow old plan);
    --rtc_shift_row_weights weighs a draw's row r as row r - d (a chunk
    served d steps late is executed from its row d on);
    --rtc_prefix_noise_m sigma makes the prefix of a draw with d > 0 the
    expert's first d actions plus noise, the rows after them the expert's
    continuation from there (prefix_chunks), since at inference the prefix
-   is an older plan, not the expert's own next actions.
+   is an older plan, not the expert's own next actions;
+   --rtc_prefix_scale_min m scales those prefix actions by c uniform in
+   [m, 1] first (an old plan slower than the expert).
    --init_from PKG fine-tunes PKG's weights (training-time RTC's paper
    fine-tunes a trained policy) instead of the recipe's initialization.
 4. export with gcvla_ref.export_package; the trained config and a
@@ -110,8 +110,9 @@ def collect(tasks, states_per_task, seed, image_size, horizon, gc_horizon,
     """-> dict of arrays, one row per kept tick. Each tick is kept with
     probability keep_fraction: rendering is most of the cost, and more
     scenes with fewer ticks each generalize better than as many ticks from
-    fewer scenes. prefix (max_delay_steps, noise_m, generator[, scale_min]) adds
-    "prefix_chunk", prefix_chunks' (D, horizon, 7) per kept tick, drawn
+    fewer scenes. prefix (max_delay_steps, noise_m, generator[,
+    scale_min]) adds "prefix_chunk", prefix_chunks' (D, horizon, 7) per
+    kept tick, drawn
     from that generator alone (the other arrays are the same without)."""
     rows = {"images": [], "state": [], "chunk": [], "gc": [],
             "target_mask": [], "target_rel": [], "task": []}
@@ -344,8 +345,8 @@ def flow_loss(model, prefix, target, x0, tau, row_w, phys, delays=None,
     token_w = row_w.expand(target.size(0), -1)
     if delays is not None:
         xt, tau, keep = rtc_prefix_inputs(xt, tau, target, delays)
-        row_w_d = rtc_row_weights(row_w, delays) if shift_row_weights else row_w
-        token_w = row_w_d * keep
+        token_w = (rtc_row_weights(row_w, delays) if shift_row_weights
+                   else row_w) * keep
     v = velocity_rows(model, xt, tau, prefix)
     err = ((v - (target - x0)) ** 2)[:, :, phys].mean(2)
     return (err * token_w).sum(1).mean() / row_w.sum(), token_w
