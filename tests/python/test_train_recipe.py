@@ -357,6 +357,8 @@ def test_shipped_package_is_the_recipes_default_run():
     for name, default in (("rtc_max_delay_steps", 0),
                           ("rtc_no_prefix_fraction", None),
                           ("rtc_prefix_noise_m", 0.0),
+                          ("rtc_prefix_scale_min", 1.0),
+                          ("rtc_shift_row_weights", False),
                           ("init_from", None)):
         recorded.setdefault(name, default)
         assert defaults[name] == default
@@ -722,10 +724,12 @@ SHIPPED_RTC = os.path.join(REPO, "sim/packages/tiny-sim-reach-rtc")
 
 def test_shipped_rtc_package_is_tiny_sim_reach_fine_tuned_for_delay_four():
     """sim/packages/tiny-sim-reach-rtc is sim/packages/tiny-sim-reach (the
-    package as shipped, by fingerprint) fine-tuned for 200 steps at lr 1e-3
-    with --rtc_max_delay_steps 4 (d uniform in 0..4) and prefixes noised
-    at --rtc_prefix_noise_m 0.03, everything else tiny-sim-reach's recipe
-    (same seed, data and loss weights), and its config says so."""
+    package as shipped, by fingerprint) fine-tuned for 600 steps at lr
+    1e-3 with --rtc_max_delay_steps 4 (d uniform in 0..4), prefixes noised
+    at --rtc_prefix_noise_m 0.03 and slowed (--rtc_prefix_scale_min 0),
+    row weights shifted by the delay (--rtc_shift_row_weights), everything
+    else tiny-sim-reach's recipe (same seed, data and loss weights; the
+    thread count changes bits, not the recipe), and its config says so."""
     from gcvla_ref.package import read_package
     with open(SHIPPED_RTC + ".train_meta.json", encoding="utf-8") as f:
         meta = json.load(f)
@@ -733,13 +737,16 @@ def test_shipped_rtc_package_is_tiny_sim_reach_fine_tuned_for_delay_four():
         plain = json.load(f)
     recorded, before = dict(meta["args"]), dict(plain["args"])
     for args in (recorded, before):
-        for name in ("out", "config", "eval_states", "eval_gcrf_modes"):
+        for name in ("out", "config", "eval_states", "eval_gcrf_modes",
+                     "threads"):
             args.pop(name)
     assert recorded.pop("rtc_max_delay_steps") == 4
     assert recorded.pop("rtc_no_prefix_fraction") is None
     assert recorded.pop("rtc_prefix_noise_m") == 0.03
+    assert recorded.pop("rtc_prefix_scale_min") == 0.0
+    assert recorded.pop("rtc_shift_row_weights") is True
     assert recorded.pop("init_from") == "sim/packages/tiny-sim-reach"
-    assert (recorded.pop("steps"), before.pop("steps")) == (200, 650)
+    assert (recorded.pop("steps"), before.pop("steps")) == (600, 650)
     assert (recorded.pop("lr"), before.pop("lr")) == (1e-3, 3e-3)
     assert recorded == before
     assert meta["dataset_ticks"] == plain["dataset_ticks"]
