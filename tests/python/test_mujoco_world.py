@@ -22,6 +22,7 @@ from gcvla_sim import eval as sim_eval
 from gcvla_sim.mujoco_expert import expert_action
 from gcvla_sim.mujoco_world import MujocoWorld, VIEWS
 from gcvla_sim.tasks import FAMILIES, all_tasks, cohort_digest, get_task
+from gcvla_testing.fixtures import REPO
 
 HOVER = 0.12
 
@@ -264,9 +265,8 @@ def test_server_policy_sends_the_three_views(server, tmp_path, capsys):
     assert [e["replans"] for e in results["episodes"]] == [2, 2]
 
 
-SHIPPED_MUJOCO_REACH = os.path.join(
-    os.path.dirname(__file__), "..", "..", "sim", "packages",
-    "tiny-mujoco-reach")
+SHIPPED_MUJOCO_REACH = os.path.join(REPO, "sim", "packages",
+                                    "tiny-mujoco-reach")
 
 
 def test_shipped_mujoco_reach_policy_reaches_the_cube_when_served(
