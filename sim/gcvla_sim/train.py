@@ -897,7 +897,7 @@ def main(argv=None):
     if args.rtc_prefix_scale_min != 1.0:
         if args.rtc_prefix_noise_m == 0.0:
             p.error("--rtc_prefix_scale_min needs --rtc_prefix_noise_m")
-        if not 0.0 <= args.rtc_prefix_scale_min < 1.0:
+        if not 0.0 <= args.rtc_prefix_scale_min <= 1.0:
             p.error(f"--rtc_prefix_scale_min must be in [0, 1], got "
                     f"{args.rtc_prefix_scale_min}")
     if args.rtc_prefix_noise_m != 0.0:
