@@ -31,8 +31,11 @@ add_library(gcvla_model
   compute_threads.cc
   nn/attention.cc
   nn/fp32_matmul.cc
+  nn/heads_layout.cc
   nn/linear.cc
+  nn/onednn_attention.cc
   nn/onednn_matmul.cc
+  nn/onednn_runtime.cc
   nn/transformer_block.cc
   vlm.cc
   gc_head.cc

@@ -7,6 +7,11 @@
 #include <limits>
 #include <vector>
 
+#include "models/nn/fp32_matmul.h"
+#include "models/nn/heads_layout.h"
+#include "models/nn/onednn_attention.h"
+#include "models/nn/onednn_matmul.h"
+
 namespace gcvla {
 namespace {
 
@@ -19,6 +24,61 @@ namespace {
 constexpr int64_t kScoresChunkBytes = 256 << 10;
 
 }  // namespace
+
+// OneDnnProducts under autograd: the forward is OneDnnProducts itself (so
+// a recorded pass gives the values an unrecorded one does, bit for bit,
+// the operands rounded to bf16 inside it for a bf16 model), the backward
+// the fp32 derivative of softmax(q k^T + bias) v in torch's ops, the
+// probabilities recomputed from the saved operands (widened to fp32).
+class AttentionImpl::RecordedOneDnn
+    : public torch::autograd::Function<RecordedOneDnn> {
+ public:
+  static at::Tensor forward(torch::autograd::AutogradContext* ctx,
+                            const at::Tensor& q3, const at::Tensor& k3,
+                            const at::Tensor& v3, const at::Tensor* key_bias,
+                            const at::Tensor* bias3, int64_t chunk,
+                            const AttentionImpl* self) {
+    // The biases never require grad, and autograd takes no undefined
+    // tensor as an input: they come by pointer.
+    ctx->save_for_backward({q3, k3, v3});
+    ctx->saved_data["bias3"] = *bias3;
+    at::NoGradGuard no_grad;
+    const at::ScalarType operand = self->OperandType();
+    at::Tensor heads = at::empty(q3.sizes(), q3.options().dtype(at::kFloat));
+    self->OneDnnProducts(q3.to(operand), k3.to(operand), v3.to(operand),
+                         *key_bias, chunk, heads);
+    return heads;
+  }
+  static torch::autograd::variable_list backward(
+      torch::autograd::AutogradContext* ctx,
+      torch::autograd::variable_list grads) {
+    const torch::autograd::variable_list saved = ctx->get_saved_variables();
+    const at::Tensor q = saved[0].to(at::kFloat);
+    const at::Tensor k = saved[1].to(at::kFloat);
+    const at::Tensor v = saved[2].to(at::kFloat);
+    const at::Tensor bias3 = ctx->saved_data["bias3"].toTensor();
+    const at::Tensor& grad_heads = grads[0];
+    at::Tensor scores = at::bmm(q, k.transpose(1, 2));
+    if (bias3.defined()) scores.add_(bias3);
+    const at::Tensor p = at::_softmax(scores, -1, /*half_to_float=*/false);
+    // heads = p v; p = softmax(scores): d scores = p (d p - rowsum(d p p)).
+    const at::Tensor grad_p = at::bmm(grad_heads, v.transpose(1, 2));
+    const at::Tensor grad_scores =
+        p * (grad_p - (grad_p * p).sum(-1, /*keepdim=*/true));
+    at::Tensor grad_q, grad_k, grad_v;
+    if (ctx->needs_input_grad(0)) grad_q = at::bmm(grad_scores, k);
+    if (ctx->needs_input_grad(1)) {
+      grad_k =
+          at::bmm(grad_scores.transpose(1, 2), q).to(saved[1].scalar_type());
+    }
+    if (ctx->needs_input_grad(2)) {
+      grad_v =
+          at::bmm(p.transpose(1, 2), grad_heads).to(saved[2].scalar_type());
+    }
+    return {grad_q,       grad_k,       grad_v,      at::Tensor(),
+            at::Tensor(), at::Tensor(), at::Tensor()};
+  }
+};
 
 torch::Tensor KeyBias(const torch::Tensor& key_mask) {
   return at::zeros(key_mask.sizes(), key_mask.options().dtype(torch::kFloat32))
@@ -67,42 +127,50 @@ void AttentionImpl::FuseProjections() {
   kv_bias_ = fused_bias_.narrow(0, q_rows, row - q_rows);
 }
 
-std::vector<torch::Tensor> AttentionImpl::SplitHeads(const torch::Tensor& t,
-                                                     int64_t parts) const {
-  // (B, S, parts*H*Dh) -> (parts, B, H, S, Dh), one copy for all parts.
-  return t.view({t.size(0), t.size(1), parts, num_heads_, head_dim_})
-      .permute({2, 0, 3, 1, 4})
-      .contiguous()
-      .unbind(0);
+std::vector<torch::Tensor> AttentionImpl::Heads(const torch::Tensor& t,
+                                                int64_t parts,
+                                                bool queries) const {
+  // (B, S, parts*H*Dh) -> (parts, B, H, S, Dh), the queries (the first
+  // part, when `queries`) scaled. Recorded: torch's ops, one copy for all
+  // parts (an output of unbind may not be modified in place under
+  // autograd, so the scale is out of place).
+  if (t.requires_grad()) {
+    std::vector<torch::Tensor> split =
+        t.view({t.size(0), t.size(1), parts, num_heads_, head_dim_})
+            .permute({2, 0, 3, 1, 4})
+            .contiguous()
+            .unbind(0);
+    if (queries) split[0] = split[0].mul(scale_);
+    return split;
+  }
+  return SplitHeads(t, parts, num_heads_, OperandType(),
+                    queries ? static_cast<float>(scale_) : 1.0f);
+}
+
+at::ScalarType AttentionImpl::OperandType() const {
+  return fused_weight_.scalar_type();
 }
 
 KeyValue AttentionImpl::ProjectKeyValue(const torch::Tensor& context) {
-  torch::Tensor projected = ApplyLinear(context, kv_weight_, kv_bias_);
   // With bf16 weights the keys and values are held in bf16, the operand
-  // type of both products (Bf16Products rounded them to it on every call):
-  // the same values in half the memory, and the prefix's reuse over the
-  // flow steps converts nothing.
-  if (kv_weight_.scalar_type() == at::kBFloat16) {
-    projected = projected.to(at::kBFloat16);
-  }
-  std::vector<torch::Tensor> kv = SplitHeads(projected, 2);
+  // type of both products: the same values in half the memory, and the
+  // prefix's reuse over the flow steps converts nothing.
+  std::vector<torch::Tensor> kv =
+      Heads(ApplyLinear(context, kv_weight_, kv_bias_), 2, /*queries=*/false);
   return {kv[0], kv[1]};
 }
 
 torch::Tensor AttentionImpl::Attend(const torch::Tensor& x, const KeyValue& kv,
                                     const torch::Tensor& key_bias) {
-  torch::Tensor q = q_proj(x);
-  q = x.requires_grad() ? q.mul(scale_) : q.mul_(scale_);
-  return out_proj(AttendHeads(SplitHeads(q, 1)[0], kv, key_bias));
+  return out_proj(
+      AttendHeads(Heads(q_proj(x), 1, /*queries=*/true)[0], kv, key_bias));
 }
 
 torch::Tensor AttentionImpl::SelfAttend(const torch::Tensor& x,
                                         const torch::Tensor& key_bias) {
   TORCH_CHECK(self_fusable_, "SelfAttend needs query_dim == context_dim");
   std::vector<torch::Tensor> qkv =
-      SplitHeads(ApplyLinear(x, fused_weight_, fused_bias_), 3);
-  // An output of unbind may not be modified in place under autograd.
-  qkv[0] = x.requires_grad() ? qkv[0].mul(scale_) : qkv[0].mul_(scale_);
+      Heads(ApplyLinear(x, fused_weight_, fused_bias_), 3, /*queries=*/true);
   return out_proj(AttendHeads(qkv[0], {qkv[1], qkv[2]}, key_bias));
 }
 
@@ -124,11 +192,22 @@ torch::Tensor AttentionImpl::AttendHeads(const torch::Tensor& q,
   const int64_t pair_bytes =
       queries * keys * static_cast<int64_t>(sizeof(float));
   const int64_t chunk = std::max<int64_t>(1, kScoresChunkBytes / pair_bytes);
+  const bool bf16 = OperandType() == at::kBFloat16;
+  const bool on_onednn =
+      bf16 ? OneDnnMatmul::RunsAvx512Here() : Fp32AttentionOnOneDnn();
   if (q.requires_grad()) {
-    return MergeHeads(RecordedScores(q3, k3, v3, bias3, chunk), batch, queries);
+    return MergeHeads(on_onednn ? RecordedOneDnn::apply(q3, k3, v3, &key_bias,
+                                                        &bias3, chunk, this)
+                                : RecordedScores(q3, k3, v3, bias3, chunk),
+                      batch, queries);
   }
-  torch::Tensor heads = at::empty({pairs, queries, head_dim_}, q.options());
-  if (fused_weight_.scalar_type() == at::kBFloat16) {
+  torch::Tensor heads =
+      at::empty({pairs, queries, head_dim_}, q.options().dtype(at::kFloat));
+  if (on_onednn) {
+    OneDnnProducts(q3, k3, v3, key_bias, chunk, heads);
+    return MergeHeads(heads, batch, queries);
+  }
+  if (bf16) {
     Bf16Products(q3, k3, v3, bias3, chunk, heads);
     return MergeHeads(heads, batch, queries);
   }
@@ -149,9 +228,12 @@ torch::Tensor AttentionImpl::AttendHeads(const torch::Tensor& q,
 torch::Tensor AttentionImpl::MergeHeads(const torch::Tensor& heads,
                                         int64_t batch, int64_t queries) const {
   // (B*H, T, Dh) -> (B, T, H*Dh)
-  return heads.view({batch, num_heads_, queries, head_dim_})
-      .transpose(1, 2)
-      .reshape({batch, queries, num_heads_ * head_dim_});
+  if (heads.requires_grad()) {
+    return heads.view({batch, num_heads_, queries, head_dim_})
+        .transpose(1, 2)
+        .reshape({batch, queries, num_heads_ * head_dim_});
+  }
+  return gcvla::MergeHeads(heads, batch, num_heads_);
 }
 
 void AttentionImpl::Bf16Products(const torch::Tensor& q3,
@@ -176,6 +258,48 @@ void AttentionImpl::Bf16Products(const torch::Tensor& q3,
       at::_softmax_out(scores, scores, -1, /*half_to_float=*/false);
       heads.narrow(0, first, n)
           .copy_(at::bmm(scores.to(at::kBFloat16), v.narrow(0, first, n)));
+    }
+  });
+}
+
+void AttentionImpl::OneDnnProducts(const torch::Tensor& q3,
+                                   const torch::Tensor& k3,
+                                   const torch::Tensor& v3,
+                                   const torch::Tensor& key_bias, int64_t chunk,
+                                   torch::Tensor& heads) const {
+  // OneDnnAttention takes one key bias per call, so with a bias a chunk
+  // holds heads of one row only.
+  const at::ScalarType operand = fused_weight_.scalar_type();
+  const torch::Tensor q = q3.to(operand).contiguous();
+  const torch::Tensor k = k3.to(operand).contiguous();
+  const torch::Tensor v = v3.to(operand).contiguous();
+  const torch::Tensor bias =
+      key_bias.defined() ? key_bias.contiguous() : key_bias;
+  const int64_t pairs = q.size(0);
+  const int64_t per_call = bias.defined() ? std::min(chunk, num_heads_) : chunk;
+  const auto attend = [&](int64_t first, int64_t n) {
+    torch::Tensor out = heads.narrow(0, first, n);
+    torch::Tensor row_bias;  // a (1, 1, 1, S) key_bias serves every row
+    if (bias.defined()) {
+      row_bias = bias[bias.size(0) == 1 ? 0 : first / num_heads_];
+    }
+    OneDnnAttention::Shared().Attend(q.narrow(0, first, n),
+                                     k.narrow(0, first, n),
+                                     v.narrow(0, first, n), row_bias, out);
+  };
+  if (!bias.defined()) {
+    at::parallel_for(0, pairs, per_call, [&](int64_t begin, int64_t end) {
+      for (int64_t first = begin; first < end; first += per_call) {
+        attend(first, std::min(per_call, end - first));
+      }
+    });
+    return;
+  }
+  at::parallel_for(0, pairs / num_heads_, 1, [&](int64_t begin, int64_t end) {
+    for (int64_t row = begin; row < end; ++row) {
+      for (int64_t head = 0; head < num_heads_; head += per_call) {
+        attend(row * num_heads_ + head, std::min(per_call, num_heads_ - head));
+      }
     }
   });
 }

@@ -10,14 +10,25 @@
 // them without copies. The softmax scale is applied to Q; masks arrive as an
 // additive key bias built once per batch (KeyBias). Scores are computed in
 // chunks of (row, head) pairs small enough to stay in cache, and the chunks
-// run on libtorch's intra-op threads. When the projections are held in
-// bf16 (SetMatmulPrecision), both products run in bf16 too, the softmax in
-// fp32 (Bf16Products), and projected keys and values (ProjectKeyValue:
-// the prefix the flow steps reuse) are held in bf16, the operand type.
+// run on libtorch's intra-op threads. The heads are split (and the queries
+// scaled) and merged by plain loops (models/nn/heads_layout.h).
+//
+// Where oneDNN runs at AVX-512 (and, in fp32, Fp32AttentionOnOneDnn),
+// both products and the softmax run on OneDnnAttention, a chunk of pairs
+// per call, one row's heads per call where a key bias applies. When the
+// projections are held in bf16 (SetMatmulPrecision), the products run in
+// bf16 with fp32 scores and softmax, the probabilities rounded to bf16 for
+// the value product; the queries, keys and values are split straight into
+// bf16, so projected keys and values (ProjectKeyValue: the prefix the flow
+// steps reuse) are held in bf16, the operand type. Elsewhere libtorch's
+// bmm and softmax run them (Bf16Products for bf16).
 //
 // Under grad mode, with queries that require grad (the guided flow steps of
-// real-time chunking), the same kernels run out of place on the calling
-// thread so that autograd can record them; the values are the same.
+// real-time chunking), the queries keep fp32 and the same products run on
+// the calling thread so that autograd can record them: on oneDNN as an
+// autograd function whose forward is OneDnnProducts (the same values, bit
+// for bit) and whose backward is torch's fp32 derivative; elsewhere as
+// torch's own ops out of place (RecordedScores; the same values).
 //
 // Thread-safety: forward calls are read-only on the weights; safe to call
 // from several threads at once.
@@ -69,19 +80,30 @@ class AttentionImpl : public torch::nn::Module {
   Linear q_proj{nullptr}, k_proj{nullptr}, v_proj{nullptr}, out_proj{nullptr};
 
  private:
-  // (B, S, parts * H * Dh) -> parts tensors of (B, H, S, Dh), contiguous.
-  std::vector<torch::Tensor> SplitHeads(const torch::Tensor& t,
-                                        int64_t parts) const;
+  // (B, S, parts * H * Dh) fp32 -> parts tensors of (B, H, S, Dh),
+  // contiguous, in OperandType() (fp32 where recorded), the first part
+  // multiplied by the softmax scale when `queries`.
+  std::vector<torch::Tensor> Heads(const torch::Tensor& t, int64_t parts,
+                                   bool queries) const;
+  // The type both attention products multiply: the projections'.
+  at::ScalarType OperandType() const;
   torch::Tensor AttendHeads(const torch::Tensor& q, const KeyValue& kv,
                             const torch::Tensor& key_bias);
   torch::Tensor MergeHeads(const torch::Tensor& heads, int64_t batch,
                            int64_t queries) const;
+  // AttendHeads' products on OneDnnAttention, in the weights' type;
+  // key_bias as AttendHeads takes it, (B, 1, 1, S) or undefined.
+  void OneDnnProducts(const torch::Tensor& q3, const torch::Tensor& k3,
+                      const torch::Tensor& v3, const torch::Tensor& key_bias,
+                      int64_t chunk, torch::Tensor& heads) const;
   // AttendHeads' products in bf16 (the model holds its weights in bf16),
   // into heads (B*H, T, Dh) fp32.
   void Bf16Products(const torch::Tensor& q3, const torch::Tensor& k3,
                     const torch::Tensor& v3, const torch::Tensor& bias3,
                     int64_t chunk, torch::Tensor& heads) const;
-  // AttendHeads for queries that require grad: (B*H, T, Dh).
+  class RecordedOneDnn;  // OneDnnProducts recorded by autograd
+  // AttendHeads for queries that require grad, where attention does not
+  // run on oneDNN: (B*H, T, Dh).
   torch::Tensor RecordedScores(const torch::Tensor& q3, const torch::Tensor& k3,
                                const torch::Tensor& v3,
                                const torch::Tensor& bias3, int64_t chunk) const;

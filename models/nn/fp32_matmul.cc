@@ -63,6 +63,18 @@ bool Fp32LinearOnOneDnn(int64_t m, int64_t k, int64_t n) {
   return OneDnnFp32MatmulWinsHere() && m * k * n > kOpenBlasMaxMultiplyAdds;
 }
 
+bool Fp32AttentionOnOneDnn() {
+  switch (Fp32MatmulChosen()) {
+    case Fp32Matmul::kOneDnn:
+      return true;
+    case Fp32Matmul::kOpenBlas:
+      return false;
+    case Fp32Matmul::kAuto:
+      break;
+  }
+  return OneDnnFp32MatmulWinsHere();
+}
+
 std::string DescribeFp32Matmul() {
   const Fp32Matmul chosen = Fp32MatmulChosen();
   if (chosen != Fp32Matmul::kAuto) return std::string(Fp32MatmulName(chosen));

@@ -46,6 +46,14 @@ bool OneDnnFp32MatmulWinsHere();
 // OneDnnFp32MatmulWinsHere() and M K N > kOpenBlasMaxMultiplyAdds.
 bool Fp32LinearOnOneDnn(int64_t m, int64_t k, int64_t n);
 
+// Whether fp32 attention (both products and the softmax) runs on
+// OneDnnAttention under the choice in force: kOneDnn always, kOpenBlas
+// never (libtorch's bmm and softmax), kAuto where
+// OneDnnFp32MatmulWinsHere(). Measured basis (inprocess_bench, one
+// thread, same run): small 1.52x at batch 16, tiny 1.67x, base 1.27x at
+// batch 1 (docs/MODELS.md "fp32 matmul kernel").
+bool Fp32AttentionOnOneDnn();
+
 // The choice in force in words, for the start-up log: "openblas",
 // "onednn", or for kAuto what it resolved to here.
 std::string DescribeFp32Matmul();

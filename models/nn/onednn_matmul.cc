@@ -1,7 +1,5 @@
 #include "models/nn/onednn_matmul.h"
 
-#include <ATen/Parallel.h>
-
 #include <unordered_map>
 #include <utility>
 #include <vector>
@@ -14,23 +12,6 @@ namespace {
 
 using Tag = dnnl::memory::format_tag;
 using Type = dnnl::memory::data_type;
-
-const dnnl::engine& CpuEngine() {
-  static const dnnl::engine* const engine =
-      new dnnl::engine(dnnl::engine::kind::cpu, 0);
-  return *engine;
-}
-
-// The calling thread's stream and scratchpad (grown to the largest asked).
-struct ThreadState {
-  dnnl::stream stream{CpuEngine()};
-  at::Tensor scratchpad = at::empty({0}, at::kByte);
-};
-
-ThreadState& ThisThread() {
-  thread_local ThreadState state;
-  return state;
-}
 
 // A recorded oneDNN Linear: the forward is OneDnnMatmul's own product (so a
 // recorded pass gives the values an unrecorded one does, bit for bit), the
@@ -81,7 +62,8 @@ struct OneDnnMatmul::Primitive {
   std::string implementation;
 };
 
-OneDnnMatmul::OneDnnMatmul(const Options& options) : options_(options) {}
+OneDnnMatmul::OneDnnMatmul(const Options& options)
+    : primitives_(options.max_primitives) {}
 OneDnnMatmul::~OneDnnMatmul() = default;
 
 absl::StatusOr<std::unique_ptr<OneDnnMatmul>> OneDnnMatmul::Create(
@@ -129,17 +111,7 @@ bool OneDnnMatmul::RunsAvx512Here() {
   return avx512;
 }
 
-std::shared_ptr<const OneDnnMatmul::Primitive> OneDnnMatmul::Find(
-    const Key& key) {
-  {
-    absl::MutexLock lock(&mu_);
-    if (auto it = primitives_.find(key); it != primitives_.end()) {
-      ++stats_.cache_hits;
-      return it->second;
-    }
-  }
-  // Created outside the lock (hundreds of microseconds); a racing thread
-  // may create the same one, and the first inserted is kept.
+std::shared_ptr<OneDnnMatmul::Primitive> OneDnnMatmul::Make(const Key& key) {
   auto made = std::make_shared<Primitive>();
   const Type operands = key.bf16 ? Type::bf16 : Type::f32;
   made->src = dnnl::memory::desc({key.m, key.k}, operands, Tag::ab);
@@ -157,18 +129,11 @@ std::shared_ptr<const OneDnnMatmul::Primitive> OneDnnMatmul::Find(
   }
   const dnnl::matmul::primitive_desc desc(
       dnnl::matmul::desc(made->src, made->weights, made->bias, made->dst), attr,
-      CpuEngine());
+      OneDnnCpuEngine());
   made->scratchpad = desc.scratchpad_desc();
   made->implementation = desc.impl_info_str();
   made->matmul = dnnl::matmul(desc);
-  absl::MutexLock lock(&mu_);
-  if (static_cast<int>(primitives_.size()) >= options_.max_primitives) {
-    primitives_.clear();
-  }
-  auto [it, inserted] = primitives_.emplace(key, std::move(made));
-  if (inserted) ++stats_.primitives_created;
-  stats_.cached = static_cast<int64_t>(primitives_.size());
-  return it->second;
+  return made;
 }
 
 torch::Tensor OneDnnMatmul::Linear(const torch::Tensor& x,
@@ -203,41 +168,31 @@ torch::Tensor OneDnnMatmul::Run(const torch::Tensor& x,
   torch::Tensor y =
       at::empty(y_shape, x.options().dtype(gelu ? at::kBFloat16 : at::kFloat));
   if (m == 0) return y;
+  const Key key{m, k, n, bias.defined(), bf16, gelu};
   const std::shared_ptr<const Primitive> p =
-      Find({m, k, n, bias.defined(), bf16, gelu});
-  ThreadState& thread = ThisThread();
-  const int64_t scratch_bytes = static_cast<int64_t>(p->scratchpad.get_size());
-  if (thread.scratchpad.numel() < scratch_bytes) {
-    thread.scratchpad = at::empty({scratch_bytes}, at::kByte);
-  }
-  // oneDNN (Debian's build: OpenMP) threads as the calling thread's OpenMP
-  // setting says; this makes that libtorch's intra-op count
-  // (SetComputeThreads), as libtorch's own kernels do on every thread.
-  at::internal::lazy_init_num_threads();
-  const dnnl::engine& engine = CpuEngine();
+      primitives_.Find(key, [&key] { return Make(key); });
+  OneDnnUseTorchThreads();
+  const dnnl::engine& engine = OneDnnCpuEngine();
   std::unordered_map<int, dnnl::memory> args = {
       {DNNL_ARG_SRC, dnnl::memory(p->src, engine, rows.data_ptr())},
       {DNNL_ARG_WEIGHTS, dnnl::memory(p->weights, engine, weight.data_ptr())},
       {DNNL_ARG_DST, dnnl::memory(p->dst, engine, y.data_ptr())},
       {DNNL_ARG_SCRATCHPAD,
-       dnnl::memory(p->scratchpad, engine, thread.scratchpad.data_ptr())}};
+       dnnl::memory(p->scratchpad, engine,
+                    OneDnnThreadScratchpad(
+                        static_cast<int64_t>(p->scratchpad.get_size())))}};
   if (bias.defined()) {
     args.emplace(DNNL_ARG_BIAS, dnnl::memory(p->bias, engine, bias.data_ptr()));
   }
-  p->matmul.execute(thread.stream, args);
-  thread.stream.wait();
+  OneDnnExecute(p->matmul, args);
   return y;
 }
 
-OneDnnMatmul::Stats OneDnnMatmul::stats() const {
-  absl::MutexLock lock(&mu_);
-  return stats_;
-}
+OneDnnMatmul::Stats OneDnnMatmul::stats() const { return primitives_.stats(); }
 
 std::vector<OneDnnMatmul::CachedShape> OneDnnMatmul::Cached() const {
-  absl::MutexLock lock(&mu_);
   std::vector<CachedShape> shapes;
-  for (const auto& [key, primitive] : primitives_) {
+  for (const auto& [key, primitive] : primitives_.Entries()) {
     shapes.push_back({key.m, key.k, key.n, key.bias, key.bf16, key.gelu,
                       primitive->implementation});
   }

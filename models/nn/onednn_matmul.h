@@ -19,10 +19,8 @@
 #include <string>
 #include <vector>
 
-#include "absl/base/thread_annotations.h"
-#include "absl/container/flat_hash_map.h"
 #include "absl/status/statusor.h"
-#include "absl/synchronization/mutex.h"
+#include "models/nn/onednn_runtime.h"
 #include "models/nn/torch_includes.h"
 
 namespace gcvla {
@@ -32,11 +30,7 @@ class OneDnnMatmul {
   struct Options {
     int max_primitives = 512;  // cached primitives (Key), at most
   };
-  struct Stats {
-    int64_t primitives_created = 0;  // cache misses so far
-    int64_t cache_hits = 0;
-    int64_t cached = 0;  // primitives held now
-  };
+  using Stats = OneDnnCacheStats;
   // One cached primitive: its shape and oneDNN's name for the kernel it
   // picked (e.g. "brg:avx512_core"), for benchmarks and tests.
   struct CachedShape {
@@ -104,16 +98,12 @@ class OneDnnMatmul {
   struct Primitive;  // dnnl objects, kept out of this header
 
   explicit OneDnnMatmul(const Options& options);
-  std::shared_ptr<const Primitive> Find(const Key& key);
+  static std::shared_ptr<Primitive> Make(const Key& key);
   // The unrecorded product of Linear (gelu false) or LinearGelu.
   torch::Tensor Run(const torch::Tensor& x, const torch::Tensor& weight,
                     const torch::Tensor& bias, bool gelu);
 
-  const Options options_;
-  mutable absl::Mutex mu_;
-  absl::flat_hash_map<Key, std::shared_ptr<const Primitive>> primitives_
-      ABSL_GUARDED_BY(mu_);
-  Stats stats_ ABSL_GUARDED_BY(mu_);
+  OneDnnCache<Key, Primitive> primitives_;
 };
 
 }  // namespace gcvla

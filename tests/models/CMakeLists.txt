@@ -85,3 +85,16 @@ add_test(NAME onednn_matmul_test@onednn_avx2
 set_tests_properties(onednn_matmul_test@onednn_avx2 PROPERTIES
   ENVIRONMENT "ONEDNN_MAX_CPU_ISA=AVX2;GCVLA_EXPECT_FP32_MATMUL=openblas"
   TIMEOUT 120)
+
+# The attention kernels: SplitHeads/MergeHeads against torch's ops bit for
+# bit, OneDnnAttention against the exact value within its derived bound;
+# @onednn_avx2: oneDNN capped below AVX-512 (fp32 only, torch's attention).
+foreach(test_name heads_layout_test onednn_attention_test)
+  add_executable(${test_name} ${test_name}.cc)
+  target_link_libraries(${test_name} PRIVATE gcvla_model GTest::gtest_main)
+  gtest_discover_tests(${test_name})
+endforeach()
+add_test(NAME onednn_attention_test@onednn_avx2
+  COMMAND $<TARGET_FILE:onednn_attention_test>)
+set_tests_properties(onednn_attention_test@onednn_avx2 PROPERTIES
+  ENVIRONMENT "ONEDNN_MAX_CPU_ISA=AVX2" TIMEOUT 120)
