@@ -114,11 +114,11 @@ ABSL_FLAG(std::string, precision, "fp32",
           "state, the GCRF and EpisodeState stay fp32; docs/MODELS.md); a "
           "repository model's batching.json \"precision\" overrides it");
 ABSL_FLAG(std::string, fp32_matmul, "auto",
-          "auto, openblas or onednn: the kernel of fp32 Linears (auto: "
-          "oneDNN where it runs AVX-512, for products above 2^15 "
-          "multiply-adds, about 2x OpenBLAS there; else OpenBLAS; "
-          "docs/MODELS.md \"fp32 matmul kernel\"); bf16 models always run "
-          "libtorch's oneDNN bf16 matmul");
+          "auto, openblas or onednn: the kernel of fp32 Linears and "
+          "attention (auto: oneDNN where it runs AVX-512, for Linears above "
+          "2^15 multiply-adds, about 2x OpenBLAS there; else OpenBLAS and "
+          "libtorch's softmax; docs/MODELS.md \"fp32 matmul kernel\"); bf16 "
+          "models always run oneDNN's bf16 matmuls");
 ABSL_FLAG(int, max_instruction_bytes, 1024, "longest instruction, bytes");
 // Bounded work per request and per connection.
 ABSL_FLAG(int, max_message_bytes, 4 << 20, "largest gRPC message, bytes");

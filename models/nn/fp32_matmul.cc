@@ -13,6 +13,19 @@ std::atomic<Fp32Matmul>& Chosen() {
   return chosen;
 }
 
+// kOneDnn: oneDNN; kOpenBlas: torch's kernels; kAuto: `automatic`.
+bool OnOneDnnUnder(Fp32Matmul chosen, bool automatic) {
+  switch (chosen) {
+    case Fp32Matmul::kOneDnn:
+      return true;
+    case Fp32Matmul::kOpenBlas:
+      return false;
+    case Fp32Matmul::kAuto:
+      break;
+  }
+  return automatic;
+}
+
 }  // namespace
 
 absl::string_view Fp32MatmulName(Fp32Matmul kernel) {
@@ -52,27 +65,13 @@ Fp32Matmul Fp32MatmulChosen() {
 }
 
 bool Fp32LinearOnOneDnn(int64_t m, int64_t k, int64_t n) {
-  switch (Fp32MatmulChosen()) {
-    case Fp32Matmul::kOneDnn:
-      return true;
-    case Fp32Matmul::kOpenBlas:
-      return false;
-    case Fp32Matmul::kAuto:
-      break;
-  }
-  return OneDnnFp32MatmulWinsHere() && m * k * n > kOpenBlasMaxMultiplyAdds;
+  return OnOneDnnUnder(
+      Fp32MatmulChosen(),
+      OneDnnFp32MatmulWinsHere() && m * k * n > kOpenBlasMaxMultiplyAdds);
 }
 
 bool Fp32AttentionOnOneDnn() {
-  switch (Fp32MatmulChosen()) {
-    case Fp32Matmul::kOneDnn:
-      return true;
-    case Fp32Matmul::kOpenBlas:
-      return false;
-    case Fp32Matmul::kAuto:
-      break;
-  }
-  return OneDnnFp32MatmulWinsHere();
+  return OnOneDnnUnder(Fp32MatmulChosen(), OneDnnFp32MatmulWinsHere());
 }
 
 std::string DescribeFp32Matmul() {
