@@ -26,6 +26,7 @@
 #include <cmath>
 #include <limits>
 #include <string>
+#include <thread>
 #include <vector>
 
 #include "absl/strings/match.h"
@@ -175,6 +176,32 @@ TEST_F(OneDnnAttentionTest, CachesOnePrimitiveSetPerShape) {
   run(5);  // a full cache is cleared first
   EXPECT_EQ(attention.stats().cached, 1);
   EXPECT_THROW(OneDnnAttention(0), c10::Error);
+}
+
+// One instance serves every model worker: calls from several threads at
+// once (the cache shared, the scratchpads per thread) give each the values
+// a lone call gives, bit for bit (the same kernel on the same shape).
+TEST_F(OneDnnAttentionTest, ConcurrentCallsGiveALoneCallsValues) {
+  OneDnnAttention attention;
+  const at::Tensor q = at::randn({4, 10, 32}), k = at::randn({4, 300, 32}),
+                   v = at::randn({4, 300, 32}), bias = at::zeros({300});
+  at::Tensor alone = at::empty({4, 10, 32});
+  attention.Attend(q, k, v, bias, alone);
+  std::vector<int> mismatches(4, 0);
+  std::vector<std::thread> threads;
+  for (int t = 0; t < 4; ++t) {
+    threads.emplace_back([&, t] {
+      c10::InferenceMode inference_mode;
+      for (int i = 0; i < 20; ++i) {
+        at::Tensor out = at::empty({4, 10, 32});
+        attention.Attend(q, k, v, bias, out);
+        mismatches[t] += !at::equal(out, alone);
+      }
+    });
+  }
+  for (std::thread& thread : threads) thread.join();
+  EXPECT_EQ(mismatches, std::vector<int>(4, 0));
+  EXPECT_EQ(attention.stats().primitives_created, 1);
 }
 
 TEST_F(OneDnnAttentionTest, RefusesOperandsItCannotTake) {
