@@ -21,16 +21,22 @@ struct OneDnnAttention::Primitives {
   std::string implementation;
 };
 
-OneDnnAttention& OneDnnAttention::Shared() {
-  static OneDnnAttention* const shared = new OneDnnAttention();
-  return *shared;
+OneDnnAttention::OneDnnAttention(const Options& options)
+    : primitives_(options.max_primitives) {}
+
+absl::StatusOr<std::unique_ptr<OneDnnAttention>> OneDnnAttention::Create(
+    const Options& options) {
+  if (options.max_primitives < 1) {
+    return absl::InvalidArgumentError(
+        absl::StrCat("OneDnnAttention: max_primitives must be at least 1, got ",
+                     options.max_primitives));
+  }
+  return std::unique_ptr<OneDnnAttention>(new OneDnnAttention(options));
 }
 
-OneDnnAttention::OneDnnAttention(int max_primitives)
-    : primitives_(max_primitives) {
-  TORCH_CHECK(max_primitives >= 1,
-              "OneDnnAttention: max_primitives must be at least 1, got ",
-              max_primitives);
+OneDnnAttention& OneDnnAttention::Shared() {
+  static OneDnnAttention* const shared = new OneDnnAttention(Options{});
+  return *shared;
 }
 
 OneDnnAttention::~OneDnnAttention() = default;

@@ -1,6 +1,7 @@
 // OneDnnAttention: softmax(q k^T + bias) v for a chunk of (row, head)
-// pairs that share one key bias, in three oneDNN primitives, where oneDNN runs
-// at AVX-512 (OneDnnMatmul::RunsAvx512Here). The scores product writes fp32
+// pairs that share one key bias, in three oneDNN primitives: fp32 wherever
+// oneDNN runs, bf16 where it runs AVX-512 (OneDnnMatmul::RunsAvx512Here;
+// AttentionImpl decides where it is used). The scores product writes fp32
 // with the key bias fused (its matmul bias, broadcast over the queries);
 // oneDNN's softmax reads them and writes the probabilities in the operand type
 // (fp32 in place, or bf16: the operand the value product would round them
@@ -13,9 +14,11 @@
 #define GCVLA_MODELS_NN_ONEDNN_ATTENTION_H_
 
 #include <cstdint>
+#include <memory>
 #include <string>
 #include <vector>
 
+#include "absl/status/statusor.h"
 #include "models/nn/onednn_runtime.h"
 #include "models/nn/torch_includes.h"
 
@@ -23,13 +26,17 @@ namespace gcvla {
 
 class OneDnnAttention {
  public:
+  struct Options {
+    int max_primitives = 512;  // cached shapes (Key), at most
+  };
   using Stats = OneDnnCacheStats;
 
-  // The process-wide instance AttentionImpl uses.
+  // INVALID_ARGUMENT quoting max_primitives when it is below 1.
+  static absl::StatusOr<std::unique_ptr<OneDnnAttention>> Create(
+      const Options& options);
+  // The process-wide instance AttentionImpl uses (default Options).
   static OneDnnAttention& Shared();
-  // A fresh one with its own cache of at most `max_primitives` shapes
-  // (at least 1), for tests.
-  explicit OneDnnAttention(int max_primitives = 512);
+
   ~OneDnnAttention();
 
   // True when Attend takes these: CPU, contiguous q (n, T, Dh), k and v
@@ -69,6 +76,7 @@ class OneDnnAttention {
   };
   struct Primitives;  // dnnl objects, kept out of this header
 
+  explicit OneDnnAttention(const Options& options);
   static std::shared_ptr<Primitives> Make(const Key& key);
 
   OneDnnCache<Key, Primitives> primitives_;

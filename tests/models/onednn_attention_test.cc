@@ -77,6 +77,12 @@ int64_t OverBound(const at::Tensor& out, const Reference& ref) {
 
 bool Bf16Runs() { return OneDnnMatmul::RunsAvx512Here(); }
 
+std::unique_ptr<OneDnnAttention> Fresh(int max_primitives = 512) {
+  OneDnnAttention::Options options;
+  options.max_primitives = max_primitives;
+  return OneDnnAttention::Create(options).value();
+}
+
 at::Tensor Bf16Values(const at::Tensor& t) {
   return t.to(at::kBFloat16).to(at::kFloat);
 }
@@ -97,7 +103,7 @@ const std::vector<std::vector<int64_t>> kShapes = {
 TEST_F(OneDnnAttentionTest, MatchesTheExactValueWithinTheBound) {
   for (bool bf16 : {false, true}) {
     if (bf16 && !Bf16Runs()) continue;
-    OneDnnAttention attention;
+    auto attention = Fresh();
     for (const auto& s : kShapes) {
       const at::Tensor q = at::randn({s[0], s[1], s[3]}) / std::sqrt(s[3]);
       const at::Tensor k = at::randn({s[0], s[2], s[3]});
@@ -107,7 +113,7 @@ TEST_F(OneDnnAttentionTest, MatchesTheExactValueWithinTheBound) {
       for (const at::Tensor& b : {bias, at::Tensor()}) {
         const at::ScalarType type = bf16 ? at::kBFloat16 : at::kFloat;
         at::Tensor out = at::empty({s[0], s[1], s[3]});
-        attention.Attend(q.to(type), k.to(type), v.to(type), b, out);
+        attention->Attend(q.to(type), k.to(type), v.to(type), b, out);
         const Reference ref =
             bf16 ? Exact(Bf16Values(q), Bf16Values(k), Bf16Values(v), b, true)
                  : Exact(q, k, v, b, false);
@@ -124,7 +130,7 @@ TEST_F(OneDnnAttentionTest, MatchesTheExactValueWithinTheBound) {
 // keys alone, within the bound, even where the masked keys' values are
 // huge.
 TEST_F(OneDnnAttentionTest, MaskedKeysCarryNoWeight) {
-  OneDnnAttention attention;
+  auto attention = Fresh();
   const int64_t n = 4, t = 10, s = 50, kept = 30, dh = 32;
   const at::Tensor q = at::randn({n, t, dh}) / std::sqrt(dh);
   const at::Tensor k = at::randn({n, s, dh});
@@ -133,7 +139,7 @@ TEST_F(OneDnnAttentionTest, MaskedKeysCarryNoWeight) {
   at::Tensor bias = at::zeros({s});
   bias.narrow(0, kept, s - kept).fill_(-INFINITY);
   at::Tensor out = at::empty({n, t, dh});
-  attention.Attend(q, k, v, bias, out);
+  attention->Attend(q, k, v, bias, out);
   const at::Tensor kk = k.narrow(1, 0, kept).contiguous();
   const at::Tensor vk = v.narrow(1, 0, kept).contiguous();
   EXPECT_EQ(OverBound(out, Exact(q, kk, vk, at::Tensor(), false)), 0);
@@ -143,18 +149,18 @@ TEST_F(OneDnnAttentionTest, MaskedKeysCarryNoWeight) {
 // did for a bias per pair: 20x slower), nor its reference softmax.
 TEST_F(OneDnnAttentionTest, RunsOnJitKernelsWhereOneDnnRunsAvx512) {
   if (!OneDnnMatmul::RunsAvx512Here()) GTEST_SKIP() << "no AVX-512 oneDNN";
-  OneDnnAttention attention;
+  auto attention = Fresh();
   for (bool bf16 : {false, true}) {
     const at::ScalarType type = bf16 ? at::kBFloat16 : at::kFloat;
     for (const auto& s : kShapes) {
       at::Tensor out = at::empty({s[0], s[1], s[3]});
-      attention.Attend(at::randn({s[0], s[1], s[3]}).to(type),
-                       at::randn({s[0], s[2], s[3]}).to(type),
-                       at::randn({s[0], s[2], s[3]}).to(type),
-                       at::zeros({1, 1, s[2]}), out);
+      attention->Attend(at::randn({s[0], s[1], s[3]}).to(type),
+                        at::randn({s[0], s[2], s[3]}).to(type),
+                        at::randn({s[0], s[2], s[3]}).to(type),
+                        at::zeros({1, 1, s[2]}), out);
     }
   }
-  const std::vector<std::string> kernels = attention.Implementations();
+  const std::vector<std::string> kernels = attention->Implementations();
   EXPECT_EQ(kernels.size(), 2 * kShapes.size());
   for (const std::string& kernel : kernels) {
     EXPECT_FALSE(absl::StrContains(kernel, "ref")) << kernel;
@@ -162,31 +168,32 @@ TEST_F(OneDnnAttentionTest, RunsOnJitKernelsWhereOneDnnRunsAvx512) {
 }
 
 TEST_F(OneDnnAttentionTest, CachesOnePrimitiveSetPerShape) {
-  OneDnnAttention attention(/*max_primitives=*/2);
+  auto attention = Fresh(/*max_primitives=*/2);
   const auto run = [&](int64_t t) {
     at::Tensor out = at::empty({2, t, 8});
-    attention.Attend(at::randn({2, t, 8}), at::randn({2, 5, 8}),
-                     at::randn({2, 5, 8}), at::Tensor(), out);
+    attention->Attend(at::randn({2, t, 8}), at::randn({2, 5, 8}),
+                      at::randn({2, 5, 8}), at::Tensor(), out);
   };
   run(3);
   run(3);
   run(4);
-  EXPECT_EQ(attention.stats().primitives_created, 2);
-  EXPECT_EQ(attention.stats().cache_hits, 1);
+  EXPECT_EQ(attention->stats().primitives_created, 2);
+  EXPECT_EQ(attention->stats().cache_hits, 1);
   run(5);  // a full cache is cleared first
-  EXPECT_EQ(attention.stats().cached, 1);
-  EXPECT_THROW(OneDnnAttention(0), c10::Error);
+  EXPECT_EQ(attention->stats().cached, 1);
+  EXPECT_EQ(OneDnnAttention::Create({0}).status().code(),
+            absl::StatusCode::kInvalidArgument);
 }
 
 // One instance serves every model worker: calls from several threads at
 // once (the cache shared, the scratchpads per thread) give each the values
 // a lone call gives, bit for bit (the same kernel on the same shape).
 TEST_F(OneDnnAttentionTest, ConcurrentCallsGiveALoneCallsValues) {
-  OneDnnAttention attention;
+  auto attention = Fresh();
   const at::Tensor q = at::randn({4, 10, 32}), k = at::randn({4, 300, 32}),
                    v = at::randn({4, 300, 32}), bias = at::zeros({300});
   at::Tensor alone = at::empty({4, 10, 32});
-  attention.Attend(q, k, v, bias, alone);
+  attention->Attend(q, k, v, bias, alone);
   std::vector<int> mismatches(4, 0);
   std::vector<std::thread> threads;
   for (int t = 0; t < 4; ++t) {
@@ -194,14 +201,14 @@ TEST_F(OneDnnAttentionTest, ConcurrentCallsGiveALoneCallsValues) {
       c10::InferenceMode inference_mode;
       for (int i = 0; i < 20; ++i) {
         at::Tensor out = at::empty({4, 10, 32});
-        attention.Attend(q, k, v, bias, out);
+        attention->Attend(q, k, v, bias, out);
         mismatches[t] += !at::equal(out, alone);
       }
     });
   }
   for (std::thread& thread : threads) thread.join();
   EXPECT_EQ(mismatches, std::vector<int>(4, 0));
-  EXPECT_EQ(attention.stats().primitives_created, 1);
+  EXPECT_EQ(attention->stats().primitives_created, 1);
 }
 
 TEST_F(OneDnnAttentionTest, RefusesOperandsItCannotTake) {
@@ -219,11 +226,11 @@ TEST_F(OneDnnAttentionTest, RefusesOperandsItCannotTake) {
   EXPECT_FALSE(OneDnnAttention::Takes(q, k, k, at::zeros({5}, at::kDouble)));
   EXPECT_FALSE(OneDnnAttention::Takes(
       at::randn({0, 3, 8}), at::randn({0, 5, 8}), at::randn({0, 5, 8}), bias));
-  OneDnnAttention attention;
+  auto attention = Fresh();
   at::Tensor out = at::empty({2, 3, 8});
-  EXPECT_THROW(attention.Attend(q, k, k, at::zeros({4}), out), c10::Error);
+  EXPECT_THROW(attention->Attend(q, k, k, at::zeros({4}), out), c10::Error);
   at::Tensor wrong = at::empty({2, 3, 4});
-  EXPECT_THROW(attention.Attend(q, k, k, bias, wrong), c10::Error);
+  EXPECT_THROW(attention->Attend(q, k, k, bias, wrong), c10::Error);
 }
 
 // The guided flow steps run attention under autograd. Where attention runs
