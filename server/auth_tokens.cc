@@ -3,6 +3,7 @@
 #include <openssl/crypto.h>
 #include <openssl/sha.h>
 
+#include <algorithm>
 #include <cmath>
 #include <utility>
 
@@ -60,9 +61,18 @@ absl::StatusOr<RoleSet> ParseRoles(absl::string_view field) {
       }
     }
     if (!known) {
-      return absl::InvalidArgumentError(
-          absl::StrCat("unknown role \"", absl::CHexEscape(name),
-                       "\"; roles are ", kRoleList));
+      // Quoted only when it cannot hold a token: shorter than any token and
+      // printable as it is (an escape such as \x9a adds token characters).
+      const bool quotable = name.size() < AuthTokens::kMinTokenChars &&
+                            std::all_of(name.begin(), name.end(), [](char c) {
+                              return c >= 0x20 && c < 0x7f;
+                            });
+      return absl::InvalidArgumentError(absl::StrCat(
+          "unknown role ",
+          quotable ? absl::StrCat("\"", absl::CHexEscape(name), "\"")
+                   : absl::StrCat("of ", name.size(),
+                                  " bytes (not quoted: it may hold a secret)"),
+          "; roles are ", kRoleList));
     }
   }
   return roles;

@@ -110,6 +110,17 @@ TEST(AuthTokensTest, MalformedLinesAreRefusedByFileAndLine) {
       {absl::StrCat(kPriorityToken, " Client\n"),
        "tokens.txt:1: unknown role \"Client\"; roles are client, priority, "
        "admin"},
+      // A role field that could hold a token (as long as one, or with bytes
+      // whose escapes spell token characters) is not quoted: found by
+      // fuzz_settings_files, where "\x9a-token-..." quoted the token
+      // "9a-token-..." of another line.
+      {absl::StrCat(kPriorityToken, " client,", kAdminToken, "\n"),
+       absl::StrCat("tokens.txt:1: unknown role of ", sizeof(kAdminToken) - 1,
+                    " bytes (not quoted: it may hold a secret); roles are "
+                    "client, priority, admin")},
+      {absl::StrCat(kPriorityToken, " adm\x9a-token\n"),
+       "tokens.txt:1: unknown role of 10 bytes (not quoted: it may hold a "
+       "secret); roles are client, priority, admin"},
       {"short123 client\n",
        "tokens.txt:1: the token has 8 characters, fewer than 16 (`openssl "
        "rand -hex 32` makes one)"},
