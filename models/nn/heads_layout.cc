@@ -4,6 +4,8 @@
 
 #include <cstring>
 
+#include "models/package/half_float.h"
+
 namespace gcvla {
 namespace {
 
@@ -18,19 +20,8 @@ inline void Store(const float* from, float scale, int64_t n, float* to) {
   for (int64_t i = 0; i < n; ++i) to[i] = from[i] * scale;
 }
 
-// c10::detail::round_to_nearest_even without its branch, so that the loop
-// vectorizes: the bias rounds to nearest with ties to even, and a NaN
-// becomes the quiet NaN 0x7fc0 as there.
-inline uint16_t RoundToBf16(float f) {
-  uint32_t bits;
-  std::memcpy(&bits, &f, sizeof(bits));
-  const uint32_t rounded = (bits + 0x7fffu + ((bits >> 16) & 1u)) >> 16;
-  return (bits & 0x7fffffffu) > 0x7f800000u ? uint16_t{0x7fc0}
-                                            : static_cast<uint16_t>(rounded);
-}
-
 inline void Store(const float* from, float scale, int64_t n, at::BFloat16* to) {
-  for (int64_t i = 0; i < n; ++i) to[i].x = RoundToBf16(from[i] * scale);
+  for (int64_t i = 0; i < n; ++i) to[i].x = FloatToBf16Bits(from[i] * scale);
 }
 
 template <typename T>

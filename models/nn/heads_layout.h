@@ -4,8 +4,8 @@
 // attention products of the VLM (profiled on small at batch 16). Both
 // move rows of head_dim contiguous values, and SplitHeads converts and
 // scales on the way. The values equal the torch ops' bit for bit (bf16
-// rounded to nearest even, as Tensor::to; a NaN stays a NaN, its payload
-// the quiet 0x7fc0). Unrecorded: for tensors that
+// rounded to nearest even, as Tensor::to, by the package reader's
+// FloatToBf16Bits; a NaN stays a NaN). Unrecorded: for tensors that
 // require grad, use the torch ops.
 // Thread-safety: pure functions; they run on libtorch's intra-op threads.
 #ifndef GCVLA_MODELS_NN_HEADS_LAYOUT_H_

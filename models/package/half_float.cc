@@ -36,14 +36,6 @@ float F16BitsToFloat(uint16_t bits) {
   return FromBits(sign | Bits(magnitude));
 }
 
-uint16_t FloatToBf16Bits(float value) {
-  const uint32_t bits = Bits(value);
-  if (std::isnan(value)) return uint16_t((bits >> 16) | 0x40u);  // quiet NaN
-  // Round to nearest even on the 16 bits dropped.
-  const uint32_t rounding = 0x7fffu + ((bits >> 16) & 1u);
-  return uint16_t((bits + rounding) >> 16);
-}
-
 uint16_t FloatToF16Bits(float value) {
   const uint16_t sign = uint16_t((Bits(value) >> 16) & 0x8000u);
   if (std::isnan(value)) return uint16_t(sign | 0x7e00u);

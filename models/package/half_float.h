@@ -6,12 +6,23 @@
 #define GCVLA_MODELS_PACKAGE_HALF_FLOAT_H_
 
 #include <cstdint>
+#include <cstring>
 
 namespace gcvla {
 
 float Bf16BitsToFloat(uint16_t bits);
 float F16BitsToFloat(uint16_t bits);
-uint16_t FloatToBf16Bits(float value);
+// Inline and without a branch, so that a loop of it vectorizes
+// (models/nn/heads_layout.cc converts every attention operand with it).
+inline uint16_t FloatToBf16Bits(float value) {
+  uint32_t bits;
+  std::memcpy(&bits, &value, sizeof(bits));
+  // Round to nearest even on the 16 bits dropped; a NaN keeps its sign and
+  // payload, made quiet.
+  const uint32_t rounded = (bits + 0x7fffu + ((bits >> 16) & 1u)) >> 16;
+  const bool nan = (bits & 0x7fffffffu) > 0x7f800000u;
+  return static_cast<uint16_t>(nan ? (bits >> 16) | 0x40u : rounded);
+}
 // Values beyond binary16's range (|x| >= 65520) become +-inf.
 uint16_t FloatToF16Bits(float value);
 

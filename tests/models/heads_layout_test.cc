@@ -58,7 +58,7 @@ TEST_F(HeadsLayoutTest, TheFirstPartAloneIsScaledBeforeTheRounding) {
 // Rounding to bf16 as Tensor::to does: nearest, ties to even, infinities
 // kept, subnormals and the largest floats included; a NaN stays a NaN
 // (its bits are not compared: torch's vectorized conversion writes 0xffff,
-// its scalar one and ours the quiet 0x7fc0).
+// its scalar one 0x7fc0, ours the NaN's own sign and payload, quiet).
 TEST_F(HeadsLayoutTest, Bf16RoundingIsTensorTosOnEverySpecialValue) {
   const float inf = std::numeric_limits<float>::infinity();
   std::vector<float> values = {
