@@ -184,11 +184,14 @@ torch::Tensor AttentionImpl::AttendHeads(const torch::Tensor& q,
   const torch::Tensor q3 = q.view({pairs, queries, head_dim_});
   const torch::Tensor k3 = kv.key.view({pairs, keys, head_dim_});
   const torch::Tensor v3 = kv.value.view({pairs, keys, head_dim_});
-  torch::Tensor bias3;  // (pairs, 1, S): one row of the bias per pair
-  if (key_bias.defined()) {
-    bias3 =
-        key_bias.expand({batch, num_heads_, 1, keys}).reshape({pairs, 1, keys});
-  }
+  // (pairs, 1, S): one row of the bias per pair, a copy that only the
+  // torch kernels and the recorded paths read (OneDnnProducts takes
+  // key_bias as it is).
+  const auto pair_bias = [&]() -> torch::Tensor {
+    if (!key_bias.defined()) return {};
+    return key_bias.expand({batch, num_heads_, 1, keys})
+        .reshape({pairs, 1, keys});
+  };
   const int64_t pair_bytes =
       queries * keys * static_cast<int64_t>(sizeof(float));
   const int64_t chunk = std::max<int64_t>(1, kScoresChunkBytes / pair_bytes);
@@ -196,6 +199,7 @@ torch::Tensor AttentionImpl::AttendHeads(const torch::Tensor& q,
   const bool on_onednn =
       bf16 ? OneDnnMatmul::RunsAvx512Here() : Fp32AttentionOnOneDnn();
   if (q.requires_grad()) {
+    const torch::Tensor bias3 = pair_bias();
     return MergeHeads(on_onednn ? RecordedOneDnn::apply(q3, k3, v3, &key_bias,
                                                         &bias3, chunk, this)
                                 : RecordedScores(q3, k3, v3, bias3, chunk),
@@ -207,6 +211,7 @@ torch::Tensor AttentionImpl::AttendHeads(const torch::Tensor& q,
     OneDnnProducts(q3, k3, v3, key_bias, chunk, heads);
     return MergeHeads(heads, batch, queries);
   }
+  const torch::Tensor bias3 = pair_bias();
   if (bf16) {
     Bf16Products(q3, k3, v3, bias3, chunk, heads);
     return MergeHeads(heads, batch, queries);
